@@ -1,0 +1,1 @@
+//! fahex ground tools (library part): everything the `ground` binary does, callable from tests.

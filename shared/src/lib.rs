@@ -1,0 +1,20 @@
+//! fahex-core: the `no_std`, heap-free core of fahex.
+//!
+//! Conventions (see the design notes):
+//! - world frame z-up (x north, y west, z up), body frame at the centre of mass with z along
+//!   the thrust of an untilted rotor;
+//! - six-vectors are ordered `[linear; angular]`: twist `V = [v; ω]`, wrench `[f; τ]`,
+//!   se(3) element `ψ = [ξ; η]`;
+//! - SI units, radians.
+//!
+//! Equation numbers refer to the reference dissertation (chapters 2-5).
+#![no_std]
+#![forbid(unsafe_code)]
+
+pub mod lie;
+pub mod model;
+pub mod alloc;
+pub mod manipulability;
+
+/// Re-exported linear-algebra types used across the public API.
+pub use nalgebra::{Matrix3, Matrix4, Matrix6, Vector3, Vector6};
