@@ -11,10 +11,10 @@
 #![no_std]
 #![forbid(unsafe_code)]
 
-pub mod lie;
-pub mod model;
 pub mod alloc;
+pub mod lie;
 pub mod manipulability;
+pub mod model;
 
 /// Re-exported linear-algebra types used across the public API.
 pub use nalgebra::{Matrix3, Matrix4, Matrix6, Vector3, Vector6};

@@ -1,1 +1,8 @@
-//! Lie-group geometry of SO(3) and SE(3): hat/vee, exp/log, adjoint, Cayley map.
+//! Lie-group geometry of SO(3) and SE(3): hat/vee, exp/log, adjoint, the Cayley map and the
+//! Cayley-parametrised kinematics used by the NMPC (chapters 2 and 5).
+//!
+//! Vectors of se(3) are ordered `[linear; angular]`: `ψ = [ξ; η]`, `V = [v; ω]`.
+
+pub mod so3;
+
+pub use so3::{hat3, rot_x, rot_y, rot_z, vee3};
