@@ -3,6 +3,10 @@
 //!
 //! Vectors of se(3) are ordered `[linear; angular]`: `ψ = [ξ; η]`, `V = [v; ω]`.
 
+pub mod cayley;
+pub mod se3;
 pub mod so3;
+pub mod step;
+pub mod twist;
 
 pub use so3::{hat3, rot_x, rot_y, rot_z, vee3};

@@ -1,0 +1,1 @@
+//! Cayley twist and Cayley acceleration maps (DESIGN.md) with their inverses and Jacobians.
