@@ -9,4 +9,5 @@ pub mod so3;
 pub mod step;
 pub mod twist;
 
+pub use cayley::{cay_so3, cay_so3_transpose_act, LieError};
 pub use so3::{hat3, rot_x, rot_y, rot_z, vee3};
