@@ -10,4 +10,8 @@ pub mod step;
 pub mod twist;
 
 pub use cayley::{cay_so3, cay_so3_transpose_act, LieError};
-pub use so3::{hat3, rot_x, rot_y, rot_z, vee3};
+pub use se3::{hat6, vee6, Se3};
+pub use so3::{
+    exp_so3, hat3, is_rotation, log_so3, orthonormality_error, project_to_so3, rot_x, rot_y, rot_z,
+    vee3,
+};
