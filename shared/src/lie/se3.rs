@@ -46,7 +46,7 @@ pub fn vee6(m: &Matrix4<f64>) -> Vector6<f64> {
 
 /// `(1 − α(θ))/θ²` with `α(y) = (y/2)cot(y/2)` (2.9), exact at `θ = 0`; finite for
 /// `θ ∈ [0, 2π)` (at `θ = π` it is `1/π²`).
-fn one_minus_alpha_over_sq(th: f64) -> f64 {
+pub(crate) fn one_minus_alpha_over_sq(th: f64) -> f64 {
     if th.abs() < SMALL_ANGLE {
         let t2 = th * th;
         1.0 / 12.0 + t2 * (1.0 / 720.0 + t2 * (1.0 / 30240.0 + t2 / 1_209_600.0))
