@@ -142,7 +142,7 @@ impl Se3 {
     /// printed `((I − exp(η̂)) η̂ ξ + η ηᵀ ξ)/θ²` for `θ ≠ 0` and `p = ξ` at `θ = 0`.
     ///
     /// Total on finite inputs; the coefficients use Taylor series below
-    /// [`SMALL_ANGLE`](super::so3::SMALL_ANGLE) so there is no 0/0.
+    /// [`SMALL_ANGLE`] so there is no 0/0.
     pub fn exp(psi: &Vector6<f64>) -> Se3 {
         let xi: Vector3<f64> = psi.fixed_rows::<3>(0).into_owned();
         let eta: Vector3<f64> = psi.fixed_rows::<3>(3).into_owned();

@@ -42,8 +42,9 @@ pub fn rot_z(a: f64) -> Matrix3<f64> {
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
 
-/// Below this angle (rad) the SO(3) maps use Taylor series instead of the closed forms.
-pub(crate) const SMALL_ANGLE: f64 = 0.1;
+/// Below this angle (rad) the exp/log/Cayley coefficient functions switch from their closed
+/// forms to Taylor series (no 0/0 at zero; the series are accurate to rounding here).
+pub const SMALL_ANGLE: f64 = 0.1;
 
 /// `sin θ / θ`, exact at `θ = 0`.
 #[inline]
