@@ -12,6 +12,8 @@
 #![forbid(unsafe_code)]
 
 pub mod alloc;
+pub mod estimator;
+pub mod failsafe;
 pub mod lie;
 pub mod manipulability;
 pub mod model;

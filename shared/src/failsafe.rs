@@ -1,0 +1,475 @@
+//! The companion computer's failsafe state machine (section 3.4.1 made explicit).
+//!
+//! Named conditions (mocap lost, invalid input, solver failure, low-level link lost, deadline
+//! overrun) map to configured actions (fall back to the analytic controller, or disarm). The
+//! machine is evaluated once per control period with a plain [`Health`] snapshot and returns
+//! the [`Mode`] that period must run plus, at every transition, an [`Event`] to report as
+//! STATUSTEXT. It owns no clock and does no I/O.
+
+/// What the flight loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Motors off, waiting for an arm request.
+    Disarmed,
+    /// The NMPC flies the vehicle.
+    Nominal,
+    /// The analytic fallback controller flies the vehicle, for the given cause.
+    Fallback(Cause),
+}
+
+/// A named failure condition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cause {
+    /// The newest mocap pose is older than the timeout, or there is none.
+    MocapLost,
+    /// An input (pose, rates, reference) was non-finite, non-unit or absurd.
+    InvalidInput,
+    /// The NMPC returned a failure status or a non-finite command.
+    SolverFailure,
+    /// No heartbeat from the low-level controller within its timeout.
+    LowLevelLost,
+    /// The fallback ran longer than allowed.
+    FallbackExpired,
+    /// A ground station asked for it.
+    Commanded,
+}
+
+/// What to do when a condition occurs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    /// Switch to the analytic fallback controller.
+    Fallback,
+    /// Stop the motors.
+    Disarm,
+}
+
+/// Timeouts (s) and actions of the failsafe. Field names carry their units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FailsafeConfig {
+    /// Mocap pose age beyond which the pose is lost, s (default 0.2).
+    pub mocap_timeout_s: f64,
+    /// Low-level heartbeat age beyond which the link is lost, s (default 0.5).
+    pub low_level_timeout_s: f64,
+    pub on_mocap_lost: Action,
+    pub on_invalid_input: Action,
+    pub on_solver_failure: Action,
+    /// Longest time in fallback before disarming, s (default 3).
+    pub fallback_max_s: f64,
+    /// Consecutive healthy periods needed to return from fallback to the NMPC (0: never).
+    pub recover_after_periods: u32,
+}
+
+impl Default for FailsafeConfig {
+    fn default() -> Self {
+        Self {
+            mocap_timeout_s: 0.2,
+            low_level_timeout_s: 0.5,
+            on_mocap_lost: Action::Fallback,
+            on_invalid_input: Action::Fallback,
+            on_solver_failure: Action::Fallback,
+            fallback_max_s: 3.0,
+            recover_after_periods: 10,
+        }
+    }
+}
+
+/// The health of everything the loop depends on, sampled once per period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Health {
+    /// Current time, s.
+    pub now_s: f64,
+    /// Age of the newest mocap pose, s (`None`: never received).
+    pub mocap_age_s: Option<f64>,
+    /// Age of the newest low-level heartbeat, s (`None`: never received).
+    pub low_level_age_s: Option<f64>,
+    /// Whether this period's inputs passed validation.
+    pub inputs_valid: bool,
+    /// Whether this period's NMPC solve succeeded with a finite command (true when not run).
+    pub solver_ok: bool,
+    /// Whether the previous period overran its deadline.
+    pub deadline_overrun: bool,
+}
+
+impl Health {
+    fn mocap_fresh(&self, cfg: &FailsafeConfig) -> bool {
+        matches!(self.mocap_age_s, Some(a) if a <= cfg.mocap_timeout_s)
+    }
+
+    fn low_level_alive(&self, cfg: &FailsafeConfig) -> bool {
+        matches!(self.low_level_age_s, Some(a) if a <= cfg.low_level_timeout_s)
+    }
+}
+
+/// A request from a ground station, applied at the next evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Request {
+    Arm,
+    Disarm,
+}
+
+/// A mode change (or a refused request) to report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Event {
+    pub from: Mode,
+    pub to: Mode,
+    pub cause: Option<Cause>,
+    /// Set when an arm request was refused (the mode did not change).
+    pub refused: bool,
+}
+
+impl Event {
+    /// A one-line human description for STATUSTEXT (at most 50 characters).
+    pub fn text(&self) -> &'static str {
+        if self.refused {
+            return match self.cause {
+                Some(Cause::MocapLost) => "arm refused: no fresh mocap pose",
+                Some(Cause::LowLevelLost) => "arm refused: low-level link down",
+                Some(Cause::InvalidInput) => "arm refused: invalid input",
+                _ => "arm refused",
+            };
+        }
+        match (self.to, self.cause) {
+            (Mode::Nominal, None) if self.from == Mode::Disarmed => "armed: NMPC active",
+            (Mode::Nominal, _) => "recovered: NMPC active",
+            (Mode::Fallback(Cause::MocapLost), _) => "failsafe: mocap lost, fallback",
+            (Mode::Fallback(Cause::InvalidInput), _) => "failsafe: invalid input, fallback",
+            (Mode::Fallback(Cause::SolverFailure), _) => "failsafe: solver failure, fallback",
+            (Mode::Fallback(_), _) => "failsafe: fallback",
+            (Mode::Disarmed, Some(Cause::MocapLost)) => "failsafe: mocap lost, disarmed",
+            (Mode::Disarmed, Some(Cause::InvalidInput)) => "failsafe: invalid input, disarmed",
+            (Mode::Disarmed, Some(Cause::SolverFailure)) => "failsafe: solver failure, disarmed",
+            (Mode::Disarmed, Some(Cause::LowLevelLost)) => "failsafe: low-level lost, disarmed",
+            (Mode::Disarmed, Some(Cause::FallbackExpired)) => {
+                "failsafe: fallback expired, disarmed"
+            }
+            (Mode::Disarmed, _) => "disarmed",
+        }
+    }
+}
+
+/// Counters for telemetry.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FailsafeCounters {
+    pub deadline_overruns: u32,
+    pub fallbacks: u32,
+    pub failsafe_disarms: u32,
+    pub refused_arms: u32,
+}
+
+/// The failsafe state machine.
+#[derive(Debug, Clone)]
+pub struct Failsafe {
+    cfg: FailsafeConfig,
+    mode: Mode,
+    fallback_since_s: f64,
+    healthy_periods: u32,
+    pending: Option<Request>,
+    counters: FailsafeCounters,
+}
+
+impl Failsafe {
+    pub fn new(cfg: FailsafeConfig) -> Self {
+        Self {
+            cfg,
+            mode: Mode::Disarmed,
+            fallback_since_s: 0.0,
+            healthy_periods: 0,
+            pending: None,
+            counters: FailsafeCounters::default(),
+        }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn counters(&self) -> FailsafeCounters {
+        self.counters
+    }
+
+    /// Queues an arm or disarm request for the next [`Failsafe::update`].
+    pub fn request(&mut self, r: Request) {
+        self.pending = Some(r);
+    }
+
+    fn first_fault(&self, h: &Health) -> Option<(Cause, Action)> {
+        if !h.low_level_alive(&self.cfg) {
+            return Some((Cause::LowLevelLost, Action::Disarm));
+        }
+        if !h.mocap_fresh(&self.cfg) {
+            return Some((Cause::MocapLost, self.cfg.on_mocap_lost));
+        }
+        if !h.inputs_valid {
+            return Some((Cause::InvalidInput, self.cfg.on_invalid_input));
+        }
+        if !h.solver_ok {
+            return Some((Cause::SolverFailure, self.cfg.on_solver_failure));
+        }
+        None
+    }
+
+    fn go(&mut self, to: Mode, cause: Option<Cause>, now_s: f64) -> Option<Event> {
+        let from = self.mode;
+        if from == to {
+            return None;
+        }
+        match to {
+            Mode::Fallback(_) => {
+                self.counters.fallbacks = self.counters.fallbacks.saturating_add(1);
+                if !matches!(from, Mode::Fallback(_)) {
+                    self.fallback_since_s = now_s;
+                }
+            }
+            Mode::Disarmed if cause.is_some() && cause != Some(Cause::Commanded) => {
+                self.counters.failsafe_disarms = self.counters.failsafe_disarms.saturating_add(1);
+            }
+            _ => {}
+        }
+        self.mode = to;
+        self.healthy_periods = 0;
+        Some(Event {
+            from,
+            to,
+            cause,
+            refused: false,
+        })
+    }
+
+    /// Evaluates one control period. Returns the mode to run now and the event to report, if
+    /// any. A non-finite `now_s` counts as invalid input.
+    pub fn update(&mut self, h: &Health) -> (Mode, Option<Event>) {
+        let mut h = *h;
+        if !h.now_s.is_finite() {
+            h.inputs_valid = false;
+        }
+        if h.deadline_overrun {
+            self.counters.deadline_overruns = self.counters.deadline_overruns.saturating_add(1);
+        }
+        let fault = self.first_fault(&h);
+        let event = match (self.pending.take(), self.mode) {
+            (Some(Request::Disarm), m) if m != Mode::Disarmed => {
+                self.go(Mode::Disarmed, Some(Cause::Commanded), h.now_s)
+            }
+            (Some(Request::Arm), Mode::Disarmed) => match fault {
+                // Arming needs a fresh pose, a live low-level link and valid inputs; a solver
+                // failure at arming time is handled like any other period's.
+                Some((c, _)) if c != Cause::SolverFailure => {
+                    self.counters.refused_arms = self.counters.refused_arms.saturating_add(1);
+                    Some(Event {
+                        from: Mode::Disarmed,
+                        to: Mode::Disarmed,
+                        cause: Some(c),
+                        refused: true,
+                    })
+                }
+                _ => self.go(Mode::Nominal, None, h.now_s),
+            },
+            _ => None,
+        };
+        if event.is_some() {
+            return (self.mode, event);
+        }
+        let event = match (self.mode, fault) {
+            (Mode::Disarmed, _) => None,
+            (_, Some((c, Action::Disarm))) => self.go(Mode::Disarmed, Some(c), h.now_s),
+            (Mode::Nominal, Some((c, Action::Fallback))) => {
+                self.go(Mode::Fallback(c), Some(c), h.now_s)
+            }
+            (Mode::Nominal, None) => None,
+            (Mode::Fallback(cur), f) => {
+                if h.now_s - self.fallback_since_s > self.cfg.fallback_max_s {
+                    self.go(Mode::Disarmed, Some(Cause::FallbackExpired), h.now_s)
+                } else if let Some((c, _)) = f {
+                    self.healthy_periods = 0;
+                    if c != cur {
+                        self.go(Mode::Fallback(c), Some(c), h.now_s)
+                    } else {
+                        None
+                    }
+                } else {
+                    self.healthy_periods = self.healthy_periods.saturating_add(1);
+                    if self.cfg.recover_after_periods > 0
+                        && self.healthy_periods >= self.cfg.recover_after_periods
+                    {
+                        self.go(Mode::Nominal, None, h.now_s)
+                    } else {
+                        None
+                    }
+                }
+            }
+        };
+        (self.mode, event)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn healthy(now: f64) -> Health {
+        Health {
+            now_s: now,
+            mocap_age_s: Some(0.01),
+            low_level_age_s: Some(0.01),
+            inputs_valid: true,
+            solver_ok: true,
+            deadline_overrun: false,
+        }
+    }
+
+    fn armed() -> Failsafe {
+        let mut f = Failsafe::new(FailsafeConfig::default());
+        f.request(Request::Arm);
+        assert_eq!(f.update(&healthy(0.0)).0, Mode::Nominal);
+        f
+    }
+
+    #[test]
+    fn arms_only_with_fresh_pose_and_live_link() {
+        let mut f = Failsafe::new(FailsafeConfig::default());
+        f.request(Request::Arm);
+        let (m, e) = f.update(&Health {
+            mocap_age_s: None,
+            ..healthy(0.0)
+        });
+        assert_eq!(m, Mode::Disarmed);
+        let e = e.unwrap();
+        assert!(e.refused);
+        assert_eq!(e.text(), "arm refused: no fresh mocap pose");
+        f.request(Request::Arm);
+        let (m, e) = f.update(&Health {
+            low_level_age_s: Some(2.0),
+            ..healthy(0.1)
+        });
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().cause, Some(Cause::LowLevelLost));
+        assert_eq!(f.counters().refused_arms, 2);
+        f.request(Request::Arm);
+        let (m, e) = f.update(&healthy(0.2));
+        assert_eq!(m, Mode::Nominal);
+        assert_eq!(e.unwrap().text(), "armed: NMPC active");
+    }
+
+    #[test]
+    fn mocap_loss_falls_back_then_recovers() {
+        let mut f = armed();
+        let lost = Health {
+            mocap_age_s: Some(0.25),
+            ..healthy(1.0)
+        };
+        let (m, e) = f.update(&lost);
+        assert_eq!(m, Mode::Fallback(Cause::MocapLost));
+        assert_eq!(e.unwrap().text(), "failsafe: mocap lost, fallback");
+        // Nine healthy periods are not enough, the tenth recovers.
+        for k in 1..10 {
+            assert_eq!(
+                f.update(&healthy(1.0 + 0.05 * k as f64)).0,
+                Mode::Fallback(Cause::MocapLost)
+            );
+        }
+        let (m, e) = f.update(&healthy(1.5));
+        assert_eq!(m, Mode::Nominal);
+        assert_eq!(e.unwrap().text(), "recovered: NMPC active");
+    }
+
+    #[test]
+    fn fallback_expires_into_disarm() {
+        let mut f = armed();
+        let t0 = 1.0;
+        let lost = |t| Health {
+            mocap_age_s: Some(1.0),
+            ..healthy(t)
+        };
+        assert_eq!(f.update(&lost(t0)).0, Mode::Fallback(Cause::MocapLost));
+        assert_eq!(
+            f.update(&lost(t0 + 3.0)).0,
+            Mode::Fallback(Cause::MocapLost)
+        );
+        let (m, e) = f.update(&lost(t0 + 3.05));
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().text(), "failsafe: fallback expired, disarmed");
+        assert_eq!(f.counters().failsafe_disarms, 1);
+    }
+
+    #[test]
+    fn configured_disarm_and_low_level_loss_disarm_at_once() {
+        let mut f = Failsafe::new(FailsafeConfig {
+            on_solver_failure: Action::Disarm,
+            ..FailsafeConfig::default()
+        });
+        f.request(Request::Arm);
+        f.update(&healthy(0.0));
+        let (m, e) = f.update(&Health {
+            solver_ok: false,
+            ..healthy(0.05)
+        });
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().text(), "failsafe: solver failure, disarmed");
+
+        let mut f = armed();
+        let (m, e) = f.update(&Health {
+            low_level_age_s: Some(0.6),
+            ..healthy(0.05)
+        });
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().cause, Some(Cause::LowLevelLost));
+    }
+
+    #[test]
+    fn commanded_disarm_and_overrun_counting() {
+        let mut f = armed();
+        f.update(&Health {
+            deadline_overrun: true,
+            ..healthy(0.05)
+        });
+        assert_eq!(f.counters().deadline_overruns, 1);
+        f.request(Request::Disarm);
+        let (m, e) = f.update(&healthy(0.1));
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().text(), "disarmed");
+        assert_eq!(f.counters().failsafe_disarms, 0);
+    }
+
+    proptest! {
+        /// Whatever the sequence of health snapshots, the machine only runs the NMPC when
+        /// every condition is healthy, never flies without a live low-level link or a fresh
+        /// pose for longer than one period after it is lost, and every change is reported.
+        #[test]
+        fn never_flies_nominal_on_a_fault(
+            steps in proptest::collection::vec(
+                (0.0..0.5f64, 0.0..1.0f64, any::<bool>(), any::<bool>(), 0u8..4), 1..200)
+        ) {
+            let mut f = Failsafe::new(FailsafeConfig::default());
+            let mut prev = f.mode();
+            for (k, (mocap_age, ll_age, valid, ok, req)) in steps.into_iter().enumerate() {
+                match req {
+                    0 => f.request(Request::Arm),
+                    1 => f.request(Request::Disarm),
+                    _ => {}
+                }
+                let h = Health {
+                    now_s: 0.05 * k as f64,
+                    mocap_age_s: Some(mocap_age),
+                    low_level_age_s: Some(ll_age),
+                    inputs_valid: valid,
+                    solver_ok: ok,
+                    deadline_overrun: false,
+                };
+                let (m, e) = f.update(&h);
+                if m == Mode::Nominal {
+                    prop_assert!(mocap_age <= 0.2 && ll_age <= 0.5 && valid);
+                }
+                if ll_age > 0.5 {
+                    prop_assert_eq!(m, Mode::Disarmed);
+                }
+                if m != prev {
+                    let e = e.unwrap();
+                    prop_assert_eq!((e.from, e.to), (prev, m));
+                    prop_assert!(!e.text().is_empty() && e.text().len() <= 50);
+                }
+                prev = m;
+            }
+        }
+    }
+}
