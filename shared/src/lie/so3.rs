@@ -371,6 +371,17 @@ mod tests {
         }
 
         #[test]
+        fn log_near_half_turn_round_trips(w in v3(), d in 0.0..1e-3f64) {
+            prop_assume!(w.norm() > 1e-3);
+            let th = core::f64::consts::PI - d;
+            let r = exp_so3(&(w.normalize() * th));
+            let back = log_so3(&r);
+            prop_assert!(back.iter().all(|x| x.is_finite()));
+            prop_assert!((back.norm() - th).abs() < 1e-12);
+            prop_assert!((exp_so3(&back) - r).norm() < 1e-12);
+        }
+
+        #[test]
         fn exp_inverts_log(r in rot_strategy()) {
             let w = log_so3(&r);
             prop_assert!(w.norm() <= core::f64::consts::PI + 1e-12);
