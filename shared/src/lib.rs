@@ -14,6 +14,7 @@
 pub mod alloc;
 pub mod estimator;
 pub mod failsafe;
+pub mod frames;
 pub mod lie;
 pub mod manipulability;
 pub mod model;
