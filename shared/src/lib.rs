@@ -12,6 +12,9 @@
 #![forbid(unsafe_code)]
 
 pub mod alloc;
+pub mod estimator;
+pub mod failsafe;
+pub mod frames;
 pub mod lie;
 pub mod manipulability;
 pub mod model;
