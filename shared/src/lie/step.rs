@@ -1,1 +1,319 @@
 //! One step of the Cayley-parametrised kinematics (5.5), (5.6) and its Jacobians.
+//!
+//! With the pose `g_k = Cay(ψ̂⊙_k)` and a Cayley twist `V⊙_k` held over one period `T`, the pose
+//! after the period is `Cay(ψ̂⊙_k) Cay(V̂⊙_k T)`; this module gives its Cayley parameter
+//! `ψ⊙_{k+1}` in closed form (5.4)-(5.6) and its exact derivatives.
+//!
+//! Notation used below: `ψ = [ξ; η]`, `V⊙ = [v; ω]`, `a = ωT`, `b = vT`, `d = 1 − ηᵀa`.
+
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+
+use super::so3::hat3;
+
+/// Errors of the Cayley geometry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LieError {
+    /// The rotation is at (or within the documented margin of) a half turn, where the Cayley
+    /// parameter is unbounded (Remarks 2.2, 5.4).
+    NearHalfTurn,
+    /// `|1 − η⊙ᵀω⊙T|` is below [`STEP_DENOMINATOR_MIN`]: the composed pose is a half turn
+    /// (Remark 5.1).
+    SingularStep,
+    /// An input or the result is not finite, or the period is not positive.
+    NonFinite,
+}
+
+/// Smallest accepted `|1 − η⊙ᵀω⊙T|` in [`cay_step`] (Remark 5.1). Below it the composed
+/// rotation is within about `2·√(1e-9)` rad of a half turn and its Cayley parameter exceeds
+/// roughly `‖η⊙‖·‖ω⊙T‖ / 1e-9`, so the step is rejected rather than returned as a huge number.
+pub const STEP_DENOMINATOR_MIN: f64 = 1e-9;
+
+/// `(ψ⊙_{k+1}, ∂ψ⊙_{k+1}/∂ψ⊙_k, ∂ψ⊙_{k+1}/∂V⊙_k)` from [`cay_step_jacobians`].
+pub type StepJacobians = (Vector6<f64>, Matrix6<f64>, Matrix6<f64>);
+
+/// `(ψ⊙_{k+1}, (∂ψ⊙_{k+1}/∂ψ⊙_k)ᵀλ, (∂ψ⊙_{k+1}/∂V⊙_k)ᵀλ)` from [`cay_step_vjp`].
+pub type StepVjp = (Vector6<f64>, Vector6<f64>, Vector6<f64>);
+
+#[inline]
+fn split(x: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    (x.fixed_rows::<3>(0).into(), x.fixed_rows::<3>(3).into())
+}
+
+#[inline]
+fn join(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector6<f64> {
+    Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z)
+}
+
+#[inline]
+fn all_finite6(x: &Vector6<f64>) -> bool {
+    x.iter().all(|c| c.is_finite())
+}
+
+/// Denominator `d = 1 − ηᵀa` of (5.5)/(5.6), checked against [`STEP_DENOMINATOR_MIN`].
+#[inline]
+fn denominator(eta: &Vector3<f64>, a: &Vector3<f64>) -> Result<f64, LieError> {
+    let d = 1.0 - eta.dot(a);
+    if !d.is_finite() {
+        return Err(LieError::NonFinite);
+    }
+    if libm::fabs(d) < STEP_DENOMINATOR_MIN {
+        return Err(LieError::SingularStep);
+    }
+    Ok(d)
+}
+
+/// Numerators of (5.5) and (5.6) for `ψ = [ξ; η]`, `a = ωT`, `b = vT`.
+#[inline]
+fn numerators(
+    xi: &Vector3<f64>,
+    eta: &Vector3<f64>,
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    // (I − a ηᵀ − â) ξ + (I − η aᵀ + η̂) b
+    let n_xi = xi - a * eta.dot(xi) - a.cross(xi) + b - eta * a.dot(b) + eta.cross(b);
+    // η + (I + η̂) a
+    let n_eta = eta + a + eta.cross(a);
+    (n_xi, n_eta)
+}
+
+/// One Cayley step (5.5), (5.6): `ψ⊙_{k+1} = Cay⁻¹(Cay(ψ̂⊙_k) Cay(V̂⊙_k T))∨`.
+///
+/// `psi_c` is the Cayley parameter of the pose (dimensionless rotation part, metres for the
+/// translation part), `vc` the Cayley twist `[v⊙; ω⊙]` (m/s, 1/s) held over `t` seconds.
+/// Errors: [`LieError::SingularStep`] when `|1 − η⊙ᵀω⊙T| < STEP_DENOMINATOR_MIN` (Remark 5.1),
+/// [`LieError::NonFinite`] for non-finite inputs or results. A negative denominator (the
+/// rotation passes a half turn during the step, Remark 5.2) is accepted.
+pub fn cay_step(psi_c: &Vector6<f64>, vc: &Vector6<f64>, t: f64) -> Result<Vector6<f64>, LieError> {
+    let (xi, eta) = split(psi_c);
+    let (v, w) = split(vc);
+    let a = w * t;
+    let b = v * t;
+    let d = denominator(&eta, &a)?;
+    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
+    let out = join(&(n_xi / d), &(n_eta / d));
+    if all_finite6(&out) {
+        Ok(out)
+    } else {
+        Err(LieError::NonFinite)
+    }
+}
+
+/// One Cayley step with its Jacobians: returns `(ψ⊙_{k+1}, ∂ψ⊙_{k+1}/∂ψ⊙_k, ∂ψ⊙_{k+1}/∂V⊙_k)`.
+///
+/// Derived from (5.5), (5.6) by differentiating numerator and denominator; with
+/// `ψ' = [ξ'; η']`:
+/// - `∂ξ'/∂ξ = (I − aηᵀ − â)/d`, `∂ξ'/∂η = (−aξᵀ − (aᵀb)I − b̂ + ξ'aᵀ)/d`,
+/// - `∂η'/∂η = (I − â + η'aᵀ)/d`, `∂η'/∂ξ = 0`,
+/// - `∂ξ'/∂v = T(I − ηaᵀ + η̂)/d`, `∂ξ'/∂ω = T(ξ̂ − (ηᵀξ)I − ηbᵀ + ξ'ηᵀ)/d`,
+/// - `∂η'/∂ω = T(I + η̂ + η'ηᵀ)/d`, `∂η'/∂v = 0`.
+///
+/// Errors as [`cay_step`].
+pub fn cay_step_jacobians(
+    psi_c: &Vector6<f64>,
+    vc: &Vector6<f64>,
+    t: f64,
+) -> Result<StepJacobians, LieError> {
+    let (xi, eta) = split(psi_c);
+    let (v, w) = split(vc);
+    let a = w * t;
+    let b = v * t;
+    let d = denominator(&eta, &a)?;
+    let inv_d = 1.0 / d;
+    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
+    let xi1 = n_xi * inv_d;
+    let eta1 = n_eta * inv_d;
+    let out = join(&xi1, &eta1);
+    if !all_finite6(&out) {
+        return Err(LieError::NonFinite);
+    }
+    let i3 = Matrix3::identity();
+    let ha = hat3(&a);
+    let d_xi_xi = (i3 - a * eta.transpose() - ha) * inv_d;
+    let d_xi_eta = (-a * xi.transpose() - i3 * a.dot(&b) - hat3(&b) + xi1 * a.transpose()) * inv_d;
+    let d_eta_eta = (i3 - ha + eta1 * a.transpose()) * inv_d;
+    let ti = t * inv_d;
+    let d_xi_v = (i3 - eta * a.transpose() + hat3(&eta)) * ti;
+    let d_xi_w = (hat3(&xi) - i3 * eta.dot(&xi) - eta * b.transpose() + xi1 * eta.transpose()) * ti;
+    let d_eta_w = (i3 + hat3(&eta) + eta1 * eta.transpose()) * ti;
+
+    let mut jp = Matrix6::zeros();
+    jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&d_xi_xi);
+    jp.fixed_view_mut::<3, 3>(0, 3).copy_from(&d_xi_eta);
+    jp.fixed_view_mut::<3, 3>(3, 3).copy_from(&d_eta_eta);
+    let mut jv = Matrix6::zeros();
+    jv.fixed_view_mut::<3, 3>(0, 0).copy_from(&d_xi_v);
+    jv.fixed_view_mut::<3, 3>(0, 3).copy_from(&d_xi_w);
+    jv.fixed_view_mut::<3, 3>(3, 3).copy_from(&d_eta_w);
+    if jp.iter().chain(jv.iter()).all(|c| c.is_finite()) {
+        Ok((out, jp, jv))
+    } else {
+        Err(LieError::NonFinite)
+    }
+}
+
+/// One Cayley step and the vector-Jacobian products of a co-vector `lam` (the adjoint of
+/// `ψ⊙_{k+1}`): returns `(ψ⊙_{k+1}, (∂ψ⊙_{k+1}/∂ψ⊙_k)ᵀ lam, (∂ψ⊙_{k+1}/∂V⊙_k)ᵀ lam)`.
+///
+/// Same derivatives as [`cay_step_jacobians`], applied transposed without forming the
+/// matrices (about a tenth of the arithmetic); this is the step of the NMPC's adjoint sweep.
+pub fn cay_step_vjp(
+    psi_c: &Vector6<f64>,
+    vc: &Vector6<f64>,
+    t: f64,
+    lam: &Vector6<f64>,
+) -> Result<StepVjp, LieError> {
+    let (xi, eta) = split(psi_c);
+    let (v, w) = split(vc);
+    let a = w * t;
+    let b = v * t;
+    let d = denominator(&eta, &a)?;
+    let inv_d = 1.0 / d;
+    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
+    let xi1 = n_xi * inv_d;
+    let eta1 = n_eta * inv_d;
+    let (lx, le) = split(lam);
+    let lx = lx * inv_d;
+    let le = le * inv_d;
+    // Scalars shared by several products.
+    let a_lx = a.dot(&lx);
+    let xi1_lx = xi1.dot(&lx);
+    let eta1_le = eta1.dot(&le);
+    let eta_lx = eta.dot(&lx);
+    // (∂ξ'/∂ξ)ᵀ lx: (I − η aᵀ + â) lx
+    let g_xi = lx - eta * a_lx + a.cross(&lx);
+    // (∂ξ'/∂η)ᵀ lx + (∂η'/∂η)ᵀ le: (−ξ aᵀ − (aᵀb)I + b̂ + a ξ'ᵀ) lx + (I + â + a η'ᵀ) le
+    let g_eta =
+        -xi * a_lx - lx * a.dot(&b) + b.cross(&lx) + a * xi1_lx + le + a.cross(&le) + a * eta1_le;
+    // (∂ξ'/∂v)ᵀ lx: T (I − a ηᵀ − η̂) lx
+    let g_v = (lx - a * eta_lx - eta.cross(&lx)) * t;
+    // (∂ξ'/∂ω)ᵀ lx + (∂η'/∂ω)ᵀ le: T[(−ξ̂ − (ηᵀξ)I − b ηᵀ + η ξ'ᵀ) lx + (I − η̂ + η η'ᵀ) le]
+    let g_w = (-xi.cross(&lx) - lx * eta.dot(&xi) - b * eta_lx + eta * xi1_lx + le
+        - eta.cross(&le)
+        + eta * eta1_le)
+        * t;
+    let out = join(&xi1, &eta1);
+    let gp = join(&g_xi, &g_eta);
+    let gv = join(&g_v, &g_w);
+    if all_finite6(&out) && all_finite6(&gp) && all_finite6(&gv) {
+        Ok((out, gp, gv))
+    } else {
+        Err(LieError::NonFinite)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use nalgebra::Matrix4;
+    use proptest::prelude::*;
+
+    /// se(3) hat as a 4×4 matrix, `ψ = [ξ; η]`.
+    pub(crate) fn hat6(x: &Vector6<f64>) -> Matrix4<f64> {
+        let mut m = Matrix4::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&hat3(&Vector3::new(x[3], x[4], x[5])));
+        m[(0, 3)] = x[0];
+        m[(1, 3)] = x[1];
+        m[(2, 3)] = x[2];
+        m
+    }
+
+    pub(crate) fn vee6(m: &Matrix4<f64>) -> Vector6<f64> {
+        Vector6::new(
+            m[(0, 3)],
+            m[(1, 3)],
+            m[(2, 3)],
+            m[(2, 1)],
+            m[(0, 2)],
+            m[(1, 0)],
+        )
+    }
+
+    /// Cay by the direct 4×4 formula (2.10).
+    pub(crate) fn cay4(x: &Vector6<f64>) -> Matrix4<f64> {
+        let h = hat6(x);
+        (Matrix4::identity() - h).try_inverse().unwrap() * (Matrix4::identity() + h)
+    }
+
+    /// Cay⁻¹ by the direct 4×4 formula (2.10).
+    pub(crate) fn cay_inv4(g: &Matrix4<f64>) -> Vector6<f64> {
+        let i = Matrix4::identity();
+        vee6(&((g + i).try_inverse().unwrap() * (g - i)))
+    }
+
+    pub(crate) fn v6(r: f64) -> impl Strategy<Value = Vector6<f64>> {
+        proptest::array::uniform6(-r..r).prop_map(|a| Vector6::from_column_slice(&a))
+    }
+
+    fn rel(a: &Matrix6<f64>, b: &Matrix6<f64>) -> f64 {
+        (a - b).norm() / (1.0 + b.norm())
+    }
+
+    /// Central finite differences of `f` at `x` (columns = d f / d x_j).
+    pub(crate) fn fd6(f: impl Fn(&Vector6<f64>) -> Vector6<f64>, x: &Vector6<f64>) -> Matrix6<f64> {
+        let mut j = Matrix6::zeros();
+        for c in 0..6 {
+            let h = 1e-6 * (1.0 + x[c].abs());
+            let mut xp = *x;
+            let mut xm = *x;
+            xp[c] += h;
+            xm[c] -= h;
+            j.set_column(c, &((f(&xp) - f(&xm)) / (2.0 * h)));
+        }
+        j
+    }
+
+    proptest! {
+        #[test]
+        fn step_equals_direct_4x4(psi in v6(1.5), vc in v6(1.5), t in 0.01..0.5f64) {
+            let g = cay4(&psi) * cay4(&(vc * t));
+            let direct = cay_inv4(&g);
+            match cay_step(&psi, &vc, t) {
+                Ok(x) => prop_assert!((x - direct).norm() < 1e-9 * (1.0 + direct.norm()),
+                                      "{x} vs {direct}"),
+                Err(e) => prop_assert_eq!(e, LieError::SingularStep),
+            }
+        }
+
+        #[test]
+        fn step_jacobians_match_finite_differences(psi in v6(1.0), vc in v6(1.0),
+                                                   t in 0.01..0.3f64) {
+            let (x, jp, jv) = cay_step_jacobians(&psi, &vc, t).unwrap();
+            prop_assert!((x - cay_step(&psi, &vc, t).unwrap()).norm() < 1e-15);
+            let fp = fd6(|p| cay_step(p, &vc, t).unwrap(), &psi);
+            let fv = fd6(|v| cay_step(&psi, v, t).unwrap(), &vc);
+            prop_assert!(rel(&jp, &fp) < 1e-7, "{jp} vs {fp}");
+            prop_assert!(rel(&jv, &fv) < 1e-7, "{jv} vs {fv}");
+        }
+
+        #[test]
+        fn step_vjp_is_transposed_jacobian(psi in v6(1.0), vc in v6(1.0), t in 0.01..0.3f64,
+                                           lam in v6(2.0)) {
+            let (x, jp, jv) = cay_step_jacobians(&psi, &vc, t).unwrap();
+            let (y, gp, gv) = cay_step_vjp(&psi, &vc, t, &lam).unwrap();
+            prop_assert!((x - y).norm() < 1e-15);
+            prop_assert!((gp - jp.transpose() * lam).norm() < 1e-12 * (1.0 + gp.norm()));
+            prop_assert!((gv - jv.transpose() * lam).norm() < 1e-12 * (1.0 + gv.norm()));
+        }
+    }
+
+    #[test]
+    fn singular_step_is_an_error() {
+        // η = (1, 0, 0), ω T = (1, 0, 0): the composed rotation is a half turn.
+        let psi = Vector6::new(0.1, 0.2, 0.3, 1.0, 0.0, 0.0);
+        let vc = Vector6::new(0.0, 0.0, 0.0, 10.0, 0.0, 0.0);
+        assert_eq!(cay_step(&psi, &vc, 0.1), Err(LieError::SingularStep));
+        assert_eq!(
+            cay_step_jacobians(&psi, &vc, 0.1).map(|r| r.0),
+            Err(LieError::SingularStep)
+        );
+        let nan = Vector6::new(f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0);
+        assert_eq!(cay_step(&nan, &vc, 0.1), Err(LieError::NonFinite));
+        // Past the half turn (denominator < 0, Remark 5.2) the step still matches 4×4 algebra.
+        let vc2 = Vector6::new(0.3, 0.0, 0.1, 20.0, 1.0, 0.0);
+        let x = cay_step(&psi, &vc2, 0.1).unwrap();
+        let direct = cay_inv4(&(cay4(&psi) * cay4(&(vc2 * 0.1))));
+        assert!((x - direct).norm() < 1e-10);
+    }
+}
