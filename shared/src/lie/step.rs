@@ -9,19 +9,7 @@
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
 use super::so3::hat3;
-
-/// Errors of the Cayley geometry.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LieError {
-    /// The rotation is at (or within the documented margin of) a half turn, where the Cayley
-    /// parameter is unbounded (Remarks 2.2, 5.4).
-    NearHalfTurn,
-    /// `|1 − η⊙ᵀω⊙T|` is below [`STEP_DENOMINATOR_MIN`]: the composed pose is a half turn
-    /// (Remark 5.1).
-    SingularStep,
-    /// An input or the result is not finite, or the period is not positive.
-    NonFinite,
-}
+use super::LieError;
 
 /// Smallest accepted `|1 − η⊙ᵀω⊙T|` in [`cay_step`] (Remark 5.1). Below it the composed
 /// rotation is within about `2·√(1e-9)` rad of a half turn and its Cayley parameter exceeds
@@ -57,7 +45,7 @@ fn denominator(eta: &Vector3<f64>, a: &Vector3<f64>) -> Result<f64, LieError> {
         return Err(LieError::NonFinite);
     }
     if libm::fabs(d) < STEP_DENOMINATOR_MIN {
-        return Err(LieError::SingularStep);
+        return Err(LieError::Singular);
     }
     Ok(d)
 }
@@ -81,7 +69,7 @@ fn numerators(
 ///
 /// `psi_c` is the Cayley parameter of the pose (dimensionless rotation part, metres for the
 /// translation part), `vc` the Cayley twist `[v⊙; ω⊙]` (m/s, 1/s) held over `t` seconds.
-/// Errors: [`LieError::SingularStep`] when `|1 − η⊙ᵀω⊙T| < STEP_DENOMINATOR_MIN` (Remark 5.1),
+/// Errors: [`LieError::Singular`] when `|1 − η⊙ᵀω⊙T| < STEP_DENOMINATOR_MIN` (Remark 5.1),
 /// [`LieError::NonFinite`] for non-finite inputs or results. A negative denominator (the
 /// rotation passes a half turn during the step, Remark 5.2) is accepted.
 pub fn cay_step(psi_c: &Vector6<f64>, vc: &Vector6<f64>, t: f64) -> Result<Vector6<f64>, LieError> {
@@ -272,7 +260,7 @@ pub(crate) mod tests {
             match cay_step(&psi, &vc, t) {
                 Ok(x) => prop_assert!((x - direct).norm() < 1e-9 * (1.0 + direct.norm()),
                                       "{x} vs {direct}"),
-                Err(e) => prop_assert_eq!(e, LieError::SingularStep),
+                Err(e) => prop_assert_eq!(e, LieError::Singular),
             }
         }
 
@@ -303,10 +291,10 @@ pub(crate) mod tests {
         // η = (1, 0, 0), ω T = (1, 0, 0): the composed rotation is a half turn.
         let psi = Vector6::new(0.1, 0.2, 0.3, 1.0, 0.0, 0.0);
         let vc = Vector6::new(0.0, 0.0, 0.0, 10.0, 0.0, 0.0);
-        assert_eq!(cay_step(&psi, &vc, 0.1), Err(LieError::SingularStep));
+        assert_eq!(cay_step(&psi, &vc, 0.1), Err(LieError::Singular));
         assert_eq!(
             cay_step_jacobians(&psi, &vc, 0.1).map(|r| r.0),
-            Err(LieError::SingularStep)
+            Err(LieError::Singular)
         );
         let nan = Vector6::new(f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0);
         assert_eq!(cay_step(&nan, &vc, 0.1), Err(LieError::NonFinite));

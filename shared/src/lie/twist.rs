@@ -13,12 +13,12 @@
 //!
 //! All scalar coefficients are evaluated by Taylor series below [`SERIES_ANGLE`], so every map
 //! is smooth through `ω = 0` (no 0/0). Physical twists with `‖ωT‖ ≥ π − HALF_TURN_MARGIN` are
-//! rejected with [`LieError::NearHalfTurn`]; maps that start from a Cayley twist are total for
+//! rejected with [`LieError::Singular`]; maps that start from a Cayley twist are total for
 //! finite input (any finite `ω⊙` corresponds to `‖ωT‖ < π`).
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
-use super::step::LieError;
+use super::LieError;
 
 /// Physical twists whose rotation over one period, `‖ωT‖`, is at least `π − HALF_TURN_MARGIN`
 /// rad are rejected: there `tan(‖ωT‖/2)` exceeds about `2/HALF_TURN_MARGIN`.
@@ -206,7 +206,7 @@ pub struct TwistMap {
 impl TwistMap {
     /// At a physical body twist `v = [v; ω]` (m/s, rad/s) held over `t` s.
     /// Errors: [`LieError::NonFinite`] for non-finite input or `t ≤ 0`;
-    /// [`LieError::NearHalfTurn`] when `‖ωT‖ ≥ π − HALF_TURN_MARGIN`.
+    /// [`LieError::Singular`] when `‖ωT‖ ≥ π − HALF_TURN_MARGIN`.
     pub fn from_physical(v: &Vector6<f64>, t: f64) -> Result<Self, LieError> {
         if !(t > 0.0 && t.is_finite() && finite6(v)) {
             return Err(LieError::NonFinite);
@@ -215,7 +215,7 @@ impl TwistMap {
         let eta = w * t;
         let theta = eta.norm();
         if theta >= core::f64::consts::PI - HALF_TURN_MARGIN {
-            return Err(LieError::NearHalfTurn);
+            return Err(LieError::Singular);
         }
         let rho = libm::tan(0.5 * theta);
         Ok(TwistMap {
@@ -639,8 +639,8 @@ mod tests {
     fn near_half_turn_is_rejected() {
         let t = 0.1;
         let v = Vector6::new(0.0, 0.0, 0.0, core::f64::consts::PI / t, 0.0, 0.0);
-        assert_eq!(cayley_twist(&v, t), Err(LieError::NearHalfTurn));
-        assert_eq!(cayley_accel_matrix(&v, t), Err(LieError::NearHalfTurn));
+        assert_eq!(cayley_twist(&v, t), Err(LieError::Singular));
+        assert_eq!(cayley_accel_matrix(&v, t), Err(LieError::Singular));
         assert_eq!(cayley_twist(&v, 0.0), Err(LieError::NonFinite));
         // From the Cayley side a huge ω⊙ is still a valid rotation just short of a half turn.
         let vc = Vector6::new(1.0, 0.0, 0.0, 1e6, 0.0, 0.0);
