@@ -12,6 +12,7 @@
 #![forbid(unsafe_code)]
 
 pub mod alloc;
+pub mod analytic;
 pub mod lie;
 pub mod manipulability;
 pub mod model;
