@@ -12,6 +12,7 @@
 #![forbid(unsafe_code)]
 
 pub mod alloc;
+pub mod analytic;
 pub mod estimator;
 pub mod failsafe;
 pub mod frames;
