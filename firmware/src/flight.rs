@@ -1,0 +1,950 @@
+//! The flight loop: estimator → reference → controller → failsafe → command, as a plain type
+//! with no I/O. [`FlightLoop::step`] is called at the estimator rate (100 Hz) with the inputs
+//! that arrived since the previous call; the nominal controller runs on a fixed schedule every
+//! control period (20 Hz), the fallback every step. Outputs are typed messages for the
+//! low-level controller and the ground stations (world/body frames; the MAVLink codec converts
+//! to NED/FRD) and log records. The step does not allocate.
+//!
+//! Time is seconds of a monotonic clock given by the caller (virtual in tests). The only other
+//! thing the loop reads is a [`Clock`] to time the solve and stop it at its deadline.
+
+use fahex_core::estimator::{Estimate, Estimator, Rejected};
+use fahex_core::failsafe::{Cause, Event, Failsafe, Health, Mode, Request};
+use fahex_core::lie::Se3;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
+
+use crate::config::{ConfigError, FirmwareConfig};
+use crate::control::{
+    gravity_compensation, shape_setpoint, AnalyticController, ControlOutput, ControlState,
+    Controller, Setpoint, ShapeLimits, SolveInfo,
+};
+use crate::flightlog::{
+    CountersRecord, EventKind, EventRecord, ModeCode, PeriodRecord, Record, SolveRecord,
+};
+use crate::mav::frame::RxSnapshot;
+use crate::reference::{ReferenceManager, ReferenceRequest};
+
+/// A MAVLink sender.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Peer {
+    pub system_id: u8,
+    pub component_id: u8,
+}
+
+/// One input, already checked for its link and converted to fahex frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Input {
+    /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m).
+    Mocap { t_s: f64, q: [f64; 4], p: [f64; 3] },
+    /// The low-level controller's attitude estimate and gyro rates (body, rad/s).
+    LowLevelAttitude {
+        t_s: f64,
+        q: [f64; 4],
+        omega: [f64; 3],
+    },
+    /// The low-level controller's heartbeat.
+    LowLevelHeartbeat { t_s: f64, armed: bool },
+    /// Any other valid frame from the low-level controller (proves the link).
+    LowLevelAlive { t_s: f64 },
+    /// A ground station's reference.
+    Reference {
+        from: Peer,
+        request: ReferenceRequest,
+    },
+    /// A ground station's arm (`true`) or disarm request.
+    ArmDisarm { from: Peer, arm: bool },
+    /// A command this firmware does not implement (answered as unsupported).
+    UnsupportedCommand { from: Peer, command: u32 },
+}
+
+/// A message for the low-level controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LowLevelMsg {
+    Heartbeat {
+        active: bool,
+    },
+    /// Body rate and body force (body frame).
+    Setpoint(Setpoint),
+    /// Arm (`true`) or disarm.
+    Arm(bool),
+}
+
+/// STATUSTEXT severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    Critical,
+    Warning,
+    Info,
+}
+
+/// Result of a command, for COMMAND_ACK.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AckResult {
+    Accepted,
+    TemporarilyRejected,
+    Unsupported,
+}
+
+/// The command id of MAV_CMD_COMPONENT_ARM_DISARM.
+pub const CMD_ARM_DISARM: u32 = 400;
+
+/// A message for the ground stations.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GcsMsg {
+    Heartbeat {
+        mode: Mode,
+    },
+    /// Attitude `(w, x, y, z)` body → world and body rates.
+    Attitude {
+        t_s: f64,
+        q: [f64; 4],
+        omega: [f64; 3],
+    },
+    /// World position and velocity (z up).
+    Position {
+        t_s: f64,
+        p: [f64; 3],
+        v: [f64; 3],
+    },
+    Named {
+        t_s: f64,
+        name: &'static str,
+        value: f32,
+    },
+    Status {
+        severity: Severity,
+        text: heapless::String<50>,
+    },
+    Ack {
+        to: Peer,
+        command: u32,
+        result: AckResult,
+    },
+}
+
+/// Everything one step produced. Reused across steps (cleared by `step`).
+#[derive(Debug, Default)]
+pub struct Outputs {
+    pub low_level: heapless::Vec<LowLevelMsg, 8>,
+    pub gcs: heapless::Vec<GcsMsg, 32>,
+    pub log: heapless::Vec<Record, 8>,
+    /// Messages that did not fit (never expected; counted).
+    pub dropped: u32,
+}
+
+impl Outputs {
+    pub fn clear(&mut self) {
+        self.low_level.clear();
+        self.gcs.clear();
+        self.log.clear();
+        self.dropped = 0;
+    }
+    fn ll(&mut self, m: LowLevelMsg) {
+        if self.low_level.push(m).is_err() {
+            self.dropped += 1;
+        }
+    }
+    fn gcs(&mut self, m: GcsMsg) {
+        if self.gcs.push(m).is_err() {
+            self.dropped += 1;
+        }
+    }
+    fn log(&mut self, r: Record) {
+        if self.log.push(r).is_err() {
+            self.dropped += 1;
+        }
+    }
+    fn status(&mut self, severity: Severity, text: &str) {
+        let mut s = heapless::String::new();
+        for c in text.chars() {
+            if s.push(c).is_err() {
+                break;
+            }
+        }
+        self.gcs(GcsMsg::Status { severity, text: s });
+    }
+    /// The setpoint sent to the low-level controller this step, if any.
+    pub fn setpoint(&self) -> Option<Setpoint> {
+        self.low_level.iter().find_map(|m| match m {
+            LowLevelMsg::Setpoint(s) => Some(*s),
+            _ => None,
+        })
+    }
+}
+
+/// What the real-time shell reports to the loop each step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ShellStatus {
+    /// The previous step ran past its deadline.
+    pub overrun: bool,
+    pub autopilot: RxSnapshot,
+    pub mocap: RxSnapshot,
+    pub gcs: RxSnapshot,
+}
+
+/// A clock for timing the solve (monotonic seconds).
+pub trait Clock {
+    fn now_s(&self) -> f64;
+}
+
+/// A clock that always reads the same time (solves take no time): for virtual-time tests.
+#[derive(Debug, Clone, Copy)]
+pub struct FrozenClock(pub f64);
+
+impl Clock for FrozenClock {
+    fn now_s(&self) -> f64 {
+        self.0
+    }
+}
+
+/// Counters of the loop itself.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopCounters {
+    pub control_periods: u32,
+    pub solver_failures: u32,
+    pub deadline_stops: u32,
+    pub iteration_cap_stops: u32,
+    pub saturations: u32,
+    /// Commands that were not sent because they were not finite.
+    pub blocked_non_finite: u32,
+    pub invalid_inputs: u32,
+    pub references_rejected: u32,
+    pub setpoints_sent: u32,
+    pub outputs_dropped: u32,
+}
+
+/// Fixed parameters of the loop, from the configuration.
+#[derive(Debug, Clone, Copy)]
+struct Params {
+    period_s: f64,
+    step_s: f64,
+    deadline_s: f64,
+    shape: ShapeLimits,
+    heartbeat_s: f64,
+    telemetry_s: f64,
+    arm_confirm_s: f64,
+    descent_accel: f64,
+}
+
+const ARM_RESEND_S: f64 = 0.2;
+const COUNTERS_S: f64 = 1.0;
+const SECURITY_REPORT_S: f64 = 5.0;
+
+/// The flight loop.
+pub struct FlightLoop<C: Controller> {
+    p: Params,
+    estimator: Estimator,
+    failsafe: Failsafe,
+    controller: C,
+    fallback: AnalyticController,
+    reference: ReferenceManager,
+    next_control_s: Option<f64>,
+    last_solver_ok: bool,
+    ll_last_s: Option<f64>,
+    ll_armed: Option<bool>,
+    ll_confirmed: bool,
+    ll_attitude: Option<(f64, UnitQuaternion<f64>)>,
+    ll_rates: Option<(f64, Vector3<f64>)>,
+    arm_cmd_s: f64,
+    disarm_cmd_s: f64,
+    armed_at_s: Option<f64>,
+    pending_ack: Option<(Peer, bool)>,
+    next_heartbeat_s: f64,
+    next_telemetry_s: f64,
+    next_counters_s: f64,
+    next_security_report_s: f64,
+    reported_security: u32,
+    last_estimate: Option<Estimate>,
+    counters: LoopCounters,
+}
+
+fn quat_array(r: &nalgebra::Matrix3<f64>) -> [f64; 4] {
+    let q = UnitQuaternion::from_matrix(r);
+    [q.w, q.i, q.j, q.k]
+}
+
+fn finite6(v: &Vector6<f64>) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+impl<C: Controller> FlightLoop<C> {
+    /// Builds the loop around the nominal `controller`.
+    pub fn new(cfg: &FirmwareConfig, controller: C) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        let fallback = AnalyticController::new(
+            &cfg.fallback.gamma_sqrt_diag,
+            cfg.fallback.mu,
+            cfg.vehicle.gravity_mps2,
+        )
+        .ok_or_else(|| ConfigError::new("fallback.mu", "the fallback law cannot be built"))?;
+        let step_s = 1.0 / cfg.estimator.rate_hz;
+        let p = Params {
+            period_s: cfg.controller.period_s,
+            step_s,
+            deadline_s: cfg.controller.period_s * cfg.controller.deadline_fraction,
+            shape: ShapeLimits {
+                mass: cfg.vehicle.mass_kg,
+                f_max: cfg.vehicle.f_max_n,
+                max_rate: cfg.limits.max_rate_rad_s,
+            },
+            heartbeat_s: 1.0 / cfg.mavlink.heartbeat_hz,
+            telemetry_s: 1.0 / cfg.mavlink.telemetry_hz,
+            arm_confirm_s: cfg.failsafe.arm_confirm_timeout_s,
+            descent_accel: 1.0,
+        };
+        Ok(Self {
+            p,
+            estimator: Estimator::new(cfg.estimator_config()),
+            failsafe: Failsafe::new(cfg.failsafe_config()),
+            controller,
+            fallback,
+            reference: ReferenceManager::new(cfg),
+            next_control_s: None,
+            last_solver_ok: true,
+            ll_last_s: None,
+            ll_armed: None,
+            ll_confirmed: false,
+            ll_attitude: None,
+            ll_rates: None,
+            arm_cmd_s: f64::NEG_INFINITY,
+            disarm_cmd_s: f64::NEG_INFINITY,
+            armed_at_s: None,
+            pending_ack: None,
+            next_heartbeat_s: f64::NEG_INFINITY,
+            next_telemetry_s: f64::NEG_INFINITY,
+            next_counters_s: f64::NEG_INFINITY,
+            next_security_report_s: f64::NEG_INFINITY,
+            reported_security: 0,
+            last_estimate: None,
+            counters: LoopCounters::default(),
+        })
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.failsafe.mode()
+    }
+
+    pub fn counters(&self) -> LoopCounters {
+        self.counters
+    }
+
+    pub fn failsafe_counters(&self) -> fahex_core::failsafe::FailsafeCounters {
+        self.failsafe.counters()
+    }
+
+    pub fn estimator(&self) -> &Estimator {
+        &self.estimator
+    }
+
+    pub fn reference(&self) -> Se3 {
+        self.reference.pose()
+    }
+
+    pub fn controller(&self) -> &C {
+        &self.controller
+    }
+
+    pub fn controller_mut(&mut self) -> &mut C {
+        &mut self.controller
+    }
+
+    /// The estimate computed in the last step, if any.
+    pub fn last_estimate(&self) -> Option<Estimate> {
+        self.last_estimate
+    }
+
+    /// Runs one step at `now_s` with the inputs received since the previous step.
+    pub fn step(
+        &mut self,
+        now_s: f64,
+        inputs: &[Input],
+        shell: &ShellStatus,
+        clock: &dyn Clock,
+        out: &mut Outputs,
+    ) {
+        out.clear();
+        let mut invalid = !now_s.is_finite();
+        let mut arm_requested = false;
+        for inp in inputs {
+            invalid |= self.ingest(now_s, inp, &mut arm_requested, out);
+        }
+        if invalid {
+            self.counters.invalid_inputs = self.counters.invalid_inputs.saturating_add(1);
+        }
+
+        // Reference schedule.
+        let since_arm = self.armed_at_s.map(|t| now_s - t);
+        if self.reference.update(since_arm) {
+            let p = self.reference.pose().pos;
+            out.log(Record::Event(EventRecord {
+                t_s: now_s,
+                kind: EventKind::ReferenceSet {
+                    position_m: [p.x, p.y, p.z],
+                },
+            }));
+        }
+
+        // Estimate.
+        let estimate = match self.estimator.estimate(now_s) {
+            Ok(e) if e.pose.is_finite() && finite6(&e.twist) => Some(e),
+            Ok(_) => {
+                invalid = true;
+                None
+            }
+            Err(_) => None,
+        };
+        self.last_estimate = estimate;
+
+        // Nominal controller on its fixed schedule.
+        let next = *self.next_control_s.get_or_insert(now_s);
+        let control_due = now_s >= next;
+        if control_due {
+            let mut n = next + self.p.period_s;
+            if n <= now_s {
+                // Fell behind by more than a period: re-base the schedule.
+                n = now_s + self.p.period_s;
+            }
+            self.next_control_s = Some(n);
+        }
+        let flying = self.failsafe.mode() != Mode::Disarmed || arm_requested;
+        let mut solved: Option<(ControlOutput, Setpoint, f64)> = None;
+        if control_due && flying {
+            if let Some(e) = &estimate {
+                self.counters.control_periods = self.counters.control_periods.saturating_add(1);
+                let state = ControlState {
+                    pose: e.pose,
+                    twist: e.twist,
+                    reference: self.reference.pose(),
+                };
+                let t0 = clock.now_s();
+                let budget = self.p.deadline_s;
+                let r = self
+                    .controller
+                    .compute(&state, &mut || clock.now_s() - t0 > budget);
+                let dt = clock.now_s() - t0;
+                match r.map(|o| {
+                    (
+                        o,
+                        shape_setpoint(&o.accel, &e.twist, self.p.period_s, &self.p.shape),
+                    )
+                }) {
+                    Ok((o, Some(sp))) => {
+                        match o.info.outcome {
+                            crate::control::SolveOutcome::Deadline => {
+                                self.counters.deadline_stops += 1
+                            }
+                            crate::control::SolveOutcome::MaxIterations => {
+                                self.counters.iteration_cap_stops += 1
+                            }
+                            crate::control::SolveOutcome::Converged => {}
+                        }
+                        self.last_solver_ok = true;
+                        solved = Some((o, sp, dt));
+                    }
+                    Ok((_, None)) => {
+                        self.counters.blocked_non_finite += 1;
+                        self.counters.solver_failures += 1;
+                        self.last_solver_ok = false;
+                    }
+                    Err(_) => {
+                        self.counters.solver_failures += 1;
+                        self.last_solver_ok = false;
+                    }
+                }
+            }
+        }
+
+        // Failsafe.
+        let health = Health {
+            now_s,
+            mocap_age_s: self.estimator.mocap_age(now_s),
+            low_level_age_s: self.ll_last_s.map(|t| now_s - t),
+            inputs_valid: !invalid,
+            solver_ok: self.last_solver_ok,
+            deadline_overrun: shell.overrun,
+        };
+        let (mode, event) = self.failsafe.update(&health);
+        if let Some(ev) = event {
+            self.on_event(now_s, &ev, out);
+        }
+        if let Some((peer, arm)) = self.pending_ack.take() {
+            let result = if arm == (mode != Mode::Disarmed) {
+                AckResult::Accepted
+            } else {
+                AckResult::TemporarilyRejected
+            };
+            out.gcs(GcsMsg::Ack {
+                to: peer,
+                command: CMD_ARM_DISARM,
+                result,
+            });
+        }
+        self.manage_low_level(now_s, mode, out);
+
+        // Command.
+        match mode {
+            Mode::Nominal => {
+                if let Some((o, sp, dt)) = solved {
+                    self.send_setpoint(sp, out);
+                    if let Some(e) = &estimate {
+                        let solve = SolveRecord {
+                            outcome: o.info.outcome.code(),
+                            iterations: o.info.iterations,
+                            cost: o.info.cost,
+                            solve_time_s: dt,
+                        };
+                        out.log(Record::Period(self.period_record(
+                            now_s,
+                            mode,
+                            e,
+                            &o.accel,
+                            &sp,
+                            Some(solve),
+                        )));
+                        self.publish_solve(now_s, &o.info, dt, out);
+                    }
+                }
+            }
+            Mode::Fallback(cause) => {
+                let nominal = solved.map(|(o, _, dt)| (o.info, dt));
+                self.run_fallback(now_s, mode, cause, estimate.as_ref(), nominal, out);
+            }
+            Mode::Disarmed => {}
+        }
+
+        self.periodic(now_s, mode, estimate.as_ref(), shell, out);
+        self.counters.outputs_dropped = self.counters.outputs_dropped.saturating_add(out.dropped);
+    }
+
+    /// Handles one input; returns whether it was invalid.
+    fn ingest(
+        &mut self,
+        now_s: f64,
+        inp: &Input,
+        arm_requested: &mut bool,
+        out: &mut Outputs,
+    ) -> bool {
+        let bad = |r: Result<(), Rejected>| matches!(r, Err(e) if e != Rejected::OutOfOrder);
+        match *inp {
+            Input::Mocap { t_s, q, p } => bad(self.estimator.on_mocap(t_s, q, p)),
+            Input::LowLevelAttitude { t_s, q, omega } => {
+                self.ll_seen(t_s);
+                let qq = Quaternion::new(q[0], q[1], q[2], q[3]);
+                if q.iter().all(|x| x.is_finite()) && (qq.norm() - 1.0).abs() < 1e-2 {
+                    self.ll_attitude = Some((t_s, UnitQuaternion::from_quaternion(qq)));
+                }
+                let w = Vector3::from(omega);
+                if w.iter().all(|x| x.is_finite()) {
+                    self.ll_rates = Some((t_s, w));
+                }
+                bad(self.estimator.on_rates(t_s, omega))
+            }
+            Input::LowLevelHeartbeat { t_s, armed } => {
+                self.ll_seen(t_s);
+                self.ll_armed = Some(armed);
+                false
+            }
+            Input::LowLevelAlive { t_s } => {
+                self.ll_seen(t_s);
+                false
+            }
+            Input::Reference { request, .. } => {
+                match self.reference.request(&request) {
+                    Ok(()) => {
+                        let p = self.reference.pose().pos;
+                        out.log(Record::Event(EventRecord {
+                            t_s: now_s,
+                            kind: EventKind::ReferenceSet {
+                                position_m: [p.x, p.y, p.z],
+                            },
+                        }));
+                    }
+                    Err(_) => {
+                        self.counters.references_rejected += 1;
+                        out.status(Severity::Warning, "reference rejected");
+                        out.log(Record::Event(EventRecord {
+                            t_s: now_s,
+                            kind: EventKind::ReferenceRejected,
+                        }));
+                    }
+                }
+                false
+            }
+            Input::ArmDisarm { from, arm } => {
+                self.failsafe
+                    .request(if arm { Request::Arm } else { Request::Disarm });
+                if arm {
+                    *arm_requested = true;
+                }
+                if let Some((old, old_arm)) = self.pending_ack.replace((from, arm)) {
+                    // Superseded in the same step.
+                    out.gcs(GcsMsg::Ack {
+                        to: old,
+                        command: CMD_ARM_DISARM,
+                        result: if old_arm == arm {
+                            AckResult::Accepted
+                        } else {
+                            AckResult::TemporarilyRejected
+                        },
+                    });
+                }
+                false
+            }
+            Input::UnsupportedCommand { from, command } => {
+                out.gcs(GcsMsg::Ack {
+                    to: from,
+                    command,
+                    result: AckResult::Unsupported,
+                });
+                false
+            }
+        }
+    }
+
+    fn ll_seen(&mut self, t_s: f64) {
+        if t_s.is_finite() {
+            self.ll_last_s = Some(self.ll_last_s.map_or(t_s, |l| l.max(t_s)));
+        }
+    }
+
+    fn on_event(&mut self, now_s: f64, ev: &Event, out: &mut Outputs) {
+        let severity = match (ev.refused, ev.to) {
+            (true, _) => Severity::Warning,
+            (false, Mode::Nominal) => Severity::Info,
+            (false, Mode::Disarmed) if ev.cause == Some(Cause::Commanded) => Severity::Info,
+            _ => Severity::Critical,
+        };
+        out.status(severity, ev.text());
+        let kind = if ev.refused {
+            EventKind::ArmRefused {
+                cause: ev.cause.map(Into::into),
+            }
+        } else {
+            EventKind::ModeChange {
+                from: ev.from.into(),
+                to: ev.to.into(),
+                cause: ev.cause.map(Into::into),
+            }
+        };
+        out.log(Record::Event(EventRecord { t_s: now_s, kind }));
+        if ev.refused {
+            return;
+        }
+        match (ev.from, ev.to) {
+            (Mode::Disarmed, Mode::Nominal) => {
+                self.controller.reset();
+                self.last_solver_ok = true;
+                self.reference.on_arm();
+                self.armed_at_s = Some(now_s);
+                self.ll_confirmed = self.ll_armed == Some(true);
+                self.arm_cmd_s = now_s;
+                out.ll(LowLevelMsg::Arm(true));
+            }
+            (Mode::Fallback(_), Mode::Nominal) => {
+                self.controller.reset();
+            }
+            (_, Mode::Disarmed) => {
+                self.armed_at_s = None;
+                self.last_solver_ok = true;
+                self.disarm_cmd_s = now_s;
+                out.ll(LowLevelMsg::Arm(false));
+            }
+            _ => {}
+        }
+    }
+
+    /// Keeps the low-level controller's arming state in line with the mode.
+    fn manage_low_level(&mut self, now_s: f64, mode: Mode, out: &mut Outputs) {
+        if mode == Mode::Disarmed {
+            if self.ll_armed == Some(true) && now_s - self.disarm_cmd_s >= ARM_RESEND_S {
+                self.disarm_cmd_s = now_s;
+                out.ll(LowLevelMsg::Arm(false));
+            }
+            return;
+        }
+        match self.ll_armed {
+            Some(true) => self.ll_confirmed = true,
+            _ if self.ll_confirmed => {
+                // The low-level stopped the rotors by itself (its own failsafe).
+                self.failsafe.request(Request::Disarm);
+                out.status(Severity::Critical, "low-level disarmed itself: disarming");
+                out.log(Record::Event(EventRecord {
+                    t_s: now_s,
+                    kind: EventKind::LowLevelDisarmed,
+                }));
+                self.ll_confirmed = false;
+            }
+            _ => {
+                let since = now_s - self.armed_at_s.unwrap_or(now_s);
+                if since > self.p.arm_confirm_s {
+                    self.failsafe.request(Request::Disarm);
+                    out.status(Severity::Critical, "low-level did not arm: disarming");
+                    out.log(Record::Event(EventRecord {
+                        t_s: now_s,
+                        kind: EventKind::LowLevelNotArmed,
+                    }));
+                    self.armed_at_s = Some(f64::INFINITY);
+                } else if now_s - self.arm_cmd_s >= ARM_RESEND_S {
+                    self.arm_cmd_s = now_s;
+                    out.ll(LowLevelMsg::Arm(true));
+                }
+            }
+        }
+    }
+
+    fn send_setpoint(&mut self, sp: Setpoint, out: &mut Outputs) {
+        if sp.saturated {
+            self.counters.saturations = self.counters.saturations.saturating_add(1);
+        }
+        self.counters.setpoints_sent = self.counters.setpoints_sent.saturating_add(1);
+        out.ll(LowLevelMsg::Setpoint(sp));
+    }
+
+    /// The fallback flies every step. With a usable estimate it regulates to the reference;
+    /// without one (mocap lost) it levels the attitude measured by the low-level controller
+    /// and descends at `descent_accel` below hover until the failsafe disarms.
+    fn run_fallback(
+        &mut self,
+        now_s: f64,
+        mode: Mode,
+        cause: Cause,
+        estimate: Option<&Estimate>,
+        nominal: Option<(SolveInfo, f64)>,
+        out: &mut Outputs,
+    ) {
+        let reference = self.reference.pose();
+        let (state, blind) = match estimate {
+            Some(e) if cause != Cause::MocapLost => (
+                ControlState {
+                    pose: e.pose,
+                    twist: e.twist,
+                    reference,
+                },
+                false,
+            ),
+            _ => {
+                // Attitude from the low-level (fresh) or the last estimate; position error and
+                // linear velocity unknown, taken as zero.
+                let rot = match (self.ll_attitude, self.last_known_rot()) {
+                    (Some((t, q)), _) if now_s - t < 0.2 => q.to_rotation_matrix().into_inner(),
+                    (_, Some(r)) => r,
+                    _ => reference.rot,
+                };
+                let omega = match self.ll_rates {
+                    Some((t, w)) if now_s - t < 0.2 => w,
+                    _ => Vector3::zeros(),
+                };
+                let pose = Se3::new(rot, reference.pos);
+                (
+                    ControlState {
+                        pose,
+                        twist: Vector6::new(0.0, 0.0, 0.0, omega.x, omega.y, omega.z),
+                        reference: Se3::new(reference.rot, reference.pos),
+                    },
+                    true,
+                )
+            }
+        };
+        let r = self.fallback.compute(&state, &mut || false);
+        let shaped = r.ok().and_then(|o| {
+            let mut accel = o.accel;
+            if blind {
+                // Hover minus the descent acceleration, along world z.
+                let d = gravity_compensation(&state.pose, self.p.descent_accel);
+                accel -= d;
+            }
+            shape_setpoint(&accel, &state.twist, self.p.step_s, &self.p.shape)
+                .map(|sp| (o, accel, sp))
+        });
+        match shaped {
+            Some((_, accel, sp)) => {
+                self.send_setpoint(sp, out);
+                let solve = nominal.map(|(info, dt)| SolveRecord {
+                    outcome: info.outcome.code(),
+                    iterations: info.iterations,
+                    cost: info.cost,
+                    solve_time_s: dt,
+                });
+                let e = match estimate {
+                    Some(e) => *e,
+                    None => Estimate {
+                        pose: state.pose,
+                        twist: state.twist,
+                        mocap_age_s: self.estimator.mocap_age(now_s).unwrap_or(f64::INFINITY),
+                        rates_fresh: false,
+                        twist_valid: false,
+                    },
+                };
+                out.log(Record::Period(
+                    self.period_record(now_s, mode, &e, &accel, &sp, solve),
+                ));
+            }
+            None => {
+                self.counters.blocked_non_finite += 1;
+                self.failsafe.request(Request::Disarm);
+                out.status(Severity::Critical, "fallback unavailable: disarming");
+                out.log(Record::Event(EventRecord {
+                    t_s: now_s,
+                    kind: EventKind::FallbackUnavailable,
+                }));
+            }
+        }
+    }
+
+    fn last_known_rot(&self) -> Option<nalgebra::Matrix3<f64>> {
+        self.last_estimate.map(|e| e.pose.rot)
+    }
+
+    fn period_record(
+        &self,
+        now_s: f64,
+        mode: Mode,
+        e: &Estimate,
+        accel: &Vector6<f64>,
+        sp: &Setpoint,
+        solve: Option<SolveRecord>,
+    ) -> PeriodRecord {
+        let r = self.reference.pose();
+        PeriodRecord {
+            t_s: now_s,
+            mode: ModeCode::from(mode),
+            position_m: [e.pose.pos.x, e.pose.pos.y, e.pose.pos.z],
+            attitude: quat_array(&e.pose.rot),
+            twist: [
+                e.twist[0], e.twist[1], e.twist[2], e.twist[3], e.twist[4], e.twist[5],
+            ],
+            mocap_age_s: e.mocap_age_s,
+            ref_position_m: [r.pos.x, r.pos.y, r.pos.z],
+            ref_attitude: quat_array(&r.rot),
+            accel: [accel[0], accel[1], accel[2], accel[3], accel[4], accel[5]],
+            rate_cmd: [sp.rate.x, sp.rate.y, sp.rate.z],
+            force_cmd_n: [sp.force.x, sp.force.y, sp.force.z],
+            saturated: sp.saturated,
+            solve,
+        }
+    }
+
+    fn publish_solve(&self, now_s: f64, info: &SolveInfo, dt: f64, out: &mut Outputs) {
+        out.gcs(GcsMsg::Named {
+            t_s: now_s,
+            name: "solve_ms",
+            value: (dt * 1e3) as f32,
+        });
+        out.gcs(GcsMsg::Named {
+            t_s: now_s,
+            name: "cost",
+            value: info.cost as f32,
+        });
+        out.gcs(GcsMsg::Named {
+            t_s: now_s,
+            name: "iters",
+            value: info.iterations as f32,
+        });
+        out.gcs(GcsMsg::Named {
+            t_s: now_s,
+            name: "status",
+            value: f32::from(info.outcome.code()),
+        });
+    }
+
+    fn periodic(
+        &mut self,
+        now_s: f64,
+        mode: Mode,
+        estimate: Option<&Estimate>,
+        shell: &ShellStatus,
+        out: &mut Outputs,
+    ) {
+        if now_s >= self.next_heartbeat_s {
+            self.next_heartbeat_s = now_s + self.p.heartbeat_s;
+            out.ll(LowLevelMsg::Heartbeat {
+                active: mode != Mode::Disarmed,
+            });
+            out.gcs(GcsMsg::Heartbeat { mode });
+        }
+        if now_s >= self.next_telemetry_s {
+            self.next_telemetry_s = now_s + self.p.telemetry_s;
+            if let Some(e) = estimate {
+                let w = e.twist.fixed_rows::<3>(3).into_owned();
+                let v = e.pose.rot * e.twist.fixed_rows::<3>(0).into_owned();
+                out.gcs(GcsMsg::Attitude {
+                    t_s: now_s,
+                    q: quat_array(&e.pose.rot),
+                    omega: [w.x, w.y, w.z],
+                });
+                out.gcs(GcsMsg::Position {
+                    t_s: now_s,
+                    p: [e.pose.pos.x, e.pose.pos.y, e.pose.pos.z],
+                    v: [v.x, v.y, v.z],
+                });
+            }
+        }
+        let security = shell
+            .mocap
+            .security_rejects()
+            .saturating_add(shell.gcs.security_rejects())
+            .saturating_add(shell.autopilot.security_rejects());
+        if security > self.reported_security && now_s >= self.next_security_report_s {
+            self.next_security_report_s = now_s + SECURITY_REPORT_S;
+            self.reported_security = security;
+            let mut text: heapless::String<50> = heapless::String::new();
+            let _ = core::fmt::write(
+                &mut text,
+                format_args!("security: {security} frames rejected"),
+            );
+            out.gcs(GcsMsg::Status {
+                severity: Severity::Warning,
+                text,
+            });
+            out.log(Record::Event(EventRecord {
+                t_s: now_s,
+                kind: EventKind::SecurityRejects { total: security },
+            }));
+        }
+        if now_s >= self.next_counters_s {
+            self.next_counters_s = now_s + COUNTERS_S;
+            let f = self.failsafe.counters();
+            let c = self.counters;
+            let rej = self.estimator.rejected().total();
+            for (name, value) in [
+                ("overruns", f.deadline_overruns),
+                ("fallbacks", f.fallbacks),
+                ("rej_input", rej),
+                ("rej_mocap", shell.mocap.security_rejects()),
+                ("rej_gcs", shell.gcs.security_rejects()),
+                (
+                    "bad_frames",
+                    shell
+                        .autopilot
+                        .malformed()
+                        .saturating_add(shell.mocap.malformed())
+                        .saturating_add(shell.gcs.malformed()),
+                ),
+                ("solve_fail", c.solver_failures),
+            ] {
+                out.gcs(GcsMsg::Named {
+                    t_s: now_s,
+                    name,
+                    value: value as f32,
+                });
+            }
+            out.log(Record::Counters(CountersRecord {
+                t_s: now_s,
+                control_periods: c.control_periods,
+                solver_failures: c.solver_failures,
+                deadline_stops: c.deadline_stops,
+                iteration_cap_stops: c.iteration_cap_stops,
+                saturations: c.saturations,
+                blocked_non_finite: c.blocked_non_finite,
+                deadline_overruns: f.deadline_overruns,
+                fallbacks: f.fallbacks,
+                failsafe_disarms: f.failsafe_disarms,
+                refused_arms: f.refused_arms,
+                estimator_rejects: rej,
+                autopilot: shell.autopilot,
+                mocap: shell.mocap,
+                gcs: shell.gcs,
+            }));
+        }
+    }
+}

@@ -1,0 +1,6 @@
+//! MAVLink at the firmware's edges: framing and security checks ([`frame`]), conversion
+//! between messages and the flight loop's typed inputs and outputs ([`codec`]), and the
+//! transports behind the connection strings ([`endpoint`]).
+pub mod codec;
+pub mod endpoint;
+pub mod frame;
