@@ -1,1 +1,28 @@
-//! fahex ground tools (library part): everything the `ground` binary does, callable from tests.
+//! fahex ground tools (library part): everything the `ground` binary does, callable from
+//! tests. One module per subcommand; shared input handling in [`config`].
+
+pub mod analyze;
+pub mod config;
+
+use config::InputError;
+
+/// Why a subcommand failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// A bad file or option value (exit status 2).
+    #[error("{0}")]
+    Input(#[from] InputError),
+    /// Writing the output failed (exit status 1).
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+impl CliError {
+    /// The process exit status for this error.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            CliError::Input(_) => 2,
+            CliError::Io(_) => 1,
+        }
+    }
+}

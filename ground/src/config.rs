@@ -1,0 +1,707 @@
+//! TOML files for vehicle constants and rotor layouts, and the command-line shorthands for
+//! them. Shared by every fahex program that needs a vehicle or structure.
+//!
+//! Vehicle file (SI units in the key names):
+//! ```toml
+//! mass_kg = 0.63
+//! inertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]   # diagonal, or a full 3×3 [[..], [..], [..]]
+//! arm_m = 0.11
+//! kappa_m = 0.016
+//! f_max_n = 3.0
+//! f_min_n = 0.0          # optional, default 0
+//! gravity_m_s2 = 9.8     # optional, default 9.8
+//! ```
+//!
+//! Structure file, either a class with its tilt angles (rad)
+//! ```toml
+//! class = "sctr"   # or "pctr"
+//! beta = 0.0
+//! gamma = 0.8148
+//! ```
+//! or six explicit rotors in the body frame (x forward, y left, z up; origin at the centre of
+//! mass), each with `axis` (thrust direction, normalised on load) or `rot` (R_cr, rows):
+//! ```toml
+//! [[rotors]]
+//! pos = [0.11, 0.0, 0.0]
+//! axis = [0.0, 0.0, 1.0]
+//! spin = 1              # +1 or -1: counter torque +κf or -κf about the thrust axis
+//! f_max_n = 3.0         # optional per-rotor limits, default the vehicle's
+//! ```
+//! Unknown keys are rejected. Every error names the file and the field.
+
+use std::fmt;
+use std::path::Path;
+
+use fahex_core::model::{Field, ModelError, Rotor, Structure, Vehicle, GRAVITY_DEFAULT};
+use fahex_core::{Matrix3, Vector3};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+/// A bad input: where it came from (a file path or a command-line option), which field, why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InputError {
+    /// File path or option name.
+    pub origin: String,
+    /// The offending field (TOML key path), if one can be named.
+    pub field: Option<String>,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl InputError {
+    /// An error about `field` of `origin`.
+    pub fn field(origin: &str, field: impl Into<String>, reason: impl Into<String>) -> Self {
+        InputError {
+            origin: origin.to_owned(),
+            field: Some(field.into()),
+            reason: reason.into(),
+        }
+    }
+
+    /// An error about `origin` as a whole.
+    pub fn whole(origin: &str, reason: impl Into<String>) -> Self {
+        InputError {
+            origin: origin.to_owned(),
+            field: None,
+            reason: reason.into(),
+        }
+    }
+}
+
+impl fmt::Display for InputError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.field {
+            Some(field) => write!(f, "{}: field `{}`: {}", self.origin, field, self.reason),
+            None => write!(f, "{}: {}", self.origin, self.reason),
+        }
+    }
+}
+
+impl std::error::Error for InputError {}
+
+/// Inertia as written in a file: the diagonal or the full matrix (rows).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(
+    untagged,
+    expecting = "expected [I_xx, I_yy, I_zz] or a 3x3 matrix [[..], [..], [..]]"
+)]
+pub enum InertiaFile {
+    /// `[I_xx, I_yy, I_zz]`, kg·m².
+    Diagonal([f64; 3]),
+    /// Row-major 3×3, kg·m².
+    Full([[f64; 3]; 3]),
+}
+
+impl InertiaFile {
+    /// As a matrix.
+    pub fn matrix(&self) -> Matrix3<f64> {
+        match self {
+            InertiaFile::Diagonal(d) => Matrix3::from_diagonal(&Vector3::from(*d)),
+            InertiaFile::Full(m) => Matrix3::from_fn(|i, j| m[i][j]),
+        }
+    }
+}
+
+/// The vehicle file (see the module notes).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleFile {
+    /// Mass, kg.
+    pub mass_kg: f64,
+    /// Inertia about the centre of mass, body frame, kg·m².
+    pub inertia_kg_m2: InertiaFile,
+    /// Arm radius, m.
+    pub arm_m: f64,
+    /// Counter-torque constant κ, m.
+    pub kappa_m: f64,
+    /// Upper thrust limit per rotor, N.
+    pub f_max_n: f64,
+    /// Lower thrust limit per rotor, N (default 0).
+    #[serde(default)]
+    pub f_min_n: f64,
+    /// Gravitational acceleration, m/s² (default 9.8).
+    #[serde(default = "default_gravity")]
+    pub gravity_m_s2: f64,
+}
+
+fn default_gravity() -> f64 {
+    GRAVITY_DEFAULT
+}
+
+const VEHICLE_KEYS: &[&str] = &[
+    "mass_kg",
+    "inertia_kg_m2",
+    "arm_m",
+    "kappa_m",
+    "f_max_n",
+    "f_min_n",
+    "gravity_m_s2",
+];
+
+impl VehicleFile {
+    /// The vehicle, validated; errors name the file key.
+    pub fn to_vehicle(&self, origin: &str) -> Result<Vehicle, InputError> {
+        let v = Vehicle {
+            mass: self.mass_kg,
+            inertia: self.inertia_kg_m2.matrix(),
+            arm: self.arm_m,
+            kappa: self.kappa_m,
+            f_min: self.f_min_n,
+            f_max: self.f_max_n,
+            gravity: self.gravity_m_s2,
+        };
+        v.validate().map_err(|e| model_error(origin, &e))?;
+        Ok(v)
+    }
+}
+
+/// One rotor as written in a structure file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotorFile {
+    /// Position, body frame, m.
+    pub pos: [f64; 3],
+    /// Thrust direction, body frame (normalised on load). Give this or `rot`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<[f64; 3]>,
+    /// Rotor orientation R_cr, rows. Give this or `axis`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rot: Option<[[f64; 3]; 3]>,
+    /// Spin direction, +1 or −1.
+    pub spin: i8,
+    /// Lower thrust limit, N (default the vehicle's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_min_n: Option<f64>,
+    /// Upper thrust limit, N (default the vehicle's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_max_n: Option<f64>,
+}
+
+const ROTOR_KEYS: &[&str] = &["pos", "axis", "rot", "spin", "f_min_n", "f_max_n"];
+
+/// The structure file (see the module notes): `class` with `beta`/`gamma`, or `rotors`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StructureFile {
+    /// `"sctr"` or `"pctr"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<String>,
+    /// Tilt angle β, rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f64>,
+    /// Tilt angle γ, rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma: Option<f64>,
+    /// Six explicit rotors.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotors: Option<Vec<RotorFile>>,
+}
+
+const STRUCTURE_KEYS: &[&str] = &["class", "beta", "gamma", "rotors"];
+
+impl StructureFile {
+    /// The structure for `vehicle`, validated; errors name the file key.
+    pub fn to_structure(&self, vehicle: &Vehicle, origin: &str) -> Result<Structure, InputError> {
+        match (&self.class, &self.rotors) {
+            (Some(_), Some(_)) => Err(InputError::field(
+                origin,
+                "rotors",
+                "give either `class` (with `beta`, `gamma`) or `rotors`, not both",
+            )),
+            (None, None) => Err(InputError::whole(
+                origin,
+                "expected `class` (with `beta`, `gamma`) or `rotors`",
+            )),
+            (Some(class), None) => {
+                let beta = self
+                    .beta
+                    .ok_or_else(|| InputError::field(origin, "beta", "missing (rad)"))?;
+                let gamma = self
+                    .gamma
+                    .ok_or_else(|| InputError::field(origin, "gamma", "missing (rad)"))?;
+                let s = match class.as_str() {
+                    "sctr" => Structure::sctr(vehicle, beta, gamma),
+                    "pctr" => Structure::pctr(vehicle, beta, gamma),
+                    other => {
+                        return Err(InputError::field(
+                            origin,
+                            "class",
+                            format!("unknown class \"{other}\", expected \"sctr\" or \"pctr\""),
+                        ))
+                    }
+                };
+                s.map_err(|e| model_error(origin, &e))
+            }
+            (None, Some(rotors)) => {
+                for key in ["beta", "gamma"] {
+                    let given = if key == "beta" { self.beta } else { self.gamma };
+                    if given.is_some() {
+                        return Err(InputError::field(
+                            origin,
+                            key,
+                            "only meaningful with `class`, not with `rotors`",
+                        ));
+                    }
+                }
+                rotors_to_structure(rotors, vehicle, origin)
+            }
+        }
+    }
+}
+
+fn rotors_to_structure(
+    rotors: &[RotorFile],
+    vehicle: &Vehicle,
+    origin: &str,
+) -> Result<Structure, InputError> {
+    if rotors.len() != 6 {
+        return Err(InputError::field(
+            origin,
+            "rotors",
+            format!("expected 6 rotors, found {}", rotors.len()),
+        ));
+    }
+    vehicle.validate().map_err(|e| model_error(origin, &e))?;
+    let mut out = [Rotor {
+        pos: Vector3::zeros(),
+        rot: Matrix3::identity(),
+        spin: 1,
+    }; 6];
+    for (i, r) in rotors.iter().enumerate() {
+        let rot = match (r.axis, r.rot) {
+            (Some(_), Some(_)) => {
+                return Err(InputError::field(
+                    origin,
+                    format!("rotors[{i}].rot"),
+                    "give either `axis` or `rot`, not both",
+                ))
+            }
+            (None, None) => {
+                return Err(InputError::field(
+                    origin,
+                    format!("rotors[{i}].axis"),
+                    "missing (give `axis` or `rot`)",
+                ))
+            }
+            (Some(a), None) => {
+                fahex_core::model::rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
+                    InputError::field(
+                        origin,
+                        format!("rotors[{i}].axis"),
+                        "must be a finite nonzero vector",
+                    )
+                })?
+            }
+            (None, Some(m)) => Matrix3::from_fn(|a, b| m[a][b]),
+        };
+        out[i] = Rotor {
+            pos: Vector3::from(r.pos),
+            rot,
+            spin: r.spin,
+        };
+    }
+    let mut s = Structure::from_rotors(vehicle, out).map_err(|e| model_error(origin, &e))?;
+    for (i, r) in rotors.iter().enumerate() {
+        if let Some(x) = r.f_min_n {
+            s.f_min[i] = x;
+        }
+        if let Some(x) = r.f_max_n {
+            s.f_max[i] = x;
+        }
+    }
+    s.validate().map_err(|e| model_error(origin, &e))?;
+    Ok(s)
+}
+
+/// The file key of a model field.
+pub fn field_key(f: Field) -> String {
+    match f {
+        Field::Mass => "mass_kg".into(),
+        Field::Inertia => "inertia_kg_m2".into(),
+        Field::Arm => "arm_m".into(),
+        Field::Kappa => "kappa_m".into(),
+        Field::FMin => "f_min_n".into(),
+        Field::FMax => "f_max_n".into(),
+        Field::Gravity => "gravity_m_s2".into(),
+        Field::Beta => "beta".into(),
+        Field::Gamma => "gamma".into(),
+        Field::RotorPos(i) => format!("rotors[{i}].pos"),
+        Field::RotorRot(i) => format!("rotors[{i}].rot"),
+        Field::RotorSpin(i) => format!("rotors[{i}].spin"),
+        Field::RotorFMin(i) => format!("rotors[{i}].f_min_n"),
+        Field::RotorFMax(i) => format!("rotors[{i}].f_max_n"),
+    }
+}
+
+/// A model validation error as an input error naming the file key.
+pub fn model_error(origin: &str, e: &ModelError) -> InputError {
+    InputError::field(origin, field_key(e.field()), e.reason())
+}
+
+/// Parses a vehicle file's text; `origin` names it in errors.
+pub fn parse_vehicle(src: &str, origin: &str) -> Result<Vehicle, InputError> {
+    let table = parse_table(src, origin)?;
+    let file: VehicleFile = typed(&table, origin, locate_vehicle)?;
+    file.to_vehicle(origin)
+}
+
+/// Parses a structure file's text for `vehicle`; `origin` names it in errors.
+pub fn parse_structure(
+    src: &str,
+    vehicle: &Vehicle,
+    origin: &str,
+) -> Result<Structure, InputError> {
+    let table = parse_table(src, origin)?;
+    let file: StructureFile = typed(&table, origin, locate_structure)?;
+    file.to_structure(vehicle, origin)
+}
+
+/// Reads and parses a vehicle file.
+pub fn load_vehicle(path: &Path) -> Result<Vehicle, InputError> {
+    let origin = path.display().to_string();
+    parse_vehicle(&read(path, &origin)?, &origin)
+}
+
+/// Reads and parses a structure file.
+pub fn load_structure(path: &Path, vehicle: &Vehicle) -> Result<Structure, InputError> {
+    let origin = path.display().to_string();
+    parse_structure(&read(path, &origin)?, vehicle, &origin)
+}
+
+/// `--vehicle`: `table-3.2`, `unit` or a TOML file.
+pub fn vehicle_from_spec(spec: &str) -> Result<Vehicle, InputError> {
+    match spec {
+        "table-3.2" => Ok(Vehicle::table_3_2()),
+        "unit" => Ok(Vehicle::unit()),
+        path => load_vehicle(Path::new(path)),
+    }
+}
+
+/// `--structure`: `sctr:BETA,GAMMA`, `pctr:BETA,GAMMA` (rad), `kaufman`, `okuma` or a TOML
+/// file.
+pub fn structure_from_spec(spec: &str, vehicle: &Vehicle) -> Result<Structure, InputError> {
+    let origin = "--structure";
+    let from_model = |r: Result<Structure, ModelError>| r.map_err(|e| model_error(origin, &e));
+    match spec {
+        "kaufman" => from_model(Structure::kaufman(vehicle)),
+        "okuma" => from_model(Structure::okuma(vehicle)),
+        _ => {
+            if let Some((class, rest)) = spec.split_once(':') {
+                if class == "sctr" || class == "pctr" {
+                    let (beta, gamma) = parse_pair(rest).ok_or_else(|| {
+                        InputError::whole(
+                            origin,
+                            format!("`{spec}`: expected {class}:BETA,GAMMA with angles in radians"),
+                        )
+                    })?;
+                    return from_model(if class == "sctr" {
+                        Structure::sctr(vehicle, beta, gamma)
+                    } else {
+                        Structure::pctr(vehicle, beta, gamma)
+                    });
+                }
+            }
+            load_structure(Path::new(spec), vehicle)
+        }
+    }
+}
+
+fn parse_pair(s: &str) -> Option<(f64, f64)> {
+    let (a, b) = s.split_once(',')?;
+    Some((a.trim().parse().ok()?, b.trim().parse().ok()?))
+}
+
+fn read(path: &Path, origin: &str) -> Result<String, InputError> {
+    std::fs::read_to_string(path)
+        .map_err(|e| InputError::whole(origin, format!("cannot read: {e}")))
+}
+
+/// TOML syntax check; errors give line and column.
+fn parse_table(src: &str, origin: &str) -> Result<toml::Table, InputError> {
+    src.parse::<toml::Table>().map_err(|e| {
+        let msg = one_line(e.message());
+        match e.span() {
+            Some(span) => {
+                let (line, col) = line_col(src, span.start);
+                InputError::whole(origin, format!("line {line}, column {col}: {msg}"))
+            }
+            None => InputError::whole(origin, msg),
+        }
+    })
+}
+
+/// Deserializes the whole table; on failure `locate` walks the schema to name the field.
+fn typed<T: DeserializeOwned>(
+    table: &toml::Table,
+    origin: &str,
+    locate: fn(&toml::Table) -> Option<(String, String)>,
+) -> Result<T, InputError> {
+    toml::Value::Table(table.clone())
+        .try_into::<T>()
+        .map_err(|e| match locate(table) {
+            Some((field, reason)) => InputError::field(origin, field, reason),
+            None => InputError::whole(origin, one_line(e.message())),
+        })
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+fn line_col(src: &str, offset: usize) -> (usize, usize) {
+    let before = &src[..offset.min(src.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+/// First unknown key of `t`, as `prefix + key`.
+fn unknown_key(t: &toml::Table, allowed: &[&str], prefix: &str) -> Option<(String, String)> {
+    t.keys().find(|k| !allowed.contains(&k.as_str())).map(|k| {
+        (
+            format!("{prefix}{k}"),
+            format!("unknown field, expected one of {}", allowed.join(", ")),
+        )
+    })
+}
+
+/// Checks that `t[key]` deserializes as `T` (and is present when `required`).
+fn probe<T: DeserializeOwned>(
+    t: &toml::Table,
+    key: &str,
+    prefix: &str,
+    required: bool,
+) -> Option<(String, String)> {
+    let path = format!("{prefix}{key}");
+    match t.get(key) {
+        None if required => Some((path, "missing".into())),
+        None => None,
+        Some(v) => v
+            .clone()
+            .try_into::<T>()
+            .err()
+            .map(|e| (path, one_line(e.message()))),
+    }
+}
+
+fn locate_vehicle(t: &toml::Table) -> Option<(String, String)> {
+    unknown_key(t, VEHICLE_KEYS, "")
+        .or_else(|| probe::<f64>(t, "mass_kg", "", true))
+        .or_else(|| probe::<InertiaFile>(t, "inertia_kg_m2", "", true))
+        .or_else(|| probe::<f64>(t, "arm_m", "", true))
+        .or_else(|| probe::<f64>(t, "kappa_m", "", true))
+        .or_else(|| probe::<f64>(t, "f_max_n", "", true))
+        .or_else(|| probe::<f64>(t, "f_min_n", "", false))
+        .or_else(|| probe::<f64>(t, "gravity_m_s2", "", false))
+}
+
+fn locate_structure(t: &toml::Table) -> Option<(String, String)> {
+    if let Some(e) = unknown_key(t, STRUCTURE_KEYS, "")
+        .or_else(|| probe::<String>(t, "class", "", false))
+        .or_else(|| probe::<f64>(t, "beta", "", false))
+        .or_else(|| probe::<f64>(t, "gamma", "", false))
+    {
+        return Some(e);
+    }
+    let rotors = t.get("rotors")?;
+    let Some(list) = rotors.as_array() else {
+        return Some(("rotors".into(), "expected an array of rotor tables".into()));
+    };
+    for (i, r) in list.iter().enumerate() {
+        let prefix = format!("rotors[{i}].");
+        let Some(rt) = r.as_table() else {
+            return Some((format!("rotors[{i}]"), "expected a table".into()));
+        };
+        let found = unknown_key(rt, ROTOR_KEYS, &prefix)
+            .or_else(|| probe::<[f64; 3]>(rt, "pos", &prefix, true))
+            .or_else(|| probe::<[f64; 3]>(rt, "axis", &prefix, false))
+            .or_else(|| probe::<[[f64; 3]; 3]>(rt, "rot", &prefix, false))
+            .or_else(|| probe::<i8>(rt, "spin", &prefix, true))
+            .or_else(|| probe::<f64>(rt, "f_min_n", &prefix, false))
+            .or_else(|| probe::<f64>(rt, "f_max_n", &prefix, false));
+        if found.is_some() {
+            return found;
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fahex_core::alloc::allocation_matrix;
+
+    const TABLE: &str = "mass_kg = 0.63\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\narm_m = 0.11\n\
+                         kappa_m = 0.016\nf_max_n = 3\n";
+
+    fn err_field(r: Result<impl fmt::Debug, InputError>) -> (Option<String>, String) {
+        let e = r.unwrap_err();
+        (e.field.clone(), e.to_string())
+    }
+
+    #[test]
+    fn vehicle_file_matches_the_preset() {
+        assert_eq!(
+            parse_vehicle(TABLE, "v.toml").unwrap(),
+            Vehicle::table_3_2()
+        );
+        let full = "mass_kg = 0.63\ninertia_kg_m2 = [[2.5e-3, 0, 0], [0, 2.5e-3, 0], [0, 0, 4.6e-3]]\n\
+                    arm_m = 0.11\nkappa_m = 0.016\nf_max_n = 3.0\nf_min_n = 0\ngravity_m_s2 = 9.8\n";
+        assert_eq!(parse_vehicle(full, "v.toml").unwrap(), Vehicle::table_3_2());
+    }
+
+    #[test]
+    fn vehicle_errors_name_the_field() {
+        let cases = [
+            (TABLE.replace("0.63", "-1"), "mass_kg", "must be positive"),
+            (
+                TABLE.replace("0.63", "\"heavy\""),
+                "mass_kg",
+                "invalid type",
+            ),
+            (TABLE.replace("arm_m = 0.11\n", ""), "arm_m", "missing"),
+            (format!("{TABLE}colour = 1\n"), "colour", "unknown field"),
+            (
+                TABLE.replace("[2.5e-3, 2.5e-3, 4.6e-3]", "[1, 2]"),
+                "inertia_kg_m2",
+                "expected [I_xx, I_yy, I_zz]",
+            ),
+            (
+                TABLE.replace("[2.5e-3, 2.5e-3, 4.6e-3]", "[1, -2, 3]"),
+                "inertia_kg_m2",
+                "symmetric positive definite",
+            ),
+            (
+                format!("{TABLE}f_min_n = 5\n"),
+                "f_max_n",
+                "lower thrust limit",
+            ),
+        ];
+        for (src, field, reason) in cases {
+            let (f, msg) = err_field(parse_vehicle(&src, "v.toml"));
+            assert_eq!(f.as_deref(), Some(field), "{msg}");
+            assert!(msg.contains(reason), "{msg}");
+            assert!(
+                msg.starts_with(&format!("v.toml: field `{field}`: ")),
+                "{msg}"
+            );
+            assert!(!msg.contains('\n'));
+        }
+    }
+
+    #[test]
+    fn syntax_errors_give_the_line() {
+        let e = parse_vehicle("mass_kg = 0.63\narm_m 0.11\n", "v.toml").unwrap_err();
+        assert!(e.field.is_none());
+        let msg = e.to_string();
+        assert!(msg.starts_with("v.toml: line 2, column"), "{msg}");
+        assert!(!msg.contains('\n'));
+    }
+
+    #[test]
+    fn class_structure_file() {
+        let v = Vehicle::table_3_2();
+        let s =
+            parse_structure("class = \"pctr\"\nbeta = 0.3\ngamma = 0.1\n", &v, "s.toml").unwrap();
+        assert_eq!(s, Structure::pctr(&v, 0.3, 0.1).unwrap());
+        let (f, msg) = err_field(parse_structure(
+            "class = \"sctr\"\nbeta = 2\ngamma = 0\n",
+            &v,
+            "s.toml",
+        ));
+        assert_eq!(f.as_deref(), Some("beta"), "{msg}");
+        let (f, _) = err_field(parse_structure(
+            "class = \"xctr\"\nbeta = 0\ngamma = 0\n",
+            &v,
+            "s.toml",
+        ));
+        assert_eq!(f.as_deref(), Some("class"));
+        let (f, _) = err_field(parse_structure(
+            "class = \"sctr\"\nbeta = 0\n",
+            &v,
+            "s.toml",
+        ));
+        assert_eq!(f.as_deref(), Some("gamma"));
+    }
+
+    fn rotor_file(s: &Structure, use_rot: bool) -> String {
+        let mut out = String::new();
+        for r in &s.rotors {
+            let p = r.pos;
+            out += &format!("[[rotors]]\npos = [{}, {}, {}]\n", p.x, p.y, p.z);
+            if use_rot {
+                let m = r.rot;
+                out += "rot = [";
+                for i in 0..3 {
+                    out += &format!("[{}, {}, {}], ", m[(i, 0)], m[(i, 1)], m[(i, 2)]);
+                }
+                out += "]\n";
+            } else {
+                let a = r.axis();
+                out += &format!("axis = [{}, {}, {}]\n", a.x, a.y, a.z);
+            }
+            out += &format!("spin = {}\n", r.spin);
+        }
+        out
+    }
+
+    #[test]
+    fn rotor_structure_file_round_trips_the_allocation() {
+        let v = Vehicle::table_3_2();
+        let s = Structure::sctr(&v, 0.2, -0.5)
+            .unwrap()
+            .slid(&[0.1, 0.0, -0.1, 0.2, 0.0, 0.05]);
+        for use_rot in [false, true] {
+            let back = parse_structure(&rotor_file(&s, use_rot), &v, "s.toml").unwrap();
+            let d = (allocation_matrix(&back) - allocation_matrix(&s)).norm();
+            assert!(d < 1e-12, "{d}");
+        }
+    }
+
+    #[test]
+    fn rotor_errors_name_the_rotor() {
+        let v = Vehicle::table_3_2();
+        let good = rotor_file(&Structure::okuma(&v).unwrap(), false);
+        let mut parts: Vec<String> = good.split("[[rotors]]\n").map(str::to_owned).collect();
+        // parts[0] is empty; rotor i is parts[i + 1].
+        let build = |parts: &[String]| parts.join("[[rotors]]\n");
+        let mut bad = parts.clone();
+        bad[3] = bad[3].replace("spin = 1", "spin = 3");
+        let (f, msg) = err_field(parse_structure(&build(&bad), &v, "s.toml"));
+        assert_eq!(f.as_deref(), Some("rotors[2].spin"), "{msg}");
+        let mut bad = parts.clone();
+        bad[2] = bad[2].replace("pos = ", "colour = 1\npos = ");
+        let (f, msg) = err_field(parse_structure(&build(&bad), &v, "s.toml"));
+        assert_eq!(f.as_deref(), Some("rotors[1].colour"), "{msg}");
+        let mut bad = parts.clone();
+        bad[5] = bad[5].replace("axis = [", "axis = [0, ");
+        let (f, msg) = err_field(parse_structure(&build(&bad), &v, "s.toml"));
+        assert_eq!(f.as_deref(), Some("rotors[4].axis"), "{msg}");
+        parts.pop();
+        let (f, msg) = err_field(parse_structure(&build(&parts), &v, "s.toml"));
+        assert_eq!(f.as_deref(), Some("rotors"), "{msg}");
+        assert!(msg.contains("found 5"));
+    }
+
+    #[test]
+    fn specs() {
+        let v = Vehicle::table_3_2();
+        assert_eq!(vehicle_from_spec("unit").unwrap(), Vehicle::unit());
+        assert_eq!(
+            structure_from_spec("sctr:0,0.8148", &v).unwrap(),
+            Structure::sctr(&v, 0.0, 0.8148).unwrap()
+        );
+        assert_eq!(
+            structure_from_spec("pctr: 0.3 , -0.1", &v).unwrap(),
+            Structure::pctr(&v, 0.3, -0.1).unwrap()
+        );
+        let e = structure_from_spec("sctr:abc", &v).unwrap_err();
+        assert_eq!(e.origin, "--structure");
+        let e = structure_from_spec("sctr:0,1.7", &v).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("gamma"));
+        let e = vehicle_from_spec("/nonexistent/v.toml").unwrap_err();
+        assert!(e
+            .to_string()
+            .starts_with("/nonexistent/v.toml: cannot read"));
+    }
+}
