@@ -101,7 +101,10 @@ pub fn analyze(vehicle: &Vehicle, s: &Structure) -> Analysis {
     let b = fahex_core::alloc::allocation_matrix(s);
     let allocation = core::array::from_fn(|i| core::array::from_fn(|j| b[(i, j)]));
     let (w, axes) = match gamma(s, &Vector3::zeros()) {
-        Ok(g) => (Some(dmm(&g)), dme_axes(&g).to_vec()),
+        Ok(g) => (
+            dmm(&g),
+            dme_axes(&g).map(|a| a.to_vec()).unwrap_or_default(),
+        ),
         Err(_) => (None, Vec::new()),
     };
     let dme_axes = axes

@@ -153,9 +153,17 @@ impl Allocator {
     pub fn new(s: &Structure) -> Result<Self, AllocError> {
         s.validate().map_err(AllocError::InvalidStructure)?;
         let b = allocation_matrix(s);
-        let sv = b.singular_values();
-        let (lo, hi) = (sv.min(), sv.max());
-        let inverse_condition = if hi > 0.0 { lo / hi } else { 0.0 };
+        // A validated structure gives a finite B; the iteration cap only guards the SVD.
+        let inverse_condition = nalgebra::SVD::try_new(b, false, false, f64::EPSILON, 1000)
+            .map(|svd| {
+                let (lo, hi) = (svd.singular_values.min(), svd.singular_values.max());
+                if hi > 0.0 {
+                    lo / hi
+                } else {
+                    0.0
+                }
+            })
+            .unwrap_or(0.0);
         if inverse_condition.is_nan() || inverse_condition < MIN_INVERSE_CONDITION {
             return Err(AllocError::NotFullyActuated { inverse_condition });
         }

@@ -72,17 +72,28 @@ pub struct Dmm {
     pub w_dr: f64,
 }
 
+/// Iteration cap for the symmetric eigendecomposition (it converges in a few dozen sweeps).
+const EIGEN_MAX_ITER: usize = 1000;
+
+fn all_finite(g: &Matrix6<f64>) -> bool {
+    g.iter().all(|x| x.is_finite())
+}
+
 /// w_d, w_dt, w_dr of a Γ (Definition 3.4). Determinants of the PSD Gram matrices that
-/// round to tiny negative values are taken as 0.
-pub fn dmm(g: &Matrix6<f64>) -> Dmm {
+/// round to tiny negative values are taken as 0. `None` when Γ (or a result) is not finite.
+pub fn dmm(g: &Matrix6<f64>) -> Option<Dmm> {
+    if !all_finite(g) {
+        return None;
+    }
     let gt = g.fixed_view::<3, 6>(0, 0);
     let gr = g.fixed_view::<3, 6>(3, 0);
     let sqrt_det = |m: Matrix3<f64>| libm::sqrt(m.determinant().max(0.0));
-    Dmm {
+    let d = Dmm {
         w_d: g.lu().determinant().abs(),
         w_dt: sqrt_det(gt * gt.transpose()),
         w_dr: sqrt_det(gr * gr.transpose()),
-    }
+    };
+    (d.w_d.is_finite() && d.w_dt.is_finite() && d.w_dr.is_finite()).then_some(d)
 }
 
 /// One principal axis of the DME `uᵀ(ΓΓᵀ)⁻¹u = 1` (Definition 3.5).
@@ -95,16 +106,25 @@ pub struct DmeAxis {
     pub axis: Vector6<f64>,
 }
 
-fn gram_eigen(g: &Matrix6<f64>) -> SymmetricEigen<f64, nalgebra::Const<6>> {
+fn gram_eigen(g: &Matrix6<f64>) -> Option<SymmetricEigen<f64, nalgebra::Const<6>>> {
+    if !all_finite(g) {
+        return None;
+    }
     let ggt = g * g.transpose();
-    SymmetricEigen::new((ggt + ggt.transpose()) * 0.5)
+    let e = SymmetricEigen::try_new((ggt + ggt.transpose()) * 0.5, f64::EPSILON, EIGEN_MAX_ITER)?;
+    let finite = e
+        .eigenvalues
+        .iter()
+        .chain(e.eigenvectors.iter())
+        .all(|x| x.is_finite());
+    finite.then_some(e)
 }
 
 /// Principal axes of the DME, longest first: eigenvectors of ΓΓᵀ with lengths the square
 /// roots of its eigenvalues (the singular values of Γ). Within a repeated length the axes
-/// are any orthonormal basis of the eigenspace.
-pub fn dme_axes(g: &Matrix6<f64>) -> [DmeAxis; 6] {
-    let e = gram_eigen(g);
+/// are any orthonormal basis of the eigenspace. `None` when Γ is not finite.
+pub fn dme_axes(g: &Matrix6<f64>) -> Option<[DmeAxis; 6]> {
+    let e = gram_eigen(g)?;
     let mut axes: [DmeAxis; 6] = core::array::from_fn(|i| {
         let mut axis: Vector6<f64> = e.eigenvectors.column(i).into_owned();
         let k = axis.iamax();
@@ -117,14 +137,14 @@ pub fn dme_axes(g: &Matrix6<f64>) -> [DmeAxis; 6] {
         }
     });
     axes.sort_unstable_by(|a, b| b.length.total_cmp(&a.length));
-    axes
+    Some(axes)
 }
 
-/// The symmetric square root `(ΓΓᵀ)^½ = V diag(√λ) Vᵀ`.
-pub fn gamma_gamma_t_sqrt(g: &Matrix6<f64>) -> Matrix6<f64> {
-    let e = gram_eigen(g);
+/// The symmetric square root `(ΓΓᵀ)^½ = V diag(√λ) Vᵀ`. `None` when Γ is not finite.
+pub fn gamma_gamma_t_sqrt(g: &Matrix6<f64>) -> Option<Matrix6<f64>> {
+    let e = gram_eigen(g)?;
     let d = Matrix6::from_diagonal(&e.eigenvalues.map(|l| libm::sqrt(l.max(0.0))));
-    e.eigenvectors * d * e.eigenvectors.transpose()
+    Some(e.eigenvectors * d * e.eigenvectors.transpose())
 }
 
 /// The special output point of (3.10).
@@ -323,7 +343,7 @@ mod tests {
         )
         .unwrap();
         let g = gamma(&s, &Vector3::new(0.01, 0.02, -0.03)).unwrap();
-        let axes = dme_axes(&g);
+        let axes = dme_axes(&g).unwrap();
         let ggt = g * g.transpose();
         let mut prod = 1.0;
         for a in &axes {
@@ -331,10 +351,25 @@ mod tests {
             assert!((a.axis.norm() - 1.0).abs() < 1e-12);
             prod *= a.length;
         }
-        assert!(rel(prod, dmm(&g).w_d) < 1e-9);
-        let root = gamma_gamma_t_sqrt(&g);
+        assert!(rel(prod, dmm(&g).unwrap().w_d) < 1e-9);
+        let root = gamma_gamma_t_sqrt(&g).unwrap();
         assert!((root * root - ggt).norm() < 1e-9 * ggt.norm());
         assert!((root - root.transpose()).norm() < 1e-9 * root.norm());
+    }
+
+    #[test]
+    fn non_finite_gamma_gives_none() {
+        let mut g = Matrix6::identity();
+        g[(2, 4)] = f64::NAN;
+        assert!(dmm(&g).is_none());
+        assert!(dme_axes(&g).is_none());
+        assert!(gamma_gamma_t_sqrt(&g).is_none());
+        g[(2, 4)] = f64::INFINITY;
+        assert!(dmm(&g).is_none());
+        assert!(dme_axes(&g).is_none());
+        let s = Structure::kaufman(&Vehicle::unit()).unwrap();
+        let p = Vector3::new(0.0, f64::NAN, 0.0);
+        assert_eq!(gamma(&s, &p), Err(ManipError::NonFinitePoint));
     }
 
     #[test]
@@ -397,8 +432,8 @@ mod tests {
         ) {
             // Theorem 3.2 / Lemma 3.3 (they hold for every structure, as det[[I, −p̂], [0, I]] = 1).
             let s = Structure::gtr(&Vehicle::table_3_2(), b, g).unwrap();
-            let d0 = dmm(&gamma(&s, &Vector3::zeros()).unwrap());
-            let d1 = dmm(&gamma(&s, &p).unwrap());
+            let d0 = dmm(&gamma(&s, &Vector3::zeros()).unwrap()).unwrap();
+            let d1 = dmm(&gamma(&s, &p).unwrap()).unwrap();
             prop_assert!((d1.w_d - d0.w_d).abs() <= 1e-9 * (d0.w_d + 1.0));
             prop_assert!((d1.w_dr - d0.w_dr).abs() <= 1e-9 * (d0.w_dr + 1.0));
         }
@@ -424,7 +459,7 @@ mod tests {
             let ggt = gm * gm.transpose();
             let off = ggt - Matrix6::from_diagonal(&ggt.diagonal());
             prop_assert!(off.abs().max() < 1e-9 * ggt.abs().max());
-            let d = dmm(&gm);
+            let d = dmm(&gm).unwrap();
             prop_assert!(rel(d.w_dt * d.w_dr, d.w_d) < 1e-8 || d.w_d < 1e-6);
         }
 
@@ -438,7 +473,8 @@ mod tests {
             for (n, c) in sc.to_array().iter().zip(sc_closed.to_array()).chain(pc.to_array().iter().zip(pc_closed.to_array())) {
                 prop_assert!((n - c).abs() < 1e-8 * (1.0 + c.abs()), "{n} vs {c}");
             }
-            let w = dmm(&gamma(&Structure::sctr(&v, b, g).unwrap(), &Vector3::zeros()).unwrap()).w_d;
+            let w = dmm(&gamma(&Structure::sctr(&v, b, g).unwrap(), &Vector3::zeros()).unwrap()).unwrap()
+            .w_d;
             prop_assert!((sc_closed.product() - w).abs() < 1e-8 * (1.0 + w));
         }
     }

@@ -8,7 +8,7 @@ use fahex_core::model::{planarize, Structure, Vehicle};
 use fahex_core::Vector3;
 
 fn w_d(s: &Structure) -> f64 {
-    dmm(&gamma(s, &Vector3::zeros()).unwrap()).w_d
+    dmm(&gamma(s, &Vector3::zeros()).unwrap()).unwrap().w_d
 }
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -29,7 +29,7 @@ fn okuma_unit_w_d_and_its_planar_equivalent() {
     let p = planarize(&s).unwrap();
     assert!(rel(w_d(&p.structure), w) < 1e-12);
     // Isotropic: three equal translational and three nearly equal rotational semi-axes.
-    let axes = dme_axes(&gamma(&s, &Vector3::zeros()).unwrap());
+    let axes = dme_axes(&gamma(&s, &Vector3::zeros()).unwrap()).unwrap();
     let mut l: [f64; 6] = core::array::from_fn(|i| axes[i].length);
     l.sort_by(f64::total_cmp);
     assert!(rel(l[0], l[2]) < 0.03 && rel(l[3], l[5]) < 0.03, "{l:?}");
@@ -40,9 +40,9 @@ fn table_3_2_optimum() {
     let v = Vehicle::table_3_2();
     let s = Structure::sctr(&v, 0.0, 0.8148).unwrap();
     let g = gamma(&s, &Vector3::zeros()).unwrap();
-    let w = dmm(&g).w_d;
+    let w = dmm(&g).unwrap().w_d;
     assert!(rel(w, 1.43e6) < 3.5e-3, "w_d = {w}");
-    let root = gamma_gamma_t_sqrt(&g);
+    let root = gamma_gamma_t_sqrt(&g).unwrap();
     // Printed as 2.0, 2.0, 2.667, 60.35, 60.35, 36.77: half a unit of the last digit.
     let want = [
         (2.0, 0.05),
