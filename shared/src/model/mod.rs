@@ -6,7 +6,7 @@
 //! origin is the centre of mass.
 //!
 //! Submodules: [`planar`] (Theorem 3.1 / Lemma 3.1: sliding rotors onto a plane) and
-//! [`classify`] (recognising SCTR / PCTR and recovering their tilt angles).
+//! [`classify`](mod@classify) (recognising SCTR / PCTR and recovering their tilt angles).
 
 pub mod classify;
 pub mod planar;
@@ -208,6 +208,13 @@ impl Vehicle {
             return Err(ModelError::EmptyRange(Field::FMax));
         }
         non_negative(self.gravity, Field::Gravity)
+    }
+}
+
+impl Default for Vehicle {
+    /// The default vehicle is the experimental one, [`Vehicle::table_3_2`].
+    fn default() -> Self {
+        Self::table_3_2()
     }
 }
 
