@@ -1,0 +1,417 @@
+//! Emulation of the Pixhawk-class low-level controller (Section 3.4, 5.2).
+//!
+//! It speaks the companion link of the design notes: arms and disarms on COMMAND_LONG
+//! MAV_CMD_COMPONENT_ARM_DISARM (answering COMMAND_ACK), takes SET_ATTITUDE_TARGET as
+//! "body rates (FRD) = commanded ω, `thrust_body` (FRD) = commanded body force / (6·f_max),
+//! attitude ignored", runs an angular-velocity PID with force feed-forward at 400 Hz, and maps
+//! the wrench to rotor thrusts with the airframe's allocation. It streams HEARTBEAT (armed flag),
+//! ATTITUDE_QUATERNION and HIGHRES_IMU, and stops the rotors when the companion falls silent.
+//!
+//! No I/O: messages in, messages out, time given as microseconds of a (virtual) clock.
+
+use mavlink::dialects::common::{
+    HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavModeFlag, MavResult, MavSeverity, MavState,
+    MavType, ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, HEARTBEAT_DATA, HIGHRES_IMU_DATA,
+    STATUSTEXT_DATA,
+};
+use mavlink::MavHeader;
+use nalgebra::{Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+use crate::airframe::Airframe;
+use crate::frames::{flip, quat_ned_frd};
+use crate::mavio::Msg;
+use crate::plant::RigidState;
+use crate::rng::Rng;
+
+/// Low-level controller settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LowLevelConfig {
+    /// MAVLink system id of the vehicle (shared with the companion).
+    pub system_id: u8,
+    /// MAVLink component id of the low-level controller (1 = autopilot).
+    pub component_id: u8,
+    /// Rate-loop frequency, Hz.
+    pub control_hz: f64,
+    /// Proportional gain of the rate loop per body axis, 1/s (angular acceleration per rad/s).
+    pub kp: [f64; 3],
+    /// Integral gain per body axis, 1/s².
+    pub ki: [f64; 3],
+    /// Derivative gain per body axis (on the measured rate), dimensionless.
+    pub kd: [f64; 3],
+    /// Bound on each integrator state, rad.
+    pub integral_limit_rad: f64,
+    /// Setpoint silence that triggers the failsafe while armed, s.
+    pub setpoint_timeout_s: f64,
+    /// Companion-heartbeat silence that triggers the failsafe while armed, s.
+    pub heartbeat_timeout_s: f64,
+    /// ATTITUDE_QUATERNION and HIGHRES_IMU rate, Hz.
+    pub telemetry_hz: f64,
+    /// HEARTBEAT rate, Hz.
+    pub heartbeat_hz: f64,
+    /// Largest accepted commanded body rate, rad/s; larger setpoints are dropped.
+    pub max_rate_rad_s: f64,
+    /// Gyro noise standard deviation, rad/s.
+    pub gyro_noise_rad_s: f64,
+    /// Accelerometer noise standard deviation, m/s².
+    pub accel_noise_mps2: f64,
+}
+
+impl Default for LowLevelConfig {
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            component_id: 1,
+            control_hz: 400.0,
+            kp: [20.0; 3],
+            ki: [10.0; 3],
+            kd: [0.0; 3],
+            integral_limit_rad: 0.5,
+            setpoint_timeout_s: 0.3,
+            heartbeat_timeout_s: 1.0,
+            telemetry_hz: 200.0,
+            heartbeat_hz: 2.0,
+            max_rate_rad_s: 20.0,
+            gyro_noise_rad_s: 0.0,
+            accel_noise_mps2: 0.0,
+        }
+    }
+}
+
+/// Why the failsafe fired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailsafeReason {
+    SetpointTimeout,
+    HeartbeatTimeout,
+}
+
+/// Something the low-level controller did that the log should show.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum LowLevelEvent {
+    Armed,
+    Disarmed,
+    Failsafe { reason: FailsafeReason },
+    /// A SET_ATTITUDE_TARGET with non-finite or out-of-range values was dropped.
+    SetpointRejected,
+    /// The first setpoint after arming arrived.
+    FirstSetpoint,
+}
+
+/// The commanded body force and rate (body z-up frame).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Setpoint {
+    /// Body force, N.
+    pub force: Vector3<f64>,
+    /// Body angular velocity, rad/s.
+    pub rate: Vector3<f64>,
+}
+
+/// The low-level controller.
+#[derive(Debug, Clone)]
+pub struct LowLevel {
+    pub config: LowLevelConfig,
+    airframe: Airframe,
+    armed: bool,
+    setpoint: Setpoint,
+    got_setpoint: bool,
+    last_setpoint_us: u64,
+    last_heartbeat_us: u64,
+    integral: Vector3<f64>,
+    prev_rate: Option<Vector3<f64>>,
+    next_control_us: u64,
+    next_telemetry_us: u64,
+    next_heartbeat_us: u64,
+    output: [f64; 6],
+    saturated: bool,
+    rng: Rng,
+    /// Events since the last `take_events`.
+    events: Vec<(u64, LowLevelEvent)>,
+    /// Setpoints accepted / rejected so far.
+    pub setpoints_accepted: u64,
+    pub setpoints_rejected: u64,
+}
+
+fn period_us(hz: f64) -> u64 {
+    if hz > 0.0 && hz.is_finite() {
+        ((1e6 / hz).round() as u64).max(1)
+    } else {
+        u64::MAX / 4
+    }
+}
+
+fn status(severity: MavSeverity, text: &str) -> Msg {
+    Msg::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: text.into(),
+        ..STATUSTEXT_DATA::default()
+    })
+}
+
+impl LowLevel {
+    pub fn new(config: LowLevelConfig, airframe: Airframe, seed: u64) -> Self {
+        Self {
+            config,
+            airframe,
+            armed: false,
+            setpoint: Setpoint::default(),
+            got_setpoint: false,
+            last_setpoint_us: 0,
+            last_heartbeat_us: 0,
+            integral: Vector3::zeros(),
+            prev_rate: None,
+            next_control_us: 0,
+            next_telemetry_us: 0,
+            next_heartbeat_us: 0,
+            output: [0.0; 6],
+            saturated: false,
+            rng: Rng::new(seed),
+            events: Vec::new(),
+            setpoints_accepted: 0,
+            setpoints_rejected: 0,
+        }
+    }
+
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// Rotor thrust commands of the last control step, N.
+    pub fn output(&self) -> [f64; 6] {
+        self.output
+    }
+
+    /// Whether the last allocation clipped a rotor to `[0, f_max]`.
+    pub fn saturated(&self) -> bool {
+        self.saturated
+    }
+
+    pub fn setpoint(&self) -> Setpoint {
+        self.setpoint
+    }
+
+    pub fn take_events(&mut self) -> Vec<(u64, LowLevelEvent)> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn disarm(&mut self) {
+        self.armed = false;
+        self.output = [0.0; 6];
+        self.integral = Vector3::zeros();
+        self.got_setpoint = false;
+        self.setpoint = Setpoint::default();
+    }
+
+    /// Handles one message from the companion link; replies go to `out`.
+    pub fn handle(&mut self, now_us: u64, header: &MavHeader, msg: &Msg, out: &mut Vec<Msg>) {
+        let own = header.system_id == u32::from(self.config.system_id)
+            && header.component_id == self.config.component_id;
+        if own {
+            return;
+        }
+        match msg {
+            Msg::HEARTBEAT(_) => self.last_heartbeat_us = now_us,
+            Msg::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                if c.target_system != 0 && c.target_system != self.config.system_id {
+                    return;
+                }
+                if c.target_component != 0 && c.target_component != self.config.component_id {
+                    return;
+                }
+                let result = if c.param1 == 1.0 {
+                    if !self.armed {
+                        self.armed = true;
+                        self.integral = Vector3::zeros();
+                        self.prev_rate = None;
+                        self.got_setpoint = false;
+                        // Both silence clocks start at arming.
+                        self.last_setpoint_us = now_us;
+                        self.last_heartbeat_us = self.last_heartbeat_us.max(now_us);
+                        self.events.push((now_us, LowLevelEvent::Armed));
+                        out.push(status(MavSeverity::MAV_SEVERITY_INFO, "low-level: armed"));
+                    }
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else if c.param1 == 0.0 {
+                    if self.armed {
+                        self.disarm();
+                        self.events.push((now_us, LowLevelEvent::Disarmed));
+                        out.push(status(MavSeverity::MAV_SEVERITY_INFO, "low-level: disarmed"));
+                    }
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else {
+                    MavResult::MAV_RESULT_DENIED
+                };
+                out.push(Msg::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: c.command,
+                    result,
+                    target_system: header.system_id as u8,
+                    target_component: header.component_id,
+                    ..COMMAND_ACK_DATA::default()
+                }));
+            }
+            Msg::COMMAND_LONG(c) => {
+                let addressed = (c.target_system == 0 || c.target_system == self.config.system_id)
+                    && (c.target_component == 0 || c.target_component == self.config.component_id);
+                if addressed {
+                    out.push(Msg::COMMAND_ACK(COMMAND_ACK_DATA {
+                        command: c.command,
+                        result: MavResult::MAV_RESULT_UNSUPPORTED,
+                        target_system: header.system_id as u8,
+                        target_component: header.component_id,
+                        ..COMMAND_ACK_DATA::default()
+                    }));
+                }
+            }
+            Msg::SET_ATTITUDE_TARGET(s) => {
+                if s.target_system != 0 && s.target_system != self.config.system_id {
+                    return;
+                }
+                let rate = flip(&Vector3::new(
+                    f64::from(s.body_roll_rate),
+                    f64::from(s.body_pitch_rate),
+                    f64::from(s.body_yaw_rate),
+                ));
+                let tb = s.thrust_body.map(f64::from);
+                let force = flip(&Vector3::new(tb[0], tb[1], tb[2])) * (6.0 * self.airframe.f_max);
+                let ok = rate.iter().chain(tb.iter()).all(|x| x.is_finite())
+                    && rate.amax() <= self.config.max_rate_rad_s
+                    && tb.iter().all(|x| x.abs() <= 1.0 + 1e-6);
+                if !ok {
+                    self.setpoints_rejected += 1;
+                    self.events.push((now_us, LowLevelEvent::SetpointRejected));
+                    return;
+                }
+                self.setpoints_accepted += 1;
+                if self.armed {
+                    if !self.got_setpoint {
+                        self.events.push((now_us, LowLevelEvent::FirstSetpoint));
+                    }
+                    self.got_setpoint = true;
+                    self.setpoint = Setpoint { force, rate };
+                    self.last_setpoint_us = now_us;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Runs the failsafe check and, when due, one rate-loop step with the measured body rate
+    /// `gyro` (rad/s, body frame). Returns true when a control step ran.
+    pub fn step(&mut self, now_us: u64, gyro: &Vector3<f64>, out: &mut Vec<Msg>) -> bool {
+        if self.armed {
+            let sp_age = now_us.saturating_sub(self.last_setpoint_us) as f64 * 1e-6;
+            let hb_age = now_us.saturating_sub(self.last_heartbeat_us) as f64 * 1e-6;
+            let reason = if sp_age > self.config.setpoint_timeout_s {
+                Some(FailsafeReason::SetpointTimeout)
+            } else if hb_age > self.config.heartbeat_timeout_s {
+                Some(FailsafeReason::HeartbeatTimeout)
+            } else {
+                None
+            };
+            if let Some(reason) = reason {
+                self.disarm();
+                self.events.push((now_us, LowLevelEvent::Failsafe { reason }));
+                let text = match reason {
+                    FailsafeReason::SetpointTimeout => "low-level failsafe: setpoint timeout, rotors stopped",
+                    FailsafeReason::HeartbeatTimeout => "low-level failsafe: heartbeat timeout, rotors stopped",
+                };
+                out.push(status(MavSeverity::MAV_SEVERITY_CRITICAL, text));
+            }
+        }
+        if now_us < self.next_control_us {
+            return false;
+        }
+        let period = period_us(self.config.control_hz);
+        self.next_control_us = (now_us / period + 1) * period;
+        let dt = period as f64 * 1e-6;
+        if !self.armed || !self.got_setpoint {
+            self.output = [0.0; 6];
+            self.saturated = false;
+            self.prev_rate = Some(*gyro);
+            return true;
+        }
+        let c = &self.config;
+        let e = self.setpoint.rate - gyro;
+        let lim = c.integral_limit_rad;
+        self.integral = (self.integral + e * dt).map(|x| x.clamp(-lim, lim));
+        let d = match self.prev_rate {
+            Some(p) => -(gyro - p) / dt,
+            None => Vector3::zeros(),
+        };
+        self.prev_rate = Some(*gyro);
+        let alpha = Vector3::from_fn(|i, _| c.kp[i] * e[i] + c.ki[i] * self.integral[i] + c.kd[i] * d[i]);
+        let inertia = self.airframe.inertia;
+        let tau = inertia * alpha + gyro.cross(&(inertia * gyro));
+        let f = self.setpoint.force;
+        let w = Vector6::new(f.x, f.y, f.z, tau.x, tau.y, tau.z);
+        let (thrusts, sat) = self.airframe.allocate_saturating(&w);
+        self.output = thrusts;
+        self.saturated = sat;
+        true
+    }
+
+    /// Appends the telemetry that is due at `now_us` for the true `state` and accelerometer
+    /// `specific_force` (body frame, m/s²).
+    pub fn telemetry(&mut self, now_us: u64, state: &RigidState, specific_force: &Vector3<f64>, out: &mut Vec<Msg>) {
+        if now_us >= self.next_heartbeat_us {
+            let p = period_us(self.config.heartbeat_hz);
+            self.next_heartbeat_us = (now_us / p + 1) * p;
+            let mut mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+            if self.armed {
+                mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+            }
+            out.push(Msg::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_HEXAROTOR,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+                base_mode: mode,
+                system_status: if self.armed {
+                    MavState::MAV_STATE_ACTIVE
+                } else {
+                    MavState::MAV_STATE_STANDBY
+                },
+                mavlink_version: 3,
+            }));
+        }
+        if now_us >= self.next_telemetry_us {
+            let p = period_us(self.config.telemetry_hz);
+            self.next_telemetry_us = (now_us / p + 1) * p;
+            let gn = self.config.gyro_noise_rad_s;
+            let an = self.config.accel_noise_mps2;
+            let gyro = state.w + Vector3::from_fn(|_, _| gn * self.rng.normal());
+            let acc = specific_force + Vector3::from_fn(|_, _| an * self.rng.normal());
+            let rates = flip(&gyro);
+            let acc = flip(&acc);
+            let q = quat_ned_frd(&state.r);
+            out.push(Msg::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: (now_us / 1000) as u32,
+                q1: q[0],
+                q2: q[1],
+                q3: q[2],
+                q4: q[3],
+                rollspeed: rates.x as f32,
+                pitchspeed: rates.y as f32,
+                yawspeed: rates.z as f32,
+                repr_offset_q: [0.0; 4],
+            }));
+            out.push(Msg::HIGHRES_IMU(HIGHRES_IMU_DATA {
+                time_usec: now_us,
+                xacc: acc.x as f32,
+                yacc: acc.y as f32,
+                zacc: acc.z as f32,
+                xgyro: rates.x as f32,
+                ygyro: rates.y as f32,
+                zgyro: rates.z as f32,
+                fields_updated: HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XACC
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YACC
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZACC
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XGYRO
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YGYRO
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZGYRO,
+                ..HIGHRES_IMU_DATA::default()
+            }));
+        }
+    }
+}

@@ -1,0 +1,475 @@
+//! The rigid-body plant: Newton-Euler dynamics (3.2) in the body frame, integrated on
+//! SE(3) × ℝ⁶ with a fourth-order Munthe-Kaas Runge-Kutta step, six rotors with first-order
+//! lag and saturation, external loads, and a floor at z = 0.
+
+use nalgebra::{Matrix3, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+use crate::airframe::Airframe;
+use crate::geom::{dexp_inv_body, exp_se3, reorthonormalize};
+
+/// Pose and body twist of the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigidState {
+    /// Attitude `R_oc` (body → world).
+    pub r: Matrix3<f64>,
+    /// Position of the centre of mass in the world frame, m.
+    pub p: Vector3<f64>,
+    /// Body linear velocity `v_c^b`, m/s.
+    pub v: Vector3<f64>,
+    /// Body angular velocity `ω_c^b`, rad/s.
+    pub w: Vector3<f64>,
+}
+
+impl RigidState {
+    /// At rest at `p` with attitude `r`.
+    pub fn at_rest(r: Matrix3<f64>, p: Vector3<f64>) -> Self {
+        Self {
+            r,
+            p,
+            v: Vector3::zeros(),
+            w: Vector3::zeros(),
+        }
+    }
+
+    /// World-frame linear velocity `ṗ = R v`, m/s.
+    pub fn world_velocity(&self) -> Vector3<f64> {
+        self.r * self.v
+    }
+
+    /// Body twist `[v; ω]`.
+    pub fn twist(&self) -> Vector6<f64> {
+        Vector6::new(self.v.x, self.v.y, self.v.z, self.w.x, self.w.y, self.w.z)
+    }
+}
+
+/// Plant settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Integration step, s (1 kHz by default).
+    pub dt_s: f64,
+    /// Motor time constant τ of the first-order thrust lag, s (0 = instantaneous).
+    pub motor_tau_s: f64,
+    /// Relative thrust-coefficient error per rotor: actual thrust = (1 + e_i) · thrust.
+    pub thrust_error: [f64; 6],
+    /// Whether the floor at z = 0 exists.
+    pub floor: bool,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            dt_s: 1e-3,
+            motor_tau_s: 0.03,
+            thrust_error: [0.0; 6],
+            floor: true,
+        }
+    }
+}
+
+/// Loads other than the rotors, held constant over one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ExternalLoads {
+    /// Force in the world frame (wind), N.
+    pub force_world: Vector3<f64>,
+    /// Wrench `[f; τ]` in the body frame, N and N·m.
+    pub wrench_body: Vector6<f64>,
+}
+
+/// What happened at the floor during a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ContactEvent {
+    /// The vehicle left the floor.
+    Liftoff,
+    /// The vehicle hit the floor with this downward speed, m/s.
+    Touchdown { speed_mps: f64 },
+}
+
+/// The simulated vehicle.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    pub airframe: Airframe,
+    pub config: PlantConfig,
+    state: RigidState,
+    /// Rotor thrust states after the lag, before the coefficient error, N.
+    thrust_state: [f64; 6],
+    /// Per-rotor efficiency (1 healthy, 0 failed).
+    efficiency: [f64; 6],
+    landed: bool,
+    /// Specific force measured by an ideal body-fixed accelerometer, m/s² (body frame).
+    specific_force: Vector3<f64>,
+}
+
+impl Plant {
+    /// A plant starting at `state`; if the floor is on and the vehicle is at or below z = 0 and
+    /// at rest, it starts landed.
+    pub fn new(airframe: Airframe, config: PlantConfig, mut state: RigidState) -> Self {
+        let mut landed = false;
+        if config.floor && state.p.z <= 0.0 {
+            state.p.z = 0.0;
+            state.v = Vector3::zeros();
+            state.w = Vector3::zeros();
+            landed = true;
+        }
+        let g = airframe.gravity;
+        let sf = state.r.transpose() * Vector3::new(0.0, 0.0, g);
+        Self {
+            airframe,
+            config,
+            state,
+            thrust_state: [0.0; 6],
+            efficiency: [1.0; 6],
+            landed,
+            specific_force: if landed { sf } else { Vector3::zeros() },
+        }
+    }
+
+    pub fn state(&self) -> &RigidState {
+        &self.state
+    }
+
+    /// Whether the vehicle rests on the floor.
+    pub fn landed(&self) -> bool {
+        self.landed
+    }
+
+    /// Thrust each rotor currently produces, N.
+    pub fn thrusts(&self) -> [f64; 6] {
+        let mut f = [0.0; 6];
+        for (i, x) in f.iter_mut().enumerate() {
+            *x = self.thrust_state[i] * (1.0 + self.config.thrust_error[i]) * self.efficiency[i];
+        }
+        f
+    }
+
+    /// Ideal accelerometer: specific force in the body frame, m/s².
+    pub fn specific_force(&self) -> Vector3<f64> {
+        self.specific_force
+    }
+
+    /// Sets rotor `i`'s (0-based) efficiency: 0 fails it, 1 restores it.
+    pub fn set_rotor_efficiency(&mut self, i: usize, efficiency: f64) {
+        if i < 6 && efficiency.is_finite() {
+            self.efficiency[i] = efficiency.clamp(0.0, 1.0);
+        }
+    }
+
+    /// Body acceleration `V̇` from Newton-Euler (3.2) for attitude `r`, twist `(v, w)` and the
+    /// non-gravitational body wrench `wrench`.
+    fn accel(&self, r: &Matrix3<f64>, v: &Vector3<f64>, w: &Vector3<f64>, wrench: &Vector6<f64>) -> Vector6<f64> {
+        let af = &self.airframe;
+        let f = wrench.fixed_rows::<3>(0).into_owned();
+        let tau = wrench.fixed_rows::<3>(3).into_owned();
+        let g_body = r.transpose() * Vector3::new(0.0, 0.0, -af.gravity);
+        let vd = f / af.mass - w.cross(v) + g_body;
+        let iw = af.inertia * w;
+        let wd = af
+            .inertia
+            .try_inverse()
+            .unwrap_or_else(Matrix3::zeros)
+            * (tau - w.cross(&iw));
+        Vector6::new(vd.x, vd.y, vd.z, wd.x, wd.y, wd.z)
+    }
+
+    /// Body wrench of the rotors and the external loads at attitude `r`.
+    fn total_wrench(&self, r: &Matrix3<f64>, ext: &ExternalLoads) -> Vector6<f64> {
+        let mut w = self.airframe.wrench(&self.thrusts()) + ext.wrench_body;
+        let fw = r.transpose() * ext.force_world;
+        w[0] += fw.x;
+        w[1] += fw.y;
+        w[2] += fw.z;
+        w
+    }
+
+    /// Advances one step `config.dt_s` with rotor commands `cmd` (N, clamped to `[0, f_max]`;
+    /// non-finite commands count as 0) and loads `ext`.
+    pub fn step(&mut self, cmd: &[f64; 6], ext: &ExternalLoads) -> Option<ContactEvent> {
+        let h = self.config.dt_s;
+        let alpha = if self.config.motor_tau_s > 0.0 {
+            1.0 - (-h / self.config.motor_tau_s).exp()
+        } else {
+            1.0
+        };
+        for (i, c) in cmd.iter().enumerate() {
+            let c = if c.is_finite() { c.clamp(0.0, self.airframe.f_max) } else { 0.0 };
+            self.thrust_state[i] += alpha * (c - self.thrust_state[i]);
+        }
+
+        let mut event = None;
+        if self.landed {
+            let wrench = self.total_wrench(&self.state.r, ext);
+            let up = (self.state.r * wrench.fixed_rows::<3>(0)).z;
+            if up > self.airframe.mass * self.airframe.gravity {
+                self.landed = false;
+                event = Some(ContactEvent::Liftoff);
+            } else {
+                self.specific_force =
+                    self.state.r.transpose() * Vector3::new(0.0, 0.0, self.airframe.gravity);
+                return None;
+            }
+        }
+
+        // Munthe-Kaas RK4 on SE(3) × ℝ⁶: y = (g, V), ġ = g V̂, V̇ = a(R, V).
+        let s0 = self.state;
+        let v0 = s0.twist();
+        let eval = |u: &Vector6<f64>, du: &Vector6<f64>| -> (Vector6<f64>, Vector6<f64>) {
+            let (dr, _) = exp_se3(u);
+            let r = s0.r * dr;
+            let vv = v0 + du;
+            let lin = vv.fixed_rows::<3>(0).into_owned();
+            let ang = vv.fixed_rows::<3>(3).into_owned();
+            let wrench = self.total_wrench(&r, ext);
+            (dexp_inv_body(u, &vv), self.accel(&r, &lin, &ang, &wrench))
+        };
+        let z = Vector6::zeros();
+        let (k1, a1) = eval(&z, &z);
+        let (k2, a2) = eval(&(k1 * (h / 2.0)), &(a1 * (h / 2.0)));
+        let (k3, a3) = eval(&(k2 * (h / 2.0)), &(a2 * (h / 2.0)));
+        let (k4, a4) = eval(&(k3 * h), &(a3 * h));
+        let theta = (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        let dv = (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+        let (dr, dp) = exp_se3(&theta);
+        let mut s1 = RigidState {
+            r: reorthonormalize(&(s0.r * dr)),
+            p: s0.p + s0.r * dp,
+            v: s0.v + dv.fixed_rows::<3>(0),
+            w: s0.w + dv.fixed_rows::<3>(3),
+        };
+        let wrench = self.total_wrench(&s1.r, ext);
+        self.specific_force = wrench.fixed_rows::<3>(0) / self.airframe.mass;
+
+        if self.config.floor && s1.p.z < 0.0 {
+            let vz = (s1.r * s1.v).z;
+            s1.p.z = 0.0;
+            if vz <= 0.0 {
+                s1.v = Vector3::zeros();
+                s1.w = Vector3::zeros();
+                self.landed = true;
+                self.specific_force =
+                    s1.r.transpose() * Vector3::new(0.0, 0.0, self.airframe.gravity);
+                event = Some(ContactEvent::Touchdown { speed_mps: -vz });
+            }
+        }
+        if !(s1.r.iter().all(|x| x.is_finite())
+            && s1.p.iter().all(|x| x.is_finite())
+            && s1.v.iter().all(|x| x.is_finite())
+            && s1.w.iter().all(|x| x.is_finite()))
+        {
+            // Keep the last finite state rather than propagate NaN; the caller sees no motion.
+            return event;
+        }
+        self.state = s1;
+        event
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::airframe::{StructureSpec, VehicleSpec};
+    use crate::geom::{exp_so3, from_rpy};
+
+    fn airframe(gravity: f64) -> Airframe {
+        let v = VehicleSpec {
+            gravity_mps2: gravity,
+            ..VehicleSpec::default()
+        };
+        Airframe::new(&v, &StructureSpec::default()).unwrap()
+    }
+
+    fn free_config(dt: f64) -> PlantConfig {
+        PlantConfig {
+            dt_s: dt,
+            motor_tau_s: 0.0,
+            thrust_error: [0.0; 6],
+            floor: false,
+        }
+    }
+
+    fn spinning(af: Airframe, dt: f64) -> Plant {
+        let s = RigidState {
+            r: from_rpy(&Vector3::new(0.3, -0.2, 1.0)),
+            p: Vector3::new(0.0, 0.0, 1.0),
+            v: Vector3::new(0.4, -0.1, 0.2),
+            w: Vector3::new(3.0, 0.5, 8.0),
+        };
+        Plant::new(af, free_config(dt), s)
+    }
+
+    fn energy(p: &Plant) -> f64 {
+        let s = p.state();
+        let af = &p.airframe;
+        0.5 * af.mass * s.v.norm_squared() + 0.5 * s.w.dot(&(af.inertia * s.w))
+    }
+
+    fn momentum(p: &Plant) -> Vector3<f64> {
+        let s = p.state();
+        s.r * (p.airframe.inertia * s.w)
+    }
+
+    #[test]
+    fn torque_free_motion_conserves_energy_momentum_and_orthonormality() {
+        // An asymmetric inertia makes the rotation non-trivial (intermediate-axis dynamics).
+        let mut af = airframe(0.0);
+        af.inertia = Matrix3::from_diagonal(&Vector3::new(2.5e-3, 3.5e-3, 4.6e-3));
+        let mut p = spinning(af, 1e-3);
+        let e0 = energy(&p);
+        let l0 = momentum(&p);
+        let pv0 = p.state().world_velocity();
+        let p0 = p.state().p;
+        let mut max_orth: f64 = 0.0;
+        for _ in 0..10_000 {
+            p.step(&[0.0; 6], &ExternalLoads::default());
+            let r = p.state().r;
+            max_orth = max_orth.max((r.transpose() * r - Matrix3::identity()).norm());
+        }
+        let e1 = energy(&p);
+        assert!(((e1 - e0) / e0).abs() < 1e-8, "energy drift {}", (e1 - e0) / e0);
+        assert!((momentum(&p) - l0).norm() / l0.norm() < 1e-8);
+        assert!(max_orth < 1e-12, "orthonormality error {max_orth}");
+        // The centre of mass moves in a straight line at constant world velocity.
+        assert!((p.state().world_velocity() - pv0).norm() < 1e-8);
+        assert!((p.state().p - (p0 + pv0 * 10.0)).norm() < 1e-6);
+    }
+
+    #[test]
+    fn step_is_fourth_order() {
+        let mut af = airframe(0.0);
+        af.inertia = Matrix3::from_diagonal(&Vector3::new(2.5e-3, 3.5e-3, 4.6e-3));
+        let run = |dt: f64| {
+            let mut p = spinning(af.clone(), dt);
+            let n = (1.0 / dt).round() as usize;
+            for _ in 0..n {
+                p.step(&[0.0; 6], &ExternalLoads::default());
+            }
+            *p.state()
+        };
+        let exact = run(1e-4);
+        let err = |s: RigidState| (s.r - exact.r).norm() + (s.w - exact.w).norm() * 1e-2;
+        let e1 = err(run(4e-3));
+        let e2 = err(run(2e-3));
+        let ratio = e1 / e2;
+        assert!(ratio > 12.0 && ratio < 20.0, "error ratio {ratio} ({e1}, {e2})");
+    }
+
+    #[test]
+    fn free_fall_follows_the_parabola_while_spinning() {
+        let mut p = spinning(airframe(9.8), 1e-3);
+        let p0 = p.state().p;
+        let v0 = p.state().world_velocity();
+        for _ in 0..1000 {
+            p.step(&[0.0; 6], &ExternalLoads::default());
+        }
+        let expect = p0 + v0 - Vector3::new(0.0, 0.0, 0.5 * 9.8);
+        assert!((p.state().p - expect).norm() < 1e-9, "{:?}", p.state().p - expect);
+        // An ideal accelerometer reads zero in free fall.
+        assert!(p.specific_force().norm() < 1e-12);
+    }
+
+    #[test]
+    fn hover_with_allocation_thrusts_is_an_equilibrium() {
+        let af = airframe(9.8);
+        for r in [Matrix3::identity(), from_rpy(&Vector3::new(0.1, -0.15, 0.7))] {
+            let f = af.allocate(&af.hover_wrench(&r));
+            assert!(f.iter().all(|x| *x > 0.0 && *x < af.f_max));
+            let s = RigidState::at_rest(r, Vector3::new(0.0, 0.0, 0.8));
+            let mut p = Plant::new(af.clone(), free_config(1e-3), s);
+            for _ in 0..5000 {
+                p.step(&f, &ExternalLoads::default());
+            }
+            let s1 = p.state();
+            assert!((s1.p - s.p).norm() < 1e-9);
+            assert!(s1.v.norm() < 1e-9 && s1.w.norm() < 1e-9);
+            assert!((s1.r - r).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn known_wrench_gives_the_analytic_acceleration() {
+        let af = airframe(9.8);
+        let r = from_rpy(&Vector3::new(0.2, 0.1, -0.5));
+        let w = Vector6::new(0.5, -0.3, 7.0, 0.01, -0.02, 0.004);
+        let f = af.allocate(&w);
+        let h = 1e-5;
+        let s = RigidState::at_rest(r, Vector3::new(0.0, 0.0, 1.0));
+        let mut p = Plant::new(af.clone(), free_config(h), s);
+        p.step(&f, &ExternalLoads::default());
+        let g = r.transpose() * Vector3::new(0.0, 0.0, -9.8);
+        let vd = w.fixed_rows::<3>(0) / af.mass + g;
+        let wd = af.inertia.try_inverse().unwrap() * w.fixed_rows::<3>(3);
+        assert!((p.state().v / h - vd).norm() < 1e-4 * vd.norm());
+        assert!((p.state().w / h - wd).norm() < 1e-4 * wd.norm());
+        // The accelerometer reads the thrust acceleration (no gravity).
+        assert!((p.specific_force() - w.fixed_rows::<3>(0) / af.mass).norm() < 1e-3);
+    }
+
+    #[test]
+    fn external_loads_act_in_their_frames() {
+        let af = airframe(9.8);
+        let r = exp_so3(&Vector3::new(0.0, 0.0, core::f64::consts::FRAC_PI_2));
+        let hover = af.allocate(&af.hover_wrench(&r));
+        let h = 1e-5;
+        // World force along +x; body force along body +x (= world +y after the yaw).
+        let ext = ExternalLoads {
+            force_world: Vector3::new(0.63, 0.0, 0.0),
+            wrench_body: Vector6::new(1.26, 0.0, 0.0, 0.0, 0.0, 0.0),
+        };
+        let mut p = Plant::new(af, free_config(h), RigidState::at_rest(r, Vector3::new(0.0, 0.0, 1.0)));
+        p.step(&hover, &ext);
+        let a = p.state().world_velocity() / h;
+        assert!((a - Vector3::new(1.0, 2.0, 0.0)).norm() < 1e-3, "{a:?}");
+    }
+
+    #[test]
+    fn rests_on_the_floor_until_thrust_exceeds_weight_then_lands_without_penetrating() {
+        let af = airframe(9.8);
+        let cfg = PlantConfig {
+            motor_tau_s: 0.0,
+            ..PlantConfig::default()
+        };
+        let mut p = Plant::new(af.clone(), cfg, RigidState::at_rest(Matrix3::identity(), Vector3::zeros()));
+        assert!(p.landed());
+        let hover = af.allocate(&af.hover_wrench(&Matrix3::identity()));
+        let weak = hover.map(|x| 0.9 * x);
+        for _ in 0..500 {
+            assert_eq!(p.step(&weak, &ExternalLoads::default()), None);
+        }
+        assert_eq!(p.state().p, Vector3::zeros());
+        assert!((p.specific_force() - Vector3::new(0.0, 0.0, 9.8)).norm() < 1e-12);
+        let strong = hover.map(|x| 1.2 * x);
+        assert_eq!(p.step(&strong, &ExternalLoads::default()), Some(ContactEvent::Liftoff));
+        for _ in 0..500 {
+            p.step(&strong, &ExternalLoads::default());
+        }
+        assert!(p.state().p.z > 0.1);
+        // Motors off: it falls back, touches down once and stays at z = 0.
+        let mut touchdowns = 0;
+        for _ in 0..3000 {
+            if let Some(ContactEvent::Touchdown { speed_mps }) = p.step(&[0.0; 6], &ExternalLoads::default()) {
+                assert!(speed_mps > 0.5);
+                touchdowns += 1;
+            }
+            assert!(p.state().p.z >= 0.0);
+        }
+        assert_eq!(touchdowns, 1);
+        assert!(p.landed() && p.state().v.norm() == 0.0);
+    }
+
+    #[test]
+    fn motor_lag_is_first_order_and_thrust_saturates() {
+        let af = airframe(9.8);
+        let f_max = af.f_max;
+        let mut p = Plant::new(af, PlantConfig { floor: false, ..PlantConfig::default() }, RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 5.0)));
+        let cmd = [1.0, 1.0, 1.0, 1.0, 1.0, 10.0];
+        for _ in 0..30 {
+            p.step(&cmd, &ExternalLoads::default());
+        }
+        // After one time constant: 1 - e^-1 of the (clamped) command.
+        let k = 1.0 - (-1.0f64).exp();
+        assert!((p.thrusts()[0] - k).abs() < 1e-9);
+        assert!((p.thrusts()[5] - k * f_max).abs() < 1e-9);
+        p.set_rotor_efficiency(2, 0.0);
+        assert_eq!(p.thrusts()[2], 0.0);
+    }
+}

@@ -1,0 +1,349 @@
+//! The simulation: plant, low-level controller, motion capture, operator and disturbances
+//! advanced together on one virtual clock (integer microseconds). No I/O: messages from the
+//! links go in through `handle_*`, messages for the links collect in the [`Outbox`]. The binary
+//! pumps real sockets around it; tests drive it directly.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+
+use mavlink::MavHeader;
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::airframe::Airframe;
+use crate::geom::{from_rpy, rpy};
+use crate::lowlevel::LowLevel;
+use crate::mavio::{LinkStats, Msg};
+use crate::metrics::{self, FlightMetrics, Sample};
+use crate::mocap::{Mocap, MocapSample};
+use crate::operator::Operator;
+use crate::plant::{ContactEvent, ExternalLoads, Plant, RigidState};
+use crate::scenario::{Disturbances, Scenario, ScenarioError};
+
+/// Messages waiting to be sent, per link.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    /// Low-level controller → companion.
+    pub autopilot: Vec<Msg>,
+    /// Motion capture → companion.
+    pub mocap: Vec<Msg>,
+    /// Operator → companion (ground-station link).
+    pub gcs: Vec<Msg>,
+}
+
+/// A logged event.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Event {
+    pub t_s: f64,
+    pub source: &'static str,
+    #[serde(flatten)]
+    pub detail: serde_json::Value,
+}
+
+/// The end-of-run report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub sim_time_s: f64,
+    pub metrics: FlightMetrics,
+    /// Time with at least one rotor command clipped to `[0, f_max]` while armed, s.
+    pub saturation_time_s: f64,
+    pub failsafe_events: usize,
+    pub setpoints_accepted: u64,
+    pub setpoints_rejected: u64,
+    pub mocap_captured: u64,
+    /// Mocap samples suppressed by dropout windows.
+    pub mocap_dropouts: u64,
+    pub touchdowns: usize,
+    pub max_touchdown_speed_mps: f64,
+    pub armed_at_end: bool,
+    pub final_position_m: [f64; 3],
+    pub final_rpy_rad: [f64; 3],
+    /// Per-link counters (received frames, garbage, CRC errors, sequence gaps, send drops).
+    pub links: BTreeMap<String, LinkStats>,
+    pub events: Vec<Event>,
+}
+
+/// The simulated world.
+pub struct Sim {
+    pub scenario: Scenario,
+    pub plant: Plant,
+    pub lowlevel: LowLevel,
+    pub mocap: Mocap,
+    pub operator: Operator,
+    disturbances: Disturbances,
+    now_us: u64,
+    dt_us: u64,
+    pub outbox: Outbox,
+    events: Vec<Event>,
+    samples: Vec<Sample>,
+    next_sample_us: u64,
+    sample_us: u64,
+    saturation_us: u64,
+    failures_done: Vec<bool>,
+    touchdowns: usize,
+    max_touchdown_speed: f64,
+    log: Option<Box<dyn Write + Send>>,
+    mocap_buf: Vec<MocapSample>,
+}
+
+const LOG_HEADER: &str = "t_s,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad,vx_mps,vy_mps,vz_mps,wx_rad_s,wy_rad_s,wz_rad_s,\
+f1_n,f2_n,f3_n,f4_n,f5_n,f6_n,cmd1_n,cmd2_n,cmd3_n,cmd4_n,cmd5_n,cmd6_n,\
+sp_fx_n,sp_fy_n,sp_fz_n,sp_wx_rad_s,sp_wy_rad_s,sp_wz_rad_s,armed,landed,saturated,\
+ref_x_m,ref_y_m,ref_z_m,ref_roll_rad,ref_pitch_rad,ref_yaw_rad";
+
+impl Sim {
+    /// Builds the world of `scenario` at t = 0.
+    pub fn new(scenario: Scenario) -> Result<Self, ScenarioError> {
+        scenario.validate()?;
+        let af = Airframe::new(&scenario.vehicle, &scenario.structure)
+            .map_err(|e| ScenarioError::Invalid(format!("vehicle/structure: {e}")))?;
+        let i = &scenario.initial;
+        let r = from_rpy(&Vector3::from(i.rpy_rad));
+        let state = RigidState {
+            r,
+            p: Vector3::from(i.position_m),
+            v: r.transpose() * Vector3::from(i.velocity_mps),
+            w: Vector3::from(i.rate_rad_s),
+        };
+        let plant = Plant::new(af.clone(), scenario.plant, state);
+        let lowlevel = LowLevel::new(scenario.lowlevel, af, scenario.seed.wrapping_add(1));
+        let mocap = Mocap::new(scenario.mocap.clone(), scenario.seed.wrapping_add(2));
+        let operator = Operator::new(scenario.operator.clone());
+        let disturbances = Disturbances::new(&scenario);
+        let dt_us = (scenario.plant.dt_s * 1e6).round() as u64;
+        let sample_us = ((1e6 / scenario.log_hz.max(1.0)).round() as u64).max(dt_us);
+        let n_fail = scenario.rotor_failures.len();
+        Ok(Self {
+            scenario,
+            plant,
+            lowlevel,
+            mocap,
+            operator,
+            disturbances,
+            now_us: 0,
+            dt_us,
+            outbox: Outbox::default(),
+            events: Vec::new(),
+            samples: Vec::new(),
+            next_sample_us: 0,
+            sample_us,
+            saturation_us: 0,
+            failures_done: vec![false; n_fail],
+            touchdowns: 0,
+            max_touchdown_speed: 0.0,
+            log: None,
+            mocap_buf: Vec::new(),
+        })
+    }
+
+    /// Streams the state log (CSV, one row per `log_hz` tick) to `w`.
+    pub fn set_log(&mut self, mut w: Box<dyn Write + Send>) -> std::io::Result<()> {
+        writeln!(w, "{LOG_HEADER}")?;
+        self.log = Some(w);
+        Ok(())
+    }
+
+    pub fn now_us(&self) -> u64 {
+        self.now_us
+    }
+
+    pub fn now_s(&self) -> f64 {
+        self.now_us as f64 * 1e-6
+    }
+
+    /// Plant step, µs.
+    pub fn dt_us(&self) -> u64 {
+        self.dt_us
+    }
+
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+
+    fn event(&mut self, source: &'static str, detail: serde_json::Value) {
+        self.events.push(Event {
+            t_s: self.now_s(),
+            source,
+            detail,
+        });
+    }
+
+    /// A message from the companion on the low-level link.
+    pub fn handle_autopilot(&mut self, header: &MavHeader, msg: &Msg) {
+        let mut replies = Vec::new();
+        self.lowlevel.handle(self.now_us, header, msg, &mut replies);
+        self.outbox.autopilot.extend(replies);
+        self.drain_lowlevel_events();
+    }
+
+    /// A message from the companion on the ground-station link.
+    pub fn handle_gcs(&mut self, header: &MavHeader, msg: &Msg) {
+        self.operator.handle(self.now_us, header, msg);
+        self.drain_operator_events();
+    }
+
+    fn drain_lowlevel_events(&mut self) {
+        for (t, e) in self.lowlevel.take_events() {
+            let detail = serde_json::to_value(e).unwrap_or_default();
+            self.events.push(Event {
+                t_s: t as f64 * 1e-6,
+                source: "lowlevel",
+                detail,
+            });
+        }
+    }
+
+    fn drain_operator_events(&mut self) {
+        for (t, e) in self.operator.take_events() {
+            let detail = serde_json::to_value(e).unwrap_or_default();
+            self.events.push(Event {
+                t_s: t as f64 * 1e-6,
+                source: "operator",
+                detail,
+            });
+        }
+    }
+
+    /// Advances the world by one plant step.
+    pub fn step(&mut self) {
+        let t = self.now_s();
+        for (k, f) in self.scenario.rotor_failures.clone().iter().enumerate() {
+            if !self.failures_done[k] && t >= f.at_s {
+                self.failures_done[k] = true;
+                self.plant.set_rotor_efficiency(f.rotor - 1, f.efficiency);
+                self.event(
+                    "fault",
+                    serde_json::json!({"event": "rotor_failure", "rotor": f.rotor, "efficiency": f.efficiency}),
+                );
+            }
+        }
+        let dt = self.dt_us as f64 * 1e-6;
+        let (force_world, wrench_body) = self.disturbances.at(t, dt);
+        let gyro = self.plant.state().w;
+        let mut msgs = Vec::new();
+        self.lowlevel.step(self.now_us, &gyro, &mut msgs);
+        self.outbox.autopilot.append(&mut msgs);
+        if self.lowlevel.armed() && self.lowlevel.saturated() {
+            self.saturation_us += self.dt_us;
+        }
+        let cmd = self.lowlevel.output();
+        let ev = self.plant.step(&cmd, &ExternalLoads { force_world, wrench_body });
+        self.now_us += self.dt_us;
+        match ev {
+            Some(ContactEvent::Liftoff) => self.event("plant", serde_json::json!({"event": "liftoff"})),
+            Some(ContactEvent::Touchdown { speed_mps }) => {
+                self.touchdowns += 1;
+                self.max_touchdown_speed = self.max_touchdown_speed.max(speed_mps);
+                self.event("plant", serde_json::json!({"event": "touchdown", "speed_mps": speed_mps}));
+            }
+            None => {}
+        }
+        let state = *self.plant.state();
+        let sf = self.plant.specific_force();
+        self.lowlevel.telemetry(self.now_us, &state, &sf, &mut msgs);
+        self.outbox.autopilot.append(&mut msgs);
+        self.mocap.step(self.now_us, &state, &mut self.mocap_buf);
+        for s in self.mocap_buf.drain(..) {
+            self.outbox.mocap.push(s.message(&self.mocap.config));
+        }
+        self.operator.step(self.now_us, &mut self.outbox.gcs);
+        self.drain_lowlevel_events();
+        self.drain_operator_events();
+        if self.now_us >= self.next_sample_us {
+            self.next_sample_us += self.sample_us;
+            self.record(&state);
+        }
+    }
+
+    /// Steps until the clock reaches `t_us`.
+    pub fn run_until(&mut self, t_us: u64) {
+        while self.now_us + self.dt_us <= t_us {
+            self.step();
+        }
+    }
+
+    fn record(&mut self, s: &RigidState) {
+        let armed = self.lowlevel.armed();
+        self.samples.push(Sample {
+            t: self.now_s(),
+            p: s.p,
+            r: s.r,
+            armed,
+        });
+        let Some(log) = self.log.as_mut() else {
+            return;
+        };
+        let e = rpy(&s.r);
+        let v = s.world_velocity();
+        let f = self.plant.thrusts();
+        let c = self.lowlevel.output();
+        let sp = self.lowlevel.setpoint();
+        let t = self.now_us as f64 * 1e-6;
+        let (rp, re) = match self.operator.reference_at(t) {
+            Some(r) => (r.position_m, r.rpy_rad),
+            None => ([f64::NAN; 3], [f64::NAN; 3]),
+        };
+        let mut row = format!(
+            "{t:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
+            s.p.x, s.p.y, s.p.z, e.x, e.y, e.z, v.x, v.y, v.z, s.w.x, s.w.y, s.w.z
+        );
+        for x in f.iter().chain(c.iter()) {
+            row.push_str(&format!(",{x:.5}"));
+        }
+        for x in sp.force.iter().chain(sp.rate.iter()) {
+            row.push_str(&format!(",{x:.5}"));
+        }
+        row.push_str(&format!(
+            ",{},{},{}",
+            u8::from(armed),
+            u8::from(self.plant.landed()),
+            u8::from(self.lowlevel.saturated())
+        ));
+        for x in rp.iter().chain(re.iter()) {
+            row.push_str(&format!(",{x:.5}"));
+        }
+        if writeln!(log, "{row}").is_err() {
+            self.log = None;
+        }
+    }
+
+    /// The end-of-run report; `links` are the I/O shell's counters (empty in-process).
+    pub fn summary(&mut self, links: BTreeMap<String, LinkStats>) -> Summary {
+        if let Some(log) = self.log.as_mut() {
+            let _ = log.flush();
+        }
+        let dt = self.sample_us as f64 * 1e-6;
+        let start = Vector3::from(self.scenario.initial.position_m);
+        let m = metrics::compute(&self.samples, dt, &self.scenario.operator.reference, start, self.now_s());
+        let s = self.plant.state();
+        let e = rpy(&s.r);
+        Summary {
+            sim_time_s: self.now_s(),
+            metrics: m,
+            saturation_time_s: self.saturation_us as f64 * 1e-6,
+            failsafe_events: self
+                .events
+                .iter()
+                .filter(|e| e.detail.get("event").and_then(|v| v.as_str()) == Some("failsafe"))
+                .count(),
+            setpoints_accepted: self.lowlevel.setpoints_accepted,
+            setpoints_rejected: self.lowlevel.setpoints_rejected,
+            mocap_captured: self.mocap.captured,
+            mocap_dropouts: self.mocap.dropped,
+            touchdowns: self.touchdowns,
+            max_touchdown_speed_mps: self.max_touchdown_speed,
+            armed_at_end: self.lowlevel.armed(),
+            final_position_m: [s.p.x, s.p.y, s.p.z],
+            final_rpy_rad: [e.x, e.y, e.z],
+            links,
+            events: self.events.clone(),
+        }
+    }
+
+    /// Whether any failsafe event has happened.
+    pub fn failsafe_fired(&self) -> bool {
+        self.events
+            .iter()
+            .any(|e| e.source == "lowlevel" && e.detail.get("event").and_then(|v| v.as_str()) == Some("failsafe"))
+    }
+}
