@@ -210,7 +210,11 @@ impl Airframe {
         let mut f = self.allocate(w);
         let mut sat = false;
         for x in &mut f {
-            let c = if x.is_finite() { x.clamp(0.0, self.f_max) } else { 0.0 };
+            let c = if x.is_finite() {
+                x.clamp(0.0, self.f_max)
+            } else {
+                0.0
+            };
             if (c - *x).abs() > 1e-9 || !x.is_finite() {
                 sat = true;
             }
@@ -248,7 +252,8 @@ mod tests {
             let axis = af.rotor_axis[i];
             assert!((axis.norm() - 1.0).abs() < 1e-12);
             assert!((w.fixed_rows::<3>(0) - axis * 2.0).norm() < 1e-12);
-            let torque = af.rotor_pos[i].cross(&(axis * 2.0)) + axis * (2.0 * af.spin[i] * af.kappa);
+            let torque =
+                af.rotor_pos[i].cross(&(axis * 2.0)) + axis * (2.0 * af.spin[i] * af.kappa);
             assert!((w.fixed_rows::<3>(3) - torque).norm() < 1e-12);
         }
     }

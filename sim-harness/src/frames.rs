@@ -18,26 +18,34 @@ pub fn flip_rotation(r: &Matrix3<f64>) -> Matrix3<f64> {
 /// MAVLink attitude quaternion `[w, x, y, z]` (rotation NED → FRD, i.e. the body attitude in
 /// NED) of a world attitude `r`.
 pub fn quat_ned_frd(r: &Matrix3<f64>) -> [f32; 4] {
-    let q = UnitQuaternion::from_matrix_eps(
-        &flip_rotation(r),
-        1e-15,
-        50,
-        UnitQuaternion::identity(),
-    );
+    let q =
+        UnitQuaternion::from_matrix_eps(&flip_rotation(r), 1e-15, 50, UnitQuaternion::identity());
     let q = q.quaternion();
     let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-    [(s * q.w) as f32, (s * q.i) as f32, (s * q.j) as f32, (s * q.k) as f32]
+    [
+        (s * q.w) as f32,
+        (s * q.i) as f32,
+        (s * q.j) as f32,
+        (s * q.k) as f32,
+    ]
 }
 
 /// World attitude from a MAVLink quaternion `[w, x, y, z]` (NED → FRD). Returns `None` unless
 /// the quaternion is finite and of unit norm within 1e-3.
 pub fn rotation_from_quat_ned_frd(q: &[f32; 4]) -> Option<Matrix3<f64>> {
-    let q = Quaternion::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]), f64::from(q[3]));
+    let q = Quaternion::new(
+        f64::from(q[0]),
+        f64::from(q[1]),
+        f64::from(q[2]),
+        f64::from(q[3]),
+    );
     let n = q.norm();
     if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
         return None;
     }
-    let r = UnitQuaternion::from_quaternion(q).to_rotation_matrix().into_inner();
+    let r = UnitQuaternion::from_quaternion(q)
+        .to_rotation_matrix()
+        .into_inner();
     Some(flip_rotation(&r))
 }
 

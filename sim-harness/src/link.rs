@@ -200,7 +200,9 @@ impl Link {
             }
             Endpoint::Pty => {
                 let (mut master, slave) = TTYPort::pair().map_err(io::Error::other)?;
-                master.set_timeout(Duration::ZERO).map_err(io::Error::other)?;
+                master
+                    .set_timeout(Duration::ZERO)
+                    .map_err(io::Error::other)?;
                 let name = slave
                     .name()
                     .ok_or_else(|| io::Error::other("pseudo-terminal without a name"))?;

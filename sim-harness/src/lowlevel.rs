@@ -65,7 +65,7 @@ impl Default for LowLevelConfig {
             component_id: 1,
             control_hz: 400.0,
             kp: [20.0; 3],
-            ki: [10.0; 3],
+            ki: [40.0; 3],
             kd: [0.0; 3],
             integral_limit_rad: 0.5,
             setpoint_timeout_s: 0.3,
@@ -93,7 +93,9 @@ pub enum FailsafeReason {
 pub enum LowLevelEvent {
     Armed,
     Disarmed,
-    Failsafe { reason: FailsafeReason },
+    Failsafe {
+        reason: FailsafeReason,
+    },
     /// A SET_ATTITUDE_TARGET with non-finite or out-of-range values was dropped.
     SetpointRejected,
     /// The first setpoint after arming arrived.
@@ -230,6 +232,7 @@ impl LowLevel {
                         self.last_setpoint_us = now_us;
                         self.last_heartbeat_us = self.last_heartbeat_us.max(now_us);
                         self.events.push((now_us, LowLevelEvent::Armed));
+                        self.next_heartbeat_us = now_us;
                         out.push(status(MavSeverity::MAV_SEVERITY_INFO, "low-level: armed"));
                     }
                     MavResult::MAV_RESULT_ACCEPTED
@@ -237,7 +240,11 @@ impl LowLevel {
                     if self.armed {
                         self.disarm();
                         self.events.push((now_us, LowLevelEvent::Disarmed));
-                        out.push(status(MavSeverity::MAV_SEVERITY_INFO, "low-level: disarmed"));
+                        self.next_heartbeat_us = now_us;
+                        out.push(status(
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            "low-level: disarmed",
+                        ));
                     }
                     MavResult::MAV_RESULT_ACCEPTED
                 } else {
@@ -312,10 +319,17 @@ impl LowLevel {
             };
             if let Some(reason) = reason {
                 self.disarm();
-                self.events.push((now_us, LowLevelEvent::Failsafe { reason }));
+                self.events
+                    .push((now_us, LowLevelEvent::Failsafe { reason }));
+                // Report the state change in the next heartbeat, now.
+                self.next_heartbeat_us = now_us;
                 let text = match reason {
-                    FailsafeReason::SetpointTimeout => "low-level failsafe: setpoint timeout, rotors stopped",
-                    FailsafeReason::HeartbeatTimeout => "low-level failsafe: heartbeat timeout, rotors stopped",
+                    FailsafeReason::SetpointTimeout => {
+                        "low-level failsafe: setpoint timeout, rotors stopped"
+                    }
+                    FailsafeReason::HeartbeatTimeout => {
+                        "low-level failsafe: heartbeat timeout, rotors stopped"
+                    }
                 };
                 out.push(status(MavSeverity::MAV_SEVERITY_CRITICAL, text));
             }
@@ -341,7 +355,8 @@ impl LowLevel {
             None => Vector3::zeros(),
         };
         self.prev_rate = Some(*gyro);
-        let alpha = Vector3::from_fn(|i, _| c.kp[i] * e[i] + c.ki[i] * self.integral[i] + c.kd[i] * d[i]);
+        let alpha =
+            Vector3::from_fn(|i, _| c.kp[i] * e[i] + c.ki[i] * self.integral[i] + c.kd[i] * d[i]);
         let inertia = self.airframe.inertia;
         let tau = inertia * alpha + gyro.cross(&(inertia * gyro));
         let f = self.setpoint.force;
@@ -354,7 +369,13 @@ impl LowLevel {
 
     /// Appends the telemetry that is due at `now_us` for the true `state` and accelerometer
     /// `specific_force` (body frame, m/s²).
-    pub fn telemetry(&mut self, now_us: u64, state: &RigidState, specific_force: &Vector3<f64>, out: &mut Vec<Msg>) {
+    pub fn telemetry(
+        &mut self,
+        now_us: u64,
+        state: &RigidState,
+        specific_force: &Vector3<f64>,
+        out: &mut Vec<Msg>,
+    ) {
         if now_us >= self.next_heartbeat_us {
             let p = period_us(self.config.heartbeat_hz);
             self.next_heartbeat_us = (now_us / p + 1) * p;

@@ -58,7 +58,13 @@ pub struct FlightMetrics {
 
 /// Computes the metrics of `samples` (time-ordered, uniform spacing `dt`) against `reference`
 /// starting from `start_position`.
-pub fn compute(samples: &[Sample], dt: f64, reference: &[ReferencePose], start_position: Vector3<f64>, end_s: f64) -> FlightMetrics {
+pub fn compute(
+    samples: &[Sample],
+    dt: f64,
+    reference: &[ReferencePose],
+    start_position: Vector3<f64>,
+    end_s: f64,
+) -> FlightMetrics {
     let mut refs: Vec<ReferencePose> = reference.to_vec();
     refs.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     let mut steps = Vec::new();
@@ -67,7 +73,10 @@ pub fn compute(samples: &[Sample], dt: f64, reference: &[ReferencePose], start_p
         let seg_end = refs.get(k + 1).map_or(end_s, |n| n.at_s).min(end_s);
         let target = Vector3::from(r.position_m);
         let rr = r.rotation();
-        let seg: Vec<&Sample> = samples.iter().filter(|s| s.t >= r.at_s && s.t < seg_end).collect();
+        let seg: Vec<&Sample> = samples
+            .iter()
+            .filter(|s| s.t >= r.at_s && s.t < seg_end)
+            .collect();
         let d = target - prev;
         let step = d.norm();
         prev = target;
@@ -77,7 +86,12 @@ pub fn compute(samples: &[Sample], dt: f64, reference: &[ReferencePose], start_p
         let err = |s: &Sample| (s.p - target).norm();
         let n = seg.len() as f64;
         let rms_p = (seg.iter().map(|s| err(s).powi(2)).sum::<f64>() / n).sqrt();
-        let rms_a = (seg.iter().map(|s| rotation_distance(&s.r, &rr).powi(2)).sum::<f64>() / n).sqrt();
+        let rms_a = (seg
+            .iter()
+            .map(|s| rotation_distance(&s.r, &rr).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
         let max_p = seg.iter().map(|s| err(s)).fold(0.0, f64::max);
         let tail: Vec<&&Sample> = seg.iter().filter(|s| s.t >= seg_end - 1.0).collect();
         let sse = if tail.is_empty() {
@@ -128,7 +142,7 @@ pub fn compute(samples: &[Sample], dt: f64, reference: &[ReferencePose], start_p
         if !s.armed {
             continue;
         }
-        let r = refs.iter().filter(|r| r.at_s <= s.t).next_back();
+        let r = refs.iter().rfind(|r| r.at_s <= s.t);
         if let Some(r) = r {
             sum_p += (s.p - Vector3::from(r.position_m)).norm_squared();
             sum_a += rotation_distance(&s.r, &r.rotation()).powi(2);

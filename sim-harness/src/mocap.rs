@@ -196,7 +196,9 @@ mod tests {
         // 3 s at 100 Hz minus 0.5 s of dropout, minus the last 0.15 s still in the delay line.
         assert_eq!(m.dropped, 50);
         assert_eq!(got.len(), 300 - 50 - 15);
-        assert!(got.iter().all(|x| !(1_000_000..1_500_000).contains(&x.capture_us)));
+        assert!(got
+            .iter()
+            .all(|x| !(1_000_000..1_500_000).contains(&x.capture_us)));
         let msg = got[0].message(&m.config);
         let Msg::ATT_POS_MOCAP(d) = msg else { panic!() };
         assert_eq!((d.x, d.y, d.z), (1.0, -2.0, -3.0));

@@ -6,8 +6,8 @@
 
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavResult, MavState,
-    MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::MavHeader;
 use nalgebra::{Matrix3, Vector3};
@@ -173,24 +173,26 @@ impl Operator {
         let rot = r.rotation();
         let yaw_ned = rpy(&flip_rotation(&rot)).z;
         let ms = (now_us / 1000) as u32;
-        out.push(Msg::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-            time_boot_ms: ms,
-            x: p.x as f32,
-            y: p.y as f32,
-            z: p.z as f32,
-            yaw: yaw_ned as f32,
-            type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-            target_system: self.config.target_system,
-            target_component: self.config.target_component,
-            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
-        }));
+        out.push(Msg::SET_POSITION_TARGET_LOCAL_NED(
+            SET_POSITION_TARGET_LOCAL_NED_DATA {
+                time_boot_ms: ms,
+                x: p.x as f32,
+                y: p.y as f32,
+                z: p.z as f32,
+                yaw: yaw_ned as f32,
+                type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+                target_system: self.config.target_system,
+                target_component: self.config.target_component,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+            },
+        ));
         out.push(Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
             time_boot_ms: ms,
             q: quat_ned_frd(&rot),
@@ -228,7 +230,8 @@ impl Operator {
                 self.next_reference_us = now_us + p;
             }
             if changed {
-                self.events.push((now_us, OperatorEvent::ReferenceChanged { index: i }));
+                self.events
+                    .push((now_us, OperatorEvent::ReferenceChanged { index: i }));
             }
         }
         self.current_ref = idx;
@@ -264,7 +267,9 @@ impl Operator {
 
     /// Handles one message from the companion.
     pub fn handle(&mut self, now_us: u64, header: &MavHeader, msg: &Msg) {
-        if header.system_id == u32::from(self.config.system_id) && header.component_id == self.config.component_id {
+        if header.system_id == u32::from(self.config.system_id)
+            && header.component_id == self.config.component_id
+        {
             return;
         }
         if !self.companion_seen {
@@ -295,7 +300,12 @@ impl Operator {
                 ));
             }
             Msg::STATUSTEXT(s) => {
-                let text = s.text.to_str().unwrap_or("").trim_end_matches('\0').to_string();
+                let text = s
+                    .text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
                 self.events.push((
                     now_us,
                     OperatorEvent::CompanionText {
@@ -305,7 +315,12 @@ impl Operator {
                 ));
             }
             Msg::NAMED_VALUE_FLOAT(v) => {
-                let name = v.name.to_str().unwrap_or("").trim_end_matches('\0').to_string();
+                let name = v
+                    .name
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
                 match self.named_values.iter_mut().find(|(n, _)| *n == name) {
                     Some(e) => e.1 = v.value,
                     None => self.named_values.push((name, v.value)),

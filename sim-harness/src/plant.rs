@@ -157,18 +157,20 @@ impl Plant {
 
     /// Body acceleration `V̇` from Newton-Euler (3.2) for attitude `r`, twist `(v, w)` and the
     /// non-gravitational body wrench `wrench`.
-    fn accel(&self, r: &Matrix3<f64>, v: &Vector3<f64>, w: &Vector3<f64>, wrench: &Vector6<f64>) -> Vector6<f64> {
+    fn accel(
+        &self,
+        r: &Matrix3<f64>,
+        v: &Vector3<f64>,
+        w: &Vector3<f64>,
+        wrench: &Vector6<f64>,
+    ) -> Vector6<f64> {
         let af = &self.airframe;
         let f = wrench.fixed_rows::<3>(0).into_owned();
         let tau = wrench.fixed_rows::<3>(3).into_owned();
         let g_body = r.transpose() * Vector3::new(0.0, 0.0, -af.gravity);
         let vd = f / af.mass - w.cross(v) + g_body;
         let iw = af.inertia * w;
-        let wd = af
-            .inertia
-            .try_inverse()
-            .unwrap_or_else(Matrix3::zeros)
-            * (tau - w.cross(&iw));
+        let wd = af.inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * (tau - w.cross(&iw));
         Vector6::new(vd.x, vd.y, vd.z, wd.x, wd.y, wd.z)
     }
 
@@ -192,7 +194,11 @@ impl Plant {
             1.0
         };
         for (i, c) in cmd.iter().enumerate() {
-            let c = if c.is_finite() { c.clamp(0.0, self.airframe.f_max) } else { 0.0 };
+            let c = if c.is_finite() {
+                c.clamp(0.0, self.airframe.f_max)
+            } else {
+                0.0
+            };
             self.thrust_state[i] += alpha * (c - self.thrust_state[i]);
         }
 
@@ -325,7 +331,11 @@ mod tests {
             max_orth = max_orth.max((r.transpose() * r - Matrix3::identity()).norm());
         }
         let e1 = energy(&p);
-        assert!(((e1 - e0) / e0).abs() < 1e-8, "energy drift {}", (e1 - e0) / e0);
+        assert!(
+            ((e1 - e0) / e0).abs() < 1e-8,
+            "energy drift {}",
+            (e1 - e0) / e0
+        );
         assert!((momentum(&p) - l0).norm() / l0.norm() < 1e-8);
         assert!(max_orth < 1e-12, "orthonormality error {max_orth}");
         // The centre of mass moves in a straight line at constant world velocity.
@@ -350,7 +360,10 @@ mod tests {
         let e1 = err(run(4e-3));
         let e2 = err(run(2e-3));
         let ratio = e1 / e2;
-        assert!(ratio > 12.0 && ratio < 20.0, "error ratio {ratio} ({e1}, {e2})");
+        assert!(
+            ratio > 12.0 && ratio < 20.0,
+            "error ratio {ratio} ({e1}, {e2})"
+        );
     }
 
     #[test]
@@ -362,7 +375,11 @@ mod tests {
             p.step(&[0.0; 6], &ExternalLoads::default());
         }
         let expect = p0 + v0 - Vector3::new(0.0, 0.0, 0.5 * 9.8);
-        assert!((p.state().p - expect).norm() < 1e-9, "{:?}", p.state().p - expect);
+        assert!(
+            (p.state().p - expect).norm() < 1e-9,
+            "{:?}",
+            p.state().p - expect
+        );
         // An ideal accelerometer reads zero in free fall.
         assert!(p.specific_force().norm() < 1e-12);
     }
@@ -370,7 +387,10 @@ mod tests {
     #[test]
     fn hover_with_allocation_thrusts_is_an_equilibrium() {
         let af = airframe(9.8);
-        for r in [Matrix3::identity(), from_rpy(&Vector3::new(0.1, -0.15, 0.7))] {
+        for r in [
+            Matrix3::identity(),
+            from_rpy(&Vector3::new(0.1, -0.15, 0.7)),
+        ] {
             let f = af.allocate(&af.hover_wrench(&r));
             assert!(f.iter().all(|x| *x > 0.0 && *x < af.f_max));
             let s = RigidState::at_rest(r, Vector3::new(0.0, 0.0, 0.8));
@@ -415,7 +435,11 @@ mod tests {
             force_world: Vector3::new(0.63, 0.0, 0.0),
             wrench_body: Vector6::new(1.26, 0.0, 0.0, 0.0, 0.0, 0.0),
         };
-        let mut p = Plant::new(af, free_config(h), RigidState::at_rest(r, Vector3::new(0.0, 0.0, 1.0)));
+        let mut p = Plant::new(
+            af,
+            free_config(h),
+            RigidState::at_rest(r, Vector3::new(0.0, 0.0, 1.0)),
+        );
         p.step(&hover, &ext);
         let a = p.state().world_velocity() / h;
         assert!((a - Vector3::new(1.0, 2.0, 0.0)).norm() < 1e-3, "{a:?}");
@@ -428,7 +452,11 @@ mod tests {
             motor_tau_s: 0.0,
             ..PlantConfig::default()
         };
-        let mut p = Plant::new(af.clone(), cfg, RigidState::at_rest(Matrix3::identity(), Vector3::zeros()));
+        let mut p = Plant::new(
+            af.clone(),
+            cfg,
+            RigidState::at_rest(Matrix3::identity(), Vector3::zeros()),
+        );
         assert!(p.landed());
         let hover = af.allocate(&af.hover_wrench(&Matrix3::identity()));
         let weak = hover.map(|x| 0.9 * x);
@@ -438,7 +466,10 @@ mod tests {
         assert_eq!(p.state().p, Vector3::zeros());
         assert!((p.specific_force() - Vector3::new(0.0, 0.0, 9.8)).norm() < 1e-12);
         let strong = hover.map(|x| 1.2 * x);
-        assert_eq!(p.step(&strong, &ExternalLoads::default()), Some(ContactEvent::Liftoff));
+        assert_eq!(
+            p.step(&strong, &ExternalLoads::default()),
+            Some(ContactEvent::Liftoff)
+        );
         for _ in 0..500 {
             p.step(&strong, &ExternalLoads::default());
         }
@@ -446,7 +477,9 @@ mod tests {
         // Motors off: it falls back, touches down once and stays at z = 0.
         let mut touchdowns = 0;
         for _ in 0..3000 {
-            if let Some(ContactEvent::Touchdown { speed_mps }) = p.step(&[0.0; 6], &ExternalLoads::default()) {
+            if let Some(ContactEvent::Touchdown { speed_mps }) =
+                p.step(&[0.0; 6], &ExternalLoads::default())
+            {
                 assert!(speed_mps > 0.5);
                 touchdowns += 1;
             }
@@ -460,7 +493,14 @@ mod tests {
     fn motor_lag_is_first_order_and_thrust_saturates() {
         let af = airframe(9.8);
         let f_max = af.f_max;
-        let mut p = Plant::new(af, PlantConfig { floor: false, ..PlantConfig::default() }, RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 5.0)));
+        let mut p = Plant::new(
+            af,
+            PlantConfig {
+                floor: false,
+                ..PlantConfig::default()
+            },
+            RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 5.0)),
+        );
         let cmd = [1.0, 1.0, 1.0, 1.0, 1.0, 10.0];
         for _ in 0..30 {
             p.step(&cmd, &ExternalLoads::default());

@@ -172,7 +172,9 @@ impl Scenario {
         }
         let dt = self.plant.dt_s;
         if !(dt.is_finite() && dt > 0.0 && dt <= 2e-3) {
-            return bad("plant.dt_s must be in (0, 0.002] (at least 500 Hz; 1 kHz or faster recommended)");
+            return bad(
+                "plant.dt_s must be in (0, 0.002] (at least 500 Hz; 1 kHz or faster recommended)",
+            );
         }
         if ((dt * 1e6) - (dt * 1e6).round()).abs() > 1e-6 {
             return bad("plant.dt_s must be a whole number of microseconds");
@@ -192,7 +194,12 @@ impl Scenario {
             }
         }
         for r in &self.operator.reference {
-            if !r.position_m.iter().chain(r.rpy_rad.iter()).all(|x| x.is_finite()) {
+            if !r
+                .position_m
+                .iter()
+                .chain(r.rpy_rad.iter())
+                .all(|x| x.is_finite())
+            {
                 return bad("operator.reference entries must be finite");
             }
         }
@@ -272,7 +279,10 @@ mod tests {
     #[test]
     fn default_toml_round_trips_and_partial_files_fill_defaults() {
         let text = Scenario::default_toml();
-        assert_eq!(Scenario::from_toml(&text, "x").unwrap(), Scenario::default());
+        assert_eq!(
+            Scenario::from_toml(&text, "x").unwrap(),
+            Scenario::default()
+        );
         let s = Scenario::from_toml(
             "duration_s = 5.0\n[mocap]\nlatency_s = 0.05\n[structure]\nkind = \"pctr\"\nbeta_rad = 0.314\ngamma_rad = 0.0\n",
             "x",

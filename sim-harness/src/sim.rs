@@ -86,7 +86,8 @@ pub struct Sim {
     mocap_buf: Vec<MocapSample>,
 }
 
-const LOG_HEADER: &str = "t_s,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad,vx_mps,vy_mps,vz_mps,wx_rad_s,wy_rad_s,wz_rad_s,\
+const LOG_HEADER: &str =
+    "t_s,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad,vx_mps,vy_mps,vz_mps,wx_rad_s,wy_rad_s,wz_rad_s,\
 f1_n,f2_n,f3_n,f4_n,f5_n,f6_n,cmd1_n,cmd2_n,cmd3_n,cmd4_n,cmd5_n,cmd6_n,\
 sp_fx_n,sp_fy_n,sp_fz_n,sp_wx_rad_s,sp_wy_rad_s,sp_wz_rad_s,armed,landed,saturated,\
 ref_x_m,ref_y_m,ref_z_m,ref_roll_rad,ref_pitch_rad,ref_yaw_rad";
@@ -217,29 +218,11 @@ impl Sim {
                 );
             }
         }
-        let dt = self.dt_us as f64 * 1e-6;
-        let (force_world, wrench_body) = self.disturbances.at(t, dt);
-        let gyro = self.plant.state().w;
-        let mut msgs = Vec::new();
-        self.lowlevel.step(self.now_us, &gyro, &mut msgs);
-        self.outbox.autopilot.append(&mut msgs);
-        if self.lowlevel.armed() && self.lowlevel.saturated() {
-            self.saturation_us += self.dt_us;
-        }
-        let cmd = self.lowlevel.output();
-        let ev = self.plant.step(&cmd, &ExternalLoads { force_world, wrench_body });
-        self.now_us += self.dt_us;
-        match ev {
-            Some(ContactEvent::Liftoff) => self.event("plant", serde_json::json!({"event": "liftoff"})),
-            Some(ContactEvent::Touchdown { speed_mps }) => {
-                self.touchdowns += 1;
-                self.max_touchdown_speed = self.max_touchdown_speed.max(speed_mps);
-                self.event("plant", serde_json::json!({"event": "touchdown", "speed_mps": speed_mps}));
-            }
-            None => {}
-        }
+        // Sensors and the operator see the state at t, then the controller acts, then the
+        // plant moves to t + dt.
         let state = *self.plant.state();
         let sf = self.plant.specific_force();
+        let mut msgs = Vec::new();
         self.lowlevel.telemetry(self.now_us, &state, &sf, &mut msgs);
         self.outbox.autopilot.append(&mut msgs);
         self.mocap.step(self.now_us, &state, &mut self.mocap_buf);
@@ -247,6 +230,38 @@ impl Sim {
             self.outbox.mocap.push(s.message(&self.mocap.config));
         }
         self.operator.step(self.now_us, &mut self.outbox.gcs);
+
+        let dt = self.dt_us as f64 * 1e-6;
+        let (force_world, wrench_body) = self.disturbances.at(t, dt);
+        self.lowlevel.step(self.now_us, &state.w, &mut msgs);
+        self.outbox.autopilot.append(&mut msgs);
+        if self.lowlevel.armed() && self.lowlevel.saturated() {
+            self.saturation_us += self.dt_us;
+        }
+        let cmd = self.lowlevel.output();
+        let ev = self.plant.step(
+            &cmd,
+            &ExternalLoads {
+                force_world,
+                wrench_body,
+            },
+        );
+        self.now_us += self.dt_us;
+        match ev {
+            Some(ContactEvent::Liftoff) => {
+                self.event("plant", serde_json::json!({"event": "liftoff"}))
+            }
+            Some(ContactEvent::Touchdown { speed_mps }) => {
+                self.touchdowns += 1;
+                self.max_touchdown_speed = self.max_touchdown_speed.max(speed_mps);
+                self.event(
+                    "plant",
+                    serde_json::json!({"event": "touchdown", "speed_mps": speed_mps}),
+                );
+            }
+            None => {}
+        }
+        let state = *self.plant.state();
         self.drain_lowlevel_events();
         self.drain_operator_events();
         if self.now_us >= self.next_sample_us {
@@ -314,7 +329,13 @@ impl Sim {
         }
         let dt = self.sample_us as f64 * 1e-6;
         let start = Vector3::from(self.scenario.initial.position_m);
-        let m = metrics::compute(&self.samples, dt, &self.scenario.operator.reference, start, self.now_s());
+        let m = metrics::compute(
+            &self.samples,
+            dt,
+            &self.scenario.operator.reference,
+            start,
+            self.now_s(),
+        );
         let s = self.plant.state();
         let e = rpy(&s.r);
         Summary {
@@ -342,8 +363,9 @@ impl Sim {
 
     /// Whether any failsafe event has happened.
     pub fn failsafe_fired(&self) -> bool {
-        self.events
-            .iter()
-            .any(|e| e.source == "lowlevel" && e.detail.get("event").and_then(|v| v.as_str()) == Some("failsafe"))
+        self.events.iter().any(|e| {
+            e.source == "lowlevel"
+                && e.detail.get("event").and_then(|v| v.as_str()) == Some("failsafe")
+        })
     }
 }

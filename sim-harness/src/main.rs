@@ -1,0 +1,176 @@
+//! `sim-harness`: the software-in-the-loop vehicle, low-level controller, motion capture and
+//! operator, over real MAVLink links.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use fahex_sim::link::{Endpoint, Opened};
+use fahex_sim::runner::{run, Notice, RunOptions};
+use fahex_sim::scenario::Scenario;
+
+#[derive(Parser)]
+#[command(
+    name = "sim-harness",
+    version,
+    about = "fahex software-in-the-loop harness"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario (the built-in default is the seed's NMPC experiment).
+    Run {
+        /// Scenario TOML; omitted: the built-in default.
+        scenario: Option<PathBuf>,
+        /// Low-level link (udpin:HOST:PORT, udpout:HOST:PORT, tcpin:, tcpout:, serial:PATH:BAUD, pty).
+        #[arg(long)]
+        autopilot: Endpoint,
+        /// Motion-capture link (ATT_POS_MOCAP out).
+        #[arg(long)]
+        mocap: Endpoint,
+        /// Ground-station link to the companion (arming and the reference schedule).
+        #[arg(long)]
+        gcs: Option<Endpoint>,
+        /// Simulated duration, s (overrides the scenario).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Do not pace with the wall clock.
+        #[arg(long)]
+        as_fast_as_possible: bool,
+        /// Directory for state.csv, events.jsonl and summary.json.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Machine-readable output: one JSON object per line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the built-in default scenario as TOML.
+    DefaultScenario,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::DefaultScenario => {
+            print!("{}", Scenario::default_toml());
+            ExitCode::SUCCESS
+        }
+        Command::Run {
+            scenario,
+            autopilot,
+            mocap,
+            gcs,
+            duration,
+            as_fast_as_possible,
+            out,
+            json,
+        } => {
+            let sc = match &scenario {
+                Some(p) => match Scenario::load(p) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        eprintln!("sim-harness: {e}");
+                        return ExitCode::from(2);
+                    }
+                },
+                None => Scenario::default(),
+            };
+            let opts = RunOptions {
+                autopilot,
+                mocap,
+                gcs,
+                duration_s: duration,
+                as_fast_as_possible,
+                out_dir: out,
+                stop: None,
+            };
+            let mut notify = |n: &Notice| {
+                let line = match (n, json) {
+                    (Notice::Opened { link, endpoint, opened }, true) => match opened {
+                        Some(Opened::Pty(p)) => serde_json::json!({"event": "pty", "link": link, "path": p}),
+                        Some(Opened::Bound(a)) => {
+                            serde_json::json!({"event": "bound", "link": link, "endpoint": endpoint, "addr": a.to_string()})
+                        }
+                        None => serde_json::json!({"event": "opened", "link": link, "endpoint": endpoint}),
+                    }
+                    .to_string(),
+                    (Notice::Opened { link, endpoint, opened }, false) => match opened {
+                        Some(Opened::Pty(p)) => format!("{link} pty {p}"),
+                        Some(Opened::Bound(a)) => format!("{link} {endpoint} bound {a}"),
+                        None => format!("{link} {endpoint} open"),
+                    },
+                    (Notice::Started { real_time }, true) => {
+                        serde_json::json!({"event": "started", "real_time": real_time}).to_string()
+                    }
+                    (Notice::Started { real_time }, false) => {
+                        format!("started ({})", if *real_time { "real time" } else { "as fast as possible" })
+                    }
+                };
+                let mut out = std::io::stdout().lock();
+                let _ = writeln!(out, "{line}");
+                let _ = out.flush();
+            };
+            match run(sc, &opts, &mut notify) {
+                Ok(summary) => {
+                    if json {
+                        println!(
+                            "{}",
+                            serde_json::json!({"event": "summary", "summary": summary})
+                        );
+                    } else {
+                        print_summary(&summary);
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("sim-harness: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}
+
+fn opt(x: Option<f64>) -> String {
+    x.map_or("-".to_string(), |v| format!("{v:.2}"))
+}
+
+fn print_summary(s: &fahex_sim::sim::Summary) {
+    println!("simulated {:.2} s", s.sim_time_s);
+    println!("step  start_s  target_m              rise_s  settle_s  overshoot_%  sse_m   rms_m   rms_att_rad");
+    for st in &s.metrics.steps {
+        println!(
+            "{:<5} {:<8.2} [{:5.2} {:5.2} {:5.2}]  {:<7} {:<9} {:<12} {:<7.3} {:<7.3} {:.4}",
+            st.index,
+            st.start_s,
+            st.target_m[0],
+            st.target_m[1],
+            st.target_m[2],
+            opt(st.rise_time_s),
+            opt(st.settling_time_s),
+            opt(st.overshoot_pct),
+            st.steady_state_error_m,
+            st.rms_position_error_m,
+            st.rms_attitude_error_rad
+        );
+    }
+    println!(
+        "rms position error {:.3} m, rms attitude error {:.4} rad, peak tilt {:.4} rad, armed {:.2} s",
+        s.metrics.rms_position_error_m, s.metrics.rms_attitude_error_rad, s.metrics.peak_tilt_rad, s.metrics.armed_time_s
+    );
+    println!(
+        "rotor saturation {:.2} s, failsafe events {}, setpoints accepted {} rejected {}, mocap dropouts {}",
+        s.saturation_time_s, s.failsafe_events, s.setpoints_accepted, s.setpoints_rejected, s.mocap_dropouts
+    );
+    for (name, l) in &s.links {
+        println!(
+            "link {name}: in {} frames, out {} frames, garbage {} B, crc errors {}, unknown {}, parse errors {}, sequence gaps {}, send drops {}",
+            l.frames_in, l.frames_out, l.garbage_bytes, l.crc_errors, l.unknown_messages, l.parse_errors, l.sequence_gaps, l.tx_dropped
+        );
+    }
+}

@@ -1,0 +1,349 @@
+//! The harness driven in-process on its virtual clock: a test companion plays the firmware's
+//! role on the low-level link.
+
+mod common;
+
+use common::{arm, companion, heartbeat, setpoint};
+use fahex_sim::frames::rotation_from_quat_ned_frd;
+use fahex_sim::geom::{hat3, rotation_distance};
+use fahex_sim::lowlevel::{FailsafeReason, LowLevelEvent};
+use fahex_sim::mavio::Msg;
+use fahex_sim::mocap::Window;
+use fahex_sim::operator::ReferencePose;
+use fahex_sim::scenario::{RotorFailure, Scenario};
+use fahex_sim::sim::Sim;
+use mavlink::dialects::common::{MavModeFlag, MavResult};
+use nalgebra::{Matrix3, Vector3};
+
+fn sim_with(f: impl FnOnce(&mut Scenario)) -> Sim {
+    let mut s = Scenario {
+        real_time: false,
+        ..Scenario::default()
+    };
+    s.operator.arm_at_s = None;
+    f(&mut s);
+    Sim::new(s).unwrap()
+}
+
+/// Arms the low-level controller and returns the COMMAND_ACK result.
+fn arm_sim(sim: &mut Sim) -> MavResult {
+    sim.handle_autopilot(&companion(), &heartbeat());
+    sim.handle_autopilot(&companion(), &arm(true));
+    let ack = sim.outbox.autopilot.iter().find_map(|m| match m {
+        Msg::COMMAND_ACK(a) => Some(a.result),
+        _ => None,
+    });
+    ack.expect("COMMAND_ACK")
+}
+
+/// A test companion with full state knowledge: PD on position with gravity feed-forward in the
+/// world frame, attitude error mapped to a body rate. Returns the SET_ATTITUDE_TARGET.
+fn companion_command(sim: &Sim, p_ref: Vector3<f64>) -> Msg {
+    let s = *sim.plant.state();
+    let af = &sim.plant.airframe;
+    let v = s.world_velocity();
+    let a = (p_ref - s.p) * 4.0 - v * 3.0;
+    let f_world = (a + Vector3::new(0.0, 0.0, af.gravity)) * af.mass;
+    let f_body = s.r.transpose() * f_world;
+    // ω = -k vee(Rᵀ - R)/2 for R_ref = I.
+    let e = s.r - s.r.transpose();
+    let e = Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)]) * 0.5;
+    let _ = hat3;
+    setpoint(f_body, -e * 5.0, af.f_max)
+}
+
+fn step_for(sim: &mut Sim, seconds: f64) {
+    let end = sim.now_us() + (seconds * 1e6) as u64;
+    sim.run_until(end);
+}
+
+#[test]
+fn disarmed_vehicle_rests_on_the_floor_and_streams_telemetry_and_mocap() {
+    let mut sim = sim_with(|_| {});
+    step_for(&mut sim, 3.0);
+    assert_eq!(sim.plant.state().p, Vector3::zeros());
+    assert!(sim.plant.landed());
+    let ob = &sim.outbox;
+    let count = |f: fn(&Msg) -> bool| ob.autopilot.iter().filter(|m| f(m)).count();
+    let att = count(|m| matches!(m, Msg::ATTITUDE_QUATERNION(_)));
+    let imu = count(|m| matches!(m, Msg::HIGHRES_IMU(_)));
+    let hb = count(
+        |m| matches!(m, Msg::HEARTBEAT(h) if !h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)),
+    );
+    assert!(att >= 300 && imu >= 300, "{att} {imu}");
+    assert!(hb >= 3);
+    // At rest on the floor the accelerometer reads -G along FRD z.
+    let Some(Msg::HIGHRES_IMU(i)) = ob
+        .autopilot
+        .iter()
+        .rev()
+        .find(|m| matches!(m, Msg::HIGHRES_IMU(_)))
+    else {
+        panic!()
+    };
+    assert!((i.zacc + 9.8).abs() < 1e-5 && i.xacc.abs() < 1e-6);
+    // 3 s at 100 Hz, the last 0.15 s still in the delay line.
+    assert_eq!(ob.mocap.len(), 285);
+}
+
+#[test]
+fn arming_is_acknowledged_and_the_rate_loop_tracks_the_command_with_force_feedforward() {
+    let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 1.0]);
+    assert_eq!(arm_sim(&mut sim), MavResult::MAV_RESULT_ACCEPTED);
+    assert!(sim.lowlevel.armed());
+    let af = sim.plant.airframe.clone();
+    let rate = Vector3::new(0.0, 0.0, 0.5);
+    let mut vz_1s = 0.0;
+    for k in 0..60 {
+        if k == 20 {
+            vz_1s = sim.plant.state().world_velocity().z;
+        }
+        // 20 Hz setpoints for 3 s: hover force (the body z stays vertical) and a yaw rate.
+        sim.handle_autopilot(&companion(), &heartbeat());
+        let f = sim.plant.state().r.transpose() * Vector3::new(0.0, 0.0, af.mass * af.gravity);
+        sim.handle_autopilot(&companion(), &setpoint(f, rate, af.f_max));
+        step_for(&mut sim, 0.05);
+    }
+    let s = sim.plant.state();
+    assert!((s.w - rate).norm() < 0.01 * 0.5, "rate {:?}", s.w);
+    // The force feed-forward balances the weight: after the motor-lag transient the vertical
+    // velocity stays constant and nothing moves sideways.
+    assert!(
+        (s.world_velocity().z - vz_1s).abs() < 1e-3,
+        "{vz_1s} {:?}",
+        s.world_velocity()
+    );
+    assert!(s.p.xy().norm() < 1e-9);
+    assert!(!sim.failsafe_fired());
+    // Telemetry reports the armed state and the body rate in FRD (yaw rate sign flipped).
+    let ob = &sim.outbox.autopilot;
+    assert!(ob.iter().any(|m| matches!(m, Msg::HEARTBEAT(h) if h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED))));
+    let Some(Msg::ATTITUDE_QUATERNION(a)) = ob
+        .iter()
+        .rev()
+        .find(|m| matches!(m, Msg::ATTITUDE_QUATERNION(_)))
+    else {
+        panic!()
+    };
+    assert!((a.yawspeed + 0.5).abs() < 0.01);
+    let r = rotation_from_quat_ned_frd(&[a.q1, a.q2, a.q3, a.q4]).unwrap();
+    // The last report is at most one telemetry period (5 ms at 0.5 rad/s) old.
+    assert!(rotation_distance(&r, &s.r) < 3e-3);
+}
+
+#[test]
+fn failsafe_stops_the_rotors_within_timeout_plus_one_control_period() {
+    let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 2.0]);
+    arm_sim(&mut sim);
+    let af = sim.plant.airframe.clone();
+    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
+    let mut last_sp = 0.0;
+    for _ in 0..20 {
+        sim.handle_autopilot(&companion(), &heartbeat());
+        sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
+        last_sp = sim.now_s();
+        step_for(&mut sim, 0.05);
+    }
+    assert!(sim.lowlevel.output().iter().all(|f| *f > 0.5));
+    sim.outbox.autopilot.clear();
+    step_for(&mut sim, 0.6);
+    let fs: Vec<_> = sim
+        .events()
+        .iter()
+        .filter(|e| e.detail["event"] == "failsafe")
+        .collect();
+    assert_eq!(fs.len(), 1);
+    assert_eq!(fs[0].detail["reason"], "setpoint_timeout");
+    let delay = fs[0].t_s - last_sp;
+    let timeout = sim.scenario.lowlevel.setpoint_timeout_s;
+    assert!(
+        delay > timeout && delay <= timeout + 1.0 / 400.0 + 1e-9,
+        "delay {delay}"
+    );
+    assert!(!sim.lowlevel.armed());
+    assert_eq!(sim.lowlevel.output(), [0.0; 6]);
+    // The thrust decays with the motor lag: 0.3 s after the failsafe, nearly nothing.
+    assert!(sim.plant.thrusts().iter().all(|f| *f < 0.01));
+    assert!(sim.outbox.autopilot.iter().any(
+        |m| matches!(m, Msg::STATUSTEXT(t) if t.text.to_str().unwrap_or("").contains("failsafe"))
+    ));
+    assert!(sim.outbox.autopilot.iter().any(|m| matches!(m, Msg::HEARTBEAT(h) if !h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED))));
+}
+
+#[test]
+fn heartbeat_silence_also_triggers_the_failsafe() {
+    let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 2.0]);
+    arm_sim(&mut sim);
+    let af = sim.plant.airframe.clone();
+    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
+    for _ in 0..40 {
+        sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
+        step_for(&mut sim, 0.05);
+    }
+    let e = sim
+        .events()
+        .iter()
+        .find(|e| e.detail["event"] == "failsafe")
+        .expect("failsafe");
+    assert_eq!(e.detail["reason"], "heartbeat_timeout");
+    let t = sim.scenario.lowlevel.heartbeat_timeout_s;
+    assert!(e.t_s > t && e.t_s <= t + 1.0 / 400.0 + 1e-9);
+    let _ = (FailsafeReason::HeartbeatTimeout, LowLevelEvent::Armed);
+}
+
+#[test]
+fn non_finite_and_absurd_setpoints_are_dropped_and_counted() {
+    let mut sim = sim_with(|_| {});
+    arm_sim(&mut sim);
+    let f_max = sim.plant.airframe.f_max;
+    sim.handle_autopilot(
+        &companion(),
+        &setpoint(Vector3::new(f64::NAN, 0.0, 1.0), Vector3::zeros(), f_max),
+    );
+    sim.handle_autopilot(
+        &companion(),
+        &setpoint(Vector3::zeros(), Vector3::new(0.0, 1e3, 0.0), f_max),
+    );
+    sim.handle_autopilot(
+        &companion(),
+        &setpoint(Vector3::new(0.0, 0.0, 100.0), Vector3::zeros(), f_max),
+    );
+    assert_eq!(sim.lowlevel.setpoints_rejected, 3);
+    step_for(&mut sim, 0.1);
+    assert_eq!(sim.lowlevel.output(), [0.0; 6]);
+    assert!(sim.plant.landed());
+}
+
+#[test]
+fn mocap_latency_and_dropouts_on_the_emitted_stream() {
+    let mut sim = sim_with(|s| {
+        s.mocap.latency_s = 0.15;
+        s.mocap.dropouts = vec![Window {
+            start_s: 1.0,
+            end_s: 1.3,
+        }];
+    });
+    let mut seen = Vec::new();
+    for _ in 0..4000 {
+        let now = sim.now_us();
+        sim.step();
+        for m in sim.outbox.mocap.drain(..) {
+            let Msg::ATT_POS_MOCAP(d) = m else { panic!() };
+            seen.push((now, d.time_usec));
+        }
+    }
+    assert!(seen.iter().all(|(now, cap)| now - cap == 150_000));
+    let gaps: Vec<_> = seen
+        .windows(2)
+        .map(|w| w[1].1 - w[0].1)
+        .filter(|g| *g != 10_000)
+        .collect();
+    assert_eq!(gaps, vec![310_000]);
+}
+
+#[test]
+fn closed_loop_flight_takes_off_follows_the_schedule_and_reports_metrics() {
+    let mut sim = sim_with(|s| {
+        s.duration_s = 12.0;
+        s.operator.reference = vec![
+            ReferencePose {
+                at_s: 0.0,
+                position_m: [0.0, 0.0, 0.8],
+                rpy_rad: [0.0; 3],
+            },
+            ReferencePose {
+                at_s: 6.0,
+                position_m: [0.0, -1.0, 0.8],
+                rpy_rad: [0.0; 3],
+            },
+        ];
+    });
+    arm_sim(&mut sim);
+    while sim.now_s() < 12.0 {
+        let t = sim.now_s();
+        let p_ref = if t < 6.0 {
+            Vector3::new(0.0, 0.0, 0.8)
+        } else {
+            Vector3::new(0.0, -1.0, 0.8)
+        };
+        sim.handle_autopilot(&companion(), &heartbeat());
+        let cmd = companion_command(&sim, p_ref);
+        sim.handle_autopilot(&companion(), &cmd);
+        step_for(&mut sim, 0.05);
+    }
+    let s = sim.summary(Default::default());
+    assert_eq!(s.failsafe_events, 0);
+    assert!(s.events.iter().any(|e| e.detail["event"] == "liftoff"));
+    let step = &s.metrics.steps[1];
+    assert!((step.step_m - 1.0).abs() < 1e-12);
+    assert!(
+        step.rise_time_s.unwrap() > 0.3 && step.rise_time_s.unwrap() < 3.0,
+        "{step:?}"
+    );
+    assert!(
+        step.settling_time_s.is_some() && step.steady_state_error_m < 0.02,
+        "{step:?}"
+    );
+    assert!((Vector3::from(s.final_position_m) - Vector3::new(0.0, -1.0, 0.8)).norm() < 0.03);
+    // Fully actuated: the horizontal step needs no tilt.
+    assert!(
+        s.metrics.peak_tilt_rad < 0.02,
+        "{}",
+        s.metrics.peak_tilt_rad
+    );
+    let _ = Matrix3::<f64>::identity();
+}
+
+#[test]
+fn a_failed_rotor_stops_producing_thrust_at_its_time() {
+    let mut sim = sim_with(|s| {
+        s.initial.position_m = [0.0, 0.0, 2.0];
+        s.rotor_failures = vec![RotorFailure {
+            rotor: 3,
+            at_s: 0.5,
+            efficiency: 0.0,
+        }];
+    });
+    arm_sim(&mut sim);
+    let af = sim.plant.airframe.clone();
+    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
+    for _ in 0..20 {
+        sim.handle_autopilot(&companion(), &heartbeat());
+        sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
+        step_for(&mut sim, 0.05);
+    }
+    assert_eq!(sim.plant.thrusts()[2], 0.0);
+    assert!(sim.plant.thrusts()[0] > 0.5);
+    assert!(sim
+        .events()
+        .iter()
+        .any(|e| e.source == "fault" && e.detail["rotor"] == 3));
+}
+
+#[test]
+fn the_operator_arms_the_companion_and_streams_the_default_schedule_in_ned() {
+    let s = Scenario {
+        real_time: false,
+        ..Scenario::default()
+    };
+    let mut sim = Sim::new(s).unwrap();
+    let mut arm_at = None;
+    let mut y_ned_at_16 = None;
+    while sim.now_s() < 16.0 {
+        sim.step();
+        let now = sim.now_s();
+        for m in sim.outbox.gcs.drain(..) {
+            match m {
+                Msg::COMMAND_LONG(c) if arm_at.is_none() && c.param1 == 1.0 => arm_at = Some(now),
+                Msg::SET_POSITION_TARGET_LOCAL_NED(p) if now > 15.5 => {
+                    assert_eq!(p.z, -0.8);
+                    y_ned_at_16 = Some(p.y);
+                }
+                _ => {}
+            }
+        }
+    }
+    assert!((arm_at.unwrap() - 2.0).abs() < 1e-3);
+    // World y = -1 (east of the origin, y pointing west) is NED y = +1.
+    assert_eq!(y_ned_at_16, Some(1.0));
+}
