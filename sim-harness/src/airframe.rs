@@ -1,44 +1,79 @@
-//! The simulated airframe: mass properties and the six rotors (position, orientation, spin),
-//! plus the wrench map of (3.1)/(3.12) that turns rotor thrusts into the body wrench.
+//! The simulated airframe: the core's hexarotor [`Structure`] and [`Allocator`] (the wrench
+//! map (3.1)/(3.12) the plant integrates and the low-level mixer inverts) built from the
+//! scenario's `[vehicle]` and `[structure]` tables.
 //!
-//! This is the harness's view of a hexarotor structure (Definition 3.1). The presets follow
-//! Definitions 3.2 (SCTR) and 3.3 (PCTR).
+//! The tables use the same keys as the ground tools' vehicle and structure files:
+//! `[vehicle]` `mass_kg`, `inertia_kg_m2` (diagonal or 3×3 rows), `arm_m`, `kappa_m`,
+//! `f_max_n`, `f_min_n`, `gravity_m_s2`; `[structure]` either `class = "sctr" | "pctr"` with
+//! `beta`, `gamma` (rad), or six `[[structure.rotors]]` with `pos`, `axis` or `rot`, `spin`.
 
-use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use fahex_core::alloc::{AllocError, Allocator, SaturationReport};
+use fahex_core::model::{rotation_to_axis, ModelError, Rotor, Structure, Vehicle};
+use nalgebra::{Matrix3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::geom::{from_rpy, rot_x, rot_y, rot_z};
+/// Inertia as written in a scenario: the diagonal or the full matrix (rows), kg·m².
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Inertia {
+    Diagonal([f64; 3]),
+    Full([[f64; 3]; 3]),
+}
 
-/// Table 3.2: mechanical constants of the experimental vehicle.
+impl Inertia {
+    pub fn matrix(&self) -> Matrix3<f64> {
+        match self {
+            Inertia::Diagonal(d) => Matrix3::from_diagonal(&Vector3::from(*d)),
+            Inertia::Full(m) => Matrix3::from_fn(|i, j| m[i][j]),
+        }
+    }
+}
+
+/// Vehicle constants (defaults: Table 3.2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VehicleSpec {
     /// Mass, kg.
     pub mass_kg: f64,
-    /// Inertia about the body x and y axes, kg·m².
-    pub inertia_h_kgm2: f64,
-    /// Inertia about the body z axis, kg·m².
-    pub inertia_v_kgm2: f64,
+    /// Inertia about the centre of mass, body frame, kg·m².
+    pub inertia_kg_m2: Inertia,
     /// Distance from the centre of mass to each rotor, m.
     pub arm_m: f64,
     /// Counter-torque coefficient κ = k_τ/k_f, m.
     pub kappa_m: f64,
-    /// Maximum thrust of one rotor, N.
+    /// Upper thrust limit of each rotor, N.
     pub f_max_n: f64,
+    /// Lower thrust limit of each rotor while armed, N.
+    pub f_min_n: f64,
     /// Gravitational acceleration G, m/s².
-    pub gravity_mps2: f64,
+    pub gravity_m_s2: f64,
 }
 
 impl Default for VehicleSpec {
     fn default() -> Self {
+        let v = Vehicle::table_3_2();
         Self {
-            mass_kg: 0.63,
-            inertia_h_kgm2: 2.5e-3,
-            inertia_v_kgm2: 4.6e-3,
-            arm_m: 0.11,
-            kappa_m: 0.016,
-            f_max_n: 3.0,
-            gravity_mps2: 9.8,
+            mass_kg: v.mass,
+            inertia_kg_m2: Inertia::Diagonal([v.i_h(), v.i_h(), v.i_v()]),
+            arm_m: v.arm,
+            kappa_m: v.kappa,
+            f_max_n: v.f_max,
+            f_min_n: v.f_min,
+            gravity_m_s2: v.gravity,
+        }
+    }
+}
+
+impl VehicleSpec {
+    pub fn vehicle(&self) -> Vehicle {
+        Vehicle {
+            mass: self.mass_kg,
+            inertia: self.inertia_kg_m2.matrix(),
+            arm: self.arm_m,
+            kappa: self.kappa_m,
+            f_min: self.f_min_n,
+            f_max: self.f_max_n,
+            gravity: self.gravity_m_s2,
         }
     }
 }
@@ -47,32 +82,50 @@ impl Default for VehicleSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RotorSpec {
-    /// Position of the rotor hub in the body frame, m.
-    pub position_m: [f64; 3],
-    /// Orientation `R_cr = R_z(yaw) R_y(pitch) R_x(roll)` as `[roll, pitch, yaw]`, rad.
-    pub rpy_rad: [f64; 3],
-    /// Spin direction ς ∈ {−1, +1} (sign of the counter torque about the thrust axis).
+    /// Position of the rotor centre, body frame, m.
+    pub pos: [f64; 3],
+    /// Thrust direction, body frame (normalised). Give this or `rot`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<[f64; 3]>,
+    /// Rotor orientation `R_cr`, rows. Give this or `axis`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rot: Option<[[f64; 3]; 3]>,
+    /// Spin direction ς ∈ {−1, +1}.
     pub spin: i8,
 }
 
-/// How the rotors are laid out.
+/// The rotor layout: a class with its tilt angles, or six explicit rotors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
-pub enum StructureSpec {
-    /// Symmetric coplanar tilted rotors (Definition 3.2) with tilt angles β, γ (rad).
-    Sctr { beta_rad: f64, gamma_rad: f64 },
-    /// Parallel coplanar tilted rotors (Definition 3.3) with tilt angles β, γ (rad).
-    Pctr { beta_rad: f64, gamma_rad: f64 },
+#[serde(deny_unknown_fields)]
+pub struct StructureSpec {
+    /// `"sctr"` (Definition 3.2) or `"pctr"` (Definition 3.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<String>,
+    /// Tilt angle β, rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f64>,
+    /// Tilt angle γ, rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma: Option<f64>,
     /// Six explicit rotors.
-    Rotors { rotors: Vec<RotorSpec> },
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotors: Option<Vec<RotorSpec>>,
 }
 
 impl Default for StructureSpec {
     /// The experimental vehicle of Section 3.4.2: sideward tilt only, γ = 0.4234 rad.
     fn default() -> Self {
-        StructureSpec::Sctr {
-            beta_rad: 0.0,
-            gamma_rad: 0.4234,
+        Self::class("sctr", 0.0, 0.4234)
+    }
+}
+
+impl StructureSpec {
+    pub fn class(class: &str, beta: f64, gamma: f64) -> Self {
+        Self {
+            class: Some(class.to_string()),
+            beta: Some(beta),
+            gamma: Some(gamma),
+            rotors: None,
         }
     }
 }
@@ -80,147 +133,119 @@ impl Default for StructureSpec {
 /// Errors building an airframe.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum AirframeError {
-    #[error("a structure needs exactly 6 rotors, got {0}")]
-    RotorCount(usize),
-    #[error("rotor {0}: spin must be +1 or -1")]
-    Spin(usize),
-    #[error("the structure is not fully actuated: its wrench map is singular")]
-    Singular,
-    #[error("vehicle constants must be positive and finite ({0})")]
-    Constant(&'static str),
+    #[error("structure: {0}")]
+    Spec(String),
+    #[error("{0}")]
+    Model(ModelError),
+    #[error("{0}")]
+    Alloc(AllocError),
 }
 
-/// A rigid hexarotor: mass properties, rotor geometry and its wrench map.
+/// A rigid hexarotor: its structure, mass properties and allocation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Airframe {
+    pub structure: Structure,
+    pub allocator: Allocator,
+    /// Mass, kg.
     pub mass: f64,
+    /// Inertia about the centre of mass, body frame, kg·m².
     pub inertia: Matrix3<f64>,
-    pub kappa: f64,
+    /// The vehicle's per-rotor thrust limit (the `thrust_body` scale is `6 f_max`), N.
     pub f_max: f64,
+    /// G, m/s².
     pub gravity: f64,
-    /// Rotor positions in the body frame, m.
-    pub rotor_pos: [Vector3<f64>; 6],
-    /// Unit thrust axes `R_cr e₃` in the body frame.
-    pub rotor_axis: [Vector3<f64>; 6],
-    /// Spin directions ς_i.
-    pub spin: [f64; 6],
-    /// Wrench map `A`: body wrench `[f; τ] = A · thrusts` (3.12, the matrix being inverted).
-    pub wrench_map: Matrix6<f64>,
-    /// `A⁻¹`.
-    pub mixer: Matrix6<f64>,
 }
 
 impl Airframe {
     /// Builds the airframe from the vehicle constants and a structure.
     pub fn new(v: &VehicleSpec, s: &StructureSpec) -> Result<Self, AirframeError> {
-        for (name, x) in [
-            ("mass_kg", v.mass_kg),
-            ("inertia_h_kgm2", v.inertia_h_kgm2),
-            ("inertia_v_kgm2", v.inertia_v_kgm2),
-            ("f_max_n", v.f_max_n),
-        ] {
-            if !(x.is_finite() && x > 0.0) {
-                return Err(AirframeError::Constant(name));
-            }
-        }
-        if !(v.gravity_mps2.is_finite() && v.gravity_mps2 >= 0.0) {
-            return Err(AirframeError::Constant("gravity_mps2"));
-        }
-        if !(v.kappa_m.is_finite() && v.arm_m.is_finite()) {
-            return Err(AirframeError::Constant("kappa_m/arm_m"));
-        }
-        let mut pos = [Vector3::zeros(); 6];
-        let mut rot = [Matrix3::identity(); 6];
-        let mut spin = [0.0; 6];
-        match s {
-            StructureSpec::Sctr {
-                beta_rad,
-                gamma_rad,
-            }
-            | StructureSpec::Pctr {
-                beta_rad,
-                gamma_rad,
-            } => {
-                let parallel = matches!(s, StructureSpec::Pctr { .. });
-                for i in 0..6 {
-                    let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
-                    let rz = rot_z(i as f64 * core::f64::consts::PI / 3.0);
-                    let beta = if parallel { sign * beta_rad } else { *beta_rad };
-                    rot[i] = rz * rot_y(beta) * rot_x(sign * gamma_rad);
-                    pos[i] = rz * Vector3::new(v.arm_m, 0.0, 0.0);
-                    spin[i] = sign;
+        let vehicle = v.vehicle();
+        vehicle.validate().map_err(AirframeError::Model)?;
+        let spec = |m: &str| AirframeError::Spec(m.to_string());
+        let structure = match (&s.class, &s.rotors) {
+            (Some(class), None) => {
+                let beta = s.beta.ok_or_else(|| spec("`beta` missing (rad)"))?;
+                let gamma = s.gamma.ok_or_else(|| spec("`gamma` missing (rad)"))?;
+                match class.as_str() {
+                    "sctr" => Structure::sctr(&vehicle, beta, gamma),
+                    "pctr" => Structure::pctr(&vehicle, beta, gamma),
+                    _ => return Err(spec("`class` must be \"sctr\" or \"pctr\"")),
                 }
+                .map_err(AirframeError::Model)?
             }
-            StructureSpec::Rotors { rotors } => {
+            (None, Some(rotors)) => {
                 if rotors.len() != 6 {
-                    return Err(AirframeError::RotorCount(rotors.len()));
+                    return Err(spec("`rotors` needs exactly 6 entries"));
                 }
+                let mut out = [Rotor {
+                    pos: Vector3::zeros(),
+                    rot: Matrix3::identity(),
+                    spin: 1,
+                }; 6];
                 for (i, r) in rotors.iter().enumerate() {
-                    if r.spin != 1 && r.spin != -1 {
-                        return Err(AirframeError::Spin(i));
-                    }
-                    pos[i] = Vector3::from(r.position_m);
-                    rot[i] = from_rpy(&Vector3::from(r.rpy_rad));
-                    spin[i] = f64::from(r.spin);
+                    let rot = match (r.axis, r.rot) {
+                        (Some(a), None) => {
+                            rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
+                                AirframeError::Spec(format!(
+                                    "rotors[{i}].axis must be finite and nonzero"
+                                ))
+                            })?
+                        }
+                        (None, Some(m)) => Matrix3::from_fn(|a, b| m[a][b]),
+                        _ => {
+                            return Err(AirframeError::Spec(format!(
+                                "rotors[{i}]: give exactly one of `axis` and `rot`"
+                            )))
+                        }
+                    };
+                    out[i] = Rotor {
+                        pos: Vector3::from(r.pos),
+                        rot,
+                        spin: r.spin,
+                    };
                 }
+                Structure::from_rotors(&vehicle, out).map_err(AirframeError::Model)?
             }
-        }
-        let axis = rot.map(|r| r * Vector3::z());
-        let mut a = Matrix6::zeros();
-        for i in 0..6 {
-            let t = pos[i].cross(&axis[i]) + axis[i] * (spin[i] * v.kappa_m);
-            a.fixed_view_mut::<3, 1>(0, i).copy_from(&axis[i]);
-            a.fixed_view_mut::<3, 1>(3, i).copy_from(&t);
-        }
-        let mixer = a.try_inverse().ok_or(AirframeError::Singular)?;
-        if a.determinant().abs() < 1e-9 {
-            return Err(AirframeError::Singular);
-        }
+            _ => {
+                return Err(spec(
+                    "give either `class` (with `beta`, `gamma`) or `rotors`",
+                ))
+            }
+        };
+        let allocator = Allocator::new(&structure).map_err(AirframeError::Alloc)?;
         Ok(Self {
-            mass: v.mass_kg,
-            inertia: Matrix3::from_diagonal(&Vector3::new(
-                v.inertia_h_kgm2,
-                v.inertia_h_kgm2,
-                v.inertia_v_kgm2,
-            )),
-            kappa: v.kappa_m,
-            f_max: v.f_max_n,
-            gravity: v.gravity_mps2,
-            rotor_pos: pos,
-            rotor_axis: axis,
-            spin,
-            wrench_map: a,
-            mixer,
+            structure,
+            allocator,
+            mass: vehicle.mass,
+            inertia: vehicle.inertia,
+            f_max: vehicle.f_max,
+            gravity: vehicle.gravity,
         })
+    }
+
+    /// Upper thrust limit of rotor `i`, N.
+    pub fn rotor_f_max(&self, i: usize) -> f64 {
+        self.structure.f_max[i]
     }
 
     /// The body wrench `[f; τ]` (N, N·m) produced by rotor thrusts `f` (N), (3.1).
     pub fn wrench(&self, thrusts: &[f64; 6]) -> Vector6<f64> {
-        self.wrench_map * Vector6::from_column_slice(thrusts)
+        self.allocator.wrench(thrusts)
     }
 
-    /// Rotor thrusts (N) realising body wrench `w` exactly, unclamped (3.12).
+    /// Rotor thrusts (N) realising body wrench `w` exactly, without limits (3.12); zeros for a
+    /// non-finite request.
     pub fn allocate(&self, w: &Vector6<f64>) -> [f64; 6] {
-        let f = self.mixer * w;
-        [f[0], f[1], f[2], f[3], f[4], f[5]]
+        self.allocator.unconstrained(w).unwrap_or([0.0; 6])
     }
 
-    /// Rotor thrusts for `w` clamped to `[0, f_max]`; the flag tells whether any was clipped.
-    pub fn allocate_saturating(&self, w: &Vector6<f64>) -> ([f64; 6], bool) {
-        let mut f = self.allocate(w);
-        let mut sat = false;
-        for x in &mut f {
-            let c = if x.is_finite() {
-                x.clamp(0.0, self.f_max)
-            } else {
-                0.0
-            };
-            if (c - *x).abs() > 1e-9 || !x.is_finite() {
-                sat = true;
-            }
-            *x = c;
+    /// Rotor thrusts within the limits for `w`, keeping the torque first (the core's
+    /// saturating allocation); zeros and `None` for a non-finite request.
+    pub fn allocate_saturating(&self, w: &Vector6<f64>) -> ([f64; 6], Option<SaturationReport>) {
+        match self.allocator.allocate_saturating(w) {
+            Ok((f, r)) => (f, Some(r)),
+            Err(_) => ([0.0; 6], None),
         }
-        (f, sat)
     }
 
     /// Body wrench holding the vehicle still at attitude `r` against gravity.
@@ -235,65 +260,52 @@ mod tests {
     use super::*;
 
     #[test]
-    fn wrench_map_columns_match_rotor_wrench_transform() {
-        // Each column is Ad_{g_rc}ᵀ [0 0 1 0 0 ςκ]ᵀ written out: [R e3; p × R e3 + ςκ R e3].
-        let af = Airframe::new(
-            &VehicleSpec::default(),
-            &StructureSpec::Sctr {
-                beta_rad: 0.2,
-                gamma_rad: 0.5,
-            },
-        )
-        .unwrap();
-        for i in 0..6 {
-            let mut f = [0.0; 6];
-            f[i] = 2.0;
-            let w = af.wrench(&f);
-            let axis = af.rotor_axis[i];
-            assert!((axis.norm() - 1.0).abs() < 1e-12);
-            assert!((w.fixed_rows::<3>(0) - axis * 2.0).norm() < 1e-12);
-            let torque =
-                af.rotor_pos[i].cross(&(axis * 2.0)) + axis * (2.0 * af.spin[i] * af.kappa);
-            assert!((w.fixed_rows::<3>(3) - torque).norm() < 1e-12);
-        }
-    }
-
-    #[test]
-    fn allocation_inverts_the_wrench_map() {
-        let af = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
-        let w = Vector6::new(0.3, -0.2, 6.0, 0.01, -0.02, 0.005);
-        let f = af.allocate(&w);
-        assert!((af.wrench(&f) - w).norm() < 1e-12);
-    }
-
-    #[test]
-    fn untilted_structure_is_rejected() {
-        let e = Airframe::new(
-            &VehicleSpec::default(),
-            &StructureSpec::Sctr {
-                beta_rad: 0.0,
-                gamma_rad: 0.0,
-            },
-        );
-        assert_eq!(e.unwrap_err(), AirframeError::Singular);
-    }
-
-    #[test]
     fn explicit_rotors_equal_the_preset() {
-        let g = 0.4234;
+        let g: f64 = 0.4234;
         let rotors = (0..6)
             .map(|i| {
                 let s = if i % 2 == 0 { 1.0 } else { -1.0 };
                 let a = i as f64 * core::f64::consts::PI / 3.0;
+                // R_z(a) R_x(s γ) e3.
+                let axis = [s * g.sin() * a.sin(), -s * g.sin() * a.cos(), g.cos()];
                 RotorSpec {
-                    position_m: [0.11 * a.cos(), 0.11 * a.sin(), 0.0],
-                    rpy_rad: [s * g, 0.0, a],
+                    pos: [0.11 * a.cos(), 0.11 * a.sin(), 0.0],
+                    axis: Some(axis),
+                    rot: None,
                     spin: s as i8,
                 }
             })
             .collect();
-        let a = Airframe::new(&VehicleSpec::default(), &StructureSpec::Rotors { rotors }).unwrap();
+        let spec = StructureSpec {
+            class: None,
+            beta: None,
+            gamma: None,
+            rotors: Some(rotors),
+        };
+        let a = Airframe::new(&VehicleSpec::default(), &spec).unwrap();
         let b = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
-        assert!((a.wrench_map - b.wrench_map).norm() < 1e-12);
+        assert!((a.allocator.matrix() - b.allocator.matrix()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn untilted_structure_and_bad_specs_are_rejected() {
+        let v = VehicleSpec::default();
+        assert!(matches!(
+            Airframe::new(&v, &StructureSpec::class("sctr", 0.0, 0.0)),
+            Err(AirframeError::Alloc(AllocError::NotFullyActuated { .. }))
+        ));
+        assert!(Airframe::new(&v, &StructureSpec::class("hex", 0.0, 0.4)).is_err());
+        let bad = VehicleSpec { mass_kg: -1.0, ..v };
+        assert!(Airframe::new(&bad, &StructureSpec::default()).is_err());
+    }
+
+    #[test]
+    fn saturating_allocation_stays_within_limits() {
+        let af = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
+        let (f, r) = af.allocate_saturating(&Vector6::new(0.0, 0.0, 100.0, 0.0, 0.0, 0.01));
+        assert!(f.iter().all(|x| (0.0..=3.0).contains(x)));
+        assert!(!r.unwrap().is_exact());
+        let (f, r) = af.allocate_saturating(&Vector6::new(f64::NAN, 0.0, 1.0, 0.0, 0.0, 0.0));
+        assert_eq!((f, r), ([0.0; 6], None));
     }
 }

@@ -1,40 +1,17 @@
-//! SE(3) helpers the integrator needs: the exponential map, the adjoint action of se(3) on
-//! itself and the truncated inverse of dexp used by the Lie-group Runge-Kutta step.
+//! SE(3) helpers the integrator needs on top of the core's Lie groups: the bracket of se(3) and
+//! the truncated inverse of dexp used by the Lie-group Runge-Kutta step; attitude measures.
 //!
 //! Twists are ordered `[v; ω]` (linear first), as everywhere in fahex.
 
+use fahex_core::lie::Se3;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3, Vector6};
 
-pub use fahex_core::lie::{hat3, rot_x, rot_y, rot_z};
+pub use fahex_core::lie::{exp_so3, hat3, rot_x, rot_y, rot_z};
 
-/// Rodrigues' formula: `exp(ω̂)` for a rotation vector `w` (rad).
-pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
-    let th2 = w.norm_squared();
-    let k = hat3(w);
-    let (a, b) = if th2 < 1e-8 {
-        (1.0 - th2 / 6.0, 0.5 - th2 / 24.0)
-    } else {
-        let th = th2.sqrt();
-        (th.sin() / th, (1.0 - th.cos()) / th2)
-    };
-    Matrix3::identity() + k * a + k * k * b
-}
-
-/// `exp(ψ̂)` on SE(3) for `ψ = [ξ; η]`: returns `(R, p)` with `R = exp(η̂)` and `p = A(η)ξ`,
-/// `A` the left Jacobian of SO(3) (2.7).
+/// `exp(ψ̂)` on SE(3) for `ψ = [ξ; η]` as `(R, p)` (the core's [`Se3::exp`], (2.7)).
 pub fn exp_se3(psi: &Vector6<f64>) -> (Matrix3<f64>, Vector3<f64>) {
-    let xi = psi.fixed_rows::<3>(0).into_owned();
-    let eta = psi.fixed_rows::<3>(3).into_owned();
-    let th2 = eta.norm_squared();
-    let k = hat3(&eta);
-    let (b, c) = if th2 < 1e-8 {
-        (0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0)
-    } else {
-        let th = th2.sqrt();
-        ((1.0 - th.cos()) / th2, (th - th.sin()) / (th2 * th))
-    };
-    let v = Matrix3::identity() + k * b + k * k * c;
-    (exp_so3(&eta), v * xi)
+    let g = Se3::exp(psi);
+    (g.rot, g.pos)
 }
 
 /// The Lie bracket on se(3), `ad_a b = [a, b]` with `a = [v; ω]`:
@@ -100,36 +77,6 @@ mod tests {
         m[(1, 3)] = x[1];
         m[(2, 3)] = x[2];
         m
-    }
-
-    /// Matrix exponential by scaling and squaring of a truncated Taylor series.
-    fn expm(m: &nalgebra::Matrix4<f64>) -> nalgebra::Matrix4<f64> {
-        let s = 10;
-        let a = m / f64::from(1 << s);
-        let mut term = nalgebra::Matrix4::identity();
-        let mut sum = nalgebra::Matrix4::identity();
-        for k in 1..20 {
-            term = term * a / f64::from(k);
-            sum += term;
-        }
-        for _ in 0..s {
-            sum = sum * sum;
-        }
-        sum
-    }
-
-    #[test]
-    fn exp_se3_matches_matrix_exponential() {
-        for psi in [
-            Vector6::new(0.3, -0.2, 0.5, 0.4, -0.7, 1.1),
-            Vector6::new(1.0, 2.0, 3.0, 1e-6, 0.0, -1e-6),
-            Vector6::new(0.0, 0.0, 0.0, 2.5, 0.3, 0.0),
-        ] {
-            let (r, p) = exp_se3(&psi);
-            let e = expm(&hat6(&psi));
-            assert!((e.fixed_view::<3, 3>(0, 0) - r).norm() < 1e-10);
-            assert!((e.fixed_view::<3, 1>(0, 3) - p).norm() < 1e-10);
-        }
     }
 
     #[test]

@@ -361,9 +361,9 @@ impl LowLevel {
         let tau = inertia * alpha + gyro.cross(&(inertia * gyro));
         let f = self.setpoint.force;
         let w = Vector6::new(f.x, f.y, f.z, tau.x, tau.y, tau.z);
-        let (thrusts, sat) = self.airframe.allocate_saturating(&w);
+        let (thrusts, report) = self.airframe.allocate_saturating(&w);
         self.output = thrusts;
-        self.saturated = sat;
+        self.saturated = !report.is_some_and(|r| r.is_exact());
         true
     }
 

@@ -195,7 +195,7 @@ impl Plant {
         };
         for (i, c) in cmd.iter().enumerate() {
             let c = if c.is_finite() {
-                c.clamp(0.0, self.airframe.f_max)
+                c.clamp(0.0, self.airframe.rotor_f_max(i))
             } else {
                 0.0
             };
@@ -278,7 +278,7 @@ mod tests {
 
     fn airframe(gravity: f64) -> Airframe {
         let v = VehicleSpec {
-            gravity_mps2: gravity,
+            gravity_m_s2: gravity,
             ..VehicleSpec::default()
         };
         Airframe::new(&v, &StructureSpec::default()).unwrap()

@@ -284,7 +284,7 @@ mod tests {
             Scenario::default()
         );
         let s = Scenario::from_toml(
-            "duration_s = 5.0\n[mocap]\nlatency_s = 0.05\n[structure]\nkind = \"pctr\"\nbeta_rad = 0.314\ngamma_rad = 0.0\n",
+            "duration_s = 5.0\n[mocap]\nlatency_s = 0.05\n[structure]\nclass = \"pctr\"\nbeta = 0.314\ngamma = 0.0\n",
             "x",
         )
         .unwrap();
