@@ -203,6 +203,19 @@ pub struct TwistMap {
     k: Coeffs,
 }
 
+impl Default for TwistMap {
+    /// The map at the zero twist for a period of 1 s.
+    fn default() -> Self {
+        TwistMap {
+            v: Vector3::zeros(),
+            w: Vector3::zeros(),
+            eta: Vector3::zeros(),
+            period: 1.0,
+            k: Coeffs::series(0.0),
+        }
+    }
+}
+
 impl TwistMap {
     /// At a physical body twist `v = [v; ω]` (m/s, rad/s) held over `t` s.
     /// Errors: [`LieError::NonFinite`] for non-finite input or `t ≤ 0`;
@@ -405,6 +418,21 @@ impl TwistMap {
         let ey = e.dot(lam_v);
         (e * (k.c3 * a_v.dot(lam_v) + k.c4 * ep * ey) + lam_v * (k.c2 * ep) + a_v * (k.c2 * ey))
             * self.period
+    }
+
+    /// `T·G(η, a_v)`: the block `∂(J(V)[a_v; 0])/∂ω` of [`Self::accel_dir_jacobian`].
+    pub fn linear_accel_dir_matrix(&self, a_v: &Vector3<f64>) -> Matrix3<f64> {
+        self.g_matrix(a_v) * self.period
+    }
+
+    /// The linear block `A(ωT)` of `J(V)` (symmetric).
+    pub fn linear_matrix(&self) -> Matrix3<f64> {
+        Matrix3::identity() * self.k.t + outer(&self.eta, &self.eta) * self.k.c2
+    }
+
+    /// `W(η)⁻¹ = ∂ω/∂ω⊙`, the inverse of the angular block of `J(V)` (symmetric).
+    pub fn angular_inv_matrix(&self) -> Matrix3<f64> {
+        (Matrix3::identity() - outer(&self.eta, &self.eta) * (self.k.c3 / self.k.s)) / self.k.t
     }
 
     /// `W(η)⁻ᵀ x = W(η)⁻¹ x` (symmetric): the transpose of `∂ω/∂ω⊙`.

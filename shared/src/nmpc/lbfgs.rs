@@ -1,0 +1,415 @@
+//! A projected limited-memory BFGS method for box constraints (L-BFGS-B class), on sequences
+//! `[Vector6; N]`, heap-free, with memory `M` as a const generic.
+//!
+//! Each iteration: the active set is the bounds that hold with the gradient pushing outward
+//! (and fixed axes); the quasi-Newton direction comes from the two-loop recursion restricted
+//! to the free variables (pairs whose restricted curvature is not positive are skipped); the
+//! step is a projected backtracking (Armijo) search along the projection arc
+//! `P(x + αd)`; curvature pairs with `sᵀy ≤ ε‖s‖‖y‖` are not stored.
+
+use nalgebra::Vector6;
+
+/// Relative cost change below which a failed line search is taken as having reached the
+/// rounding floor of the cost (the iterate is then reported converged).
+pub const ROUNDING_FLOOR: f64 = 1e-15;
+
+/// The objective seen by the solver: a cost and, at the last costed point, its gradient.
+pub(crate) trait Objective<const N: usize> {
+    /// Cost at `x`, `None` when it is undefined (treated as `+∞`).
+    fn cost(&mut self, x: &[Vector6<f64>; N]) -> Option<f64>;
+    /// Gradient at the point of the last successful `cost` call; `false` on non-finite values.
+    fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool;
+}
+
+/// Why the iteration stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolveStatus {
+    /// The projected-gradient norm reached the tolerance.
+    Converged,
+    /// The iteration cap was reached.
+    MaxIterations,
+    /// The deadline callback asked to stop.
+    Deadline,
+    /// No finite decrease could be found (or the warm start was not evaluable); the returned
+    /// inputs are the best finite iterate or the (projected) warm start.
+    NumericalFailure,
+}
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Stop when `‖x − P(x − ∇J)‖_∞` is at most this.
+    pub tolerance: f64,
+    /// Iteration cap.
+    pub max_iterations: u32,
+    /// Armijo constant of the sufficient-decrease test.
+    pub armijo: f64,
+    /// Maximum backtracking steps per line search.
+    pub max_backtracks: u32,
+    /// Keep the curvature pairs from the previous solve, shifted by one stage with the warm
+    /// start, instead of starting from a scaled identity.
+    pub reuse_pairs: bool,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            tolerance: 1e-6,
+            max_iterations: 200,
+            armijo: 1e-4,
+            max_backtracks: 30,
+            reuse_pairs: false,
+        }
+    }
+}
+
+/// Outcome of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LbfgsOutcome {
+    pub status: SolveStatus,
+    pub iterations: u32,
+    pub cost: f64,
+    pub pg_norm: f64,
+    pub evaluations: u32,
+}
+
+/// The solver's memory: iterate, gradient, trial point, direction and `M` curvature pairs.
+#[derive(Debug, Clone, Copy)]
+pub struct LbfgsMemory<const N: usize, const M: usize> {
+    pub(crate) x: [Vector6<f64>; N],
+    g: [Vector6<f64>; N],
+    xt: [Vector6<f64>; N],
+    gt: [Vector6<f64>; N],
+    d: [Vector6<f64>; N],
+    free: [Vector6<f64>; N],
+    s: [[Vector6<f64>; N]; M],
+    y: [[Vector6<f64>; N]; M],
+    alpha: [f64; M],
+    rho: [f64; M],
+    /// Index of the oldest pair and number of stored pairs.
+    head: usize,
+    len: usize,
+}
+
+impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
+    fn default() -> Self {
+        let z = [Vector6::zeros(); N];
+        LbfgsMemory {
+            x: z,
+            g: z,
+            xt: z,
+            gt: z,
+            d: z,
+            free: z,
+            s: [z; M],
+            y: [z; M],
+            alpha: [0.0; M],
+            rho: [0.0; M],
+            head: 0,
+            len: 0,
+        }
+    }
+}
+
+#[inline]
+fn dot<const N: usize>(a: &[Vector6<f64>; N], b: &[Vector6<f64>; N]) -> f64 {
+    a.iter().zip(b.iter()).map(|(x, y)| x.dot(y)).sum()
+}
+
+/// `Σ mask ⊙ a ⊙ b`.
+#[inline]
+fn mdot<const N: usize>(
+    m: &[Vector6<f64>; N],
+    a: &[Vector6<f64>; N],
+    b: &[Vector6<f64>; N],
+) -> f64 {
+    let mut acc = 0.0;
+    for k in 0..N {
+        acc += m[k].component_mul(&a[k]).dot(&b[k]);
+    }
+    acc
+}
+
+#[inline]
+fn clamp6(x: &Vector6<f64>, lo: &Vector6<f64>, hi: &Vector6<f64>) -> Vector6<f64> {
+    let mut o = *x;
+    for i in 0..6 {
+        o[i] = o[i].max(lo[i]).min(hi[i]);
+    }
+    o
+}
+
+/// `‖x − P(x − g)‖_∞`.
+pub(crate) fn projected_gradient_norm<const N: usize>(
+    x: &[Vector6<f64>; N],
+    g: &[Vector6<f64>; N],
+    lo: &Vector6<f64>,
+    hi: &Vector6<f64>,
+) -> f64 {
+    let mut m = 0.0f64;
+    for k in 0..N {
+        let p = x[k] - clamp6(&(x[k] - g[k]), lo, hi);
+        m = m.max(p.amax());
+    }
+    m
+}
+
+impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
+    /// Forget the curvature pairs.
+    pub(crate) fn clear_pairs(&mut self) {
+        self.head = 0;
+        self.len = 0;
+    }
+
+    /// Shift every stored pair by one stage (stage k takes stage k+1, the last becomes zero),
+    /// matching the warm-start shift of the inputs.
+    pub(crate) fn shift_pairs(&mut self) {
+        if N == 0 {
+            return;
+        }
+        for j in 0..self.len {
+            let idx = (self.head + j) % M;
+            for k in 0..N - 1 {
+                self.s[idx][k] = self.s[idx][k + 1];
+                self.y[idx][k] = self.y[idx][k + 1];
+            }
+            self.s[idx][N - 1] = Vector6::zeros();
+            self.y[idx][N - 1] = Vector6::zeros();
+        }
+    }
+
+    fn push_pair(&mut self) {
+        if M == 0 {
+            return;
+        }
+        let slot = if self.len < M {
+            (self.head + self.len) % M
+        } else {
+            let s = self.head;
+            self.head = (self.head + 1) % M;
+            s
+        };
+        for k in 0..N {
+            self.s[slot][k] = self.xt[k] - self.x[k];
+            self.y[slot][k] = self.gt[k] - self.g[k];
+        }
+        if self.len < M {
+            self.len += 1;
+        }
+    }
+
+    /// Mark free variables (1) and active/fixed ones (0) at the current iterate.
+    fn update_free(&mut self, lo: &Vector6<f64>, hi: &Vector6<f64>) -> bool {
+        let mut any = false;
+        for k in 0..N {
+            for i in 0..6 {
+                let x = self.x[k][i];
+                let g = self.g[k][i];
+                let active = lo[i] == hi[i] || (x <= lo[i] && g > 0.0) || (x >= hi[i] && g < 0.0);
+                self.free[k][i] = if active { 0.0 } else { 1.0 };
+                any |= !active;
+            }
+        }
+        any
+    }
+
+    /// `d = −H g` on the free variables by the two-loop recursion over the pairs restricted
+    /// to the free variables; `h0` scales the initial inverse Hessian when no pair is usable.
+    fn direction(&mut self, h0: f64) {
+        // `d` holds q, then r; negated at the end.
+        for k in 0..N {
+            self.d[k] = self.free[k].component_mul(&self.g[k]);
+        }
+        let mut gamma = 0.0;
+        let mut have_pair = false;
+        for j in (0..self.len).rev() {
+            let idx = (self.head + j) % M;
+            let sy = mdot(&self.free, &self.s[idx], &self.y[idx]);
+            let yy = mdot(&self.free, &self.y[idx], &self.y[idx]);
+            let ss = mdot(&self.free, &self.s[idx], &self.s[idx]);
+            if sy.is_nan() || sy <= 1e-10 * libm::sqrt(ss * yy) {
+                self.rho[idx] = 0.0;
+                continue;
+            }
+            self.rho[idx] = 1.0 / sy;
+            if !have_pair {
+                gamma = sy / yy;
+                have_pair = true;
+            }
+            let a = self.rho[idx] * dot(&self.s[idx], &self.d);
+            self.alpha[idx] = a;
+            for k in 0..N {
+                self.d[k] -= self.free[k].component_mul(&self.y[idx][k]) * a;
+            }
+        }
+        let scale = if have_pair { gamma } else { h0 };
+        for dk in self.d.iter_mut() {
+            *dk *= scale;
+        }
+        for j in 0..self.len {
+            let idx = (self.head + j) % M;
+            if self.rho[idx] == 0.0 {
+                continue;
+            }
+            let b = self.rho[idx] * dot(&self.y[idx], &self.d);
+            let c = self.alpha[idx] - b;
+            for k in 0..N {
+                self.d[k] += self.free[k].component_mul(&self.s[idx][k]) * c;
+            }
+        }
+        for dk in self.d.iter_mut() {
+            *dk = -*dk;
+        }
+    }
+
+    /// Minimise `obj` over the box `[lo, hi]` from `self.x` (projected first).
+    pub(crate) fn run<O: Objective<N>>(
+        &mut self,
+        obj: &mut O,
+        lo: &Vector6<f64>,
+        hi: &Vector6<f64>,
+        h0: f64,
+        settings: &Settings,
+        deadline: &mut Option<&mut dyn FnMut() -> bool>,
+    ) -> LbfgsOutcome {
+        let mut evaluations = 0u32;
+        for xk in self.x.iter_mut() {
+            *xk = clamp6(xk, lo, hi);
+        }
+        if !settings.reuse_pairs {
+            self.clear_pairs();
+        }
+        evaluations += 1;
+        let Some(mut f) = obj.cost(&self.x) else {
+            return LbfgsOutcome {
+                status: SolveStatus::NumericalFailure,
+                iterations: 0,
+                cost: f64::INFINITY,
+                pg_norm: f64::INFINITY,
+                evaluations,
+            };
+        };
+        if !obj.gradient(&self.x, &mut self.g) {
+            return LbfgsOutcome {
+                status: SolveStatus::NumericalFailure,
+                iterations: 0,
+                cost: f,
+                pg_norm: f64::INFINITY,
+                evaluations,
+            };
+        }
+        let mut iterations = 0u32;
+        loop {
+            let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
+            macro_rules! done {
+                ($status:expr) => {
+                    LbfgsOutcome {
+                        status: $status,
+                        iterations,
+                        cost: f,
+                        pg_norm: pg,
+                        evaluations,
+                    }
+                };
+            }
+            if pg <= settings.tolerance {
+                return done!(SolveStatus::Converged);
+            }
+            if iterations >= settings.max_iterations {
+                return done!(SolveStatus::MaxIterations);
+            }
+            if let Some(cb) = deadline.as_mut() {
+                if cb() {
+                    return done!(SolveStatus::Deadline);
+                }
+            }
+            if !self.update_free(lo, hi) {
+                // Every variable is at an active bound: x is a KKT point up to the tolerance
+                // test above, which failed only through fixed axes; report convergence.
+                return done!(SolveStatus::Converged);
+            }
+            self.direction(h0);
+            let mut slope = dot(&self.g, &self.d);
+            if slope.is_nan() || slope >= 0.0 {
+                self.clear_pairs();
+                self.direction(h0);
+                slope = dot(&self.g, &self.d);
+                if slope.is_nan() || slope >= 0.0 {
+                    return done!(SolveStatus::NumericalFailure);
+                }
+            }
+            // At the rounding floor the predicted decrease of a full step is below what the
+            // cost can resolve: the iterate is optimal to working precision.
+            if -slope <= ROUNDING_FLOOR * (1.0 + libm::fabs(f)) {
+                return done!(SolveStatus::Converged);
+            }
+            // Projected backtracking along P(x + αd).
+            let mut alpha = 1.0;
+            let mut accepted = None;
+            // Largest cost change seen among the trials (to detect the rounding floor).
+            let mut max_change = 0.0f64;
+            for _ in 0..settings.max_backtracks {
+                let mut lin = 0.0;
+                for k in 0..N {
+                    self.xt[k] = clamp6(&(self.x[k] + self.d[k] * alpha), lo, hi);
+                    lin += self.g[k].dot(&(self.xt[k] - self.x[k]));
+                }
+                evaluations += 1;
+                let trial = obj.cost(&self.xt);
+                if let Some(ft) = trial {
+                    max_change = max_change.max(libm::fabs(ft - f));
+                }
+                match trial {
+                    Some(ft) if ft <= f + settings.armijo * lin => {
+                        accepted = Some(ft);
+                        break;
+                    }
+                    Some(ft) if lin < 0.0 => {
+                        // Safeguarded quadratic interpolation along the arc.
+                        let denom = 2.0 * (ft - f - lin);
+                        let a_q = if denom > 0.0 { -lin / denom } else { 0.5 };
+                        alpha *= a_q.clamp(0.1, 0.5);
+                    }
+                    _ => {
+                        max_change = f64::INFINITY;
+                        alpha *= 0.25;
+                    }
+                }
+            }
+            let Some(ft) = accepted else {
+                // No sufficient decrease. If no trial changed the cost by more than its rounding
+                // level, the iterate is optimal to the precision the cost can resolve.
+                if max_change <= ROUNDING_FLOOR * (1.0 + libm::fabs(f)) {
+                    return done!(SolveStatus::Converged);
+                }
+                if self.len > 0 {
+                    self.clear_pairs();
+                    iterations += 1;
+                    continue;
+                }
+                return done!(SolveStatus::NumericalFailure);
+            };
+            if !obj.gradient(&self.xt, &mut self.gt) {
+                return done!(SolveStatus::NumericalFailure);
+            }
+            // Curvature pair.
+            let mut sy = 0.0;
+            let mut ss = 0.0;
+            let mut yy = 0.0;
+            for k in 0..N {
+                let s = self.xt[k] - self.x[k];
+                let y = self.gt[k] - self.g[k];
+                sy += s.dot(&y);
+                ss += s.dot(&s);
+                yy += y.dot(&y);
+            }
+            if sy > 1e-10 * libm::sqrt(ss * yy) {
+                self.push_pair();
+            }
+            self.x = self.xt;
+            self.g = self.gt;
+            f = ft;
+            iterations += 1;
+        }
+    }
+}

@@ -1,0 +1,114 @@
+//! The Cayley-map NMPC of section 5.1: exact discretisation (5.7), (5.8) by the Cayley step,
+//! states eliminated (5.13)-(5.15), cost (5.9) (or the section-5.3 energy variant), box
+//! bounds on the Cayley input, an O(N) adjoint gradient, and a projected L-BFGS solver.
+//!
+//! Roles (after OpEn): [`Problem`] holds the data, [`Workspace`] is allocated once per horizon
+//! `N` and L-BFGS memory `M` (no heap, reused across solves for the warm start), and
+//! [`Solver`] borrows both and returns a [`SolveReport`].
+//!
+//! ```
+//! use fahex_core::nmpc::{Problem, Settings, ShiftFill, Solver, State, Workspace};
+//! use fahex_core::{Matrix6, Vector6};
+//! let i = Matrix6::identity();
+//! let problem = Problem::new(0.1, 9.8, &i, &i, &i).unwrap();
+//! let mut ws = Workspace::<20, 6>::new();
+//! let state = State { psi: Vector6::new(1.0, 0.5, 0.0, 0.0, 0.0, 0.0), twist: Vector6::zeros() };
+//! let report = Solver::new(&problem, &mut ws).solve(&state).unwrap();
+//! assert!(report.cost.is_finite());
+//! let u0 = ws.first_input();
+//! ws.shift(&problem, ShiftFill::RepeatLast);
+//! # let _ = u0;
+//! ```
+
+mod convert;
+mod lbfgs;
+mod model;
+mod problem;
+mod solver;
+
+pub use convert::{command, pose_from_psi, state_from_pose, Command, CAYLEY_TRACE_MIN};
+pub use lbfgs::{Settings, SolveStatus};
+pub use model::{model_step, Rollout, SensitivityScratch};
+pub use problem::{InputCost, Problem, State};
+pub use solver::{GradientMethod, ShiftFill, SolveReport, Workspace};
+
+use crate::lie::LieError;
+
+/// Errors of the NMPC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NmpcError {
+    /// The period is not a positive finite number.
+    InvalidPeriod,
+    /// The gravitational acceleration is not finite.
+    InvalidGravity,
+    /// A weight is not finite, symmetric and positive semidefinite.
+    InvalidWeight,
+    /// A bound is NaN, `lower > upper`, or an empty infinite interval.
+    InvalidBounds,
+    /// The reference (or a given) attitude is not a rotation.
+    InvalidReference,
+    /// The initial state is not finite.
+    NonFiniteState,
+    /// An input is not finite.
+    NonFiniteInput,
+    /// A geometric map failed (half turn, singular step, non-finite result).
+    Geometry(LieError),
+}
+
+impl core::fmt::Display for NmpcError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            NmpcError::InvalidPeriod => f.write_str("period must be positive and finite"),
+            NmpcError::InvalidGravity => f.write_str("gravity must be finite"),
+            NmpcError::InvalidWeight => {
+                f.write_str("weight must be finite, symmetric and positive semidefinite")
+            }
+            NmpcError::InvalidBounds => f.write_str("bounds must satisfy lower <= upper"),
+            NmpcError::InvalidReference => f.write_str("attitude is not a rotation matrix"),
+            NmpcError::NonFiniteState => f.write_str("state is not finite"),
+            NmpcError::NonFiniteInput => f.write_str("input is not finite"),
+            NmpcError::Geometry(e) => write!(f, "geometry: {e}"),
+        }
+    }
+}
+
+/// Borrows the problem and a workspace and solves (OpEn's optimizer role).
+pub struct Solver<'a, const N: usize, const M: usize> {
+    problem: &'a Problem,
+    workspace: &'a mut Workspace<N, M>,
+    settings: Settings,
+}
+
+impl<'a, const N: usize, const M: usize> Solver<'a, N, M> {
+    /// A solver with default [`Settings`].
+    pub fn new(problem: &'a Problem, workspace: &'a mut Workspace<N, M>) -> Self {
+        Solver {
+            problem,
+            workspace,
+            settings: Settings::default(),
+        }
+    }
+
+    /// Replace the settings.
+    pub fn with_settings(mut self, settings: Settings) -> Self {
+        self.settings = settings;
+        self
+    }
+
+    /// Solve from `state` (see [`Workspace::solve`]).
+    pub fn solve(&mut self, state: &State) -> Result<SolveReport, NmpcError> {
+        self.workspace
+            .solve(self.problem, state, &self.settings, None)
+    }
+
+    /// Solve from `state`, calling `deadline` once per iteration; it returns `true` to stop
+    /// (status [`SolveStatus::Deadline`]).
+    pub fn solve_with_deadline(
+        &mut self,
+        state: &State,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<SolveReport, NmpcError> {
+        self.workspace
+            .solve(self.problem, state, &self.settings, Some(deadline))
+    }
+}

@@ -1,0 +1,122 @@
+//! Closed-loop reproductions of Simulations 5A and 5B (section 5.1.5) with the model as plant.
+
+use fahex_core::lie::{rot_x, rot_z};
+use fahex_core::nmpc::{
+    model_step, state_from_pose, Problem, Settings, ShiftFill, SolveStatus, State, Workspace,
+};
+use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
+
+struct Run {
+    input_cost: f64,
+    final_psi: f64,
+    steps_to_converge: Option<usize>,
+    max_iterations: u32,
+    bounded_ok: bool,
+    min_tilt_pitch: f64,
+}
+
+fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
+    let mut ws = Workspace::<N, 8>::new();
+    let settings = Settings {
+        tolerance: tol,
+        max_iterations: 500,
+        ..Settings::default()
+    };
+    let mut x = x0;
+    let hover = problem.hover_input();
+    let mut input_cost = 0.0;
+    let mut steps_to_converge = None;
+    let mut max_iterations = 0;
+    let mut bounded_ok = true;
+    let mut min_tilt_pitch = 0.0f64;
+    for k in 0..steps {
+        ws.shift(problem, ShiftFill::RepeatLast);
+        let r = ws.solve(problem, &x, &settings, None).unwrap();
+        assert!(
+            matches!(r.status, SolveStatus::Converged),
+            "period {k}: {:?} after {} iterations, pg {}",
+            r.status,
+            r.iterations,
+            r.projected_gradient_norm
+        );
+        max_iterations = max_iterations.max(r.iterations);
+        let u0 = ws.first_input();
+        for i in 0..6 {
+            bounded_ok &= u0[i] >= problem.lower()[i] && u0[i] <= problem.upper()[i];
+        }
+        input_cost += (u0 - hover).norm_squared();
+        x = model_step(problem, &x, &u0).unwrap();
+        min_tilt_pitch = min_tilt_pitch.min(x.psi[4]).min(-x.psi[3].abs());
+        if steps_to_converge.is_none() && x.psi.norm() < 1e-2 {
+            steps_to_converge = Some(k + 1);
+        }
+    }
+    Run {
+        input_cost,
+        final_psi: x.psi.norm(),
+        steps_to_converge,
+        max_iterations,
+        bounded_ok,
+        min_tilt_pitch,
+    }
+}
+
+#[test]
+fn simulation_5a_converges_within_bounds() {
+    let i = Matrix6::identity();
+    let ub = Vector6::new(0.3, 0.3, 0.3, 0.2, 0.2, 0.2);
+    let t = 0.05;
+    let p = Problem::new(t, 0.0, &i, &i, &i)
+        .unwrap()
+        .with_bounds(&-ub, &ub)
+        .unwrap();
+    let r0: Matrix3<f64> =
+        rot_x(core::f64::consts::FRAC_PI_4) * rot_z(core::f64::consts::FRAC_PI_6);
+    let x0 = state_from_pose(&r0, &Vector3::new(10.0, 0.0, 0.0), &Vector6::zeros(), t).unwrap();
+    let run = closed_loop::<20>(&p, x0, 400, 1e-8);
+    eprintln!(
+        "5A: converged after {:?} periods, final |psi| {:.3e}, max iterations {}, cost {}",
+        run.steps_to_converge, run.final_psi, run.max_iterations, run.input_cost
+    );
+    assert!(run.bounded_ok);
+    assert!(run.steps_to_converge.is_some_and(|k| k as f64 * t <= 20.0));
+    assert!(run.final_psi < 1e-2);
+}
+
+fn sim_5b(parallel: bool, steps: usize) -> Run {
+    let i = Matrix6::identity();
+    let t = 0.1;
+    let mut p = Problem::new(t, 9.8, &i, &i, &i).unwrap();
+    if parallel {
+        let inf = f64::INFINITY;
+        let lb = Vector6::new(-inf, -inf, -inf, 0.0, 0.0, 0.0);
+        let ub = Vector6::new(inf, inf, inf, 0.0, 0.0, 0.0);
+        p = p.with_bounds(&lb, &ub).unwrap();
+    }
+    let x0 = state_from_pose(
+        &Matrix3::identity(),
+        &Vector3::new(10.0, 6.0, 0.0),
+        &Vector6::zeros(),
+        t,
+    )
+    .unwrap();
+    closed_loop::<20>(&p, x0, steps, 1e-8)
+}
+
+#[test]
+fn simulation_5b_tilting_beats_parallel_motion() {
+    let steps = 300;
+    let parallel = sim_5b(true, steps);
+    let tilting = sim_5b(false, steps);
+    eprintln!(
+        "5B over {steps} periods: parallel {:.4} (final |psi| {:.2e}), tilting {:.4} (final |psi| {:.2e}, min tilt {:.3})",
+        parallel.input_cost, parallel.final_psi, tilting.input_cost, tilting.final_psi, tilting.min_tilt_pitch
+    );
+    assert!(
+        (parallel.input_cost - 74.81).abs() < 0.005,
+        "{}",
+        parallel.input_cost
+    );
+    assert!(tilting.input_cost < parallel.input_cost);
+    assert!(parallel.final_psi < 1e-3 && tilting.final_psi < 1e-3);
+}
