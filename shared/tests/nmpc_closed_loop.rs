@@ -2,7 +2,8 @@
 
 use fahex_core::lie::{rot_x, rot_z};
 use fahex_core::nmpc::{
-    model_step, state_from_pose, Problem, Settings, ShiftFill, SolveStatus, State, Workspace,
+    command, model_step, state_from_pose, Problem, Settings, ShiftFill, SolveStatus, State,
+    Workspace,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 
@@ -13,6 +14,9 @@ struct Run {
     max_iterations: u32,
     bounded_ok: bool,
     min_tilt_pitch: f64,
+    /// Largest excess of the physical acceleration over the approximate bound `2·u⊙_ub`
+    /// (section 5.1.4), over all periods and axes.
+    max_bound_excess: f64,
 }
 
 fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
@@ -29,6 +33,7 @@ fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: 
     let mut max_iterations = 0;
     let mut bounded_ok = true;
     let mut min_tilt_pitch = 0.0f64;
+    let mut max_bound_excess = 0.0f64;
     for k in 0..steps {
         ws.shift(problem, ShiftFill::RepeatLast);
         let r = ws.solve(problem, &x, &settings, None).unwrap();
@@ -45,6 +50,13 @@ fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: 
             bounded_ok &= u0[i] >= problem.lower()[i] && u0[i] <= problem.upper()[i];
         }
         input_cost += (u0 - hover).norm_squared();
+        let c = command(&x.twist, problem.period(), &u0).unwrap();
+        for i in 0..6 {
+            let approx = 2.0 * problem.upper()[i].max(-problem.lower()[i]);
+            if approx.is_finite() {
+                max_bound_excess = max_bound_excess.max(c.accel[i].abs() - approx);
+            }
+        }
         x = model_step(problem, &x, &u0).unwrap();
         min_tilt_pitch = min_tilt_pitch.min(x.psi[4]).min(-x.psi[3].abs());
         if steps_to_converge.is_none() && x.psi.norm() < 1e-2 {
@@ -58,6 +70,7 @@ fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: 
         max_iterations,
         bounded_ok,
         min_tilt_pitch,
+        max_bound_excess,
     }
 }
 
@@ -75,9 +88,10 @@ fn simulation_5a_converges_within_bounds() {
     let x0 = state_from_pose(&r0, &Vector3::new(10.0, 0.0, 0.0), &Vector6::zeros(), t).unwrap();
     let run = closed_loop::<20>(&p, x0, 400, 1e-8);
     eprintln!(
-        "5A: converged after {:?} periods, final |psi| {:.3e}, max iterations {}, cost {}",
-        run.steps_to_converge, run.final_psi, run.max_iterations, run.input_cost
+        "5A: converged after {:?} periods, final |psi| {:.3e}, max iterations {}, max excess of |u| over 2|u_ub| {:.4}",
+        run.steps_to_converge, run.final_psi, run.max_iterations, run.max_bound_excess
     );
+    assert!(run.max_bound_excess.is_finite() && run.max_bound_excess < 0.1);
     assert!(run.bounded_ok);
     assert!(run.steps_to_converge.is_some_and(|k| k as f64 * t <= 20.0));
     assert!(run.final_psi < 1e-2);

@@ -33,7 +33,7 @@ pub fn state_from_pose(
     if denom < CAYLEY_TRACE_MIN {
         return Err(NmpcError::Geometry(LieError::Singular));
     }
-    let eta = vee3(&(rot - rot.transpose())) * (2.0 / denom);
+    let eta = vee3(&(rot - rot.transpose())) / denom;
     let xi = (pos - hat3(&eta) * pos) * 0.5;
     let twist_c = cayley_twist(twist, period_s).map_err(NmpcError::Geometry)?;
     let s = State {
@@ -48,8 +48,8 @@ pub fn state_from_pose(
 }
 
 /// The pose `(R, p) = Cay(ψ̂⊙)` of a Cayley parameter (2.10):
-/// `R = I + 2(η̂ + η̂²)/(1 + ‖η‖²)`, `p = 2(I − η̂)⁻¹ξ = R ξ + ξ`... in closed form
-/// `p = ξ + R ξ` since `(I − η̂)⁻¹ = (I + R)/2`.
+/// `R = I + 2(η̂ + η̂²)/(1 + ‖η‖²)` and `p = 2(I − η̂)⁻¹ξ = (I + R)ξ`
+/// (since `(I − η̂)⁻¹ = (I + R)/2`).
 pub fn pose_from_psi(psi: &Vector6<f64>) -> (Matrix3<f64>, Vector3<f64>) {
     let xi = Vector3::new(psi[0], psi[1], psi[2]);
     let eta = Vector3::new(psi[3], psi[4], psi[5]);
