@@ -9,6 +9,8 @@
 
 use nalgebra::Vector6;
 
+use super::precond::LqPreconditioner;
+
 /// Relative cost change below which a failed line search is taken as having reached the
 /// rounding floor of the cost (the iterate is then reported converged).
 pub const ROUNDING_FLOOR: f64 = 1e-15;
@@ -49,6 +51,9 @@ pub struct Settings {
     /// Keep the curvature pairs from the previous solve, shifted by one stage with the warm
     /// start, instead of starting from a scaled identity.
     pub reuse_pairs: bool,
+    /// Use the Riccati preconditioner of the problem linearised at the reference as the initial
+    /// inverse Hessian (else a diagonal estimate).
+    pub lq_preconditioner: bool,
 }
 
 impl Default for Settings {
@@ -59,6 +64,7 @@ impl Default for Settings {
             armijo: 1e-4,
             max_backtracks: 30,
             reuse_pairs: false,
+            lq_preconditioner: true,
         }
     }
 }
@@ -82,6 +88,9 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     gt: [Vector6<f64>; N],
     d: [Vector6<f64>; N],
     free: [Vector6<f64>; N],
+    /// Diagonal initial inverse Hessian `D` (per stage and axis), scaled by
+    /// `γ = sᵀy / yᵀDy` of the newest usable pair.
+    pub(crate) precond: [Vector6<f64>; N],
     s: [[Vector6<f64>; N]; M],
     y: [[Vector6<f64>; N]; M],
     alpha: [f64; M],
@@ -101,6 +110,7 @@ impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
             gt: z,
             d: z,
             free: z,
+            precond: [Vector6::repeat(1.0); N],
             s: [z; M],
             y: [z; M],
             alpha: [0.0; M],
@@ -214,8 +224,9 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     }
 
     /// `d = −H g` on the free variables by the two-loop recursion over the pairs restricted
-    /// to the free variables; `h0` scales the initial inverse Hessian when no pair is usable.
-    fn direction(&mut self, h0: f64) {
+    /// to the free variables. The initial inverse Hessian is the LQ preconditioner when given
+    /// (unscaled: it carries the model's curvature), else `γD` ([`Self::precond`]).
+    fn direction(&mut self, lq: Option<&LqPreconditioner<N>>) {
         // `d` holds q, then r; negated at the end.
         for k in 0..N {
             self.d[k] = self.free[k].component_mul(&self.g[k]);
@@ -232,9 +243,14 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 continue;
             }
             self.rho[idx] = 1.0 / sy;
-            if !have_pair {
-                gamma = sy / yy;
-                have_pair = true;
+            if !have_pair && lq.is_none() {
+                let mut ydy = 0.0;
+                for k in 0..N {
+                    let yk = self.free[k].component_mul(&self.y[idx][k]);
+                    ydy += yk.component_mul(&self.precond[k]).dot(&yk);
+                }
+                gamma = sy / ydy;
+                have_pair = ydy > 0.0 && gamma.is_finite();
             }
             let a = self.rho[idx] * dot(&self.s[idx], &self.d);
             self.alpha[idx] = a;
@@ -242,9 +258,13 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 self.d[k] -= self.free[k].component_mul(&self.y[idx][k]) * a;
             }
         }
-        let scale = if have_pair { gamma } else { h0 };
-        for dk in self.d.iter_mut() {
-            *dk *= scale;
+        if let Some(lq) = lq {
+            lq.apply(&self.free, &mut self.d, &mut self.xt);
+        } else {
+            let scale = if have_pair { gamma } else { 1.0 };
+            for k in 0..N {
+                self.d[k] = self.d[k].component_mul(&self.precond[k]) * scale;
+            }
         }
         for j in 0..self.len {
             let idx = (self.head + j) % M;
@@ -268,8 +288,8 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         obj: &mut O,
         lo: &Vector6<f64>,
         hi: &Vector6<f64>,
-        h0: f64,
         settings: &Settings,
+        lq: Option<&LqPreconditioner<N>>,
         deadline: &mut Option<&mut dyn FnMut() -> bool>,
     ) -> LbfgsOutcome {
         let mut evaluations = 0u32;
@@ -328,11 +348,11 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 // test above, which failed only through fixed axes; report convergence.
                 return done!(SolveStatus::Converged);
             }
-            self.direction(h0);
+            self.direction(lq);
             let mut slope = dot(&self.g, &self.d);
             if slope.is_nan() || slope >= 0.0 {
                 self.clear_pairs();
-                self.direction(h0);
+                self.direction(lq);
                 slope = dot(&self.g, &self.d);
                 if slope.is_nan() || slope >= 0.0 {
                     return done!(SolveStatus::NumericalFailure);

@@ -23,6 +23,7 @@
 mod convert;
 mod lbfgs;
 mod model;
+mod precond;
 mod problem;
 mod solver;
 

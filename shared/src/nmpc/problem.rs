@@ -60,12 +60,19 @@ impl Weight {
         }
     }
 
-    /// The largest diagonal entry (an upper bound of the smallest eigenvalue, used to scale the
-    /// first quasi-Newton step).
-    pub(crate) fn max_diag(&self) -> f64 {
+    /// As a matrix.
+    pub(crate) fn matrix(&self) -> Matrix6<f64> {
         match self {
-            Weight::Diag(d) => d.max(),
-            Weight::Full(m) => m.diagonal().max(),
+            Weight::Diag(d) => Matrix6::from_diagonal(d),
+            Weight::Full(m) => *m,
+        }
+    }
+
+    /// The diagonal entries.
+    pub(crate) fn diagonal(&self) -> Vector6<f64> {
+        match self {
+            Weight::Diag(d) => *d,
+            Weight::Full(m) => m.diagonal(),
         }
     }
 }

@@ -5,6 +5,7 @@ use nalgebra::Vector6;
 
 use super::lbfgs::{LbfgsMemory, Objective, Settings, SolveStatus};
 use super::model::{Rollout, SensitivityScratch};
+use super::precond::LqPreconditioner;
 use super::problem::{Problem, State};
 use super::NmpcError;
 
@@ -53,6 +54,9 @@ pub struct Workspace<const N: usize, const M: usize> {
     pub(crate) u: [Vector6<f64>; N],
     /// Whether `u` holds a previous solution to warm-start from.
     pub(crate) warm: bool,
+    /// Riccati gains of the problem linearised at the reference (rebuilt when the problem
+    /// changes).
+    pub(crate) lq: LqPreconditioner<N>,
 }
 
 impl<const N: usize, const M: usize> Default for Workspace<N, M> {
@@ -62,6 +66,7 @@ impl<const N: usize, const M: usize> Default for Workspace<N, M> {
             rollout: Rollout::default(),
             u: [Vector6::zeros(); N],
             warm: false,
+            lq: LqPreconditioner::default(),
         }
     }
 }
@@ -154,7 +159,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         self.rollout.predicted(k)
     }
 
-    fn start(&mut self, problem: &Problem) {
+    fn start(&mut self, problem: &Problem, settings: &Settings) -> bool {
         if !self.warm {
             let r = problem.project(&problem.input_ref);
             self.u = [r; N];
@@ -164,6 +169,8 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             *uk = problem.project(uk);
         }
         self.lbfgs.x = self.u;
+        self.lbfgs.precond = diagonal_preconditioner::<N>(problem);
+        settings.lq_preconditioner && self.lq.ensure(problem)
     }
 
     /// Solve the NMPC problem from `state` with the adjoint gradient, starting from the inputs
@@ -179,8 +186,8 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
-        self.start(problem);
-        let h0 = initial_scale(problem);
+        let use_lq = self.start(problem, settings);
+        let lq = if use_lq { Some(&self.lq) } else { None };
         let mut deadline = deadline;
         let out = {
             let mut obj = AdjointObjective {
@@ -192,8 +199,8 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                 &mut obj,
                 &problem.lower,
                 &problem.upper,
-                h0,
                 settings,
+                lq,
                 &mut deadline,
             )
         };
@@ -213,8 +220,8 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
-        self.start(problem);
-        let h0 = initial_scale(problem);
+        let use_lq = self.start(problem, settings);
+        let lq = if use_lq { Some(&self.lq) } else { None };
         let mut deadline = deadline;
         let out = {
             let mut obj = SensitivityObjective {
@@ -227,8 +234,8 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                 &mut obj,
                 &problem.lower,
                 &problem.upper,
-                h0,
                 settings,
+                lq,
                 &mut deadline,
             )
         };
@@ -269,13 +276,19 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     }
 }
 
-/// Scale of the first quasi-Newton step: the inverse of the largest input weight (the input
-/// weight dominates the Hessian of the condensed cost for short periods).
-fn initial_scale(p: &Problem) -> f64 {
-    let m = p.q_input.max_diag();
-    if m > 1e-12 {
-        1.0 / m
-    } else {
-        1.0
+/// Inverse of the Hessian diagonal of the cost for the small-angle linear model
+/// (`V⊙_n = V⊙_0 + TΣu_j`, `ψ⊙_n = ψ⊙_0 + TΣV⊙_j`): for stage `k` with `L = N − k` remaining
+/// stages, `Q_u + L·T²·Q_v + T⁴·Q_p·(L−1)L(2L−1)/6` per axis (diagonals of the weights).
+fn diagonal_preconditioner<const N: usize>(p: &Problem) -> [Vector6<f64>; N] {
+    let t2 = p.period * p.period;
+    let qu = p.q_input.diagonal();
+    let qv = p.q_twist.diagonal();
+    let qp = p.q_pose.diagonal();
+    let mut d = [Vector6::repeat(1.0); N];
+    for (k, dk) in d.iter_mut().enumerate() {
+        let l = (N - k) as f64;
+        let h = qu + qv * (l * t2) + qp * (t2 * t2 * (l - 1.0) * l * (2.0 * l - 1.0) / 6.0);
+        *dk = h.map(|x| if x > 1e-12 { 1.0 / x } else { 1.0 });
     }
+    d
 }
