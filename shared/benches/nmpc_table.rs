@@ -66,7 +66,13 @@ struct Stats {
     input_cost: f64,
 }
 
-fn closed_loop<const N: usize>(s: Scenario, t: f64, periods: usize, reference: bool) -> Stats {
+fn closed_loop<const N: usize>(
+    s: Scenario,
+    t: f64,
+    periods: usize,
+    reference: bool,
+    repeats: usize,
+) -> Stats {
     let (p, mut x) = setup(s, t);
     let settings = Settings::default();
     let mut ws = Box::new(Workspace::<N, M>::new());
@@ -83,7 +89,7 @@ fn closed_loop<const N: usize>(s: Scenario, t: f64, periods: usize, reference: b
         let start = ws.clone();
         let mut best = f64::INFINITY;
         let mut report = None;
-        for _ in 0..REPEATS {
+        for _ in 0..repeats {
             *ws = *start;
             let t0 = Instant::now();
             let r = if reference {
@@ -128,8 +134,8 @@ fn row<const N: usize>(s: Scenario, t: f64, seed: (f64, f64, f64)) {
         (30.0 / t) as usize
     };
     // Best of three runs per period statistic is not used: one run, as the seed's table.
-    let a = closed_loop::<N>(s, t, periods, false);
-    let r = closed_loop::<N>(s, t, periods, true);
+    let a = closed_loop::<N>(s, t, periods, false, REPEATS);
+    let r = closed_loop::<N>(s, t, periods, true, REPEATS);
     let name = if s == Scenario::A { "5A" } else { "5B" };
     println!(
         "{name}  N={N:<3} T={:>3.0}ms | {:>7.4} {:>7.4} {:>7.4} ({:>6.3}) {:>5.1} {:>4} {:>3} | {:>7.4} {:>7.4} {:>7.4} {:>5.1} | {:>5.2} {:>6.2} {:>6.2} | x{:>6.1} | {:.4e}",
@@ -153,22 +159,28 @@ fn gradient_bench<const N: usize>() {
     let mut sc = Box::new(SensitivityScratch::<N>::default());
     let mut g = [Vector6::zeros(); N];
     let reps = 20_000 / N;
-    let t0 = Instant::now();
-    for _ in 0..reps {
+    // Fastest of several batches (robust to preemption on a shared machine).
+    let mut time = |f: &mut dyn FnMut()| -> f64 {
+        let mut best = f64::INFINITY;
+        for _ in 0..7 {
+            let t0 = Instant::now();
+            for _ in 0..reps {
+                f();
+            }
+            best = best.min(t0.elapsed().as_secs_f64() * 1e6 / reps as f64);
+        }
+        best
+    };
+    let cost_us = time(&mut || {
         black_box(ro.run(&p, black_box(&x0), black_box(&u)));
-    }
-    let cost_us = t0.elapsed().as_secs_f64() * 1e6 / reps as f64;
+    });
     ro.run(&p, &x0, &u);
-    let t0 = Instant::now();
-    for _ in 0..reps {
+    let adj_us = time(&mut || {
         black_box(ro.adjoint_gradient(&p, black_box(&u), &mut g));
-    }
-    let adj_us = t0.elapsed().as_secs_f64() * 1e6 / reps as f64;
-    let t0 = Instant::now();
-    for _ in 0..reps {
+    });
+    let fwd_us = time(&mut || {
         black_box(sc.gradient(&p, &ro, black_box(&u), &mut g));
-    }
-    let fwd_us = t0.elapsed().as_secs_f64() * 1e6 / reps as f64;
+    });
     println!(
         "N={N:<3} rollout+cost {cost_us:>8.2} us | adjoint gradient {adj_us:>8.2} us | forward sensitivity {fwd_us:>9.2} us | ratio x{:.1}",
         fwd_us / adj_us
@@ -179,7 +191,7 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.get(1).map(String::as_str) == Some("callgrind") {
         let periods = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(200);
-        let s = closed_loop::<20>(Scenario::B, 0.05, periods, false);
+        let s = closed_loop::<20>(Scenario::B, 0.05, periods, false, 1);
         println!(
             "periods {periods}, mean iterations {:.2}",
             s.mean_iterations

@@ -319,6 +319,8 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             };
         }
         let mut iterations = 0u32;
+        // Consecutive accepted steps whose cost change was at the rounding level.
+        let mut flat_steps = 0u32;
         loop {
             let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
             macro_rules! done {
@@ -428,8 +430,22 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             }
             self.x = self.xt;
             self.g = self.gt;
+            let flat = libm::fabs(f - ft) <= ROUNDING_FLOOR * (1.0 + libm::fabs(f));
             f = ft;
             iterations += 1;
+            flat_steps = if flat { flat_steps + 1 } else { 0 };
+            if flat_steps >= 3 {
+                // Three accepted steps in a row left the cost unchanged to working precision:
+                // the iterate is optimal to the precision the cost resolves.
+                let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
+                return LbfgsOutcome {
+                    status: SolveStatus::Converged,
+                    iterations,
+                    cost: f,
+                    pg_norm: pg,
+                    evaluations,
+                };
+            }
         }
     }
 }
