@@ -160,7 +160,7 @@ fn gradient_bench<const N: usize>() {
     let mut g = [Vector6::zeros(); N];
     let reps = 20_000 / N;
     // Fastest of several batches (robust to preemption on a shared machine).
-    let mut time = |f: &mut dyn FnMut()| -> f64 {
+    let time = |f: &mut dyn FnMut()| -> f64 {
         let mut best = f64::INFINITY;
         for _ in 0..7 {
             let t0 = Instant::now();
