@@ -155,6 +155,22 @@ pub struct ControllerConfig {
     pub tolerance: f64,
     /// Share of the period a solve may use before it is stopped (deadline), in (0, 1].
     pub deadline_fraction: f64,
+    /// Time constant of the low-level controller's rate loop, s (0: ideal). The commanded rate
+    /// `ω + u_rot·T` is led so that a first-order rate loop reaches the planned rate at the end
+    /// of the period: `ω + u_rot·T/(1 − e^(−T/τ))`.
+    pub rate_time_constant_s: f64,
+}
+
+impl ControllerConfig {
+    /// The time over which `u_rot` is integrated into the commanded rate, s.
+    pub fn rate_hold_s(&self) -> f64 {
+        let tau = self.rate_time_constant_s;
+        if tau > 0.0 {
+            self.period_s / (1.0 - (-self.period_s / tau).exp())
+        } else {
+            self.period_s
+        }
+    }
 }
 
 impl Default for ControllerConfig {
@@ -172,6 +188,7 @@ impl Default for ControllerConfig {
             max_iterations: 100,
             tolerance: 1e-6,
             deadline_fraction: 0.8,
+            rate_time_constant_s: 0.05,
         }
     }
 }
@@ -190,6 +207,9 @@ pub struct EstimatorSection {
     pub max_position_m: f64,
     pub max_speed_m_s: f64,
     pub max_rate_rad_s: f64,
+    /// Predict over the latency by replaying the gyro rates and commanded forces since the
+    /// capture (false: the core's constant-twist extrapolation).
+    pub replay_prediction: bool,
 }
 
 impl Default for EstimatorSection {
@@ -205,6 +225,7 @@ impl Default for EstimatorSection {
             max_position_m: e.max_position_m,
             max_speed_m_s: e.max_speed_m_s,
             max_rate_rad_s: e.max_rate_rad_s,
+            replay_prediction: true,
         }
     }
 }
@@ -269,6 +290,9 @@ pub struct FallbackConfig {
     /// Diagonal of `(ΓΓᵀ)^½` at the special point, 1/kg and 1/(kg·m²) scaled by thrust
     /// (DESIGN.md gives diag(2.0, 2.0, 2.667, 60.35, 60.35, 36.77) for the Table 3.2 optimum).
     pub gamma_sqrt_diag: [f64; 6],
+    /// Without a pose (mocap lost) the fallback levels the body and descends with this
+    /// acceleration below hover, m/s².
+    pub descent_accel_mps2: f64,
 }
 
 impl Default for FallbackConfig {
@@ -276,6 +300,7 @@ impl Default for FallbackConfig {
         Self {
             mu: 1.0,
             gamma_sqrt_diag: [2.0, 2.0, 2.667, 60.35, 60.35, 36.77],
+            descent_accel_mps2: 1.0,
         }
     }
 }
@@ -637,6 +662,7 @@ impl FirmwareConfig {
             "must be positive",
         )?;
         positive(c.tolerance, "controller.tolerance")?;
+        non_negative(c.rate_time_constant_s, "controller.rate_time_constant_s")?;
         check(
             c.deadline_fraction > 0.0 && c.deadline_fraction <= 1.0,
             "controller.deadline_fraction",
@@ -667,6 +693,12 @@ impl FirmwareConfig {
         positive(f.arm_confirm_timeout_s, "failsafe.arm_confirm_timeout_s")?;
 
         positive(self.fallback.mu, "fallback.mu")?;
+        check(
+            self.fallback.descent_accel_mps2 >= 0.0
+                && self.fallback.descent_accel_mps2 < self.vehicle.gravity_mps2,
+            "fallback.descent_accel_mps2",
+            "must be in [0, gravity)",
+        )?;
         check(
             self.fallback
                 .gamma_sqrt_diag

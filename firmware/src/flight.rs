@@ -22,6 +22,7 @@ use crate::flightlog::{
     CountersRecord, EventKind, EventRecord, ModeCode, PeriodRecord, Record, SolveRecord,
 };
 use crate::mav::frame::RxSnapshot;
+use crate::predict::Predictor;
 use crate::reference::{ReferenceManager, ReferenceRequest};
 
 /// A MAVLink sender.
@@ -224,6 +225,10 @@ struct Params {
     telemetry_s: f64,
     arm_confirm_s: f64,
     descent_accel: f64,
+    latency_s: f64,
+    rates_timeout_s: f64,
+    replay: bool,
+    rate_hold_s: f64,
 }
 
 const ARM_RESEND_S: f64 = 0.2;
@@ -234,6 +239,7 @@ const SECURITY_REPORT_S: f64 = 5.0;
 pub struct FlightLoop<C: Controller> {
     p: Params,
     estimator: Estimator,
+    predictor: Predictor,
     failsafe: Failsafe,
     controller: C,
     fallback: AnalyticController,
@@ -290,11 +296,19 @@ impl<C: Controller> FlightLoop<C> {
             heartbeat_s: 1.0 / cfg.mavlink.heartbeat_hz,
             telemetry_s: 1.0 / cfg.mavlink.telemetry_hz,
             arm_confirm_s: cfg.failsafe.arm_confirm_timeout_s,
-            descent_accel: 1.0,
+            descent_accel: cfg.fallback.descent_accel_mps2,
+            latency_s: cfg.estimator.mocap_latency_s,
+            rates_timeout_s: cfg.estimator.rates_timeout_s,
+            replay: cfg.estimator.replay_prediction,
+            rate_hold_s: cfg.controller.rate_hold_s(),
         };
+        let mut est_cfg = cfg.estimator_config();
+        // The loop predicts over the latency itself (see `predicted_estimate`).
+        est_cfg.mocap_latency_s = 0.0;
         Ok(Self {
             p,
-            estimator: Estimator::new(cfg.estimator_config()),
+            estimator: Estimator::new(est_cfg),
+            predictor: Predictor::new(cfg.vehicle.gravity_mps2),
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
             fallback,
@@ -385,7 +399,7 @@ impl<C: Controller> FlightLoop<C> {
         }
 
         // Estimate.
-        let estimate = match self.estimator.estimate(now_s) {
+        let estimate = match self.predicted_estimate(now_s) {
             Ok(e) if e.pose.is_finite() && finite6(&e.twist) => Some(e),
             Ok(_) => {
                 invalid = true;
@@ -425,7 +439,7 @@ impl<C: Controller> FlightLoop<C> {
                 match r.map(|o| {
                     (
                         o,
-                        shape_setpoint(&o.accel, &e.twist, self.p.period_s, &self.p.shape),
+                        shape_setpoint(&o.accel, &e.twist, self.p.rate_hold_s, &self.p.shape),
                     )
                 }) {
                     Ok((o, Some(sp))) => {
@@ -485,7 +499,7 @@ impl<C: Controller> FlightLoop<C> {
         match mode {
             Mode::Nominal => {
                 if let Some((o, sp, dt)) = solved {
-                    self.send_setpoint(sp, out);
+                    self.send_setpoint(now_s, sp, out);
                     if let Some(e) = &estimate {
                         let solve = SolveRecord {
                             outcome: o.info.outcome.code(),
@@ -516,6 +530,46 @@ impl<C: Controller> FlightLoop<C> {
         self.counters.outputs_dropped = self.counters.outputs_dropped.saturating_add(out.dropped);
     }
 
+    /// The estimate at `now_s`: the newest mocap sample (with the estimator's differenced,
+    /// filtered twist) carried from its capture time to now, by replaying the gyro rates and
+    /// commanded forces when enabled ([`crate::predict`]), else by the constant-twist model.
+    fn predicted_estimate(
+        &self,
+        now_s: f64,
+    ) -> Result<Estimate, fahex_core::estimator::EstimateError> {
+        // Freshness first (the estimator owns the timeout).
+        let e_now = self.estimator.estimate(now_s)?;
+        let age = e_now.mocap_age_s;
+        let mut at_rx = self.estimator.estimate(now_s - age)?;
+        if let Some((t, w)) = self.ll_rates {
+            if now_s - t <= self.p.rates_timeout_s {
+                at_rx.twist.fixed_rows_mut::<3>(3).copy_from(&w);
+            }
+        }
+        let t_c = now_s - age - self.p.latency_s;
+        let replay = if self.p.replay {
+            self.predictor
+                .predict(&at_rx.pose, &at_rx.twist, t_c, now_s)
+        } else {
+            None
+        };
+        let (pose, twist) = replay.unwrap_or_else(|| {
+            (
+                at_rx
+                    .pose
+                    .compose(&Se3::exp(&(e_now.twist * (now_s - t_c).max(0.0)))),
+                e_now.twist,
+            )
+        });
+        Ok(Estimate {
+            pose,
+            twist,
+            mocap_age_s: age,
+            rates_fresh: e_now.rates_fresh,
+            twist_valid: e_now.twist_valid,
+        })
+    }
+
     /// Handles one input; returns whether it was invalid.
     fn ingest(
         &mut self,
@@ -536,6 +590,7 @@ impl<C: Controller> FlightLoop<C> {
                 let w = Vector3::from(omega);
                 if w.iter().all(|x| x.is_finite()) {
                     self.ll_rates = Some((t_s, w));
+                    self.predictor.on_rates(t_s, w);
                 }
                 bad(self.estimator.on_rates(t_s, omega))
             }
@@ -645,6 +700,7 @@ impl<C: Controller> FlightLoop<C> {
             }
             (_, Mode::Disarmed) => {
                 self.armed_at_s = None;
+                self.predictor.clear_commands();
                 self.last_solver_ok = true;
                 self.disarm_cmd_s = now_s;
                 out.ll(LowLevelMsg::Arm(false));
@@ -692,11 +748,13 @@ impl<C: Controller> FlightLoop<C> {
         }
     }
 
-    fn send_setpoint(&mut self, sp: Setpoint, out: &mut Outputs) {
+    fn send_setpoint(&mut self, now_s: f64, sp: Setpoint, out: &mut Outputs) {
         if sp.saturated {
             self.counters.saturations = self.counters.saturations.saturating_add(1);
         }
         self.counters.setpoints_sent = self.counters.setpoints_sent.saturating_add(1);
+        self.predictor
+            .on_command(now_s, sp.force / self.p.shape.mass);
         out.ll(LowLevelMsg::Setpoint(sp));
     }
 
@@ -758,7 +816,7 @@ impl<C: Controller> FlightLoop<C> {
         });
         match shaped {
             Some((_, accel, sp)) => {
-                self.send_setpoint(sp, out);
+                self.send_setpoint(now_s, sp, out);
                 let solve = nominal.map(|(info, dt)| SolveRecord {
                     outcome: info.outcome.code(),
                     iterations: info.iterations,

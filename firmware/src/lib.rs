@@ -4,6 +4,7 @@
 //! - [`config`]: the TOML configuration and its validation.
 //! - [`control`]: the [`control::Controller`] trait, the analytic controller, setpoint shaping.
 //! - [`reference`]: the pose reference (configuration, schedule, ground station).
+//! - [`nmpc`]: the core NMPC as a controller, and the controller chosen by the configuration.
 //! - [`flight`]: the I/O-free [`flight::FlightLoop`].
 //! - [`mav`]: MAVLink framing, security checks, codec and transports.
 //! - [`flightlog`]: the postcard flight log and its reader.
@@ -15,4 +16,6 @@ pub mod control;
 pub mod flight;
 pub mod flightlog;
 pub mod mav;
+pub mod nmpc;
+pub mod predict;
 pub mod reference;

@@ -1,0 +1,231 @@
+//! The Cayley-map NMPC of the core as a [`Controller`]: error pose relative to the reference,
+//! warm start by shifting the previous solution, solve with the deadline, first input `u⊙₀`
+//! mapped back to the physical acceleration by the inverse of (5.11), (5.12).
+
+use fahex_core::nmpc::{
+    command, state_from_pose, NmpcError, Problem, Settings, ShiftFill, SolveStatus, Workspace,
+};
+use nalgebra::{Matrix3, Matrix6, Vector6};
+
+use crate::config::{ControllerConfig, ControllerKind, FirmwareConfig};
+use crate::control::{
+    error_pose, AnalyticController, ControlError, ControlOutput, ControlState, Controller,
+    SolveInfo, SolveOutcome,
+};
+
+/// L-BFGS memory of the firmware's solver.
+pub const LBFGS_MEMORY: usize = 6;
+
+/// The NMPC with horizon `N` (and L-BFGS memory `M`).
+pub struct NmpcController<const N: usize, const M: usize> {
+    base: Problem,
+    problem: Problem,
+    r_ref: Matrix3<f64>,
+    settings: Settings,
+    workspace: Box<Workspace<N, M>>,
+    warm: bool,
+    period_s: f64,
+}
+
+fn diag(d: &[f64; 6]) -> Matrix6<f64> {
+    Matrix6::from_diagonal(&Vector6::from_row_slice(d))
+}
+
+impl<const N: usize, const M: usize> NmpcController<N, M> {
+    /// From the controller section and gravity (m/s²).
+    pub fn new(c: &ControllerConfig, gravity: f64) -> Result<Self, NmpcError> {
+        let base = Problem::new(
+            c.period_s,
+            gravity,
+            &diag(&c.q_pose),
+            &diag(&c.q_twist),
+            &diag(&c.q_input),
+        )?
+        .with_bounds(
+            &Vector6::from_row_slice(&c.input_lower),
+            &Vector6::from_row_slice(&c.input_upper),
+        )?;
+        let settings = Settings {
+            tolerance: c.tolerance,
+            max_iterations: c.max_iterations,
+            ..Settings::default()
+        };
+        Ok(Self {
+            base,
+            problem: base,
+            r_ref: Matrix3::identity(),
+            settings,
+            workspace: Box::new(Workspace::new()),
+            warm: false,
+            period_s: c.period_s,
+        })
+    }
+
+    /// The workspace (inputs and predictions of the last solve).
+    pub fn workspace(&self) -> &Workspace<N, M> {
+        &self.workspace
+    }
+}
+
+impl<const N: usize, const M: usize> Controller for NmpcController<N, M> {
+    fn compute(
+        &mut self,
+        state: &ControlState,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<ControlOutput, ControlError> {
+        if !(state.pose.is_finite() && state.reference.is_finite()) {
+            return Err(ControlError::InvalidState);
+        }
+        if state.reference.rot != self.r_ref {
+            self.problem = self
+                .base
+                .with_reference_attitude(&state.reference.rot)
+                .map_err(|_| ControlError::InvalidState)?;
+            self.r_ref = state.reference.rot;
+            self.workspace.reset();
+            self.warm = false;
+        }
+        let e = error_pose(state);
+        let x0 =
+            state_from_pose(&e.rot, &e.pos, &state.twist, self.period_s).map_err(
+                |err| match err {
+                    NmpcError::Geometry(_) => ControlError::Singular,
+                    _ => ControlError::InvalidState,
+                },
+            )?;
+        if self.warm {
+            self.workspace.shift(&self.problem, ShiftFill::RepeatLast);
+        }
+        let report = self
+            .workspace
+            .solve(&self.problem, &x0, &self.settings, Some(deadline))
+            .map_err(|_| ControlError::InvalidState)?;
+        self.warm = true;
+        let outcome = match report.status {
+            SolveStatus::Converged => SolveOutcome::Converged,
+            SolveStatus::MaxIterations => SolveOutcome::MaxIterations,
+            SolveStatus::Deadline => SolveOutcome::Deadline,
+            SolveStatus::NumericalFailure => {
+                self.workspace.reset();
+                self.warm = false;
+                return Err(ControlError::SolverFailed);
+            }
+        };
+        let u0 = self.workspace.first_input();
+        let cmd = command(&x0.twist, self.period_s, &u0).map_err(|_| ControlError::NonFinite)?;
+        Ok(ControlOutput {
+            accel: cmd.accel,
+            info: SolveInfo {
+                outcome,
+                iterations: report.iterations,
+                cost: report.cost,
+            },
+        })
+    }
+
+    fn reset(&mut self) {
+        self.workspace.reset();
+        self.warm = false;
+    }
+
+    fn name(&self) -> &'static str {
+        "nmpc"
+    }
+}
+
+/// The nominal controller the configuration asks for (NMPC with its horizon, or the
+/// analytic law). Errors name the offending field.
+pub fn build_controller(
+    cfg: &FirmwareConfig,
+) -> Result<Box<dyn Controller + Send>, crate::config::ConfigError> {
+    use crate::config::ConfigError;
+    let c = &cfg.controller;
+    let g = cfg.vehicle.gravity_mps2;
+    let err =
+        |e: NmpcError| ConfigError::new("controller", format!("the NMPC cannot be built: {e}"));
+    Ok(match c.kind {
+        ControllerKind::Analytic => Box::new(
+            AnalyticController::new(&cfg.fallback.gamma_sqrt_diag, cfg.fallback.mu, g).ok_or_else(
+                || ConfigError::new("fallback.mu", "the analytic law cannot be built"),
+            )?,
+        ),
+        ControllerKind::Nmpc => match c.horizon {
+            10 => Box::new(NmpcController::<10, LBFGS_MEMORY>::new(c, g).map_err(err)?),
+            20 => Box::new(NmpcController::<20, LBFGS_MEMORY>::new(c, g).map_err(err)?),
+            30 => Box::new(NmpcController::<30, LBFGS_MEMORY>::new(c, g).map_err(err)?),
+            40 => Box::new(NmpcController::<40, LBFGS_MEMORY>::new(c, g).map_err(err)?),
+            _ => {
+                return Err(ConfigError::new(
+                    "controller.horizon",
+                    "must be one of 10, 20, 30, 40",
+                ))
+            }
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fahex_core::lie::{rot_z, Se3};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn hover_at_the_reference_and_pull_back_within_bounds() {
+        let cfg = FirmwareConfig::default();
+        let mut c = NmpcController::<20, LBFGS_MEMORY>::new(&cfg.controller, 9.8).unwrap();
+        let reference = Se3::new(rot_z(0.2), Vector3::new(0.0, 0.0, 0.8));
+        let st = ControlState {
+            pose: reference,
+            twist: Vector6::zeros(),
+            reference,
+        };
+        let out = c.compute(&st, &mut || false).unwrap();
+        assert!(
+            (out.accel - Vector6::new(0.0, 0.0, 9.8, 0.0, 0.0, 0.0)).norm() < 1e-3,
+            "{}",
+            out.accel
+        );
+        // 2 m off along y: the horizontal acceleration saturates at about 1 m/s² (u⊙ ≤ 0.5).
+        let st = ControlState {
+            pose: Se3::new(Matrix3::identity(), Vector3::new(0.0, 2.0, 0.8)),
+            reference: Se3::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 0.8)),
+            twist: Vector6::zeros(),
+        };
+        let out = c.compute(&st, &mut || false).unwrap();
+        assert!(
+            out.accel[1] < -0.9 && out.accel[1] >= -1.0 - 1e-9,
+            "{}",
+            out.accel
+        );
+        // A deadline that is already spent still returns a finite, feasible input.
+        c.reset();
+        let out = c.compute(&st, &mut || true).unwrap();
+        assert!(out.accel.iter().all(|x| x.is_finite()));
+        assert!(out.accel[1].abs() <= 1.0 + 1e-9);
+    }
+
+    #[test]
+    fn half_turn_error_is_refused_not_nan() {
+        let cfg = FirmwareConfig::default();
+        let mut c = NmpcController::<10, LBFGS_MEMORY>::new(&cfg.controller, 9.8).unwrap();
+        let st = ControlState {
+            pose: Se3::new(rot_z(core::f64::consts::PI), Vector3::zeros()),
+            reference: Se3::identity(),
+            twist: Vector6::zeros(),
+        };
+        assert_eq!(c.compute(&st, &mut || false), Err(ControlError::Singular));
+    }
+
+    #[test]
+    fn builds_each_supported_horizon() {
+        for n in crate::config::SUPPORTED_HORIZONS {
+            let mut cfg = FirmwareConfig::default();
+            cfg.controller.horizon = n;
+            assert_eq!(build_controller(&cfg).unwrap().name(), "nmpc");
+        }
+        let mut cfg = FirmwareConfig::default();
+        cfg.controller.kind = ControllerKind::Analytic;
+        assert_eq!(build_controller(&cfg).unwrap().name(), "analytic");
+    }
+}
