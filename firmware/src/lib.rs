@@ -19,3 +19,4 @@ pub mod mav;
 pub mod nmpc;
 pub mod predict;
 pub mod reference;
+pub mod shell;

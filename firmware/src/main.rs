@@ -1,1 +1,140 @@
-fn main() {}
+//! `fahex-firmware`: the companion-computer program. Parses the command line, loads and checks
+//! the configuration (errors name the file and field and exit with status 2 before any link is
+//! opened or anything armed), then runs the real-time shell.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use clap::Parser;
+use fahex_firmware::config::{fnv1a64, FirmwareConfig};
+use fahex_firmware::nmpc::build_controller;
+use fahex_firmware::shell::{run, RunOptions};
+
+/// Flies a fully actuated hexarotor: mocap + gyro estimator at 100 Hz, Cayley NMPC at 20 Hz,
+/// MAVLink to the low-level controller and the ground stations.
+#[derive(Debug, Parser)]
+#[command(name = "fahex-firmware", version)]
+struct Cli {
+    /// Configuration file (TOML); without it the seed experiment's defaults are used.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Low-level controller endpoint, e.g. serial:/dev/ttyACM0:921600 or udpout:HOST:PORT.
+    #[arg(long, value_name = "ENDPOINT")]
+    autopilot: Option<String>,
+    /// Motion-capture endpoint, e.g. udpin:0.0.0.0:14551.
+    #[arg(long, value_name = "ENDPOINT")]
+    mocap: Option<String>,
+    /// Ground-station endpoint (repeatable): telemetry to all, commands from authorised ids.
+    #[arg(long, value_name = "ENDPOINT")]
+    gcs: Vec<String>,
+    /// Flight log file (postcard records; `ground log` converts it).
+    #[arg(long, value_name = "FILE")]
+    log: Option<PathBuf>,
+    /// Stop after this many seconds (for tests and bench runs).
+    #[arg(long, value_name = "SECONDS")]
+    duration_s: Option<f64>,
+    /// Check the configuration and exit.
+    #[arg(long)]
+    check_config: bool,
+    /// Print the full default configuration and exit.
+    #[arg(long)]
+    print_default_config: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    if cli.print_default_config {
+        match toml::to_string_pretty(&FirmwareConfig::default()) {
+            Ok(s) => {
+                print!("{s}");
+                return ExitCode::SUCCESS;
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    }
+    let (mut cfg, hash) = match &cli.config {
+        Some(p) => match FirmwareConfig::load(p) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => (FirmwareConfig::default(), fnv1a64(b"")),
+    };
+    if let Some(a) = cli.autopilot {
+        cfg.links.autopilot = a;
+    }
+    if let Some(m) = cli.mocap {
+        cfg.links.mocap = m;
+    }
+    if !cli.gcs.is_empty() {
+        cfg.links.gcs = cli.gcs;
+    }
+    if cli.log.is_some() {
+        cfg.links.log = cli.log;
+    }
+    if let Err(e) = cfg.validate() {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
+    if let Some(d) = cli.duration_s {
+        if !(d > 0.0 && d.is_finite()) {
+            eprintln!("error: --duration-s must be positive");
+            return ExitCode::from(2);
+        }
+    }
+    let controller = match build_controller(&cfg) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if cli.check_config {
+        println!("configuration ok");
+        return ExitCode::SUCCESS;
+    }
+    let opts = RunOptions {
+        autopilot: cfg.links.autopilot.clone(),
+        mocap: cfg.links.mocap.clone(),
+        gcs: cfg.links.gcs.clone(),
+        log: cfg.links.log.clone(),
+        duration_s: cli.duration_s,
+        config_hash: hash,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    match run(&cfg, controller, &opts, stop) {
+        Ok(r) => {
+            let t = &r.timing;
+            let (min, med, max) = t.summary().unwrap_or((0.0, 0.0, 0.0));
+            eprintln!(
+                "fahex-firmware: {} steps, {} control periods, control-step time min/median/max \
+                 {:.3}/{:.3}/{:.3} ms, worst step {:.3} ms, {} overruns, {} solver failures, \
+                 {} fallbacks, rejected frames: autopilot {}, mocap {}, gcs {}",
+                t.steps,
+                r.counters.control_periods,
+                min * 1e3,
+                med * 1e3,
+                max * 1e3,
+                t.max_step_s * 1e3,
+                t.overruns,
+                r.counters.solver_failures,
+                r.failsafe.fallbacks,
+                r.status.autopilot.security_rejects() + r.status.autopilot.malformed(),
+                r.status.mocap.security_rejects() + r.status.mocap.malformed(),
+                r.status.gcs.security_rejects() + r.status.gcs.malformed(),
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

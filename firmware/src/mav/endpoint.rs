@@ -236,19 +236,22 @@ fn timed_out(e: &io::Error) -> bool {
 }
 
 impl RxHalf {
+    /// For `udpin`: replies go to `from` from now on. Call only after a frame from it was
+    /// accepted, so a rejected sender cannot redirect the link.
+    pub fn accept_peer(&self, from: SocketAddr) {
+        if let RxHalf::Udp(_, peer, true) = self {
+            if let Ok(mut p) = peer.lock() {
+                *p = Some(from);
+            }
+        }
+    }
+
     /// Waits up to [`READ_TIMEOUT`] for input. Errors are link failures (the caller retries
     /// after a pause).
     pub fn recv(&mut self, buf: &mut [u8]) -> io::Result<Received> {
         match self {
-            RxHalf::Udp(s, peer, learn) => match s.recv_from(buf) {
-                Ok((n, from)) => {
-                    if *learn {
-                        if let Ok(mut p) = peer.lock() {
-                            *p = Some(from);
-                        }
-                    }
-                    Ok(Received::Datagram(n, from))
-                }
+            RxHalf::Udp(s, _, _) => match s.recv_from(buf) {
+                Ok((n, from)) => Ok(Received::Datagram(n, from)),
                 Err(e) if timed_out(&e) => Ok(Received::Nothing),
                 // ICMP "port unreachable" from a previous send surfaces here on Linux.
                 Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(Received::Nothing),

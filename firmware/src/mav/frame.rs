@@ -361,9 +361,10 @@ impl FrameParser {
                     self.consume(need);
                     on_frame(d);
                 }
-                Err(Drop::Crc) => {
-                    // Not a frame after all (or corrupted): resynchronise one byte later.
-                    counters.count(Drop::Crc, 1);
+                Err(d @ (Drop::Crc | Drop::UnknownMessage)) => {
+                    // Not a frame after all (a false start marker) or corrupted: its length
+                    // cannot be trusted, so resynchronise one byte later.
+                    counters.count(d, 1);
                     self.consume(1);
                 }
                 Err(d) => {
