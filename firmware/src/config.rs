@@ -15,6 +15,8 @@ use std::path::{Path, PathBuf};
 
 use fahex_core::estimator::EstimatorConfig;
 use fahex_core::failsafe::{Action, FailsafeConfig};
+use fahex_core::model::{rotation_to_axis, Field, ModelError, Rotor, Structure, Vehicle};
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Horizons the firmware is compiled for (the NMPC workspace is sized at compile time).
@@ -56,66 +58,241 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
-/// Vehicle constants (Table 3.2). Same schema as the ground tools and the simulation harness.
+/// Inertia as written in a file: the diagonal or the full matrix (rows), kg·m².
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(
+    untagged,
+    expecting = "expected [I_xx, I_yy, I_zz] or a 3x3 matrix [[..], [..], [..]]"
+)]
+pub enum InertiaConfig {
+    Diagonal([f64; 3]),
+    Full([[f64; 3]; 3]),
+}
+
+impl InertiaConfig {
+    pub fn matrix(&self) -> Matrix3<f64> {
+        match self {
+            InertiaConfig::Diagonal(d) => Matrix3::from_diagonal(&Vector3::from(*d)),
+            InertiaConfig::Full(m) => Matrix3::from_fn(|i, j| m[i][j]),
+        }
+    }
+}
+
+/// Vehicle constants (Table 3.2), with the keys of the shared vehicle file schema (the ground
+/// tools and the simulation harness read the same keys). Every key defaults to Table 3.2.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VehicleConfig {
     /// Mass, kg.
     pub mass_kg: f64,
-    /// Inertia about the body x and y axes, kg·m².
-    pub inertia_h_kgm2: f64,
-    /// Inertia about the body z axis, kg·m².
-    pub inertia_v_kgm2: f64,
+    /// Inertia about the centre of mass, body frame, kg·m².
+    pub inertia_kg_m2: InertiaConfig,
     /// Distance from the centre of mass to each rotor, m.
     pub arm_m: f64,
     /// Counter-torque coefficient κ, m.
     pub kappa_m: f64,
-    /// Maximum thrust of one rotor, N.
+    /// Thrust limits of one rotor, N.
     pub f_max_n: f64,
+    pub f_min_n: f64,
     /// Gravitational acceleration, m/s².
-    pub gravity_mps2: f64,
+    pub gravity_m_s2: f64,
 }
 
 impl Default for VehicleConfig {
     fn default() -> Self {
         Self {
             mass_kg: 0.63,
-            inertia_h_kgm2: 2.5e-3,
-            inertia_v_kgm2: 4.6e-3,
+            inertia_kg_m2: InertiaConfig::Diagonal([2.5e-3, 2.5e-3, 4.6e-3]),
             arm_m: 0.11,
             kappa_m: 0.016,
             f_max_n: 3.0,
-            gravity_mps2: 9.8,
+            f_min_n: 0.0,
+            gravity_m_s2: 9.8,
         }
     }
 }
 
-/// Rotor layout (Definitions 3.2, 3.3).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct StructureConfig {
-    /// `"sctr"` or `"pctr"`.
-    pub kind: StructureKind,
-    /// Tilt angle β, rad.
-    pub beta_rad: f64,
-    /// Tilt angle γ, rad.
-    pub gamma_rad: f64,
+impl VehicleConfig {
+    /// The core's vehicle.
+    pub fn vehicle(&self) -> Vehicle {
+        Vehicle {
+            mass: self.mass_kg,
+            inertia: self.inertia_kg_m2.matrix(),
+            arm: self.arm_m,
+            kappa: self.kappa_m,
+            f_min: self.f_min_n,
+            f_max: self.f_max_n,
+            gravity: self.gravity_m_s2,
+        }
+    }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum StructureKind {
-    Sctr,
-    Pctr,
+/// One explicit rotor (body frame), as in the shared structure file schema.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotorConfig {
+    /// Position, m.
+    pub pos: [f64; 3],
+    /// Thrust direction (normalised on load); give this or `rot`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<[f64; 3]>,
+    /// Orientation R_cr, rows; give this or `axis`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rot: Option<[[f64; 3]; 3]>,
+    /// Spin direction, +1 or −1.
+    pub spin: i8,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_min_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_max_n: Option<f64>,
+}
+
+/// Rotor layout: `class` ("sctr" or "pctr", Definitions 3.2, 3.3) with `beta`/`gamma` (rad),
+/// or six explicit `rotors`. Default: the experimental vehicle of Section 3.4.2 (SCTR,
+/// sideward tilt γ = 0.4234 rad).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StructureConfig {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotors: Option<Vec<RotorConfig>>,
 }
 
 impl Default for StructureConfig {
-    /// The experimental vehicle of Section 3.4.2: sideward tilt only.
     fn default() -> Self {
         Self {
-            kind: StructureKind::Sctr,
-            beta_rad: 0.0,
-            gamma_rad: 0.4234,
+            class: Some("sctr".into()),
+            beta: Some(0.0),
+            gamma: Some(0.4234),
+            rotors: None,
+        }
+    }
+}
+
+fn model_error(section: &str, e: &ModelError) -> ConfigError {
+    let key = match e.field() {
+        Field::Mass => "mass_kg".to_string(),
+        Field::Inertia => "inertia_kg_m2".into(),
+        Field::Arm => "arm_m".into(),
+        Field::Kappa => "kappa_m".into(),
+        Field::FMin => "f_min_n".into(),
+        Field::FMax => "f_max_n".into(),
+        Field::Gravity => "gravity_m_s2".into(),
+        Field::Beta => "beta".into(),
+        Field::Gamma => "gamma".into(),
+        Field::RotorPos(i) => format!("rotors[{i}].pos"),
+        Field::RotorRot(i) => format!("rotors[{i}].rot"),
+        Field::RotorSpin(i) => format!("rotors[{i}].spin"),
+        Field::RotorFMin(i) => format!("rotors[{i}].f_min_n"),
+        Field::RotorFMax(i) => format!("rotors[{i}].f_max_n"),
+        #[allow(unreachable_patterns)]
+        _ => String::new(),
+    };
+    let section = match e.field() {
+        Field::Mass
+        | Field::Inertia
+        | Field::Arm
+        | Field::Kappa
+        | Field::FMin
+        | Field::FMax
+        | Field::Gravity => "vehicle",
+        _ => section,
+    };
+    ConfigError::new(&format!("{section}.{key}"), e.reason())
+}
+
+impl StructureConfig {
+    /// The core's structure for `vehicle`; errors name the field.
+    pub fn structure(&self, vehicle: &Vehicle) -> Result<Structure, ConfigError> {
+        vehicle.validate().map_err(|e| model_error("vehicle", &e))?;
+        match (&self.class, &self.rotors) {
+            (Some(_), Some(_)) => Err(ConfigError::new(
+                "structure.rotors",
+                "give either `class` (with `beta`, `gamma`) or `rotors`, not both",
+            )),
+            (None, None) => Err(ConfigError::new(
+                "structure.class",
+                "missing: give `class` (with `beta`, `gamma`) or `rotors`",
+            )),
+            (Some(class), None) => {
+                if class != "sctr" && class != "pctr" {
+                    return Err(ConfigError::new(
+                        "structure.class",
+                        format!("unknown class \"{class}\", expected \"sctr\" or \"pctr\""),
+                    ));
+                }
+                let beta = self
+                    .beta
+                    .ok_or_else(|| ConfigError::new("structure.beta", "missing (rad)"))?;
+                let gamma = self
+                    .gamma
+                    .ok_or_else(|| ConfigError::new("structure.gamma", "missing (rad)"))?;
+                match class.as_str() {
+                    "sctr" => Structure::sctr(vehicle, beta, gamma),
+                    "pctr" => Structure::pctr(vehicle, beta, gamma),
+                    other => {
+                        return Err(ConfigError::new(
+                            "structure.class",
+                            format!("unknown class \"{other}\", expected \"sctr\" or \"pctr\""),
+                        ))
+                    }
+                }
+                .map_err(|e| model_error("structure", &e))
+            }
+            (None, Some(rotors)) => {
+                if rotors.len() != 6 {
+                    return Err(ConfigError::new(
+                        "structure.rotors",
+                        format!("expected 6 rotors, found {}", rotors.len()),
+                    ));
+                }
+                let mut out = [Rotor {
+                    pos: Vector3::zeros(),
+                    rot: Matrix3::identity(),
+                    spin: 1,
+                }; 6];
+                for (i, r) in rotors.iter().enumerate() {
+                    let rot = match (r.axis, r.rot) {
+                        (Some(a), None) => {
+                            rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
+                                ConfigError::new(
+                                    &format!("structure.rotors[{i}].axis"),
+                                    "must be a finite nonzero vector",
+                                )
+                            })?
+                        }
+                        (None, Some(m)) => Matrix3::from_fn(|a, b| m[a][b]),
+                        _ => {
+                            return Err(ConfigError::new(
+                                &format!("structure.rotors[{i}].axis"),
+                                "give exactly one of `axis` or `rot`",
+                            ))
+                        }
+                    };
+                    out[i] = Rotor {
+                        pos: Vector3::from(r.pos),
+                        rot,
+                        spin: r.spin,
+                    };
+                }
+                let mut s = Structure::from_rotors(vehicle, out)
+                    .map_err(|e| model_error("structure", &e))?;
+                for (i, r) in rotors.iter().enumerate() {
+                    if let Some(x) = r.f_min_n {
+                        s.f_min[i] = x;
+                    }
+                    if let Some(x) = r.f_max_n {
+                        s.f_max[i] = x;
+                    }
+                }
+                s.validate().map_err(|e| model_error("structure", &e))?;
+                Ok(s)
+            }
         }
     }
 }
@@ -287,9 +464,11 @@ impl Default for FailsafeSection {
 pub struct FallbackConfig {
     /// Ratio μ of the input weight.
     pub mu: f64,
-    /// Diagonal of `(ΓΓᵀ)^½` at the special point, 1/kg and 1/(kg·m²) scaled by thrust
-    /// (DESIGN.md gives diag(2.0, 2.0, 2.667, 60.35, 60.35, 36.77) for the Table 3.2 optimum).
-    pub gamma_sqrt_diag: [f64; 6],
+    /// Diagonal of `(ΓΓᵀ)^½` at the special point (DESIGN.md gives diag(2.0, 2.0, 2.667,
+    /// 60.35, 60.35, 36.77) for the Table 3.2 optimum); none: computed from the structure,
+    /// which must then decouple at its special point (SCTR, PCTR).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma_sqrt_diag: Option<[f64; 6]>,
     /// Without a pose (mocap lost) the fallback levels the body and descends with this
     /// acceleration below hover, m/s².
     pub descent_accel_mps2: f64,
@@ -299,7 +478,7 @@ impl Default for FallbackConfig {
     fn default() -> Self {
         Self {
             mu: 1.0,
-            gamma_sqrt_diag: [2.0, 2.0, 2.667, 60.35, 60.35, 36.77],
+            gamma_sqrt_diag: None,
             descent_accel_mps2: 1.0,
         }
     }
@@ -586,29 +765,19 @@ impl FirmwareConfig {
     /// Checks every value; the error names the first bad field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let v = &self.vehicle;
-        positive(v.mass_kg, "vehicle.mass_kg")?;
-        positive(v.inertia_h_kgm2, "vehicle.inertia_h_kgm2")?;
-        positive(v.inertia_v_kgm2, "vehicle.inertia_v_kgm2")?;
-        positive(v.arm_m, "vehicle.arm_m")?;
-        check(v.kappa_m.is_finite(), "vehicle.kappa_m", "must be finite")?;
-        positive(v.f_max_n, "vehicle.f_max_n")?;
-        non_negative(v.gravity_mps2, "vehicle.gravity_mps2")?;
-        check(
-            v.mass_kg * v.gravity_mps2 < 6.0 * v.f_max_n,
-            "vehicle.f_max_n",
-            "six rotors at full thrust cannot carry the weight",
-        )?;
-        let s = &self.structure;
-        check(
-            s.beta_rad.is_finite() && s.beta_rad.abs() < core::f64::consts::FRAC_PI_2,
-            "structure.beta_rad",
-            "must be finite and within (-pi/2, pi/2)",
-        )?;
-        check(
-            s.gamma_rad.is_finite() && s.gamma_rad.abs() < core::f64::consts::FRAC_PI_2,
-            "structure.gamma_rad",
-            "must be finite and within (-pi/2, pi/2)",
-        )?;
+        let structure = self.structure.structure(&v.vehicle())?;
+        match fahex_core::alloc::hover(&structure) {
+            Ok(h) if h.feasible() => {}
+            _ => {
+                return Err(ConfigError::new(
+                    "vehicle.f_max_n",
+                    "the structure cannot hover within the rotor thrust limits",
+                ))
+            }
+        }
+        if self.fallback.gamma_sqrt_diag.is_none() {
+            self.fallback_weight_diag()?;
+        }
 
         let c = &self.controller;
         check(
@@ -651,8 +820,8 @@ impl FirmwareConfig {
             )?;
         }
         check(
-            c.input_lower[2] < self.vehicle.gravity_mps2 / 2.0
-                && c.input_upper[2] > self.vehicle.gravity_mps2 / 2.0,
+            c.input_lower[2] < self.vehicle.gravity_m_s2 / 2.0
+                && c.input_upper[2] > self.vehicle.gravity_m_s2 / 2.0,
             "controller.input_upper",
             "the vertical bounds must contain the hover input G/2",
         )?;
@@ -695,18 +864,17 @@ impl FirmwareConfig {
         positive(self.fallback.mu, "fallback.mu")?;
         check(
             self.fallback.descent_accel_mps2 >= 0.0
-                && self.fallback.descent_accel_mps2 < self.vehicle.gravity_mps2,
+                && self.fallback.descent_accel_mps2 < self.vehicle.gravity_m_s2,
             "fallback.descent_accel_mps2",
             "must be in [0, gravity)",
         )?;
-        check(
-            self.fallback
-                .gamma_sqrt_diag
-                .iter()
-                .all(|x| *x > 0.0 && x.is_finite()),
-            "fallback.gamma_sqrt_diag",
-            "must be positive and finite",
-        )?;
+        if let Some(d) = &self.fallback.gamma_sqrt_diag {
+            check(
+                d.iter().all(|x| *x > 0.0 && x.is_finite()),
+                "fallback.gamma_sqrt_diag",
+                "must be positive and finite",
+            )?;
+        }
 
         let l = &self.limits;
         positive(l.max_rate_rad_s, "limits.max_rate_rad_s")?;
@@ -787,6 +955,35 @@ impl FirmwareConfig {
             "must not contain the vehicle's own system id",
         )?;
         Ok(())
+    }
+
+    /// The diagonal of `ΓΓᵀ` at the special point, for the fallback weight `M = μ(ΓΓᵀ)⁻¹`
+    /// (from `fallback.gamma_sqrt_diag` when given, else from the structure).
+    pub fn fallback_weight_diag(&self) -> Result<[f64; 6], ConfigError> {
+        if let Some(d) = self.fallback.gamma_sqrt_diag {
+            return Ok(d.map(|x| x * x));
+        }
+        let s = self.structure.structure(&self.vehicle.vehicle())?;
+        let bad = |why: &str| ConfigError::new("fallback.gamma_sqrt_diag", why.to_string());
+        let p = fahex_core::manipulability::special_point(&s)
+            .map_err(|_| bad("the structure has no special point; give gamma_sqrt_diag"))?;
+        let g = fahex_core::manipulability::gamma(&s, &p.point)
+            .map_err(|_| bad("the structure's Γ cannot be computed; give gamma_sqrt_diag"))?;
+        let ggt = g * g.transpose();
+        let d = ggt.diagonal();
+        for i in 0..6 {
+            for j in 0..6 {
+                if i != j && ggt[(i, j)].abs() > 1e-6 * (d[i] * d[j]).sqrt() {
+                    return Err(bad(
+                        "ΓΓᵀ of this structure is not diagonal; give gamma_sqrt_diag",
+                    ));
+                }
+            }
+        }
+        if !d.iter().all(|x| *x > 0.0 && x.is_finite()) {
+            return Err(bad("ΓΓᵀ is singular; give gamma_sqrt_diag"));
+        }
+        Ok([d[0], d[1], d[2], d[3], d[4], d[5]])
     }
 
     fn position_allowed(&self, p: &[f64; 3]) -> bool {
@@ -873,6 +1070,9 @@ mod tests {
         assert_eq!(c.controller.q_pose, [5.0; 6]);
         assert_eq!(c.controller.input_upper[0], 0.5);
         assert_eq!(c.vehicle.mass_kg, 0.63);
+        // The fallback weight from the SCTR structure is diagonal and positive.
+        let d = c.fallback_weight_diag().unwrap();
+        assert!(d.iter().all(|x| *x > 0.0));
         assert_eq!(c.reference.position_m, [0.0, 0.0, 0.8]);
     }
 
@@ -909,6 +1109,9 @@ mod tests {
             ("[controller]\nq_input = [1,1,0,1,1,1]\n", "controller.q_input"),
             ("[vehicle]\nmass_kg = -1.0\n", "vehicle.mass_kg"),
             ("[vehicle]\nf_max_n = 0.5\n", "vehicle.f_max_n"),
+            ("[vehicle]\ninertia_kg_m2 = [1.0, -1.0, 1.0]\n", "vehicle.inertia_kg_m2"),
+            ("[structure]\nclass = \"gtr\"\n", "structure.class"),
+            ("[structure]\nclass = \"pctr\"\nbeta = 0.3\n", "structure.gamma"),
             ("[failsafe]\nmocap_timeout_s = nan\n", "failsafe.mocap_timeout_s"),
             ("[reference]\nposition_m = [0, 0, 50]\n", "reference.position_m"),
             ("[mavlink]\nheartbeat_hz = 1.0\n", "mavlink.heartbeat_hz"),

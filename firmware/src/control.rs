@@ -132,11 +132,22 @@ pub struct AnalyticController {
 }
 
 impl AnalyticController {
-    /// From the diagonal of `(ΓΓᵀ)^½` and the ratio μ (`M = μ(ΓΓᵀ)⁻¹`), gravity in m/s².
-    pub fn new(gamma_sqrt_diag: &[f64; 6], mu: f64, gravity: f64) -> Option<Self> {
-        let ggt = Vector6::from_fn(|i, _| gamma_sqrt_diag[i] * gamma_sqrt_diag[i]);
+    /// From the diagonal of `ΓΓᵀ` at the special point and the ratio μ (`M = μ(ΓΓᵀ)⁻¹`,
+    /// (4.14)), gravity in m/s².
+    pub fn new(ggt_diag: &[f64; 6], mu: f64, gravity: f64) -> Option<Self> {
+        let ggt = Vector6::from_row_slice(ggt_diag);
         let law = OptimalPd::for_hexarotor(&ggt, mu).ok()?;
         gravity.is_finite().then_some(Self { law, gravity })
+    }
+
+    /// The fallback law of a configuration (`[fallback]`, structure and gravity).
+    pub fn from_config(
+        cfg: &crate::config::FirmwareConfig,
+    ) -> Result<Self, crate::config::ConfigError> {
+        let d = cfg.fallback_weight_diag()?;
+        Self::new(&d, cfg.fallback.mu, cfg.vehicle.gravity_m_s2).ok_or_else(|| {
+            crate::config::ConfigError::new("fallback.mu", "the analytic law cannot be built")
+        })
     }
 }
 
@@ -286,7 +297,7 @@ mod tests {
     #[test]
     fn analytic_controller_hovers_at_the_reference_and_pulls_back() {
         let mut c =
-            AnalyticController::new(&[2.0, 2.0, 2.667, 60.35, 60.35, 36.77], 1.0, 9.8).unwrap();
+            AnalyticController::new(&[4.0, 4.0, 7.113, 3642.1, 3642.1, 1352.0], 1.0, 9.8).unwrap();
         let reference = Se3::new(rot_z(0.3), Vector3::new(1.0, -2.0, 0.8));
         let st = ControlState {
             pose: reference,

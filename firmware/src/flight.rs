@@ -277,12 +277,7 @@ impl<C: Controller> FlightLoop<C> {
     /// Builds the loop around the nominal `controller`.
     pub fn new(cfg: &FirmwareConfig, controller: C) -> Result<Self, ConfigError> {
         cfg.validate()?;
-        let fallback = AnalyticController::new(
-            &cfg.fallback.gamma_sqrt_diag,
-            cfg.fallback.mu,
-            cfg.vehicle.gravity_mps2,
-        )
-        .ok_or_else(|| ConfigError::new("fallback.mu", "the fallback law cannot be built"))?;
+        let fallback = AnalyticController::from_config(cfg)?;
         let step_s = 1.0 / cfg.estimator.rate_hz;
         let p = Params {
             period_s: cfg.controller.period_s,
@@ -308,7 +303,7 @@ impl<C: Controller> FlightLoop<C> {
         Ok(Self {
             p,
             estimator: Estimator::new(est_cfg),
-            predictor: Predictor::new(cfg.vehicle.gravity_mps2),
+            predictor: Predictor::new(cfg.vehicle.gravity_m_s2),
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
             fallback,

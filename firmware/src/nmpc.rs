@@ -140,15 +140,11 @@ pub fn build_controller(
 ) -> Result<Box<dyn Controller + Send>, crate::config::ConfigError> {
     use crate::config::ConfigError;
     let c = &cfg.controller;
-    let g = cfg.vehicle.gravity_mps2;
+    let g = cfg.vehicle.gravity_m_s2;
     let err =
         |e: NmpcError| ConfigError::new("controller", format!("the NMPC cannot be built: {e}"));
     Ok(match c.kind {
-        ControllerKind::Analytic => Box::new(
-            AnalyticController::new(&cfg.fallback.gamma_sqrt_diag, cfg.fallback.mu, g).ok_or_else(
-                || ConfigError::new("fallback.mu", "the analytic law cannot be built"),
-            )?,
-        ),
+        ControllerKind::Analytic => Box::new(AnalyticController::from_config(cfg)?),
         ControllerKind::Nmpc => match c.horizon {
             10 => Box::new(NmpcController::<10, LBFGS_MEMORY>::new(c, g).map_err(err)?),
             20 => Box::new(NmpcController::<20, LBFGS_MEMORY>::new(c, g).map_err(err)?),

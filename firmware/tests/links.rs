@@ -66,12 +66,7 @@ fn decode_all(bytes: &[u8], parser: &mut FrameParser, check: &FrameCheck) -> Vec
 
 fn start(cfg: FirmwareConfig, opts: RunOptions) -> std::thread::JoinHandle<RunReport> {
     std::thread::spawn(move || {
-        let c = AnalyticController::new(
-            &cfg.fallback.gamma_sqrt_diag,
-            cfg.fallback.mu,
-            cfg.vehicle.gravity_mps2,
-        )
-        .unwrap();
+        let c = AnalyticController::from_config(&cfg).unwrap();
         run(&cfg, c, &opts, Arc::new(AtomicBool::new(false))).expect("run")
     })
 }

@@ -206,7 +206,7 @@ fn solver_failure_falls_back_without_nan_on_the_wire_and_recovers() {
     let cfg = FirmwareConfig::default();
     let mode = Arc::new(AtomicU8::new(0));
     let controller = Breakable {
-        inner: NmpcController::new(&cfg.controller, cfg.vehicle.gravity_mps2).unwrap(),
+        inner: NmpcController::new(&cfg.controller, cfg.vehicle.gravity_m_s2).unwrap(),
         mode: mode.clone(),
     };
     let mut sil = Sil::new(seed_scenario(), cfg.clone(), controller);
@@ -244,7 +244,7 @@ fn solver_failure_falls_back_without_nan_on_the_wire_and_recovers() {
     cfg.failsafe.on_solver_failure = ActionName::Disarm;
     let mode = Arc::new(AtomicU8::new(0));
     let controller = Breakable {
-        inner: NmpcController::new(&cfg.controller, cfg.vehicle.gravity_mps2).unwrap(),
+        inner: NmpcController::new(&cfg.controller, cfg.vehicle.gravity_m_s2).unwrap(),
         mode: mode.clone(),
     };
     let mut sil = Sil::new(seed_scenario(), cfg, controller);
