@@ -755,10 +755,15 @@ impl FirmwareConfig {
             reason: format!("cannot read the configuration: {e}"),
             file: Some(path.to_path_buf()),
         })?;
-        let cfg = Self::from_toml_str(&text, path.parent()).map_err(|mut e| {
+        let mut cfg = Self::from_toml_str(&text, path.parent()).map_err(|mut e| {
             e.file = Some(path.to_path_buf());
             e
         })?;
+        if let (Some(k), Some(base)) = (&cfg.security.signing_key_file, path.parent()) {
+            if k.is_relative() {
+                cfg.security.signing_key_file = Some(base.join(k));
+            }
+        }
         Ok((cfg, fnv1a64(text.as_bytes())))
     }
 

@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::Parser;
-use fahex_firmware::config::{fnv1a64, FirmwareConfig};
+use fahex_firmware::config::{fnv1a64, read_signing_key, FirmwareConfig};
 use fahex_firmware::nmpc::build_controller;
 use fahex_firmware::shell::{run, RunOptions};
 
@@ -86,6 +86,13 @@ fn main() -> ExitCode {
     if let Some(d) = cli.duration_s {
         if !(d > 0.0 && d.is_finite()) {
             eprintln!("error: --duration-s must be positive");
+            return ExitCode::from(2);
+        }
+    }
+    if let Some(p) = &cfg.security.signing_key_file {
+        if let Err(mut e) = read_signing_key(p) {
+            e.file = cli.config.clone();
+            eprintln!("error: {e}");
             return ExitCode::from(2);
         }
     }

@@ -101,6 +101,19 @@ fn seed_experiment_settles_each_y_step() {
          stops, {} iteration-cap stops, {} saturations",
         c.control_periods, c.deadline_stops, c.iteration_cap_stops, c.saturations
     );
+    let (a, b, c) = Sil::<Box<dyn Controller + Send>>::stats(&sil.control_step_s);
+    let (d, e, f) = Sil::<Box<dyn Controller + Send>>::stats(&sil.other_step_s);
+    eprintln!(
+        "step wall time (this build, this machine): control steps min/median/max \
+         {:.1}/{:.1}/{:.1} us over {}, estimator-only steps {:.1}/{:.1}/{:.1} us",
+        a * 1e6,
+        b * 1e6,
+        c * 1e6,
+        sil.control_step_s.len(),
+        d * 1e6,
+        e * 1e6,
+        f * 1e6
+    );
     for (name, s) in [("y = -1 step", s1), ("y = +1 step", s2)] {
         let s = s.unwrap_or_else(|| panic!("{name} never settles within 5 cm"));
         assert!(s < 6.0, "{name} settles in {s} s");

@@ -69,6 +69,10 @@ pub struct Sil<C: Controller> {
     pub wire: Vec<WireSetpoint>,
     pub samples: Vec<TrueSample>,
     pub texts: Vec<(f64, String)>,
+    /// Wall time of each `FlightLoop::step` that ran the nominal controller, s.
+    pub control_step_s: Vec<f64>,
+    /// Wall time of the other steps, s.
+    pub other_step_s: Vec<f64>,
     /// Drop every mocap message while this returns true for the current time.
     pub mocap_blackout: Box<dyn Fn(f64) -> bool>,
 }
@@ -126,6 +130,8 @@ impl<C: Controller> Sil<C> {
             wire: Vec::new(),
             samples: Vec::new(),
             texts: Vec::new(),
+            control_step_s: Vec::new(),
+            other_step_s: Vec::new(),
             mocap_blackout: Box::new(|_| false),
         }
     }
@@ -231,8 +237,16 @@ impl<C: Controller> Sil<C> {
                 ..ShellStatus::default()
             };
             let inputs = std::mem::take(&mut self.inputs);
+            let before = self.fl.counters().control_periods;
+            let w0 = std::time::Instant::now();
             self.fl
                 .step(t, &inputs, &shell, &FrozenClock(t), &mut self.out);
+            let dt = w0.elapsed().as_secs_f64();
+            if self.fl.counters().control_periods != before {
+                self.control_step_s.push(dt);
+            } else {
+                self.other_step_s.push(dt);
+            }
             self.inputs = inputs;
             self.send(t);
             let s = *self.sim.plant.state();
@@ -264,6 +278,16 @@ impl<C: Controller> Sil<C> {
             Some(i) if i + 1 < seg.len() => Some(seg[i + 1].t - from_s),
             Some(_) => None,
         }
+    }
+
+    /// (min, median, max) of a list of durations, s.
+    pub fn stats(v: &[f64]) -> (f64, f64, f64) {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        if v.is_empty() {
+            return (0.0, 0.0, 0.0);
+        }
+        (v[0], v[v.len() / 2], v[v.len() - 1])
     }
 
     /// Largest tilt of the body z axis from vertical between the two times, rad.
