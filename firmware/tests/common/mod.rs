@@ -73,6 +73,8 @@ pub struct Sil<C: Controller> {
     pub control_step_s: Vec<f64>,
     /// Wall time of the other steps, s.
     pub other_step_s: Vec<f64>,
+    /// Called with `true` just before and `false` just after each `FlightLoop::step`.
+    pub count_step_allocations: Option<Box<dyn Fn(bool)>>,
     /// Drop every mocap message while this returns true for the current time.
     pub mocap_blackout: Box<dyn Fn(f64) -> bool>,
 }
@@ -132,6 +134,7 @@ impl<C: Controller> Sil<C> {
             texts: Vec::new(),
             control_step_s: Vec::new(),
             other_step_s: Vec::new(),
+            count_step_allocations: None,
             mocap_blackout: Box::new(|_| false),
         }
     }
@@ -238,10 +241,16 @@ impl<C: Controller> Sil<C> {
             };
             let inputs = std::mem::take(&mut self.inputs);
             let before = self.fl.counters().control_periods;
+            if let Some(f) = &self.count_step_allocations {
+                f(true);
+            }
             let w0 = std::time::Instant::now();
             self.fl
                 .step(t, &inputs, &shell, &FrozenClock(t), &mut self.out);
             let dt = w0.elapsed().as_secs_f64();
+            if let Some(f) = &self.count_step_allocations {
+                f(false);
+            }
             if self.fl.counters().control_periods != before {
                 self.control_step_s.push(dt);
             } else {
