@@ -306,6 +306,17 @@ pub fn run<C: Controller>(
     // The log writer thread.
     let (log_tx, log_thread) = match &opts.log {
         Some(path) => {
+            // A directory: one new file per run, named by the start time.
+            let path = if path.is_dir() {
+                let t = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs())
+                    .unwrap_or(0);
+                path.join(format!("flight-{t}.log"))
+            } else {
+                path.clone()
+            };
+            let path = &path;
             let f = std::fs::File::create(path).map_err(|source| ShellError::Log {
                 path: path.display().to_string(),
                 source,
