@@ -3,8 +3,31 @@
 
 use std::process::Command;
 
+/// The binary, run directly, or through qemu-user when this test itself runs under qemu (a
+/// cross build: the host kernel cannot exec the target binary).
 fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fahex-firmware"))
+    static WRAP: std::sync::OnceLock<Option<(String, String)>> = std::sync::OnceLock::new();
+    let exe = env!("CARGO_BIN_EXE_fahex-firmware");
+    let wrap = WRAP.get_or_init(|| {
+        let direct = Command::new(exe).arg("--version").output();
+        if matches!(&direct, Ok(o) if o.status.success()) {
+            return None;
+        }
+        let (qemu, sysroot) = match std::env::consts::ARCH {
+            "aarch64" => ("qemu-aarch64", "/usr/aarch64-linux-gnu"),
+            "arm" => ("qemu-arm", "/usr/arm-linux-gnueabihf"),
+            other => panic!("cannot run the {other} binary"),
+        };
+        Some((qemu.to_string(), sysroot.to_string()))
+    });
+    match wrap {
+        None => Command::new(exe),
+        Some((qemu, sysroot)) => {
+            let mut c = Command::new(qemu);
+            c.args(["-L", sysroot, exe]);
+            c
+        }
+    }
 }
 
 fn temp(name: &str, text: &str) -> std::path::PathBuf {

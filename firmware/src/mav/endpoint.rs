@@ -129,6 +129,8 @@ pub enum RxHalf {
     Udp(UdpSocket, Arc<Mutex<Option<SocketAddr>>>, bool),
     Tcp(TcpRx),
     Serial(Box<serialport::TTYPort>),
+    /// A character device opened without line configuration (see [`open`]), non-blocking.
+    Device(std::fs::File),
 }
 
 /// The sending half (owned by a writer thread).
@@ -136,6 +138,21 @@ pub enum TxHalf {
     Udp(UdpSocket, Arc<Mutex<Option<SocketAddr>>>),
     Tcp(Arc<Mutex<Option<TcpStream>>>),
     Serial(Box<serialport::TTYPort>),
+    Device(std::fs::File),
+}
+
+/// Opens a serial device as a plain non-blocking file, keeping its current line settings.
+fn open_device(path: &str) -> io::Result<(RxHalf, TxHalf)> {
+    use std::os::unix::fs::OpenOptionsExt;
+    // O_NOCTTY | O_NONBLOCK (the generic Linux values, also those of arm and aarch64).
+    const FLAGS: i32 = 0o400 | 0o4000;
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .custom_flags(FLAGS)
+        .open(path)?;
+    let g = f.try_clone()?;
+    Ok((RxHalf::Device(f), TxHalf::Device(g)))
 }
 
 /// TCP receive side: a fixed stream, or a listener that (re)accepts one client.
@@ -212,14 +229,20 @@ pub fn open(ep: &Endpoint) -> io::Result<(RxHalf, TxHalf)> {
             ))
         }
         Endpoint::Serial { path, baud } => {
-            let port = serialport::new(path, *baud)
+            let opened = serialport::new(path, *baud)
                 .data_bits(serialport::DataBits::Eight)
                 .parity(serialport::Parity::None)
                 .stop_bits(serialport::StopBits::One)
                 .flow_control(serialport::FlowControl::None)
                 .timeout(READ_TIMEOUT)
-                .open_native()
-                .map_err(io::Error::other)?;
+                .open_native();
+            let port = match opened {
+                Ok(p) => p,
+                // Only emulators (qemu-user) lack the termios2 calls every Linux kernel has:
+                // there, use the device with its current settings (ptys need none).
+                Err(e) if e.description.contains("not implemented") => return open_device(path),
+                Err(e) => return Err(io::Error::other(e)),
+            };
             let mut tx = port.try_clone_native().map_err(io::Error::other)?;
             serialport::SerialPort::set_timeout(&mut tx, Duration::from_millis(100))
                 .map_err(io::Error::other)?;
@@ -305,6 +328,18 @@ impl RxHalf {
                 Err(e) if timed_out(&e) => Ok(Received::Nothing),
                 Err(e) => Err(e),
             },
+            RxHalf::Device(f) => match f.read(buf) {
+                Ok(0) => {
+                    std::thread::sleep(Duration::from_millis(2));
+                    Ok(Received::Nothing)
+                }
+                Ok(n) => Ok(Received::Stream(n)),
+                Err(e) if timed_out(&e) => {
+                    std::thread::sleep(Duration::from_millis(2));
+                    Ok(Received::Nothing)
+                }
+                Err(e) => Err(e),
+            },
         }
     }
 }
@@ -335,6 +370,22 @@ impl TxHalf {
                 }
             }
             TxHalf::Serial(p) => p.write_all(bytes),
+            TxHalf::Device(f) => {
+                // Non-blocking: a full output buffer drops the rest of the frame (the
+                // receiver resynchronises on the next start marker).
+                let mut rest = bytes;
+                let deadline = std::time::Instant::now() + Duration::from_millis(100);
+                while !rest.is_empty() {
+                    match f.write(rest) {
+                        Ok(n) => rest = &rest[n..],
+                        Err(e) if timed_out(&e) && std::time::Instant::now() < deadline => {
+                            std::thread::sleep(Duration::from_millis(1))
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
+                Ok(())
+            }
         }
     }
 }
