@@ -2,7 +2,7 @@
 //! tests. One module per subcommand; shared input handling in [`config`].
 
 pub mod analyze;
-pub mod config;
+pub use fahex_core::config;
 
 use config::InputError;
 

@@ -11,7 +11,13 @@
 #![no_std]
 #![forbid(unsafe_code)]
 
+#[cfg(feature = "config")]
+extern crate std;
+
 pub mod alloc;
+/// Vehicle and structure files (TOML). Needs the `config` feature, which brings in `std`.
+#[cfg(feature = "config")]
+pub mod config;
 pub mod estimator;
 pub mod failsafe;
 pub mod frames;

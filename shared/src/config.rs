@@ -29,11 +29,15 @@
 //! ```
 //! Unknown keys are rejected. Every error names the file and the field.
 
+use std::borrow::ToOwned;
 use std::fmt;
+use std::format;
 use std::path::Path;
+use std::string::{String, ToString};
+use std::vec::Vec;
 
-use fahex_core::model::{Field, ModelError, Rotor, Structure, Vehicle, GRAVITY_DEFAULT};
-use fahex_core::{Matrix3, Vector3};
+use crate::model::{Field, ModelError, Rotor, Structure, Vehicle, GRAVITY_DEFAULT};
+use nalgebra::{Matrix3, Vector3};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
@@ -284,7 +288,7 @@ fn rotors_to_structure(
                 ))
             }
             (Some(a), None) => {
-                fahex_core::model::rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
+                crate::model::rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
                     InputError::field(
                         origin,
                         format!("rotors[{i}].axis"),
@@ -529,7 +533,7 @@ fn locate_structure(t: &toml::Table) -> Option<(String, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fahex_core::alloc::allocation_matrix;
+    use crate::alloc::allocation_matrix;
 
     const TABLE: &str = "mass_kg = 0.63\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\narm_m = 0.11\n\
                          kappa_m = 0.016\nf_max_n = 3\n";
