@@ -124,10 +124,14 @@ fn half_turn_is_finite_and_documented() {
     let r = a * a.transpose() * 2.0 - Matrix3::identity();
     let c = ErrorCoords::from_pose(&r, &Vector3::zeros()).unwrap();
     assert!((c.rotation_vector() - a * PI).norm() < 1e-12);
-    // Rounded half turns carry a tiny skew part, whose sign decides: here about −z.
+    // A rounded half turn about −z (skew part ~1e-16, rounding noise) reads as the
+    // representative +πz; 1e-6 rad short of it, the skew part's sign decides: −z.
     let r = Rotation3::from_axis_angle(&-Vector3::z_axis(), PI);
     let c = ErrorCoords::from_pose(r.matrix(), &Vector3::zeros()).unwrap();
-    assert!((c.rotation_vector() - Vector3::new(0.0, 0.0, -PI)).norm() < 1e-12);
+    assert!((c.rotation_vector() - Vector3::new(0.0, 0.0, PI)).norm() < 1e-12);
+    let r = Rotation3::from_axis_angle(&-Vector3::z_axis(), PI - 1e-6);
+    let c = ErrorCoords::from_pose(r.matrix(), &Vector3::zeros()).unwrap();
+    assert!((c.rotation_vector() - Vector3::new(0.0, 0.0, -(PI - 1e-6))).norm() < 1e-12);
     // Just short of the half turn the rotation vector is still the exact one.
     let axis = Vector3::new(1.0, -2.0, 0.5).normalize();
     let psi = axis * (PI - 1e-9);

@@ -6,12 +6,12 @@ use core::f64::consts::PI;
 use nalgebra::{Matrix3, Vector3, Vector6};
 
 use super::AnalyticError;
-use crate::lie::vee3;
+use crate::lie::{is_rotation, log_so3};
 
 /// Below this angle (rad) the log-derivative coefficients use their Taylor series.
 const SERIES_ANGLE: f64 = 0.1;
 
-/// Tolerance on `‖RᵀR − I‖` (max entry) and `|det R − 1|` for an attitude to count as a rotation.
+/// Tolerance on `‖RᵀR − I‖` (Frobenius) and `|det R − 1|` for an attitude to count as a rotation.
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
 
 /// Reads an angle for the coefficient functions: `|y|` clamped into `[0, π]`, NaN read as 0.
@@ -57,65 +57,24 @@ pub fn dlog_coeff(y: f64) -> f64 {
     }
 }
 
-/// Principal logarithm of a rotation matrix, `log(R)∨` with `‖·‖ ∈ [0, π]`.
-///
-/// Near the half turn the axis is read from the symmetric part of `R` (well conditioned there)
-/// and its sign from the skew part; at exactly `tr R = −1` the sign is the one that makes the
-/// largest-magnitude component of the axis positive.
-pub(crate) fn log_rotation(rot: &Matrix3<f64>) -> Vector3<f64> {
-    let s = vee3(rot); // sin θ · axis
-    let sin_t = s.norm();
-    let cos_t = (0.5 * (rot.trace() - 1.0)).clamp(-1.0, 1.0);
-    let theta = libm::atan2(sin_t, cos_t);
-    if cos_t > -0.9 {
-        // θ < ~2.69 rad: θ / sin θ is well conditioned.
-        let k = if theta < 1e-4 {
-            1.0 + theta * theta / 6.0
-        } else {
-            theta / sin_t
-        };
-        return s * k;
-    }
-    // Near π: (R + Rᵀ)/2 − cos θ·I = (1 − cos θ) a aᵀ.
-    let b = (rot + rot.transpose()) * 0.5 - Matrix3::identity() * cos_t;
-    let one_minus_cos = 1.0 - cos_t;
-    let mut i = 0;
-    for j in 1..3 {
-        if b[(j, j)] > b[(i, i)] {
-            i = j;
-        }
-    }
-    let mut axis = b.column(i).into_owned() / libm::sqrt(b[(i, i)].max(1e-300) * one_minus_cos);
-    let n = axis.norm();
-    if n > 0.0 {
-        axis /= n;
-    }
-    let dot = axis.dot(&s);
-    if dot < 0.0 || (dot == 0.0 && axis[i] < 0.0) {
-        axis = -axis;
-    }
-    axis * theta
-}
-
 /// Checks that `rot` is a finite rotation matrix (within [`ROTATION_TOLERANCE`]).
 pub(crate) fn check_rotation(rot: &Matrix3<f64>) -> Result<(), AnalyticError> {
     if !rot.iter().all(|x| x.is_finite()) {
         return Err(AnalyticError::NonFinite);
     }
-    let e = rot.transpose() * rot - Matrix3::identity();
-    if e.amax() > ROTATION_TOLERANCE || libm::fabs(rot.determinant() - 1.0) > ROTATION_TOLERANCE {
-        return Err(AnalyticError::NotRotation);
+    if is_rotation(rot, ROTATION_TOLERANCE) {
+        Ok(())
+    } else {
+        Err(AnalyticError::NotRotation)
     }
-    Ok(())
 }
 
 /// The error coordinates `q(g) = [Rᵀp; ψ]`, `ψ = log(R)∨`, of a pose `g = (R, p)` relative to
 /// the origin (Section 4.2.2), with the angle `‖ψ‖` and the coefficient `(1 − α)/‖ψ‖²`.
 ///
 /// **Half turn.** On `tr R = −1` the logarithm has two values `±πa`; the coordinates then use
-/// the one chosen by the principal log (documented on the internal log: the sign making the
-/// axis point along the skew part of `R`, or its largest component positive on the exact half
-/// turn). All quantities stay finite there (`dlog_coeff(π) = 1/π²`), the laws drive the attitude
+/// the representative of [`log_so3`] (largest-magnitude axis component positive, also within
+/// about 1e-12 rad of the half turn, where the skew part's sign is rounding noise). All quantities stay finite there (`dlog_coeff(π) = 1/π²`), the laws drive the attitude
 /// back along that geodesic, but the value function is discontinuous across that set and the
 /// stability results do not cover it: [`ErrorCoords::half_turn_distance`] tells how close it is.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,7 +92,7 @@ impl ErrorCoords {
         if !pos.iter().all(|x| x.is_finite()) {
             return Err(AnalyticError::NonFinite);
         }
-        let psi = log_rotation(rot);
+        let psi = log_so3(rot);
         let body_pos = rot.transpose() * pos;
         let angle = psi.norm().min(PI);
         let q = Vector6::new(body_pos.x, body_pos.y, body_pos.z, psi.x, psi.y, psi.z);

@@ -8,7 +8,7 @@
 use nalgebra::{Matrix3, Vector3, Vector6};
 
 use super::{geodesic::GeodesicPd, optimal::OptimalPd, AnalyticError, ErrorCoords};
-use crate::lie::hat3;
+use crate::lie::Se3;
 
 /// A closed-loop vector field on SE(3) × ℝ⁶: the body acceleration `V̇` of (4.2) under a
 /// feedback law, and the running cost it accrues.
@@ -73,22 +73,8 @@ fn compose_exp(
     pos: &Vector3<f64>,
     psi: &Vector6<f64>,
 ) -> (Matrix3<f64>, Vector3<f64>) {
-    let xi = psi.fixed_rows::<3>(0).into_owned();
-    let eta = psi.fixed_rows::<3>(3).into_owned();
-    let t2 = eta.norm_squared();
-    let t = libm::sqrt(t2);
-    // a = sin t / t, b = (1 − cos t)/t², c = (t − sin t)/t³
-    let (a, b, c) = if t < 1e-3 {
-        (1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0)
-    } else {
-        let (s, co) = libm::sincos(t);
-        (s / t, (1.0 - co) / t2, (t - s) / (t2 * t))
-    };
-    let h = hat3(&eta);
-    let h2 = h * h;
-    let exp_r = Matrix3::identity() + h * a + h2 * b;
-    let jac = Matrix3::identity() + h * b + h2 * c;
-    (rot * exp_r, pos + rot * (jac * xi))
+    let g = Se3::new(*rot, *pos).compose(&Se3::exp(psi));
+    (g.rot, g.pos)
 }
 
 /// `ad_Ω ξ = [η_Ω × ξ_ξ + ξ_Ω × η_ξ; η_Ω × η_ξ]` for `[linear; angular]` vectors.
