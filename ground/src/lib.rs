@@ -3,7 +3,9 @@
 
 pub mod analyze;
 pub mod config;
+pub mod design;
 pub mod plot;
+pub mod simulate;
 
 use config::InputError;
 

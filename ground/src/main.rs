@@ -1,7 +1,7 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::analyze;
+use fahex_ground::{analyze, design, plot, simulate};
 
 /// fahex ground tools: structure analysis and design.
 #[derive(Parser)]
@@ -16,6 +16,12 @@ enum Command {
     /// Allocation matrix, manipulability, DME, special point, class and hover margin of a
     /// vehicle and rotor layout.
     Analyze(analyze::AnalyzeArgs),
+    /// Structure design: the analytic DMM optimum under the hover constraint (Section 4.3.2).
+    Design(design::DesignArgs),
+    /// Closed-loop simulations: the analytic optimal law on SE(3) (Section 4.3.3).
+    Simulate(simulate::SimulateArgs),
+    /// Figures as PNG: the DMM map over the tilt angles (Fig. 4.2).
+    Plot(plot::cmd::PlotArgs),
 }
 
 fn main() {
@@ -23,6 +29,9 @@ fn main() {
     let mut out = std::io::stdout().lock();
     let result = match &cli.command {
         Command::Analyze(args) => analyze::run(args, &mut out),
+        Command::Design(args) => design::run(args, &mut out),
+        Command::Simulate(args) => simulate::run(args, &mut out),
+        Command::Plot(args) => plot::cmd::run(args, &mut out),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

@@ -279,14 +279,15 @@ fn heat_map(h: &HeatMap, area: &Area) -> DrawResult {
     for m in &h.markers {
         let color = rgb(m.color);
         let text = m.label.clone();
-        // A light box behind the label keeps it readable on any colour (width estimated
-        // from the character count at 14 px).
-        let w = 8 * text.chars().count() as i32 + 6;
+        // A light box behind the label keeps it readable on any colour.
+        let font = (FONT, 14).into_font();
+        let (w, _) = main.estimate_text_size(&text, &TextStyle::from(font.clone()))?;
+        let w = w as i32 + 6;
         chart.draw_series(std::iter::once(
             EmptyElement::at((m.x, m.y))
                 + Rectangle::new([(8, -22), (8 + w, -4)], WHITE.mix(0.8).filled())
                 + Cross::new((0, 0), 7, color.stroke_width(3))
-                + Text::new(text, (11, -20), (FONT, 14).into_font().color(&color)),
+                + Text::new(text, (11, -20), font.color(&color)),
         ))?;
     }
     if labelled {

@@ -15,6 +15,7 @@
 //! # Ok::<(), fahex_ground::plot::PlotError>(())
 //! ```
 
+pub mod cmd;
 mod draw;
 
 use std::path::Path;
