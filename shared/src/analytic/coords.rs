@@ -141,7 +141,7 @@ impl ErrorCoords {
 
     /// The drift `V_d` of the error coordinates, `q̇ = V + V_d` (proof of Theorem 4.1):
     /// `V_d = [−ω × Rᵀp; ½ψ × ω + c·ψ × (ψ × ω)]`, `c = (1 − α)/‖ψ‖²`; `twist = [v; ω]` is the
-    /// body twist (m/s; rad/s).
+    /// body twist (m/s; rad/s), assumed finite.
     pub fn drift(&self, twist: &Vector6<f64>) -> Vector6<f64> {
         let w = twist.fixed_rows::<3>(3).into_owned();
         let x = self.body_position();

@@ -51,7 +51,8 @@ impl HoverConstraint {
         self.cos_min
     }
 
-    /// `cos β cos γ − c`: non-negative exactly on the feasible tilts (rad).
+    /// `cos β cos γ − c`: non-negative exactly on the feasible tilts (rad); NaN for a NaN
+    /// angle (which [`HoverConstraint::is_feasible`] then rejects).
     #[inline]
     pub fn slack(&self, beta: f64, gamma: f64) -> f64 {
         libm::cos(beta) * libm::cos(gamma) - self.cos_min
@@ -71,8 +72,11 @@ impl HoverConstraint {
 
     /// The point of the boundary `cos β cos γ = c` in the direction `φ` (rad) of the (β, γ)
     /// plane, `ρ(φ)(cos φ, sin φ)`, found by bisection on `ρ` to rounding. The returned point
-    /// is feasible (slack ≥ 0, within a few ulps of 0).
+    /// is feasible (slack ≥ 0, within a few ulps of 0). A non-finite `φ` gives the origin.
     pub fn boundary_point(&self, phi: f64) -> (f64, f64) {
+        if !phi.is_finite() {
+            return (0.0, 0.0);
+        }
         let (s, c) = libm::sincos(phi);
         let reach = FRAC_PI_2 / libm::fabs(c).max(libm::fabs(s)).max(1e-300);
         let (mut lo, mut hi) = (0.0, reach);

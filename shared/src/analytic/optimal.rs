@@ -34,6 +34,11 @@ pub struct OptimalInput {
 }
 
 /// The optimal PD law of Theorem 4.1 for a diagonal weight `M`.
+///
+/// [`OptimalPd::evaluate`] is the checked path (validates the pose and twist, refuses
+/// non-finite results); the single-term methods (`feedforward`, `input`, `value`,
+/// `stage_cost`) do no checks, for callers that already hold validated [`ErrorCoords`] and a
+/// finite twist, and then return finite values unless the arithmetic overflows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OptimalPd {
     weight: CubeRootWeight,

@@ -4,9 +4,10 @@ use nalgebra::Vector6;
 
 use super::AnalyticError;
 
-/// A positive diagonal 6×6 weight `M = diag(m₁, …, m₆)` (units of s⁴ per (m or rad)² so that
-/// `uᵀMu` is comparable with `qᵀM^{-1/3}q`), stored with the powers `M^{±1/3}` and `M^{±2/3}`
-/// that the optimal law (4.11) and its value (4.12) use. All entries are positive and finite.
+/// A positive diagonal 6×6 weight `M = diag(m₁, …, m₆)` of the cost (4.5), stored with the
+/// powers `M^{±1/3}` and `M^{±2/3}` that the optimal law (4.11) and its value (4.12) use. For
+/// (4.5) to be dimensionally consistent each `mᵢ` is in s³ (every term is then in m²/s or
+/// rad²/s). All entries and powers are positive and finite.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CubeRootWeight {
     m: Vector6<f64>,
