@@ -3,6 +3,9 @@
 
 pub mod analyze;
 pub use fahex_core::config;
+pub mod design;
+pub mod plot;
+pub mod simulate;
 
 use config::InputError;
 

@@ -15,6 +15,7 @@
 extern crate std;
 
 pub mod alloc;
+pub mod analytic;
 /// Vehicle and structure files (TOML). Needs the `config` feature, which brings in `std`.
 #[cfg(feature = "config")]
 pub mod config;
