@@ -20,6 +20,7 @@ pub mod metrics;
 pub mod mocap;
 pub mod operator;
 pub mod plant;
+pub mod plots;
 pub mod rng;
 pub mod runner;
 pub mod scenario;

@@ -42,9 +42,12 @@ enum Command {
         /// Do not pace with the wall clock.
         #[arg(long)]
         as_fast_as_possible: bool,
-        /// Directory for state.csv, events.jsonl and summary.json.
+        /// Directory for state.csv, events.jsonl, summary.json and the PNG plots.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// With --out: skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
         /// Machine-readable output: one JSON object per line.
         #[arg(long)]
         json: bool,
@@ -68,6 +71,7 @@ fn main() -> ExitCode {
             duration,
             as_fast_as_possible,
             out,
+            no_plots,
             json,
         } => {
             let sc = match &scenario {
@@ -87,6 +91,7 @@ fn main() -> ExitCode {
                 duration_s: duration,
                 as_fast_as_possible,
                 out_dir: out,
+                plots: !no_plots,
                 stop: None,
             };
             let mut notify = |n: &Notice| {

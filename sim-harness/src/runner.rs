@@ -29,6 +29,8 @@ pub struct RunOptions {
     pub as_fast_as_possible: bool,
     /// Where to write `state.csv`, `events.jsonl` and `summary.json`.
     pub out_dir: Option<PathBuf>,
+    /// Also draw `pose.png`, `twist.png`, `thrusts.png` and `commands.png` there.
+    pub plots: bool,
     /// Set from another thread to end the run early (the summary is still produced).
     pub stop: Option<Arc<AtomicBool>>,
 }
@@ -213,6 +215,13 @@ pub fn run(
         )
         .map_err(werr)?;
         sm.flush().map_err(werr)?;
+        if opts.plots {
+            let csv = std::fs::read_to_string(dir.join("state.csv")).map_err(werr)?;
+            crate::plots::write_all(&csv, dir).map_err(|e| RunError::Output {
+                path: e.path.clone(),
+                source: std::io::Error::other(e.message),
+            })?;
+        }
     }
     Ok(summary)
 }

@@ -178,7 +178,15 @@ fn pty_peer_arms_reads_telemetry_survives_garbage_and_sees_the_failsafe() {
     assert!(s["setpoints_accepted"].as_u64().unwrap() >= 10);
     // Without take-off the vehicle never left the floor.
     assert_eq!(s["final_position_m"][2], 0.0);
-    for f in ["state.csv", "events.jsonl", "summary.json"] {
+    for f in [
+        "state.csv",
+        "events.jsonl",
+        "summary.json",
+        "pose.png",
+        "twist.png",
+        "thrusts.png",
+        "commands.png",
+    ] {
         assert!(dir.join(f).metadata().unwrap().len() > 0, "{f}");
     }
     let csv = std::fs::read_to_string(dir.join("state.csv")).unwrap();
@@ -212,6 +220,7 @@ fn udp_links_carry_mocap_with_the_scenario_latency_and_dropouts_and_the_operator
         duration_s: None,
         as_fast_as_possible: false,
         out_dir: None,
+        plots: false,
         stop: Some(stop.clone()),
     };
     let (tx, rx) = mpsc::channel();

@@ -1,0 +1,102 @@
+//! The default scenario flown in-process on the virtual clock, with a stand-in companion on
+//! the low-level link: a PD law on the true pose with gravity feed-forward, sending
+//! SET_ATTITUDE_TARGET at 20 Hz (the firmware's NMPC plays this role in a real SIL run).
+//! Writes the state log, summary and plots into the directory given (default `sim-out`).
+//!
+//! `cargo run -p fahex-sim --example in_process_flight -- /tmp/flight`
+
+use std::io::Write;
+
+use fahex_sim::frames::flip;
+use fahex_sim::mavio::Msg;
+use fahex_sim::scenario::Scenario;
+use fahex_sim::sim::Sim;
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavCmd, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+};
+use mavlink::MavHeader;
+use nalgebra::Vector3;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "sim-out".into()));
+    std::fs::create_dir_all(&dir)?;
+    let scenario = Scenario {
+        real_time: false,
+        ..Scenario::default()
+    };
+    let end_us = (scenario.duration_s * 1e6) as u64;
+    let mut sim = Sim::new(scenario)?;
+    sim.set_log(Box::new(std::fs::File::create(dir.join("state.csv"))?))?;
+    let me = MavHeader {
+        system_id: 1,
+        component_id: 191,
+        sequence: 0,
+    };
+    let mut armed = false;
+    while sim.now_us() < end_us {
+        // The operator's messages: arm at its time, then the reference.
+        let t = sim.now_s();
+        for m in sim.outbox.gcs.drain(..) {
+            if let Msg::COMMAND_LONG(c) = m {
+                if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM && c.param1 == 1.0 {
+                    armed = true;
+                }
+            }
+        }
+        sim.outbox.autopilot.clear();
+        sim.outbox.mocap.clear();
+        sim.handle_autopilot(&me, &Msg::HEARTBEAT(HEARTBEAT_DATA::default()));
+        if armed && !sim.lowlevel.armed() {
+            sim.handle_autopilot(
+                &me,
+                &Msg::COMMAND_LONG(COMMAND_LONG_DATA {
+                    param1: 1.0,
+                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    target_system: 1,
+                    target_component: 1,
+                    ..COMMAND_LONG_DATA::default()
+                }),
+            );
+        }
+        if let (true, Some(r)) = (armed, sim.operator.reference_at(t)) {
+            let s = *sim.plant.state();
+            let af = &sim.plant.airframe;
+            let a = (Vector3::from(r.position_m) - s.p) * 4.0 - s.world_velocity() * 3.0;
+            let a = a.map(|x| x.clamp(-2.0, 2.0));
+            let f_body = s.r.transpose() * (a + Vector3::new(0.0, 0.0, af.gravity)) * af.mass;
+            let e = s.r - s.r.transpose();
+            let w = -Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)]) * 2.5;
+            let f = flip(&f_body) / (6.0 * af.f_max);
+            let w = flip(&w);
+            sim.handle_autopilot(
+                &me,
+                &Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                    body_roll_rate: w.x as f32,
+                    body_pitch_rate: w.y as f32,
+                    body_yaw_rate: w.z as f32,
+                    target_system: 1,
+                    target_component: 1,
+                    type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                    thrust_body: [f.x as f32, f.y as f32, f.z as f32],
+                    ..SET_ATTITUDE_TARGET_DATA::default()
+                }),
+            );
+        }
+        let next = sim.now_us() + 50_000;
+        sim.run_until(next);
+    }
+    let summary = sim.summary(Default::default());
+    std::fs::File::create(dir.join("summary.json"))?
+        .write_all(serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    let csv = std::fs::read_to_string(dir.join("state.csv"))?;
+    for p in fahex_sim::plots::write_all(&csv, &dir)? {
+        println!("{}", p.display());
+    }
+    for s in &summary.metrics.steps {
+        println!(
+            "step {} at {:.1} s: rise {:?} s, settling {:?} s, overshoot {:?} %, steady-state error {:.4} m",
+            s.index, s.start_s, s.rise_time_s, s.settling_time_s, s.overshoot_pct, s.steady_state_error_m
+        );
+    }
+    Ok(())
+}
