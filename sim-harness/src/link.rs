@@ -59,9 +59,9 @@ impl FromStr for Endpoint {
         };
         match kind {
             "udpin" => Ok(Endpoint::UdpIn(host_port(rest)?)),
-            "udpout" | "udp" => Ok(Endpoint::UdpOut(host_port(rest)?)),
+            "udpout" => Ok(Endpoint::UdpOut(host_port(rest)?)),
             "tcpin" => Ok(Endpoint::TcpIn(host_port(rest)?)),
-            "tcpout" | "tcp" => Ok(Endpoint::TcpOut(host_port(rest)?)),
+            "tcpout" => Ok(Endpoint::TcpOut(host_port(rest)?)),
             "serial" => {
                 let (path, baud) = rest.rsplit_once(':').ok_or_else(err)?;
                 let baud = baud.parse::<u32>().map_err(|_| err())?;
@@ -347,5 +347,78 @@ impl Link {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mavio::Encoder;
+    use mavlink::dialects::common::HEARTBEAT_DATA;
+
+    #[test]
+    fn endpoint_strings_parse_and_print_back() {
+        for s in [
+            "udpin:0.0.0.0:14540",
+            "udpout:127.0.0.1:14550",
+            "tcpin:127.0.0.1:5760",
+            "tcpout:localhost:5760",
+            "serial:/dev/ttyACM0:921600",
+            "pty",
+        ] {
+            let e: Endpoint = s.parse().unwrap();
+            assert_eq!(e.to_string(), s);
+        }
+        assert_eq!(
+            "serial:/dev/ttyUSB0:57600".parse::<Endpoint>().unwrap(),
+            Endpoint::Serial {
+                path: "/dev/ttyUSB0".into(),
+                baud: 57600
+            }
+        );
+        for bad in [
+            "udp:1.2.3.4:5",
+            "udpin:1.2.3.4",
+            "udpin::5",
+            "udpout:h:99999",
+            "serial:/dev/x",
+            "serial::9600",
+            "tty",
+        ] {
+            assert!(bad.parse::<Endpoint>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn tcp_links_carry_frames_both_ways() {
+        let (mut server, opened) = Link::open(&Endpoint::TcpIn("127.0.0.1:0".into())).unwrap();
+        let Some(Opened::Bound(addr)) = opened else {
+            panic!()
+        };
+        let (mut client, _) = Link::open(&Endpoint::TcpOut(addr.to_string())).unwrap();
+        let mut enc = Encoder::new(1, 191);
+        let hb = Msg::HEARTBEAT(HEARTBEAT_DATA::default());
+        let mut got = Vec::new();
+        for _ in 0..200 {
+            client.send(&mut enc, &hb);
+            got.extend(server.poll());
+            if !got.is_empty() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(got[0].1, hb);
+        assert_eq!(got[0].0.component_id, 191);
+        // And back to the client.
+        let mut back = Vec::new();
+        for _ in 0..200 {
+            server.send(&mut enc, &hb);
+            back.extend(client.poll());
+            if !back.is_empty() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(back[0].1, hb);
     }
 }

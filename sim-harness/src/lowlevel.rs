@@ -124,6 +124,7 @@ pub struct LowLevel {
     integral: Vector3<f64>,
     prev_rate: Option<Vector3<f64>>,
     next_control_us: u64,
+    last_control_us: Option<u64>,
     next_telemetry_us: u64,
     next_heartbeat_us: u64,
     output: [f64; 6],
@@ -165,6 +166,7 @@ impl LowLevel {
             integral: Vector3::zeros(),
             prev_rate: None,
             next_control_us: 0,
+            last_control_us: None,
             next_telemetry_us: 0,
             next_heartbeat_us: 0,
             output: [0.0; 6],
@@ -339,7 +341,11 @@ impl LowLevel {
         }
         let period = period_us(self.config.control_hz);
         self.next_control_us = (now_us / period + 1) * period;
-        let dt = period as f64 * 1e-6;
+        // The time since the previous step (one period when the plant step divides it).
+        let dt = match self.last_control_us.replace(now_us) {
+            Some(prev) if now_us > prev => (now_us - prev) as f64 * 1e-6,
+            _ => period as f64 * 1e-6,
+        };
         if !self.armed || !self.got_setpoint {
             self.output = [0.0; 6];
             self.saturated = false;
@@ -434,5 +440,105 @@ impl LowLevel {
                 ..HIGHRES_IMU_DATA::default()
             }));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::airframe::{StructureSpec, VehicleSpec};
+    use mavlink::dialects::common::COMMAND_LONG_DATA;
+
+    fn ll() -> LowLevel {
+        let af = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
+        LowLevel::new(LowLevelConfig::default(), af, 1)
+    }
+
+    fn header() -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        }
+    }
+
+    fn command(cmd: MavCmd, param1: f32, target_system: u8) -> Msg {
+        Msg::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1,
+            command: cmd,
+            target_system,
+            target_component: 0,
+            ..COMMAND_LONG_DATA::default()
+        })
+    }
+
+    #[test]
+    fn rate_loop_runs_at_400_hz_on_a_2_khz_clock() {
+        let mut c = ll();
+        let mut out = Vec::new();
+        let n = (0..2000u64)
+            .filter(|k| c.step(k * 500, &Vector3::zeros(), &mut out))
+            .count();
+        assert_eq!(n, 400);
+    }
+
+    #[test]
+    fn commands_for_other_systems_are_ignored_and_unknown_ones_unsupported() {
+        let mut c = ll();
+        let mut out = Vec::new();
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 7),
+            &mut out,
+        );
+        assert!(out.is_empty() && !c.armed());
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 1),
+            &mut out,
+        );
+        assert!(
+            matches!(&out[0], Msg::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_UNSUPPORTED)
+        );
+        out.clear();
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0),
+            &mut out,
+        );
+        assert!(c.armed());
+        assert!(out.iter().any(
+            |m| matches!(m, Msg::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+        ));
+        out.clear();
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 1),
+            &mut out,
+        );
+        assert!(!c.armed());
+        assert!(out.iter().any(
+            |m| matches!(m, Msg::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+        ));
+    }
+
+    #[test]
+    fn disarmed_or_without_setpoint_the_rotors_stay_off() {
+        let mut c = ll();
+        let mut out = Vec::new();
+        c.step(0, &Vector3::zeros(), &mut out);
+        assert_eq!(c.output(), [0.0; 6]);
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 1),
+            &mut out,
+        );
+        c.step(2500, &Vector3::zeros(), &mut out);
+        assert_eq!(c.output(), [0.0; 6]);
     }
 }

@@ -47,7 +47,7 @@ impl RigidState {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
-    /// Integration step, s (1 kHz by default).
+    /// Integration step, s (2 kHz by default, so the 400 Hz rate loop runs every 5 steps).
     pub dt_s: f64,
     /// Motor time constant τ of the first-order thrust lag, s (0 = instantaneous).
     pub motor_tau_s: f64,
@@ -60,7 +60,7 @@ pub struct PlantConfig {
 impl Default for PlantConfig {
     fn default() -> Self {
         Self {
-            dt_s: 1e-3,
+            dt_s: 5e-4,
             motor_tau_s: 0.03,
             thrust_error: [0.0; 6],
             floor: true,
@@ -450,6 +450,7 @@ mod tests {
         let af = airframe(9.8);
         let cfg = PlantConfig {
             motor_tau_s: 0.0,
+            dt_s: 1e-3,
             ..PlantConfig::default()
         };
         let mut p = Plant::new(
@@ -497,6 +498,7 @@ mod tests {
             af,
             PlantConfig {
                 floor: false,
+                dt_s: 1e-3,
                 ..PlantConfig::default()
             },
             RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 5.0)),
