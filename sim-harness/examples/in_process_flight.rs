@@ -3,7 +3,7 @@
 //! SET_ATTITUDE_TARGET at 20 Hz (the firmware's NMPC plays this role in a real SIL run).
 //! Writes the state log, summary and plots into the directory given (default `sim-out`).
 //!
-//! `cargo run -p fahex-sim --example in_process_flight -- /tmp/flight`
+//! `cargo run -p fahex-sim --example in_process_flight -- /tmp/flight [SCENARIO.toml]`
 
 use std::io::Write;
 
@@ -20,10 +20,11 @@ use nalgebra::Vector3;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "sim-out".into()));
     std::fs::create_dir_all(&dir)?;
-    let scenario = Scenario {
-        real_time: false,
-        ..Scenario::default()
+    let mut scenario = match std::env::args().nth(2) {
+        Some(p) => Scenario::load(std::path::Path::new(&p))?,
+        None => Scenario::default(),
     };
+    scenario.real_time = false;
     let end_us = (scenario.duration_s * 1e6) as u64;
     let mut sim = Sim::new(scenario)?;
     sim.set_log(Box::new(std::fs::File::create(dir.join("state.csv"))?))?;

@@ -323,3 +323,19 @@ mod tests {
         assert_eq!(w[5], 0.01);
     }
 }
+
+#[cfg(test)]
+mod shipped {
+    use super::*;
+
+    #[test]
+    fn shipped_scenarios_parse_and_the_seed_file_is_the_default() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        let seed = Scenario::load(&dir.join("seed_experiment.toml")).unwrap();
+        assert_eq!(seed, Scenario::default());
+        let d = Scenario::load(&dir.join("disturbed.toml")).unwrap();
+        assert_eq!(d.rotor_failures[0].rotor, 2);
+        assert_eq!(d.mocap.dropouts.len(), 1);
+        assert_eq!(d.wind.gusts.len(), 1);
+    }
+}
