@@ -51,6 +51,10 @@ enum Command {
         /// Machine-readable output: one JSON object per line.
         #[arg(long)]
         json: bool,
+        /// End the run (with its summary and outputs) when standard input closes, so a parent
+        /// process can stop it early.
+        #[arg(long)]
+        stop_on_stdin_eof: bool,
     },
     /// Print the built-in default scenario as TOML.
     DefaultScenario,
@@ -73,6 +77,7 @@ fn main() -> ExitCode {
             out,
             no_plots,
             json,
+            stop_on_stdin_eof,
         } => {
             let sc = match &scenario {
                 Some(p) => match Scenario::load(p) {
@@ -84,7 +89,7 @@ fn main() -> ExitCode {
                 },
                 None => Scenario::default(),
             };
-            let opts = RunOptions {
+            let mut opts = RunOptions {
                 autopilot,
                 mocap,
                 gcs,
@@ -94,6 +99,21 @@ fn main() -> ExitCode {
                 plots: !no_plots,
                 stop: None,
             };
+            if stop_on_stdin_eof {
+                let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let f = flag.clone();
+                std::thread::spawn(move || {
+                    let mut buf = [0u8; 256];
+                    let mut stdin = std::io::stdin();
+                    while let Ok(n) = std::io::Read::read(&mut stdin, &mut buf) {
+                        if n == 0 {
+                            break;
+                        }
+                    }
+                    f.store(true, std::sync::atomic::Ordering::Relaxed);
+                });
+                opts.stop = Some(flag);
+            }
             let mut notify = |n: &Notice| {
                 let line = match (n, json) {
                     (Notice::Opened { link, endpoint, opened }, true) => match opened {

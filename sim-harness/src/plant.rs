@@ -55,6 +55,15 @@ pub struct PlantConfig {
     pub thrust_error: [f64; 6],
     /// Whether the floor at z = 0 exists.
     pub floor: bool,
+    /// Propeller radius for the ground effect, m (0: no ground effect). A rotor at height h
+    /// above the floor produces `1 / (1 − (R / 4h)²)` times its thrust (Cheeseman-Bennett),
+    /// with h held at R/2 or more (at most a third more thrust).
+    pub ground_effect_radius_m: f64,
+    /// Height of the rotor hubs above the floor when the centre of mass is at z = 0 (landing
+    /// gear), m; used by the ground effect.
+    pub rotor_clearance_m: f64,
+    /// Fraction of thrust lost per second of flight time (battery sag), 1/s.
+    pub thrust_decay_per_s: f64,
 }
 
 impl Default for PlantConfig {
@@ -64,6 +73,9 @@ impl Default for PlantConfig {
             motor_tau_s: 0.03,
             thrust_error: [0.0; 6],
             floor: true,
+            ground_effect_radius_m: 0.0,
+            rotor_clearance_m: 0.05,
+            thrust_decay_per_s: 0.0,
         }
     }
 }
@@ -97,6 +109,8 @@ pub struct Plant {
     /// Per-rotor efficiency (1 healthy, 0 failed).
     efficiency: [f64; 6],
     landed: bool,
+    /// Time since the start, s.
+    elapsed_s: f64,
     /// Specific force measured by an ideal body-fixed accelerometer, m/s² (body frame).
     specific_force: Vector3<f64>,
 }
@@ -122,6 +136,7 @@ impl Plant {
             efficiency: [1.0; 6],
             landed,
             specific_force: if landed { sf } else { Vector3::zeros() },
+            elapsed_s: 0.0,
         }
     }
 
@@ -134,11 +149,21 @@ impl Plant {
         self.landed
     }
 
-    /// Thrust each rotor currently produces, N.
+    /// Thrust each rotor currently produces, N: the lagged thrust times the coefficient
+    /// error, the efficiency, the battery sag and the ground effect.
     pub fn thrusts(&self) -> [f64; 6] {
+        let c = &self.config;
+        let sag = (1.0 - c.thrust_decay_per_s.max(0.0) * self.elapsed_s).max(0.0);
         let mut f = [0.0; 6];
         for (i, x) in f.iter_mut().enumerate() {
-            *x = self.thrust_state[i] * (1.0 + self.config.thrust_error[i]) * self.efficiency[i];
+            let mut k = (1.0 + c.thrust_error[i]) * self.efficiency[i] * sag;
+            let radius = c.ground_effect_radius_m;
+            if c.floor && radius > 0.0 {
+                let hub = self.state.p + self.state.r * self.airframe.structure.rotors[i].pos;
+                let h = (hub.z + c.rotor_clearance_m).max(0.5 * radius);
+                k /= 1.0 - (radius / (4.0 * h)).powi(2);
+            }
+            *x = self.thrust_state[i] * k;
         }
         f
     }
@@ -266,6 +291,7 @@ impl Plant {
             return event;
         }
         self.state = s1;
+        self.elapsed_s += h;
         event
     }
 }
@@ -290,6 +316,7 @@ mod tests {
             motor_tau_s: 0.0,
             thrust_error: [0.0; 6],
             floor: false,
+            ..PlantConfig::default()
         }
     }
 
@@ -513,5 +540,47 @@ mod tests {
         assert!((p.thrusts()[5] - k * f_max).abs() < 1e-9);
         p.set_rotor_efficiency(2, 0.0);
         assert_eq!(p.thrusts()[2], 0.0);
+    }
+
+    #[test]
+    fn ground_effect_and_battery_sag_scale_the_thrust() {
+        let af = airframe(9.8);
+        let cfg = PlantConfig {
+            motor_tau_s: 0.0,
+            floor: true,
+            ground_effect_radius_m: 0.05,
+            rotor_clearance_m: 0.05,
+            thrust_decay_per_s: 0.001,
+            ..PlantConfig::default()
+        };
+        let one = [1.0; 6];
+        let at = |z: f64| {
+            let mut p = Plant::new(
+                af.clone(),
+                cfg,
+                RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, z)),
+            );
+            p.thrust_state = one;
+            p.thrusts()[0]
+        };
+        // Rotors in the body plane: hub height = z + clearance.
+        let expect = |h: f64| 1.0 / (1.0 - (0.05 / (4.0 * h)).powi(2));
+        assert!((at(0.0) - expect(0.05)).abs() < 1e-12);
+        assert!((at(0.2) - expect(0.25)).abs() < 1e-12);
+        assert!((at(20.0) - 1.0).abs() < 1e-5);
+        let mut p = Plant::new(
+            af,
+            PlantConfig {
+                ground_effect_radius_m: 0.0,
+                floor: false,
+                ..cfg
+            },
+            RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 5.0)),
+        );
+        for _ in 0..2000 {
+            p.step(&one, &ExternalLoads::default());
+        }
+        // 1 s of flight at 0.1 %/s.
+        assert!((p.thrusts()[0] - 0.999).abs() < 1e-9);
     }
 }

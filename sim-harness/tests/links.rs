@@ -408,3 +408,36 @@ print(json.dumps(dict(
     assert!((v["q0"].as_f64().unwrap() - 1.0).abs() < 1e-6);
     assert!((v["zacc"].as_f64().unwrap() + 9.8).abs() < 1e-3);
 }
+
+#[test]
+fn closing_stdin_ends_a_long_run_with_its_summary() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sim-harness"))
+        .args([
+            "run",
+            "--autopilot",
+            "udpin:127.0.0.1:0",
+            "--mocap",
+            "udpout:127.0.0.1:9",
+        ])
+        .args(["--duration", "600", "--json", "--stop-on-stdin-eof"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    for line in lines.by_ref() {
+        if line.unwrap().contains("\"started\"") {
+            break;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    drop(child.stdin.take());
+    let summary = lines
+        .map(|l| l.unwrap())
+        .find(|l| l.contains("\"summary\""))
+        .expect("summary after stdin closed");
+    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    let t = v["summary"]["sim_time_s"].as_f64().unwrap();
+    assert!(t > 0.0 && t < 600.0, "{t}");
+    assert!(child.wait().unwrap().success());
+}
