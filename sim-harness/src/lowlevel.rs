@@ -125,6 +125,7 @@ pub struct LowLevel {
     prev_rate: Option<Vector3<f64>>,
     next_control_us: u64,
     last_control_us: Option<u64>,
+    last_gyro: Option<Vector3<f64>>,
     next_telemetry_us: u64,
     next_heartbeat_us: u64,
     output: [f64; 6],
@@ -167,6 +168,7 @@ impl LowLevel {
             prev_rate: None,
             next_control_us: 0,
             last_control_us: None,
+            last_gyro: None,
             next_telemetry_us: 0,
             next_heartbeat_us: 0,
             output: [0.0; 6],
@@ -306,9 +308,10 @@ impl LowLevel {
         }
     }
 
-    /// Runs the failsafe check and, when due, one rate-loop step with the measured body rate
-    /// `gyro` (rad/s, body frame). Returns true when a control step ran.
-    pub fn step(&mut self, now_us: u64, gyro: &Vector3<f64>, out: &mut Vec<Msg>) -> bool {
+    /// Runs the failsafe check and, when due, one rate-loop step on a gyro sample of the true
+    /// body rate `true_rate` (rad/s, body frame; the gyro adds its noise). Returns true when a
+    /// control step ran.
+    pub fn step(&mut self, now_us: u64, true_rate: &Vector3<f64>, out: &mut Vec<Msg>) -> bool {
         if self.armed {
             let sp_age = now_us.saturating_sub(self.last_setpoint_us) as f64 * 1e-6;
             let hb_age = now_us.saturating_sub(self.last_heartbeat_us) as f64 * 1e-6;
@@ -339,6 +342,10 @@ impl LowLevel {
         if now_us < self.next_control_us {
             return false;
         }
+        let gn = self.config.gyro_noise_rad_s;
+        let sample = true_rate + Vector3::from_fn(|_, _| gn * self.rng.normal());
+        self.last_gyro = Some(sample);
+        let gyro = &sample;
         let period = period_us(self.config.control_hz);
         self.next_control_us = (now_us / period + 1) * period;
         // The time since the previous step (one period when the plant step divides it).
@@ -405,9 +412,14 @@ impl LowLevel {
         if now_us >= self.next_telemetry_us {
             let p = period_us(self.config.telemetry_hz);
             self.next_telemetry_us = (now_us / p + 1) * p;
-            let gn = self.config.gyro_noise_rad_s;
             let an = self.config.accel_noise_mps2;
-            let gyro = state.w + Vector3::from_fn(|_, _| gn * self.rng.normal());
+            // The rate loop's latest gyro sample (the same sensor), or a fresh one before the
+            // first control step.
+            let gn = self.config.gyro_noise_rad_s;
+            let gyro = match self.last_gyro {
+                Some(g) => g,
+                None => state.w + Vector3::from_fn(|_, _| gn * self.rng.normal()),
+            };
             let acc = specific_force + Vector3::from_fn(|_, _| an * self.rng.normal());
             let rates = flip(&gyro);
             let acc = flip(&acc);
