@@ -1,0 +1,163 @@
+//! `ground nmpc` run as a binary.
+
+use std::process::Command;
+
+fn ground(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_ground"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+fn json(args: &[&str]) -> serde_json::Value {
+    let (code, out, err) = ground(args);
+    assert_eq!(code, 0, "stderr: {err}");
+    serde_json::from_str(out.trim()).unwrap()
+}
+
+#[test]
+fn solve_prints_inputs_and_trajectory() {
+    let v = json(&[
+        "nmpc",
+        "solve",
+        "--p",
+        "1,0.5,0",
+        "--rotvec",
+        "0.3,-0.2,0.1",
+        "--twist",
+        "0.1,0,0,0,0.2,0",
+        "--n",
+        "10",
+        "--t",
+        "0.1",
+        "--g",
+        "9.8",
+        "--ub",
+        "1,1,inf,0.3,0.3,0.3",
+        "--lb=-1,-1,0,-0.3,-0.3,-0.3",
+        "--json",
+    ]);
+    assert_eq!(v["status"], "converged");
+    assert!(v["cost"].as_f64().unwrap() > 0.0);
+    let u = v["u"].as_array().unwrap();
+    assert_eq!(u.len(), 10);
+    for row in u {
+        let r: Vec<f64> = row
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(r.len(), 6);
+        assert!(r[0].abs() <= 1.0 && r[2] >= 0.0 && r[3].abs() <= 0.3);
+    }
+    let pred = v["predicted"].as_array().unwrap();
+    assert_eq!(pred.len(), 10);
+    // The initial rotation vector is recovered through the Cayley parameter.
+    let rv: Vec<f64> = pred[0]["rotvec"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!((rv[0] - 0.3).abs() < 0.05 && (rv[1] + 0.2).abs() < 0.05);
+    // The physical twist goes in, the Cayley twist (about half of it) is what the state holds.
+    let tc = v["initial_twist_cayley"].as_array().unwrap();
+    assert!((tc[0].as_f64().unwrap() - 0.05).abs() < 1e-3);
+}
+
+#[test]
+fn solve_text_output_and_horizons() {
+    for n in ["10", "20", "40"] {
+        let (code, out, err) = ground(&["nmpc", "solve", "--p", "2,0,0", "--n", n, "--t", "0.1"]);
+        assert_eq!(code, 0, "{err}");
+        assert!(out.contains("status: converged"), "{out}");
+        assert!(out.contains("cost:") && out.contains("iterations:"));
+    }
+}
+
+#[test]
+fn bad_values_exit_with_status_2_and_name_the_option() {
+    let (code, _, err) = ground(&["nmpc", "solve", "--n", "15"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--n"), "{err}");
+    let (code, _, err) = ground(&["nmpc", "solve", "--p", "1,2"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--p"), "{err}");
+    let (code, _, err) = ground(&["nmpc", "solve", "--twist", "1,2,3,4,5,x"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--twist"), "{err}");
+    let (code, _, err) = ground(&["nmpc", "solve", "--rotvec", "3.14159265358979,0,0"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("initial state"), "{err}");
+    let (code, _, err) = ground(&[
+        "nmpc",
+        "solve",
+        "--ub",
+        "1,1,1,1,1,1",
+        "--lb",
+        "2,2,2,2,2,2",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--lb/--ub"), "{err}");
+    let (code, _, _) = ground(&["nmpc", "closed-loop", "--scenario", "5c"]);
+    assert_eq!(code, 2);
+}
+
+#[test]
+fn closed_loop_5b_parallel_reproduces_the_seed() {
+    let v = json(&["nmpc", "closed-loop", "--scenario", "5b-parallel", "--json"]);
+    let cost = v["input_cost"].as_f64().unwrap();
+    assert!((cost - 74.81).abs() < 0.005, "{cost}");
+    assert!(v["final_psi_norm"].as_f64().unwrap() < 1e-3);
+    for key in ["min", "median", "mean", "max", "first"] {
+        assert!(v["solve_s"][key].as_f64().unwrap() > 0.0, "{key}");
+    }
+    assert!(v["iterations_mean"].as_f64().unwrap() >= 1.0);
+}
+
+#[test]
+fn closed_loop_5a_and_5b_converge_and_write_csv() {
+    let dir = std::env::temp_dir().join(format!("fahex-nmpc-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("5a.csv");
+    let v = json(&[
+        "nmpc",
+        "closed-loop",
+        "--scenario",
+        "5a",
+        "--steps",
+        "400",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(v["final_psi_norm"].as_f64().unwrap() < 1e-2);
+    assert!(v["max_bound_excess"].as_f64().unwrap() < 0.1);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 401);
+    assert!(text.starts_with("k,time_s,px"));
+    let v = json(&[
+        "nmpc",
+        "closed-loop",
+        "--scenario",
+        "5b",
+        "--n",
+        "10",
+        "--t",
+        "0.1",
+        "--json",
+    ]);
+    assert!(v["final_psi_norm"].as_f64().unwrap() < 1e-3);
+    assert_eq!(v["n"], 10);
+    assert!(v["max_bound_excess"].is_null());
+    let (code, out, _) = ground(&["nmpc", "closed-loop", "--scenario", "5b", "--steps", "50"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("input_cost:") && out.contains("solve_ms:"));
+    std::fs::remove_dir_all(&dir).ok();
+}
