@@ -1,7 +1,9 @@
 //! Table 5.1 of the seed as closed loops (model as plant): per-control-period solve time
-//! min / median / max with the adjoint gradient and with the seed-faithful configuration
-//! (forward-sensitivity gradient (5.16), same L-BFGS-B-class solver), plus a gradient
-//! micro-benchmark. Run: `cargo bench -p fahex-core --bench nmpc_table`.
+//! min / median / max of the product configuration (adjoint gradient, Riccati-preconditioned
+//! projected L-BFGS, tolerance 1e-6) and of the seed-faithful configuration
+//! (forward-sensitivity gradient (5.16), plain projected L-BFGS, tolerance 1e-7), the ratio of
+//! their medians, and the relative difference of their closed-loop input costs
+//! Σ‖u⊙₀ − u_term⊙‖² (solution quality); plus a gradient micro-benchmark. Run: `cargo bench -p fahex-core --bench nmpc_table`.
 //!
 //! `nmpc_table callgrind N_PERIODS` runs only Simulation 5B with N = 20, T = 50 ms for
 //! `N_PERIODS` periods (for instruction counts under valgrind's callgrind).
@@ -74,7 +76,18 @@ fn closed_loop<const N: usize>(
     repeats: usize,
 ) -> Stats {
     let (p, mut x) = setup(s, t);
-    let settings = Settings::default();
+    // The product configuration, and the seed-faithful one: forward-sensitivity gradient and a
+    // plain (unpreconditioned) L-BFGS-B-class iteration run to a tighter tolerance.
+    let settings = if reference {
+        Settings {
+            tolerance: 1e-7,
+            max_iterations: 2000,
+            lq_preconditioner: false,
+            ..Settings::default()
+        }
+    } else {
+        Settings::default()
+    };
     let mut ws = Box::new(Workspace::<N, M>::new());
     let mut scratch = Box::new(SensitivityScratch::<N>::default());
     let mut times = Vec::with_capacity(periods);

@@ -145,3 +145,81 @@ impl<const N: usize> LqPreconditioner<N> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lie::rot_x;
+    use crate::nmpc::model::Rollout;
+    use crate::nmpc::problem::State;
+
+    const N: usize = 8;
+
+    /// At the reference (zero state, hover input) the co-states vanish, so the Hessian of the
+    /// condensed cost is exactly the linearised one: the preconditioner must invert it.
+    #[test]
+    fn inverts_the_hessian_at_the_reference() {
+        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
+        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
+        let mut qu = Matrix6::identity() * 0.7;
+        qu[(0, 4)] = 0.2;
+        qu[(4, 0)] = 0.2;
+        for g in [0.0, 9.8] {
+            let p = Problem::new(0.1, g, &qp, &qv, &qu)
+                .unwrap()
+                .with_reference_attitude(&rot_x(0.3))
+                .unwrap();
+            let mut pre = LqPreconditioner::<N>::default();
+            assert!(pre.ensure(&p));
+            let x0 = State::default();
+            let u0 = [p.input_reference(); N];
+            let grad = |u: &[Vector6<f64>; N]| {
+                let mut ro = Rollout::<N>::default();
+                ro.run(&p, &x0, u).unwrap();
+                let mut gr = [Vector6::zeros(); N];
+                assert!(ro.adjoint_gradient(&p, u, &mut gr));
+                gr
+            };
+            let free = [Vector6::repeat(1.0); N];
+            let mut kappa = [Vector6::zeros(); N];
+            for k in 0..N {
+                for i in 0..6 {
+                    // Hessian column by central differences of the exact gradient.
+                    let h = 1e-5;
+                    let mut up = u0;
+                    let mut um = u0;
+                    up[k][i] += h;
+                    um[k][i] -= h;
+                    let (gp, gm) = (grad(&up), grad(&um));
+                    let mut col = [Vector6::zeros(); N];
+                    for j in 0..N {
+                        col[j] = (gp[j] - gm[j]) / (2.0 * h);
+                    }
+                    pre.apply(&free, &mut col, &mut kappa);
+                    for j in 0..N {
+                        for l in 0..6 {
+                            let e = if j == k && l == i { 1.0 } else { 0.0 };
+                            assert!(
+                                (col[j][l] - e).abs() < 1e-6,
+                                "G {g}: column ({k},{i}) at ({j},{l}): {}",
+                                col[j][l]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn singular_input_weight_is_reported() {
+        let i = Matrix6::identity();
+        let p = Problem::new(0.1, 9.8, &i, &i, &Matrix6::zeros()).unwrap();
+        let mut pre = LqPreconditioner::<N>::default();
+        // Q_u = 0 still gives S = T²P_VV > 0 here; a zero twist and pose weight as well does not.
+        let z = Matrix6::zeros();
+        let p0 = Problem::new(0.1, 9.8, &z, &z, &z).unwrap();
+        assert!(pre.ensure(&p));
+        assert!(!pre.ensure(&p0));
+    }
+}
