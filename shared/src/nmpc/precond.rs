@@ -196,13 +196,12 @@ mod tests {
                         col[j] = (gp[j] - gm[j]) / (2.0 * h);
                     }
                     pre.apply(&free, &mut col, &mut kappa);
-                    for j in 0..N {
-                        for l in 0..6 {
+                    for (j, cj) in col.iter().enumerate() {
+                        for (l, c) in cj.iter().enumerate() {
                             let e = if j == k && l == i { 1.0 } else { 0.0 };
                             assert!(
-                                (col[j][l] - e).abs() < 1e-6,
-                                "G {g}: column ({k},{i}) at ({j},{l}): {}",
-                                col[j][l]
+                                (c - e).abs() < 1e-6,
+                                "G {g}: column ({k},{i}) at ({j},{l}): {c}"
                             );
                         }
                     }
