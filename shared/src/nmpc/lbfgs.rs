@@ -3,7 +3,9 @@
 //!
 //! Each iteration: the active set is the bounds that hold with the gradient pushing outward
 //! (and fixed axes); the quasi-Newton direction comes from the two-loop recursion restricted
-//! to the free variables (pairs whose restricted curvature is not positive are skipped); the
+//! to the free variables (pairs whose restricted curvature is not positive are skipped), on top
+//! of an initial inverse Hessian that is either the Riccati preconditioner (masked to the free
+//! variables) or a scaled diagonal estimate; the
 //! step is a projected backtracking (Armijo) search along the projection arc
 //! `P(x + αd)`; curvature pairs with `sᵀy ≤ ε‖s‖‖y‖` are not stored.
 

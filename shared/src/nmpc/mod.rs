@@ -1,6 +1,11 @@
 //! The Cayley-map NMPC of section 5.1: exact discretisation (5.7), (5.8) by the Cayley step,
 //! states eliminated (5.13)-(5.15), cost (5.9) (or the section-5.3 energy variant), box
-//! bounds on the Cayley input, an O(N) adjoint gradient, and a projected L-BFGS solver.
+//! bounds on the Cayley input, an O(N) adjoint gradient (the seed's O(N²) forward-sensitivity
+//! gradient (5.16) is kept as the reference), and a projected L-BFGS solver (L-BFGS-B class)
+//! whose initial inverse Hessian is the exact inverse Hessian of the problem linearised at the
+//! reference, applied in O(N) by a Riccati recursion computed once per problem. That
+//! preconditioner removes the ill-conditioning of long horizons (a chain of integrators), so a
+//! warm-started solve typically takes one or two iterations.
 //!
 //! Roles (after OpEn): [`Problem`] holds the data, [`Workspace`] is allocated once per horizon
 //! `N` and L-BFGS memory `M` (no heap, reused across solves for the warm start), and
