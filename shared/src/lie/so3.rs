@@ -42,8 +42,9 @@ pub fn rot_z(a: f64) -> Matrix3<f64> {
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
 
-/// Below this angle (rad) the SO(3) maps use Taylor series instead of the closed forms.
-pub(crate) const SMALL_ANGLE: f64 = 0.1;
+/// Below this angle (rad) the exp/log/Cayley coefficient functions switch from their closed
+/// forms to Taylor series (no 0/0 at zero; the series are accurate to rounding here).
+pub const SMALL_ANGLE: f64 = 0.1;
 
 /// `sin θ / θ`, exact at `θ = 0`.
 #[inline]
@@ -367,6 +368,17 @@ mod tests {
         #[test]
         fn log_inverts_exp(w in rotvec(core::f64::consts::PI - 1e-6)) {
             prop_assert!((log_so3(&exp_so3(&w)) - w).norm() < 1e-9);
+        }
+
+        #[test]
+        fn log_near_half_turn_round_trips(w in v3(), d in 0.0..1e-3f64) {
+            prop_assume!(w.norm() > 1e-3);
+            let th = core::f64::consts::PI - d;
+            let r = exp_so3(&(w.normalize() * th));
+            let back = log_so3(&r);
+            prop_assert!(back.iter().all(|x| x.is_finite()));
+            prop_assert!((back.norm() - th).abs() < 1e-12);
+            prop_assert!((exp_so3(&back) - r).norm() < 1e-12);
         }
 
         #[test]
