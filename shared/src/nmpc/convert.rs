@@ -6,17 +6,13 @@ use nalgebra::{Matrix3, Vector3, Vector6};
 use super::problem::State;
 use super::NmpcError;
 use crate::lie::twist::{cayley_twist, TwistMap};
-use crate::lie::{hat3, vee3, LieError};
-
-/// Smallest accepted `1 + tr R` when converting an attitude to its Cayley parameter: closer to
-/// a half turn the parameter exceeds about `2/√CAYLEY_TRACE_MIN` and the pose is rejected.
-pub const CAYLEY_TRACE_MIN: f64 = 1e-10;
+use crate::lie::{cay, cay_inv, LieError, Se3};
 
 /// The NMPC state of a pose error `(R, p)` (rotation and position of `g_ref⁻¹g`) with the
 /// physical body twist `twist = [v; ω]` (m/s, rad/s) for period `period_s`:
-/// `ψ⊙ = Cay⁻¹(g)∨` ((2.10) with `η⊙ = vee(R − Rᵀ)/(1 + tr R)`, `ξ⊙ = ½(I − η̂⊙)p`) and
-/// `V⊙ = Cay⁻¹(exp(V̂T))∨/T`. Errors on non-finite input, a non-rotation, or an attitude
-/// within [`CAYLEY_TRACE_MIN`] of a half turn.
+/// `ψ⊙ = Cay⁻¹(g)∨` (2.10) and `V⊙ = Cay⁻¹(exp(V̂T))∨/T`. Errors on non-finite input, a
+/// non-rotation (orthonormality off by more than 1e-6), or an attitude at or near a half turn
+/// ([`crate::lie::CAY_SINGULAR_TOL`]).
 pub fn state_from_pose(
     rot: &Matrix3<f64>,
     pos: &Vector3<f64>,
@@ -29,15 +25,10 @@ pub fn state_from_pose(
     if (rot.transpose() * rot - Matrix3::identity()).amax() > 1e-6 || rot.determinant() < 0.0 {
         return Err(NmpcError::InvalidReference);
     }
-    let denom = 1.0 + rot.trace();
-    if denom < CAYLEY_TRACE_MIN {
-        return Err(NmpcError::Geometry(LieError::Singular));
-    }
-    let eta = vee3(&(rot - rot.transpose())) / denom;
-    let xi = (pos - hat3(&eta) * pos) * 0.5;
+    let psi = cay_inv(&Se3::new(*rot, *pos)).map_err(NmpcError::Geometry)?;
     let twist_c = cayley_twist(twist, period_s).map_err(NmpcError::Geometry)?;
     let s = State {
-        psi: Vector6::new(xi.x, xi.y, xi.z, eta.x, eta.y, eta.z),
+        psi,
         twist: twist_c,
     };
     if s.is_finite() {
@@ -47,14 +38,10 @@ pub fn state_from_pose(
     }
 }
 
-/// The pose `(R, p) = Cay(ψ̂⊙)` of a Cayley parameter (2.10):
-/// `R = I + 2(η̂ + η̂²)/(1 + ‖η‖²)` and `p = 2(I − η̂)⁻¹ξ = (I + R)ξ`
-/// (since `(I − η̂)⁻¹ = (I + R)/2`).
+/// The pose `(R, p) = Cay(ψ̂⊙)` of a Cayley parameter (2.10).
 pub fn pose_from_psi(psi: &Vector6<f64>) -> (Matrix3<f64>, Vector3<f64>) {
-    let xi = Vector3::new(psi[0], psi[1], psi[2]);
-    let eta = Vector3::new(psi[3], psi[4], psi[5]);
-    let r = crate::lie::cay_so3(&eta);
-    (r, xi + r * xi)
+    let g = cay(psi);
+    (g.rot, g.pos)
 }
 
 /// What the low-level controller is commanded from one NMPC input (section 5.2).

@@ -32,7 +32,7 @@ mod precond;
 mod problem;
 mod solver;
 
-pub use convert::{command, pose_from_psi, state_from_pose, Command, CAYLEY_TRACE_MIN};
+pub use convert::{command, pose_from_psi, state_from_pose, Command};
 pub use lbfgs::{Settings, SolveStatus};
 pub use model::{model_step, Rollout, SensitivityScratch};
 pub use problem::{InputCost, Problem, State};
