@@ -101,9 +101,12 @@ const SER_C6: [f64; 10] = [
     -2.0874495001151396e-10,
 ];
 
+/// Below this `θ²` five series terms reach rounding (the sixth is below 1e-13 relative).
+const SHORT_SERIES_TH2: f64 = 0.01;
+
 #[inline]
-fn horner(c: &[f64; 10], x: f64) -> f64 {
-    c.iter().rev().fold(0.0, |acc, &ci| acc * x + ci)
+fn horner(c: &[f64; 10], x: f64, terms: usize) -> f64 {
+    c[..terms].iter().rev().fold(0.0, |acc, &ci| acc * x + ci)
 }
 
 /// Scalar coefficient functions of the twist maps at one rotation angle `θ = ‖ωT‖`:
@@ -133,16 +136,21 @@ impl Coeffs {
     /// Taylor series in `θ²` (accurate to rounding for `θ ≤ SERIES_ANGLE`).
     fn series(theta: f64) -> Self {
         let th2 = theta * theta;
-        let t = horner(&SER_T, th2);
-        let c3 = horner(&SER_C3, th2);
+        Self::series_terms(th2, if th2 < SHORT_SERIES_TH2 { 5 } else { 10 })
+    }
+
+    /// The series truncated to `terms` terms.
+    fn series_terms(th2: f64, terms: usize) -> Self {
+        let t = horner(&SER_T, th2, terms);
+        let c3 = horner(&SER_C3, th2, terms);
         Coeffs {
             t,
             s: t + c3 * th2,
-            c2: horner(&SER_C2, th2),
+            c2: horner(&SER_C2, th2, terms),
             c3,
-            c4: horner(&SER_C4, th2),
-            c5: horner(&SER_C5, th2),
-            c6: horner(&SER_C6, th2),
+            c4: horner(&SER_C4, th2, terms),
+            c5: horner(&SER_C5, th2, terms),
+            c6: horner(&SER_C6, th2, terms),
         }
     }
 
@@ -659,6 +667,28 @@ mod tests {
             assert!(
                 (a - b).abs() < tol[i] * b.abs(),
                 "coefficient {i}: {a} vs {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn short_series_is_exact_to_rounding() {
+        let th2 = SHORT_SERIES_TH2 * (1.0 - 1e-12);
+        let a = Coeffs::series_terms(th2, 5);
+        let b = Coeffs::series_terms(th2, 10);
+        let pairs = [
+            (a.t, b.t),
+            (a.s, b.s),
+            (a.c2, b.c2),
+            (a.c3, b.c3),
+            (a.c4, b.c4),
+            (a.c5, b.c5),
+            (a.c6, b.c6),
+        ];
+        for (i, (x, y)) in pairs.iter().enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-13 * y.abs(),
+                "coefficient {i}: {x} vs {y}"
             );
         }
     }

@@ -28,7 +28,9 @@ pub(crate) trait Objective<const N: usize> {
 /// Why the iteration stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SolveStatus {
-    /// The projected-gradient norm reached the tolerance.
+    /// The projected-gradient norm reached the tolerance, or the cost can no longer resolve a
+    /// decrease (the predicted decrease of a full step, or three accepted steps in a row, below
+    /// [`ROUNDING_FLOOR`] relative to the cost): optimal to working precision.
     Converged,
     /// The iteration cap was reached.
     MaxIterations,
@@ -79,6 +81,9 @@ pub struct LbfgsOutcome {
     pub cost: f64,
     pub pg_norm: f64,
     pub evaluations: u32,
+    /// Whether the last cost evaluation was at the returned iterate (the objective's cache,
+    /// e.g. the rollout, then describes it).
+    pub cache_at_x: bool,
 }
 
 /// The solver's memory: iterate, gradient, trial point, direction and `M` curvature pairs.
@@ -295,6 +300,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         deadline: &mut Option<&mut dyn FnMut() -> bool>,
     ) -> LbfgsOutcome {
         let mut evaluations = 0u32;
+        let mut cache_at_x = true;
         for xk in self.x.iter_mut() {
             *xk = clamp6(xk, lo, hi);
         }
@@ -309,6 +315,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 cost: f64::INFINITY,
                 pg_norm: f64::INFINITY,
                 evaluations,
+                cache_at_x,
             };
         };
         if !obj.gradient(&self.x, &mut self.g) {
@@ -318,6 +325,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 cost: f,
                 pg_norm: f64::INFINITY,
                 evaluations,
+                cache_at_x,
             };
         }
         let mut iterations = 0u32;
@@ -333,6 +341,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                         cost: f,
                         pg_norm: pg,
                         evaluations,
+                        cache_at_x,
                     }
                 };
             }
@@ -379,6 +388,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                     lin += self.g[k].dot(&(self.xt[k] - self.x[k]));
                 }
                 evaluations += 1;
+                cache_at_x = false;
                 let trial = obj.cost(&self.xt);
                 if let Some(ft) = trial {
                     max_change = max_change.max(libm::fabs(ft - f));
@@ -430,8 +440,9 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             if sy > 1e-10 * libm::sqrt(ss * yy) {
                 self.push_pair();
             }
-            self.x = self.xt;
-            self.g = self.gt;
+            core::mem::swap(&mut self.x, &mut self.xt);
+            cache_at_x = true;
+            core::mem::swap(&mut self.g, &mut self.gt);
             let flat = libm::fabs(f - ft) <= ROUNDING_FLOOR * (1.0 + libm::fabs(f));
             f = ft;
             iterations += 1;
@@ -446,6 +457,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                     cost: f,
                     pg_norm: pg,
                     evaluations,
+                    cache_at_x,
                 };
             }
         }

@@ -57,6 +57,8 @@ pub struct Workspace<const N: usize, const M: usize> {
     /// Riccati gains of the problem linearised at the reference (rebuilt when the problem
     /// changes).
     pub(crate) lq: LqPreconditioner<N>,
+    /// The problem the diagonal preconditioner was computed for.
+    diag_for: Option<Problem>,
 }
 
 impl<const N: usize, const M: usize> Default for Workspace<N, M> {
@@ -67,6 +69,7 @@ impl<const N: usize, const M: usize> Default for Workspace<N, M> {
             u: [Vector6::zeros(); N],
             warm: false,
             lq: LqPreconditioner::default(),
+            diag_for: None,
         }
     }
 }
@@ -169,7 +172,10 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             *uk = problem.project(uk);
         }
         self.lbfgs.x = self.u;
-        self.lbfgs.precond = diagonal_preconditioner::<N>(problem);
+        if self.diag_for.as_ref() != Some(problem) {
+            self.lbfgs.precond = diagonal_preconditioner::<N>(problem);
+            self.diag_for = Some(*problem);
+        }
         settings.lq_preconditioner && self.lq.ensure(problem)
     }
 
@@ -251,7 +257,8 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         let finite = self.lbfgs.x.iter().all(|v| v.iter().all(|c| c.is_finite()));
         let mut status = out.status;
         let mut cost = out.cost;
-        if finite && cost.is_finite() {
+        let accepted = finite && cost.is_finite();
+        if accepted {
             self.u = self.lbfgs.x;
         } else {
             // Keep the (projected) warm start already in `self.u`.
@@ -259,11 +266,13 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         }
         self.warm = true;
         // Leave the rollout consistent with the returned inputs.
-        match self.rollout.run(problem, state, &self.u) {
-            Some(c) => cost = c,
-            None => {
-                status = SolveStatus::NumericalFailure;
-                cost = f64::INFINITY;
+        if !(accepted && out.cache_at_x) {
+            match self.rollout.run(problem, state, &self.u) {
+                Some(c) => cost = c,
+                None => {
+                    status = SolveStatus::NumericalFailure;
+                    cost = f64::INFINITY;
+                }
             }
         }
         SolveReport {
