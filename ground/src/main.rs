@@ -1,7 +1,7 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::{analyze, design, plot, simulate};
+use fahex_ground::{analyze, design, nmpc, plot, simulate};
 
 /// fahex ground tools: structure analysis and design.
 #[derive(Parser)]
@@ -22,6 +22,8 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Figures as PNG: the DMM map over the tilt angles (Fig. 4.2).
     Plot(plot::cmd::PlotArgs),
+    /// The Cayley-map NMPC: one open-loop solve, or the seed's closed-loop simulations.
+    Nmpc(nmpc::NmpcArgs),
 }
 
 fn main() {
@@ -32,6 +34,7 @@ fn main() {
         Command::Design(args) => design::run(args, &mut out),
         Command::Simulate(args) => simulate::run(args, &mut out),
         Command::Plot(args) => plot::cmd::run(args, &mut out),
+        Command::Nmpc(args) => nmpc::run(args, &mut out),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

@@ -101,9 +101,12 @@ const SER_C6: [f64; 10] = [
     -2.0874495001151396e-10,
 ];
 
+/// Below this `θ²` five series terms reach rounding (the sixth is below 1e-13 relative).
+const SHORT_SERIES_TH2: f64 = 0.01;
+
 #[inline]
-fn horner(c: &[f64; 10], x: f64) -> f64 {
-    c.iter().rev().fold(0.0, |acc, &ci| acc * x + ci)
+fn horner(c: &[f64; 10], x: f64, terms: usize) -> f64 {
+    c[..terms].iter().rev().fold(0.0, |acc, &ci| acc * x + ci)
 }
 
 /// Scalar coefficient functions of the twist maps at one rotation angle `θ = ‖ωT‖`:
@@ -133,16 +136,21 @@ impl Coeffs {
     /// Taylor series in `θ²` (accurate to rounding for `θ ≤ SERIES_ANGLE`).
     fn series(theta: f64) -> Self {
         let th2 = theta * theta;
-        let t = horner(&SER_T, th2);
-        let c3 = horner(&SER_C3, th2);
+        Self::series_terms(th2, if th2 < SHORT_SERIES_TH2 { 5 } else { 10 })
+    }
+
+    /// The series truncated to `terms` terms.
+    fn series_terms(th2: f64, terms: usize) -> Self {
+        let t = horner(&SER_T, th2, terms);
+        let c3 = horner(&SER_C3, th2, terms);
         Coeffs {
             t,
             s: t + c3 * th2,
-            c2: horner(&SER_C2, th2),
+            c2: horner(&SER_C2, th2, terms),
             c3,
-            c4: horner(&SER_C4, th2),
-            c5: horner(&SER_C5, th2),
-            c6: horner(&SER_C6, th2),
+            c4: horner(&SER_C4, th2, terms),
+            c5: horner(&SER_C5, th2, terms),
+            c6: horner(&SER_C6, th2, terms),
         }
     }
 
@@ -201,6 +209,19 @@ pub struct TwistMap {
     eta: Vector3<f64>,
     period: f64,
     k: Coeffs,
+}
+
+impl Default for TwistMap {
+    /// The map at the zero twist for a period of 1 s.
+    fn default() -> Self {
+        TwistMap {
+            v: Vector3::zeros(),
+            w: Vector3::zeros(),
+            eta: Vector3::zeros(),
+            period: 1.0,
+            k: Coeffs::series(0.0),
+        }
+    }
 }
 
 impl TwistMap {
@@ -405,6 +426,21 @@ impl TwistMap {
         let ey = e.dot(lam_v);
         (e * (k.c3 * a_v.dot(lam_v) + k.c4 * ep * ey) + lam_v * (k.c2 * ep) + a_v * (k.c2 * ey))
             * self.period
+    }
+
+    /// `T·G(η, a_v)`: the block `∂(J(V)[a_v; 0])/∂ω` of [`Self::accel_dir_jacobian`].
+    pub fn linear_accel_dir_matrix(&self, a_v: &Vector3<f64>) -> Matrix3<f64> {
+        self.g_matrix(a_v) * self.period
+    }
+
+    /// The linear block `A(ωT)` of `J(V)` (symmetric).
+    pub fn linear_matrix(&self) -> Matrix3<f64> {
+        Matrix3::identity() * self.k.t + outer(&self.eta, &self.eta) * self.k.c2
+    }
+
+    /// `W(η)⁻¹ = ∂ω/∂ω⊙`, the inverse of the angular block of `J(V)` (symmetric).
+    pub fn angular_inv_matrix(&self) -> Matrix3<f64> {
+        (Matrix3::identity() - outer(&self.eta, &self.eta) * (self.k.c3 / self.k.s)) / self.k.t
     }
 
     /// `W(η)⁻ᵀ x = W(η)⁻¹ x` (symmetric): the transpose of `∂ω/∂ω⊙`.
@@ -631,6 +667,28 @@ mod tests {
             assert!(
                 (a - b).abs() < tol[i] * b.abs(),
                 "coefficient {i}: {a} vs {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn short_series_is_exact_to_rounding() {
+        let th2 = SHORT_SERIES_TH2 * (1.0 - 1e-12);
+        let a = Coeffs::series_terms(th2, 5);
+        let b = Coeffs::series_terms(th2, 10);
+        let pairs = [
+            (a.t, b.t),
+            (a.s, b.s),
+            (a.c2, b.c2),
+            (a.c3, b.c3),
+            (a.c4, b.c4),
+            (a.c5, b.c5),
+            (a.c6, b.c6),
+        ];
+        for (i, (x, y)) in pairs.iter().enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-13 * y.abs(),
+                "coefficient {i}: {x} vs {y}"
             );
         }
     }
