@@ -2,7 +2,11 @@
 //! tests. One module per subcommand; shared input handling in [`config`].
 
 pub mod analyze;
-pub mod config;
+pub use fahex_core::config;
+pub mod design;
+pub mod nmpc;
+pub mod plot;
+pub mod simulate;
 
 use config::InputError;
 
@@ -12,6 +16,9 @@ pub enum CliError {
     /// A bad file or option value (exit status 2).
     #[error("{0}")]
     Input(#[from] InputError),
+    /// A bad option value or a problem the solver rejects (exit status 2).
+    #[error("{0}")]
+    Invalid(String),
     /// Writing the output failed (exit status 1).
     #[error("{0}")]
     Io(#[from] std::io::Error),
@@ -21,7 +28,7 @@ impl CliError {
     /// The process exit status for this error.
     pub fn exit_code(&self) -> i32 {
         match self {
-            CliError::Input(_) => 2,
+            CliError::Input(_) | CliError::Invalid(_) => 2,
             CliError::Io(_) => 1,
         }
     }

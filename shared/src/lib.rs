@@ -11,8 +11,14 @@
 #![no_std]
 #![forbid(unsafe_code)]
 
+#[cfg(feature = "config")]
+extern crate std;
+
 pub mod alloc;
 pub mod analytic;
+/// Vehicle and structure files (TOML). Needs the `config` feature, which brings in `std`.
+#[cfg(feature = "config")]
+pub mod config;
 pub mod estimator;
 pub mod failsafe;
 pub mod frames;

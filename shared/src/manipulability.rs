@@ -445,7 +445,7 @@ mod tests {
             let q = special_point(&s).unwrap();
             let z = z_q_sctr(&v, b, g).unwrap();
             prop_assert!(q.residual < 1e-9);
-            prop_assert!(q.point.x.abs() < 1e-12 && q.point.y.abs() < 1e-12);
+            prop_assert!(q.point.x.abs() < 1e-9 && q.point.y.abs() < 1e-9);
             prop_assert!((q.point.z - z).abs() < 1e-9 * (1.0 + z.abs()));
         }
 

@@ -124,6 +124,8 @@ pub struct LowLevel {
     integral: Vector3<f64>,
     prev_rate: Option<Vector3<f64>>,
     next_control_us: u64,
+    last_control_us: Option<u64>,
+    last_gyro: Option<Vector3<f64>>,
     next_telemetry_us: u64,
     next_heartbeat_us: u64,
     output: [f64; 6],
@@ -165,6 +167,8 @@ impl LowLevel {
             integral: Vector3::zeros(),
             prev_rate: None,
             next_control_us: 0,
+            last_control_us: None,
+            last_gyro: None,
             next_telemetry_us: 0,
             next_heartbeat_us: 0,
             output: [0.0; 6],
@@ -304,9 +308,10 @@ impl LowLevel {
         }
     }
 
-    /// Runs the failsafe check and, when due, one rate-loop step with the measured body rate
-    /// `gyro` (rad/s, body frame). Returns true when a control step ran.
-    pub fn step(&mut self, now_us: u64, gyro: &Vector3<f64>, out: &mut Vec<Msg>) -> bool {
+    /// Runs the failsafe check and, when due, one rate-loop step on a gyro sample of the true
+    /// body rate `true_rate` (rad/s, body frame; the gyro adds its noise). Returns true when a
+    /// control step ran.
+    pub fn step(&mut self, now_us: u64, true_rate: &Vector3<f64>, out: &mut Vec<Msg>) -> bool {
         if self.armed {
             let sp_age = now_us.saturating_sub(self.last_setpoint_us) as f64 * 1e-6;
             let hb_age = now_us.saturating_sub(self.last_heartbeat_us) as f64 * 1e-6;
@@ -337,9 +342,17 @@ impl LowLevel {
         if now_us < self.next_control_us {
             return false;
         }
+        let gn = self.config.gyro_noise_rad_s;
+        let sample = true_rate + Vector3::from_fn(|_, _| gn * self.rng.normal());
+        self.last_gyro = Some(sample);
+        let gyro = &sample;
         let period = period_us(self.config.control_hz);
         self.next_control_us = (now_us / period + 1) * period;
-        let dt = period as f64 * 1e-6;
+        // The time since the previous step (one period when the plant step divides it).
+        let dt = match self.last_control_us.replace(now_us) {
+            Some(prev) if now_us > prev => (now_us - prev) as f64 * 1e-6,
+            _ => period as f64 * 1e-6,
+        };
         if !self.armed || !self.got_setpoint {
             self.output = [0.0; 6];
             self.saturated = false;
@@ -399,9 +412,14 @@ impl LowLevel {
         if now_us >= self.next_telemetry_us {
             let p = period_us(self.config.telemetry_hz);
             self.next_telemetry_us = (now_us / p + 1) * p;
-            let gn = self.config.gyro_noise_rad_s;
             let an = self.config.accel_noise_mps2;
-            let gyro = state.w + Vector3::from_fn(|_, _| gn * self.rng.normal());
+            // The rate loop's latest gyro sample (the same sensor), or a fresh one before the
+            // first control step.
+            let gn = self.config.gyro_noise_rad_s;
+            let gyro = match self.last_gyro {
+                Some(g) => g,
+                None => state.w + Vector3::from_fn(|_, _| gn * self.rng.normal()),
+            };
             let acc = specific_force + Vector3::from_fn(|_, _| an * self.rng.normal());
             let rates = flip(&gyro);
             let acc = flip(&acc);
@@ -434,5 +452,105 @@ impl LowLevel {
                 ..HIGHRES_IMU_DATA::default()
             }));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::airframe::{StructureSpec, VehicleSpec};
+    use mavlink::dialects::common::COMMAND_LONG_DATA;
+
+    fn ll() -> LowLevel {
+        let af = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
+        LowLevel::new(LowLevelConfig::default(), af, 1)
+    }
+
+    fn header() -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        }
+    }
+
+    fn command(cmd: MavCmd, param1: f32, target_system: u8) -> Msg {
+        Msg::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1,
+            command: cmd,
+            target_system,
+            target_component: 0,
+            ..COMMAND_LONG_DATA::default()
+        })
+    }
+
+    #[test]
+    fn rate_loop_runs_at_400_hz_on_a_2_khz_clock() {
+        let mut c = ll();
+        let mut out = Vec::new();
+        let n = (0..2000u64)
+            .filter(|k| c.step(k * 500, &Vector3::zeros(), &mut out))
+            .count();
+        assert_eq!(n, 400);
+    }
+
+    #[test]
+    fn commands_for_other_systems_are_ignored_and_unknown_ones_unsupported() {
+        let mut c = ll();
+        let mut out = Vec::new();
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 7),
+            &mut out,
+        );
+        assert!(out.is_empty() && !c.armed());
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 1),
+            &mut out,
+        );
+        assert!(
+            matches!(&out[0], Msg::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_UNSUPPORTED)
+        );
+        out.clear();
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0),
+            &mut out,
+        );
+        assert!(c.armed());
+        assert!(out.iter().any(
+            |m| matches!(m, Msg::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+        ));
+        out.clear();
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 1),
+            &mut out,
+        );
+        assert!(!c.armed());
+        assert!(out.iter().any(
+            |m| matches!(m, Msg::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+        ));
+    }
+
+    #[test]
+    fn disarmed_or_without_setpoint_the_rotors_stay_off() {
+        let mut c = ll();
+        let mut out = Vec::new();
+        c.step(0, &Vector3::zeros(), &mut out);
+        assert_eq!(c.output(), [0.0; 6]);
+        c.handle(
+            0,
+            &header(),
+            &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 1),
+            &mut out,
+        );
+        c.step(2500, &Vector3::zeros(), &mut out);
+        assert_eq!(c.output(), [0.0; 6]);
     }
 }
