@@ -13,10 +13,10 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile};
 use fahex_core::estimator::EstimatorConfig;
 use fahex_core::failsafe::{Action, FailsafeConfig};
-use fahex_core::model::{rotation_to_axis, Field, ModelError, Rotor, Structure, Vehicle};
-use nalgebra::{Matrix3, Vector3};
+use fahex_core::model::{Structure, Vehicle};
 use serde::{Deserialize, Serialize};
 
 /// Horizons the firmware is compiled for (the NMPC workspace is sized at compile time).
@@ -58,242 +58,35 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
-/// Inertia as written in a file: the diagonal or the full matrix (rows), kg·m².
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(
-    untagged,
-    expecting = "expected [I_xx, I_yy, I_zz] or a 3x3 matrix [[..], [..], [..]]"
-)]
-pub enum InertiaConfig {
-    Diagonal([f64; 3]),
-    Full([[f64; 3]; 3]),
-}
-
-impl InertiaConfig {
-    pub fn matrix(&self) -> Matrix3<f64> {
-        match self {
-            InertiaConfig::Diagonal(d) => Matrix3::from_diagonal(&Vector3::from(*d)),
-            InertiaConfig::Full(m) => Matrix3::from_fn(|i, j| m[i][j]),
-        }
+/// Table 3.2 as a vehicle table (the firmware's default `[vehicle]`).
+fn default_vehicle() -> VehicleFile {
+    VehicleFile {
+        mass_kg: 0.63,
+        inertia_kg_m2: InertiaFile::Diagonal([2.5e-3, 2.5e-3, 4.6e-3]),
+        arm_m: 0.11,
+        kappa_m: 0.016,
+        f_max_n: 3.0,
+        f_min_n: 0.0,
+        gravity_m_s2: 9.8,
     }
 }
 
-/// Vehicle constants (Table 3.2), with the keys of the shared vehicle file schema (the ground
-/// tools and the simulation harness read the same keys). Every key defaults to Table 3.2.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VehicleConfig {
-    /// Mass, kg.
-    pub mass_kg: f64,
-    /// Inertia about the centre of mass, body frame, kg·m².
-    pub inertia_kg_m2: InertiaConfig,
-    /// Distance from the centre of mass to each rotor, m.
-    pub arm_m: f64,
-    /// Counter-torque coefficient κ, m.
-    pub kappa_m: f64,
-    /// Thrust limits of one rotor, N.
-    pub f_max_n: f64,
-    pub f_min_n: f64,
-    /// Gravitational acceleration, m/s².
-    pub gravity_m_s2: f64,
-}
-
-impl Default for VehicleConfig {
-    fn default() -> Self {
-        Self {
-            mass_kg: 0.63,
-            inertia_kg_m2: InertiaConfig::Diagonal([2.5e-3, 2.5e-3, 4.6e-3]),
-            arm_m: 0.11,
-            kappa_m: 0.016,
-            f_max_n: 3.0,
-            f_min_n: 0.0,
-            gravity_m_s2: 9.8,
-        }
+/// The experimental vehicle of Section 3.4.2 (SCTR, sideward tilt γ = 0.4234 rad): the
+/// firmware's default `[structure]`.
+fn default_structure() -> StructureFile {
+    StructureFile {
+        class: Some("sctr".into()),
+        beta: Some(0.0),
+        gamma: Some(0.4234),
+        rotors: None,
     }
 }
 
-impl VehicleConfig {
-    /// The core's vehicle.
-    pub fn vehicle(&self) -> Vehicle {
-        Vehicle {
-            mass: self.mass_kg,
-            inertia: self.inertia_kg_m2.matrix(),
-            arm: self.arm_m,
-            kappa: self.kappa_m,
-            f_min: self.f_min_n,
-            f_max: self.f_max_n,
-            gravity: self.gravity_m_s2,
-        }
-    }
-}
-
-/// One explicit rotor (body frame), as in the shared structure file schema.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RotorConfig {
-    /// Position, m.
-    pub pos: [f64; 3],
-    /// Thrust direction (normalised on load); give this or `rot`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub axis: Option<[f64; 3]>,
-    /// Orientation R_cr, rows; give this or `axis`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rot: Option<[[f64; 3]; 3]>,
-    /// Spin direction, +1 or −1.
-    pub spin: i8,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub f_min_n: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub f_max_n: Option<f64>,
-}
-
-/// Rotor layout: `class` ("sctr" or "pctr", Definitions 3.2, 3.3) with `beta`/`gamma` (rad),
-/// or six explicit `rotors`. Default: the experimental vehicle of Section 3.4.2 (SCTR,
-/// sideward tilt γ = 0.4234 rad).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StructureConfig {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub class: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub beta: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub gamma: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rotors: Option<Vec<RotorConfig>>,
-}
-
-impl Default for StructureConfig {
-    fn default() -> Self {
-        Self {
-            class: Some("sctr".into()),
-            beta: Some(0.0),
-            gamma: Some(0.4234),
-            rotors: None,
-        }
-    }
-}
-
-fn model_error(section: &str, e: &ModelError) -> ConfigError {
-    let key = match e.field() {
-        Field::Mass => "mass_kg".to_string(),
-        Field::Inertia => "inertia_kg_m2".into(),
-        Field::Arm => "arm_m".into(),
-        Field::Kappa => "kappa_m".into(),
-        Field::FMin => "f_min_n".into(),
-        Field::FMax => "f_max_n".into(),
-        Field::Gravity => "gravity_m_s2".into(),
-        Field::Beta => "beta".into(),
-        Field::Gamma => "gamma".into(),
-        Field::RotorPos(i) => format!("rotors[{i}].pos"),
-        Field::RotorRot(i) => format!("rotors[{i}].rot"),
-        Field::RotorSpin(i) => format!("rotors[{i}].spin"),
-        Field::RotorFMin(i) => format!("rotors[{i}].f_min_n"),
-        Field::RotorFMax(i) => format!("rotors[{i}].f_max_n"),
-        #[allow(unreachable_patterns)]
-        _ => String::new(),
-    };
-    let section = match e.field() {
-        Field::Mass
-        | Field::Inertia
-        | Field::Arm
-        | Field::Kappa
-        | Field::FMin
-        | Field::FMax
-        | Field::Gravity => "vehicle",
-        _ => section,
-    };
-    ConfigError::new(&format!("{section}.{key}"), e.reason())
-}
-
-impl StructureConfig {
-    /// The core's structure for `vehicle`; errors name the field.
-    pub fn structure(&self, vehicle: &Vehicle) -> Result<Structure, ConfigError> {
-        vehicle.validate().map_err(|e| model_error("vehicle", &e))?;
-        match (&self.class, &self.rotors) {
-            (Some(_), Some(_)) => Err(ConfigError::new(
-                "structure.rotors",
-                "give either `class` (with `beta`, `gamma`) or `rotors`, not both",
-            )),
-            (None, None) => Err(ConfigError::new(
-                "structure.class",
-                "missing: give `class` (with `beta`, `gamma`) or `rotors`",
-            )),
-            (Some(class), None) => {
-                if class != "sctr" && class != "pctr" {
-                    return Err(ConfigError::new(
-                        "structure.class",
-                        format!("unknown class \"{class}\", expected \"sctr\" or \"pctr\""),
-                    ));
-                }
-                let beta = self
-                    .beta
-                    .ok_or_else(|| ConfigError::new("structure.beta", "missing (rad)"))?;
-                let gamma = self
-                    .gamma
-                    .ok_or_else(|| ConfigError::new("structure.gamma", "missing (rad)"))?;
-                match class.as_str() {
-                    "sctr" => Structure::sctr(vehicle, beta, gamma),
-                    "pctr" => Structure::pctr(vehicle, beta, gamma),
-                    other => {
-                        return Err(ConfigError::new(
-                            "structure.class",
-                            format!("unknown class \"{other}\", expected \"sctr\" or \"pctr\""),
-                        ))
-                    }
-                }
-                .map_err(|e| model_error("structure", &e))
-            }
-            (None, Some(rotors)) => {
-                if rotors.len() != 6 {
-                    return Err(ConfigError::new(
-                        "structure.rotors",
-                        format!("expected 6 rotors, found {}", rotors.len()),
-                    ));
-                }
-                let mut out = [Rotor {
-                    pos: Vector3::zeros(),
-                    rot: Matrix3::identity(),
-                    spin: 1,
-                }; 6];
-                for (i, r) in rotors.iter().enumerate() {
-                    let rot = match (r.axis, r.rot) {
-                        (Some(a), None) => {
-                            rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
-                                ConfigError::new(
-                                    &format!("structure.rotors[{i}].axis"),
-                                    "must be a finite nonzero vector",
-                                )
-                            })?
-                        }
-                        (None, Some(m)) => Matrix3::from_fn(|a, b| m[a][b]),
-                        _ => {
-                            return Err(ConfigError::new(
-                                &format!("structure.rotors[{i}].axis"),
-                                "give exactly one of `axis` or `rot`",
-                            ))
-                        }
-                    };
-                    out[i] = Rotor {
-                        pos: Vector3::from(r.pos),
-                        rot,
-                        spin: r.spin,
-                    };
-                }
-                let mut s = Structure::from_rotors(vehicle, out)
-                    .map_err(|e| model_error("structure", &e))?;
-                for (i, r) in rotors.iter().enumerate() {
-                    if let Some(x) = r.f_min_n {
-                        s.f_min[i] = x;
-                    }
-                    if let Some(x) = r.f_max_n {
-                        s.f_max[i] = x;
-                    }
-                }
-                s.validate().map_err(|e| model_error("structure", &e))?;
-                Ok(s)
-            }
-        }
+/// A shared-schema error (`origin` is the section) as a configuration error.
+fn input_error(section: &str, e: InputError) -> ConfigError {
+    match e.field {
+        Some(f) => ConfigError::new(&format!("{section}.{f}"), e.reason),
+        None => ConfigError::new(section, e.reason),
     }
 }
 
@@ -622,11 +415,16 @@ impl Default for SecurityConfig {
 }
 
 /// The whole configuration file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FirmwareConfig {
-    pub vehicle: VehicleConfig,
-    pub structure: StructureConfig,
+    /// Vehicle constants in the shared vehicle-file schema (`fahex_core::config`); when the
+    /// table is given, its required keys must all be there. Default: Table 3.2.
+    #[serde(default = "default_vehicle")]
+    pub vehicle: VehicleFile,
+    /// Rotor layout in the shared structure-file schema. Default: SCTR β = 0, γ = 0.4234.
+    #[serde(default = "default_structure")]
+    pub structure: StructureFile,
     pub controller: ControllerConfig,
     pub estimator: EstimatorSection,
     pub failsafe: FailsafeSection,
@@ -636,6 +434,24 @@ pub struct FirmwareConfig {
     pub mavlink: MavlinkConfig,
     pub links: LinksConfig,
     pub security: SecurityConfig,
+}
+
+impl Default for FirmwareConfig {
+    fn default() -> Self {
+        Self {
+            vehicle: default_vehicle(),
+            structure: default_structure(),
+            controller: ControllerConfig::default(),
+            estimator: EstimatorSection::default(),
+            failsafe: FailsafeSection::default(),
+            fallback: FallbackConfig::default(),
+            limits: LimitsConfig::default(),
+            reference: ReferenceConfig::default(),
+            mavlink: MavlinkConfig::default(),
+            links: LinksConfig::default(),
+            security: SecurityConfig::default(),
+        }
+    }
 }
 
 #[derive(Deserialize)]
@@ -769,8 +585,7 @@ impl FirmwareConfig {
 
     /// Checks every value; the error names the first bad field.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let v = &self.vehicle;
-        let structure = self.structure.structure(&v.vehicle())?;
+        let structure = self.structure()?;
         match fahex_core::alloc::hover(&structure) {
             Ok(h) if h.feasible() => {}
             _ => {
@@ -968,7 +783,7 @@ impl FirmwareConfig {
         if let Some(d) = self.fallback.gamma_sqrt_diag {
             return Ok(d.map(|x| x * x));
         }
-        let s = self.structure.structure(&self.vehicle.vehicle())?;
+        let s = self.structure()?;
         let bad = |why: &str| ConfigError::new("fallback.gamma_sqrt_diag", why.to_string());
         let p = fahex_core::manipulability::special_point(&s)
             .map_err(|_| bad("the structure has no special point; give gamma_sqrt_diag"))?;
@@ -989,6 +804,21 @@ impl FirmwareConfig {
             return Err(bad("ΓΓᵀ is singular; give gamma_sqrt_diag"));
         }
         Ok([d[0], d[1], d[2], d[3], d[4], d[5]])
+    }
+
+    /// The core's vehicle; errors name the `[vehicle]` key.
+    pub fn vehicle(&self) -> Result<Vehicle, ConfigError> {
+        self.vehicle
+            .to_vehicle("vehicle")
+            .map_err(|e| input_error("vehicle", e))
+    }
+
+    /// The core's structure; errors name the `[structure]` (or `[vehicle]`) key.
+    pub fn structure(&self) -> Result<Structure, ConfigError> {
+        let v = self.vehicle()?;
+        self.structure
+            .to_structure(&v, "structure")
+            .map_err(|e| input_error("structure", e))
     }
 
     fn position_allowed(&self, p: &[f64; 3]) -> bool {
@@ -1106,16 +936,34 @@ mod tests {
         assert!(e.field.starts_with("controller"), "{e}");
     }
 
+    /// A complete `[vehicle]` table with one key replaced.
+    fn veh(line: &str) -> String {
+        let key = line.split('=').next().unwrap().trim();
+        let mut t = String::from("[vehicle]\n");
+        for l in [
+            "mass_kg = 0.63",
+            "inertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]",
+            "arm_m = 0.11",
+            "kappa_m = 0.016",
+            "f_max_n = 3.0",
+        ] {
+            t.push_str(if l.starts_with(key) { line } else { l });
+            t.push('\n');
+        }
+        t
+    }
+
     #[test]
     fn invalid_values_name_the_field() {
         for (text, field) in [
             ("[controller]\nperiod_s = 0.0\n", "controller.period_s"),
             ("[controller]\nhorizon = 17\n", "controller.horizon"),
             ("[controller]\nq_input = [1,1,0,1,1,1]\n", "controller.q_input"),
-            ("[vehicle]\nmass_kg = -1.0\n", "vehicle.mass_kg"),
-            ("[vehicle]\nf_max_n = 0.5\n", "vehicle.f_max_n"),
-            ("[vehicle]\ninertia_kg_m2 = [1.0, -1.0, 1.0]\n", "vehicle.inertia_kg_m2"),
-            ("[structure]\nclass = \"gtr\"\n", "structure.class"),
+            (&veh("mass_kg = -1.0"), "vehicle.mass_kg"),
+            (&veh("f_max_n = 0.5"), "vehicle.f_max_n"),
+            (&veh("inertia_kg_m2 = [1.0, -1.0, 1.0]"), "vehicle.inertia_kg_m2"),
+            ("[vehicle]\nmass_kg = 1.0\n", "vehicle"),
+            ("[structure]\nclass = \"gtr\"\nbeta = 0.0\ngamma = 0.1\n", "structure.class"),
             ("[structure]\nclass = \"pctr\"\nbeta = 0.3\n", "structure.gamma"),
             ("[failsafe]\nmocap_timeout_s = nan\n", "failsafe.mocap_timeout_s"),
             ("[reference]\nposition_m = [0, 0, 50]\n", "reference.position_m"),
@@ -1130,6 +978,7 @@ mod tests {
         ] {
             let e = err(text);
             assert_eq!(e.field, field, "{text}: {e}");
+            let text: &str = text;
             assert!(e.to_string().contains(field));
         }
     }
