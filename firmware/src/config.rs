@@ -978,7 +978,6 @@ mod tests {
         ] {
             let e = err(text);
             assert_eq!(e.field, field, "{text}: {e}");
-            let text: &str = text;
             assert!(e.to_string().contains(field));
         }
     }
