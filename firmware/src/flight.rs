@@ -35,8 +35,14 @@ pub struct Peer {
 /// One input, already checked for its link and converted to fahex frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Input {
-    /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m).
-    Mocap { t_s: f64, q: [f64; 4], p: [f64; 3] },
+    /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m),
+    /// and the capture time stamped by the mocap system on its own clock (s), if any.
+    Mocap {
+        t_s: f64,
+        capture_s: Option<f64>,
+        q: [f64; 4],
+        p: [f64; 3],
+    },
     /// The low-level controller's attitude estimate and gyro rates (body, rad/s).
     LowLevelAttitude {
         t_s: f64,
@@ -232,6 +238,57 @@ struct Params {
 }
 
 const ARM_RESEND_S: f64 = 0.2;
+
+/// Maps the mocap system's capture stamps to the local clock, so that delivery jitter and
+/// bursts (a stalled network or scheduler) do not distort the differenced twist.
+///
+/// The offset is the smallest `t_rx − t_capture` seen (the fastest delivery), allowed to
+/// creep up (a mocap clock slower than ours) and re-based on a jump (a restarted mocap
+/// system). The mapped time `t_capture + offset` is the reception time the sample would have
+/// had with the fastest delivery, never later than its reception and never more than
+/// [`MocapClock::MAX_EXCESS_S`] earlier (so the age seen by the timeout stays honest). The
+/// configured latency is counted from there.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MocapClock {
+    offset: Option<f64>,
+    last_rx: f64,
+    last_capture: f64,
+}
+
+impl MocapClock {
+    /// Creep of the offset, s per s of reception time.
+    pub const DRIFT: f64 = 0.002;
+    /// A change of the apparent delay beyond this re-bases the offset, s.
+    pub const JUMP_S: f64 = 0.5;
+    /// Largest correction of a reception time, s.
+    pub const MAX_EXCESS_S: f64 = 0.05;
+
+    /// The local time of a sample received at `t_rx` with capture stamp `capture` (s).
+    pub fn local_time(&mut self, t_rx: f64, capture: Option<f64>) -> f64 {
+        let Some(c) = capture.filter(|c| c.is_finite() && *c > 0.0) else {
+            return t_rx;
+        };
+        if !t_rx.is_finite() {
+            return t_rx;
+        }
+        let d = t_rx - c;
+        let offset = match self.offset {
+            Some(o) if c > self.last_capture && (d - o).abs() < Self::JUMP_S => {
+                (o + Self::DRIFT * (t_rx - self.last_rx).max(0.0)).min(d)
+            }
+            // Out of order or repeated: leave the offset, the estimator rejects the sample.
+            Some(o) if c <= self.last_capture && self.last_capture - c < Self::JUMP_S => {
+                return (c + o).clamp(t_rx - Self::MAX_EXCESS_S, t_rx);
+            }
+            _ => d,
+        };
+        self.offset = Some(offset);
+        self.last_rx = t_rx;
+        self.last_capture = c;
+        (c + offset).clamp(t_rx - Self::MAX_EXCESS_S, t_rx)
+    }
+}
+
 const COUNTERS_S: f64 = 1.0;
 const SECURITY_REPORT_S: f64 = 5.0;
 
@@ -239,6 +296,7 @@ const SECURITY_REPORT_S: f64 = 5.0;
 pub struct FlightLoop<C: Controller> {
     p: Params,
     estimator: Estimator,
+    mocap_clock: MocapClock,
     predictor: Predictor,
     failsafe: Failsafe,
     controller: C,
@@ -303,6 +361,7 @@ impl<C: Controller> FlightLoop<C> {
         Ok(Self {
             p,
             estimator: Estimator::new(est_cfg),
+            mocap_clock: MocapClock::default(),
             predictor: Predictor::new(cfg.vehicle.gravity_m_s2),
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
@@ -575,7 +634,15 @@ impl<C: Controller> FlightLoop<C> {
     ) -> bool {
         let bad = |r: Result<(), Rejected>| matches!(r, Err(e) if e != Rejected::OutOfOrder);
         match *inp {
-            Input::Mocap { t_s, q, p } => bad(self.estimator.on_mocap(t_s, q, p)),
+            Input::Mocap {
+                t_s,
+                capture_s,
+                q,
+                p,
+            } => {
+                let t = self.mocap_clock.local_time(t_s, capture_s);
+                bad(self.estimator.on_mocap(t, q, p))
+            }
             Input::LowLevelAttitude { t_s, q, omega } => {
                 self.ll_seen(t_s);
                 let qq = Quaternion::new(q[0], q[1], q[2], q[3]);
@@ -1042,6 +1109,7 @@ mod tests {
         [
             Input::Mocap {
                 t_s: t,
+                capture_s: None,
                 q: [1.0, 0.0, 0.0, 0.0],
                 p: [0.0, 0.0, 0.8],
             },
@@ -1177,6 +1245,37 @@ mod tests {
             &mut out,
         );
         assert_eq!(f.mode(), Mode::Disarmed);
+    }
+
+    #[test]
+    fn mocap_clock_removes_delivery_jitter() {
+        let mut c = MocapClock::default();
+        // Captured every 10 ms, delivered 150 ms later with up to 40 ms of extra delay,
+        // sometimes in bursts.
+        let jitter = [0.0, 0.03, 0.04, 0.01, 0.0, 0.02, 0.04, 0.035, 0.0, 0.0];
+        let mut prev = None;
+        for (k, j) in jitter.iter().enumerate() {
+            let cap = 100.0 + 0.01 * k as f64;
+            let t = c.local_time(1.0 + 0.01 * k as f64 + 0.15 + j, Some(cap));
+            if let Some(p) = prev {
+                let dt: f64 = t - p;
+                assert!((dt - 0.01).abs() < 2e-4, "{k}: {dt}");
+            }
+            prev = Some(t);
+        }
+        // A mocap clock running 10 % slow: the mapped time never lags reception by more
+        // than the allowed excess.
+        let mut c2 = MocapClock::default();
+        for k in 0..500 {
+            let t_rx = 0.01 * k as f64;
+            let t = c2.local_time(t_rx, Some(1.0 + 0.009 * k as f64));
+            assert!(t <= t_rx && t >= t_rx - MocapClock::MAX_EXCESS_S - 1e-12);
+        }
+        // Without stamps: the reception time.
+        assert_eq!(c.local_time(5.0, None), 5.0);
+        // A restarted mocap clock re-bases.
+        let t = c.local_time(2.0, Some(3.0));
+        assert_eq!(t, 2.0);
     }
 
     #[test]

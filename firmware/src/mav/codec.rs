@@ -79,6 +79,7 @@ impl Codec {
                     let p = ned_to_world(&Vector3::new(d.x.into(), d.y.into(), d.z.into()));
                     Decoded::Input(Input::Mocap {
                         t_s,
+                        capture_s: (d.time_usec > 0).then(|| d.time_usec as f64 * 1e-6),
                         q: quat_from_ned_frd(f64x4(d.q)),
                         p: [p.x, p.y, p.z],
                     })
@@ -340,7 +341,7 @@ mod tests {
             ..ATT_POS_MOCAP_DATA::default()
         });
         match codec().decode(LinkRole::Mocap, 0.5, &gcs_header(), &m) {
-            Decoded::Input(Input::Mocap { t_s, q, p }) => {
+            Decoded::Input(Input::Mocap { t_s, q, p, .. }) => {
                 assert_eq!(t_s, 0.5);
                 assert_eq!(p, [1.0, 2.0, 3.0]);
                 assert!((q[3] - f64::from(s)).abs() < 1e-7 && (q[0] - f64::from(c)).abs() < 1e-7);

@@ -243,6 +243,8 @@ pub fn open(ep: &Endpoint) -> io::Result<(RxHalf, TxHalf)> {
                 Err(e) if e.description.contains("not implemented") => return open_device(path),
                 Err(e) => return Err(io::Error::other(e)),
             };
+            // Drop what the device buffered before we opened it (stale telemetry).
+            let _ = serialport::SerialPort::clear(&port, serialport::ClearBuffer::Input);
             let mut tx = port.try_clone_native().map_err(io::Error::other)?;
             serialport::SerialPort::set_timeout(&mut tx, Duration::from_millis(100))
                 .map_err(io::Error::other)?;
