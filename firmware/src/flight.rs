@@ -246,8 +246,9 @@ const ARM_RESEND_S: f64 = 0.2;
 /// creep up (a mocap clock slower than ours) and re-based on a jump (a restarted mocap
 /// system). The mapped time `t_capture + offset` is the reception time the sample would have
 /// had with the fastest delivery, never later than its reception and never more than
-/// [`MocapClock::MAX_EXCESS_S`] earlier (so the age seen by the timeout stays honest). The
-/// configured latency is counted from there.
+/// [`MocapClock::MAX_EXCESS_S`] earlier (so the age seen by the timeout stays honest; a
+/// persistently late stream re-anchors the offset). The configured latency is counted from
+/// there.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct MocapClock {
     offset: Option<f64>,
@@ -274,7 +275,14 @@ impl MocapClock {
         let d = t_rx - c;
         let offset = match self.offset {
             Some(o) if c > self.last_capture && (d - o).abs() < Self::JUMP_S => {
-                (o + Self::DRIFT * (t_rx - self.last_rx).max(0.0)).min(d)
+                let o = (o + Self::DRIFT * (t_rx - self.last_rx).max(0.0)).min(d);
+                if d - o > Self::MAX_EXCESS_S {
+                    // Persistently late (a slow mocap clock): re-anchor once rather than
+                    // clamping every sample, which would pass the jitter through.
+                    d - 0.5 * Self::MAX_EXCESS_S
+                } else {
+                    o
+                }
             }
             // Out of order or repeated: leave the offset, the estimator rejects the sample.
             Some(o) if c <= self.last_capture && self.last_capture - c < Self::JUMP_S => {
@@ -632,7 +640,11 @@ impl<C: Controller> FlightLoop<C> {
         arm_requested: &mut bool,
         out: &mut Outputs,
     ) -> bool {
-        let bad = |r: Result<(), Rejected>| matches!(r, Err(e) if e != Rejected::OutOfOrder);
+        // Non-finite and non-unit samples make the inputs invalid (DESIGN.md); out-of-order
+        // and absurd ones are dropped and counted, and a stream of them ends in the timeout.
+        let bad = |r: Result<(), Rejected>| {
+            matches!(r, Err(Rejected::NonFinite | Rejected::NonUnitQuaternion))
+        };
         match *inp {
             Input::Mocap {
                 t_s,

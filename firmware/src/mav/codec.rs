@@ -79,7 +79,7 @@ impl Codec {
                     let p = ned_to_world(&Vector3::new(d.x.into(), d.y.into(), d.z.into()));
                     Decoded::Input(Input::Mocap {
                         t_s,
-                        capture_s: (d.time_usec > 0).then(|| d.time_usec as f64 * 1e-6),
+                        capture_s: (d.time_usec > 0).then_some(d.time_usec as f64 * 1e-6),
                         q: quat_from_ned_frd(f64x4(d.q)),
                         p: [p.x, p.y, p.z],
                     })
