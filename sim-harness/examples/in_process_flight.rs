@@ -7,7 +7,7 @@
 
 use std::io::Write;
 
-use fahex_sim::frames::flip;
+use fahex_sim::core::frames::body_to_frd;
 use fahex_sim::mavio::Msg;
 use fahex_sim::scenario::Scenario;
 use fahex_sim::sim::Sim;
@@ -67,8 +67,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let f_body = s.r.transpose() * (a + Vector3::new(0.0, 0.0, af.gravity)) * af.mass;
             let e = s.r - s.r.transpose();
             let w = -Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)]) * 2.5;
-            let f = flip(&f_body) / (6.0 * af.f_max);
-            let w = flip(&w);
+            let f = body_to_frd(&f_body) / (6.0 * af.f_max);
+            let w = body_to_frd(&w);
             sim.handle_autopilot(
                 &me,
                 &Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {

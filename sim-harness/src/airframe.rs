@@ -1,144 +1,59 @@
 //! The simulated airframe: the core's hexarotor [`Structure`] and [`Allocator`] (the wrench
-//! map (3.1)/(3.12) the plant integrates and the low-level mixer inverts) built from the
-//! scenario's `[vehicle]` and `[structure]` tables.
+//! map (3.1)/(3.12) the plant integrates and the low-level mixer inverts).
 //!
-//! The tables use the same keys as the ground tools' vehicle and structure files:
-//! `[vehicle]` `mass_kg`, `inertia_kg_m2` (diagonal or 3×3 rows), `arm_m`, `kappa_m`,
-//! `f_max_n`, `f_min_n`, `gravity_m_s2`; `[structure]` either `class = "sctr" | "pctr"` with
-//! `beta`, `gamma` (rad), or six `[[structure.rotors]]` with `pos`, `axis` or `rot`, `spin`.
+//! A scenario describes it with the core's file types ([`VehicleFile`], [`StructureFile`]), the
+//! same schema as the vehicle and structure files of the ground tools: `[vehicle]` `mass_kg`,
+//! `inertia_kg_m2` (diagonal or 3×3 rows), `arm_m`, `kappa_m`, `f_max_n`, optional `f_min_n`
+//! and `gravity_m_s2`; `[structure]` either `class = "sctr" | "pctr"` with `beta`, `gamma`
+//! (rad), or six `[[structure.rotors]]` with `pos`, `axis` or `rot`, `spin` and optional
+//! per-rotor `f_min_n`, `f_max_n`.
 
 use fahex_core::alloc::{AllocError, Allocator, SaturationReport};
-use fahex_core::model::{rotation_to_axis, ModelError, Rotor, Structure, Vehicle};
+use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile};
+use fahex_core::model::{Structure, Vehicle};
 use nalgebra::{Matrix3, Vector3, Vector6};
-use serde::{Deserialize, Serialize};
 
-/// Inertia as written in a scenario: the diagonal or the full matrix (rows), kg·m².
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum Inertia {
-    Diagonal([f64; 3]),
-    Full([[f64; 3]; 3]),
-}
+/// Sideward tilt γ of the seed's experimental vehicle (Section 3.4.2, SCTR with β = 0), rad.
+pub const EXPERIMENTAL_GAMMA: f64 = 0.4234;
 
-impl Inertia {
-    pub fn matrix(&self) -> Matrix3<f64> {
-        match self {
-            Inertia::Diagonal(d) => Matrix3::from_diagonal(&Vector3::from(*d)),
-            Inertia::Full(m) => Matrix3::from_fn(|i, j| m[i][j]),
-        }
+/// The file form of the vehicle `v` (diagonal inertia when `v`'s is diagonal).
+pub fn vehicle_file(v: &Vehicle) -> VehicleFile {
+    let i = v.inertia;
+    let diagonal = (0..3).all(|r| (0..3).all(|c| r == c || i[(r, c)] == 0.0));
+    VehicleFile {
+        mass_kg: v.mass,
+        inertia_kg_m2: if diagonal {
+            InertiaFile::Diagonal([i[(0, 0)], i[(1, 1)], i[(2, 2)]])
+        } else {
+            InertiaFile::Full(core::array::from_fn(|r| {
+                core::array::from_fn(|c| i[(r, c)])
+            }))
+        },
+        arm_m: v.arm,
+        kappa_m: v.kappa,
+        f_max_n: v.f_max,
+        f_min_n: v.f_min,
+        gravity_m_s2: v.gravity,
     }
 }
 
-/// Vehicle constants (defaults: Table 3.2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VehicleSpec {
-    /// Mass, kg.
-    pub mass_kg: f64,
-    /// Inertia about the centre of mass, body frame, kg·m².
-    pub inertia_kg_m2: Inertia,
-    /// Distance from the centre of mass to each rotor, m.
-    pub arm_m: f64,
-    /// Counter-torque coefficient κ = k_τ/k_f, m.
-    pub kappa_m: f64,
-    /// Upper thrust limit of each rotor, N.
-    pub f_max_n: f64,
-    /// Lower thrust limit of each rotor while armed, N.
-    pub f_min_n: f64,
-    /// Gravitational acceleration G, m/s².
-    pub gravity_m_s2: f64,
-}
-
-impl Default for VehicleSpec {
-    fn default() -> Self {
-        let v = Vehicle::table_3_2();
-        Self {
-            mass_kg: v.mass,
-            inertia_kg_m2: Inertia::Diagonal([v.i_h(), v.i_h(), v.i_v()]),
-            arm_m: v.arm,
-            kappa_m: v.kappa,
-            f_max_n: v.f_max,
-            f_min_n: v.f_min,
-            gravity_m_s2: v.gravity,
-        }
+/// A structure file giving the class (`"sctr"` or `"pctr"`) and its tilt angles (rad).
+pub fn class_file(class: &str, beta: f64, gamma: f64) -> StructureFile {
+    StructureFile {
+        class: Some(class.to_string()),
+        beta: Some(beta),
+        gamma: Some(gamma),
+        rotors: None,
     }
 }
 
-impl VehicleSpec {
-    pub fn vehicle(&self) -> Vehicle {
-        Vehicle {
-            mass: self.mass_kg,
-            inertia: self.inertia_kg_m2.matrix(),
-            arm: self.arm_m,
-            kappa: self.kappa_m,
-            f_min: self.f_min_n,
-            f_max: self.f_max_n,
-            gravity: self.gravity_m_s2,
-        }
-    }
-}
-
-/// One rotor given explicitly in the body frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RotorSpec {
-    /// Position of the rotor centre, body frame, m.
-    pub pos: [f64; 3],
-    /// Thrust direction, body frame (normalised). Give this or `rot`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub axis: Option<[f64; 3]>,
-    /// Rotor orientation `R_cr`, rows. Give this or `axis`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rot: Option<[[f64; 3]; 3]>,
-    /// Spin direction ς ∈ {−1, +1}.
-    pub spin: i8,
-}
-
-/// The rotor layout: a class with its tilt angles, or six explicit rotors.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StructureSpec {
-    /// `"sctr"` (Definition 3.2) or `"pctr"` (Definition 3.3).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub class: Option<String>,
-    /// Tilt angle β, rad.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub beta: Option<f64>,
-    /// Tilt angle γ, rad.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub gamma: Option<f64>,
-    /// Six explicit rotors.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rotors: Option<Vec<RotorSpec>>,
-}
-
-impl Default for StructureSpec {
-    /// The experimental vehicle of Section 3.4.2: sideward tilt only, γ = 0.4234 rad.
-    fn default() -> Self {
-        Self::class("sctr", 0.0, 0.4234)
-    }
-}
-
-impl StructureSpec {
-    pub fn class(class: &str, beta: f64, gamma: f64) -> Self {
-        Self {
-            class: Some(class.to_string()),
-            beta: Some(beta),
-            gamma: Some(gamma),
-            rotors: None,
-        }
-    }
-}
-
-/// Errors building an airframe.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum AirframeError {
-    #[error("structure: {0}")]
-    Spec(String),
-    #[error("{0}")]
-    Model(ModelError),
-    #[error("{0}")]
-    Alloc(AllocError),
+/// Puts `table.` in front of the field an input error names (the whole table when none).
+pub(crate) fn in_table(mut e: InputError, table: &str) -> InputError {
+    e.field = Some(match e.field.take() {
+        Some(f) => format!("{table}.{f}"),
+        None => table.to_string(),
+    });
+    e
 }
 
 /// A rigid hexarotor: its structure, mass properties and allocation.
@@ -157,62 +72,10 @@ pub struct Airframe {
 }
 
 impl Airframe {
-    /// Builds the airframe from the vehicle constants and a structure.
-    pub fn new(v: &VehicleSpec, s: &StructureSpec) -> Result<Self, AirframeError> {
-        let vehicle = v.vehicle();
-        vehicle.validate().map_err(AirframeError::Model)?;
-        let spec = |m: &str| AirframeError::Spec(m.to_string());
-        let structure = match (&s.class, &s.rotors) {
-            (Some(class), None) => {
-                let beta = s.beta.ok_or_else(|| spec("`beta` missing (rad)"))?;
-                let gamma = s.gamma.ok_or_else(|| spec("`gamma` missing (rad)"))?;
-                match class.as_str() {
-                    "sctr" => Structure::sctr(&vehicle, beta, gamma),
-                    "pctr" => Structure::pctr(&vehicle, beta, gamma),
-                    _ => return Err(spec("`class` must be \"sctr\" or \"pctr\"")),
-                }
-                .map_err(AirframeError::Model)?
-            }
-            (None, Some(rotors)) => {
-                if rotors.len() != 6 {
-                    return Err(spec("`rotors` needs exactly 6 entries"));
-                }
-                let mut out = [Rotor {
-                    pos: Vector3::zeros(),
-                    rot: Matrix3::identity(),
-                    spin: 1,
-                }; 6];
-                for (i, r) in rotors.iter().enumerate() {
-                    let rot = match (r.axis, r.rot) {
-                        (Some(a), None) => {
-                            rotation_to_axis(&Vector3::from(a)).ok_or_else(|| {
-                                AirframeError::Spec(format!(
-                                    "rotors[{i}].axis must be finite and nonzero"
-                                ))
-                            })?
-                        }
-                        (None, Some(m)) => Matrix3::from_fn(|a, b| m[a][b]),
-                        _ => {
-                            return Err(AirframeError::Spec(format!(
-                                "rotors[{i}]: give exactly one of `axis` and `rot`"
-                            )))
-                        }
-                    };
-                    out[i] = Rotor {
-                        pos: Vector3::from(r.pos),
-                        rot,
-                        spin: r.spin,
-                    };
-                }
-                Structure::from_rotors(&vehicle, out).map_err(AirframeError::Model)?
-            }
-            _ => {
-                return Err(spec(
-                    "give either `class` (with `beta`, `gamma`) or `rotors`",
-                ))
-            }
-        };
-        let allocator = Allocator::new(&structure).map_err(AirframeError::Alloc)?;
+    /// The airframe of `vehicle` with the rotors of `structure`. Fails when the rotors do not
+    /// span all six wrench directions.
+    pub fn new(vehicle: &Vehicle, structure: Structure) -> Result<Self, AllocError> {
+        let allocator = Allocator::new(&structure)?;
         Ok(Self {
             structure,
             allocator,
@@ -221,6 +84,31 @@ impl Airframe {
             f_max: vehicle.f_max,
             gravity: vehicle.gravity,
         })
+    }
+
+    /// The seed's experimental vehicle: `vehicle` with the SCTR rotors β = 0,
+    /// γ = [`EXPERIMENTAL_GAMMA`].
+    pub fn experimental(vehicle: &Vehicle) -> Result<Self, AllocError> {
+        let s = Structure::sctr(vehicle, 0.0, EXPERIMENTAL_GAMMA)
+            .map_err(AllocError::InvalidStructure)?;
+        Self::new(vehicle, s)
+    }
+
+    /// The airframe of a scenario's `[vehicle]` and `[structure]` tables. Errors name
+    /// `origin` and the key (`vehicle.mass_kg`, `structure.rotors[2].spin`, or `structure`
+    /// when the rotors are not fully actuated).
+    pub fn from_files(
+        vehicle: &VehicleFile,
+        structure: &StructureFile,
+        origin: &str,
+    ) -> Result<Self, InputError> {
+        let v = vehicle
+            .to_vehicle(origin)
+            .map_err(|e| in_table(e, "vehicle"))?;
+        let s = structure
+            .to_structure(&v, origin)
+            .map_err(|e| in_table(e, "structure"))?;
+        Self::new(&v, s).map_err(|e| InputError::field(origin, "structure", e.to_string()))
     }
 
     /// Upper thrust limit of rotor `i`, N.
@@ -258,50 +146,96 @@ impl Airframe {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fahex_core::alloc::allocation_matrix;
+    use fahex_core::config::RotorFile;
 
     #[test]
     fn explicit_rotors_equal_the_preset() {
-        let g: f64 = 0.4234;
+        let g = EXPERIMENTAL_GAMMA;
         let rotors = (0..6)
             .map(|i| {
                 let s = if i % 2 == 0 { 1.0 } else { -1.0 };
                 let a = i as f64 * core::f64::consts::PI / 3.0;
                 // R_z(a) R_x(s γ) e3.
                 let axis = [s * g.sin() * a.sin(), -s * g.sin() * a.cos(), g.cos()];
-                RotorSpec {
+                RotorFile {
                     pos: [0.11 * a.cos(), 0.11 * a.sin(), 0.0],
                     axis: Some(axis),
                     rot: None,
                     spin: s as i8,
+                    f_min_n: None,
+                    f_max_n: None,
                 }
             })
             .collect();
-        let spec = StructureSpec {
+        let spec = StructureFile {
             class: None,
             beta: None,
             gamma: None,
             rotors: Some(rotors),
         };
-        let a = Airframe::new(&VehicleSpec::default(), &spec).unwrap();
-        let b = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
+        let v = vehicle_file(&Vehicle::table_3_2());
+        let a = Airframe::from_files(&v, &spec, "s.toml").unwrap();
+        let b = Airframe::experimental(&Vehicle::table_3_2()).unwrap();
         assert!((a.allocator.matrix() - b.allocator.matrix()).norm() < 1e-12);
+        assert_eq!(a.mass, b.mass);
+        assert_eq!(a.inertia, b.inertia);
     }
 
     #[test]
-    fn untilted_structure_and_bad_specs_are_rejected() {
-        let v = VehicleSpec::default();
+    fn vehicle_file_round_trips() {
+        let mut v = Vehicle::table_3_2();
+        assert_eq!(vehicle_file(&v).to_vehicle("x").unwrap(), v);
         assert!(matches!(
-            Airframe::new(&v, &StructureSpec::class("sctr", 0.0, 0.0)),
-            Err(AirframeError::Alloc(AllocError::NotFullyActuated { .. }))
+            vehicle_file(&v).inertia_kg_m2,
+            InertiaFile::Diagonal(_)
         ));
-        assert!(Airframe::new(&v, &StructureSpec::class("hex", 0.0, 0.4)).is_err());
-        let bad = VehicleSpec { mass_kg: -1.0, ..v };
-        assert!(Airframe::new(&bad, &StructureSpec::default()).is_err());
+        v.inertia[(0, 1)] = 1e-4;
+        v.inertia[(1, 0)] = 1e-4;
+        assert!(matches!(
+            vehicle_file(&v).inertia_kg_m2,
+            InertiaFile::Full(_)
+        ));
+        assert_eq!(vehicle_file(&v).to_vehicle("x").unwrap(), v);
+        let s = class_file("pctr", 0.3, 0.1).to_structure(&v, "x").unwrap();
+        assert_eq!(
+            allocation_matrix(&s),
+            allocation_matrix(&Structure::pctr(&v, 0.3, 0.1).unwrap())
+        );
+    }
+
+    #[test]
+    fn bad_tables_are_rejected_naming_the_key() {
+        let v = vehicle_file(&Vehicle::table_3_2());
+        let err = |v: &VehicleFile, s: &StructureFile| {
+            let e = Airframe::from_files(v, s, "sc.toml").unwrap_err();
+            (e.field.clone().unwrap_or_default(), e.to_string())
+        };
+        let (f, msg) = err(&v, &class_file("sctr", 0.0, 0.0));
+        assert_eq!(f, "structure", "{msg}");
+        assert!(msg.contains("not fully actuated"), "{msg}");
+        let (f, msg) = err(&v, &class_file("hex", 0.0, 0.4));
+        assert_eq!(f, "structure.class", "{msg}");
+        let bad = VehicleFile { mass_kg: -1.0, ..v };
+        let (f, msg) = err(&bad, &class_file("sctr", 0.0, 0.4));
+        assert_eq!(f, "vehicle.mass_kg", "{msg}");
+        assert!(
+            msg.starts_with("sc.toml: field `vehicle.mass_kg`: "),
+            "{msg}"
+        );
+        let none = StructureFile {
+            class: None,
+            beta: None,
+            gamma: None,
+            rotors: None,
+        };
+        let (f, msg) = err(&v, &none);
+        assert_eq!(f, "structure", "{msg}");
     }
 
     #[test]
     fn saturating_allocation_stays_within_limits() {
-        let af = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
+        let af = Airframe::experimental(&Vehicle::table_3_2()).unwrap();
         let (f, r) = af.allocate_saturating(&Vector6::new(0.0, 0.0, 100.0, 0.0, 0.0, 0.01));
         assert!(f.iter().all(|x| (0.0..=3.0).contains(x)));
         assert!(!r.unwrap().is_exact());

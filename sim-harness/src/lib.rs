@@ -8,10 +8,10 @@
 //! links ([`link`]) in real time or as fast as possible.
 //!
 //! Frames: world z-up (x north, y west, z up), body z along the untilted thrust; MAVLink's
-//! NED/FRD appears only where messages are built or read ([`frames`]).
+//! NED/FRD appears only where messages are built or read (the core's
+//! [`fahex_core::frames`]).
 
 pub mod airframe;
-pub mod frames;
 pub mod geom;
 pub mod link;
 pub mod lowlevel;

@@ -7,8 +7,17 @@
 //! the wrench to rotor thrusts with the airframe's allocation. It streams HEARTBEAT (armed flag),
 //! ATTITUDE_QUATERNION and HIGHRES_IMU, and stops the rotors when the companion falls silent.
 //!
+//! Failsafe (one timeout, `companion_timeout_s`, default 0.3 s): every companion HEARTBEAT or
+//! SET_ATTITUDE_TARGET refreshes the link timer, and the companion is silent when that timer
+//! is older than the timeout. While armed, a silent companion, or one that keeps sending
+//! heartbeats but no setpoint for the timeout, stops the rotors (disarm, thrust commands zero)
+//! and is reported as STATUSTEXT. Both timers restart at arming, so a companion that
+//! heartbeats at 2 Hz while disarmed can arm and then has one timeout to send its first
+//! setpoint. Disarmed, silence changes nothing (the rotors are already off).
+//!
 //! No I/O: messages in, messages out, time given as microseconds of a (virtual) clock.
 
+use fahex_core::frames::{body_to_frd, frd_to_body};
 use mavlink::dialects::common::{
     HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavModeFlag, MavResult, MavSeverity, MavState,
     MavType, ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, HEARTBEAT_DATA, HIGHRES_IMU_DATA,
@@ -19,8 +28,7 @@ use nalgebra::{Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
-use crate::frames::{flip, quat_ned_frd};
-use crate::mavio::Msg;
+use crate::mavio::{attitude_quaternion, Msg};
 use crate::plant::RigidState;
 use crate::rng::Rng;
 
@@ -42,10 +50,9 @@ pub struct LowLevelConfig {
     pub kd: [f64; 3],
     /// Bound on each integrator state, rad.
     pub integral_limit_rad: f64,
-    /// Setpoint silence that triggers the failsafe while armed, s.
-    pub setpoint_timeout_s: f64,
-    /// Companion-heartbeat silence that triggers the failsafe while armed, s.
-    pub heartbeat_timeout_s: f64,
+    /// Companion timeout, s: while armed, no HEARTBEAT or SET_ATTITUDE_TARGET (companion
+    /// silent), or no SET_ATTITUDE_TARGET, for longer than this stops the rotors.
+    pub companion_timeout_s: f64,
     /// ATTITUDE_QUATERNION and HIGHRES_IMU rate, Hz.
     pub telemetry_hz: f64,
     /// HEARTBEAT rate, Hz.
@@ -68,8 +75,7 @@ impl Default for LowLevelConfig {
             ki: [40.0; 3],
             kd: [0.0; 3],
             integral_limit_rad: 0.5,
-            setpoint_timeout_s: 0.3,
-            heartbeat_timeout_s: 1.0,
+            companion_timeout_s: 0.3,
             telemetry_hz: 200.0,
             heartbeat_hz: 2.0,
             max_rate_rad_s: 20.0,
@@ -83,8 +89,20 @@ impl Default for LowLevelConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FailsafeReason {
+    /// Neither a HEARTBEAT nor a SET_ATTITUDE_TARGET for the timeout.
+    CompanionTimeout,
+    /// Heartbeats, but no SET_ATTITUDE_TARGET for the timeout.
     SetpointTimeout,
-    HeartbeatTimeout,
+}
+
+impl FailsafeReason {
+    /// The STATUSTEXT reporting it (at most the message's 50 characters).
+    pub fn text(self) -> &'static str {
+        match self {
+            FailsafeReason::CompanionTimeout => "low-level failsafe: companion silent, motors off",
+            FailsafeReason::SetpointTimeout => "low-level failsafe: setpoint timeout, motors off",
+        }
+    }
 }
 
 /// Something the low-level controller did that the log should show.
@@ -119,8 +137,11 @@ pub struct LowLevel {
     armed: bool,
     setpoint: Setpoint,
     got_setpoint: bool,
+    /// Last accepted setpoint while armed (or the arming time), µs.
     last_setpoint_us: u64,
-    last_heartbeat_us: u64,
+    /// Last companion HEARTBEAT or SET_ATTITUDE_TARGET (or the arming time; boot before the
+    /// first), µs.
+    last_companion_us: u64,
     integral: Vector3<f64>,
     prev_rate: Option<Vector3<f64>>,
     next_control_us: u64,
@@ -163,7 +184,7 @@ impl LowLevel {
             setpoint: Setpoint::default(),
             got_setpoint: false,
             last_setpoint_us: 0,
-            last_heartbeat_us: 0,
+            last_companion_us: 0,
             integral: Vector3::zeros(),
             prev_rate: None,
             next_control_us: 0,
@@ -218,7 +239,7 @@ impl LowLevel {
             return;
         }
         match msg {
-            Msg::HEARTBEAT(_) => self.last_heartbeat_us = now_us,
+            Msg::HEARTBEAT(_) => self.last_companion_us = now_us,
             Msg::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 if c.target_system != 0 && c.target_system != self.config.system_id {
                     return;
@@ -232,9 +253,9 @@ impl LowLevel {
                         self.integral = Vector3::zeros();
                         self.prev_rate = None;
                         self.got_setpoint = false;
-                        // Both silence clocks start at arming.
+                        // Both silence timers start at arming.
                         self.last_setpoint_us = now_us;
-                        self.last_heartbeat_us = self.last_heartbeat_us.max(now_us);
+                        self.last_companion_us = now_us;
                         self.events.push((now_us, LowLevelEvent::Armed));
                         self.next_heartbeat_us = now_us;
                         out.push(status(MavSeverity::MAV_SEVERITY_INFO, "low-level: armed"));
@@ -279,13 +300,16 @@ impl LowLevel {
                 if s.target_system != 0 && s.target_system != self.config.system_id {
                     return;
                 }
-                let rate = flip(&Vector3::new(
+                // Any setpoint, even one dropped below, shows the companion is alive.
+                self.last_companion_us = now_us;
+                let rate = frd_to_body(&Vector3::new(
                     f64::from(s.body_roll_rate),
                     f64::from(s.body_pitch_rate),
                     f64::from(s.body_yaw_rate),
                 ));
                 let tb = s.thrust_body.map(f64::from);
-                let force = flip(&Vector3::new(tb[0], tb[1], tb[2])) * (6.0 * self.airframe.f_max);
+                let force =
+                    frd_to_body(&Vector3::new(tb[0], tb[1], tb[2])) * (6.0 * self.airframe.f_max);
                 let ok = rate.iter().chain(tb.iter()).all(|x| x.is_finite())
                     && rate.amax() <= self.config.max_rate_rad_s
                     && tb.iter().all(|x| x.abs() <= 1.0 + 1e-6);
@@ -308,36 +332,47 @@ impl LowLevel {
         }
     }
 
+    /// Whether the companion is silent at `now_us`: no HEARTBEAT or SET_ATTITUDE_TARGET for
+    /// longer than the timeout (measured from boot before the first, from arming while armed).
+    pub fn companion_silent(&self, now_us: u64) -> bool {
+        now_us.saturating_sub(self.last_companion_us) > self.timeout_us()
+    }
+
+    /// The companion timeout in whole microseconds.
+    fn timeout_us(&self) -> u64 {
+        let t = self.config.companion_timeout_s * 1e6;
+        if t.is_finite() && t >= 0.0 {
+            t.round() as u64
+        } else {
+            0
+        }
+    }
+
+    /// The failsafe that must fire at `now_us`, if any: armed, and the companion silent or no
+    /// setpoint for longer than the timeout.
+    fn failsafe_due(&self, now_us: u64) -> Option<FailsafeReason> {
+        if !self.armed {
+            None
+        } else if self.companion_silent(now_us) {
+            Some(FailsafeReason::CompanionTimeout)
+        } else if now_us.saturating_sub(self.last_setpoint_us) > self.timeout_us() {
+            Some(FailsafeReason::SetpointTimeout)
+        } else {
+            None
+        }
+    }
+
     /// Runs the failsafe check and, when due, one rate-loop step on a gyro sample of the true
     /// body rate `true_rate` (rad/s, body frame; the gyro adds its noise). Returns true when a
     /// control step ran.
     pub fn step(&mut self, now_us: u64, true_rate: &Vector3<f64>, out: &mut Vec<Msg>) -> bool {
-        if self.armed {
-            let sp_age = now_us.saturating_sub(self.last_setpoint_us) as f64 * 1e-6;
-            let hb_age = now_us.saturating_sub(self.last_heartbeat_us) as f64 * 1e-6;
-            let reason = if sp_age > self.config.setpoint_timeout_s {
-                Some(FailsafeReason::SetpointTimeout)
-            } else if hb_age > self.config.heartbeat_timeout_s {
-                Some(FailsafeReason::HeartbeatTimeout)
-            } else {
-                None
-            };
-            if let Some(reason) = reason {
-                self.disarm();
-                self.events
-                    .push((now_us, LowLevelEvent::Failsafe { reason }));
-                // Report the state change in the next heartbeat, now.
-                self.next_heartbeat_us = now_us;
-                let text = match reason {
-                    FailsafeReason::SetpointTimeout => {
-                        "low-level failsafe: setpoint timeout, rotors stopped"
-                    }
-                    FailsafeReason::HeartbeatTimeout => {
-                        "low-level failsafe: heartbeat timeout, rotors stopped"
-                    }
-                };
-                out.push(status(MavSeverity::MAV_SEVERITY_CRITICAL, text));
-            }
+        if let Some(reason) = self.failsafe_due(now_us) {
+            self.disarm();
+            self.events
+                .push((now_us, LowLevelEvent::Failsafe { reason }));
+            // Report the state change in the next heartbeat, now.
+            self.next_heartbeat_us = now_us;
+            out.push(status(MavSeverity::MAV_SEVERITY_CRITICAL, reason.text()));
         }
         if now_us < self.next_control_us {
             return false;
@@ -421,9 +456,9 @@ impl LowLevel {
                 None => state.w + Vector3::from_fn(|_, _| gn * self.rng.normal()),
             };
             let acc = specific_force + Vector3::from_fn(|_, _| an * self.rng.normal());
-            let rates = flip(&gyro);
-            let acc = flip(&acc);
-            let q = quat_ned_frd(&state.r);
+            let rates = body_to_frd(&gyro);
+            let acc = body_to_frd(&acc);
+            let q = attitude_quaternion(&state.r);
             out.push(Msg::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
                 time_boot_ms: (now_us / 1000) as u32,
                 q1: q[0],
@@ -458,11 +493,11 @@ impl LowLevel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::airframe::{StructureSpec, VehicleSpec};
-    use mavlink::dialects::common::COMMAND_LONG_DATA;
+    use fahex_core::model::Vehicle;
+    use mavlink::dialects::common::{COMMAND_LONG_DATA, SET_ATTITUDE_TARGET_DATA};
 
     fn ll() -> LowLevel {
-        let af = Airframe::new(&VehicleSpec::default(), &StructureSpec::default()).unwrap();
+        let af = Airframe::experimental(&Vehicle::table_3_2()).unwrap();
         LowLevel::new(LowLevelConfig::default(), af, 1)
     }
 
@@ -552,5 +587,46 @@ mod tests {
         );
         c.step(2500, &Vector3::zeros(), &mut out);
         assert_eq!(c.output(), [0.0; 6]);
+    }
+
+    #[test]
+    fn failsafe_fires_at_the_first_step_past_the_timeout_with_its_reason() {
+        let hb = Msg::HEARTBEAT(HEARTBEAT_DATA::default());
+        let sp = Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            target_system: 1,
+            thrust_body: [0.0, 0.0, -0.3],
+            ..SET_ATTITUDE_TARGET_DATA::default()
+        });
+        let arm = command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 1);
+        for (heartbeats, reason) in [
+            (false, FailsafeReason::CompanionTimeout),
+            (true, FailsafeReason::SetpointTimeout),
+        ] {
+            let mut c = ll();
+            let mut out = Vec::new();
+            c.handle(0, &header(), &hb, &mut out);
+            c.handle(0, &header(), &arm, &mut out);
+            // The last setpoint at 0.1 s; heartbeats every 50 ms or none.
+            c.handle(100_000, &header(), &sp, &mut out);
+            let mut fired = None;
+            for t in (100_500..2_000_000u64).step_by(500) {
+                if heartbeats && t % 50_000 == 0 {
+                    c.handle(t, &header(), &hb, &mut out);
+                }
+                c.step(t, &Vector3::zeros(), &mut out);
+                assert_eq!(c.companion_silent(t), !heartbeats && t > 400_000);
+                let events = c.take_events();
+                if let Some((t, LowLevelEvent::Failsafe { reason })) = events.last() {
+                    fired = Some((*t, *reason));
+                    break;
+                }
+            }
+            // The timeout is 0.3 s: the first 2 kHz step past 0.4 s.
+            assert_eq!(fired, Some((400_500, reason)));
+            assert!(!c.armed() && c.output() == [0.0; 6]);
+            assert!(reason.text().len() <= 50);
+            assert!(out.iter().any(|m| matches!(m, Msg::STATUSTEXT(t)
+                if t.text.to_str().unwrap_or("").trim_end_matches('\0') == reason.text())));
+        }
     }
 }

@@ -5,11 +5,16 @@
 //! rust-mavlink's own readers resynchronise silently; the harness needs the counts, so it
 //! scans frames itself and uses rust-mavlink for the CRC, the message tables and the payload
 //! (de)serialisation.
+//!
+//! Also the one frame conversion the core's [`fahex_core::frames`] leaves to the message
+//! builders: a rotation matrix to the quaternion the messages carry.
 
 use std::collections::HashMap;
 
+use fahex_core::frames::quat_to_ned_frd;
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion, Message};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use serde::Serialize;
 
 /// The messages of the common dialect.
@@ -198,6 +203,16 @@ impl Encoder {
     }
 }
 
+/// The attitude quaternion `[w, x, y, z]` of ATTITUDE_QUATERNION, ATT_POS_MOCAP and
+/// SET_ATTITUDE_TARGET (FRD → NED) for the world attitude `r` (body → world, z-up; a rotation
+/// matrix), with `w ≥ 0`.
+pub fn attitude_quaternion(r: &Matrix3<f64>) -> [f32; 4] {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    let q = quat_to_ned_frd([q.w, q.i, q.j, q.k]);
+    let s = if q[0] < 0.0 { -1.0 } else { 1.0 };
+    q.map(|x| (s * x) as f32)
+}
+
 /// Encodes `msg` as a single MAVLink 2 frame.
 pub fn frame(enc: &mut Encoder, msg: &Msg) -> Vec<u8> {
     let mut v = Vec::with_capacity(64);
@@ -208,7 +223,47 @@ pub fn frame(enc: &mut Encoder, msg: &Msg) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fahex_core::frames::{quat_from_ned_frd, rot_to_ned_frd};
+    use fahex_core::lie::{exp_so3, rot_z};
     use mavlink::dialects::common::{HEARTBEAT_DATA, STATUSTEXT_DATA};
+    use nalgebra::{Quaternion, Vector3};
+
+    /// The world attitude of a message quaternion, through the core's conversion.
+    fn rotation_of(q: [f32; 4]) -> Matrix3<f64> {
+        let q = quat_from_ned_frd(q.map(f64::from));
+        UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+            .to_rotation_matrix()
+            .into_inner()
+    }
+
+    #[test]
+    fn attitude_quaternion_is_the_ned_frd_attitude() {
+        assert_eq!(
+            attitude_quaternion(&Matrix3::identity()),
+            [1.0, 0.0, 0.0, 0.0]
+        );
+        // A yaw of +0.5 rad about world z-up (towards west) is -0.5 rad about NED down.
+        let q = attitude_quaternion(&rot_z(0.5));
+        assert!((q[0] - 0.25f32.cos()).abs() < 1e-7 && (q[3] + 0.25f32.sin()).abs() < 1e-7);
+        // Round trips, the half turn included; the quaternion is the matrix Rx(π)·R·Rx(π).
+        let pi = core::f64::consts::PI;
+        for w in [
+            Vector3::new(0.4, -0.3, 2.2),
+            Vector3::new(pi, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, pi),
+            Vector3::new(1.0, 2.0, -2.0).normalize() * (pi - 1e-9),
+        ] {
+            let r = exp_so3(&w);
+            let q = attitude_quaternion(&r);
+            assert!(q[0] >= 0.0);
+            assert!((rotation_of(q) - r).norm() < 1e-6, "{w:?}");
+            let qn = q.map(f64::from);
+            let m = UnitQuaternion::from_quaternion(Quaternion::new(qn[0], qn[1], qn[2], qn[3]))
+                .to_rotation_matrix()
+                .into_inner();
+            assert!((m - rot_to_ned_frd(&r)).norm() < 1e-6, "{w:?}");
+        }
+    }
 
     fn hb() -> Msg {
         Msg::HEARTBEAT(HEARTBEAT_DATA::default())

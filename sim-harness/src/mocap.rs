@@ -4,13 +4,13 @@
 
 use std::collections::VecDeque;
 
+use fahex_core::frames::world_to_ned;
+use fahex_core::lie::exp_so3;
 use mavlink::dialects::common::ATT_POS_MOCAP_DATA;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::frames::{flip, quat_ned_frd};
-use crate::geom::exp_so3;
-use crate::mavio::Msg;
+use crate::mavio::{attitude_quaternion, Msg};
 use crate::plant::RigidState;
 use crate::rng::Rng;
 
@@ -82,7 +82,7 @@ impl MocapSample {
     /// The ATT_POS_MOCAP message of this sample. The covariance holds the configured noise
     /// variances on its diagonal (x, y, z, roll, pitch, yaw).
     pub fn message(&self, cfg: &MocapConfig) -> Msg {
-        let p = flip(&self.p);
+        let p = world_to_ned(&self.p);
         let mut cov = [0.0f32; 21];
         let pv = (cfg.position_noise_m * cfg.position_noise_m) as f32;
         let av = (cfg.attitude_noise_rad * cfg.attitude_noise_rad) as f32;
@@ -91,7 +91,7 @@ impl MocapSample {
         }
         Msg::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
             time_usec: self.capture_us,
-            q: quat_ned_frd(&self.r),
+            q: attitude_quaternion(&self.r),
             x: p.x as f32,
             y: p.y as f32,
             z: p.z as f32,

@@ -4,6 +4,7 @@
 //! SET_ATTITUDE_TARGET, so the firmware needs no test-only input. It also listens to what the
 //! companion reports (COMMAND_ACK, STATUSTEXT, NAMED_VALUE_FLOAT).
 
+use fahex_core::frames::{rot_to_ned_frd, world_to_ned};
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavResult, MavState,
     MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
@@ -13,9 +14,8 @@ use mavlink::MavHeader;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::frames::{flip, flip_rotation, quat_ned_frd};
 use crate::geom::{from_rpy, rpy};
-use crate::mavio::Msg;
+use crate::mavio::{attitude_quaternion, Msg};
 
 /// One entry of the reference-pose schedule (world z-up).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -169,9 +169,9 @@ impl Operator {
     }
 
     fn reference_messages(&self, now_us: u64, r: &ReferencePose, out: &mut Vec<Msg>) {
-        let p = flip(&Vector3::from(r.position_m));
+        let p = world_to_ned(&Vector3::from(r.position_m));
         let rot = r.rotation();
-        let yaw_ned = rpy(&flip_rotation(&rot)).z;
+        let yaw_ned = rpy(&rot_to_ned_frd(&rot)).z;
         let ms = (now_us / 1000) as u32;
         out.push(Msg::SET_POSITION_TARGET_LOCAL_NED(
             SET_POSITION_TARGET_LOCAL_NED_DATA {
@@ -195,7 +195,7 @@ impl Operator {
         ));
         out.push(Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
             time_boot_ms: ms,
-            q: quat_ned_frd(&rot),
+            q: attitude_quaternion(&rot),
             type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE

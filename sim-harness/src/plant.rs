@@ -1,12 +1,13 @@
 //! The rigid-body plant: Newton-Euler dynamics (3.2) in the body frame, integrated on
-//! SE(3) × ℝ⁶ with a fourth-order Munthe-Kaas Runge-Kutta step, six rotors with first-order
-//! lag and saturation, external loads, and a floor at z = 0.
+//! SE(3) × ℝ⁶ with the core's fourth-order Munthe-Kaas Runge-Kutta step
+//! ([`ClosedLoopState::step`]), six rotors with first-order lag and saturation, external loads,
+//! and a floor at z = 0.
 
+use fahex_core::analytic::{AnalyticError, ClosedLoopLaw, ClosedLoopState};
 use nalgebra::{Matrix3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
-use crate::geom::{dexp_inv_body, exp_se3, reorthonormalize};
 
 /// Pose and body twist of the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -98,6 +99,56 @@ pub enum ContactEvent {
     Touchdown { speed_mps: f64 },
 }
 
+/// Newton-Euler (3.2) in the body frame with the loads of one step held constant:
+/// `v̇ = f/m − ω × v + Rᵀ(0, 0, −G)`, `ω̇ = 𝓘⁻¹(τ − ω × 𝓘ω)`, where `[f; τ]` is the rotors'
+/// and the external body wrench plus the external world force rotated into the body.
+struct Dynamics {
+    /// Rotor and external body wrench `[f; τ]`, N and N·m.
+    wrench_body: Vector6<f64>,
+    /// External force in the world frame, N.
+    force_world: Vector3<f64>,
+    mass: f64,
+    gravity: f64,
+    inertia: Matrix3<f64>,
+    inertia_inv: Matrix3<f64>,
+}
+
+impl Dynamics {
+    fn new(af: &Airframe, thrusts: &[f64; 6], ext: &ExternalLoads) -> Self {
+        Self {
+            wrench_body: af.wrench(thrusts) + ext.wrench_body,
+            force_world: ext.force_world,
+            mass: af.mass,
+            gravity: af.gravity,
+            inertia: af.inertia,
+            inertia_inv: af.inertia.try_inverse().unwrap_or_else(Matrix3::zeros),
+        }
+    }
+
+    /// Non-gravitational body force at attitude `r`, N.
+    fn force_body(&self, r: &Matrix3<f64>) -> Vector3<f64> {
+        self.wrench_body.fixed_rows::<3>(0) + r.transpose() * self.force_world
+    }
+}
+
+impl ClosedLoopLaw for Dynamics {
+    /// `(V̇, 0)`: the body acceleration; the plant accrues no cost.
+    fn closed_loop(
+        &self,
+        rot: &Matrix3<f64>,
+        _pos: &Vector3<f64>,
+        twist: &Vector6<f64>,
+    ) -> Result<(Vector6<f64>, f64), AnalyticError> {
+        let v = twist.fixed_rows::<3>(0).into_owned();
+        let w = twist.fixed_rows::<3>(3).into_owned();
+        let g_body = rot.transpose() * Vector3::new(0.0, 0.0, -self.gravity);
+        let vd = self.force_body(rot) / self.mass - w.cross(&v) + g_body;
+        let tau = self.wrench_body.fixed_rows::<3>(3).into_owned();
+        let wd = self.inertia_inv * (tau - w.cross(&(self.inertia * w)));
+        Ok((Vector6::new(vd.x, vd.y, vd.z, wd.x, wd.y, wd.z), 0.0))
+    }
+}
+
 /// The simulated vehicle.
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -180,35 +231,6 @@ impl Plant {
         }
     }
 
-    /// Body acceleration `V̇` from Newton-Euler (3.2) for attitude `r`, twist `(v, w)` and the
-    /// non-gravitational body wrench `wrench`.
-    fn accel(
-        &self,
-        r: &Matrix3<f64>,
-        v: &Vector3<f64>,
-        w: &Vector3<f64>,
-        wrench: &Vector6<f64>,
-    ) -> Vector6<f64> {
-        let af = &self.airframe;
-        let f = wrench.fixed_rows::<3>(0).into_owned();
-        let tau = wrench.fixed_rows::<3>(3).into_owned();
-        let g_body = r.transpose() * Vector3::new(0.0, 0.0, -af.gravity);
-        let vd = f / af.mass - w.cross(v) + g_body;
-        let iw = af.inertia * w;
-        let wd = af.inertia.try_inverse().unwrap_or_else(Matrix3::zeros) * (tau - w.cross(&iw));
-        Vector6::new(vd.x, vd.y, vd.z, wd.x, wd.y, wd.z)
-    }
-
-    /// Body wrench of the rotors and the external loads at attitude `r`.
-    fn total_wrench(&self, r: &Matrix3<f64>, ext: &ExternalLoads) -> Vector6<f64> {
-        let mut w = self.airframe.wrench(&self.thrusts()) + ext.wrench_body;
-        let fw = r.transpose() * ext.force_world;
-        w[0] += fw.x;
-        w[1] += fw.y;
-        w[2] += fw.z;
-        w
-    }
-
     /// Advances one step `config.dt_s` with rotor commands `cmd` (N, clamped to `[0, f_max]`;
     /// non-finite commands count as 0) and loads `ext`.
     pub fn step(&mut self, cmd: &[f64; 6], ext: &ExternalLoads) -> Option<ContactEvent> {
@@ -229,8 +251,8 @@ impl Plant {
 
         let mut event = None;
         if self.landed {
-            let wrench = self.total_wrench(&self.state.r, ext);
-            let up = (self.state.r * wrench.fixed_rows::<3>(0)).z;
+            let dynamics = Dynamics::new(&self.airframe, &self.thrusts(), ext);
+            let up = (self.state.r * dynamics.force_body(&self.state.r)).z;
             if up > self.airframe.mass * self.airframe.gravity {
                 self.landed = false;
                 event = Some(ContactEvent::Liftoff);
@@ -241,34 +263,21 @@ impl Plant {
             }
         }
 
-        // Munthe-Kaas RK4 on SE(3) × ℝ⁶: y = (g, V), ġ = g V̂, V̇ = a(R, V).
+        // Fourth-order Munthe-Kaas step on SE(3) × ℝ⁶ (the core's integrator), the rotor
+        // thrusts and loads held over the step.
+        let dynamics = Dynamics::new(&self.airframe, &self.thrusts(), ext);
         let s0 = self.state;
-        let v0 = s0.twist();
-        let eval = |u: &Vector6<f64>, du: &Vector6<f64>| -> (Vector6<f64>, Vector6<f64>) {
-            let (dr, _) = exp_se3(u);
-            let r = s0.r * dr;
-            let vv = v0 + du;
-            let lin = vv.fixed_rows::<3>(0).into_owned();
-            let ang = vv.fixed_rows::<3>(3).into_owned();
-            let wrench = self.total_wrench(&r, ext);
-            (dexp_inv_body(u, &vv), self.accel(&r, &lin, &ang, &wrench))
+        let Ok(next) = ClosedLoopState::new(s0.r, s0.p, s0.twist()).step(&dynamics, h) else {
+            // Keep the last finite state rather than propagate NaN; the caller sees no motion.
+            return event;
         };
-        let z = Vector6::zeros();
-        let (k1, a1) = eval(&z, &z);
-        let (k2, a2) = eval(&(k1 * (h / 2.0)), &(a1 * (h / 2.0)));
-        let (k3, a3) = eval(&(k2 * (h / 2.0)), &(a2 * (h / 2.0)));
-        let (k4, a4) = eval(&(k3 * h), &(a3 * h));
-        let theta = (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-        let dv = (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
-        let (dr, dp) = exp_se3(&theta);
         let mut s1 = RigidState {
-            r: reorthonormalize(&(s0.r * dr)),
-            p: s0.p + s0.r * dp,
-            v: s0.v + dv.fixed_rows::<3>(0),
-            w: s0.w + dv.fixed_rows::<3>(3),
+            r: next.rot,
+            p: next.pos,
+            v: next.twist.fixed_rows::<3>(0).into_owned(),
+            w: next.twist.fixed_rows::<3>(3).into_owned(),
         };
-        let wrench = self.total_wrench(&s1.r, ext);
-        self.specific_force = wrench.fixed_rows::<3>(0) / self.airframe.mass;
+        self.specific_force = dynamics.force_body(&s1.r) / self.airframe.mass;
 
         if self.config.floor && s1.p.z < 0.0 {
             let vz = (s1.r * s1.v).z;
@@ -282,14 +291,6 @@ impl Plant {
                 event = Some(ContactEvent::Touchdown { speed_mps: -vz });
             }
         }
-        if !(s1.r.iter().all(|x| x.is_finite())
-            && s1.p.iter().all(|x| x.is_finite())
-            && s1.v.iter().all(|x| x.is_finite())
-            && s1.w.iter().all(|x| x.is_finite()))
-        {
-            // Keep the last finite state rather than propagate NaN; the caller sees no motion.
-            return event;
-        }
         self.state = s1;
         self.elapsed_s += h;
         event
@@ -299,15 +300,16 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::airframe::{StructureSpec, VehicleSpec};
-    use crate::geom::{exp_so3, from_rpy};
+    use crate::geom::from_rpy;
+    use fahex_core::lie::exp_so3;
+    use fahex_core::model::Vehicle;
 
     fn airframe(gravity: f64) -> Airframe {
-        let v = VehicleSpec {
-            gravity_m_s2: gravity,
-            ..VehicleSpec::default()
+        let v = Vehicle {
+            gravity,
+            ..Vehicle::table_3_2()
         };
-        Airframe::new(&v, &StructureSpec::default()).unwrap()
+        Airframe::experimental(&v).unwrap()
     }
 
     fn free_config(dt: f64) -> PlantConfig {

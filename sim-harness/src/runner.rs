@@ -9,9 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use fahex_core::config::InputError;
+
 use crate::link::{Endpoint, Link, Opened};
 use crate::mavio::Encoder;
-use crate::scenario::{Scenario, ScenarioError};
+use crate::scenario::Scenario;
 use crate::sim::{Sim, Summary};
 
 /// How to run.
@@ -52,7 +54,7 @@ pub enum Notice {
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error(transparent)]
-    Scenario(#[from] ScenarioError),
+    Scenario(#[from] InputError),
     #[error("cannot open the {link} link {endpoint}: {source}")]
     Link {
         link: &'static str,
@@ -106,7 +108,7 @@ pub fn run(
     if opts.as_fast_as_possible {
         scenario.real_time = false;
     }
-    scenario.validate()?;
+    scenario.validate("scenario")?;
     let real_time = scenario.real_time;
     let end_us = (scenario.duration_s * 1e6).round() as u64;
     let ll = scenario.lowlevel;

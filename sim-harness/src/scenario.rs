@@ -1,14 +1,19 @@
 //! Scenario files: the vehicle, its initial state, the operator's reference-pose schedule,
-//! disturbances, faults and run settings, read from TOML. Every field has a default; the
-//! defaults are the seed's NMPC experiment (Section 5.2): hover at (0, 0, 0.8), the y reference
-//! stepped to −1 m at 15 s and to +1 m at 25 s.
+//! disturbances, faults and run settings, read from TOML. Every key has a default (a
+//! `[vehicle]` table, when given, is a whole vehicle file); the defaults are the seed's NMPC
+//! experiment (Section 5.2): hover at (0, 0, 0.8), the y reference
+//! stepped to −1 m at 15 s and to +1 m at 25 s. The `[vehicle]` and `[structure]` tables are
+//! the core's vehicle and structure files ([`fahex_core::config`]). Errors are one line naming
+//! the file and the key.
 
 use std::path::Path;
 
+use fahex_core::config::{parse_structure, parse_vehicle, InputError, StructureFile, VehicleFile};
+use fahex_core::model::Vehicle;
 use nalgebra::{Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::airframe::{StructureSpec, VehicleSpec};
+use crate::airframe::{class_file, in_table, vehicle_file, Airframe, EXPERIMENTAL_GAMMA};
 use crate::lowlevel::LowLevelConfig;
 use crate::mocap::MocapConfig;
 use crate::operator::OperatorConfig;
@@ -97,8 +102,11 @@ pub struct Scenario {
     pub seed: u64,
     /// Rate of the state log, Hz.
     pub log_hz: f64,
-    pub vehicle: VehicleSpec,
-    pub structure: StructureSpec,
+    /// Vehicle constants, the core's vehicle-file schema (default: Table 3.2).
+    pub vehicle: VehicleFile,
+    /// Rotor layout, the core's structure-file schema (default: the experimental vehicle,
+    /// SCTR β = 0, γ = 0.4234 rad).
+    pub structure: StructureFile,
     pub initial: InitialState,
     pub plant: PlantConfig,
     pub lowlevel: LowLevelConfig,
@@ -116,8 +124,8 @@ impl Default for Scenario {
             real_time: true,
             seed: 1,
             log_hz: 100.0,
-            vehicle: VehicleSpec::default(),
-            structure: StructureSpec::default(),
+            vehicle: vehicle_file(&Vehicle::table_3_2()),
+            structure: class_file("sctr", 0.0, EXPERIMENTAL_GAMMA),
             initial: InitialState::default(),
             plant: PlantConfig::default(),
             lowlevel: LowLevelConfig::default(),
@@ -130,87 +138,120 @@ impl Default for Scenario {
     }
 }
 
-/// Errors reading a scenario.
-#[derive(Debug, thiserror::Error)]
-pub enum ScenarioError {
-    #[error("cannot read scenario {path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("scenario {path}: {message}")]
-    Parse { path: String, message: String },
-    #[error("scenario: {0}")]
-    Invalid(String),
-}
-
 impl Scenario {
-    /// Parses TOML text; `origin` names the source in error messages.
-    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            path: origin.to_string(),
-            message: e.to_string(),
+    /// Parses TOML text; `origin` names the source in error messages, which are one line and
+    /// name the key where one can be named.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, InputError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| {
+            table_error(text, origin).unwrap_or_else(|| toml_error(text, origin, &e))
         })?;
-        s.validate()?;
+        s.validate(origin)?;
         Ok(s)
     }
 
     /// Reads a scenario file.
-    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_toml(&text, &path.display().to_string())
+    pub fn load(path: &Path) -> Result<Self, InputError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| InputError::whole(&origin, format!("cannot read: {e}")))?;
+        Self::from_toml(&text, &origin)
     }
 
-    /// Checks the values a TOML schema cannot.
-    pub fn validate(&self) -> Result<(), ScenarioError> {
-        let bad = |m: &str| Err(ScenarioError::Invalid(m.to_string()));
+    /// The airframe of the `[vehicle]` and `[structure]` tables.
+    pub fn airframe(&self, origin: &str) -> Result<Airframe, InputError> {
+        Airframe::from_files(&self.vehicle, &self.structure, origin)
+    }
+
+    /// Checks the values a TOML schema cannot; errors name `origin` and the key.
+    pub fn validate(&self, origin: &str) -> Result<(), InputError> {
+        let bad = |field: String, reason: &str| Err(InputError::field(origin, field, reason));
         if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
-            return bad("duration_s must be positive");
+            return bad("duration_s".into(), "must be positive");
         }
         let dt = self.plant.dt_s;
         if !(dt.is_finite() && dt > 0.0 && dt <= 2e-3) {
             return bad(
-                "plant.dt_s must be in (0, 0.002] (at least 500 Hz; 1 kHz or faster recommended)",
+                "plant.dt_s".into(),
+                "must be in (0, 0.002] (at least 500 Hz; 1 kHz or faster recommended)",
             );
         }
         if ((dt * 1e6) - (dt * 1e6).round()).abs() > 1e-6 {
-            return bad("plant.dt_s must be a whole number of microseconds");
+            return bad(
+                "plant.dt_s".into(),
+                "must be a whole number of microseconds",
+            );
         }
         if !(self.plant.motor_tau_s.is_finite() && self.plant.motor_tau_s >= 0.0) {
-            return bad("plant.motor_tau_s must be >= 0");
+            return bad("plant.motor_tau_s".into(), "must be >= 0");
         }
-        if self.lowlevel.control_hz <= 0.0 || self.lowlevel.telemetry_hz <= 0.0 {
-            return bad("lowlevel.control_hz and lowlevel.telemetry_hz must be positive");
-        }
-        if self.mocap.rate_hz <= 0.0 {
-            return bad("mocap.rate_hz must be positive");
-        }
-        for f in &self.rotor_failures {
-            if !(1..=6).contains(&f.rotor) {
-                return bad("rotor_failures.rotor must be 1 to 6");
+        let ll = &self.lowlevel;
+        for (key, hz) in [
+            ("lowlevel.control_hz", ll.control_hz),
+            ("lowlevel.telemetry_hz", ll.telemetry_hz),
+            ("mocap.rate_hz", self.mocap.rate_hz),
+        ] {
+            if !(hz.is_finite() && hz > 0.0) {
+                return bad(key.into(), "must be positive");
             }
         }
-        for r in &self.operator.reference {
+        if !(ll.companion_timeout_s.is_finite() && ll.companion_timeout_s > 0.0) {
+            return bad("lowlevel.companion_timeout_s".into(), "must be positive");
+        }
+        for (i, f) in self.rotor_failures.iter().enumerate() {
+            if !(1..=6).contains(&f.rotor) {
+                return bad(format!("rotor_failures[{i}].rotor"), "must be 1 to 6");
+            }
+        }
+        for (i, r) in self.operator.reference.iter().enumerate() {
             if !r
                 .position_m
                 .iter()
                 .chain(r.rpy_rad.iter())
                 .all(|x| x.is_finite())
             {
-                return bad("operator.reference entries must be finite");
+                return bad(format!("operator.reference[{i}]"), "must be finite");
             }
         }
-        crate::airframe::Airframe::new(&self.vehicle, &self.structure)
-            .map(|_| ())
-            .map_err(|e| ScenarioError::Invalid(format!("vehicle/structure: {e}")))
+        self.airframe(origin).map(|_| ())
     }
 
     /// The built-in default as TOML (a starting point for custom scenarios).
     pub fn default_toml() -> String {
         toml::to_string_pretty(&Scenario::default()).unwrap_or_default()
+    }
+}
+
+/// A TOML or schema error as one line with its position.
+fn toml_error(src: &str, origin: &str, e: &toml::de::Error) -> InputError {
+    let msg = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
+    match e.span() {
+        Some(span) => {
+            let before = &src[..span.start.min(src.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+            InputError::whole(origin, format!("line {line}, column {col}: {msg}"))
+        }
+        None => InputError::whole(origin, msg),
+    }
+}
+
+/// The core's verdict on the `[vehicle]` and `[structure]` tables of `src`, which names the
+/// key (`vehicle.arm_m`, `structure.rotors[1].spin`); `None` when they are fine or absent.
+fn table_error(src: &str, origin: &str) -> Option<InputError> {
+    let table: toml::Table = src.parse().ok()?;
+    let text = |key: &str| Some(toml::to_string(table.get(key)?.as_table()?).ok());
+    let vehicle = match text("vehicle") {
+        Some(Some(t)) => match parse_vehicle(&t, origin) {
+            Ok(v) => v,
+            Err(e) => return Some(in_table(e, "vehicle")),
+        },
+        _ => Vehicle::table_3_2(),
+    };
+    match text("structure") {
+        Some(Some(t)) => parse_structure(&t, &vehicle, origin)
+            .err()
+            .map(|e| in_table(e, "structure")),
+        _ => None,
     }
 }
 
@@ -273,7 +314,7 @@ mod tests {
         assert_eq!((r[0].at_s, r[0].position_m), (0.0, [0.0, 0.0, 0.8]));
         assert_eq!((r[1].at_s, r[1].position_m), (15.0, [0.0, -1.0, 0.8]));
         assert_eq!((r[2].at_s, r[2].position_m), (25.0, [0.0, 1.0, 0.8]));
-        s.validate().unwrap();
+        s.validate("x").unwrap();
     }
 
     #[test]
@@ -291,8 +332,106 @@ mod tests {
         assert_eq!(s.duration_s, 5.0);
         assert_eq!(s.mocap.latency_s, 0.05);
         assert_eq!(s.mocap.rate_hz, 100.0);
-        assert!(Scenario::from_toml("durationn_s = 5.0", "x").is_err());
-        assert!(Scenario::from_toml("[[rotor_failures]]\nrotor = 7\nat_s = 1.0", "x").is_err());
+    }
+
+    /// The first error of `text`, as (field, message).
+    fn error(text: &str) -> (Option<String>, String) {
+        let e = Scenario::from_toml(text, "sc.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(!msg.contains('\n'), "{msg}");
+        assert!(msg.starts_with("sc.toml: "), "{msg}");
+        (e.field, msg)
+    }
+
+    #[test]
+    fn errors_are_one_line_and_name_the_key() {
+        const VEHICLE: &str =
+            "[vehicle]\nmass_kg = 0.63\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\n\
+                               arm_m = 0.11\nkappa_m = 0.016\nf_max_n = 3.0\n";
+        // The vehicle and structure tables are the core's file schema, checked by the core.
+        let cases = [
+            (
+                format!("{VEHICLE}colour = 1\n"),
+                "vehicle.colour",
+                "unknown field",
+            ),
+            (
+                VEHICLE.replace("arm_m = 0.11\n", ""),
+                "vehicle.arm_m",
+                "missing",
+            ),
+            (
+                VEHICLE.replace("0.63", "-1"),
+                "vehicle.mass_kg",
+                "must be positive",
+            ),
+            (
+                "[vehicle]\nmass_kg = 0.7\n".into(),
+                "vehicle.inertia_kg_m2",
+                "missing",
+            ),
+            (
+                "[structure]\nclass = \"xctr\"\nbeta = 0.0\ngamma = 0.4\n".into(),
+                "structure.class",
+                "unknown class",
+            ),
+            (
+                "[structure]\nclass = \"sctr\"\nbeta = 0.0\ngamma = 0.0\n".into(),
+                "structure",
+                "not fully actuated",
+            ),
+            (
+                "[structure]\nclass = \"sctr\"\nbeta = 0.0\n".into(),
+                "structure.gamma",
+                "missing",
+            ),
+            ("duration_s = -1.0\n".into(), "duration_s", "positive"),
+            ("[plant]\ndt_s = 0.01\n".into(), "plant.dt_s", "(0, 0.002]"),
+            (
+                "[lowlevel]\ncompanion_timeout_s = 0.0\n".into(),
+                "lowlevel.companion_timeout_s",
+                "positive",
+            ),
+            (
+                "[[rotor_failures]]\nrotor = 7\nat_s = 1.0\n".into(),
+                "rotor_failures[0].rotor",
+                "1 to 6",
+            ),
+        ];
+        for (text, field, reason) in cases {
+            let (f, msg) = error(&text);
+            assert_eq!(f.as_deref(), Some(field), "{msg}");
+            assert!(msg.contains(reason), "{msg}");
+        }
+        // Rotor tables: the core names the rotor.
+        let v = Vehicle::table_3_2();
+        let s = fahex_core::model::Structure::okuma(&v).unwrap();
+        let mut text = String::new();
+        for (i, r) in s.rotors.iter().enumerate() {
+            let (p, a) = (r.pos, r.axis());
+            let spin = if i == 4 { 3 } else { r.spin };
+            text += &format!(
+                "[[structure.rotors]]\npos = [{}, {}, {}]\naxis = [{}, {}, {}]\nspin = {spin}\n",
+                p.x, p.y, p.z, a.x, a.y, a.z
+            );
+        }
+        let (f, msg) = error(&text);
+        assert_eq!(f.as_deref(), Some("structure.rotors[4].spin"), "{msg}");
+        let okuma = Scenario::from_toml(&text.replace("spin = 3", "spin = 1"), "sc.toml").unwrap();
+        let af = okuma.airframe("sc.toml").unwrap();
+        let d = (af.allocator.matrix() - fahex_core::alloc::allocation_matrix(&s)).norm();
+        assert!(d < 1e-12, "{d}");
+        // Elsewhere: the position of the offending key.
+        let (f, msg) = error("seed = 1\ndurationn_s = 5.0\n");
+        assert_eq!(f, None);
+        assert!(
+            msg.starts_with("sc.toml: line 2, column 1: unknown field"),
+            "{msg}"
+        );
+        let (_, msg) = error("[mocap]\nlatency_s = \"slow\"\n");
+        assert!(msg.starts_with("sc.toml: line 2, column 13: "), "{msg}");
+        let (_, msg) = error("duration_s 5\n");
+        assert!(msg.starts_with("sc.toml: line 1, column"), "{msg}");
     }
 
     #[test]

@@ -6,11 +6,11 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 
+use fahex_core::config::InputError;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use crate::airframe::Airframe;
 use crate::geom::{from_rpy, rpy};
 use crate::lowlevel::LowLevel;
 use crate::mavio::{LinkStats, Msg};
@@ -18,7 +18,7 @@ use crate::metrics::{self, FlightMetrics, Sample};
 use crate::mocap::{Mocap, MocapSample};
 use crate::operator::Operator;
 use crate::plant::{ContactEvent, ExternalLoads, Plant, RigidState};
-use crate::scenario::{Disturbances, Scenario, ScenarioError};
+use crate::scenario::{Disturbances, Scenario};
 
 /// Messages waiting to be sent, per link.
 #[derive(Debug, Default)]
@@ -94,10 +94,9 @@ ref_x_m,ref_y_m,ref_z_m,ref_roll_rad,ref_pitch_rad,ref_yaw_rad";
 
 impl Sim {
     /// Builds the world of `scenario` at t = 0.
-    pub fn new(scenario: Scenario) -> Result<Self, ScenarioError> {
-        scenario.validate()?;
-        let af = Airframe::new(&scenario.vehicle, &scenario.structure)
-            .map_err(|e| ScenarioError::Invalid(format!("vehicle/structure: {e}")))?;
+    pub fn new(scenario: Scenario) -> Result<Self, InputError> {
+        scenario.validate("scenario")?;
+        let af = scenario.airframe("scenario")?;
         let i = &scenario.initial;
         let r = from_rpy(&Vector3::from(i.rpy_rad));
         let state = RigidState {

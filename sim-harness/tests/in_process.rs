@@ -4,16 +4,15 @@
 mod common;
 
 use common::{arm, companion, heartbeat, setpoint};
-use fahex_sim::frames::rotation_from_quat_ned_frd;
-use fahex_sim::geom::{hat3, rotation_distance};
-use fahex_sim::lowlevel::{FailsafeReason, LowLevelEvent};
+use fahex_sim::core::frames::quat_from_ned_frd;
+use fahex_sim::geom::rotation_distance;
 use fahex_sim::mavio::Msg;
 use fahex_sim::mocap::Window;
 use fahex_sim::operator::ReferencePose;
 use fahex_sim::scenario::{RotorFailure, Scenario};
 use fahex_sim::sim::Sim;
 use mavlink::dialects::common::{MavModeFlag, MavResult};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 fn sim_with(f: impl FnOnce(&mut Scenario)) -> Sim {
     let mut s = Scenario {
@@ -48,13 +47,60 @@ fn companion_command(sim: &Sim, p_ref: Vector3<f64>) -> Msg {
     // ω = -k vee(Rᵀ - R)/2 for R_ref = I.
     let e = s.r - s.r.transpose();
     let e = Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)]) * 0.5;
-    let _ = hat3;
     setpoint(f_body, -e * 5.0, af.f_max)
 }
 
 fn step_for(sim: &mut Sim, seconds: f64) {
     let end = sim.now_us() + (seconds * 1e6) as u64;
     sim.run_until(end);
+}
+
+/// The world attitude (z-up) of a MAVLink quaternion (FRD → NED).
+fn rotation_of(q: [f32; 4]) -> Matrix3<f64> {
+    let q = quat_from_ned_frd(q.map(f64::from));
+    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+        .to_rotation_matrix()
+        .into_inner()
+}
+
+/// What the companion sends at 20 Hz for `seconds` while the vehicle hovers in place.
+#[derive(Clone, Copy)]
+struct Sends {
+    heartbeat: bool,
+    setpoint: bool,
+}
+
+/// Runs `seconds` with the companion sending what `sends` says each 50 ms (hover force, zero
+/// rate); returns the time of the last message it sent, s.
+fn companion_for(sim: &mut Sim, seconds: f64, sends: Sends) -> f64 {
+    let af = sim.plant.airframe.clone();
+    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
+    let mut last = sim.now_s();
+    for _ in 0..(seconds / 0.05).round() as usize {
+        if sends.heartbeat {
+            sim.handle_autopilot(&companion(), &heartbeat());
+        }
+        if sends.setpoint {
+            sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
+        }
+        last = sim.now_s();
+        step_for(sim, 0.05);
+    }
+    last
+}
+
+const BOTH: Sends = Sends {
+    heartbeat: true,
+    setpoint: true,
+};
+
+/// The failsafe events so far, as (time, reason).
+fn failsafes(sim: &Sim) -> Vec<(f64, String)> {
+    sim.events()
+        .iter()
+        .filter(|e| e.detail["event"] == "failsafe")
+        .map(|e| (e.t_s, e.detail["reason"].as_str().unwrap_or("").to_string()))
+        .collect()
 }
 
 #[test]
@@ -126,7 +172,7 @@ fn arming_is_acknowledged_and_the_rate_loop_tracks_the_command_with_force_feedfo
         panic!()
     };
     assert!((a.yawspeed + 0.5).abs() < 0.01);
-    let r = rotation_from_quat_ned_frd(&[a.q1, a.q2, a.q3, a.q4]).unwrap();
+    let r = rotation_of([a.q1, a.q2, a.q3, a.q4]);
     // The last report is at most one telemetry period (5 ms at 0.5 rad/s) old.
     assert!(rotation_distance(&r, &s.r) < 3e-3);
 }
@@ -135,27 +181,17 @@ fn arming_is_acknowledged_and_the_rate_loop_tracks_the_command_with_force_feedfo
 fn failsafe_stops_the_rotors_within_timeout_plus_one_control_period() {
     let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 2.0]);
     arm_sim(&mut sim);
-    let af = sim.plant.airframe.clone();
-    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
-    let mut last_sp = 0.0;
-    for _ in 0..20 {
-        sim.handle_autopilot(&companion(), &heartbeat());
-        sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
-        last_sp = sim.now_s();
-        step_for(&mut sim, 0.05);
-    }
+    let last = companion_for(&mut sim, 1.0, BOTH);
     assert!(sim.lowlevel.output().iter().all(|f| *f > 0.5));
     sim.outbox.autopilot.clear();
+    // The companion falls silent.
     step_for(&mut sim, 0.6);
-    let fs: Vec<_> = sim
-        .events()
-        .iter()
-        .filter(|e| e.detail["event"] == "failsafe")
-        .collect();
-    assert_eq!(fs.len(), 1);
-    assert_eq!(fs[0].detail["reason"], "setpoint_timeout");
-    let delay = fs[0].t_s - last_sp;
-    let timeout = sim.scenario.lowlevel.setpoint_timeout_s;
+    let fs = failsafes(&sim);
+    assert_eq!(fs.len(), 1, "{fs:?}");
+    assert_eq!(fs[0].1, "companion_timeout");
+    let delay = fs[0].0 - last;
+    let timeout = sim.scenario.lowlevel.companion_timeout_s;
+    assert_eq!(timeout, 0.3);
     assert!(
         delay > timeout && delay <= timeout + 1.0 / 400.0 + 1e-9,
         "delay {delay}"
@@ -164,31 +200,62 @@ fn failsafe_stops_the_rotors_within_timeout_plus_one_control_period() {
     assert_eq!(sim.lowlevel.output(), [0.0; 6]);
     // The thrust decays with the motor lag: 0.3 s after the failsafe, nearly nothing.
     assert!(sim.plant.thrusts().iter().all(|f| *f < 0.01));
-    assert!(sim.outbox.autopilot.iter().any(
-        |m| matches!(m, Msg::STATUSTEXT(t) if t.text.to_str().unwrap_or("").contains("failsafe"))
-    ));
+    assert!(sim
+        .outbox
+        .autopilot
+        .iter()
+        .any(|m| matches!(m, Msg::STATUSTEXT(t)
+        if t.text.to_str().unwrap_or("").contains("failsafe: companion silent"))));
     assert!(sim.outbox.autopilot.iter().any(|m| matches!(m, Msg::HEARTBEAT(h) if !h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED))));
 }
 
 #[test]
-fn heartbeat_silence_also_triggers_the_failsafe() {
+fn heartbeats_without_setpoints_stop_the_rotors_after_the_same_timeout() {
     let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 2.0]);
     arm_sim(&mut sim);
-    let af = sim.plant.airframe.clone();
-    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
-    for _ in 0..40 {
-        sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
-        step_for(&mut sim, 0.05);
-    }
-    let e = sim
-        .events()
-        .iter()
-        .find(|e| e.detail["event"] == "failsafe")
-        .expect("failsafe");
-    assert_eq!(e.detail["reason"], "heartbeat_timeout");
-    let t = sim.scenario.lowlevel.heartbeat_timeout_s;
-    assert!(e.t_s > t && e.t_s <= t + 1.0 / 400.0 + 1e-9);
-    let _ = (FailsafeReason::HeartbeatTimeout, LowLevelEvent::Armed);
+    let last_setpoint = companion_for(&mut sim, 1.0, BOTH);
+    // Heartbeats keep the link alive, but without setpoints the rotors stop.
+    let only_heartbeats = Sends {
+        heartbeat: true,
+        setpoint: false,
+    };
+    companion_for(&mut sim, 1.0, only_heartbeats);
+    let fs = failsafes(&sim);
+    assert_eq!(fs.len(), 1, "{fs:?}");
+    assert_eq!(fs[0].1, "setpoint_timeout");
+    let delay = fs[0].0 - last_setpoint;
+    assert!(delay > 0.3 && delay <= 0.3 + 1.0 / 400.0 + 1e-9, "{delay}");
+    assert!(!sim.lowlevel.armed() && !sim.lowlevel.companion_silent(sim.now_us()));
+}
+
+#[test]
+fn setpoints_alone_keep_the_companion_link_alive() {
+    let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 2.0]);
+    arm_sim(&mut sim);
+    let only_setpoints = Sends {
+        heartbeat: false,
+        setpoint: true,
+    };
+    companion_for(&mut sim, 2.0, only_setpoints);
+    assert_eq!(failsafes(&sim), vec![]);
+    assert!(sim.lowlevel.armed());
+    assert!(sim.lowlevel.output().iter().all(|f| *f > 0.5));
+}
+
+#[test]
+fn a_companion_heartbeating_at_2_hz_can_arm_between_its_heartbeats() {
+    let mut sim = sim_with(|s| s.initial.position_m = [0.0, 0.0, 2.0]);
+    sim.handle_autopilot(&companion(), &heartbeat());
+    step_for(&mut sim, 0.45);
+    // Disarmed, a silent companion changes nothing; arming restarts both timers.
+    assert!(sim.lowlevel.companion_silent(sim.now_us()));
+    sim.handle_autopilot(&companion(), &arm(true));
+    assert!(sim.lowlevel.armed());
+    step_for(&mut sim, 0.25);
+    assert!(sim.lowlevel.armed());
+    companion_for(&mut sim, 1.0, BOTH);
+    assert_eq!(failsafes(&sim), vec![]);
+    assert!(sim.lowlevel.armed());
 }
 
 #[test]
@@ -291,7 +358,6 @@ fn closed_loop_flight_takes_off_follows_the_schedule_and_reports_metrics() {
         "{}",
         s.metrics.peak_tilt_rad
     );
-    let _ = Matrix3::<f64>::identity();
 }
 
 #[test]
@@ -305,13 +371,7 @@ fn a_failed_rotor_stops_producing_thrust_at_its_time() {
         }];
     });
     arm_sim(&mut sim);
-    let af = sim.plant.airframe.clone();
-    let hover = Vector3::new(0.0, 0.0, af.mass * af.gravity);
-    for _ in 0..20 {
-        sim.handle_autopilot(&companion(), &heartbeat());
-        sim.handle_autopilot(&companion(), &setpoint(hover, Vector3::zeros(), af.f_max));
-        step_for(&mut sim, 0.05);
-    }
+    companion_for(&mut sim, 1.0, BOTH);
     assert_eq!(sim.plant.thrusts()[2], 0.0);
     assert!(sim.plant.thrusts()[0] > 0.5);
     assert!(sim

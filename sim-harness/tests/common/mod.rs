@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use fahex_sim::frames::flip;
+use fahex_sim::core::frames::body_to_frd;
 use fahex_sim::mavio::Msg;
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavModeFlag, MavState, MavType,
@@ -44,8 +44,8 @@ pub fn arm(on: bool) -> Msg {
 
 /// SET_ATTITUDE_TARGET for body force `force` (N, body z-up) and body rate `rate` (rad/s).
 pub fn setpoint(force: Vector3<f64>, rate: Vector3<f64>, f_max: f64) -> Msg {
-    let f = flip(&force) / (6.0 * f_max);
-    let w = flip(&rate);
+    let f = body_to_frd(&force) / (6.0 * f_max);
+    let w = body_to_frd(&rate);
     Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
         time_boot_ms: 0,
         q: [1.0, 0.0, 0.0, 0.0],
