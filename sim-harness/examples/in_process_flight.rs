@@ -7,14 +7,11 @@
 
 use std::io::Write;
 
-use fahex_sim::core::frames::body_to_frd;
 use fahex_sim::mavio::Msg;
 use fahex_sim::scenario::Scenario;
 use fahex_sim::sim::Sim;
-use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavCmd, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
-};
-use mavlink::MavHeader;
+use fahex_sim::standin::{arm, companion, heartbeat, PdCompanion};
+use mavlink::dialects::common::MavCmd;
 use nalgebra::Vector3;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -28,10 +25,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let end_us = (scenario.duration_s * 1e6) as u64;
     let mut sim = Sim::new(scenario)?;
     sim.set_log(Box::new(std::fs::File::create(dir.join("state.csv"))?))?;
-    let me = MavHeader {
-        system_id: 1,
-        component_id: 191,
-        sequence: 0,
+    let me = companion();
+    let pd = PdCompanion {
+        kp: 4.0,
+        kd: 3.0,
+        k_att: 2.5,
+        max_accel_mps2: 2.0,
     };
     let mut armed = false;
     while sim.now_us() < end_us {
@@ -46,42 +45,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         sim.outbox.autopilot.clear();
         sim.outbox.mocap.clear();
-        sim.handle_autopilot(&me, &Msg::HEARTBEAT(HEARTBEAT_DATA::default()));
+        sim.handle_autopilot(&me, &heartbeat());
         if armed && !sim.lowlevel.armed() {
-            sim.handle_autopilot(
-                &me,
-                &Msg::COMMAND_LONG(COMMAND_LONG_DATA {
-                    param1: 1.0,
-                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                    target_system: 1,
-                    target_component: 1,
-                    ..COMMAND_LONG_DATA::default()
-                }),
-            );
+            sim.handle_autopilot(&me, &arm(true));
         }
         if let (true, Some(r)) = (armed, sim.operator.reference_at(t)) {
-            let s = *sim.plant.state();
-            let af = &sim.plant.airframe;
-            let a = (Vector3::from(r.position_m) - s.p) * 4.0 - s.world_velocity() * 3.0;
-            let a = a.map(|x| x.clamp(-2.0, 2.0));
-            let f_body = s.r.transpose() * (a + Vector3::new(0.0, 0.0, af.gravity)) * af.mass;
-            let e = s.r - s.r.transpose();
-            let w = -Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)]) * 2.5;
-            let f = body_to_frd(&f_body) / (6.0 * af.f_max);
-            let w = body_to_frd(&w);
-            sim.handle_autopilot(
-                &me,
-                &Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
-                    body_roll_rate: w.x as f32,
-                    body_pitch_rate: w.y as f32,
-                    body_yaw_rate: w.z as f32,
-                    target_system: 1,
-                    target_component: 1,
-                    type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-                    thrust_body: [f.x as f32, f.y as f32, f.z as f32],
-                    ..SET_ATTITUDE_TARGET_DATA::default()
-                }),
+            let cmd = pd.command(
+                sim.plant.state(),
+                &sim.plant.airframe,
+                &Vector3::from(r.position_m),
             );
+            sim.handle_autopilot(&me, &cmd);
         }
         let next = sim.now_us() + 50_000;
         sim.run_until(next);

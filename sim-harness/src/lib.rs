@@ -5,7 +5,8 @@
 //! the motion-capture system ([`mocap`]) and the operator at the ground station
 //! ([`operator`]). Each is a plain type with a `step`-style API on a virtual clock; [`sim`]
 //! ties them together without I/O, and [`runner`] is the thin shell that connects them to real
-//! links ([`link`]) in real time or as fast as possible.
+//! links ([`link`]) in real time or as fast as possible. [`standin`] is a stand-in companion
+//! for in-process runs.
 //!
 //! Frames: world z-up (x north, y west, z up), body z along the untilted thrust; MAVLink's
 //! NED/FRD appears only where messages are built or read (the core's
@@ -25,5 +26,6 @@ pub mod rng;
 pub mod runner;
 pub mod scenario;
 pub mod sim;
+pub mod standin;
 
 pub use fahex_core as core;

@@ -389,6 +389,26 @@ mod tests {
         }
     }
 
+    /// Sends `msg` from `from` every 5 ms until `to` receives something (at most 1 s); what
+    /// `to` received.
+    fn exchange(
+        from: &mut Link,
+        to: &mut Link,
+        enc: &mut Encoder,
+        msg: &Msg,
+    ) -> Vec<(MavHeader, Msg)> {
+        let mut got = Vec::new();
+        for _ in 0..200 {
+            from.send(enc, msg);
+            got.extend(to.poll());
+            if !got.is_empty() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        got
+    }
+
     #[test]
     fn tcp_links_carry_frames_both_ways() {
         let (mut server, opened) = Link::open(&Endpoint::TcpIn("127.0.0.1:0".into())).unwrap();
@@ -398,27 +418,11 @@ mod tests {
         let (mut client, _) = Link::open(&Endpoint::TcpOut(addr.to_string())).unwrap();
         let mut enc = Encoder::new(1, 191);
         let hb = Msg::HEARTBEAT(HEARTBEAT_DATA::default());
-        let mut got = Vec::new();
-        for _ in 0..200 {
-            client.send(&mut enc, &hb);
-            got.extend(server.poll());
-            if !got.is_empty() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        let got = exchange(&mut client, &mut server, &mut enc, &hb);
         assert_eq!(got[0].1, hb);
         assert_eq!(got[0].0.component_id, 191);
         // And back to the client.
-        let mut back = Vec::new();
-        for _ in 0..200 {
-            server.send(&mut enc, &hb);
-            back.extend(client.poll());
-            if !back.is_empty() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        let back = exchange(&mut server, &mut client, &mut enc, &hb);
         assert_eq!(back[0].1, hb);
     }
 }

@@ -168,11 +168,7 @@ mod tests {
         // y(t) = 1 - e^{-t/τ}: rise 10→90 % = τ ln 9, 5 % settling = τ ln 20, no overshoot.
         let tau = 0.5;
         let dt = 1e-3;
-        let refs = [ReferencePose {
-            at_s: 0.0,
-            position_m: [0.0, 1.0, 0.0],
-            rpy_rad: [0.0; 3],
-        }];
+        let refs = [ReferencePose::level(0.0, [0.0, 1.0, 0.0])];
         let samples: Vec<Sample> = (0..10_000)
             .map(|i| {
                 let t = i as f64 * dt;

@@ -31,6 +31,16 @@ pub struct ReferencePose {
 }
 
 impl ReferencePose {
+    /// Hold `position_m` (m) level with zero yaw from `at_s` (s) on.
+    pub fn level(at_s: f64, position_m: [f64; 3]) -> Self {
+        Self {
+            at_s,
+            position_m,
+            rpy_rad: [0.0; 3],
+        }
+    }
+
+    /// The reference attitude (body → world).
     pub fn rotation(&self) -> Matrix3<f64> {
         from_rpy(&Vector3::from(self.rpy_rad))
     }
@@ -70,21 +80,9 @@ impl Default for OperatorConfig {
             target_system: 1,
             target_component: 0,
             reference: vec![
-                ReferencePose {
-                    at_s: 0.0,
-                    position_m: [0.0, 0.0, 0.8],
-                    rpy_rad: [0.0; 3],
-                },
-                ReferencePose {
-                    at_s: 15.0,
-                    position_m: [0.0, -1.0, 0.8],
-                    rpy_rad: [0.0; 3],
-                },
-                ReferencePose {
-                    at_s: 25.0,
-                    position_m: [0.0, 1.0, 0.8],
-                    rpy_rad: [0.0; 3],
-                },
+                ReferencePose::level(0.0, [0.0, 0.0, 0.8]),
+                ReferencePose::level(15.0, [0.0, -1.0, 0.8]),
+                ReferencePose::level(25.0, [0.0, 1.0, 0.8]),
             ],
         }
     }
@@ -106,6 +104,11 @@ enum ArmState {
     Idle,
     Pending { arm: bool, next_us: u64 },
     Done,
+}
+
+/// A fixed-size MAVLink text field as a string: NUL padding removed, empty if not UTF-8.
+fn text_of<E>(field: Result<&str, E>) -> String {
+    field.unwrap_or("").trim_end_matches('\0').to_string()
 }
 
 /// The ground-station operator.
@@ -300,27 +303,16 @@ impl Operator {
                 ));
             }
             Msg::STATUSTEXT(s) => {
-                let text = s
-                    .text
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
                 self.events.push((
                     now_us,
                     OperatorEvent::CompanionText {
                         severity: format!("{:?}", s.severity),
-                        text,
+                        text: text_of(s.text.to_str()),
                     },
                 ));
             }
             Msg::NAMED_VALUE_FLOAT(v) => {
-                let name = v
-                    .name
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
+                let name = text_of(v.name.to_str());
                 match self.named_values.iter_mut().find(|(n, _)| *n == name) {
                     Some(e) => e.1 = v.value,
                     None => self.named_values.push((name, v.value)),

@@ -182,26 +182,25 @@ impl Sim {
         self.drain_operator_events();
     }
 
-    fn drain_lowlevel_events(&mut self) {
-        for (t, e) in self.lowlevel.take_events() {
-            let detail = serde_json::to_value(e).unwrap_or_default();
+    /// Logs events stamped in µs from `source`.
+    fn log_events<E: Serialize>(&mut self, source: &'static str, events: Vec<(u64, E)>) {
+        for (t, e) in events {
             self.events.push(Event {
                 t_s: t as f64 * 1e-6,
-                source: "lowlevel",
-                detail,
+                source,
+                detail: serde_json::to_value(e).unwrap_or_default(),
             });
         }
     }
 
+    fn drain_lowlevel_events(&mut self) {
+        let events = self.lowlevel.take_events();
+        self.log_events("lowlevel", events);
+    }
+
     fn drain_operator_events(&mut self) {
-        for (t, e) in self.operator.take_events() {
-            let detail = serde_json::to_value(e).unwrap_or_default();
-            self.events.push(Event {
-                t_s: t as f64 * 1e-6,
-                source: "operator",
-                detail,
-            });
-        }
+        let events = self.operator.take_events();
+        self.log_events("operator", events);
     }
 
     /// Advances the world by one plant step.

@@ -1,9 +1,6 @@
 //! The harness driven in-process on its virtual clock: a test companion plays the firmware's
 //! role on the low-level link.
 
-mod common;
-
-use common::{arm, companion, heartbeat, setpoint};
 use fahex_sim::core::frames::quat_from_ned_frd;
 use fahex_sim::geom::rotation_distance;
 use fahex_sim::mavio::Msg;
@@ -11,6 +8,7 @@ use fahex_sim::mocap::Window;
 use fahex_sim::operator::ReferencePose;
 use fahex_sim::scenario::{RotorFailure, Scenario};
 use fahex_sim::sim::Sim;
+use fahex_sim::standin::{arm, companion, heartbeat, setpoint, PdCompanion};
 use mavlink::dialects::common::{MavModeFlag, MavResult};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
@@ -35,20 +33,13 @@ fn arm_sim(sim: &mut Sim) -> MavResult {
     ack.expect("COMMAND_ACK")
 }
 
-/// A test companion with full state knowledge: PD on position with gravity feed-forward in the
-/// world frame, attitude error mapped to a body rate. Returns the SET_ATTITUDE_TARGET.
-fn companion_command(sim: &Sim, p_ref: Vector3<f64>) -> Msg {
-    let s = *sim.plant.state();
-    let af = &sim.plant.airframe;
-    let v = s.world_velocity();
-    let a = (p_ref - s.p) * 4.0 - v * 3.0;
-    let f_world = (a + Vector3::new(0.0, 0.0, af.gravity)) * af.mass;
-    let f_body = s.r.transpose() * f_world;
-    // ω = -k vee(Rᵀ - R)/2 for R_ref = I.
-    let e = s.r - s.r.transpose();
-    let e = Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)]) * 0.5;
-    setpoint(f_body, -e * 5.0, af.f_max)
-}
+/// A companion with full state knowledge: PD on position with gravity feed-forward.
+const PD: PdCompanion = PdCompanion {
+    kp: 4.0,
+    kd: 3.0,
+    k_att: 5.0,
+    max_accel_mps2: f64::INFINITY,
+};
 
 fn step_for(sim: &mut Sim, seconds: f64) {
     let end = sim.now_us() + (seconds * 1e6) as u64;
@@ -313,16 +304,8 @@ fn closed_loop_flight_takes_off_follows_the_schedule_and_reports_metrics() {
     let mut sim = sim_with(|s| {
         s.duration_s = 12.0;
         s.operator.reference = vec![
-            ReferencePose {
-                at_s: 0.0,
-                position_m: [0.0, 0.0, 0.8],
-                rpy_rad: [0.0; 3],
-            },
-            ReferencePose {
-                at_s: 6.0,
-                position_m: [0.0, -1.0, 0.8],
-                rpy_rad: [0.0; 3],
-            },
+            ReferencePose::level(0.0, [0.0, 0.0, 0.8]),
+            ReferencePose::level(6.0, [0.0, -1.0, 0.8]),
         ];
     });
     arm_sim(&mut sim);
@@ -334,7 +317,7 @@ fn closed_loop_flight_takes_off_follows_the_schedule_and_reports_metrics() {
             Vector3::new(0.0, -1.0, 0.8)
         };
         sim.handle_autopilot(&companion(), &heartbeat());
-        let cmd = companion_command(&sim, p_ref);
+        let cmd = PD.command(sim.plant.state(), &sim.plant.airframe, &p_ref);
         sim.handle_autopilot(&companion(), &cmd);
         step_for(&mut sim, 0.05);
     }

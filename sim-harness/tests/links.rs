@@ -2,21 +2,19 @@
 //! (ephemeral ports), real MAVLink framing and CRCs. Timing bounds are generous or use the
 //! simulation's own timestamps, so a slow machine does not fail them.
 
-mod common;
-
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Lines, Read, Write};
 use std::net::UdpSocket;
-use std::process::{Command, Stdio};
+use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
-use common::{arm, heartbeat, setpoint};
 use fahex_sim::link::{Endpoint, Opened};
 use fahex_sim::mavio::{Decoder, Encoder, Msg};
 use fahex_sim::mocap::Window;
 use fahex_sim::runner::{run, Notice, RunOptions};
 use fahex_sim::scenario::Scenario;
+use fahex_sim::standin::{arm, heartbeat, setpoint};
 use mavlink::dialects::common::{MavModeFlag, MavResult, COMMAND_ACK_DATA};
 use nalgebra::Vector3;
 
@@ -44,31 +42,93 @@ fn read_until(
     false
 }
 
+/// Links of a run whose peer talks to the low-level controller over UDP (bound to an ephemeral
+/// port, told in the `bound` line) and discards the mocap stream.
+const UDP_AUTOPILOT: &[&str] = &[
+    "--autopilot",
+    "udpin:127.0.0.1:0",
+    "--mocap",
+    "udpout:127.0.0.1:9",
+];
+
+/// The `sim-harness run … --json` binary, started and read up to its `started` line.
+struct Harness {
+    child: Child,
+    lines: Lines<BufReader<ChildStdout>>,
+    /// The JSON lines before `started` (one per opened link).
+    opened: Vec<serde_json::Value>,
+}
+
+impl Harness {
+    fn start(args: &[&str], piped_stdin: bool) -> Self {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_sim-harness"));
+        cmd.arg("run")
+            .args(args)
+            .arg("--json")
+            .stdout(Stdio::piped());
+        if piped_stdin {
+            cmd.stdin(Stdio::piped());
+        }
+        let mut child = cmd.spawn().unwrap();
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let mut opened = Vec::new();
+        for line in lines.by_ref() {
+            let v: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
+            if v["event"] == "started" {
+                break;
+            }
+            opened.push(v);
+        }
+        Self {
+            child,
+            lines,
+            opened,
+        }
+    }
+
+    /// The `key` of the opened-link line with `event` for `link`.
+    fn opened(&self, event: &str, link: &str, key: &str) -> String {
+        let v = self
+            .opened
+            .iter()
+            .find(|v| v["event"] == event && v["link"] == link)
+            .unwrap_or_else(|| panic!("no {event} line for {link}: {:?}", self.opened));
+        v[key].as_str().unwrap().to_string()
+    }
+
+    /// Reads to the end of the output; the summary object, if one came.
+    fn summary(&mut self) -> Option<serde_json::Value> {
+        let mut summary = None;
+        for line in self.lines.by_ref() {
+            let v: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
+            if v["event"] == "summary" {
+                summary = Some(v["summary"].clone());
+            }
+        }
+        summary
+    }
+}
+
 #[test]
 fn pty_peer_arms_reads_telemetry_survives_garbage_and_sees_the_failsafe() {
     let dir = std::env::temp_dir().join(format!("fahex-sim-pty-{}", std::process::id()));
     let mocap_sink = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sim-harness"))
-        .args(["run", "--autopilot", "pty", "--mocap"])
-        .arg(format!("udpout:{}", mocap_sink.local_addr().unwrap()))
-        .args(["--duration", "6", "--json", "--out"])
-        .arg(&dir)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let mut path = None;
-    for line in lines.by_ref() {
-        let v: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
-        if v["event"] == "pty" {
-            assert_eq!(v["link"], "autopilot");
-            path = v["path"].as_str().map(str::to_string);
-        }
-        if v["event"] == "started" {
-            break;
-        }
-    }
-    let path = path.expect("pty path line");
+    let mocap = format!("udpout:{}", mocap_sink.local_addr().unwrap());
+    let out = dir.to_str().unwrap();
+    let mut harness = Harness::start(
+        &[
+            "--autopilot",
+            "pty",
+            "--mocap",
+            &mocap,
+            "--duration",
+            "6",
+            "--out",
+            out,
+        ],
+        false,
+    );
+    let path = harness.opened("pty", "autopilot", "path");
     let mut port = serialport::new(&path, 921_600)
         .timeout(Duration::from_millis(5))
         .open_native()
@@ -162,14 +222,8 @@ fn pty_peer_arms_reads_telemetry_survives_garbage_and_sees_the_failsafe() {
     assert!(imu as f64 >= 0.9 * stamps.len() as f64);
 
     // The run ends by itself; its summary counts what it dropped.
-    let mut summary = None;
-    for line in lines {
-        let v: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
-        if v["event"] == "summary" {
-            summary = Some(v["summary"].clone());
-        }
-    }
-    assert!(child.wait().unwrap().success());
+    let summary = harness.summary();
+    assert!(harness.child.wait().unwrap().success());
     let s = summary.expect("summary line");
     let ap = &s["links"]["autopilot"];
     assert!(ap["crc_errors"].as_u64().unwrap() >= 1, "{ap}");
@@ -339,30 +393,8 @@ fn a_pymavlink_peer_can_arm_it_and_read_its_telemetry() {
         eprintln!("skipped: pymavlink not installed (pip install pymavlink)");
         return;
     }
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sim-harness"))
-        .args([
-            "run",
-            "--autopilot",
-            "udpin:127.0.0.1:0",
-            "--mocap",
-            "udpout:127.0.0.1:9",
-        ])
-        .args(["--duration", "8", "--json"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let mut addr = None;
-    for line in lines.by_ref() {
-        let v: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
-        if v["event"] == "bound" && v["link"] == "autopilot" {
-            addr = v["addr"].as_str().map(str::to_string);
-        }
-        if v["event"] == "started" {
-            break;
-        }
-    }
-    let addr = addr.expect("bound line");
+    let mut harness = Harness::start(&[UDP_AUTOPILOT, &["--duration", "8"]].concat(), false);
+    let addr = harness.opened("bound", "autopilot", "addr");
     let script = format!(
         r#"
 import json, time
@@ -393,8 +425,8 @@ print(json.dumps(dict(
         .args(["-c", &script])
         .output()
         .unwrap();
-    let _ = child.kill();
-    let _ = child.wait();
+    let _ = harness.child.kill();
+    let _ = harness.child.wait();
     assert!(
         out.status.success(),
         "{}",
@@ -411,33 +443,12 @@ print(json.dumps(dict(
 
 #[test]
 fn closing_stdin_ends_a_long_run_with_its_summary() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sim-harness"))
-        .args([
-            "run",
-            "--autopilot",
-            "udpin:127.0.0.1:0",
-            "--mocap",
-            "udpout:127.0.0.1:9",
-        ])
-        .args(["--duration", "600", "--json", "--stop-on-stdin-eof"])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    for line in lines.by_ref() {
-        if line.unwrap().contains("\"started\"") {
-            break;
-        }
-    }
+    let args = [UDP_AUTOPILOT, &["--duration", "600", "--stop-on-stdin-eof"]].concat();
+    let mut harness = Harness::start(&args, true);
     std::thread::sleep(Duration::from_millis(300));
-    drop(child.stdin.take());
-    let summary = lines
-        .map(|l| l.unwrap())
-        .find(|l| l.contains("\"summary\""))
-        .expect("summary after stdin closed");
-    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
-    let t = v["summary"]["sim_time_s"].as_f64().unwrap();
+    drop(harness.child.stdin.take());
+    let summary = harness.summary().expect("summary after stdin closed");
+    let t = summary["sim_time_s"].as_f64().unwrap();
     assert!(t > 0.0 && t < 600.0, "{t}");
-    assert!(child.wait().unwrap().success());
+    assert!(harness.child.wait().unwrap().success());
 }
