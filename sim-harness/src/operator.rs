@@ -4,6 +4,7 @@
 //! SET_ATTITUDE_TARGET, so the firmware needs no test-only input. It also listens to what the
 //! companion reports (COMMAND_ACK, STATUSTEXT, NAMED_VALUE_FLOAT).
 
+use fahex_core::frames::{rot_to_ned_frd, world_to_ned};
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavResult, MavState,
     MavType, PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
@@ -13,9 +14,8 @@ use mavlink::MavHeader;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::frames::{flip, flip_rotation, quat_ned_frd};
 use crate::geom::{from_rpy, rpy};
-use crate::mavio::Msg;
+use crate::mavio::{attitude_quaternion, Msg};
 
 /// One entry of the reference-pose schedule (world z-up).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -31,6 +31,16 @@ pub struct ReferencePose {
 }
 
 impl ReferencePose {
+    /// Hold `position_m` (m) level with zero yaw from `at_s` (s) on.
+    pub fn level(at_s: f64, position_m: [f64; 3]) -> Self {
+        Self {
+            at_s,
+            position_m,
+            rpy_rad: [0.0; 3],
+        }
+    }
+
+    /// The reference attitude (body → world).
     pub fn rotation(&self) -> Matrix3<f64> {
         from_rpy(&Vector3::from(self.rpy_rad))
     }
@@ -70,21 +80,9 @@ impl Default for OperatorConfig {
             target_system: 1,
             target_component: 0,
             reference: vec![
-                ReferencePose {
-                    at_s: 0.0,
-                    position_m: [0.0, 0.0, 0.8],
-                    rpy_rad: [0.0; 3],
-                },
-                ReferencePose {
-                    at_s: 15.0,
-                    position_m: [0.0, -1.0, 0.8],
-                    rpy_rad: [0.0; 3],
-                },
-                ReferencePose {
-                    at_s: 25.0,
-                    position_m: [0.0, 1.0, 0.8],
-                    rpy_rad: [0.0; 3],
-                },
+                ReferencePose::level(0.0, [0.0, 0.0, 0.8]),
+                ReferencePose::level(15.0, [0.0, -1.0, 0.8]),
+                ReferencePose::level(25.0, [0.0, 1.0, 0.8]),
             ],
         }
     }
@@ -106,6 +104,11 @@ enum ArmState {
     Idle,
     Pending { arm: bool, next_us: u64 },
     Done,
+}
+
+/// A fixed-size MAVLink text field as a string: NUL padding removed, empty if not UTF-8.
+fn text_of<E>(field: Result<&str, E>) -> String {
+    field.unwrap_or("").trim_end_matches('\0').to_string()
 }
 
 /// The ground-station operator.
@@ -169,9 +172,9 @@ impl Operator {
     }
 
     fn reference_messages(&self, now_us: u64, r: &ReferencePose, out: &mut Vec<Msg>) {
-        let p = flip(&Vector3::from(r.position_m));
+        let p = world_to_ned(&Vector3::from(r.position_m));
         let rot = r.rotation();
-        let yaw_ned = rpy(&flip_rotation(&rot)).z;
+        let yaw_ned = rpy(&rot_to_ned_frd(&rot)).z;
         let ms = (now_us / 1000) as u32;
         out.push(Msg::SET_POSITION_TARGET_LOCAL_NED(
             SET_POSITION_TARGET_LOCAL_NED_DATA {
@@ -195,7 +198,7 @@ impl Operator {
         ));
         out.push(Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
             time_boot_ms: ms,
-            q: quat_ned_frd(&rot),
+            q: attitude_quaternion(&rot),
             type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
@@ -300,27 +303,16 @@ impl Operator {
                 ));
             }
             Msg::STATUSTEXT(s) => {
-                let text = s
-                    .text
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
                 self.events.push((
                     now_us,
                     OperatorEvent::CompanionText {
                         severity: format!("{:?}", s.severity),
-                        text,
+                        text: text_of(s.text.to_str()),
                     },
                 ));
             }
             Msg::NAMED_VALUE_FLOAT(v) => {
-                let name = v
-                    .name
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
+                let name = text_of(v.name.to_str());
                 match self.named_values.iter_mut().find(|(n, _)| *n == name) {
                     Some(e) => e.1 = v.value,
                     None => self.named_values.push((name, v.value)),

@@ -6,11 +6,11 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 
+use fahex_core::config::InputError;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use crate::airframe::Airframe;
 use crate::geom::{from_rpy, rpy};
 use crate::lowlevel::LowLevel;
 use crate::mavio::{LinkStats, Msg};
@@ -18,7 +18,7 @@ use crate::metrics::{self, FlightMetrics, Sample};
 use crate::mocap::{Mocap, MocapSample};
 use crate::operator::Operator;
 use crate::plant::{ContactEvent, ExternalLoads, Plant, RigidState};
-use crate::scenario::{Disturbances, Scenario, ScenarioError};
+use crate::scenario::{Disturbances, Scenario};
 
 /// Messages waiting to be sent, per link.
 #[derive(Debug, Default)]
@@ -94,10 +94,9 @@ ref_x_m,ref_y_m,ref_z_m,ref_roll_rad,ref_pitch_rad,ref_yaw_rad";
 
 impl Sim {
     /// Builds the world of `scenario` at t = 0.
-    pub fn new(scenario: Scenario) -> Result<Self, ScenarioError> {
-        scenario.validate()?;
-        let af = Airframe::new(&scenario.vehicle, &scenario.structure)
-            .map_err(|e| ScenarioError::Invalid(format!("vehicle/structure: {e}")))?;
+    pub fn new(scenario: Scenario) -> Result<Self, InputError> {
+        scenario.validate("scenario")?;
+        let af = scenario.airframe("scenario")?;
         let i = &scenario.initial;
         let r = from_rpy(&Vector3::from(i.rpy_rad));
         let state = RigidState {
@@ -183,26 +182,25 @@ impl Sim {
         self.drain_operator_events();
     }
 
-    fn drain_lowlevel_events(&mut self) {
-        for (t, e) in self.lowlevel.take_events() {
-            let detail = serde_json::to_value(e).unwrap_or_default();
+    /// Logs events stamped in µs from `source`.
+    fn log_events<E: Serialize>(&mut self, source: &'static str, events: Vec<(u64, E)>) {
+        for (t, e) in events {
             self.events.push(Event {
                 t_s: t as f64 * 1e-6,
-                source: "lowlevel",
-                detail,
+                source,
+                detail: serde_json::to_value(e).unwrap_or_default(),
             });
         }
     }
 
+    fn drain_lowlevel_events(&mut self) {
+        let events = self.lowlevel.take_events();
+        self.log_events("lowlevel", events);
+    }
+
     fn drain_operator_events(&mut self) {
-        for (t, e) in self.operator.take_events() {
-            let detail = serde_json::to_value(e).unwrap_or_default();
-            self.events.push(Event {
-                t_s: t as f64 * 1e-6,
-                source: "operator",
-                detail,
-            });
-        }
+        let events = self.operator.take_events();
+        self.log_events("operator", events);
     }
 
     /// Advances the world by one plant step.
