@@ -2,6 +2,7 @@
 //! tests. One module per subcommand; shared input handling in [`config`].
 
 pub mod analyze;
+pub mod bench;
 pub use fahex_core::config;
 pub mod design;
 pub mod nmpc;

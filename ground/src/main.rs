@@ -1,7 +1,7 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::{analyze, design, nmpc, plot, simulate};
+use fahex_ground::{analyze, bench, design, nmpc, plot, simulate};
 
 /// fahex ground tools: structure analysis and design.
 #[derive(Parser)]
@@ -24,6 +24,8 @@ enum Command {
     Plot(plot::cmd::PlotArgs),
     /// The Cayley-map NMPC: one open-loop solve, or the seed's closed-loop simulations.
     Nmpc(nmpc::NmpcArgs),
+    /// Benchmarks: the seed's Table 5.1 of NMPC solve times.
+    Bench(bench::BenchArgs),
 }
 
 fn main() {
@@ -35,6 +37,7 @@ fn main() {
         Command::Simulate(args) => simulate::run(args, &mut out),
         Command::Plot(args) => plot::cmd::run(args, &mut out),
         Command::Nmpc(args) => nmpc::run(args, &mut out),
+        Command::Bench(args) => bench::run(args, &mut out),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

@@ -7,16 +7,17 @@ use std::time::Instant;
 use clap::{Args, Subcommand, ValueEnum};
 use fahex_core::lie::{exp_so3, log_so3, rot_x, rot_z};
 use fahex_core::nmpc::{
-    command, model_step, pose_from_psi, state_from_pose, NmpcError, Problem, Settings, ShiftFill,
-    SolveReport, SolveStatus, State, Workspace,
+    command, model_step, pose_from_psi, state_from_pose, NmpcError, Problem, SensitivityScratch,
+    Settings, ShiftFill, SolveReport, SolveStatus, State, Workspace,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 use serde_json::{json, Value};
 
+use crate::plot::{Figure, LineChart, Panel, Rgb, Series, PALETTE};
 use crate::CliError;
 
-/// L-BFGS memory used by the commands.
-const MEMORY: usize = 8;
+/// L-BFGS memory used by the commands and the benchmark.
+pub const MEMORY: usize = 8;
 
 /// Arguments of `ground nmpc`.
 #[derive(Args, Debug, Clone)]
@@ -130,12 +131,16 @@ pub struct ClosedLoopArgs {
     /// solve time) to this CSV file: the data of Figs. 5.3-5.5.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<std::path::PathBuf>,
+    /// Write the figures (pose, Cayley parameters, Cayley inputs, physical accelerations, solve
+    /// time; Figs. 5.3-5.7) as PNG files `<scenario>_<kind>.png` into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<std::path::PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
 }
 
-fn nmpc_err(what: &str, e: NmpcError) -> CliError {
+pub(crate) fn nmpc_err(what: &str, e: NmpcError) -> CliError {
     CliError::Invalid(format!("{what}: {e}"))
 }
 
@@ -188,7 +193,7 @@ fn parse_weight(name: &str, s: &str) -> Result<Matrix6<f64>, CliError> {
     Ok(Matrix6::from_diagonal(&d))
 }
 
-fn check_horizon(n: usize) -> Result<(), CliError> {
+pub(crate) fn check_horizon(n: usize) -> Result<(), CliError> {
     match n {
         10 | 20 | 40 => Ok(()),
         _ => Err(CliError::Invalid(format!(
@@ -197,7 +202,7 @@ fn check_horizon(n: usize) -> Result<(), CliError> {
     }
 }
 
-fn check_period(t: f64) -> Result<(), CliError> {
+pub(crate) fn check_period(t: f64) -> Result<(), CliError> {
     if t > 0.0 && t.is_finite() {
         Ok(())
     } else {
@@ -365,24 +370,70 @@ fn solve_n<const N: usize>(
     Ok((report, ws.inputs().to_vec(), predicted, seconds))
 }
 
-/// One period of the closed loop, for the CSV.
-struct Period {
-    state: State,
-    u: Vector6<f64>,
-    u_phys: Vector6<f64>,
-    solve_s: f64,
-    iterations: u32,
+/// How a closed loop solves each control period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopOptions {
+    /// Solver settings.
+    pub settings: Settings,
+    /// Use the seed's forward-sensitivity gradient (5.16) instead of the adjoint sweep.
+    pub forward_sensitivity: bool,
+    /// Timed solves per period from the same warm start (at least one); the solve is
+    /// deterministic, so the fastest is kept and preemption on a busy machine does not count
+    /// as solve time.
+    pub repeats: usize,
 }
 
-struct LoopResult {
-    periods: Vec<Period>,
-    final_state: State,
-    input_cost: f64,
-    max_bound_excess: Option<f64>,
-    not_converged: usize,
+impl Default for LoopOptions {
+    /// The flight configuration: adjoint gradient, Riccati-preconditioned L-BFGS, default
+    /// settings, one timed solve per period.
+    fn default() -> Self {
+        LoopOptions {
+            settings: Settings::default(),
+            forward_sensitivity: false,
+            repeats: 1,
+        }
+    }
 }
 
-fn scenario_problem(s: Scenario, t: f64) -> Result<(Problem, State), CliError> {
+/// One control period of a closed loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Period {
+    /// The state at the start of the period (before the input is applied).
+    pub state: State,
+    /// The applied Cayley input `u⊙_0`.
+    pub u: Vector6<f64>,
+    /// The physical acceleration `u` of that input (m/s², rad/s²).
+    pub u_phys: Vector6<f64>,
+    /// Solve time (s): the fastest of [`LoopOptions::repeats`] solves.
+    pub solve_s: f64,
+    /// Solver iterations.
+    pub iterations: u32,
+    /// Cost evaluations (rollouts).
+    pub evaluations: u32,
+    /// Why the solver stopped.
+    pub status: SolveStatus,
+}
+
+/// A closed-loop run with the model as plant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopResult {
+    /// Every period, in order.
+    pub periods: Vec<Period>,
+    /// The state after the last period.
+    pub final_state: State,
+    /// `Σ‖u⊙_0 − u_term⊙‖²` over the run.
+    pub input_cost: f64,
+    /// Largest excess of `|u|` over the approximate physical bound `2·|u⊙_bound|` on bounded
+    /// axes (section 5.1.4); `None` when no axis is bounded.
+    pub max_bound_excess: Option<f64>,
+    /// Periods whose solve did not report convergence.
+    pub not_converged: usize,
+}
+
+/// The problem and initial state of a scenario at period `t` (s): unit weights; 5A without
+/// gravity and with the seed's input bounds; 5B with G = 9.8 m/s², unbounded (or with
+/// `u_rot⊙` fixed at zero for the parallel-motion run).
+pub fn scenario_problem(s: Scenario, t: f64) -> Result<(Problem, State), CliError> {
     let i = Matrix6::identity();
     let (g, r0, p0) = match s {
         Scenario::A => (
@@ -415,22 +466,99 @@ fn scenario_problem(s: Scenario, t: f64) -> Result<(Problem, State), CliError> {
     Ok((p, x0))
 }
 
-fn run_loop<const N: usize>(p: &Problem, x0: State, steps: usize) -> Result<LoopResult, CliError> {
+/// The scenario's simulated duration (s): 20 s for 5A, 30 s for 5B.
+pub fn scenario_duration_s(s: Scenario) -> f64 {
+    if s == Scenario::A {
+        20.0
+    } else {
+        30.0
+    }
+}
+
+fn solve_with<const N: usize>(
+    ws: &mut Workspace<N, MEMORY>,
+    scratch: &mut SensitivityScratch<N>,
+    p: &Problem,
+    x: &State,
+    opts: &LoopOptions,
+) -> Result<SolveReport, NmpcError> {
+    if opts.forward_sensitivity {
+        ws.solve_reference(p, x, &opts.settings, scratch, None)
+    } else {
+        ws.solve(p, x, &opts.settings, None)
+    }
+}
+
+/// The solve of the first control period (cold start), out of line so that it is not counted
+/// with the others by instruction counters.
+#[inline(never)]
+pub fn solve_first_period<const N: usize>(
+    ws: &mut Workspace<N, MEMORY>,
+    scratch: &mut SensitivityScratch<N>,
+    p: &Problem,
+    x: &State,
+    opts: &LoopOptions,
+) -> Result<SolveReport, NmpcError> {
+    solve_with(ws, scratch, p, x, opts)
+}
+
+/// The solve of every control period after the first (warm start), out of line: callgrind's
+/// `--toggle-collect='*::solve_period*'` counts exactly these solves
+/// (`scripts/callgrind-nmpc.sh`).
+#[inline(never)]
+pub fn solve_period<const N: usize>(
+    ws: &mut Workspace<N, MEMORY>,
+    scratch: &mut SensitivityScratch<N>,
+    p: &Problem,
+    x: &State,
+    opts: &LoopOptions,
+) -> Result<SolveReport, NmpcError> {
+    solve_with(ws, scratch, p, x, opts)
+}
+
+/// Run `steps` control periods from `x0` with the model as plant: each period shifts the
+/// previous solution (warm start), solves, applies `u⊙_0` and steps the model (5.7), (5.8).
+pub fn run_closed_loop<const N: usize>(
+    p: &Problem,
+    x0: State,
+    steps: usize,
+    opts: &LoopOptions,
+) -> Result<LoopResult, CliError> {
     let mut ws = Box::new(Workspace::<N, MEMORY>::new());
-    let settings = Settings::default();
+    // The warm start of each period, restored before every repeated solve.
+    let mut start = Box::new(Workspace::<N, MEMORY>::new());
+    let mut scratch = Box::new(SensitivityScratch::<N>::default());
+    let repeats = opts.repeats.max(1);
     let hover = p.hover_input();
     let mut x = x0;
     let mut periods = Vec::with_capacity(steps);
     let mut input_cost = 0.0;
     let mut max_bound_excess: Option<f64> = None;
     let mut not_converged = 0;
-    for _ in 0..steps {
+    for k in 0..steps {
         ws.shift(p, ShiftFill::RepeatLast);
-        let t0 = Instant::now();
-        let r = ws
-            .solve(p, &x, &settings, None)
+        if repeats > 1 {
+            *start = *ws;
+        }
+        let mut solve_s = f64::INFINITY;
+        let mut report = None;
+        for r in 0..repeats {
+            if r > 0 {
+                *ws = *start;
+            }
+            let t0 = Instant::now();
+            let rep = if k == 0 {
+                solve_first_period(&mut ws, &mut scratch, p, &x, opts)
+            } else {
+                solve_period(&mut ws, &mut scratch, p, &x, opts)
+            }
             .map_err(|e| nmpc_err("solve", e))?;
-        let solve_s = t0.elapsed().as_secs_f64();
+            solve_s = solve_s.min(t0.elapsed().as_secs_f64());
+            report = Some(rep);
+        }
+        let Some(r) = report else {
+            unreachable!("at least one solve per period")
+        };
         if r.status != SolveStatus::Converged {
             not_converged += 1;
         }
@@ -451,6 +579,8 @@ fn run_loop<const N: usize>(p: &Problem, x0: State, steps: usize) -> Result<Loop
             u_phys: c.accel,
             solve_s,
             iterations: r.iterations,
+            evaluations: r.evaluations,
+            status: r.status,
         });
         x = model_step(p, &x, &u).map_err(|e| nmpc_err("plant step", e))?;
     }
@@ -463,42 +593,106 @@ fn run_loop<const N: usize>(p: &Problem, x0: State, steps: usize) -> Result<Loop
     })
 }
 
+/// [`run_closed_loop`] for a horizon chosen at run time (10, 20 or 40).
+pub fn run_closed_loop_n(
+    n: usize,
+    p: &Problem,
+    x0: State,
+    steps: usize,
+    opts: &LoopOptions,
+) -> Result<LoopResult, CliError> {
+    check_horizon(n)?;
+    match n {
+        10 => run_closed_loop::<10>(p, x0, steps, opts),
+        20 => run_closed_loop::<20>(p, x0, steps, opts),
+        _ => run_closed_loop::<40>(p, x0, steps, opts),
+    }
+}
+
+/// Minimum, median, mean and maximum of the per-period solve times after the first, and the
+/// first period's time (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveTimes {
+    /// The first period (cold start).
+    pub first: f64,
+    /// Over the periods after the first (`None` for a one-period run).
+    pub min: Option<f64>,
+    /// Median (upper median for an even count).
+    pub median: Option<f64>,
+    /// Mean.
+    pub mean: Option<f64>,
+    /// Maximum.
+    pub max: Option<f64>,
+    /// The period (index) of the maximum.
+    pub max_period: Option<usize>,
+}
+
+impl SolveTimes {
+    /// The statistics of a run.
+    pub fn of(periods: &[Period]) -> SolveTimes {
+        let first = periods.first().map_or(f64::NAN, |q| q.solve_s);
+        let rest: Vec<(usize, f64)> = periods
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(k, q)| (k, q.solve_s))
+            .collect();
+        if rest.is_empty() {
+            return SolveTimes {
+                first,
+                min: None,
+                median: None,
+                mean: None,
+                max: None,
+                max_period: None,
+            };
+        }
+        let mut sorted: Vec<f64> = rest.iter().map(|r| r.1).collect();
+        sorted.sort_by(f64::total_cmp);
+        let (max_period, max) =
+            rest.iter()
+                .copied()
+                .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
+        SolveTimes {
+            first,
+            min: Some(sorted[0]),
+            median: Some(sorted[sorted.len() / 2]),
+            mean: Some(sorted.iter().sum::<f64>() / sorted.len() as f64),
+            max: Some(max),
+            max_period: Some(max_period),
+        }
+    }
+}
+
+fn scenario_name(s: Scenario) -> &'static str {
+    match s {
+        Scenario::A => "5a",
+        Scenario::B => "5b",
+        Scenario::BParallel => "5b-parallel",
+    }
+}
+
 fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> {
     check_horizon(a.n)?;
     let t =
         a.t.unwrap_or(if a.scenario == Scenario::A { 0.05 } else { 0.1 });
     check_period(t)?;
-    let duration = if a.scenario == Scenario::A {
-        20.0
-    } else {
-        30.0
-    };
-    let steps = a.steps.unwrap_or((duration / t).round() as usize);
+    let steps = a
+        .steps
+        .unwrap_or((scenario_duration_s(a.scenario) / t).round() as usize);
     if steps == 0 {
         return Err(CliError::Invalid("--steps: must be at least 1".into()));
     }
     let (p, x0) = scenario_problem(a.scenario, t)?;
-    let res = match a.n {
-        10 => run_loop::<10>(&p, x0, steps),
-        20 => run_loop::<20>(&p, x0, steps),
-        _ => run_loop::<40>(&p, x0, steps),
-    }?;
-    let first = res.periods[0].solve_s;
-    let mut rest: Vec<f64> = res.periods[1..].iter().map(|q| q.solve_s).collect();
-    rest.sort_by(|x, y| x.total_cmp(y));
-    let stat = |f: &dyn Fn(&[f64]) -> f64| {
-        if rest.is_empty() {
-            Value::Null
-        } else {
-            json!(f(&rest))
-        }
-    };
+    let res = run_closed_loop_n(a.n, &p, x0, steps, &LoopOptions::default())?;
+    let times = SolveTimes::of(&res.periods);
+    let opt = |x: Option<f64>| x.map_or(Value::Null, |s| json!(s));
     let solve_s = json!({
-        "first": first,
-        "min": stat(&|r| r[0]),
-        "median": stat(&|r| r[r.len() / 2]),
-        "mean": stat(&|r| r.iter().sum::<f64>() / r.len() as f64),
-        "max": stat(&|r| r[r.len() - 1]),
+        "first": times.first,
+        "min": opt(times.min),
+        "median": opt(times.median),
+        "mean": opt(times.mean),
+        "max": opt(times.max),
     });
     let iterations_mean = res
         .periods
@@ -508,16 +702,20 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
         / res.periods.len() as f64;
     let converged_step = res.periods.iter().position(|q| q.state.psi.norm() < 1e-2);
     let final_psi_norm = res.final_state.psi.norm();
-    let scenario = match a.scenario {
-        Scenario::A => "5a",
-        Scenario::B => "5b",
-        Scenario::BParallel => "5b-parallel",
-    };
+    let scenario = scenario_name(a.scenario);
     if let Some(path) = &a.csv {
         write_csv(path, &res, t)
             .map_err(|e| CliError::Invalid(format!("--csv {}: {e}", path.display())))?;
     }
+    let plots = match &a.out {
+        Some(dir) => write_plots(dir, scenario, a.n, &p, &res)?,
+        None => Vec::new(),
+    };
     if a.json {
+        let plots_json: serde_json::Map<String, Value> = plots
+            .iter()
+            .map(|(k, path)| (k.to_string(), json!(path.display().to_string())))
+            .collect();
         let obj = json!({
             "scenario": scenario,
             "n": a.n,
@@ -530,6 +728,7 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             "not_converged": res.not_converged,
             "solve_s": solve_s,
             "iterations_mean": iterations_mean,
+            "plots": plots_json,
         });
         writeln!(out, "{obj}")?;
     } else {
@@ -563,8 +762,202 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             ms(&solve_s["max"])
         )?;
         writeln!(out, "iterations_mean: {iterations_mean:.3}")?;
+        for (k, path) in &plots {
+            writeln!(out, "plot {k}: {}", path.display())?;
+        }
     }
     Ok(())
+}
+
+/// Six-component time series as two panels (components 1-3 and 4-6), with optional constant
+/// bound lines.
+fn six_panels(
+    times: &[f64],
+    values: &[Vector6<f64>],
+    titles: [&str; 2],
+    labels: [&str; 6],
+    y_labels: [&str; 2],
+    bounds: Option<(&Vector6<f64>, &Vector6<f64>)>,
+) -> [Panel; 2] {
+    let grey = Rgb(170, 170, 170);
+    let mut charts = [0, 1].map(|half| {
+        let mut c = LineChart::new(titles[half])
+            .x_label("t [s]")
+            .y_label(y_labels[half]);
+        for (i, color) in PALETTE.iter().take(3).enumerate() {
+            let j = 3 * half + i;
+            let y: Vec<f64> = values.iter().map(|v| v[j]).collect();
+            c = c.series(Series::from_xy(labels[j], times, &y).color(*color));
+        }
+        c
+    });
+    if let (Some((lo, hi)), Some(&t0), Some(&t1)) = (bounds, times.first(), times.last()) {
+        for (half, chart) in charts.iter_mut().enumerate() {
+            // One line per distinct finite bound value of the panel's axes.
+            let mut levels: Vec<f64> = Vec::new();
+            for i in 3 * half..3 * half + 3 {
+                for b in [lo[i], hi[i]] {
+                    if b.is_finite() && !levels.iter().any(|l| (l - b).abs() < 1e-12) {
+                        levels.push(b);
+                    }
+                }
+            }
+            // Drawn first, so that inputs riding on a bound stay visible on top.
+            for (m, b) in levels.into_iter().enumerate() {
+                let label = if m == 0 { "bound" } else { "" };
+                chart
+                    .series
+                    .insert(m, Series::new(label, vec![(t0, b), (t1, b)]).color(grey));
+            }
+        }
+    }
+    charts.map(Panel::Lines)
+}
+
+fn save(fig: Figure, dir: &std::path::Path, name: &str) -> Result<std::path::PathBuf, CliError> {
+    let path = dir.join(name);
+    fig.save_png(&path)
+        .map_err(|e| CliError::Invalid(format!("--out: {e}")))?;
+    Ok(path)
+}
+
+/// The figures of a closed-loop run (Figs. 5.3-5.5, and the solve time of Figs. 5.6-5.7) as
+/// PNG files in `dir`, named `<scenario>_<kind>.png`; returns `(kind, path)` pairs.
+fn write_plots(
+    dir: &std::path::Path,
+    scenario: &str,
+    n: usize,
+    p: &Problem,
+    res: &LoopResult,
+) -> Result<Vec<(&'static str, std::path::PathBuf)>, CliError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::Invalid(format!("--out {}: {e}", dir.display())))?;
+    let t = p.period();
+    let heading = format!(
+        "Simulation {} (N = {n}, T = {t} s)",
+        scenario.to_uppercase()
+    );
+    // States at the period starts and after the last period.
+    let mut states: Vec<State> = res.periods.iter().map(|q| q.state).collect();
+    states.push(res.final_state);
+    let state_times: Vec<f64> = (0..states.len()).map(|k| k as f64 * t).collect();
+    let input_times: Vec<f64> = (0..res.periods.len()).map(|k| k as f64 * t).collect();
+    let pose: Vec<Vector6<f64>> = states
+        .iter()
+        .map(|x| {
+            let (r, pos) = pose_from_psi(&x.psi);
+            let rv = log_so3(&r);
+            Vector6::new(pos.x, pos.y, pos.z, rv.x, rv.y, rv.z)
+        })
+        .collect();
+    let psi: Vec<Vector6<f64>> = states.iter().map(|x| x.psi).collect();
+    let uc: Vec<Vector6<f64>> = res.periods.iter().map(|q| q.u).collect();
+    let ua: Vec<Vector6<f64>> = res.periods.iter().map(|q| q.u_phys).collect();
+    let (lo, hi) = (p.lower(), p.upper());
+    let approx = |b: &Vector6<f64>| b.map(|x| 2.0 * x);
+    let (alo, ahi) = (approx(&lo), approx(&hi));
+    let figure = |title: String, panels: [Panel; 2]| {
+        let [a, b] = panels;
+        Figure::new(1000, 760).title(title).panel(a).panel(b)
+    };
+    let mut out = Vec::new();
+    out.push((
+        "pose",
+        save(
+            figure(
+                format!("{heading}: pose g = (R, p)"),
+                six_panels(
+                    &state_times,
+                    &pose,
+                    ["position p", "attitude R as a rotation vector"],
+                    ["x", "y", "z", "r1", "r2", "r3"],
+                    ["p [m]", "log(R) [rad]"],
+                    None,
+                ),
+            ),
+            dir,
+            &format!("{scenario}_pose.png"),
+        )?,
+    ));
+    out.push((
+        "cayley",
+        save(
+            figure(
+                format!("{heading}: Cayley parameters ψ⊙ = Cay⁻¹(g)"),
+                six_panels(
+                    &state_times,
+                    &psi,
+                    ["translational part ξ⊙", "rotational part η⊙"],
+                    ["ξ1", "ξ2", "ξ3", "η1", "η2", "η3"],
+                    ["ξ⊙", "η⊙"],
+                    None,
+                ),
+            ),
+            dir,
+            &format!("{scenario}_cayley.png"),
+        )?,
+    ));
+    out.push((
+        "input",
+        save(
+            figure(
+                format!("{heading}: applied Cayley input u⊙₀"),
+                six_panels(
+                    &input_times,
+                    &uc,
+                    ["translational u⊙_tr", "rotational u⊙_rot"],
+                    ["u1", "u2", "u3", "u4", "u5", "u6"],
+                    ["u⊙_tr [m/s²]", "u⊙_rot [rad/s²]"],
+                    Some((&lo, &hi)),
+                ),
+            ),
+            dir,
+            &format!("{scenario}_input.png"),
+        )?,
+    ));
+    out.push((
+        "accel",
+        save(
+            figure(
+                format!("{heading}: physical acceleration u (bounds ≈ 2·u⊙ bounds)"),
+                six_panels(
+                    &input_times,
+                    &ua,
+                    ["translational u_tr", "rotational u_rot"],
+                    ["u1", "u2", "u3", "u4", "u5", "u6"],
+                    ["u_tr [m/s²]", "u_rot [rad/s²]"],
+                    Some((&alo, &ahi)),
+                ),
+            ),
+            dir,
+            &format!("{scenario}_accel.png"),
+        )?,
+    ));
+    let ms: Vec<f64> = res.periods.iter().map(|q| q.solve_s * 1e3).collect();
+    let its: Vec<f64> = res
+        .periods
+        .iter()
+        .map(|q| f64::from(q.iterations))
+        .collect();
+    let timing = Figure::new(1000, 620)
+        .title(format!("{heading}: solver effort per control period"))
+        .panel(Panel::Lines(
+            LineChart::new("solve time")
+                .x_label("t [s]")
+                .y_label("ms")
+                .series(Series::from_xy("solve", &input_times, &ms).color(PALETTE[0])),
+        ))
+        .panel(Panel::Lines(
+            LineChart::new("iterations")
+                .x_label("t [s]")
+                .y_label("iterations")
+                .series(Series::from_xy("iterations", &input_times, &its).color(PALETTE[1])),
+        ));
+    out.push((
+        "solve_time",
+        save(timing, dir, &format!("{scenario}_solve_time.png"))?,
+    ));
+    Ok(out)
 }
 
 fn write_csv(path: &std::path::Path, res: &LoopResult, t: f64) -> std::io::Result<()> {

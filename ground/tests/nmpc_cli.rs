@@ -136,12 +136,23 @@ fn closed_loop_5a_and_5b_converge_and_write_csv() {
         "--json",
         "--csv",
         csv.to_str().unwrap(),
+        "--out",
+        dir.join("plots").to_str().unwrap(),
     ]);
     assert!(v["final_psi_norm"].as_f64().unwrap() < 1e-2);
     assert!(v["max_bound_excess"].as_f64().unwrap() < 0.1);
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 401);
     assert!(text.starts_with("k,time_s,px"));
+    // Figs. 5.3-5.5 (and the solve time) as PNG files named in the JSON.
+    let plots = v["plots"].as_object().unwrap();
+    for kind in ["pose", "cayley", "input", "accel", "solve_time"] {
+        let path = std::path::PathBuf::from(plots[kind].as_str().unwrap());
+        assert_eq!(path, dir.join("plots").join(format!("5a_{kind}.png")));
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{kind}");
+        assert!(bytes.len() > 10_000, "{kind}: {} bytes", bytes.len());
+    }
     let v = json(&[
         "nmpc",
         "closed-loop",
@@ -156,8 +167,66 @@ fn closed_loop_5a_and_5b_converge_and_write_csv() {
     assert!(v["final_psi_norm"].as_f64().unwrap() < 1e-3);
     assert_eq!(v["n"], 10);
     assert!(v["max_bound_excess"].is_null());
+    assert!(v["plots"].as_object().unwrap().is_empty());
     let (code, out, _) = ground(&["nmpc", "closed-loop", "--scenario", "5b", "--steps", "50"]);
     assert_eq!(code, 0);
     assert!(out.contains("input_cost:") && out.contains("solve_ms:"));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bench_nmpc_prints_the_seven_settings_of_table_5_1() {
+    let (code, out, err) = ground(&[
+        "bench",
+        "nmpc",
+        "--json",
+        "--periods",
+        "2",
+        "--repeats",
+        "1",
+    ]);
+    assert_eq!(code, 0, "stderr: {err}");
+    // Progress goes to stderr, one line per run.
+    assert_eq!(err.lines().count(), 14, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    let settings: Vec<(String, u64, f64)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["scenario"].as_str().unwrap().to_string(),
+                r["n"].as_u64().unwrap(),
+                r["t"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    let expected = [
+        ("5A", 10, 0.1),
+        ("5A", 20, 0.05),
+        ("5A", 20, 0.1),
+        ("5A", 40, 0.1),
+        ("5B", 20, 0.05),
+        ("5B", 20, 0.1),
+        ("5B", 40, 0.1),
+    ];
+    assert_eq!(settings.len(), expected.len());
+    for ((s, n, t), (es, en, et)) in settings.iter().zip(expected) {
+        assert_eq!((s.as_str(), *n), (es, en));
+        assert!((t - et).abs() < 1e-12);
+    }
+    for r in rows {
+        let f = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
+        let (min, median, max) = (f("min_s"), f("median_s"), f("max_s"));
+        assert!(0.0 < min && min <= median && median <= max, "{r}");
+        assert!(f("baseline_median_s") > 0.0);
+        let ratio = f("ratio");
+        assert!(ratio.is_finite() && ratio > 0.0, "{r}");
+        assert!((ratio - f("baseline_median_s") / median).abs() <= 1e-9 * ratio);
+        assert!(f("iterations") >= 0.0 && f("first_s") > 0.0);
+        assert_eq!(r["periods"], 2);
+    }
+    assert!(v["workspace_bytes"]["n20"].as_u64().unwrap() > 0);
+    let (code, _, err) = ground(&["bench", "nmpc", "--periods", "1"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--periods"), "{err}");
 }

@@ -1,0 +1,41 @@
+//! Only the closed loop of Simulation 5B with N = 20, T = 50 ms in the flight configuration,
+//! for instruction counts: `scripts/callgrind-nmpc.sh` runs it under callgrind, collecting
+//! inside `fahex_ground::nmpc::solve_period` (every solve after the first).
+//!
+//! Usage: `nmpc_callgrind [PERIODS]` (default 200); prints the periods, the mean iterations
+//! and the input cost.
+
+use fahex_ground::bench::{Config, TableSetting};
+use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, Scenario};
+
+fn main() {
+    let periods: usize = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(200);
+    let setting = TableSetting {
+        scenario: Scenario::B,
+        n: 20,
+        t: 0.05,
+        seed_s: [0.0; 3],
+    };
+    let run = scenario_problem(setting.scenario, setting.t).and_then(|(p, x0)| {
+        run_closed_loop_n(setting.n, &p, x0, periods, &Config::Flight.options(1))
+    });
+    match run {
+        Ok(res) => {
+            let its: u32 = res.periods.iter().skip(1).map(|q| q.iterations).sum();
+            println!(
+                "periods {periods} (solves counted: {}), mean iterations after the first {:.3}, not converged {}, input cost {:.8}",
+                periods.saturating_sub(1),
+                f64::from(its) / periods.saturating_sub(1).max(1) as f64,
+                res.not_converged,
+                res.input_cost
+            );
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(2);
+        }
+    }
+}
