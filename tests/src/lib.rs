@@ -1,2 +1,23 @@
-//! End-to-end test support for fahex (process and port management for tests that run the real
-//! binaries).
+//! End-to-end support for fahex: runs the real `fahex-firmware` and `sim-harness` binaries as
+//! two processes, the low-level link on a pseudo-terminal serial pair and motion capture and the
+//! ground station over UDP on the loopback interface.
+//!
+//! - [`bins`] finds (and, under cargo, builds) the two binaries.
+//! - [`procs`] owns child processes: they are killed when their guard drops, so a failing test
+//!   leaves nothing running.
+//! - [`ports`] hands out free loopback UDP ports.
+//! - [`telemetry`] is a ground-station socket that decodes what the firmware sends.
+//! - [`flight`] starts, watches and stops one flight and collects its outputs.
+//! - [`fwlog`] summarises the firmware's flight log (solve times, modes, counters).
+//! - [`report`] prints the metrics table.
+//!
+//! The `sil-flight` binary (the README's main command) is a thin shell over [`flight`].
+
+pub mod bins;
+pub mod flight;
+pub mod fwlog;
+pub mod ports;
+pub mod procs;
+pub mod report;
+pub mod summary;
+pub mod telemetry;

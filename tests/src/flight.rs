@@ -1,0 +1,448 @@
+//! One software-in-the-loop flight with the real binaries: the harness on a new
+//! pseudo-terminal (the low-level link), the firmware on that serial device at 921600 baud, and
+//! motion capture and the ground station over UDP on 127.0.0.1.
+//!
+//! Start-up: the harness opens its links and prints the pseudo-terminal's path, then starts its
+//! clock (the flight's time zero) and the firmware is started on that path. The harness ends at
+//! the scenario's duration (or when its standard input closes: [`Flight::request_stop`]); the
+//! firmware is given a slightly longer duration so that it ends by itself, after the harness,
+//! and prints its timing; it is sent SIGTERM and then SIGKILL if it does not. Both children are
+//! killed if the [`Flight`] is dropped early.
+
+use std::path::{Path, PathBuf};
+use std::process::{ChildStdin, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use fahex_sim::scenario::Scenario;
+
+use crate::bins::Binaries;
+use crate::fwlog::{read_timeline, FirmwareLog, Timeline};
+use crate::ports::free_udp_port;
+use crate::procs::{lines_of, ChildGuard, Collector};
+use crate::summary::{read_events, read_summary, Event, HarnessSummary};
+use crate::telemetry::{GcsMonitor, Telemetry};
+
+/// Baud rate of the low-level serial link (the Pixhawk's TELEM/USB rate).
+pub const SERIAL_BAUD: u32 = 921_600;
+/// How much longer than the harness the firmware is told to run, s.
+pub const FIRMWARE_EXTRA_S: f64 = 1.0;
+/// File name of the firmware's flight log in the output folder.
+pub const FIRMWARE_LOG: &str = "firmware.log";
+
+/// What to fly.
+#[derive(Debug, Clone)]
+pub struct FlightSpec {
+    /// Harness scenario file; `None`: the built-in default (the seed experiment).
+    pub scenario: Option<PathBuf>,
+    /// Overrides the scenario's duration, s.
+    pub duration_s: Option<f64>,
+    /// Firmware configuration file; `None`: the firmware's defaults (the seed experiment).
+    pub firmware_config: Option<PathBuf>,
+    /// Folder for the harness's outputs, the firmware's log and the children's stderr.
+    pub out_dir: PathBuf,
+    /// Whether the harness draws its PNG plots.
+    pub plots: bool,
+    /// More firmware `--gcs` endpoints (e.g. a test's socket).
+    pub extra_gcs: Vec<String>,
+    /// Copy the children's stderr to ours as it arrives.
+    pub echo_stderr: bool,
+}
+
+impl FlightSpec {
+    /// The built-in default scenario, outputs in `out_dir`.
+    pub fn new(out_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            scenario: None,
+            duration_s: None,
+            firmware_config: None,
+            out_dir: out_dir.into(),
+            plots: true,
+            extra_gcs: Vec::new(),
+            echo_stderr: false,
+        }
+    }
+}
+
+/// Errors of a flight.
+#[derive(Debug, thiserror::Error)]
+pub enum FlightError {
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("scenario: {0}")]
+    Scenario(String),
+    #[error("the harness did not start: {0}")]
+    HarnessStart(String),
+    #[error("the harness ended without a summary ({status}): {stderr}")]
+    HarnessFailed { status: String, stderr: String },
+    #[error("the firmware did not start: {0}")]
+    FirmwareStart(String),
+    #[error("cannot read the outputs in {dir}: {reason}")]
+    Outputs { dir: String, reason: String },
+}
+
+/// Everything a finished flight produced.
+#[derive(Debug, Clone)]
+pub struct FlightOutcome {
+    pub out_dir: PathBuf,
+    /// The harness's summary (`summary.json`).
+    pub summary: HarnessSummary,
+    /// The harness's events (`events.jsonl`).
+    pub events: Vec<Event>,
+    /// The firmware's flight log, whole (firmware clock).
+    pub timeline: Option<Timeline>,
+    /// The log up to the end of the harness's run.
+    pub firmware: Option<FirmwareLog>,
+    /// The firmware's closing line on stderr (its step timing), when it ended by itself.
+    pub firmware_report: Option<String>,
+    /// What the flight's own ground-station socket received.
+    pub telemetry: Telemetry,
+    /// Firmware clock = flight time − this offset, s (the firmware started this much later).
+    pub firmware_offset_s: f64,
+    pub harness_status: Option<ExitStatus>,
+    /// `None` when the firmware had to be killed.
+    pub firmware_status: Option<ExitStatus>,
+    /// The firmware was killed during the flight ([`Flight::kill_firmware`]).
+    pub firmware_killed: bool,
+    pub pty_path: String,
+    pub firmware_stderr: String,
+    pub harness_stderr: String,
+}
+
+/// A flight in progress.
+#[derive(Debug)]
+pub struct Flight {
+    // Fields drop in declaration order: the firmware goes first.
+    firmware: ChildGuard,
+    harness: ChildGuard,
+    harness_stdin: Option<ChildStdin>,
+    harness_lines: Receiver<String>,
+    harness_stderr: Collector,
+    firmware_stderr: Collector,
+    monitor: GcsMonitor,
+    summary_line: Option<String>,
+    /// The harness's time zero.
+    pub started_at: Instant,
+    firmware_started_at: Instant,
+    /// Flight duration, s.
+    pub duration_s: f64,
+    pub out_dir: PathBuf,
+    pub pty_path: String,
+    firmware_killed: bool,
+    stopped_early: bool,
+}
+
+fn scenario_duration(spec: &FlightSpec) -> Result<f64, FlightError> {
+    if let Some(d) = spec.duration_s {
+        if !(d > 0.0 && d.is_finite()) {
+            return Err(FlightError::Scenario(format!(
+                "duration must be positive, got {d}"
+            )));
+        }
+        return Ok(d);
+    }
+    match &spec.scenario {
+        Some(p) => Scenario::load(p)
+            .map(|s| s.duration_s)
+            .map_err(|e| FlightError::Scenario(e.to_string())),
+        None => Ok(Scenario::default().duration_s),
+    }
+}
+
+impl Flight {
+    /// Starts the harness, waits for its pseudo-terminal and clock, then starts the firmware.
+    pub fn start(bins: &Binaries, spec: &FlightSpec) -> Result<Self, FlightError> {
+        let duration_s = scenario_duration(spec)?;
+        std::fs::create_dir_all(&spec.out_dir)?;
+        let out_dir = spec.out_dir.canonicalize()?;
+        let mocap_port = free_udp_port()?;
+        let gcs_port = free_udp_port()?;
+        let monitor = GcsMonitor::bind()?;
+
+        let mut cmd = Command::new(&bins.harness);
+        cmd.arg("run");
+        if let Some(s) = &spec.scenario {
+            cmd.arg(s);
+        }
+        cmd.args(["--autopilot", "pty"])
+            .arg("--mocap")
+            .arg(format!("udpout:127.0.0.1:{mocap_port}"))
+            .arg("--gcs")
+            .arg(format!("udpout:127.0.0.1:{gcs_port}"))
+            .arg("--duration")
+            .arg(duration_s.to_string())
+            .arg("--out")
+            .arg(&out_dir)
+            .args(["--json", "--stop-on-stdin-eof"]);
+        if !spec.plots {
+            cmd.arg("--no-plots");
+        }
+        cmd.stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut harness = ChildGuard::spawn("sim-harness", &mut cmd)?;
+        let harness_stdin = harness.child_mut().stdin.take();
+        let stdout = harness
+            .child_mut()
+            .stdout
+            .take()
+            .ok_or_else(|| FlightError::HarnessStart("no stdout".into()))?;
+        let stderr = harness
+            .child_mut()
+            .stderr
+            .take()
+            .ok_or_else(|| FlightError::HarnessStart("no stderr".into()))?;
+        let harness_stderr = Collector::start(stderr, spec.echo_stderr.then_some("sim-harness: "));
+        let harness_lines = lines_of(stdout);
+
+        // The pty line, then `started` (the clock's zero).
+        let mut pty_path = None;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let started_at = loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let line = match harness_lines.recv_timeout(left) {
+                Ok(l) => l,
+                Err(_) => {
+                    let _ = harness.kill();
+                    return Err(FlightError::HarnessStart(
+                        harness_stderr.finish(Duration::from_secs(1)),
+                    ));
+                }
+            };
+            let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_default();
+            match v["event"].as_str() {
+                Some("pty") if v["link"] == "autopilot" => {
+                    pty_path = v["path"].as_str().map(str::to_string);
+                }
+                Some("started") => break Instant::now(),
+                _ => {}
+            }
+        };
+        let pty_path = pty_path
+            .ok_or_else(|| FlightError::HarnessStart("no pseudo-terminal path printed".into()))?;
+
+        let mut cmd = Command::new(&bins.firmware);
+        if let Some(c) = &spec.firmware_config {
+            cmd.arg("--config").arg(c);
+        }
+        cmd.arg("--autopilot")
+            .arg(format!("serial:{pty_path}:{SERIAL_BAUD}"))
+            .arg("--mocap")
+            .arg(format!("udpin:127.0.0.1:{mocap_port}"))
+            .arg("--gcs")
+            .arg(format!("udpin:127.0.0.1:{gcs_port}"))
+            .arg("--gcs")
+            .arg(monitor.firmware_endpoint());
+        for g in &spec.extra_gcs {
+            cmd.arg("--gcs").arg(g);
+        }
+        cmd.arg("--log")
+            .arg(out_dir.join(FIRMWARE_LOG))
+            .arg("--duration-s")
+            .arg((duration_s + FIRMWARE_EXTRA_S).to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let firmware_started_at = Instant::now();
+        let mut firmware = ChildGuard::spawn("fahex-firmware", &mut cmd)?;
+        let stderr = firmware
+            .child_mut()
+            .stderr
+            .take()
+            .ok_or_else(|| FlightError::FirmwareStart("no stderr".into()))?;
+        let firmware_stderr =
+            Collector::start(stderr, spec.echo_stderr.then_some("fahex-firmware: "));
+        Ok(Self {
+            firmware,
+            harness,
+            harness_stdin,
+            harness_lines,
+            harness_stderr,
+            firmware_stderr,
+            monitor,
+            summary_line: None,
+            started_at,
+            firmware_started_at,
+            duration_s,
+            out_dir,
+            pty_path,
+            firmware_killed: false,
+            stopped_early: false,
+        })
+    }
+
+    /// Flight time now, s (the harness's clock, to within the start-up line's latency).
+    pub fn time_s(&self) -> f64 {
+        self.started_at.elapsed().as_secs_f64()
+    }
+
+    /// Flight time of an instant, s.
+    pub fn time_of(&self, t: Instant) -> f64 {
+        t.saturating_duration_since(self.started_at).as_secs_f64()
+    }
+
+    /// What the flight's ground-station socket has received so far.
+    pub fn telemetry(&self) -> Telemetry {
+        self.monitor.snapshot()
+    }
+
+    /// Process id of the harness.
+    pub fn harness_pid(&self) -> u32 {
+        self.harness.pid()
+    }
+
+    /// Process id of the firmware.
+    pub fn firmware_pid(&self) -> u32 {
+        self.firmware.pid()
+    }
+
+    /// Whether the harness process is still running.
+    pub fn harness_running(&mut self) -> bool {
+        matches!(self.harness.try_status(), Ok(None))
+    }
+
+    /// Whether the firmware process has ended.
+    pub fn firmware_exited(&mut self) -> bool {
+        matches!(self.firmware.try_status(), Ok(Some(_)))
+    }
+
+    /// Kills the firmware at once (SIGKILL), as a crash would; returns the flight time of the
+    /// kill.
+    pub fn kill_firmware(&mut self) -> Result<f64, FlightError> {
+        let t = self.time_s();
+        self.firmware.kill()?;
+        self.firmware_killed = true;
+        Ok(t)
+    }
+
+    /// Asks the harness to end now (its standard input closes; it still writes its outputs).
+    pub fn request_stop(&mut self) {
+        self.stopped_early = true;
+        self.harness_stdin = None;
+    }
+
+    /// Waits up to `timeout` for the harness's summary; true once it has arrived.
+    pub fn wait_harness(&mut self, timeout: Duration) -> bool {
+        if self.summary_line.is_some() {
+            return true;
+        }
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.harness_lines.recv_timeout(left) {
+                Ok(l) if l.contains("\"summary\"") => {
+                    self.summary_line = Some(l);
+                    return true;
+                }
+                Ok(_) => {}
+                Err(RecvTimeoutError::Timeout) => return false,
+                // End of output without a summary: the harness failed or was killed.
+                Err(RecvTimeoutError::Disconnected) => {
+                    std::thread::sleep(left.min(Duration::from_millis(50)));
+                    return false;
+                }
+            }
+            if Instant::now() >= end {
+                return false;
+            }
+        }
+    }
+
+    /// Lets the flight run to its end (or to the end requested by [`Flight::request_stop`]),
+    /// stops both programs and collects the outputs.
+    pub fn finish(mut self) -> Result<FlightOutcome, FlightError> {
+        // The harness ends at its duration; allow for a slow start-up and its plots.
+        let budget = Duration::from_secs_f64((self.duration_s - self.time_s()).max(0.0) + 60.0);
+        let got_summary = self.wait_harness(budget);
+        let harness_status = match self.harness.wait_timeout(Duration::from_secs(10))? {
+            Some(s) => Some(s),
+            None => Some(self.harness.stop(Duration::from_secs(2))?),
+        };
+        // The firmware ends on its own FIRMWARE_EXTRA_S after the harness; after an early stop
+        // (or if it hangs) it is stopped.
+        let firmware_status = if self.firmware_killed {
+            None
+        } else {
+            let wait = if self.stopped_early {
+                Duration::ZERO
+            } else {
+                Duration::from_secs_f64(
+                    (self.duration_s + FIRMWARE_EXTRA_S
+                        - self.firmware_started_at.elapsed().as_secs_f64())
+                    .max(0.0)
+                        + 3.0,
+                )
+            };
+            match self.firmware.wait_timeout(wait)? {
+                Some(s) => Some(s),
+                None => {
+                    self.firmware.stop(Duration::from_secs(2))?;
+                    None
+                }
+            }
+        };
+        let firmware_stderr = std::mem::replace(
+            &mut self.firmware_stderr,
+            Collector::start(std::io::empty(), None),
+        )
+        .finish(Duration::from_secs(2));
+        let harness_stderr = std::mem::replace(
+            &mut self.harness_stderr,
+            Collector::start(std::io::empty(), None),
+        )
+        .finish(Duration::from_secs(2));
+        if !got_summary {
+            return Err(FlightError::HarnessFailed {
+                status: harness_status.map_or("killed".into(), |s| s.to_string()),
+                stderr: harness_stderr,
+            });
+        }
+        let outputs = |reason: String| FlightError::Outputs {
+            dir: self.out_dir.display().to_string(),
+            reason,
+        };
+        let summary = read_summary(&self.out_dir.join("summary.json"))
+            .map_err(|e| outputs(format!("summary.json: {e}")))?;
+        let events = read_events(&self.out_dir.join("events.jsonl"))
+            .map_err(|e| outputs(format!("events.jsonl: {e}")))?;
+        let offset = self
+            .firmware_started_at
+            .saturating_duration_since(self.started_at)
+            .as_secs_f64();
+        let timeline = read_timeline(&self.out_dir.join(FIRMWARE_LOG)).ok();
+        let firmware = timeline
+            .as_ref()
+            .map(|t| t.summarize(summary.sim_time_s - offset));
+        std::fs::write(self.out_dir.join("firmware-stderr.txt"), &firmware_stderr)?;
+        let firmware_report = firmware_stderr
+            .lines()
+            .rev()
+            .find(|l| l.starts_with("fahex-firmware:"))
+            .map(str::to_string);
+        Ok(FlightOutcome {
+            out_dir: self.out_dir.clone(),
+            summary,
+            events,
+            timeline,
+            firmware,
+            firmware_report,
+            telemetry: self.monitor.snapshot(),
+            firmware_offset_s: offset,
+            harness_status,
+            firmware_status,
+            firmware_killed: self.firmware_killed,
+            pty_path: self.pty_path.clone(),
+            firmware_stderr,
+            harness_stderr,
+        })
+    }
+}
+
+/// Writes `scenario` as TOML to `dir/name` and returns the path.
+pub fn write_scenario(dir: &Path, name: &str, scenario: &Scenario) -> std::io::Result<PathBuf> {
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join(name);
+    let text = toml::to_string_pretty(scenario).map_err(std::io::Error::other)?;
+    std::fs::write(&path, text)?;
+    Ok(path)
+}

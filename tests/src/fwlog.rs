@@ -1,0 +1,200 @@
+//! A summary of the firmware's flight log (`--log`): control periods by mode, NMPC solve-time
+//! and iteration statistics, the events and the last counters.
+
+use std::path::Path;
+
+use fahex_firmware::flightlog::{
+    CauseCode, CountersRecord, EventKind, LogError, LogReader, ModeCode, Record,
+};
+use serde::Serialize;
+
+/// Order statistics of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stats {
+    pub count: usize,
+    pub min: f64,
+    pub median: f64,
+    pub p95: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Stats {
+    /// Of the finite values in `v`; `None` when there are none.
+    pub fn of(v: &[f64]) -> Option<Self> {
+        let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        if s.is_empty() {
+            return None;
+        }
+        s.sort_by(f64::total_cmp);
+        let n = s.len();
+        let at = |q: f64| s[((q * (n - 1) as f64).round() as usize).min(n - 1)];
+        Some(Self {
+            count: n,
+            min: s[0],
+            median: at(0.5),
+            p95: at(0.95),
+            max: s[n - 1],
+            mean: s.iter().sum::<f64>() / n as f64,
+        })
+    }
+}
+
+/// A logged event in words, at firmware time `t_s`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoggedEvent {
+    pub t_s: f64,
+    pub text: String,
+}
+
+/// What the log says about a run (up to a cut-off time).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FirmwareLog {
+    /// Commanded periods.
+    pub periods: usize,
+    /// Periods flown by the NMPC.
+    pub nmpc_periods: usize,
+    /// Periods flown by the fallback controller.
+    pub fallback_periods: usize,
+    /// NMPC solve time, ms.
+    pub solve_ms: Option<Stats>,
+    /// NMPC iterations.
+    pub iterations: Option<Stats>,
+    /// Solves that stopped at the iteration cap or the deadline, or failed.
+    pub solves_not_converged: usize,
+    pub events: Vec<LoggedEvent>,
+    /// The last once-per-second counters.
+    pub counters: Option<CountersRecord>,
+    /// Frames of the log that did not decode.
+    pub corrupt_frames: u64,
+}
+
+fn mode_text(m: &ModeCode) -> String {
+    match m {
+        ModeCode::Disarmed => "disarmed".into(),
+        ModeCode::Nominal => "NMPC".into(),
+        ModeCode::Fallback(c) => format!("fallback ({})", cause_text(c)),
+    }
+}
+
+fn cause_text(c: &CauseCode) -> &'static str {
+    match c {
+        CauseCode::MocapLost => "mocap lost",
+        CauseCode::InvalidInput => "invalid input",
+        CauseCode::SolverFailure => "solver failure",
+        CauseCode::LowLevelLost => "low-level lost",
+        CauseCode::FallbackExpired => "fallback expired",
+        CauseCode::Commanded => "commanded",
+    }
+}
+
+/// A one-line description of a logged event.
+pub fn event_text(k: &EventKind) -> String {
+    match k {
+        EventKind::ModeChange { from, to, cause } => {
+            let c = cause.as_ref().map(|c| format!(": {}", cause_text(c)));
+            format!(
+                "{} → {}{}",
+                mode_text(from),
+                mode_text(to),
+                c.unwrap_or_default()
+            )
+        }
+        EventKind::ArmRefused { cause } => match cause {
+            Some(c) => format!("arm refused: {}", cause_text(c)),
+            None => "arm refused".into(),
+        },
+        EventKind::ReferenceSet { position_m: p } => {
+            format!("reference ({:.2}, {:.2}, {:.2}) m", p[0], p[1], p[2])
+        }
+        EventKind::ReferenceRejected => "reference rejected".into(),
+        EventKind::LowLevelNotArmed => "low-level did not confirm arming".into(),
+        EventKind::LowLevelDisarmed => "low-level disarmed".into(),
+        EventKind::FallbackUnavailable => "fallback unavailable".into(),
+        EventKind::SecurityRejects { total } => format!("{total} frames rejected (security)"),
+    }
+}
+
+/// A logged period and event stream, for tests that look at the timeline.
+#[derive(Debug, Clone, Default)]
+pub struct Timeline {
+    pub periods: Vec<fahex_firmware::flightlog::PeriodRecord>,
+    pub events: Vec<fahex_firmware::flightlog::EventRecord>,
+    pub counters: Vec<CountersRecord>,
+    pub corrupt_frames: u64,
+}
+
+/// Reads every record of the log at `path`.
+pub fn read_timeline(path: &Path) -> Result<Timeline, LogError> {
+    let f = std::fs::File::open(path)?;
+    let mut r = LogReader::new(f)?;
+    let mut tl = Timeline::default();
+    while let Some(rec) = r.next_record()? {
+        match rec {
+            Record::Period(p) => tl.periods.push(p),
+            Record::Event(e) => tl.events.push(e),
+            Record::Counters(c) => tl.counters.push(c),
+        }
+    }
+    tl.corrupt_frames = r.corrupt;
+    Ok(tl)
+}
+
+impl Timeline {
+    /// The summary of the records up to firmware time `until_s`.
+    pub fn summarize(&self, until_s: f64) -> FirmwareLog {
+        let mut out = FirmwareLog {
+            corrupt_frames: self.corrupt_frames,
+            ..FirmwareLog::default()
+        };
+        let mut solve_ms = Vec::new();
+        let mut iters = Vec::new();
+        for p in self.periods.iter().filter(|p| p.t_s <= until_s) {
+            out.periods += 1;
+            match p.mode {
+                ModeCode::Nominal => out.nmpc_periods += 1,
+                ModeCode::Fallback(_) => out.fallback_periods += 1,
+                ModeCode::Disarmed => {}
+            }
+            if let (ModeCode::Nominal, Some(s)) = (p.mode, p.solve) {
+                solve_ms.push(s.solve_time_s * 1e3);
+                iters.push(f64::from(s.iterations));
+                if s.outcome != 0 {
+                    out.solves_not_converged += 1;
+                }
+            }
+        }
+        out.solve_ms = Stats::of(&solve_ms);
+        out.iterations = Stats::of(&iters);
+        out.events = self
+            .events
+            .iter()
+            .filter(|e| e.t_s <= until_s)
+            .map(|e| LoggedEvent {
+                t_s: e.t_s,
+                text: event_text(&e.kind),
+            })
+            .collect();
+        out.counters = self
+            .counters
+            .iter()
+            .rev()
+            .find(|c| c.t_s <= until_s)
+            .copied();
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_of_a_known_sample() {
+        let s = Stats::of(&[3.0, 1.0, f64::NAN, 2.0, 5.0, 4.0]).unwrap();
+        assert_eq!((s.count, s.min, s.median, s.max), (5, 1.0, 3.0, 5.0));
+        assert_eq!(s.p95, 5.0);
+        assert!((s.mean - 3.0).abs() < 1e-12);
+        assert!(Stats::of(&[f64::INFINITY]).is_none());
+    }
+}

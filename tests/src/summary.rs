@@ -1,0 +1,202 @@
+//! The harness's outputs as typed values: `summary.json` (the parts the report and the tests
+//! use), `events.jsonl` and `state.csv`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Deserializer, Serialize};
+
+/// A number that the harness may have written as `null` (a NaN or infinity in its summary).
+fn num<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// Metrics of one reference step (the first is the initial hover reference).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepMetrics {
+    pub index: usize,
+    #[serde(deserialize_with = "num")]
+    pub start_s: f64,
+    #[serde(deserialize_with = "num")]
+    pub end_s: f64,
+    /// Reference position of the step, m (world z-up).
+    pub target_m: [f64; 3],
+    /// Distance from the previous reference, m.
+    #[serde(deserialize_with = "num")]
+    pub step_m: f64,
+    /// 10-90 % rise time, s.
+    pub rise_time_s: Option<f64>,
+    /// Time to enter and stay in the settling band, s.
+    pub settling_time_s: Option<f64>,
+    #[serde(deserialize_with = "num")]
+    pub settling_band_m: f64,
+    pub overshoot_pct: Option<f64>,
+    /// Mean position error over the step's last second, m.
+    #[serde(deserialize_with = "num")]
+    pub steady_state_error_m: f64,
+    #[serde(deserialize_with = "num")]
+    pub rms_position_error_m: f64,
+    #[serde(deserialize_with = "num")]
+    pub rms_attitude_error_rad: f64,
+    #[serde(deserialize_with = "num")]
+    pub max_position_error_m: f64,
+}
+
+/// Whole-run metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlightMetrics {
+    pub steps: Vec<StepMetrics>,
+    #[serde(deserialize_with = "num")]
+    pub rms_position_error_m: f64,
+    #[serde(deserialize_with = "num")]
+    pub rms_attitude_error_rad: f64,
+    #[serde(deserialize_with = "num")]
+    pub peak_tilt_rad: f64,
+    #[serde(deserialize_with = "num")]
+    pub armed_time_s: f64,
+}
+
+/// The harness's counters of one link.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LinkStats {
+    pub bytes_in: u64,
+    pub bytes_out: u64,
+    pub frames_in: u64,
+    pub frames_out: u64,
+    pub garbage_bytes: u64,
+    pub crc_errors: u64,
+    pub unknown_messages: u64,
+    pub parse_errors: u64,
+    pub sequence_gaps: u64,
+    pub tx_dropped: u64,
+}
+
+impl LinkStats {
+    /// Frames lost or rejected on this link as the harness saw them (CRC, unknown, unparsable,
+    /// missing from the sequence, not sent).
+    pub fn dropped_frames(&self) -> u64 {
+        self.crc_errors
+            + self.unknown_messages
+            + self.parse_errors
+            + self.sequence_gaps
+            + self.tx_dropped
+    }
+}
+
+/// The harness's end-of-run summary (`summary.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HarnessSummary {
+    #[serde(deserialize_with = "num")]
+    pub sim_time_s: f64,
+    pub metrics: FlightMetrics,
+    #[serde(deserialize_with = "num")]
+    pub saturation_time_s: f64,
+    pub failsafe_events: usize,
+    pub setpoints_accepted: u64,
+    pub setpoints_rejected: u64,
+    pub mocap_captured: u64,
+    pub mocap_dropouts: u64,
+    pub touchdowns: usize,
+    #[serde(deserialize_with = "num")]
+    pub max_touchdown_speed_mps: f64,
+    pub armed_at_end: bool,
+    pub final_position_m: [f64; 3],
+    pub final_rpy_rad: [f64; 3],
+    pub links: BTreeMap<String, LinkStats>,
+}
+
+/// One line of `events.jsonl`: time, source (`lowlevel`, `operator`, `plant`, `fault`) and the
+/// event's own fields (`event` names it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    pub t_s: f64,
+    pub source: String,
+    #[serde(flatten)]
+    pub detail: serde_json::Map<String, serde_json::Value>,
+}
+
+impl Event {
+    /// The `event` field.
+    pub fn name(&self) -> &str {
+        self.detail
+            .get("event")
+            .and_then(|v| v.as_str())
+            .unwrap_or("")
+    }
+
+    /// A string field of the event.
+    pub fn field(&self, key: &str) -> Option<&str> {
+        self.detail.get(key).and_then(|v| v.as_str())
+    }
+}
+
+/// Reads `events.jsonl`.
+pub fn read_events(path: &Path) -> std::io::Result<Vec<Event>> {
+    let text = std::fs::read_to_string(path)?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).map_err(std::io::Error::other))
+        .collect()
+}
+
+/// Reads `summary.json`.
+pub fn read_summary(path: &Path) -> std::io::Result<HarnessSummary> {
+    let text = std::fs::read_to_string(path)?;
+    serde_json::from_str(&text).map_err(std::io::Error::other)
+}
+
+/// One row of `state.csv` (the columns the tests use).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateRow {
+    pub t_s: f64,
+    /// Position, m (world z-up).
+    pub position_m: [f64; 3],
+    /// Produced rotor thrusts, N.
+    pub thrust_n: [f64; 6],
+    /// Rotor thrusts the low-level controller commands, N.
+    pub thrust_cmd_n: [f64; 6],
+    pub armed: bool,
+    pub landed: bool,
+}
+
+/// Reads `state.csv`, finding its columns by the names in its header line.
+pub fn read_state(path: &Path) -> std::io::Result<Vec<StateRow>> {
+    let text = std::fs::read_to_string(path)?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| std::io::Error::other(format!("{}: no column {name}", path.display())))
+    };
+    let t = col("t_s")?;
+    let pos = [col("x_m")?, col("y_m")?, col("z_m")?];
+    let mut thrust = [0; 6];
+    let mut cmd = [0; 6];
+    for k in 0..6 {
+        thrust[k] = col(&format!("f{}_n", k + 1))?;
+        cmd[k] = col(&format!("cmd{}_n", k + 1))?;
+    }
+    let (armed, landed) = (col("armed")?, col("landed")?);
+    let mut rows = Vec::new();
+    for line in lines {
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|x| x.trim().parse::<f64>().unwrap_or(f64::NAN))
+            .collect();
+        if v.len() < header.len() {
+            continue;
+        }
+        rows.push(StateRow {
+            t_s: v[t],
+            position_m: pos.map(|i| v[i]),
+            thrust_n: thrust.map(|i| v[i]),
+            thrust_cmd_n: cmd.map(|i| v[i]),
+            armed: v[armed] != 0.0,
+            landed: v[landed] != 0.0,
+        });
+    }
+    Ok(rows)
+}
