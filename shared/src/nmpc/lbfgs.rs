@@ -5,9 +5,10 @@
 //! (and fixed axes); the quasi-Newton direction comes from the two-loop recursion restricted
 //! to the free variables (pairs whose restricted curvature is not positive are skipped), on top
 //! of an initial inverse Hessian that is either the Riccati preconditioner (masked to the free
-//! variables) or a scaled diagonal estimate; the
-//! step is a projected backtracking (Armijo) search along the projection arc
-//! `P(x + αd)`; curvature pairs with `sᵀy ≤ ε‖s‖‖y‖` are not stored.
+//! variables) or a scaled diagonal estimate; the step is a projected backtracking (Armijo)
+//! search along the projection arc `P(x + αd)`, its first trial limited so that no bounded
+//! variable moves by more than its box width; curvature pairs with `sᵀy ≤ ε‖s‖‖y‖` are not
+//! stored.
 
 use nalgebra::Vector6;
 
@@ -102,6 +103,10 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     y: [[Vector6<f64>; N]; M],
     alpha: [f64; M],
     rho: [f64; M],
+    /// `(sᵀy, yᵀy, sᵀs)` of each stored pair over all variables.
+    pair_dots: [(f64, f64, f64); M],
+    /// Whether no variable was active at the last [`Self::update_free`] (the mask is all ones).
+    all_free: bool,
     /// Index of the oldest pair and number of stored pairs.
     head: usize,
     len: usize,
@@ -122,6 +127,8 @@ impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
             y: [z; M],
             alpha: [0.0; M],
             rho: [0.0; M],
+            pair_dots: [(0.0, 0.0, 0.0); M],
+            all_free: false,
             head: 0,
             len: 0,
         }
@@ -164,11 +171,30 @@ pub(crate) fn projected_gradient_norm<const N: usize>(
     hi: &Vector6<f64>,
 ) -> f64 {
     let mut m = 0.0f64;
-    for k in 0..N {
-        let p = x[k] - clamp6(&(x[k] - g[k]), lo, hi);
-        m = m.max(p.amax());
+    for i in 0..6 {
+        if lo[i] == f64::NEG_INFINITY && hi[i] == f64::INFINITY {
+            // Unbounded axis: the projected gradient is the gradient.
+            for gk in g.iter() {
+                m = max_of(m, libm::fabs(gk[i]));
+            }
+        } else {
+            for (xk, gk) in x.iter().zip(g.iter()) {
+                let step = (xk[i] - gk[i]).max(lo[i]).min(hi[i]);
+                m = max_of(m, libm::fabs(xk[i] - step));
+            }
+        }
     }
     m
+}
+
+/// `max(a, b)` as one comparison (a NaN `b` leaves `a`).
+#[inline(always)]
+fn max_of(a: f64, b: f64) -> f64 {
+    if b > a {
+        b
+    } else {
+        a
+    }
 }
 
 impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
@@ -192,10 +218,13 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             }
             self.s[idx][N - 1] = Vector6::zeros();
             self.y[idx][N - 1] = Vector6::zeros();
+            let (s, y) = (&self.s[idx], &self.y[idx]);
+            self.pair_dots[idx] = (dot(s, y), dot(y, y), dot(s, s));
         }
     }
 
-    fn push_pair(&mut self) {
+    /// Store `(x_t − x, g_t − g)` with its dot products `(sᵀy, yᵀy, sᵀs)`.
+    fn push_pair(&mut self, dots: (f64, f64, f64)) {
         if M == 0 {
             return;
         }
@@ -210,24 +239,38 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             self.s[slot][k] = self.xt[k] - self.x[k];
             self.y[slot][k] = self.gt[k] - self.g[k];
         }
+        self.pair_dots[slot] = dots;
         if self.len < M {
             self.len += 1;
         }
     }
 
-    /// Mark free variables (1) and active/fixed ones (0) at the current iterate.
+    /// Mark free variables (1) and active/fixed ones (0) at the current iterate; records in
+    /// [`Self::all_free`] whether nothing is active. Returns whether any variable is free.
     fn update_free(&mut self, lo: &Vector6<f64>, hi: &Vector6<f64>) -> bool {
-        let mut any = false;
-        for k in 0..N {
-            for i in 0..6 {
-                let x = self.x[k][i];
-                let g = self.g[k][i];
-                let active = lo[i] == hi[i] || (x <= lo[i] && g > 0.0) || (x >= hi[i] && g < 0.0);
-                self.free[k][i] = if active { 0.0 } else { 1.0 };
-                any |= !active;
+        let mut free_count = 0usize;
+        for i in 0..6 {
+            if lo[i] == f64::NEG_INFINITY && hi[i] == f64::INFINITY {
+                for fk in self.free.iter_mut() {
+                    fk[i] = 1.0;
+                }
+                free_count += N;
+            } else if lo[i] == hi[i] {
+                for fk in self.free.iter_mut() {
+                    fk[i] = 0.0;
+                }
+            } else {
+                for k in 0..N {
+                    let x = self.x[k][i];
+                    let g = self.g[k][i];
+                    let active = (x <= lo[i] && g > 0.0) || (x >= hi[i] && g < 0.0);
+                    self.free[k][i] = if active { 0.0 } else { 1.0 };
+                    free_count += usize::from(!active);
+                }
             }
         }
-        any
+        self.all_free = free_count == 6 * N;
+        free_count > 0
     }
 
     /// `d = −H g` on the free variables by the two-loop recursion over the pairs restricted
@@ -242,9 +285,15 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         let mut have_pair = false;
         for j in (0..self.len).rev() {
             let idx = (self.head + j) % M;
-            let sy = mdot(&self.free, &self.s[idx], &self.y[idx]);
-            let yy = mdot(&self.free, &self.y[idx], &self.y[idx]);
-            let ss = mdot(&self.free, &self.s[idx], &self.s[idx]);
+            let (sy, yy, ss) = if self.all_free {
+                self.pair_dots[idx]
+            } else {
+                (
+                    mdot(&self.free, &self.s[idx], &self.y[idx]),
+                    mdot(&self.free, &self.y[idx], &self.y[idx]),
+                    mdot(&self.free, &self.s[idx], &self.s[idx]),
+                )
+            };
             if sy.is_nan() || sy <= 1e-10 * libm::sqrt(ss * yy) {
                 self.rho[idx] = 0.0;
                 continue;
@@ -286,6 +335,26 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         }
         for dk in self.d.iter_mut() {
             *dk = -*dk;
+        }
+    }
+
+    /// The largest `α ≤ 1` with `|α·d_i| ≤ hi_i − lo_i` on every axis with a finite, non-zero
+    /// box width.
+    fn box_step_limit(&self, lo: &Vector6<f64>, hi: &Vector6<f64>) -> f64 {
+        let mut reach = 0.0f64;
+        for i in 0..6 {
+            let width = hi[i] - lo[i];
+            if width.is_finite() && width > 0.0 {
+                let inv = 1.0 / width;
+                for dk in self.d.iter() {
+                    reach = reach.max(libm::fabs(dk[i]) * inv);
+                }
+            }
+        }
+        if reach > 1.0 {
+            1.0 / reach
+        } else {
+            1.0
         }
     }
 
@@ -376,8 +445,12 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             if -slope <= ROUNDING_FLOOR * (1.0 + libm::fabs(f)) {
                 return done!(SolveStatus::Converged);
             }
-            // Projected backtracking along P(x + αd).
-            let mut alpha = 1.0;
+            // Projected backtracking along P(x + αd), from the full step shortened so that no
+            // bounded variable moves by more than the width of its box: beyond that the
+            // quadratic model extrapolates far outside the feasible set and the projection
+            // would clip the step into an arbitrary corner (with a Newton-like initial Hessian
+            // on a cold start this can land in a worse basin).
+            let mut alpha = self.box_step_limit(lo, hi);
             let mut accepted = None;
             // Largest cost change seen among the trials (to detect the rounding floor).
             let mut max_change = 0.0f64;
@@ -438,7 +511,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 yy += y.dot(&y);
             }
             if sy > 1e-10 * libm::sqrt(ss * yy) {
-                self.push_pair();
+                self.push_pair((sy, yy, ss));
             }
             core::mem::swap(&mut self.x, &mut self.xt);
             cache_at_x = true;

@@ -88,10 +88,9 @@ impl<const N: usize> Rollout<N> {
             self.twist[k] = tw;
             let mut acc = *uk;
             if gravity {
-                let map = TwistMap::from_cayley(&tw, t).ok()?;
-                let (r, ug) = p.gravity_term(&psi, &map);
+                self.maps[k] = TwistMap::from_cayley(&tw, t).ok()?;
+                let (r, ug) = p.gravity_term(&psi, &self.maps[k]);
                 acc += ug;
-                self.maps[k] = map;
                 self.grav_body[k] = r;
             }
             let psi1 = cay_step(&psi, &tw, t).ok()?;

@@ -9,7 +9,7 @@
 //! of integrators); `H⁻¹q` is the solution of an LQ problem with linear input cost `−qᵀu` and
 //! zero initial state, computed by one backward and one forward sweep.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, SMatrix, Vector6};
 
 use super::problem::Problem;
 use crate::lie::hat3;
@@ -17,7 +17,6 @@ use crate::lie::hat3;
 type Mat12 = SMatrix<f64, 12, 12>;
 type Mat6x12 = SMatrix<f64, 6, 12>;
 type Mat12x6 = SMatrix<f64, 12, 6>;
-type Vec12 = SVector<f64, 12>;
 
 /// Riccati gains of the linearised problem for horizon `N`.
 #[derive(Debug, Clone, Copy)]
@@ -106,44 +105,68 @@ impl<const N: usize> LqPreconditioner<N> {
         kappa: &mut [Vector6<f64>; N],
     ) {
         let t = self.period;
-        // Backward sweep: linear term p of the cost-to-go.
-        let mut p = Vec12::zeros();
+        let c = &self.c_hat;
+        // Backward sweep: linear term p = [p_ψ; p_V] of the cost-to-go.
+        let mut p = [0.0f64; 12];
         for k in (0..N).rev() {
-            let pv = Vector6::new(p[6], p[7], p[8], p[9], p[10], p[11]);
-            let gk = free[k].component_mul(&x[k]);
-            let kap = self.s_inv[k] * (gk - pv * t);
-            kappa[k] = kap;
-            // p ← Aᵀp + AᵀPB κ, Aᵀ = [[I, T Cᵀ], [T I, I]], Cᵀp_V = [0; ĉᵀ p_v].
-            let pv_lin = Vector3::new(p[6], p[7], p[8]);
-            let ct = self.c_hat.transpose() * pv_lin * t;
-            let mut np = p;
+            let mut r = [0.0f64; 6];
             for i in 0..6 {
-                np[6 + i] += p[i] * t;
+                r[i] = free[k][i] * x[k][i] - p[6 + i] * t;
             }
-            np[3] += ct.x;
-            np[4] += ct.y;
-            np[5] += ct.z;
-            p = np + self.apb[k] * kap;
+            let kap = mat_vec::<6, 6>(self.s_inv[k].as_slice(), &r);
+            kappa[k] = Vector6::from(kap);
+            // p ← Aᵀp + AᵀPB κ with Aᵀ = [[I, T Cᵀ], [T I, I]], Cᵀp_V = [0; ĉᵀ p_v].
+            let mut np = mat_vec::<12, 6>(self.apb[k].as_slice(), &kap);
+            for i in 0..6 {
+                np[i] += p[i];
+                np[6 + i] += p[6 + i] + p[i] * t;
+            }
+            for j in 0..3 {
+                // (ĉᵀ p_v)_j = Σ_i ĉ_ij p_v,i
+                let mut acc = 0.0;
+                for i in 0..3 {
+                    acc += c[(i, j)] * p[6 + i];
+                }
+                np[3 + j] += acc * t;
+            }
+            p = np;
         }
         // Forward sweep from the zero state.
-        let mut s = Vec12::zeros();
+        let mut s = [0.0f64; 12];
         for k in 0..N {
-            let u = self.gain[k] * s + kappa[k];
-            x[k] = free[k].component_mul(&u);
-            // s ← A s + B u.
-            let eta = Vector3::new(s[3], s[4], s[5]);
-            let ce = self.c_hat * eta * t;
-            let mut ns = s;
+            let mut u = mat_vec::<6, 12>(self.gain[k].as_slice(), &s);
             for i in 0..6 {
-                ns[i] += s[6 + i] * t;
-                ns[6 + i] += u[i] * t;
+                u[i] += kappa[k][i];
+                x[k][i] = free[k][i] * u[i];
             }
-            ns[6] += ce.x;
-            ns[7] += ce.y;
-            ns[8] += ce.z;
-            s = ns;
+            // s ← A s + B u.
+            let mut ce = [0.0f64; 3];
+            for (i, cei) in ce.iter_mut().enumerate() {
+                for j in 0..3 {
+                    *cei += c[(i, j)] * s[3 + j];
+                }
+            }
+            for i in 0..6 {
+                s[i] += s[6 + i] * t;
+                s[6 + i] += u[i] * t;
+            }
+            for i in 0..3 {
+                s[6 + i] += ce[i] * t;
+            }
         }
     }
+}
+
+/// `m·v` for an `R×C` matrix stored column-major in `m`.
+#[inline(always)]
+fn mat_vec<const R: usize, const C: usize>(m: &[f64], v: &[f64; C]) -> [f64; R] {
+    let mut out = [0.0f64; R];
+    for (col, vj) in m.chunks_exact(R).zip(v.iter()) {
+        for (o, mij) in out.iter_mut().zip(col.iter()) {
+            *o += mij * vj;
+        }
+    }
+    out
 }
 
 #[cfg(test)]
