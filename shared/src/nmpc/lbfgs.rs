@@ -277,9 +277,15 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     /// to the free variables. The initial inverse Hessian is the LQ preconditioner when given
     /// (unscaled: it carries the model's curvature), else `γD` ([`Self::precond`]).
     fn direction(&mut self, lq: Option<&LqPreconditioner<N>>) {
-        // `d` holds q, then r; negated at the end.
-        for k in 0..N {
-            self.d[k] = self.free[k].component_mul(&self.g[k]);
+        // `d` holds q, then r; negated at the end. With nothing active the mask is all ones
+        // and is not applied.
+        let masked = !self.all_free;
+        if masked {
+            for k in 0..N {
+                self.d[k] = self.free[k].component_mul(&self.g[k]);
+            }
+        } else {
+            self.d = self.g;
         }
         let mut gamma = 0.0;
         let mut have_pair = false;
@@ -310,8 +316,14 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             }
             let a = self.rho[idx] * dot(&self.s[idx], &self.d);
             self.alpha[idx] = a;
-            for k in 0..N {
-                self.d[k] -= self.free[k].component_mul(&self.y[idx][k]) * a;
+            if masked {
+                for k in 0..N {
+                    self.d[k] -= self.free[k].component_mul(&self.y[idx][k]) * a;
+                }
+            } else {
+                for (dk, yk) in self.d.iter_mut().zip(self.y[idx].iter()) {
+                    *dk -= yk * a;
+                }
             }
         }
         if let Some(lq) = lq {
@@ -329,8 +341,14 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             }
             let b = self.rho[idx] * dot(&self.y[idx], &self.d);
             let c = self.alpha[idx] - b;
-            for k in 0..N {
-                self.d[k] += self.free[k].component_mul(&self.s[idx][k]) * c;
+            if masked {
+                for k in 0..N {
+                    self.d[k] += self.free[k].component_mul(&self.s[idx][k]) * c;
+                }
+            } else {
+                for (dk, sk) in self.d.iter_mut().zip(self.s[idx].iter()) {
+                    *dk += sk * c;
+                }
             }
         }
         for dk in self.d.iter_mut() {
