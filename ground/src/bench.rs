@@ -13,13 +13,14 @@ use std::io::Write;
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
-use fahex_core::nmpc::{Rollout, SensitivityScratch, Settings, Workspace};
+use fahex_core::nmpc::{Rollout, SensitivityScratch, Workspace};
 use fahex_core::Vector6;
 use serde_json::{json, Value};
 
+pub use crate::nmpc::SolverConfig as Config;
 use crate::nmpc::{
-    run_closed_loop_n, scenario_duration_s, scenario_problem, LoopOptions, LoopResult, Scenario,
-    SolveTimes, MEMORY,
+    run_closed_loop_n, scenario_duration_s, scenario_problem, LoopResult, Scenario, SolveTimes,
+    MEMORY,
 };
 use crate::CliError;
 
@@ -112,43 +113,6 @@ pub const TABLE_5_1: [TableSetting; 7] = [
         seed_s: [17.24e-3, 101.77e-3, 460.26e-3],
     },
 ];
-
-/// The two solver configurations compared.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Config {
-    /// Adjoint gradient, Riccati-preconditioned projected L-BFGS (what the firmware flies).
-    Flight,
-    /// The seed's method: forward-sensitivity gradient (5.16), projected L-BFGS with a scaled
-    /// diagonal initial Hessian.
-    SeedFaithful,
-}
-
-impl Config {
-    /// The closed-loop options of this configuration with `repeats` timed solves per period.
-    /// Both use the default stopping rule (projected gradient ≤ 1e-6) with an iteration cap of
-    /// 2000, so that they solve to the same quality.
-    pub fn options(self, repeats: usize) -> LoopOptions {
-        let settings = Settings {
-            max_iterations: 2000,
-            ..Settings::default()
-        };
-        match self {
-            Config::Flight => LoopOptions {
-                settings,
-                forward_sensitivity: false,
-                repeats,
-            },
-            Config::SeedFaithful => LoopOptions {
-                settings: Settings {
-                    lq_preconditioner: false,
-                    ..settings
-                },
-                forward_sensitivity: true,
-                repeats,
-            },
-        }
-    }
-}
 
 /// Per-period statistics of one closed-loop run (times in s; the first period, a cold start,
 /// is excluded from min / median / mean / max and reported on its own).

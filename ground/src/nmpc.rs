@@ -127,6 +127,13 @@ pub struct ClosedLoopArgs {
     /// Period T, seconds (default 0.05 for 5A, 0.1 for 5B).
     #[arg(long)]
     pub t: Option<f64>,
+    /// Iteration cap of each period's solve (a solver stopped early, as with a deadline).
+    #[arg(long, default_value_t = 2000)]
+    pub max_iter: u32,
+    /// Solver configuration: the flight one, or the seed's method (forward-sensitivity
+    /// gradient, no preconditioner).
+    #[arg(long, value_enum, default_value = "flight")]
+    pub solver: SolverConfig,
     /// Write the per-period trajectory (pose, Cayley parameters, Cayley and physical inputs,
     /// solve time) to this CSV file: the data of Figs. 5.3-5.5.
     #[arg(long, value_name = "FILE")]
@@ -368,6 +375,45 @@ fn solve_n<const N: usize>(
     let seconds = t0.elapsed().as_secs_f64();
     let predicted = (1..=N).filter_map(|k| ws.predicted(k)).collect();
     Ok((report, ws.inputs().to_vec(), predicted, seconds))
+}
+
+/// The solver configurations of the closed loops and the benchmark.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolverConfig {
+    /// Adjoint gradient, Riccati-preconditioned projected L-BFGS (what the firmware flies).
+    #[value(name = "flight")]
+    Flight,
+    /// The seed's method: forward-sensitivity gradient (5.16), projected L-BFGS with a scaled
+    /// diagonal initial Hessian.
+    #[value(name = "seed-faithful")]
+    SeedFaithful,
+}
+
+impl SolverConfig {
+    /// The closed-loop options of this configuration with `repeats` timed solves per period.
+    /// Both use the default stopping rule (projected gradient ≤ 1e-6) with an iteration cap of
+    /// 2000, so that they solve to the same quality.
+    pub fn options(self, repeats: usize) -> LoopOptions {
+        let settings = Settings {
+            max_iterations: 2000,
+            ..Settings::default()
+        };
+        match self {
+            SolverConfig::Flight => LoopOptions {
+                settings,
+                forward_sensitivity: false,
+                repeats,
+            },
+            SolverConfig::SeedFaithful => LoopOptions {
+                settings: Settings {
+                    lq_preconditioner: false,
+                    ..settings
+                },
+                forward_sensitivity: true,
+                repeats,
+            },
+        }
+    }
 }
 
 /// How a closed loop solves each control period.
@@ -684,7 +730,12 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
         return Err(CliError::Invalid("--steps: must be at least 1".into()));
     }
     let (p, x0) = scenario_problem(a.scenario, t)?;
-    let res = run_closed_loop_n(a.n, &p, x0, steps, &LoopOptions::default())?;
+    if a.max_iter == 0 {
+        return Err(CliError::Invalid("--max-iter: must be at least 1".into()));
+    }
+    let mut opts = a.solver.options(1);
+    opts.settings.max_iterations = a.max_iter;
+    let res = run_closed_loop_n(a.n, &p, x0, steps, &opts)?;
     let times = SolveTimes::of(&res.periods);
     let opt = |x: Option<f64>| x.map_or(Value::Null, |s| json!(s));
     let solve_s = json!({

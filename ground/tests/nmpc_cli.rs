@@ -230,3 +230,31 @@ fn bench_nmpc_prints_the_seven_settings_of_table_5_1() {
     assert_eq!(code, 2);
     assert!(err.contains("--periods"), "{err}");
 }
+
+/// The seed's tilting value 46.03 is what its solver gives when stopped early: the
+/// seed-faithful configuration capped at four iterations per period lands next to it, while the
+/// converged run gives 62.72.
+#[test]
+fn closed_loop_5b_stopped_early_matches_the_seed_tilting_value() {
+    let capped = json(&[
+        "nmpc",
+        "closed-loop",
+        "--scenario",
+        "5b",
+        "--solver",
+        "seed-faithful",
+        "--max-iter",
+        "4",
+        "--json",
+    ]);
+    let cost = capped["input_cost"].as_f64().unwrap();
+    assert!((cost - 46.03).abs() < 2.0, "{cost}");
+    assert!(capped["not_converged"].as_u64().unwrap() > 0);
+    let converged = json(&["nmpc", "closed-loop", "--scenario", "5b", "--json"]);
+    let full = converged["input_cost"].as_f64().unwrap();
+    assert!((full - 62.72).abs() < 0.01, "{full}");
+    assert_eq!(converged["not_converged"], 0);
+    let (code, _, err) = ground(&["nmpc", "closed-loop", "--scenario", "5b", "--max-iter", "0"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--max-iter"), "{err}");
+}
