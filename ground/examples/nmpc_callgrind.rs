@@ -1,6 +1,6 @@
 //! Only the closed loop of Simulation 5B with N = 20, T = 50 ms in the flight configuration,
 //! for instruction counts: `scripts/callgrind-nmpc.sh` runs it under callgrind, collecting
-//! inside `fahex_ground::nmpc::solve_period` (every solve after the first).
+//! inside `fahex_ground::nmpc::solve_period` with one dump per period.
 //!
 //! Usage: `nmpc_callgrind [PERIODS]` (default 200); prints the periods, the mean iterations
 //! and the input cost.
@@ -26,8 +26,7 @@ fn main() {
         Ok(res) => {
             let its: u32 = res.periods.iter().skip(1).map(|q| q.iterations).sum();
             println!(
-                "periods {periods} (solves counted: {}), mean iterations after the first {:.3}, not converged {}, input cost {:.8}",
-                periods.saturating_sub(1),
+                "periods {periods}, mean iterations after the first {:.3}, not converged {}, input cost {:.8}",
                 f64::from(its) / periods.saturating_sub(1).max(1) as f64,
                 res.not_converged,
                 res.input_cost

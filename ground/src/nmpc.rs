@@ -535,22 +535,9 @@ fn solve_with<const N: usize>(
     }
 }
 
-/// The solve of the first control period (cold start), out of line so that it is not counted
-/// with the others by instruction counters.
-#[inline(never)]
-pub fn solve_first_period<const N: usize>(
-    ws: &mut Workspace<N, MEMORY>,
-    scratch: &mut SensitivityScratch<N>,
-    p: &Problem,
-    x: &State,
-    opts: &LoopOptions,
-) -> Result<SolveReport, NmpcError> {
-    solve_with(ws, scratch, p, x, opts)
-}
-
-/// The solve of every control period after the first (warm start), out of line: callgrind's
-/// `--toggle-collect='*::solve_period*'` counts exactly these solves
-/// (`scripts/callgrind-nmpc.sh`).
+/// One control period's solve, out of line so that instruction counters can find it:
+/// `scripts/callgrind-nmpc.sh` has callgrind collect inside `fahex_ground::nmpc::solve_period`
+/// and dump after each call, one count per period.
 #[inline(never)]
 pub fn solve_period<const N: usize>(
     ws: &mut Workspace<N, MEMORY>,
@@ -581,7 +568,7 @@ pub fn run_closed_loop<const N: usize>(
     let mut input_cost = 0.0;
     let mut max_bound_excess: Option<f64> = None;
     let mut not_converged = 0;
-    for k in 0..steps {
+    for _ in 0..steps {
         ws.shift(p, ShiftFill::RepeatLast);
         if repeats > 1 {
             *start = *ws;
@@ -593,12 +580,8 @@ pub fn run_closed_loop<const N: usize>(
                 *ws = *start;
             }
             let t0 = Instant::now();
-            let rep = if k == 0 {
-                solve_first_period(&mut ws, &mut scratch, p, &x, opts)
-            } else {
-                solve_period(&mut ws, &mut scratch, p, &x, opts)
-            }
-            .map_err(|e| nmpc_err("solve", e))?;
+            let rep = solve_period(&mut ws, &mut scratch, p, &x, opts)
+                .map_err(|e| nmpc_err("solve", e))?;
             solve_s = solve_s.min(t0.elapsed().as_secs_f64());
             report = Some(rep);
         }
