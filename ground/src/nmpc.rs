@@ -127,6 +127,13 @@ pub struct ClosedLoopArgs {
     /// Period T, seconds (default 0.05 for 5A, 0.1 for 5B).
     #[arg(long)]
     pub t: Option<f64>,
+    /// Iteration cap of each period's solve (a solver stopped early, as with a deadline).
+    #[arg(long, default_value_t = 2000)]
+    pub max_iter: u32,
+    /// Solver configuration: the flight one, or the seed's method (forward-sensitivity
+    /// gradient, no preconditioner).
+    #[arg(long, value_enum, default_value = "flight")]
+    pub solver: SolverConfig,
     /// Write the per-period trajectory (pose, Cayley parameters, Cayley and physical inputs,
     /// solve time) to this CSV file: the data of Figs. 5.3-5.5.
     #[arg(long, value_name = "FILE")]
@@ -370,6 +377,45 @@ fn solve_n<const N: usize>(
     Ok((report, ws.inputs().to_vec(), predicted, seconds))
 }
 
+/// The solver configurations of the closed loops and the benchmark.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolverConfig {
+    /// Adjoint gradient, Riccati-preconditioned projected L-BFGS (what the firmware flies).
+    #[value(name = "flight")]
+    Flight,
+    /// The seed's method: forward-sensitivity gradient (5.16), projected L-BFGS with a scaled
+    /// diagonal initial Hessian.
+    #[value(name = "seed-faithful")]
+    SeedFaithful,
+}
+
+impl SolverConfig {
+    /// The closed-loop options of this configuration with `repeats` timed solves per period.
+    /// Both use the default stopping rule (projected gradient ≤ 1e-6) with an iteration cap of
+    /// 2000, so that they solve to the same quality.
+    pub fn options(self, repeats: usize) -> LoopOptions {
+        let settings = Settings {
+            max_iterations: 2000,
+            ..Settings::default()
+        };
+        match self {
+            SolverConfig::Flight => LoopOptions {
+                settings,
+                forward_sensitivity: false,
+                repeats,
+            },
+            SolverConfig::SeedFaithful => LoopOptions {
+                settings: Settings {
+                    lq_preconditioner: false,
+                    ..settings
+                },
+                forward_sensitivity: true,
+                repeats,
+            },
+        }
+    }
+}
+
 /// How a closed loop solves each control period.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopOptions {
@@ -489,22 +535,9 @@ fn solve_with<const N: usize>(
     }
 }
 
-/// The solve of the first control period (cold start), out of line so that it is not counted
-/// with the others by instruction counters.
-#[inline(never)]
-pub fn solve_first_period<const N: usize>(
-    ws: &mut Workspace<N, MEMORY>,
-    scratch: &mut SensitivityScratch<N>,
-    p: &Problem,
-    x: &State,
-    opts: &LoopOptions,
-) -> Result<SolveReport, NmpcError> {
-    solve_with(ws, scratch, p, x, opts)
-}
-
-/// The solve of every control period after the first (warm start), out of line: callgrind's
-/// `--toggle-collect='*::solve_period*'` counts exactly these solves
-/// (`scripts/callgrind-nmpc.sh`).
+/// One control period's solve, out of line so that instruction counters can find it:
+/// `scripts/callgrind-nmpc.sh` has callgrind collect inside `fahex_ground::nmpc::solve_period`
+/// and dump after each call, one count per period.
 #[inline(never)]
 pub fn solve_period<const N: usize>(
     ws: &mut Workspace<N, MEMORY>,
@@ -535,7 +568,7 @@ pub fn run_closed_loop<const N: usize>(
     let mut input_cost = 0.0;
     let mut max_bound_excess: Option<f64> = None;
     let mut not_converged = 0;
-    for k in 0..steps {
+    for _ in 0..steps {
         ws.shift(p, ShiftFill::RepeatLast);
         if repeats > 1 {
             *start = *ws;
@@ -547,12 +580,8 @@ pub fn run_closed_loop<const N: usize>(
                 *ws = *start;
             }
             let t0 = Instant::now();
-            let rep = if k == 0 {
-                solve_first_period(&mut ws, &mut scratch, p, &x, opts)
-            } else {
-                solve_period(&mut ws, &mut scratch, p, &x, opts)
-            }
-            .map_err(|e| nmpc_err("solve", e))?;
+            let rep = solve_period(&mut ws, &mut scratch, p, &x, opts)
+                .map_err(|e| nmpc_err("solve", e))?;
             solve_s = solve_s.min(t0.elapsed().as_secs_f64());
             report = Some(rep);
         }
@@ -684,7 +713,12 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
         return Err(CliError::Invalid("--steps: must be at least 1".into()));
     }
     let (p, x0) = scenario_problem(a.scenario, t)?;
-    let res = run_closed_loop_n(a.n, &p, x0, steps, &LoopOptions::default())?;
+    if a.max_iter == 0 {
+        return Err(CliError::Invalid("--max-iter: must be at least 1".into()));
+    }
+    let mut opts = a.solver.options(1);
+    opts.settings.max_iterations = a.max_iter;
+    let res = run_closed_loop_n(a.n, &p, x0, steps, &opts)?;
     let times = SolveTimes::of(&res.periods);
     let opt = |x: Option<f64>| x.map_or(Value::Null, |s| json!(s));
     let solve_s = json!({
