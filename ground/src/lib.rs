@@ -3,6 +3,7 @@
 
 pub mod analyze;
 pub mod config;
+pub mod plot;
 
 use config::InputError;
 
