@@ -3,7 +3,11 @@
 
 pub mod analyze;
 pub mod config;
+pub mod export;
+pub mod figures;
+pub mod optimize;
 pub mod plot;
+pub mod task;
 
 use config::InputError;
 
