@@ -121,6 +121,16 @@ const FRAME: Rgb = Rgb(90, 90, 90);
 /// Breaks between polyline pieces inside one series.
 const GAP: (f64, f64) = (f64::NAN, f64::NAN);
 
+/// A path as separate two-point pieces: the bitmap backend joins thick polylines with mitres,
+/// which spike far out where a path turns back on itself (as an overshooting trajectory does).
+fn pieces(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(3 * points.len());
+    for w in points.windows(2) {
+        out.extend([w[0], w[1], GAP]);
+    }
+    out
+}
+
 /// The structure figure: top view (x–y) and side view (x–z).
 pub fn structure_figure(s: &Structure, title: &str) -> Figure {
     let arm = s
@@ -272,6 +282,7 @@ pub fn trajectories_figure(
         .x_label("t [s]")
         .y_label("|p| [m]");
     let mut total = 0.0;
+    let mut lim: f64 = 0.0;
     let idx = sample_indices(task.states.len(), samples);
     for (k, &i) in idx.iter().enumerate() {
         let x0 = task.states[i]
@@ -289,8 +300,10 @@ pub fn trajectories_figure(
         let poses: Vec<(Matrix3<f64>, Vector3<f64>)> =
             traj.iter().map(|(x, _)| pose_from_psi(&x.psi)).collect();
         let path = |a: usize, b: usize| -> Vec<(f64, f64)> {
-            poses.iter().map(|(_, p)| (p[a], p[b])).collect()
+            let pts: Vec<(f64, f64)> = poses.iter().map(|(_, p)| (p[a], p[b])).collect();
+            pieces(&pts)
         };
+        lim = poses.iter().fold(lim, |m, (_, p)| m.max(p.amax()));
         let mut ticks = Vec::new();
         for (r, pos) in &poses {
             let tip = pos + r.column(2) * tick;
@@ -314,6 +327,10 @@ pub fn trajectories_figure(
             .collect();
         dist = dist.series(Series::new("", dl).color(color));
     }
+    // Same scale on both axes of the path views.
+    let lim = (lim + tick) * 1.08;
+    side = side.x_range(-lim, lim).y_range(-lim, lim);
+    top = top.x_range(-lim, lim).y_range(-lim, lim);
     let title = format!(
         "{title}: {} of {} states, N = {}, T = {} s, mean cost of the samples {:.4}",
         idx.len(),
@@ -369,14 +386,14 @@ pub fn convergence_figure(h: &History) -> Figure {
                 .iter()
                 .filter_map(|r| r.positions.get(k).map(|x| (x[0], x[1])))
                 .collect();
-            chart = chart.series(Series::new("", pts).color(Rgb(170, 170, 200)));
+            chart = chart.series(Series::new("", pieces(&pts)).color(Rgb(170, 170, 200)));
         }
         let bp: Vec<(f64, f64)> = its
             .iter()
             .filter(|r| r.best_x.len() == 2)
             .map(|r| (r.best_x[0], r.best_x[1]))
             .collect();
-        chart.series(Series::new("best", bp).color(Rgb(214, 39, 40)))
+        chart.series(Series::new("best", pieces(&bp)).color(Rgb(214, 39, 40)))
     } else {
         let mut chart = LineChart::new("best parameters")
             .x_label("iteration")
