@@ -63,7 +63,77 @@ fn lift_value_matches_the_lq_solution_and_depends_only_on_cos_beta_cos_gamma() {
                 got.mean
             );
             assert_eq!(got.not_converged, 0);
+            // On this linear problem the Gauss–Newton preconditioner is the exact Hessian, so
+            // one quasi-Newton step solves it.
+            assert!(got.iterations <= 2 * 21, "{} iterations", got.iterations);
         }
+    }
+}
+
+#[test]
+fn solutions_cannot_be_improved_along_finite_difference_gradients() {
+    // Independent of the adjoint gradient the solver uses: central differences of the NMPC
+    // rollout cost at the returned inputs are a millionth of those at the start, and stepping
+    // along them gains nothing (nonlinear cases: transport and manipulation).
+    use fahex_core::nmpc::Rollout;
+    use fahex_ground::optimize::value::{optimal_trajectory, problem};
+    let v = Vehicle::table_3_2();
+    let set = ValueSettings::new(10, 1.0, 1.0);
+    let cases = [
+        (
+            Structure::pctr(&v, 0.19, 0.02).unwrap(),
+            Task::transport().states[40],
+        ),
+        (
+            Structure::sctr(&v, 0.0, 0.55).unwrap(),
+            Task::manipulation().states[3],
+        ),
+    ];
+    for (s, x) in cases {
+        let p = problem(&s, &set).unwrap();
+        let x0 = x.nmpc_state(1.0).unwrap();
+        let (out, traj) = optimal_trajectory(&p, &x0, &set).unwrap();
+        let mut u: [fahex_core::Vector6<f64>; 10] = core::array::from_fn(|k| traj[k].1);
+        let mut r = Rollout::<10>::default();
+        let j0 = r.run(&p.problem, &x0, &u).unwrap();
+        assert!((j0 - out.cost).abs() < 1e-12 * j0);
+        let fd = |u: &mut [fahex_core::Vector6<f64>; 10], r: &mut Rollout<10>| {
+            let h = 1e-5;
+            let mut g = [fahex_core::Vector6::zeros(); 10];
+            for k in 0..10 {
+                for c in 0..6 {
+                    let keep = u[k][c];
+                    u[k][c] = keep + h;
+                    let jp = r.run(&p.problem, &x0, u).unwrap();
+                    u[k][c] = keep - h;
+                    let jm = r.run(&p.problem, &x0, u).unwrap();
+                    u[k][c] = keep;
+                    g[k][c] = (jp - jm) / (2.0 * h);
+                }
+            }
+            g
+        };
+        let norm =
+            |g: &[fahex_core::Vector6<f64>; 10]| g.iter().map(|v| v.amax()).fold(0.0, f64::max);
+        let g = fd(&mut u, &mut r);
+        let mut hover = [p.problem.hover_input(); 10];
+        let g_start = fd(&mut hover, &mut r);
+        assert!(
+            norm(&g) < 1e-6 * norm(&g_start),
+            "{} vs {}",
+            norm(&g),
+            norm(&g_start)
+        );
+        // No step along the finite-difference descent direction improves the cost by more
+        // than 1e-10 of it: the value is converged far below design-to-design differences.
+        for e in 1..12 {
+            let t = 10f64.powi(-e);
+            let trial: [fahex_core::Vector6<f64>; 10] = core::array::from_fn(|k| u[k] - g[k] * t);
+            let jt = r.run(&p.problem, &x0, &trial).unwrap();
+            assert!(jt > j0 - 1e-10 * j0, "step {t}: {jt} < {j0}");
+        }
+        // And the solution beats the hover start by a wide margin.
+        assert!(out.cost < 0.9 * r.run(&p.problem, &x0, &hover).unwrap());
     }
 }
 
