@@ -3,11 +3,15 @@
 //!
 //! Each iteration: the active set is the bounds that hold with the gradient pushing outward
 //! (and fixed axes); the quasi-Newton direction comes from the two-loop recursion restricted
-//! to the free variables (pairs whose restricted curvature is not positive are skipped); the
+//! to the free variables (pairs whose restricted curvature is not positive are skipped), on top
+//! of an initial inverse Hessian that is either the Riccati preconditioner (masked to the free
+//! variables) or a scaled diagonal estimate; the
 //! step is a projected backtracking (Armijo) search along the projection arc
 //! `P(x + αd)`; curvature pairs with `sᵀy ≤ ε‖s‖‖y‖` are not stored.
 
 use nalgebra::Vector6;
+
+use super::precond::LqPreconditioner;
 
 /// Relative cost change below which a failed line search is taken as having reached the
 /// rounding floor of the cost (the iterate is then reported converged).
@@ -24,7 +28,9 @@ pub(crate) trait Objective<const N: usize> {
 /// Why the iteration stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SolveStatus {
-    /// The projected-gradient norm reached the tolerance.
+    /// The projected-gradient norm reached the tolerance, or the cost can no longer resolve a
+    /// decrease (the predicted decrease of a full step, or three accepted steps in a row, below
+    /// [`ROUNDING_FLOOR`] relative to the cost): optimal to working precision.
     Converged,
     /// The iteration cap was reached.
     MaxIterations,
@@ -49,6 +55,9 @@ pub struct Settings {
     /// Keep the curvature pairs from the previous solve, shifted by one stage with the warm
     /// start, instead of starting from a scaled identity.
     pub reuse_pairs: bool,
+    /// Use the Riccati preconditioner of the problem linearised at the reference as the initial
+    /// inverse Hessian (else a diagonal estimate).
+    pub lq_preconditioner: bool,
 }
 
 impl Default for Settings {
@@ -59,6 +68,7 @@ impl Default for Settings {
             armijo: 1e-4,
             max_backtracks: 30,
             reuse_pairs: false,
+            lq_preconditioner: true,
         }
     }
 }
@@ -71,6 +81,9 @@ pub struct LbfgsOutcome {
     pub cost: f64,
     pub pg_norm: f64,
     pub evaluations: u32,
+    /// Whether the last cost evaluation was at the returned iterate (the objective's cache,
+    /// e.g. the rollout, then describes it).
+    pub cache_at_x: bool,
 }
 
 /// The solver's memory: iterate, gradient, trial point, direction and `M` curvature pairs.
@@ -82,6 +95,9 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     gt: [Vector6<f64>; N],
     d: [Vector6<f64>; N],
     free: [Vector6<f64>; N],
+    /// Diagonal initial inverse Hessian `D` (per stage and axis), scaled by
+    /// `γ = sᵀy / yᵀDy` of the newest usable pair.
+    pub(crate) precond: [Vector6<f64>; N],
     s: [[Vector6<f64>; N]; M],
     y: [[Vector6<f64>; N]; M],
     alpha: [f64; M],
@@ -101,6 +117,7 @@ impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
             gt: z,
             d: z,
             free: z,
+            precond: [Vector6::repeat(1.0); N],
             s: [z; M],
             y: [z; M],
             alpha: [0.0; M],
@@ -214,8 +231,9 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     }
 
     /// `d = −H g` on the free variables by the two-loop recursion over the pairs restricted
-    /// to the free variables; `h0` scales the initial inverse Hessian when no pair is usable.
-    fn direction(&mut self, h0: f64) {
+    /// to the free variables. The initial inverse Hessian is the LQ preconditioner when given
+    /// (unscaled: it carries the model's curvature), else `γD` ([`Self::precond`]).
+    fn direction(&mut self, lq: Option<&LqPreconditioner<N>>) {
         // `d` holds q, then r; negated at the end.
         for k in 0..N {
             self.d[k] = self.free[k].component_mul(&self.g[k]);
@@ -232,9 +250,14 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 continue;
             }
             self.rho[idx] = 1.0 / sy;
-            if !have_pair {
-                gamma = sy / yy;
-                have_pair = true;
+            if !have_pair && lq.is_none() {
+                let mut ydy = 0.0;
+                for k in 0..N {
+                    let yk = self.free[k].component_mul(&self.y[idx][k]);
+                    ydy += yk.component_mul(&self.precond[k]).dot(&yk);
+                }
+                gamma = sy / ydy;
+                have_pair = ydy > 0.0 && gamma.is_finite();
             }
             let a = self.rho[idx] * dot(&self.s[idx], &self.d);
             self.alpha[idx] = a;
@@ -242,9 +265,13 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 self.d[k] -= self.free[k].component_mul(&self.y[idx][k]) * a;
             }
         }
-        let scale = if have_pair { gamma } else { h0 };
-        for dk in self.d.iter_mut() {
-            *dk *= scale;
+        if let Some(lq) = lq {
+            lq.apply(&self.free, &mut self.d, &mut self.xt);
+        } else {
+            let scale = if have_pair { gamma } else { 1.0 };
+            for k in 0..N {
+                self.d[k] = self.d[k].component_mul(&self.precond[k]) * scale;
+            }
         }
         for j in 0..self.len {
             let idx = (self.head + j) % M;
@@ -268,11 +295,12 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         obj: &mut O,
         lo: &Vector6<f64>,
         hi: &Vector6<f64>,
-        h0: f64,
         settings: &Settings,
+        lq: Option<&LqPreconditioner<N>>,
         deadline: &mut Option<&mut dyn FnMut() -> bool>,
     ) -> LbfgsOutcome {
         let mut evaluations = 0u32;
+        let mut cache_at_x = true;
         for xk in self.x.iter_mut() {
             *xk = clamp6(xk, lo, hi);
         }
@@ -287,6 +315,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 cost: f64::INFINITY,
                 pg_norm: f64::INFINITY,
                 evaluations,
+                cache_at_x,
             };
         };
         if !obj.gradient(&self.x, &mut self.g) {
@@ -296,9 +325,12 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 cost: f,
                 pg_norm: f64::INFINITY,
                 evaluations,
+                cache_at_x,
             };
         }
         let mut iterations = 0u32;
+        // Consecutive accepted steps whose cost change was at the rounding level.
+        let mut flat_steps = 0u32;
         loop {
             let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
             macro_rules! done {
@@ -309,6 +341,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                         cost: f,
                         pg_norm: pg,
                         evaluations,
+                        cache_at_x,
                     }
                 };
             }
@@ -328,11 +361,11 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 // test above, which failed only through fixed axes; report convergence.
                 return done!(SolveStatus::Converged);
             }
-            self.direction(h0);
+            self.direction(lq);
             let mut slope = dot(&self.g, &self.d);
             if slope.is_nan() || slope >= 0.0 {
                 self.clear_pairs();
-                self.direction(h0);
+                self.direction(lq);
                 slope = dot(&self.g, &self.d);
                 if slope.is_nan() || slope >= 0.0 {
                     return done!(SolveStatus::NumericalFailure);
@@ -355,6 +388,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                     lin += self.g[k].dot(&(self.xt[k] - self.x[k]));
                 }
                 evaluations += 1;
+                cache_at_x = false;
                 let trial = obj.cost(&self.xt);
                 if let Some(ft) = trial {
                     max_change = max_change.max(libm::fabs(ft - f));
@@ -406,10 +440,26 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             if sy > 1e-10 * libm::sqrt(ss * yy) {
                 self.push_pair();
             }
-            self.x = self.xt;
-            self.g = self.gt;
+            core::mem::swap(&mut self.x, &mut self.xt);
+            cache_at_x = true;
+            core::mem::swap(&mut self.g, &mut self.gt);
+            let flat = libm::fabs(f - ft) <= ROUNDING_FLOOR * (1.0 + libm::fabs(f));
             f = ft;
             iterations += 1;
+            flat_steps = if flat { flat_steps + 1 } else { 0 };
+            if flat_steps >= 3 {
+                // Three accepted steps in a row left the cost unchanged to working precision:
+                // the iterate is optimal to the precision the cost resolves.
+                let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
+                return LbfgsOutcome {
+                    status: SolveStatus::Converged,
+                    iterations,
+                    cost: f,
+                    pg_norm: pg,
+                    evaluations,
+                    cache_at_x,
+                };
+            }
         }
     }
 }
