@@ -279,3 +279,50 @@ fn interruption_keeps_the_best_so_far() {
     assert_eq!(written.cost, out.optimum.cost);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn nmpc_solver_and_gauss_newton_solver_agree() {
+    // Two different iterations on the same model and cost: the NMPC's LQ-preconditioned
+    // L-BFGS and the dense Gauss–Newton-preconditioned L-BFGS must find the same minima.
+    use fahex_ground::optimize::ocp::OcpSettings;
+    use fahex_ground::optimize::value::InnerSolver;
+    let v = Vehicle::table_3_2();
+    let stop = AtomicBool::new(false);
+    for (n, t) in [(10, 1.0), (20, 0.2)] {
+        for (task, s) in [
+            (Task::transport(), Structure::pctr(&v, 0.19, 0.02).unwrap()),
+            (
+                Task::manipulation(),
+                Structure::sctr(&v, 0.0, 0.55).unwrap(),
+            ),
+        ] {
+            let states: Vec<_> = task
+                .nmpc_states(t)
+                .unwrap()
+                .into_iter()
+                .step_by(7)
+                .collect();
+            let a = ValueSettings::new(n, t, 1.0);
+            let b = ValueSettings {
+                solver: InnerSolver::GaussNewton(OcpSettings::default()),
+                ..a
+            };
+            let va = Evaluator::new(a, states.clone())
+                .unwrap()
+                .evaluate(&s, &stop)
+                .unwrap();
+            let vb = Evaluator::new(b, states)
+                .unwrap()
+                .evaluate(&s, &stop)
+                .unwrap();
+            assert_eq!((va.not_converged, vb.not_converged), (0, 0));
+            for (x, y) in va.per_state.iter().zip(&vb.per_state) {
+                assert!(
+                    (x - y).abs() < 1e-10 * x,
+                    "{}, N = {n}: {x} vs {y}",
+                    task.name
+                );
+            }
+        }
+    }
+}

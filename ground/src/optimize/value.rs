@@ -4,19 +4,20 @@
 //! the centre of mass, on the raw Cayley input, inputs unconstrained, each solve cold-started
 //! from the hover input `u_term⊙`.
 //!
-//! The NMPC's model, cost and adjoint gradient (`fahex_core::nmpc`) are used as they are; this
-//! module is the thin adapter that (a) builds `M` from the structure, (b) starts every solve
-//! from the hover input (the NMPC's own cold start for the raw-input cost is zero, its input
-//! reference), (c) runs the iteration of [`super::ocp`] to tight tolerances instead of the
-//! NMPC's real-time L-BFGS, and (d) picks the horizon `N`, a const generic there, from the
-//! supported list at run time.
+//! The solve is the NMPC's own (`fahex_core::nmpc`: its model, cost, adjoint gradient and
+//! LQ-preconditioned L-BFGS) run to a tight tolerance; this module is the thin adapter that
+//! (a) builds `M` from the structure, (b) starts every solve from the hover input (the NMPC's
+//! own cold start for the raw-input cost is zero, its input reference), and (c) picks the
+//! horizon `N`, a const generic there, from the supported list at run time. [`super::ocp`] is
+//! an independent solver of the same problems (Gauss–Newton-preconditioned, dense) that the
+//! tests compare against, and [`InnerSolver::GaussNewton`] selects it.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use fahex_core::alloc::{hover, AllocError};
 use fahex_core::manipulability::gamma;
 use fahex_core::model::Structure;
-use fahex_core::nmpc::{Problem, Rollout, SolveStatus, State};
+use fahex_core::nmpc::{Problem, Rollout, Settings, SolveStatus, State, Workspace};
 use fahex_core::{Matrix6, Vector3, Vector6};
 use rayon::prelude::*;
 
@@ -34,21 +35,38 @@ pub struct ValueSettings {
     pub period_s: f64,
     /// Input-weight scale μ (> 0).
     pub mu: f64,
-    /// Settings of the optimal-control solves.
-    pub solver: OcpSettings,
+    /// The optimal-control solver and its settings.
+    pub solver: InnerSolver,
 }
 
 impl ValueSettings {
-    /// Horizon `n`, period `t`, weight scale `mu`, and tight solver tolerances
-    /// (`‖∇J‖_∞ ≤ 1e-8`) so that costs compare across designs.
+    /// Horizon `n`, period `t`, weight scale `mu`, and the NMPC's solver with a tight
+    /// tolerance (`‖∇J‖_∞ ≤ 1e-9`, at most 2000 iterations) so that costs compare across
+    /// designs (to about 1e-13 relative).
     pub fn new(horizon: usize, period_s: f64, mu: f64) -> Self {
         ValueSettings {
             horizon,
             period_s,
             mu,
-            solver: OcpSettings::default(),
+            solver: InnerSolver::Nmpc(Settings {
+                tolerance: 1e-9,
+                max_iterations: 2000,
+                ..Settings::default()
+            }),
         }
     }
+}
+
+/// L-BFGS memory of the NMPC solves.
+pub const LBFGS_MEMORY: usize = 10;
+
+/// Which solver computes the optimal costs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum InnerSolver {
+    /// The NMPC's projected L-BFGS with its LQ preconditioner.
+    Nmpc(Settings),
+    /// The Gauss–Newton-preconditioned L-BFGS of [`super::ocp`].
+    GaussNewton(OcpSettings),
 }
 
 /// Why a design has no value: the optimizer rejects it (treats it as `+∞`).
@@ -167,19 +185,49 @@ pub fn hover_margin(s: &Structure) -> Result<f64, Rejection> {
 fn solve_cold<const N: usize>(
     problem: &DesignProblem,
     state: &State,
-    settings: &OcpSettings,
+    solver: &InnerSolver,
     trajectory: Option<&mut Trajectory>,
 ) -> Option<SolveOutcome> {
-    let mut rollout = Box::new(Rollout::<N>::default());
-    let mut u = [problem.problem.hover_input(); N];
-    let r = ocp::solve(
-        &problem.problem,
-        &problem.weight,
-        state,
-        &mut u,
-        &mut rollout,
-        settings,
-    );
+    let hover = problem.problem.hover_input();
+    let (outcome, u, rollout) = match solver {
+        InnerSolver::Nmpc(settings) => {
+            let mut ws = Box::new(Workspace::<N, LBFGS_MEMORY>::new());
+            ws.set_inputs(&[hover; N]);
+            let r = ws.solve(&problem.problem, state, settings, None).ok()?;
+            let u = *ws.inputs();
+            let outcome = SolveOutcome {
+                cost: r.cost,
+                status: r.status,
+                iterations: r.iterations,
+                projected_gradient_norm: r.projected_gradient_norm,
+            };
+            if trajectory.is_none() {
+                return Some(outcome);
+            }
+            let mut rollout = Box::new(Rollout::<N>::default());
+            rollout.run(&problem.problem, state, &u)?;
+            (outcome, u, rollout)
+        }
+        InnerSolver::GaussNewton(settings) => {
+            let mut rollout = Box::new(Rollout::<N>::default());
+            let mut u = [hover; N];
+            let r = ocp::solve(
+                &problem.problem,
+                &problem.weight,
+                state,
+                &mut u,
+                &mut rollout,
+                settings,
+            );
+            let outcome = SolveOutcome {
+                cost: r.cost,
+                status: r.status,
+                iterations: r.iterations,
+                projected_gradient_norm: r.gradient_norm,
+            };
+            (outcome, u, rollout)
+        }
+    };
     if let Some(out) = trajectory {
         out.clear();
         out.push((*state, u.first().copied().unwrap_or_else(Vector6::zeros)));
@@ -188,12 +236,7 @@ fn solve_cold<const N: usize>(
             out.push((x, u.get(k).copied().unwrap_or_else(Vector6::zeros)));
         }
     }
-    Some(SolveOutcome {
-        cost: r.cost,
-        status: r.status,
-        iterations: r.iterations,
-        projected_gradient_norm: r.gradient_norm,
-    })
+    Some(outcome)
 }
 
 macro_rules! with_horizon {
