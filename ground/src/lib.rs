@@ -5,9 +5,13 @@ pub mod analyze;
 pub mod bench;
 pub use fahex_core::config;
 pub mod design;
+pub mod export;
+pub mod figures;
 pub mod nmpc;
+pub mod optimize;
 pub mod plot;
 pub mod simulate;
+pub mod task;
 
 use config::InputError;
 

@@ -1,7 +1,7 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::{analyze, bench, design, nmpc, plot, simulate};
+use fahex_ground::{analyze, bench, design, export, nmpc, optimize, plot, simulate};
 
 /// fahex ground tools: structure analysis and design.
 #[derive(Parser)]
@@ -20,12 +20,17 @@ enum Command {
     Design(design::DesignArgs),
     /// Closed-loop simulations: the analytic optimal law on SE(3) (Section 4.3.3).
     Simulate(simulate::SimulateArgs),
-    /// Figures as PNG: the DMM map over the tilt angles (Fig. 4.2).
+    /// PNG figures: DMM map, structure, DMEs, sampled optimal trajectories, swarm convergence.
     Plot(plot::cmd::PlotArgs),
     /// The Cayley-map NMPC: one open-loop solve, or the seed's closed-loop simulations.
     Nmpc(nmpc::NmpcArgs),
     /// Benchmarks: the seed's Table 5.1 of NMPC solve times.
     Bench(bench::BenchArgs),
+    /// Joint optimization of structure and control: the tilt angles that minimise the mean
+    /// NMPC optimal cost of a task (section 5.3).
+    Optimize(optimize::OptimizeArgs),
+    /// Export a structure for other tools (PX4 control-allocator parameters).
+    Export(export::ExportArgs),
 }
 
 fn main() {
@@ -38,6 +43,8 @@ fn main() {
         Command::Plot(args) => plot::cmd::run(args, &mut out),
         Command::Nmpc(args) => nmpc::run(args, &mut out),
         Command::Bench(args) => bench::run(args, &mut out),
+        Command::Optimize(args) => optimize::run(args, &mut out),
+        Command::Export(args) => export::run(args, &mut out),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

@@ -25,6 +25,9 @@ pub enum PlotFigure {
     /// The DMM w_d over the tilt angles (β, γ) for SCTR and PCTR side by side, with the hover
     /// boundary mG/(3 cos β cos γ) = f_max and the constrained optimum marked (Fig. 4.2).
     Dmm(DmmArgs),
+    /// The design figures of the optimization workflow.
+    #[command(flatten)]
+    Design(crate::figures::FigureKind),
 }
 
 /// Arguments of `ground plot dmm`.
@@ -96,6 +99,12 @@ pub fn dmm_figure(vehicle: &Vehicle, vehicle_spec: &str, n: usize) -> Result<Fig
 /// Runs `ground plot`.
 pub fn run(args: &PlotArgs, out: &mut dyn Write) -> Result<(), CliError> {
     match &args.figure {
+        PlotFigure::Design(kind) => crate::figures::run(
+            &crate::figures::PlotArgs {
+                figure: kind.clone(),
+            },
+            out,
+        ),
         PlotFigure::Dmm(a) => {
             if !(10..=1000).contains(&a.resolution) {
                 return Err(InputError::whole("--resolution", "must lie in 10..=1000").into());
