@@ -1,0 +1,172 @@
+//! Faults of a real-time flight of the real binaries, each checked for what a user wants: the
+//! firmware process dying stops the rotors at the low-level controller's timeout; silent motion
+//! capture switches the firmware to its fallback within its timeout plus one control period
+//! and ends in a disarm, with no rotor command after it.
+
+mod common;
+
+use common::{binaries, exclusive, reference, short_scenario, test_dir, wait_until};
+use fahex_e2e::flight::{write_scenario, Flight, FlightSpec};
+use fahex_e2e::summary::read_state;
+use fahex_firmware::config::FirmwareConfig;
+use fahex_firmware::flightlog::{CauseCode, EventKind, ModeCode};
+use fahex_sim::mocap::Window;
+
+/// Slack for the scheduling of three processes on a busy two-core machine, s.
+const SLACK_S: f64 = 0.25;
+
+#[test]
+fn killing_the_firmware_mid_flight_stops_the_rotors_within_the_low_level_timeout() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("firmware_killed");
+    let sc = short_scenario(8.0, 1.0, vec![reference(0.0, [0.0, 0.0, 0.8])]);
+    let timeout = sc.lowlevel.setpoint_timeout_s;
+    let f_max = sc.vehicle.f_max_n;
+    let scenario = write_scenario(&dir, "hover.toml", &sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    let mut flight = Flight::start(&bins, &spec).unwrap();
+    wait_until(&flight, 4.5);
+    let airborne = flight.telemetry().position_m.is_some_and(|p| p[2] > 0.5);
+    let t_kill = flight.kill_firmware().unwrap();
+    let o = flight.finish().unwrap();
+    let report = fahex_e2e::report::render(&o);
+    assert!(airborne, "not flying before the kill\n{report}");
+    assert!(o.firmware_killed);
+
+    // The low-level failsafe fired once, after the kill, within the setpoint timeout.
+    let fs: Vec<_> = o
+        .events
+        .iter()
+        .filter(|e| e.source == "lowlevel" && e.name() == "failsafe")
+        .collect();
+    assert_eq!(fs.len(), 1, "{report}");
+    assert_eq!(fs[0].field("reason"), Some("setpoint_timeout"), "{report}");
+    let t_fs = fs[0].t_s;
+    assert!(
+        t_fs > t_kill - 0.05 && t_fs <= t_kill + timeout + SLACK_S,
+        "failsafe at {t_fs:.3} s, firmware killed at {t_kill:.3} s\n{report}"
+    );
+    assert!(!o.summary.armed_at_end, "{report}");
+
+    // From the failsafe on: disarmed, every rotor commanded to zero, and the rotors spun down
+    // within their lag (time constant 30 ms).
+    let rows = read_state(&o.out_dir.join("state.csv")).unwrap();
+    let after: Vec<_> = rows.iter().filter(|r| r.t_s > t_fs + 0.005).collect();
+    assert!(!after.is_empty());
+    for r in &after {
+        assert!(!r.armed, "armed at {:.3} s", r.t_s);
+        assert!(r.thrust_cmd_n.iter().all(|&c| c == 0.0), "{r:?}");
+        if r.t_s > t_fs + 0.3 {
+            assert!(r.thrust_n.iter().all(|&f| f < 0.01 * f_max), "{r:?}");
+        }
+    }
+    // The vehicle is down.
+    assert!(o.summary.final_position_m[2] < 0.05, "{report}");
+    // The harness kept running to its end and ended cleanly without its companion.
+    assert!(
+        o.harness_status.is_some_and(|x| x.success()),
+        "{}",
+        o.harness_stderr
+    );
+    assert!((o.summary.sim_time_s - 8.0).abs() < 0.01, "{report}");
+}
+
+#[test]
+fn mocap_silence_falls_back_within_the_timeout_and_then_disarms() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("mocap_silence");
+    let start = 4.0;
+    let mut sc = short_scenario(10.0, 1.0, vec![reference(0.0, [0.0, 0.0, 0.8])]);
+    sc.mocap.dropouts = vec![Window {
+        start_s: start,
+        end_s: 100.0,
+    }];
+    let latency = sc.mocap.latency_s;
+    let scenario = write_scenario(&dir, "mocap_silence.toml", &sc).unwrap();
+    let fw = FirmwareConfig::default();
+    let timeout = fw.failsafe.mocap_timeout_s;
+    let period = fw.controller.period_s;
+    let fallback_max = fw.failsafe.fallback_max_s;
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let report = fahex_e2e::report::render(&o);
+
+    // In the firmware's own log: the switch to the fallback for lost mocap came when the
+    // newest pose was older than the timeout but not by more than one control period.
+    let tl = o.timeline.as_ref().expect("firmware log");
+    let t_lost = tl
+        .events
+        .iter()
+        .find_map(|e| match e.kind {
+            EventKind::ModeChange {
+                to: ModeCode::Fallback(CauseCode::MocapLost),
+                ..
+            } => Some(e.t_s),
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("no mocap-lost fallback in the firmware log\n{report}"));
+    let at = tl
+        .periods
+        .iter()
+        .find(|p| p.t_s >= t_lost - 1e-9)
+        .expect("a period at the transition");
+    assert_eq!(at.mode, ModeCode::Fallback(CauseCode::MocapLost));
+    assert!(
+        at.mocap_age_s > timeout && at.mocap_age_s <= timeout + period + 0.02,
+        "mocap age {:.3} s at the fallback (timeout {timeout} s, period {period} s)",
+        at.mocap_age_s
+    );
+
+    // End to end, on the harness's clock: the last pose before the silence reached the
+    // firmware `latency` after the dropout began; the operator heard of the fallback within
+    // the timeout plus one period of that.
+    let heard = o
+        .events
+        .iter()
+        .find(|e| e.field("text") == Some("failsafe: mocap lost, fallback"))
+        .unwrap_or_else(|| panic!("no STATUSTEXT for the fallback\n{report}"));
+    let delay = heard.t_s - (start + latency);
+    assert!(
+        delay > timeout - 0.05 && delay <= timeout + period + SLACK_S,
+        "fallback reported {delay:.3} s after the mocap went silent\n{report}"
+    );
+
+    // The fallback is bounded: the firmware disarms when it expires, the low-level controller
+    // disarms with it, and no rotor is commanded afterwards.
+    assert!(
+        tl.events.iter().any(|e| matches!(
+            e.kind,
+            EventKind::ModeChange {
+                to: ModeCode::Disarmed,
+                ..
+            }
+        )),
+        "{report}"
+    );
+    let disarm = o
+        .events
+        .iter()
+        .find(|e| e.source == "lowlevel" && e.name() == "disarmed" && e.t_s > heard.t_s)
+        .unwrap_or_else(|| panic!("the low-level controller was not disarmed\n{report}"));
+    assert!(
+        disarm.t_s <= heard.t_s + fallback_max + SLACK_S,
+        "disarmed {:.3} s after the fallback began\n{report}",
+        disarm.t_s - heard.t_s
+    );
+    let rows = read_state(&o.out_dir.join("state.csv")).unwrap();
+    let after: Vec<_> = rows.iter().filter(|r| r.t_s > disarm.t_s + 0.005).collect();
+    assert!(!after.is_empty());
+    for r in &after {
+        assert!(!r.armed, "armed again at {:.3} s", r.t_s);
+        assert!(r.thrust_cmd_n.iter().all(|&c| c == 0.0), "{r:?}");
+    }
+    assert!(!o.summary.armed_at_end, "{report}");
+    assert_eq!(o.summary.failsafe_events, 0, "{report}");
+    assert!(o.summary.mocap_dropouts > 0, "{report}");
+}

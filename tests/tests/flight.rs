@@ -1,0 +1,203 @@
+//! The real binaries fly the seed experiment, shortened to one y step, in real time: the
+//! harness on a pseudo-terminal serial pair, the firmware on that device at 921600 baud, mocap
+//! and the ground station over UDP on 127.0.0.1.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::{binaries, distance, exclusive, reference, short_scenario, test_dir};
+use fahex_e2e::flight::{write_scenario, Flight, FlightSpec, FIRMWARE_EXTRA_S};
+use fahex_e2e::ports::free_udp_port;
+use fahex_e2e::procs::{lines_of, ChildGuard};
+use fahex_e2e::telemetry::{FirmwareMode, GcsMonitor};
+
+/// MAV_TYPE_ONBOARD_CONTROLLER.
+const ONBOARD_CONTROLLER: u32 = 18;
+/// The firmware's MAVLink ids.
+const FIRMWARE_ID: (u32, u8) = (1, 191);
+
+#[test]
+fn one_y_step_settles_and_telemetry_reaches_a_ground_station_socket() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("one_y_step");
+    let target = [0.0, -1.0, 0.8];
+    let sc = short_scenario(
+        13.0,
+        1.0,
+        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(4.0, target)],
+    );
+    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
+    let gcs = GcsMonitor::bind().unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.extra_gcs = vec![gcs.firmware_endpoint()];
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let s = &o.summary;
+    let report = fahex_e2e::report::render(&o);
+
+    // Physics: the vehicle took off, made the step and holds the new position.
+    assert!(s.armed_at_end, "{report}");
+    assert_eq!(s.failsafe_events, 0, "{report}");
+    assert_eq!(s.touchdowns, 0, "{report}");
+    let err = distance(s.final_position_m, target);
+    assert!(err < 0.05, "final position error {err:.3} m\n{report}");
+    let step = s
+        .metrics
+        .steps
+        .iter()
+        .find(|st| distance(st.target_m, target) < 1e-9)
+        .expect("the y step in the metrics");
+    assert!(step.settling_time_s.is_some(), "{report}");
+    assert!(step.steady_state_error_m < 0.05, "{report}");
+
+    // The low-level link really ran over the serial device: setpoints at about 20 Hz.
+    let armed = s.metrics.armed_time_s;
+    assert!(
+        s.setpoints_accepted as f64 > 0.8 * 20.0 * armed,
+        "{} setpoints in {armed:.1} s armed\n{report}",
+        s.setpoints_accepted
+    );
+    assert!(o.pty_path.starts_with("/dev/pts/"), "{}", o.pty_path);
+    let ll = s.links["autopilot"];
+    assert!(ll.frames_in > 0 && ll.frames_out > 0, "{report}");
+    assert_eq!(ll.crc_errors + ll.garbage_bytes, 0, "{report}");
+
+    // Both programs ended by themselves and cleanly.
+    assert!(
+        o.harness_status.is_some_and(|x| x.success()),
+        "{}",
+        o.harness_stderr
+    );
+    assert!(
+        o.firmware_status.is_some_and(|x| x.success()),
+        "{}",
+        o.firmware_stderr
+    );
+
+    // Telemetry at the test's own socket: heartbeats of an onboard controller flying the
+    // NMPC, its position estimate at the target, the solver's named values.
+    let t = gcs.snapshot();
+    assert!(t.senders.contains(&FIRMWARE_ID), "{t:?}");
+    assert_eq!(t.heartbeat_type, Some(ONBOARD_CONTROLLER), "{t:?}");
+    assert!(t.armed_seen, "{t:?}");
+    assert!(t.modes_seen.contains(&FirmwareMode::Nmpc), "{t:?}");
+    let p = t.position_m.expect("LOCAL_POSITION_NED received");
+    assert!(distance(p, target) < 0.05, "estimate {p:?}");
+    for m in ["HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"] {
+        assert!(t.messages.get(m).copied().unwrap_or(0) >= 10, "{m}: {t:?}");
+    }
+    assert!(t.named.contains_key("solve_ms"), "{:?}", t.named);
+    assert!(
+        t.texts.iter().any(|(_, x)| x == "armed: NMPC active"),
+        "{:?}",
+        t.texts
+    );
+    assert_eq!(t.crc_errors, 0, "{t:?}");
+    assert_eq!(t.garbage_bytes, 0, "{t:?}");
+    eprintln!("{report}");
+}
+
+#[test]
+fn pymavlink_decodes_everything_the_firmware_sends() {
+    let have = Command::new("python3")
+        .args(["-c", "import pymavlink"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !have {
+        assert!(
+            std::env::var_os("FAHEX_REQUIRE_PYMAVLINK").is_none(),
+            "pymavlink is required (FAHEX_REQUIRE_PYMAVLINK is set) but not installed"
+        );
+        eprintln!("skipped: pymavlink not installed (pip install pymavlink)");
+        return;
+    }
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("pymavlink");
+    let duration = 8.0;
+    let sc = short_scenario(duration, 1.0, vec![reference(0.0, [0.0, 0.0, 0.8])]);
+    let scenario = write_scenario(&dir, "hover.toml", &sc).unwrap();
+
+    let port = free_udp_port().unwrap();
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/support/pymavlink_peer.py"
+    );
+    let mut cmd = Command::new("python3");
+    cmd.arg(script)
+        .arg(port.to_string())
+        // Until after the firmware has ended (it outlives the harness by FIRMWARE_EXTRA_S).
+        .arg((duration + FIRMWARE_EXTRA_S + 2.0).to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut peer = ChildGuard::spawn("pymavlink peer", &mut cmd).unwrap();
+    let out = lines_of(peer.child_mut().stdout.take().unwrap());
+    let err = BufReader::new(peer.child_mut().stderr.take().unwrap());
+    let ready = out.recv_timeout(Duration::from_secs(30));
+    assert_eq!(ready.as_deref(), Ok("ready"), "peer did not start");
+
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.extra_gcs = vec![format!("udpout:127.0.0.1:{port}")];
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+
+    let line = out.recv_timeout(Duration::from_secs(10));
+    let status = peer.wait_timeout(Duration::from_secs(5)).unwrap();
+    let Ok(line) = line else {
+        let e: Vec<String> = err.lines().map_while(Result::ok).collect();
+        panic!("no result from the peer ({status:?}): {}", e.join("\n"));
+    };
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+    let mine = &o.telemetry;
+
+    // Every frame decoded: no bad data, no CRC failure, no gap in the sequence numbers.
+    assert_eq!(v["bad_data"], 0, "{v}");
+    assert_eq!(v["receive_errors"], 0, "{v}");
+    assert_eq!(v["sequence_gaps"], 0, "{v}");
+    assert_eq!(v["senders"], serde_json::json!([[1, 191]]), "{v}");
+    // Every message the firmware sent to the flight's own socket reached pymavlink decoded
+    // (both sockets get the same stream, and both listened the whole time).
+    for (name, n) in &mine.messages {
+        let theirs = v["counts"][name].as_u64().unwrap_or(0);
+        assert!(
+            theirs > 0 && (theirs as f64) >= 0.95 * (*n as f64),
+            "{name}: pymavlink {theirs}, ours {n}\n{v}"
+        );
+    }
+    assert_eq!(
+        v["heartbeat_types"],
+        serde_json::json!([ONBOARD_CONTROLLER]),
+        "{v}"
+    );
+    assert_eq!(v["armed"], true, "{v}");
+    assert!(
+        v["modes"]
+            .as_array()
+            .unwrap()
+            .contains(&serde_json::json!(1)),
+        "{v}"
+    );
+    assert!(v["quat_norm_err"].as_f64().unwrap() < 1e-3, "{v}");
+    // Hovering at 0.8 m: NED z = −0.8.
+    let z = v["position_ned"][2].as_f64().unwrap();
+    assert!((z + 0.8).abs() < 0.05, "{v}");
+    for name in ["solve_ms", "cost", "iters", "status"] {
+        assert!(v["named"].get(name).is_some(), "{name}: {v}");
+    }
+    assert!(
+        v["texts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|t| t == "armed: NMPC active"),
+        "{v}"
+    );
+}
