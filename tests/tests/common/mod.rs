@@ -50,8 +50,10 @@ pub fn reference(at_s: f64, position_m: [f64; 3]) -> ReferencePose {
 /// The seed experiment (vehicle, structure, latency, plant) shortened: armed at `arm_at_s`,
 /// the given reference schedule, `duration_s` long.
 pub fn short_scenario(duration_s: f64, arm_at_s: f64, refs: Vec<ReferencePose>) -> Scenario {
-    let mut sc = Scenario::default();
-    sc.duration_s = duration_s;
+    let mut sc = Scenario {
+        duration_s,
+        ..Scenario::default()
+    };
     sc.operator.arm_at_s = Some(arm_at_s);
     sc.operator.reference = refs;
     sc
