@@ -35,8 +35,14 @@ pub struct Peer {
 /// One input, already checked for its link and converted to fahex frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Input {
-    /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m).
-    Mocap { t_s: f64, q: [f64; 4], p: [f64; 3] },
+    /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m),
+    /// and the capture time stamped by the mocap system on its own clock (s), if any.
+    Mocap {
+        t_s: f64,
+        capture_s: Option<f64>,
+        q: [f64; 4],
+        p: [f64; 3],
+    },
     /// The low-level controller's attitude estimate and gyro rates (body, rad/s).
     LowLevelAttitude {
         t_s: f64,
@@ -232,6 +238,65 @@ struct Params {
 }
 
 const ARM_RESEND_S: f64 = 0.2;
+
+/// Maps the mocap system's capture stamps to the local clock, so that delivery jitter and
+/// bursts (a stalled network or scheduler) do not distort the differenced twist.
+///
+/// The offset is the smallest `t_rx − t_capture` seen (the fastest delivery), allowed to
+/// creep up (a mocap clock slower than ours) and re-based on a jump (a restarted mocap
+/// system). The mapped time `t_capture + offset` is the reception time the sample would have
+/// had with the fastest delivery, never later than its reception and never more than
+/// [`MocapClock::MAX_EXCESS_S`] earlier (so the age seen by the timeout stays honest; a
+/// persistently late stream re-anchors the offset). The configured latency is counted from
+/// there.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MocapClock {
+    offset: Option<f64>,
+    last_rx: f64,
+    last_capture: f64,
+}
+
+impl MocapClock {
+    /// Creep of the offset, s per s of reception time.
+    pub const DRIFT: f64 = 0.002;
+    /// A change of the apparent delay beyond this re-bases the offset, s.
+    pub const JUMP_S: f64 = 0.5;
+    /// Largest correction of a reception time, s.
+    pub const MAX_EXCESS_S: f64 = 0.05;
+
+    /// The local time of a sample received at `t_rx` with capture stamp `capture` (s).
+    pub fn local_time(&mut self, t_rx: f64, capture: Option<f64>) -> f64 {
+        let Some(c) = capture.filter(|c| c.is_finite() && *c > 0.0) else {
+            return t_rx;
+        };
+        if !t_rx.is_finite() {
+            return t_rx;
+        }
+        let d = t_rx - c;
+        let offset = match self.offset {
+            Some(o) if c > self.last_capture && (d - o).abs() < Self::JUMP_S => {
+                let o = (o + Self::DRIFT * (t_rx - self.last_rx).max(0.0)).min(d);
+                if d - o > Self::MAX_EXCESS_S {
+                    // Persistently late (a slow mocap clock): re-anchor once rather than
+                    // clamping every sample, which would pass the jitter through.
+                    d - 0.5 * Self::MAX_EXCESS_S
+                } else {
+                    o
+                }
+            }
+            // Out of order or repeated: leave the offset, the estimator rejects the sample.
+            Some(o) if c <= self.last_capture && self.last_capture - c < Self::JUMP_S => {
+                return (c + o).clamp(t_rx - Self::MAX_EXCESS_S, t_rx);
+            }
+            _ => d,
+        };
+        self.offset = Some(offset);
+        self.last_rx = t_rx;
+        self.last_capture = c;
+        (c + offset).clamp(t_rx - Self::MAX_EXCESS_S, t_rx)
+    }
+}
+
 const COUNTERS_S: f64 = 1.0;
 const SECURITY_REPORT_S: f64 = 5.0;
 
@@ -239,6 +304,7 @@ const SECURITY_REPORT_S: f64 = 5.0;
 pub struct FlightLoop<C: Controller> {
     p: Params,
     estimator: Estimator,
+    mocap_clock: MocapClock,
     predictor: Predictor,
     failsafe: Failsafe,
     controller: C,
@@ -303,6 +369,7 @@ impl<C: Controller> FlightLoop<C> {
         Ok(Self {
             p,
             estimator: Estimator::new(est_cfg),
+            mocap_clock: MocapClock::default(),
             predictor: Predictor::new(cfg.vehicle.gravity_m_s2),
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
@@ -573,9 +640,21 @@ impl<C: Controller> FlightLoop<C> {
         arm_requested: &mut bool,
         out: &mut Outputs,
     ) -> bool {
-        let bad = |r: Result<(), Rejected>| matches!(r, Err(e) if e != Rejected::OutOfOrder);
+        // Non-finite and non-unit samples make the inputs invalid (DESIGN.md); out-of-order
+        // and absurd ones are dropped and counted, and a stream of them ends in the timeout.
+        let bad = |r: Result<(), Rejected>| {
+            matches!(r, Err(Rejected::NonFinite | Rejected::NonUnitQuaternion))
+        };
         match *inp {
-            Input::Mocap { t_s, q, p } => bad(self.estimator.on_mocap(t_s, q, p)),
+            Input::Mocap {
+                t_s,
+                capture_s,
+                q,
+                p,
+            } => {
+                let t = self.mocap_clock.local_time(t_s, capture_s);
+                bad(self.estimator.on_mocap(t, q, p))
+            }
             Input::LowLevelAttitude { t_s, q, omega } => {
                 self.ll_seen(t_s);
                 let qq = Quaternion::new(q[0], q[1], q[2], q[3]);
@@ -599,8 +678,9 @@ impl<C: Controller> FlightLoop<C> {
                 false
             }
             Input::Reference { request, .. } => {
+                let before = self.reference.pose();
                 match self.reference.request(&request) {
-                    Ok(()) => {
+                    Ok(()) if self.reference.pose() != before => {
                         let p = self.reference.pose().pos;
                         out.log(Record::Event(EventRecord {
                             t_s: now_s,
@@ -609,6 +689,7 @@ impl<C: Controller> FlightLoop<C> {
                             },
                         }));
                     }
+                    Ok(()) => {}
                     Err(_) => {
                         self.counters.references_rejected += 1;
                         out.status(Severity::Warning, "reference rejected");
@@ -999,5 +1080,237 @@ impl<C: Controller> FlightLoop<C> {
                 gcs: shell.gcs,
             }));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fl() -> FlightLoop<AnalyticController> {
+        let cfg = FirmwareConfig::default();
+        FlightLoop::new(&cfg, AnalyticController::from_config(&cfg).unwrap()).unwrap()
+    }
+
+    const GCS: Peer = Peer {
+        system_id: 255,
+        component_id: 190,
+    };
+
+    fn acks(out: &Outputs) -> Vec<AckResult> {
+        out.gcs
+            .iter()
+            .filter_map(|m| match m {
+                GcsMsg::Ack { result, .. } => Some(*result),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn texts(out: &Outputs) -> Vec<String> {
+        out.gcs
+            .iter()
+            .filter_map(|m| match m {
+                GcsMsg::Status { text, .. } => Some(text.to_string()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn healthy_inputs(t: f64, ll_armed: bool) -> [Input; 2] {
+        [
+            Input::Mocap {
+                t_s: t,
+                capture_s: None,
+                q: [1.0, 0.0, 0.0, 0.0],
+                p: [0.0, 0.0, 0.8],
+            },
+            Input::LowLevelHeartbeat {
+                t_s: t,
+                armed: ll_armed,
+            },
+        ]
+    }
+
+    #[test]
+    fn arming_needs_a_pose_and_a_link_and_is_acknowledged() {
+        let mut f = fl();
+        let mut out = Outputs::default();
+        let sh = ShellStatus::default();
+        let arm = Input::ArmDisarm {
+            from: GCS,
+            arm: true,
+        };
+        f.step(0.0, &[arm], &sh, &FrozenClock(0.0), &mut out);
+        assert_eq!(acks(&out), [AckResult::TemporarilyRejected]);
+        assert_eq!(texts(&out), ["arm refused: low-level link down"]);
+        assert!(!out
+            .low_level
+            .iter()
+            .any(|m| matches!(m, LowLevelMsg::Arm(true))));
+        // Heartbeats go out on both links from the first step.
+        assert!(out
+            .low_level
+            .iter()
+            .any(|m| matches!(m, LowLevelMsg::Heartbeat { active: false })));
+        assert!(out
+            .gcs
+            .iter()
+            .any(|m| matches!(m, GcsMsg::Heartbeat { .. })));
+
+        let unsupported = Input::UnsupportedCommand {
+            from: GCS,
+            command: 511,
+        };
+        let hb = Input::LowLevelHeartbeat {
+            t_s: 0.01,
+            armed: false,
+        };
+        f.step(
+            0.01,
+            &[unsupported, hb, arm],
+            &sh,
+            &FrozenClock(0.01),
+            &mut out,
+        );
+        assert_eq!(
+            acks(&out),
+            [AckResult::Unsupported, AckResult::TemporarilyRejected]
+        );
+        assert_eq!(texts(&out), ["arm refused: no fresh mocap pose"]);
+
+        let mut t = 0.02;
+        let mut ins = healthy_inputs(t, false).to_vec();
+        ins.push(arm);
+        f.step(t, &ins, &sh, &FrozenClock(t), &mut out);
+        assert_eq!(acks(&out), [AckResult::Accepted]);
+        assert_eq!(f.mode(), Mode::Nominal);
+        assert!(out
+            .low_level
+            .iter()
+            .any(|m| matches!(m, LowLevelMsg::Arm(true))));
+        let armed_at = t;
+        let mut first_setpoint = out.setpoint().map(|_| t);
+        // The low-level never reports armed: the firmware re-sends, then gives up.
+        let mut resent = 0;
+        while t < 1.5 && f.mode() != Mode::Disarmed {
+            t += 0.01;
+            f.step(t, &healthy_inputs(t, false), &sh, &FrozenClock(t), &mut out);
+            if first_setpoint.is_none() && out.setpoint().is_some() {
+                first_setpoint = Some(t);
+            }
+            resent += out
+                .low_level
+                .iter()
+                .filter(|m| matches!(m, LowLevelMsg::Arm(true)))
+                .count();
+            if texts(&out)
+                .iter()
+                .any(|s| s == "low-level did not arm: disarming")
+            {
+                t += 0.01;
+                f.step(t, &healthy_inputs(t, false), &sh, &FrozenClock(t), &mut out);
+                break;
+            }
+        }
+        assert!(resent >= 3, "{resent}");
+        let first = first_setpoint.expect("setpoints while armed");
+        assert!(first - armed_at <= 0.05 + 1e-9, "first setpoint {first}");
+        assert_eq!(f.mode(), Mode::Disarmed);
+        assert!(t < 1.2, "{t}");
+        assert!(out
+            .low_level
+            .iter()
+            .any(|m| matches!(m, LowLevelMsg::Arm(false))));
+    }
+
+    #[test]
+    fn a_low_level_that_disarms_itself_disarms_the_loop() {
+        let mut f = fl();
+        let mut out = Outputs::default();
+        let sh = ShellStatus::default();
+        let mut ins = healthy_inputs(0.0, true).to_vec();
+        ins.push(Input::ArmDisarm {
+            from: GCS,
+            arm: true,
+        });
+        f.step(0.0, &ins, &sh, &FrozenClock(0.0), &mut out);
+        assert_eq!(f.mode(), Mode::Nominal);
+        for k in 1..20 {
+            let t = k as f64 * 0.01;
+            f.step(t, &healthy_inputs(t, true), &sh, &FrozenClock(t), &mut out);
+        }
+        assert_eq!(f.mode(), Mode::Nominal);
+        f.step(
+            0.2,
+            &healthy_inputs(0.2, false),
+            &sh,
+            &FrozenClock(0.2),
+            &mut out,
+        );
+        assert!(texts(&out).contains(&"low-level disarmed itself: disarming".to_string()));
+        f.step(
+            0.21,
+            &healthy_inputs(0.21, false),
+            &sh,
+            &FrozenClock(0.21),
+            &mut out,
+        );
+        assert_eq!(f.mode(), Mode::Disarmed);
+    }
+
+    #[test]
+    fn mocap_clock_removes_delivery_jitter() {
+        let mut c = MocapClock::default();
+        // Captured every 10 ms, delivered 150 ms later with up to 40 ms of extra delay,
+        // sometimes in bursts.
+        let jitter = [0.0, 0.03, 0.04, 0.01, 0.0, 0.02, 0.04, 0.035, 0.0, 0.0];
+        let mut prev = None;
+        for (k, j) in jitter.iter().enumerate() {
+            let cap = 100.0 + 0.01 * k as f64;
+            let t = c.local_time(1.0 + 0.01 * k as f64 + 0.15 + j, Some(cap));
+            if let Some(p) = prev {
+                let dt: f64 = t - p;
+                assert!((dt - 0.01).abs() < 2e-4, "{k}: {dt}");
+            }
+            prev = Some(t);
+        }
+        // A mocap clock running 10 % slow: the mapped time never lags reception by more
+        // than the allowed excess.
+        let mut c2 = MocapClock::default();
+        for k in 0..500 {
+            let t_rx = 0.01 * k as f64;
+            let t = c2.local_time(t_rx, Some(1.0 + 0.009 * k as f64));
+            assert!(t <= t_rx && t >= t_rx - MocapClock::MAX_EXCESS_S - 1e-12);
+        }
+        // Without stamps: the reception time.
+        assert_eq!(c.local_time(5.0, None), 5.0);
+        // A restarted mocap clock re-bases.
+        let t = c.local_time(2.0, Some(3.0));
+        assert_eq!(t, 2.0);
+    }
+
+    #[test]
+    fn security_rejections_are_reported_once_per_interval() {
+        let mut f = fl();
+        let mut out = Outputs::default();
+        let mut sh = ShellStatus::default();
+        sh.gcs.unsigned = 3;
+        f.step(0.0, &[], &sh, &FrozenClock(0.0), &mut out);
+        assert_eq!(texts(&out), ["security: 3 frames rejected"]);
+        sh.mocap.wrong_source = 2;
+        f.step(1.0, &[], &sh, &FrozenClock(1.0), &mut out);
+        assert!(texts(&out).is_empty(), "rate-limited");
+        f.step(5.5, &[], &sh, &FrozenClock(5.5), &mut out);
+        assert_eq!(texts(&out), ["security: 5 frames rejected"]);
+        let named: Vec<_> = out
+            .gcs
+            .iter()
+            .filter_map(|m| match m {
+                GcsMsg::Named { name, value, .. } => Some((*name, *value)),
+                _ => None,
+            })
+            .collect();
+        assert!(named.contains(&("rej_gcs", 3.0)) && named.contains(&("rej_mocap", 2.0)));
     }
 }
