@@ -166,15 +166,20 @@ impl Timeline {
         }
         out.solve_ms = Stats::of(&solve_ms);
         out.iterations = Stats::of(&iters);
-        out.events = self
-            .events
-            .iter()
-            .filter(|e| e.t_s <= until_s)
-            .map(|e| LoggedEvent {
+        // References are repeated by the ground station; keep only the changes.
+        let mut last_ref = None;
+        for e in self.events.iter().filter(|e| e.t_s <= until_s) {
+            if let EventKind::ReferenceSet { position_m } = e.kind {
+                if last_ref == Some(position_m) {
+                    continue;
+                }
+                last_ref = Some(position_m);
+            }
+            out.events.push(LoggedEvent {
                 t_s: e.t_s,
                 text: event_text(&e.kind),
-            })
-            .collect();
+            });
+        }
         out.counters = self
             .counters
             .iter()
