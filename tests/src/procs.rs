@@ -187,3 +187,63 @@ impl Collector {
         self.text()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn alive(pid: u32) -> bool {
+        // A reaped child's pid no longer exists (signal 0 only checks).
+        // SAFETY: kill(2) with signal 0 sends nothing.
+        unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
+    }
+
+    #[test]
+    fn a_dropped_guard_kills_its_child() {
+        let g = ChildGuard::spawn("sleep", Command::new("sleep").arg("30")).unwrap();
+        let pid = g.pid();
+        assert!(alive(pid));
+        drop(g);
+        assert!(!alive(pid));
+    }
+
+    #[test]
+    fn stop_ends_a_child_with_sigterm_and_kill_one_that_ignores_it() {
+        let mut g = ChildGuard::spawn("sleep", Command::new("sleep").arg("30")).unwrap();
+        let s = g.stop(Duration::from_secs(5)).unwrap();
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(s.signal(), Some(libc::SIGTERM));
+        // A shell that ignores SIGTERM is killed after the grace period.
+        let mut g = ChildGuard::spawn(
+            "sh",
+            Command::new("sh").args(["-c", "trap '' TERM; sleep 30"]),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        let s = g.stop(Duration::from_millis(300)).unwrap();
+        assert_eq!(s.signal(), Some(libc::SIGKILL));
+        assert!(g.wait_timeout(Duration::ZERO).unwrap().is_some());
+    }
+
+    #[test]
+    fn lines_and_collected_output_arrive_whole() {
+        let mut g = ChildGuard::spawn(
+            "sh",
+            Command::new("sh")
+                .args(["-c", "echo one; echo two; echo err >&2"])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped()),
+        )
+        .unwrap();
+        let out = lines_of(g.child_mut().stdout.take().unwrap());
+        let err = Collector::start(g.child_mut().stderr.take().unwrap(), None);
+        let got: Vec<String> = out.iter().collect();
+        assert_eq!(got, ["one", "two"]);
+        assert_eq!(err.finish(Duration::from_secs(5)), "err\n");
+        assert!(g
+            .wait_timeout(Duration::from_secs(5))
+            .unwrap()
+            .unwrap()
+            .success());
+    }
+}

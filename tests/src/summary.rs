@@ -200,3 +200,50 @@ pub fn read_state(path: &Path) -> std::io::Result<Vec<StateRow>> {
     }
     Ok(rows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_harness_summary_parses_with_nulls_for_non_finite_numbers() {
+        let sc = fahex_sim::scenario::Scenario {
+            duration_s: 0.5,
+            ..fahex_sim::scenario::Scenario::default()
+        };
+        let mut sim = fahex_sim::sim::Sim::new(sc).unwrap();
+        sim.run_until(500_000);
+        let v = serde_json::to_value(sim.summary(BTreeMap::new())).unwrap();
+        let mut s: HarnessSummary = serde_json::from_value(v.clone()).unwrap();
+        assert!((s.sim_time_s - 0.5).abs() < 1e-3);
+        assert!(!s.armed_at_end);
+        let mut v = v;
+        v["metrics"]["rms_position_error_m"] = serde_json::Value::Null;
+        s = serde_json::from_value(v).unwrap();
+        assert!(s.metrics.rms_position_error_m.is_nan());
+    }
+
+    #[test]
+    fn state_columns_are_found_by_name() {
+        let dir = std::env::temp_dir().join(format!("fahex-e2e-state-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let sc = fahex_sim::scenario::Scenario {
+            duration_s: 0.2,
+            ..fahex_sim::scenario::Scenario::default()
+        };
+        let mut sim = fahex_sim::sim::Sim::new(sc).unwrap();
+        let path = dir.join("state.csv");
+        sim.set_log(Box::new(std::fs::File::create(&path).unwrap()))
+            .unwrap();
+        sim.run_until(200_000);
+        let _ = sim.summary(BTreeMap::new());
+        let rows = read_state(&path).unwrap();
+        assert!(rows.len() >= 10, "{}", rows.len());
+        let last = rows.last().unwrap();
+        assert!((last.t_s - 0.2).abs() < 0.02);
+        assert_eq!(last.position_m, [0.0; 3]);
+        assert!(!last.armed && last.landed);
+        assert_eq!(last.thrust_cmd_n, [0.0; 6]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,92 @@
+//! The `sil-flight` launcher itself: `--help`, and a flight stopped early with Ctrl-C (SIGINT)
+//! that still ends both programs cleanly and reports machine-readable results.
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{binaries, exclusive, test_dir};
+use fahex_e2e::procs::{lines_of, ChildGuard, Collector};
+
+const LAUNCHER: &str = env!("CARGO_BIN_EXE_sil-flight");
+
+#[test]
+fn help_names_the_options() {
+    let out = Command::new(LAUNCHER).arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    for opt in [
+        "--duration",
+        "--out",
+        "--json",
+        "--no-plots",
+        "--firmware-config",
+    ] {
+        assert!(text.contains(opt), "{opt} missing from\n{text}");
+    }
+}
+
+#[test]
+fn ctrl_c_ends_the_flight_early_with_outputs_and_a_json_report() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("launcher_ctrl_c");
+    let out_dir = dir.join("out");
+    let bin_dir = bins.firmware.parent().unwrap().to_path_buf();
+    let mut cmd = Command::new(LAUNCHER);
+    cmd.args([
+        "--duration",
+        "60",
+        "--json",
+        "--no-plots",
+        "--no-build",
+        "--out",
+    ])
+    .arg(&out_dir)
+    .env(fahex_e2e::bins::BIN_DIR_ENV, &bin_dir)
+    .stdin(Stdio::null())
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    let mut launcher = ChildGuard::spawn("sil-flight", &mut cmd).unwrap();
+    let stdout = lines_of(launcher.child_mut().stdout.take().unwrap());
+    let stderr = Collector::start(launcher.child_mut().stderr.take().unwrap(), None);
+
+    // Fly until a progress line shows the firmware in NMPC mode, a little longer so that its
+    // log holds some solves, then press Ctrl-C.
+    let t0 = Instant::now();
+    while !stderr.text().contains("mode NMPC") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no progress line in NMPC mode:\n{}",
+            stderr.text()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    launcher.signal(libc::SIGINT).unwrap();
+    let status = launcher
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("the launcher ended after Ctrl-C");
+    let err = stderr.finish(Duration::from_secs(5));
+    assert!(status.success(), "{status}\n{err}");
+    assert!(err.contains("stopping early"), "{err}");
+
+    let lines: Vec<String> = stdout.iter().collect();
+    assert_eq!(lines.len(), 1, "stdout is one JSON object: {lines:?}");
+    let v: serde_json::Value = serde_json::from_str(&lines[0]).unwrap();
+    let t = v["harness"]["sim_time_s"].as_f64().unwrap();
+    assert!(t > 2.0 && t < 30.0, "stopped at {t} s");
+    assert!(
+        v["firmware"]["solve_ms"]["count"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+    assert!(v["telemetry"]["frames"].as_u64().unwrap() > 0, "{v}");
+    assert!(v["pty"].as_str().unwrap().starts_with("/dev/pts/"), "{v}");
+    let reported = std::path::PathBuf::from(v["out_dir"].as_str().unwrap());
+    assert_eq!(reported, out_dir.canonicalize().unwrap());
+    for f in ["summary.json", "events.jsonl", "state.csv", "firmware.log"] {
+        assert!(out_dir.join(f).is_file(), "{f} missing");
+    }
+}
