@@ -47,6 +47,10 @@ pub struct FlightSpec {
     pub extra_gcs: Vec<String>,
     /// Copy the children's stderr to ours as it arrives.
     pub echo_stderr: bool,
+    /// A program (and its arguments) that runs the firmware binary, e.g.
+    /// `["qemu-aarch64", "-L", "/usr/aarch64-linux-gnu"]` for an aarch64 build; empty: run it
+    /// directly.
+    pub firmware_runner: Vec<String>,
 }
 
 impl FlightSpec {
@@ -60,6 +64,7 @@ impl FlightSpec {
             plots: true,
             extra_gcs: Vec::new(),
             echo_stderr: false,
+            firmware_runner: Vec::new(),
         }
     }
 }
@@ -105,6 +110,8 @@ pub struct FlightOutcome {
     /// The firmware was killed during the flight ([`Flight::kill_firmware`]).
     pub firmware_killed: bool,
     pub pty_path: String,
+    /// How the firmware was started: its runner, if any, and its binary.
+    pub firmware_program: String,
     pub firmware_stderr: String,
     pub harness_stderr: String,
 }
@@ -123,11 +130,14 @@ pub struct Flight {
     summary_line: Option<String>,
     /// The harness's time zero.
     pub started_at: Instant,
+    /// The same, on the wall clock (s since 1970).
+    started_at_unix_s: f64,
     firmware_started_at: Instant,
     /// Flight duration, s.
     pub duration_s: f64,
     pub out_dir: PathBuf,
     pub pty_path: String,
+    firmware_program: String,
     firmware_killed: bool,
     stopped_early: bool,
 }
@@ -198,7 +208,7 @@ impl Flight {
         // The pty line, then `started` (the clock's zero).
         let mut pty_path = None;
         let deadline = Instant::now() + Duration::from_secs(20);
-        let started_at = loop {
+        let (started_at, started_at_unix_s) = loop {
             let left = deadline.saturating_duration_since(Instant::now());
             let line = match harness_lines.recv_timeout(left) {
                 Ok(l) => l,
@@ -214,14 +224,21 @@ impl Flight {
                 Some("pty") if v["link"] == "autopilot" => {
                     pty_path = v["path"].as_str().map(str::to_string);
                 }
-                Some("started") => break Instant::now(),
+                Some("started") => break (Instant::now(), unix_now_s()),
                 _ => {}
             }
         };
         let pty_path = pty_path
             .ok_or_else(|| FlightError::HarnessStart("no pseudo-terminal path printed".into()))?;
 
-        let mut cmd = Command::new(&bins.firmware);
+        let mut cmd = match spec.firmware_runner.split_first() {
+            Some((runner, args)) => {
+                let mut c = Command::new(runner);
+                c.args(args).arg(&bins.firmware);
+                c
+            }
+            None => Command::new(&bins.firmware),
+        };
         if let Some(c) = &spec.firmware_config {
             cmd.arg("--config").arg(c);
         }
@@ -243,6 +260,13 @@ impl Flight {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
+        let firmware_program = spec
+            .firmware_runner
+            .iter()
+            .cloned()
+            .chain([bins.firmware.display().to_string()])
+            .collect::<Vec<_>>()
+            .join(" ");
         let firmware_started_at = Instant::now();
         let mut firmware = ChildGuard::spawn("fahex-firmware", &mut cmd)?;
         let stderr = firmware
@@ -262,10 +286,12 @@ impl Flight {
             monitor,
             summary_line: None,
             started_at,
+            started_at_unix_s,
             firmware_started_at,
             duration_s,
             out_dir,
             pty_path,
+            firmware_program,
             firmware_killed: false,
             stopped_early: false,
         })
@@ -405,11 +431,16 @@ impl Flight {
             .map_err(|e| outputs(format!("summary.json: {e}")))?;
         let events = read_events(&self.out_dir.join("events.jsonl"))
             .map_err(|e| outputs(format!("events.jsonl: {e}")))?;
-        let offset = self
-            .firmware_started_at
-            .saturating_duration_since(self.started_at)
-            .as_secs_f64();
         let timeline = read_timeline(&self.out_dir.join(FIRMWARE_LOG)).ok();
+        // The firmware's clock starts when it opens its log (its header's wall-clock time);
+        // without a log, when it was started.
+        let offset = match &timeline {
+            Some(t) if t.unix_time_s > 0.0 => t.unix_time_s - self.started_at_unix_s,
+            _ => self
+                .firmware_started_at
+                .saturating_duration_since(self.started_at)
+                .as_secs_f64(),
+        };
         let firmware = timeline
             .as_ref()
             .map(|t| t.summarize(summary.sim_time_s - offset));
@@ -432,10 +463,18 @@ impl Flight {
             firmware_status,
             firmware_killed: self.firmware_killed,
             pty_path: self.pty_path.clone(),
+            firmware_program: self.firmware_program.clone(),
             firmware_stderr,
             harness_stderr,
         })
     }
+}
+
+fn unix_now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
 }
 
 /// Writes `scenario` as TOML to `dir/name` and returns the path.

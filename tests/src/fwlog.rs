@@ -122,13 +122,18 @@ pub struct Timeline {
     pub events: Vec<fahex_firmware::flightlog::EventRecord>,
     pub counters: Vec<CountersRecord>,
     pub corrupt_frames: u64,
+    /// Wall-clock time the log was created (about the firmware clock's zero), s since 1970.
+    pub unix_time_s: f64,
 }
 
 /// Reads every record of the log at `path`.
 pub fn read_timeline(path: &Path) -> Result<Timeline, LogError> {
     let f = std::fs::File::open(path)?;
     let mut r = LogReader::new(f)?;
-    let mut tl = Timeline::default();
+    let mut tl = Timeline {
+        unix_time_s: r.header().unix_time_s,
+        ..Timeline::default()
+    };
     while let Some(rec) = r.next_record()? {
         match rec {
             Record::Period(p) => tl.periods.push(p),

@@ -61,6 +61,7 @@ pub fn render(o: &FlightOutcome) -> String {
         o.pty_path,
         crate::flight::SERIAL_BAUD
     );
+    let _ = writeln!(r, "firmware: {}", o.firmware_program);
     let _ = writeln!(r);
     let _ = writeln!(
         r,
@@ -240,6 +241,7 @@ pub fn to_json(o: &FlightOutcome) -> serde_json::Value {
     json!({
         "out_dir": o.out_dir.display().to_string(),
         "pty": o.pty_path,
+        "firmware_program": o.firmware_program,
         "harness": o.summary,
         "firmware": o.firmware,
         "firmware_report": o.firmware_report,

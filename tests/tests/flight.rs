@@ -8,98 +8,17 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{binaries, distance, exclusive, reference, short_scenario, test_dir};
+use common::{
+    binaries, exclusive, one_y_step_flight, reference, short_scenario, test_dir, ONBOARD_CONTROLLER,
+};
 use fahex_e2e::flight::{write_scenario, Flight, FlightSpec, FIRMWARE_EXTRA_S};
 use fahex_e2e::ports::free_udp_port;
 use fahex_e2e::procs::{lines_of, ChildGuard};
-use fahex_e2e::telemetry::{FirmwareMode, GcsMonitor};
-
-/// MAV_TYPE_ONBOARD_CONTROLLER.
-const ONBOARD_CONTROLLER: u32 = 18;
-/// The firmware's MAVLink ids.
-const FIRMWARE_ID: (u32, u8) = (1, 191);
 
 #[test]
 fn one_y_step_settles_and_telemetry_reaches_a_ground_station_socket() {
     let _one = exclusive();
-    let bins = binaries();
-    let dir = test_dir("one_y_step");
-    let target = [0.0, -1.0, 0.8];
-    let sc = short_scenario(
-        13.0,
-        1.0,
-        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(4.0, target)],
-    );
-    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
-    let gcs = GcsMonitor::bind().unwrap();
-    let mut spec = FlightSpec::new(dir.join("out"));
-    spec.scenario = Some(scenario);
-    spec.plots = false;
-    spec.extra_gcs = vec![gcs.firmware_endpoint()];
-    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
-    let s = &o.summary;
-    let report = fahex_e2e::report::render(&o);
-
-    // Physics: the vehicle took off, made the step and holds the new position.
-    assert!(s.armed_at_end, "{report}");
-    assert_eq!(s.failsafe_events, 0, "{report}");
-    assert_eq!(s.touchdowns, 0, "{report}");
-    let err = distance(s.final_position_m, target);
-    assert!(err < 0.05, "final position error {err:.3} m\n{report}");
-    let step = s
-        .metrics
-        .steps
-        .iter()
-        .find(|st| distance(st.target_m, target) < 1e-9)
-        .expect("the y step in the metrics");
-    assert!(step.settling_time_s.is_some(), "{report}");
-    assert!(step.steady_state_error_m < 0.05, "{report}");
-
-    // The low-level link really ran over the serial device: setpoints at about 20 Hz.
-    let armed = s.metrics.armed_time_s;
-    assert!(
-        s.setpoints_accepted as f64 > 0.8 * 20.0 * armed,
-        "{} setpoints in {armed:.1} s armed\n{report}",
-        s.setpoints_accepted
-    );
-    assert!(o.pty_path.starts_with("/dev/pts/"), "{}", o.pty_path);
-    let ll = s.links["autopilot"];
-    assert!(ll.frames_in > 0 && ll.frames_out > 0, "{report}");
-    assert_eq!(ll.crc_errors + ll.garbage_bytes, 0, "{report}");
-
-    // Both programs ended by themselves and cleanly.
-    assert!(
-        o.harness_status.is_some_and(|x| x.success()),
-        "{}",
-        o.harness_stderr
-    );
-    assert!(
-        o.firmware_status.is_some_and(|x| x.success()),
-        "{}",
-        o.firmware_stderr
-    );
-
-    // Telemetry at the test's own socket: heartbeats of an onboard controller flying the
-    // NMPC, its position estimate at the target, the solver's named values.
-    let t = gcs.snapshot();
-    assert!(t.senders.contains(&FIRMWARE_ID), "{t:?}");
-    assert_eq!(t.heartbeat_type, Some(ONBOARD_CONTROLLER), "{t:?}");
-    assert!(t.armed_seen, "{t:?}");
-    assert!(t.modes_seen.contains(&FirmwareMode::Nmpc), "{t:?}");
-    let p = t.position_m.expect("LOCAL_POSITION_NED received");
-    assert!(distance(p, target) < 0.05, "estimate {p:?}");
-    for m in ["HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"] {
-        assert!(t.messages.get(m).copied().unwrap_or(0) >= 10, "{m}: {t:?}");
-    }
-    assert!(t.named.contains_key("solve_ms"), "{:?}", t.named);
-    assert!(
-        t.texts.iter().any(|(_, x)| x == "armed: NMPC active"),
-        "{:?}",
-        t.texts
-    );
-    assert_eq!(t.crc_errors, 0, "{t:?}");
-    assert_eq!(t.garbage_bytes, 0, "{t:?}");
-    eprintln!("{report}");
+    one_y_step_flight("one_y_step", None, Vec::new());
 }
 
 #[test]

@@ -30,6 +30,13 @@ struct Cli {
     /// Firmware configuration file (default: the firmware's built-in seed configuration).
     #[arg(long, value_name = "FILE")]
     firmware_config: Option<PathBuf>,
+    /// Firmware binary to fly (default: the one beside this program), e.g. an aarch64 build.
+    #[arg(long, value_name = "PATH")]
+    firmware: Option<PathBuf>,
+    /// Program that runs the firmware binary, with its arguments, e.g.
+    /// "qemu-aarch64 -L /usr/aarch64-linux-gnu".
+    #[arg(long, value_name = "COMMAND")]
+    firmware_runner: Option<String>,
     /// Skip the PNG plots.
     #[arg(long)]
     no_plots: bool,
@@ -109,7 +116,10 @@ fn fly(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
     if !cli.no_build && build_siblings_under_cargo()? {
         say("sil-flight: firmware and harness binaries are up to date".into());
     }
-    let bins = Binaries::next_to_self()?;
+    let mut bins = Binaries::next_to_self()?;
+    if let Some(f) = &cli.firmware {
+        bins.firmware = f.clone();
+    }
     let out = cli
         .out
         .clone()
@@ -122,15 +132,24 @@ fn fly(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
         plots: !cli.no_plots,
         extra_gcs: Vec::new(),
         echo_stderr: cli.verbose,
+        firmware_runner: cli
+            .firmware_runner
+            .as_deref()
+            .map(|r| r.split_whitespace().map(str::to_string).collect())
+            .unwrap_or_default(),
     };
     install_signal_handlers();
     let mut flight = Flight::start(&bins, &spec)?;
     say(format!(
-        "sil-flight: flying {} for {:.1} s in real time: harness pid {}, firmware pid {} on {} (Ctrl-C stops early)",
+        "sil-flight: flying {} for {:.1} s in real time with {}{}: harness pid {}, firmware pid {} on {} (Ctrl-C stops early)",
         spec.scenario
             .as_ref()
             .map_or("the seed experiment".to_string(), |p| p.display().to_string()),
         flight.duration_s,
+        bins.firmware.display(),
+        cli.firmware_runner
+            .as_ref()
+            .map_or(String::new(), |r| format!(" under {r}")),
         flight.harness_pid(),
         flight.firmware_pid(),
         flight.pty_path

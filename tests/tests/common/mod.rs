@@ -7,7 +7,8 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use fahex_e2e::bins::Binaries;
-use fahex_e2e::flight::Flight;
+use fahex_e2e::flight::{write_scenario, Flight, FlightOutcome, FlightSpec};
+use fahex_e2e::telemetry::{FirmwareMode, GcsMonitor};
 use fahex_sim::operator::ReferencePose;
 use fahex_sim::scenario::Scenario;
 
@@ -68,4 +69,104 @@ pub fn wait_until(flight: &Flight, t_s: f64) {
 
 pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// MAV_TYPE_ONBOARD_CONTROLLER.
+pub const ONBOARD_CONTROLLER: u32 = 18;
+/// The firmware's MAVLink ids.
+pub const FIRMWARE_ID: (u32, u8) = (1, 191);
+
+/// The seed experiment shortened to one y step (armed at 1 s, y → −1 m at 4 s, 13 s), flown by
+/// the harness and the firmware (`firmware` instead of the native build, started through
+/// `runner` if given), with a ground-station socket of the test's own; checks that it settles,
+/// that the serial link carried the setpoints, that both programs ended cleanly and that the
+/// telemetry reached the socket. Returns the outcome.
+pub fn one_y_step_flight(
+    name: &str,
+    firmware: Option<PathBuf>,
+    runner: Vec<String>,
+) -> FlightOutcome {
+    let mut bins = binaries();
+    if let Some(f) = firmware {
+        bins.firmware = f;
+    }
+    let dir = test_dir(name);
+    let target = [0.0, -1.0, 0.8];
+    let sc = short_scenario(
+        13.0,
+        1.0,
+        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(4.0, target)],
+    );
+    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
+    let gcs = GcsMonitor::bind().unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.extra_gcs = vec![gcs.firmware_endpoint()];
+    spec.firmware_runner = runner;
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let s = &o.summary;
+    let report = fahex_e2e::report::render(&o);
+
+    // Physics: the vehicle took off, made the step and holds the new position.
+    assert!(s.armed_at_end, "{report}");
+    assert_eq!(s.failsafe_events, 0, "{report}");
+    assert_eq!(s.touchdowns, 0, "{report}");
+    let err = distance(s.final_position_m, target);
+    assert!(err < 0.05, "final position error {err:.3} m\n{report}");
+    let step = s
+        .metrics
+        .steps
+        .iter()
+        .find(|st| distance(st.target_m, target) < 1e-9)
+        .expect("the y step in the metrics");
+    assert!(step.settling_time_s.is_some(), "{report}");
+    assert!(step.steady_state_error_m < 0.05, "{report}");
+
+    // The low-level link really ran over the serial device: setpoints at about 20 Hz.
+    let armed = s.metrics.armed_time_s;
+    assert!(
+        s.setpoints_accepted as f64 > 0.8 * 20.0 * armed,
+        "{} setpoints in {armed:.1} s armed\n{report}",
+        s.setpoints_accepted
+    );
+    assert!(o.pty_path.starts_with("/dev/pts/"), "{}", o.pty_path);
+    let ll = s.links["autopilot"];
+    assert!(ll.frames_in > 0 && ll.frames_out > 0, "{report}");
+    assert_eq!(ll.crc_errors + ll.garbage_bytes, 0, "{report}");
+
+    // Both programs ended by themselves and cleanly.
+    assert!(
+        o.harness_status.is_some_and(|x| x.success()),
+        "{}",
+        o.harness_stderr
+    );
+    assert!(
+        o.firmware_status.is_some_and(|x| x.success()),
+        "{}",
+        o.firmware_stderr
+    );
+
+    // Telemetry at the test's own socket: heartbeats of an onboard controller flying the
+    // NMPC, its position estimate at the target, the solver's named values.
+    let t = gcs.snapshot();
+    assert!(t.senders.contains(&FIRMWARE_ID), "{t:?}");
+    assert_eq!(t.heartbeat_type, Some(ONBOARD_CONTROLLER), "{t:?}");
+    assert!(t.armed_seen, "{t:?}");
+    assert!(t.modes_seen.contains(&FirmwareMode::Nmpc), "{t:?}");
+    let p = t.position_m.expect("LOCAL_POSITION_NED received");
+    assert!(distance(p, target) < 0.05, "estimate {p:?}");
+    for m in ["HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"] {
+        assert!(t.messages.get(m).copied().unwrap_or(0) >= 10, "{m}: {t:?}");
+    }
+    assert!(t.named.contains_key("solve_ms"), "{:?}", t.named);
+    assert!(
+        t.texts.iter().any(|(_, x)| x == "armed: NMPC active"),
+        "{:?}",
+        t.texts
+    );
+    assert_eq!(t.crc_errors, 0, "{t:?}");
+    assert_eq!(t.garbage_bytes, 0, "{t:?}");
+    eprintln!("{report}");
+    o
 }
