@@ -137,6 +137,8 @@ pub struct Flight {
     pub duration_s: f64,
     pub out_dir: PathBuf,
     pub pty_path: String,
+    /// The firmware's motion-capture port on 127.0.0.1.
+    pub mocap_port: u16,
     firmware_program: String,
     firmware_killed: bool,
     stopped_early: bool,
@@ -291,6 +293,7 @@ impl Flight {
             duration_s,
             out_dir,
             pty_path,
+            mocap_port,
             firmware_program,
             firmware_killed: false,
             stopped_early: false,

@@ -170,3 +170,106 @@ fn mocap_silence_falls_back_within_the_timeout_and_then_disarms() {
     assert_eq!(o.summary.failsafe_events, 0, "{report}");
     assert!(o.summary.mocap_dropouts > 0, "{report}");
 }
+
+/// A small deterministic generator for the garbage (xorshift64).
+struct Garbage(u64);
+
+impl Garbage {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    /// Random bytes, or the start of a MAVLink 2 frame cut short, or a MAVLink 1 start marker
+    /// followed by noise.
+    fn datagram(&mut self) -> Vec<u8> {
+        let n = 1 + (self.next() % 280) as usize;
+        let mut v: Vec<u8> = (0..n).map(|_| self.next() as u8).collect();
+        match self.next() % 3 {
+            0 => {}
+            1 => {
+                // ATT_POS_MOCAP (id 138) header, payload cut short.
+                v = vec![0xFD, 120, 0, 0, 7, 1, 197, 138, 0, 0];
+                v.extend((0..(self.next() % 40)).map(|_| self.next() as u8));
+            }
+            _ => v[0] = 0xFE,
+        }
+        v
+    }
+}
+
+#[test]
+fn short_mocap_dropouts_and_garbage_on_the_mocap_port_leave_the_vehicle_flying() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("dropouts_and_garbage");
+    let hover = [0.0, 0.0, 0.8];
+    let mut sc = short_scenario(11.0, 1.0, vec![reference(0.0, hover)]);
+    sc.mocap.dropouts = vec![
+        Window {
+            start_s: 5.0,
+            end_s: 5.3,
+        },
+        Window {
+            start_s: 6.5,
+            end_s: 6.8,
+        },
+    ];
+    let scenario = write_scenario(&dir, "dropouts.toml", &sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    let flight = Flight::start(&bins, &spec).unwrap();
+
+    // Garbage datagrams at about 50 Hz into the firmware's mocap port from 4 s to 8 s.
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let to = ("127.0.0.1", flight.mocap_port);
+    let mut g = Garbage(0x9E37_79B9_7F4A_7C15);
+    let mut sent = 0u32;
+    wait_until(&flight, 4.0);
+    while flight.time_s() < 8.0 {
+        if sock.send_to(&g.datagram(), to).is_ok() {
+            sent += 1;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let o = flight.finish().unwrap();
+    let report = fahex_e2e::report::render(&o);
+    assert!(sent > 100, "{sent}");
+
+    // The flight went on: armed throughout, no low-level failsafe, no touchdown, well clear
+    // of the floor and on track horizontally from 5 s on, back at the hover point at the end.
+    // (Each dropout sends the firmware into its mocap-lost fallback, a slow descent, until
+    // the pose has been fresh again for a while; the sag is reported, not bounded tightly.)
+    assert!(o.summary.armed_at_end, "{report}");
+    assert_eq!(o.summary.failsafe_events, 0, "{report}");
+    assert_eq!(o.summary.touchdowns, 0, "{report}");
+    assert!(o.summary.mocap_dropouts > 0, "{report}");
+    let rows = read_state(&o.out_dir.join("state.csv")).unwrap();
+    let late: Vec<_> = rows.iter().filter(|r| r.t_s >= 5.0).collect();
+    let lowest = late
+        .iter()
+        .map(|r| r.position_m[2])
+        .fold(f64::INFINITY, f64::min);
+    let sideways = late
+        .iter()
+        .map(|r| r.position_m[0].hypot(r.position_m[1]))
+        .fold(0.0, f64::max);
+    assert!(lowest > 0.1, "down to {lowest:.3} m\n{report}");
+    assert!(sideways < 0.05, "{sideways:.3} m off sideways\n{report}");
+    let fin = common::distance(o.summary.final_position_m, hover);
+    assert!(fin < 0.05, "final error {fin:.3} m\n{report}");
+    eprintln!("lowest altitude after the dropouts {lowest:.3} m, largest horizontal error {sideways:.3} m");
+
+    // The garbage was counted and dropped by the firmware.
+    let c = o
+        .firmware
+        .as_ref()
+        .and_then(|f| f.counters)
+        .expect("firmware counters");
+    assert!(c.mocap.malformed() > 0, "{report}");
+    assert!(c.mocap.accepted > 500, "{report}");
+    eprintln!("{report}");
+}
