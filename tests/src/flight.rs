@@ -139,6 +139,8 @@ pub struct Flight {
     pub pty_path: String,
     /// The firmware's motion-capture port on 127.0.0.1.
     pub mocap_port: u16,
+    /// The firmware's ground-station port on 127.0.0.1 (the harness's operator sends there).
+    pub gcs_port: u16,
     firmware_program: String,
     firmware_killed: bool,
     stopped_early: bool,
@@ -294,6 +296,7 @@ impl Flight {
             out_dir,
             pty_path,
             mocap_port,
+            gcs_port,
             firmware_program,
             firmware_killed: false,
             stopped_early: false,
