@@ -218,8 +218,9 @@ impl Flight {
                 Ok(l) => l,
                 Err(_) => {
                     let _ = harness.kill();
+                    let mut stderr = harness_stderr;
                     return Err(FlightError::HarnessStart(
-                        harness_stderr.finish(Duration::from_secs(1)),
+                        stderr.finish(Duration::from_secs(1)),
                     ));
                 }
             };
@@ -413,16 +414,8 @@ impl Flight {
                 }
             }
         };
-        let firmware_stderr = std::mem::replace(
-            &mut self.firmware_stderr,
-            Collector::start(std::io::empty(), None),
-        )
-        .finish(Duration::from_secs(2));
-        let harness_stderr = std::mem::replace(
-            &mut self.harness_stderr,
-            Collector::start(std::io::empty(), None),
-        )
-        .finish(Duration::from_secs(2));
+        let firmware_stderr = self.firmware_stderr.finish(Duration::from_secs(2));
+        let harness_stderr = self.harness_stderr.finish(Duration::from_secs(2));
         if !got_summary {
             return Err(FlightError::HarnessFailed {
                 status: harness_status.map_or("killed".into(), |s| s.to_string()),

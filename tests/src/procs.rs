@@ -174,7 +174,7 @@ impl Collector {
     }
 
     /// Waits (up to `timeout`) for the end of input, then returns everything read.
-    pub fn finish(mut self, timeout: Duration) -> String {
+    pub fn finish(&mut self, timeout: Duration) -> String {
         let end = Instant::now() + timeout;
         if let Some(h) = self.thread.take() {
             while !h.is_finished() && Instant::now() < end {
@@ -236,7 +236,7 @@ mod tests {
         )
         .unwrap();
         let out = lines_of(g.child_mut().stdout.take().unwrap());
-        let err = Collector::start(g.child_mut().stderr.take().unwrap(), None);
+        let mut err = Collector::start(g.child_mut().stderr.take().unwrap(), None);
         let got: Vec<String> = out.iter().collect();
         assert_eq!(got, ["one", "two"]);
         assert_eq!(err.finish(Duration::from_secs(5)), "err\n");

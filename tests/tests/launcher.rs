@@ -50,7 +50,7 @@ fn ctrl_c_ends_the_flight_early_with_outputs_and_a_json_report() {
     .stderr(Stdio::piped());
     let mut launcher = ChildGuard::spawn("sil-flight", &mut cmd).unwrap();
     let stdout = lines_of(launcher.child_mut().stdout.take().unwrap());
-    let stderr = Collector::start(launcher.child_mut().stderr.take().unwrap(), None);
+    let mut stderr = Collector::start(launcher.child_mut().stderr.take().unwrap(), None);
 
     // Fly until a progress line shows the firmware in NMPC mode, a little longer so that its
     // log holds some solves, then press Ctrl-C.
@@ -89,4 +89,21 @@ fn ctrl_c_ends_the_flight_early_with_outputs_and_a_json_report() {
     for f in ["summary.json", "events.jsonl", "state.csv", "firmware.log"] {
         assert!(out_dir.join(f).is_file(), "{f} missing");
     }
+}
+
+#[test]
+fn a_bad_scenario_is_reported_before_anything_starts() {
+    let dir = test_dir("launcher_bad_scenario");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "duration_s = 5.0\nno_such_key = 1\n").unwrap();
+    let out = Command::new(LAUNCHER)
+        .arg(&bad)
+        .args(["--no-build", "--out"])
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no_such_key"), "{err}");
+    assert!(!dir.join("out").exists(), "outputs were started");
 }
