@@ -122,13 +122,18 @@ pub struct Timeline {
     pub events: Vec<fahex_firmware::flightlog::EventRecord>,
     pub counters: Vec<CountersRecord>,
     pub corrupt_frames: u64,
+    /// Wall-clock time the log was created (about the firmware clock's zero), s since 1970.
+    pub unix_time_s: f64,
 }
 
 /// Reads every record of the log at `path`.
 pub fn read_timeline(path: &Path) -> Result<Timeline, LogError> {
     let f = std::fs::File::open(path)?;
     let mut r = LogReader::new(f)?;
-    let mut tl = Timeline::default();
+    let mut tl = Timeline {
+        unix_time_s: r.header().unix_time_s,
+        ..Timeline::default()
+    };
     while let Some(rec) = r.next_record()? {
         match rec {
             Record::Period(p) => tl.periods.push(p),
@@ -166,15 +171,20 @@ impl Timeline {
         }
         out.solve_ms = Stats::of(&solve_ms);
         out.iterations = Stats::of(&iters);
-        out.events = self
-            .events
-            .iter()
-            .filter(|e| e.t_s <= until_s)
-            .map(|e| LoggedEvent {
+        // References are repeated by the ground station; keep only the changes.
+        let mut last_ref = None;
+        for e in self.events.iter().filter(|e| e.t_s <= until_s) {
+            if let EventKind::ReferenceSet { position_m } = e.kind {
+                if last_ref == Some(position_m) {
+                    continue;
+                }
+                last_ref = Some(position_m);
+            }
+            out.events.push(LoggedEvent {
                 t_s: e.t_s,
                 text: event_text(&e.kind),
-            })
-            .collect();
+            });
+        }
         out.counters = self
             .counters
             .iter()
