@@ -21,7 +21,7 @@ fn killing_the_firmware_mid_flight_stops_the_rotors_within_the_low_level_timeout
     let bins = binaries();
     let dir = test_dir("firmware_killed");
     let sc = short_scenario(8.0, 1.0, vec![reference(0.0, [0.0, 0.0, 0.8])]);
-    let timeout = sc.lowlevel.setpoint_timeout_s;
+    let timeout = sc.lowlevel.companion_timeout_s;
     let f_max = sc.vehicle.f_max_n;
     let scenario = write_scenario(&dir, "hover.toml", &sc).unwrap();
     let mut spec = FlightSpec::new(dir.join("out"));
@@ -43,7 +43,7 @@ fn killing_the_firmware_mid_flight_stops_the_rotors_within_the_low_level_timeout
         .filter(|e| e.source == "lowlevel" && e.name() == "failsafe")
         .collect();
     assert_eq!(fs.len(), 1, "{report}");
-    assert_eq!(fs[0].field("reason"), Some("setpoint_timeout"), "{report}");
+    assert_eq!(fs[0].field("reason"), Some("companion_timeout"), "{report}");
     let t_fs = fs[0].t_s;
     assert!(
         t_fs > t_kill - 0.05 && t_fs <= t_kill + timeout + SLACK_S,
