@@ -7,6 +7,7 @@ pub use fahex_core::config;
 pub mod design;
 pub mod export;
 pub mod figures;
+pub mod mav;
 pub mod nmpc;
 pub mod optimize;
 pub mod plot;
@@ -27,6 +28,12 @@ pub enum CliError {
     /// Writing the output failed (exit status 1).
     #[error("{0}")]
     Io(#[from] std::io::Error),
+    /// The peer answered and refused (exit status 1).
+    #[error("{0}")]
+    Refused(String),
+    /// A link failed or its peer did not answer in time (exit status 3).
+    #[error("{0}")]
+    Link(String),
 }
 
 impl CliError {
@@ -34,7 +41,8 @@ impl CliError {
     pub fn exit_code(&self) -> i32 {
         match self {
             CliError::Input(_) | CliError::Invalid(_) => 2,
-            CliError::Io(_) => 1,
+            CliError::Io(_) | CliError::Refused(_) => 1,
+            CliError::Link(_) => 3,
         }
     }
 }

@@ -1,9 +1,9 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::{analyze, bench, design, export, nmpc, optimize, plot, simulate};
+use fahex_ground::{analyze, bench, design, export, mav, nmpc, optimize, plot, simulate};
 
-/// fahex ground tools: structure analysis and design.
+/// fahex ground tools: structure analysis and design, plots, exports, MAVLink bench tools.
 #[derive(Parser)]
 #[command(name = "ground", version, about)]
 struct Cli {
@@ -31,6 +31,8 @@ enum Command {
     Optimize(optimize::OptimizeArgs),
     /// Export a structure for other tools (PX4 control-allocator parameters).
     Export(export::ExportArgs),
+    /// MAVLink bench tools: monitor a serial or UDP link, arm or disarm, send a reference.
+    Mav(mav::MavArgs),
 }
 
 fn main() {
@@ -45,6 +47,7 @@ fn main() {
         Command::Bench(args) => bench::run(args, &mut out),
         Command::Optimize(args) => optimize::run(args, &mut out),
         Command::Export(args) => export::run(args, &mut out),
+        Command::Mav(args) => mav::run(args, &mut out),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");
