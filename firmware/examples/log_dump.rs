@@ -16,6 +16,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             other => println!("{other:?}"),
         }
     }
-    eprintln!("{} corrupt frames", rd.corrupt);
+    eprintln!("{} corrupt frames, {} truncated", rd.corrupt, rd.truncated);
     Ok(())
 }

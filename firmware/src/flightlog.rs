@@ -247,8 +247,11 @@ pub struct LogReader<R: Read> {
     input: BufReader<R>,
     header: LogHeader,
     frame: Vec<u8>,
-    /// Frames that did not decode (torn or corrupt).
+    /// Complete frames that did not decode to exactly one record (corrupt, or garbage between
+    /// records).
     pub corrupt: u64,
+    /// An unterminated final frame (the log was cut off mid-write): 0 or 1.
+    pub truncated: u64,
 }
 
 impl<R: Read> LogReader<R> {
@@ -272,6 +275,7 @@ impl<R: Read> LogReader<R> {
             header,
             frame,
             corrupt: 0,
+            truncated: 0,
         })
     }
 
@@ -279,8 +283,12 @@ impl<R: Read> LogReader<R> {
         &self.header
     }
 
-    /// The next record, `None` at the end (a torn final frame is counted as corrupt).
+    /// The next record, `None` at the end (a torn final frame is counted in
+    /// [`truncated`](Self::truncated)). A frame counts as a record only when it decodes and
+    /// re-encodes to the same length (no trailing garbage); anything else is counted in
+    /// [`corrupt`](Self::corrupt) and skipped.
     pub fn next_record(&mut self) -> Result<Option<Record>, LogError> {
+        let mut check = [0u8; MAX_RECORD_BYTES];
         loop {
             self.frame.clear();
             let n = self.input.read_until(0, &mut self.frame)?;
@@ -288,14 +296,26 @@ impl<R: Read> LogReader<R> {
                 return Ok(None);
             }
             if self.frame.last() != Some(&0) {
-                self.corrupt += 1;
+                self.truncated += 1;
                 return Ok(None);
             }
+            if n == 1 {
+                // A lone terminator (e.g. zero padding after a crash) carries nothing.
+                self.corrupt += 1;
+                continue;
+            }
             match postcard::from_bytes_cobs::<Record>(&mut self.frame) {
-                Ok(r) => return Ok(Some(r)),
-                Err(_) => self.corrupt += 1,
+                Ok(r) if postcard::to_slice_cobs(&r, &mut check).map(|f| f.len()) == Ok(n) => {
+                    return Ok(Some(r))
+                }
+                _ => self.corrupt += 1,
             }
         }
+    }
+
+    /// Frames skipped so far, corrupt or truncated.
+    pub fn skipped(&self) -> u64 {
+        self.corrupt + self.truncated
     }
 }
 
@@ -371,8 +391,9 @@ mod tests {
         bytes.extend_from_slice(&[5, 1, 2]);
         let mut rd = LogReader::new(&bytes[..]).unwrap();
         let back: Vec<Record> = (&mut rd).map(|r| r.unwrap()).collect();
-        assert!(back.contains(&recs[0]) && back.contains(&recs[2]));
-        assert!(rd.corrupt >= 1);
+        assert_eq!(back, [recs[0], recs[2]]);
+        assert_eq!((rd.corrupt, rd.truncated), (1, 1));
+        assert_eq!(rd.skipped(), 2);
     }
 
     #[test]

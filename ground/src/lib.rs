@@ -7,6 +7,7 @@ pub use fahex_core::config;
 pub mod design;
 pub mod export;
 pub mod figures;
+pub mod log;
 pub mod nmpc;
 pub mod optimize;
 pub mod plot;

@@ -1,7 +1,7 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::{analyze, bench, design, export, nmpc, optimize, plot, simulate};
+use fahex_ground::{analyze, bench, design, export, log, nmpc, optimize, plot, simulate};
 
 /// fahex ground tools: structure analysis and design.
 #[derive(Parser)]
@@ -31,6 +31,8 @@ enum Command {
     Optimize(optimize::OptimizeArgs),
     /// Export a structure for other tools (PX4 control-allocator parameters).
     Export(export::ExportArgs),
+    /// A firmware flight log: summary, CSV of the control periods, PNG plots.
+    Log(log::LogArgs),
 }
 
 fn main() {
@@ -45,6 +47,7 @@ fn main() {
         Command::Bench(args) => bench::run(args, &mut out),
         Command::Optimize(args) => optimize::run(args, &mut out),
         Command::Export(args) => export::run(args, &mut out),
+        Command::Log(args) => log::run(args, &mut out),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");
