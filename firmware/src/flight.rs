@@ -424,6 +424,14 @@ impl<C: Controller> FlightLoop<C> {
         &mut self.controller
     }
 
+    /// Asks for a disarm at the next [`step`](Self::step), by the same path as a ground
+    /// station's disarm command (mode change event and log record, STATUSTEXT, COMMAND_LONG
+    /// disarm to the low-level controller) but without a COMMAND_ACK. The shell uses it to
+    /// shut down.
+    pub fn request_disarm(&mut self) {
+        self.failsafe.request(Request::Disarm);
+    }
+
     /// The estimate computed in the last step, if any.
     pub fn last_estimate(&self) -> Option<Estimate> {
         self.last_estimate

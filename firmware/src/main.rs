@@ -1,10 +1,11 @@
 //! `fahex-firmware`: the companion-computer program. Parses the command line, loads and checks
 //! the configuration (errors name the file and field and exit with status 2 before any link is
-//! opened or anything armed), then runs the real-time shell.
+//! opened or anything armed), then runs the real-time shell until `--duration-s` or a SIGTERM,
+//! SIGINT or SIGHUP (a clean stop: disarm, flushed log, exit status 0).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use clap::Parser;
@@ -115,7 +116,14 @@ fn main() -> ExitCode {
         duration_s: cli.duration_s,
         config_hash: hash,
     };
+    // SIGTERM, SIGINT and SIGHUP end the run cleanly: the loop sees the flag within one step,
+    // disarms by the normal path, flushes the log and returns.
     let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
+        eprintln!("error: cannot install the SIGTERM/SIGINT handler: {e}");
+        return ExitCode::FAILURE;
+    }
     match run(&cfg, controller, &opts, stop) {
         Ok(r) => {
             let t = &r.timing;

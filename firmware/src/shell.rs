@@ -197,21 +197,16 @@ fn open_link(
     let wc = counters.clone();
     let key = spec.signing_key;
     let link_id = spec.link_id;
-    let stop_w = stop.clone();
     let writer = std::thread::Builder::new()
         .name(format!("tx-{}", spec.name))
         .spawn(move || {
             let mut enc = Encoder::new(system_id, component_id, key, link_id);
-            while !stop_w.load(Ordering::Relaxed) {
-                match out_rx.recv_timeout(Duration::from_millis(100)) {
-                    Ok(m) => {
-                        let raw = enc.encode(&m);
-                        if txh.send(raw.raw_bytes()).is_err() {
-                            wc.count_tx_dropped();
-                        }
-                    }
-                    Err(mpsc::RecvTimeoutError::Timeout) => {}
-                    Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            // Runs until the control loop drops its sender, after sending everything queued
+            // (the shutdown's disarm command included).
+            while let Ok(m) = out_rx.recv() {
+                let raw = enc.encode(&m);
+                if txh.send(raw.raw_bytes()).is_err() {
+                    wc.count_tx_dropped();
                 }
             }
         })
@@ -229,8 +224,13 @@ fn offer(link: &Link, m: MavMessage) {
     }
 }
 
-/// Runs the firmware until `duration_s` (or forever) with the given nominal controller.
-/// Configuration and link errors are returned before anything is armed.
+/// Runs the firmware until `duration_s` or until `stop` is set (the binary sets it on SIGTERM
+/// and SIGINT) with the given nominal controller. Configuration and link errors are returned
+/// before anything is armed.
+///
+/// Shutdown: if armed, one more step disarms by the normal path (the low-level controller gets
+/// COMMAND_LONG disarm, the log the mode change); then the outbound queues are sent, the log is
+/// flushed and closed, and the link threads end (within their read timeout).
 pub fn run<C: Controller>(
     cfg: &FirmwareConfig,
     controller: C,
@@ -256,6 +256,8 @@ pub fn run<C: Controller>(
         low_level_component_id: m.low_level_component_id,
     };
     let start = Instant::now();
+    // The link threads have their own flag: they keep running through the shutdown step.
+    let links_stop = Arc::new(AtomicBool::new(false));
     let (in_tx, in_rx) = mpsc::sync_channel::<(Input, ())>(INBOUND_CAPACITY);
     let open = |spec: LinkSpec| {
         open_link(
@@ -265,7 +267,7 @@ pub fn run<C: Controller>(
             m.system_id,
             m.component_id,
             &in_tx,
-            &stop,
+            &links_stop,
         )
     };
     let autopilot = open(LinkSpec {
@@ -379,6 +381,24 @@ pub fn run<C: Controller>(
             })
     };
     let mut status = ShellStatus::default();
+    let dispatch = |out: &Outputs, now: f64, log_dropped: &mut u64| {
+        for msg in out.low_level.iter() {
+            offer(&autopilot, codec.encode_low_level(msg, f_max, now));
+        }
+        for msg in out.gcs.iter() {
+            let mm = codec.encode_gcs(msg);
+            for l in &gcs {
+                offer(l, mm.clone());
+            }
+        }
+        if let Some(tx) = &log_tx {
+            for r in out.log.iter() {
+                if tx.try_send(*r).is_err() {
+                    *log_dropped += 1;
+                }
+            }
+        }
+    };
     loop {
         let now_i = Instant::now();
         if next > now_i {
@@ -404,22 +424,7 @@ pub fn run<C: Controller>(
         };
         let periods_before = fl.counters().control_periods;
         fl.step(now, &inputs, &status, &clock, &mut out);
-        for msg in out.low_level.iter() {
-            offer(&autopilot, codec.encode_low_level(msg, f_max, now));
-        }
-        for msg in out.gcs.iter() {
-            let mm = codec.encode_gcs(msg);
-            for l in &gcs {
-                offer(l, mm.clone());
-            }
-        }
-        if let Some(tx) = &log_tx {
-            for r in out.log.iter() {
-                if tx.try_send(*r).is_err() {
-                    log_dropped += 1;
-                }
-            }
-        }
+        dispatch(&out, now, &mut log_dropped);
         let dt = t0.elapsed().as_secs_f64();
         timing.steps += 1;
         timing.max_step_s = timing.max_step_s.max(dt);
@@ -442,28 +447,44 @@ pub fn run<C: Controller>(
             }
         }
     }
-    let _ = log_dropped;
     if fl.mode() != fahex_core::failsafe::Mode::Disarmed {
-        // Leaving while armed: tell the low-level to stop the rotors now rather than at its
-        // setpoint timeout.
-        offer(
-            &autopilot,
-            codec.encode_low_level(&crate::flight::LowLevelMsg::Arm(false), f_max, 0.0),
-        );
-        std::thread::sleep(Duration::from_millis(50));
+        // Leaving while armed: disarm by the normal path now, rather than leaving the rotors
+        // to the low-level controller's setpoint timeout.
+        fl.request_disarm();
+        inputs.clear();
+        while let Ok((i, ())) = in_rx.try_recv() {
+            if inputs.len() == INBOUND_CAPACITY {
+                break;
+            }
+            inputs.push(i);
+        }
+        let now = start.elapsed().as_secs_f64();
+        fl.step(now, &inputs, &status, &clock, &mut out);
+        dispatch(&out, now, &mut log_dropped);
+        if fl.mode() != fahex_core::failsafe::Mode::Disarmed {
+            offer(
+                &autopilot,
+                codec.encode_low_level(&crate::flight::LowLevelMsg::Arm(false), f_max, now),
+            );
+        }
     }
-    stop.store(true, Ordering::Relaxed);
+    let _ = log_dropped;
     drop(log_tx);
     if let Some(h) = log_thread {
         let _ = h.join();
     }
+    // Dropping the senders lets each writer send what is queued and end; the flag ends the
+    // readers.
     let mut links = vec![autopilot, mocap];
     links.extend(gcs);
+    let mut threads = Vec::new();
     for l in links {
         drop(l.tx);
-        for t in l.threads {
-            let _ = t.join();
-        }
+        threads.extend(l.threads);
+    }
+    links_stop.store(true, Ordering::Relaxed);
+    for t in threads {
+        let _ = t.join();
     }
     Ok(RunReport {
         timing,
