@@ -77,6 +77,8 @@ pub struct Sil<C: Controller> {
     pub count_step_allocations: Option<Box<dyn Fn(bool)>>,
     /// Drop every mocap message while this returns true for the current time.
     pub mocap_blackout: Box<dyn Fn(f64) -> bool>,
+    /// When set, every step's time, inputs and shell status are appended (for replays).
+    pub recorded_steps: Option<Vec<(f64, Vec<Input>, ShellStatus)>>,
 }
 
 /// The harness scenario of the seed experiment (Section 5.2), as fast as possible.
@@ -136,6 +138,7 @@ impl<C: Controller> Sil<C> {
             other_step_s: Vec::new(),
             count_step_allocations: None,
             mocap_blackout: Box::new(|_| false),
+            recorded_steps: None,
         }
     }
 
@@ -240,6 +243,9 @@ impl<C: Controller> Sil<C> {
                 ..ShellStatus::default()
             };
             let inputs = std::mem::take(&mut self.inputs);
+            if let Some(r) = &mut self.recorded_steps {
+                r.push((t, inputs.clone(), shell));
+            }
             let before = self.fl.counters().control_periods;
             if let Some(f) = &self.count_step_allocations {
                 f(true);
