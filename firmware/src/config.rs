@@ -265,6 +265,12 @@ pub struct FallbackConfig {
     /// Without a pose (mocap lost) the fallback levels the body and descends with this
     /// acceleration below hover, m/s².
     pub descent_accel_mps2: f64,
+    /// For this long after the mocap timeout the fallback flies on the last pose dead-reckoned
+    /// with the gyro rates and the commanded forces (holding position and altitude through a
+    /// short gap) before it descends blind, s (0: descend at once). The dead reckoning needs
+    /// `estimator.replay_prediction` and ends anyway when latency + timeout + hold exceed the
+    /// predictor's 1 s replay.
+    pub mocap_hold_s: f64,
 }
 
 impl Default for FallbackConfig {
@@ -273,6 +279,7 @@ impl Default for FallbackConfig {
             mu: 1.0,
             gamma_sqrt_diag: None,
             descent_accel_mps2: 1.0,
+            mocap_hold_s: 0.3,
         }
     }
 }
@@ -688,6 +695,11 @@ impl FirmwareConfig {
             "fallback.descent_accel_mps2",
             "must be in [0, gravity)",
         )?;
+        check(
+            (0.0..=1.0).contains(&self.fallback.mocap_hold_s),
+            "fallback.mocap_hold_s",
+            "must be in [0, 1] s",
+        )?;
         if let Some(d) = &self.fallback.gamma_sqrt_diag {
             check(
                 d.iter().all(|x| *x > 0.0 && x.is_finite()),
@@ -966,6 +978,8 @@ mod tests {
             ("[structure]\nclass = \"gtr\"\nbeta = 0.0\ngamma = 0.1\n", "structure.class"),
             ("[structure]\nclass = \"pctr\"\nbeta = 0.3\n", "structure.gamma"),
             ("[failsafe]\nmocap_timeout_s = nan\n", "failsafe.mocap_timeout_s"),
+            ("[fallback]\nmocap_hold_s = -0.1\n", "fallback.mocap_hold_s"),
+            ("[fallback]\nmocap_hold_s = 2.0\n", "fallback.mocap_hold_s"),
             ("[reference]\nposition_m = [0, 0, 50]\n", "reference.position_m"),
             ("[mavlink]\nheartbeat_hz = 1.0\n", "mavlink.heartbeat_hz"),
             ("[links]\nmocap = \"carrier-pigeon:1\"\n", "links.mocap"),

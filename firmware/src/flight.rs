@@ -235,6 +235,8 @@ struct Params {
     rates_timeout_s: f64,
     replay: bool,
     rate_hold_s: f64,
+    mocap_timeout_s: f64,
+    mocap_hold_s: f64,
 }
 
 const ARM_RESEND_S: f64 = 0.2;
@@ -362,6 +364,8 @@ impl<C: Controller> FlightLoop<C> {
             rates_timeout_s: cfg.estimator.rates_timeout_s,
             replay: cfg.estimator.replay_prediction,
             rate_hold_s: cfg.controller.rate_hold_s(),
+            mocap_timeout_s: cfg.failsafe.mocap_timeout_s,
+            mocap_hold_s: cfg.fallback.mocap_hold_s,
         };
         let mut est_cfg = cfg.estimator_config();
         // The loop predicts over the latency itself (see `predicted_estimate`).
@@ -842,9 +846,36 @@ impl<C: Controller> FlightLoop<C> {
         out.ll(LowLevelMsg::Setpoint(sp));
     }
 
-    /// The fallback flies every step. With a usable estimate it regulates to the reference;
-    /// without one (mocap lost) it levels the attitude measured by the low-level controller
-    /// and descends at `descent_accel` below hover until the failsafe disarms.
+    /// The last mocap pose carried to `now_s` by replaying the gyro rates and commanded forces
+    /// since its capture ([`crate::predict`]), while the pose is at most `mocap_hold_s` past
+    /// the mocap timeout. `None` outside that window, without replay, or when the replay span
+    /// exceeds the predictor's.
+    fn dead_reckoned(&self, now_s: f64) -> Option<(Se3, Vector6<f64>)> {
+        if !self.p.replay || self.p.mocap_hold_s <= 0.0 {
+            return None;
+        }
+        let age = self.estimator.mocap_age(now_s)?;
+        if age.is_nan() || age > self.p.mocap_timeout_s + self.p.mocap_hold_s {
+            return None;
+        }
+        let mut at_rx = self.estimator.estimate(now_s - age).ok()?;
+        if let Some((t, w)) = self.ll_rates {
+            if now_s - t <= self.p.rates_timeout_s {
+                at_rx.twist.fixed_rows_mut::<3>(3).copy_from(&w);
+            }
+        }
+        let t_c = now_s - age - self.p.latency_s;
+        self.predictor
+            .predict(&at_rx.pose, &at_rx.twist, t_c, now_s)
+            .filter(|(g, v)| g.is_finite() && finite6(v))
+    }
+
+    /// The fallback flies every step. With a usable estimate it regulates to the reference
+    /// (after a mocap loss too, from the first fresh pose on, while the failsafe waits to
+    /// return to the NMPC). Right after a mocap loss it regulates on the dead-reckoned pose
+    /// for `mocap_hold_s`; after that, without a pose, it levels the attitude measured by the
+    /// low-level controller and descends at `descent_accel` below hover until the failsafe
+    /// disarms.
     fn run_fallback(
         &mut self,
         now_s: f64,
@@ -855,16 +886,21 @@ impl<C: Controller> FlightLoop<C> {
         out: &mut Outputs,
     ) {
         let reference = self.reference.pose();
-        let (state, blind) = match estimate {
-            Some(e) if cause != Cause::MocapLost => (
+        let known = match estimate {
+            Some(e) => Some((e.pose, e.twist)),
+            None if cause == Cause::MocapLost => self.dead_reckoned(now_s),
+            None => None,
+        };
+        let (state, blind) = match known {
+            Some((pose, twist)) => (
                 ControlState {
-                    pose: e.pose,
-                    twist: e.twist,
+                    pose,
+                    twist,
                     reference,
                 },
                 false,
             ),
-            _ => {
+            None => {
                 // Attitude from the low-level (fresh) or the last estimate; position error and
                 // linear velocity unknown, taken as zero.
                 let rot = match (self.ll_attitude, self.last_known_rot()) {

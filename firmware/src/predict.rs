@@ -15,8 +15,10 @@ use nalgebra::{Vector3, Vector6};
 const CAP: usize = 256;
 /// Integration sub-step, s.
 pub const SUBSTEP_S: f64 = 0.005;
-/// Longest replay, s (older gaps fall back to the constant-twist prediction).
-pub const MAX_REPLAY_S: f64 = 0.5;
+/// Longest replay, s (older gaps fall back to the constant-twist prediction). It covers the
+/// mocap latency, the mocap timeout and the fallback's dead-reckoned hold
+/// (`fallback.mocap_hold_s`); the histories hold 2.5 s at 100 Hz.
+pub const MAX_REPLAY_S: f64 = 1.0;
 
 /// A time-stamped vector history (chronological ring buffer).
 #[derive(Debug, Clone)]
@@ -213,7 +215,7 @@ mod tests {
         let (g, t) = pr.predict(&g0, &tw, 0.0, 0.15).unwrap();
         assert!((g.rot - rot_x(0.13)).norm() < 1e-9);
         assert_eq!(t, tw);
-        assert!(pr.predict(&g0, &tw, 0.0, 0.9).is_none());
+        assert!(pr.predict(&g0, &tw, 0.0, MAX_REPLAY_S + 0.1).is_none());
         assert!(pr.predict(&g0, &tw, 0.2, 0.1).is_none());
     }
 }

@@ -184,6 +184,71 @@ fn mocap_loss_falls_back_then_disarms() {
     assert!(!sil.sim.lowlevel.armed());
 }
 
+/// Two 0.3 s dropouts 1.5 s apart in the hover; returns the largest altitude loss below the
+/// hover height while they and the recovery last, and the simulation.
+fn two_short_dropouts(cfg: FirmwareConfig) -> (f64, Sil<Box<dyn Controller + Send>>) {
+    let gaps = [(10.0, 10.3), (11.5, 11.8)];
+    let controller = build_controller(&cfg).unwrap();
+    let mut sil = Sil::new(seed_scenario(), cfg, controller);
+    sil.mocap_blackout = Box::new(move |t| gaps.iter().any(|(a, b)| t >= *a && t < *b));
+    sil.run_for(14.5);
+    let z0 = 0.8;
+    let loss = sil
+        .samples
+        .iter()
+        .filter(|s| s.t >= gaps[0].0)
+        .map(|s| z0 - s.p.z)
+        .fold(f64::NEG_INFINITY, f64::max);
+    (loss, sil)
+}
+
+#[test]
+fn short_mocap_dropouts_cost_little_altitude() {
+    let cfg = FirmwareConfig::default();
+    let (loss, sil) = two_short_dropouts(cfg.clone());
+    // Both gaps outlast the timeout: the failsafe falls back (and reports it) each time.
+    let fallbacks: Vec<f64> = sil
+        .log
+        .iter()
+        .filter_map(|r| match r {
+            Record::Event(e) => match e.kind {
+                EventKind::ModeChange {
+                    to: ModeCode::Fallback(CauseCode::MocapLost),
+                    ..
+                } => Some(e.t_s),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect();
+    assert_eq!(fallbacks.len(), 2, "{fallbacks:?}");
+    assert_eq!(sil.fl.mode(), Mode::Nominal, "back on the NMPC");
+    assert!(sil.sim.lowlevel.armed());
+    assert_wire_finite(&sil);
+    let horizontal = sil
+        .samples
+        .iter()
+        .filter(|s| s.t >= 10.0)
+        .map(|s| (s.p.x * s.p.x + s.p.y * s.p.y).sqrt())
+        .fold(0.0, f64::max);
+    let tilt = sil.peak_tilt(10.0, 14.5);
+
+    // The same flight with the old behaviour's hold (descend at once).
+    let mut old = cfg.clone();
+    old.fallback.mocap_hold_s = 0.0;
+    let (loss_no_hold, _) = two_short_dropouts(old);
+    eprintln!(
+        "two 0.3 s mocap dropouts: largest altitude loss {:.1} mm (horizontal drift {:.1} mm, \
+         peak tilt {tilt:.3} rad); without the dead-reckoned hold {:.1} mm",
+        loss * 1e3,
+        horizontal * 1e3,
+        loss_no_hold * 1e3
+    );
+    assert!(loss < 0.10, "lost {loss} m of altitude");
+    assert!(horizontal < 0.10, "drifted {horizontal} m");
+    assert!(loss < loss_no_hold, "the hold must help");
+}
+
 /// Wraps the NMPC; a shared switch makes it fail (0: works, 1: error, 2: NaN output).
 struct Breakable {
     inner: NmpcController<20, LBFGS_MEMORY>,
