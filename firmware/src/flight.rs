@@ -428,6 +428,30 @@ impl<C: Controller> FlightLoop<C> {
         &mut self.controller
     }
 
+    /// The counters as logged once per second (and by the shell at shutdown), with the link
+    /// counters of `shell`.
+    pub fn counters_record(&self, now_s: f64, shell: &ShellStatus) -> CountersRecord {
+        let f = self.failsafe.counters();
+        let c = self.counters;
+        CountersRecord {
+            t_s: now_s,
+            control_periods: c.control_periods,
+            solver_failures: c.solver_failures,
+            deadline_stops: c.deadline_stops,
+            iteration_cap_stops: c.iteration_cap_stops,
+            saturations: c.saturations,
+            blocked_non_finite: c.blocked_non_finite,
+            deadline_overruns: f.deadline_overruns,
+            fallbacks: f.fallbacks,
+            failsafe_disarms: f.failsafe_disarms,
+            refused_arms: f.refused_arms,
+            estimator_rejects: self.estimator.rejected().total(),
+            autopilot: shell.autopilot,
+            mocap: shell.mocap,
+            gcs: shell.gcs,
+        }
+    }
+
     /// Asks for a disarm at the next [`step`](Self::step), by the same path as a ground
     /// station's disarm command (mode change event and log record, STATUSTEXT, COMMAND_LONG
     /// disarm to the low-level controller) but without a COMMAND_ACK. The shell uses it to
@@ -1106,23 +1130,7 @@ impl<C: Controller> FlightLoop<C> {
                     value: value as f32,
                 });
             }
-            out.log(Record::Counters(CountersRecord {
-                t_s: now_s,
-                control_periods: c.control_periods,
-                solver_failures: c.solver_failures,
-                deadline_stops: c.deadline_stops,
-                iteration_cap_stops: c.iteration_cap_stops,
-                saturations: c.saturations,
-                blocked_non_finite: c.blocked_non_finite,
-                deadline_overruns: f.deadline_overruns,
-                fallbacks: f.fallbacks,
-                failsafe_disarms: f.failsafe_disarms,
-                refused_arms: f.refused_arms,
-                estimator_rejects: rej,
-                autopilot: shell.autopilot,
-                mocap: shell.mocap,
-                gcs: shell.gcs,
-            }));
+            out.log(Record::Counters(self.counters_record(now_s, shell)));
         }
     }
 }

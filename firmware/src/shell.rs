@@ -468,6 +468,18 @@ pub fn run<C: Controller>(
             );
         }
     }
+    // The final counters, so that the log's last record has the whole run.
+    if let Some(tx) = &log_tx {
+        let status = ShellStatus {
+            overrun,
+            autopilot: autopilot.counters.snapshot(),
+            mocap: mocap.counters.snapshot(),
+            gcs: gcs_status(&gcs),
+        };
+        let _ = tx.try_send(Record::Counters(
+            fl.counters_record(start.elapsed().as_secs_f64(), &status),
+        ));
+    }
     let _ = log_dropped;
     drop(log_tx);
     if let Some(h) = log_thread {

@@ -276,6 +276,17 @@ fn stop_with(signal: &str, arm: bool) {
     let mut rd = LogReader::new(std::fs::File::open(&log).unwrap()).unwrap();
     let recs: Vec<Record> = (&mut rd).map(|r| r.unwrap()).collect();
     assert_eq!((rd.corrupt, rd.truncated), (0, 0));
+    // The last record is the shutdown's counters, agreeing with the exit summary.
+    let periods_run: u32 = stderr
+        .split(" control periods")
+        .next()
+        .and_then(|h| h.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no period count in {stderr}"));
+    match recs.last() {
+        Some(Record::Counters(c)) => assert_eq!(c.control_periods, periods_run),
+        other => panic!("last record {other:?}"),
+    }
     if arm {
         let periods = recs
             .iter()
@@ -304,6 +315,7 @@ fn stop_with(signal: &str, arm: bool) {
             .rposition(|r| matches!(r, Record::Event(_)))
             .unwrap();
         assert!(!recs[pos..].iter().any(|r| matches!(r, Record::Period(_))));
+        assert!(periods_run >= 10);
     }
 }
 

@@ -494,13 +494,13 @@ fn chart3(
             let y: Vec<f64> = periods.iter().map(|p| value(p)[i]).collect();
             let mut c = LineChart::new(format!("{title}: {}", names[i]))
                 .x_label("t [s]")
-                .y_label(y_label)
-                .series(Series::from_xy(names[i], t, &y).color(PALETTE[i]));
+                .y_label(y_label);
+            // The reference first, so that an estimate on top of it stays visible.
             if let Some(r) = reference {
                 let yr: Vec<f64> = periods.iter().map(|p| r(p)[i]).collect();
                 c = c.series(Series::from_xy("reference", t, &yr).color(GREY));
             }
-            Panel::Lines(c)
+            Panel::Lines(c.series(Series::from_xy(names[i], t, &y).color(PALETTE[i])))
         })
         .collect()
 }
