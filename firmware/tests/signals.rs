@@ -231,8 +231,9 @@ fn stop_with(signal: &str, arm: bool) {
     }
 
     let kill_at = Instant::now();
-    let st = Command::new("kill")
-        .args([&format!("-{signal}"), &child.id().to_string()])
+    // The shell's `kill` (a builtin, so no procps needed).
+    let st = Command::new("sh")
+        .args(["-c", &format!("kill -{signal} {}", child.id())])
         .status()
         .unwrap();
     assert!(st.success());
