@@ -94,12 +94,19 @@ fn seed_experiment_settles_each_y_step() {
         .map(|(_, a)| a[0].abs().max(a[1].abs()))
         .fold(0.0, f64::max);
     let c = sil.fl.counters();
+    let secs = |s: Option<f64>| s.map_or("never".to_string(), |s| format!("{s:.2} s"));
     eprintln!(
-        "seed experiment: take-off settles in {take_off:?} s, y=-1 step (1 m) in {s1:?} s, \
-         y=+1 step (2 m) in {s2:?} s (5 cm band); peak tilt {tilt1:.3} / {tilt2:.3} rad; \
+        "seed experiment: take-off settles in {}, y=-1 step (1 m) in {}, \
+         y=+1 step (2 m) in {} (5 cm band); peak tilt {tilt1:.3} / {tilt2:.3} rad; \
          max |commanded body horizontal accel| {max_h:.3} m/s^2; {} periods, {} deadline \
          stops, {} iteration-cap stops, {} saturations",
-        c.control_periods, c.deadline_stops, c.iteration_cap_stops, c.saturations
+        secs(take_off),
+        secs(s1),
+        secs(s2),
+        c.control_periods,
+        c.deadline_stops,
+        c.iteration_cap_stops,
+        c.saturations
     );
     let (a, b, c) = Sil::<Box<dyn Controller + Send>>::stats(&sil.control_step_s);
     let (d, e, f) = Sil::<Box<dyn Controller + Send>>::stats(&sil.other_step_s);
