@@ -63,6 +63,8 @@ pub struct Decoder {
     buf: Vec<u8>,
     pos: usize,
     last_seq: HashMap<(u32, u8), u8>,
+    /// Bytes of whole frames taken from the input (parsed or not).
+    frame_bytes: u64,
     pub stats: LinkStats,
 }
 
@@ -82,6 +84,18 @@ impl Decoder {
         }
         self.buf.extend_from_slice(bytes);
         self.stats.bytes_in += bytes.len() as u64;
+    }
+
+    /// Bytes of the whole frames consumed so far, the ones whose payload did not parse
+    /// included. With [`Decoder::buffered`] and the garbage count this accounts for every byte
+    /// received: `bytes_in = garbage_bytes + frame_bytes + buffered`.
+    pub fn frame_bytes(&self) -> u64 {
+        self.frame_bytes
+    }
+
+    /// Bytes received but not yet consumed (the start of a frame still arriving).
+    pub fn buffered(&self) -> usize {
+        self.buf.len() - self.pos
     }
 
     fn skip(&mut self, n: usize) {
@@ -148,6 +162,7 @@ impl Decoder {
             };
             let parsed = Msg::parse(version, id, &rest[hdr..hdr + len]);
             self.pos += total;
+            self.frame_bytes += total as u64;
             match parsed {
                 Ok(msg) => {
                     self.stats.frames_in += 1;

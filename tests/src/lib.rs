@@ -10,11 +10,13 @@
 //! - [`flight`] starts, watches and stops one flight and collects its outputs.
 //! - [`fwlog`] summarises the firmware's flight log (solve times, modes, counters).
 //! - [`report`] prints the metrics table.
+//! - [`fuzzing`] holds the bodies and seeds of the fuzz targets in `fuzz/`.
 //!
 //! The `sil-flight` binary (the README's main command) is a thin shell over [`flight`].
 
 pub mod bins;
 pub mod flight;
+pub mod fuzzing;
 pub mod fwlog;
 pub mod ports;
 pub mod procs;
