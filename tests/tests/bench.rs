@@ -1,0 +1,390 @@
+//! The firmware on a bench: the real binary on one end of a pseudo-terminal pair opened by the
+//! test, at 921600 baud, and on the other end a scripted Pixhawk written here (MAVLink framing
+//! from the mavlink crate, decoding by the harness's counting decoder), with motion capture
+//! and an arm command from a ground-station socket over loopback UDP. No simulation: the pose
+//! stays put, and what is checked is the link itself.
+
+mod common;
+
+use std::fs::File;
+use std::io::{Read, Write};
+use std::net::UdpSocket;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{binaries, exclusive, test_dir};
+use fahex_e2e::ports::free_udp_port;
+use fahex_e2e::procs::{ChildGuard, Collector};
+use fahex_firmware::config::FirmwareConfig;
+use fahex_sim::mavio::Decoder;
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState,
+    MavType, ATTITUDE_QUATERNION_DATA, ATT_POS_MOCAP_DATA, COMMAND_ACK_DATA, COMMAND_LONG_DATA,
+    HEARTBEAT_DATA,
+};
+use mavlink::MavHeader;
+
+/// A pseudo-terminal pair in raw mode: (master, slave, slave path). The slave stays open for
+/// the test's lifetime so that the master never sees a hang-up while the firmware opens it.
+fn open_pty() -> (File, OwnedFd, String) {
+    let mut master: libc::c_int = -1;
+    let mut slave: libc::c_int = -1;
+    let mut name = [0 as libc::c_char; 128];
+    // SAFETY: a zeroed termios is a valid value to fill; cfmakeraw only writes to it.
+    let mut tio: libc::termios = unsafe { std::mem::zeroed() };
+    unsafe { libc::cfmakeraw(&mut tio) };
+    // SAFETY: every pointer is valid for the call; `name` holds more than the kernel's longest
+    // pts path; the window size may be null.
+    let r = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            name.as_mut_ptr(),
+            &tio,
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: openpty returned two new descriptors that nothing else owns.
+    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
+    // SAFETY: fcntl on a descriptor we own.
+    unsafe {
+        let fl = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
+        assert!(fl >= 0);
+        assert_eq!(
+            libc::fcntl(master.as_raw_fd(), libc::F_SETFL, fl | libc::O_NONBLOCK),
+            0
+        );
+    }
+    // SAFETY: openpty wrote a NUL-terminated path into `name`.
+    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
+        .to_string_lossy()
+        .into_owned();
+    (File::from(master), slave, path)
+}
+
+/// One MAVLink 2 frame from `(system, component)` with a running sequence number.
+struct Sender {
+    header: MavHeader,
+}
+
+impl Sender {
+    fn new(system_id: u32, component_id: u8) -> Self {
+        Self {
+            header: MavHeader {
+                system_id,
+                component_id,
+                sequence: 0,
+            },
+        }
+    }
+
+    fn frame(&mut self, m: &MavMessage) -> Vec<u8> {
+        let mut v = Vec::new();
+        mavlink::write_v2_msg(&mut v, self.header, m).expect("writing to memory");
+        self.header.sequence = self.header.sequence.wrapping_add(1);
+        v
+    }
+}
+
+fn px4_heartbeat(armed: bool) -> MavMessage {
+    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if armed {
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_HEXAROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: base,
+        system_status: if armed {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        },
+        mavlink_version: 3,
+    })
+}
+
+/// A frame the scripted Pixhawk received, stamped with the test's clock.
+struct Received {
+    t_s: f64,
+    header: MavHeader,
+    msg: MavMessage,
+}
+
+#[test]
+fn the_firmware_on_a_serial_bench_keeps_its_rates_crcs_and_sequence_numbers() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("bench");
+    let cfg = FirmwareConfig::default();
+    let (sys, comp, ll_comp) = (
+        cfg.mavlink.system_id,
+        cfg.mavlink.component_id,
+        cfg.mavlink.low_level_component_id,
+    );
+    let heartbeat_hz = cfg.mavlink.heartbeat_hz;
+    let setpoint_hz = 1.0 / cfg.controller.period_s;
+
+    let (mut master, _slave, pty) = open_pty();
+    let mocap_port = free_udp_port().unwrap();
+    let gcs_port = free_udp_port().unwrap();
+    const RUN_S: f64 = 12.0;
+    const ARM_AT_S: f64 = 2.0;
+    let mut cmd = Command::new(&bins.firmware);
+    cmd.arg("--autopilot")
+        .arg(format!("serial:{pty}:921600"))
+        .arg("--mocap")
+        .arg(format!("udpin:127.0.0.1:{mocap_port}"))
+        .arg("--gcs")
+        .arg(format!("udpin:127.0.0.1:{gcs_port}"))
+        .arg("--log")
+        .arg(dir.join("firmware.log"))
+        .arg("--duration-s")
+        .arg((RUN_S + 1.0).to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    let mut fw = ChildGuard::spawn("fahex-firmware", &mut cmd).unwrap();
+    let mut fw_stderr = Collector::start(fw.child_mut().stderr.take().unwrap(), None);
+    let start = Instant::now();
+    let now = || start.elapsed().as_secs_f64();
+
+    let mocap = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_nonblocking(true).unwrap();
+    let mut pixhawk = Sender::new(u32::from(sys), ll_comp);
+    let mut mocap_tx = Sender::new(1, 197);
+    let mut operator = Sender::new(255, 190);
+    let mut dec = Decoder::new();
+    let mut gcs_dec = Decoder::new();
+    let mut got: Vec<Received> = Vec::new();
+    let mut acks_to_operator = Vec::new();
+    let mut armed = false;
+    let mut armed_at: Option<f64> = None;
+    let mut write_failures = 0u32;
+    let (mut next_att, mut next_hb, mut next_mocap) = (0.0, 0.0, 0.0);
+    let mut arm_sent = false;
+    let mut buf = [0u8; 4096];
+    let mut write = |master: &mut File, bytes: &[u8]| {
+        if master.write_all(bytes).is_err() {
+            write_failures += 1;
+        }
+    };
+    while now() < RUN_S {
+        let t = now();
+        // The firmware's frames on the serial line.
+        loop {
+            match master.read(&mut buf) {
+                Ok(n) if n > 0 => dec.push(&buf[..n]),
+                _ => break,
+            }
+        }
+        while let Some((header, msg)) = dec.next_message() {
+            if let MavMessage::COMMAND_LONG(c) = &msg {
+                if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                    && c.target_system == sys
+                    && c.target_component == ll_comp
+                {
+                    armed = c.param1 == 1.0;
+                    if armed && armed_at.is_none() {
+                        armed_at = Some(t);
+                    }
+                    let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                        result: MavResult::MAV_RESULT_ACCEPTED,
+                        target_system: sys,
+                        target_component: comp,
+                        ..COMMAND_ACK_DATA::default()
+                    });
+                    write(&mut master, &pixhawk.frame(&ack));
+                    // A Pixhawk announces the new state at once.
+                    next_hb = t;
+                }
+            }
+            got.push(Received {
+                t_s: t,
+                header,
+                msg,
+            });
+        }
+        // The Pixhawk: heartbeat at 1 Hz, attitude at 125 Hz (level, at rest).
+        if t >= next_hb {
+            next_hb = t + 1.0;
+            write(&mut master, &pixhawk.frame(&px4_heartbeat(armed)));
+        }
+        if t >= next_att {
+            next_att += 0.008;
+            let att = MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: (t * 1e3) as u32,
+                q1: 1.0,
+                ..ATTITUDE_QUATERNION_DATA::default()
+            });
+            write(&mut master, &pixhawk.frame(&att));
+        }
+        // Motion capture at 100 Hz: hovering at the firmware's reference, 0.8 m up (NED z).
+        if t >= next_mocap {
+            next_mocap += 0.01;
+            let m = MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
+                time_usec: (t * 1e6) as u64,
+                q: [1.0, 0.0, 0.0, 0.0],
+                x: 0.0,
+                y: 0.0,
+                z: -0.8,
+                ..ATT_POS_MOCAP_DATA::default()
+            });
+            let _ = mocap.send_to(&mocap_tx.frame(&m), ("127.0.0.1", mocap_port));
+        }
+        // The operator arms the vehicle (the firmware answers the ground station it heard).
+        if t >= ARM_AT_S && !arm_sent {
+            arm_sent = true;
+            let c = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                target_system: sys,
+                target_component: comp,
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                param1: 1.0,
+                ..COMMAND_LONG_DATA::default()
+            });
+            gcs.send_to(&operator.frame(&c), ("127.0.0.1", gcs_port))
+                .unwrap();
+        }
+        while let Ok(n) = gcs.recv(&mut buf) {
+            gcs_dec.push(&buf[..n]);
+        }
+        while let Some((_, m)) = gcs_dec.next_message() {
+            if let MavMessage::COMMAND_ACK(a) = m {
+                acks_to_operator.push(a);
+            }
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    let status = fw.wait_timeout(Duration::from_secs(5)).unwrap();
+    let stderr = fw_stderr.finish(Duration::from_secs(2));
+    let s = dec.stats;
+    let report = format!(
+        "firmware stderr:\n{stderr}\nserial link as received: {s:?}\n{} frames, armed at {armed_at:?}, write failures {write_failures}",
+        got.len()
+    );
+    eprintln!("{report}");
+
+    // The link: every byte is part of a good frame, sequence numbers run on without a gap.
+    assert!(got.len() > 100, "{report}");
+    assert_eq!(s.garbage_bytes, 0, "{report}");
+    assert_eq!(
+        s.crc_errors + s.unknown_messages + s.parse_errors,
+        0,
+        "{report}"
+    );
+    assert_eq!(
+        s.bytes_in,
+        dec.frame_bytes() + dec.buffered() as u64,
+        "{report}"
+    );
+    for w in got.windows(2) {
+        let (a, b) = (&w[0].header, &w[1].header);
+        assert_eq!(
+            b.sequence,
+            a.sequence.wrapping_add(1),
+            "sequence gap at {:.3} s\n{report}",
+            w[1].t_s
+        );
+    }
+    assert!(
+        got.iter()
+            .all(|r| r.header.system_id == u32::from(sys) && r.header.component_id == comp),
+        "{report}"
+    );
+
+    // Heartbeats at the documented rate (mavlink.heartbeat_hz) from start-up to the end.
+    let hb: Vec<f64> = got
+        .iter()
+        .filter(|r| matches!(r.msg, MavMessage::HEARTBEAT(_)))
+        .map(|r| r.t_s)
+        .collect();
+    assert!(hb.len() >= 10, "{report}");
+    let hb_rate = (hb.len() - 1) as f64 / (hb[hb.len() - 1] - hb[0]);
+    assert!(
+        (hb_rate - heartbeat_hz).abs() <= 0.1 * heartbeat_hz,
+        "heartbeat at {hb_rate:.3} Hz, documented {heartbeat_hz} Hz\n{report}"
+    );
+    for r in &got {
+        if let MavMessage::HEARTBEAT(h) = &r.msg {
+            assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER, "{report}");
+        }
+    }
+
+    // Arming: the ground station's command reached the firmware, which armed the low level
+    // and answered the operator.
+    let armed_at = armed_at.unwrap_or_else(|| panic!("the low level was never armed\n{report}"));
+    assert!(
+        armed_at > ARM_AT_S && armed_at < ARM_AT_S + 0.5,
+        "armed at {armed_at:.3} s\n{report}"
+    );
+    assert!(
+        acks_to_operator
+            .iter()
+            .any(|a| a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                && a.result == MavResult::MAV_RESULT_ACCEPTED),
+        "no accepted COMMAND_ACK for the operator: {acks_to_operator:?}\n{report}"
+    );
+
+    // Setpoints only once armed, at the control rate, every value finite and in range.
+    let sp: Vec<(f64, &mavlink::dialects::common::SET_ATTITUDE_TARGET_DATA)> = got
+        .iter()
+        .filter_map(|r| match &r.msg {
+            MavMessage::SET_ATTITUDE_TARGET(d) => Some((r.t_s, d)),
+            _ => None,
+        })
+        .collect();
+    assert!(sp.len() > 100, "{} setpoints\n{report}", sp.len());
+    assert!(
+        sp[0].0 >= armed_at - 0.05,
+        "setpoint before arming\n{report}"
+    );
+    assert!(
+        sp[0].0 < armed_at + 0.2,
+        "first setpoint at {:.3} s\n{report}",
+        sp[0].0
+    );
+    let span = sp[sp.len() - 1].0 - sp[0].0;
+    let sp_rate = (sp.len() - 1) as f64 / span;
+    assert!(
+        (sp_rate - setpoint_hz).abs() <= 0.1 * setpoint_hz,
+        "setpoints at {sp_rate:.3} Hz over {span:.2} s, expected {setpoint_hz} Hz\n{report}"
+    );
+    let armed_span = RUN_S - armed_at;
+    assert!(
+        sp.len() as f64 >= 0.9 * setpoint_hz * (armed_span - 0.5),
+        "{} setpoints in {armed_span:.2} s armed\n{report}",
+        sp.len()
+    );
+    for (t, d) in &sp {
+        assert_eq!((d.target_system, d.target_component), (sys, ll_comp));
+        assert!(d
+            .type_mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET));
+        let rates = [d.body_roll_rate, d.body_pitch_rate, d.body_yaw_rate];
+        for x in d.q.iter().chain(d.thrust_body.iter()).chain(rates.iter()) {
+            assert!(x.is_finite(), "non-finite setpoint at {t:.3} s: {d:?}");
+        }
+        assert!(d.thrust_body.iter().all(|x| x.abs() <= 1.0), "{d:?}");
+        // Hovering at rest: the thrust is up (negative FRD z), no large rates.
+        assert!(d.thrust_body[2] < 0.0, "{d:?}");
+    }
+    let mut worst_gap = 0.0f64;
+    for w in sp.windows(2) {
+        worst_gap = worst_gap.max(w[1].0 - w[0].0);
+    }
+    eprintln!(
+        "heartbeat {hb_rate:.3} Hz, setpoints {sp_rate:.3} Hz ({} in {span:.2} s, worst gap {worst_gap:.3} s), {} frames, {} bytes, 0 bad",
+        sp.len(),
+        got.len(),
+        s.bytes_in
+    );
+    assert!(
+        status.is_some_and(|x| x.success()),
+        "the firmware did not end cleanly: {status:?}\n{report}"
+    );
+}
