@@ -5,7 +5,8 @@
 //! the motion-capture system ([`mocap`]) and the operator at the ground station
 //! ([`operator`]). Each is a plain type with a `step`-style API on a virtual clock; [`sim`]
 //! ties them together without I/O, and [`runner`] is the thin shell that connects them to real
-//! links ([`link`]) in real time or as fast as possible. [`standin`] is a stand-in companion
+//! links ([`link`]) in real time or as fast as possible, injecting the scenario's link faults
+//! ([`faults`]). [`standin`] is a stand-in companion
 //! for in-process runs.
 //!
 //! Frames: world z-up (x north, y west, z up), body z along the untilted thrust; MAVLink's
@@ -13,6 +14,7 @@
 //! [`fahex_core::frames`]).
 
 pub mod airframe;
+pub mod faults;
 pub mod geom;
 pub mod link;
 pub mod lowlevel;

@@ -232,7 +232,46 @@ impl Link {
         s.bytes_out = self.tx_stats.bytes_out;
         s.frames_out = self.tx_stats.frames_out;
         s.tx_dropped = self.tx_stats.tx_dropped;
+        s.injected_tx_bytes = self.tx_stats.injected_tx_bytes;
+        s.injected_rx_bytes = self.tx_stats.injected_rx_bytes;
         s
+    }
+
+    /// Writes `bytes` (not a frame: injected garbage) toward the peer between whole frames; a
+    /// datagram link sends them as one datagram. Counted as injected (and, on a stream link,
+    /// in `bytes_out` once written), not as frames.
+    pub fn send_garbage(&mut self, bytes: &[u8]) {
+        match &mut self.io {
+            Io::Udp { sock, peer, .. } => {
+                if let Some(p) = peer {
+                    if sock.send_to(bytes, *p).is_ok() {
+                        self.tx_stats.injected_tx_bytes += bytes.len() as u64;
+                    }
+                }
+            }
+            _ => {
+                if self.txq.len() + bytes.len() > TX_QUEUE_CAP {
+                    return;
+                }
+                // The queue holds whole frames (a partly written one at its head), so the end
+                // of the queue is a frame boundary.
+                self.txq.extend_from_slice(bytes);
+                self.tx_stats.injected_tx_bytes += bytes.len() as u64;
+                self.flush();
+            }
+        }
+    }
+
+    /// Feeds `bytes` to this link's decoder as if they had been received, if the decoder is
+    /// between frames (nothing of a frame pending); returns whether it did. The next
+    /// [`Link::poll`] decodes them with what arrives.
+    pub fn inject_received(&mut self, bytes: &[u8]) -> bool {
+        if self.decoder.buffered() > 0 {
+            return false;
+        }
+        self.decoder.push(bytes);
+        self.tx_stats.injected_rx_bytes += bytes.len() as u64;
+        true
     }
 
     /// Reads everything available now and returns the decoded messages.

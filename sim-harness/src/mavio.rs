@@ -48,6 +48,12 @@ pub struct LinkStats {
     pub sequence_gaps: u64,
     /// Frames the harness could not send because the peer was not reading.
     pub tx_dropped: u64,
+    /// Garbage written toward the peer by a link fault (`[[faults]]`), bytes (on a stream
+    /// link also counted in `bytes_out` as it is written).
+    pub injected_tx_bytes: u64,
+    /// Garbage fed to this side's decoder by a link fault, bytes; part of `bytes_in` (and of
+    /// `garbage_bytes` once dropped).
+    pub injected_rx_bytes: u64,
 }
 
 impl LinkStats {

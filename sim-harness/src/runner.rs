@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use fahex_core::config::InputError;
 
+use crate::faults::SerialGarbage;
 use crate::link::{Endpoint, Link, Opened};
 use crate::mavio::Encoder;
 use crate::scenario::Scenario;
@@ -114,6 +115,12 @@ pub fn run(
     let ll = scenario.lowlevel;
     let mc = scenario.mocap.clone();
     let op = scenario.operator.clone();
+    let mut garbage: Vec<SerialGarbage> = scenario
+        .faults
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| SerialGarbage::new(f, scenario.seed.wrapping_add(0xFA17 + i as u64)))
+        .collect();
     let mut sim = Sim::new(scenario)?;
 
     if let Some(dir) = &opts.out_dir {
@@ -139,6 +146,7 @@ pub fn run(
     let mut enc_mc = Encoder::new(mc.system_id, mc.component_id);
     let mut enc_gcs = Encoder::new(op.system_id, op.component_id);
 
+    let mut rx_garbage: std::collections::VecDeque<Vec<u8>> = std::collections::VecDeque::new();
     notify(&Notice::Started { real_time });
     let start = Instant::now();
     loop {
@@ -151,6 +159,24 @@ pub fn run(
         }
         for (h, m) in autopilot.poll() {
             sim.handle_autopilot(&h, &m);
+        }
+        // Garbage "received" from the companion goes in between frames, ahead of what
+        // arrives next; garbage toward it goes out after this round's frames.
+        let mut to_companion = Vec::new();
+        for g in &mut garbage {
+            for b in g.due(sim.now_s()) {
+                if b.to_companion {
+                    to_companion.push(b.bytes);
+                } else {
+                    rx_garbage.push_back(b.bytes);
+                }
+            }
+        }
+        while let Some(b) = rx_garbage.front() {
+            if !autopilot.inject_received(b) {
+                break;
+            }
+            rx_garbage.pop_front();
         }
         if let Some(g) = gcs.as_mut() {
             for (h, m) in g.poll() {
@@ -169,6 +195,9 @@ pub fn run(
 
         for m in sim.outbox.autopilot.drain(..) {
             autopilot.send(&mut enc_ll, &m);
+        }
+        for b in &to_companion {
+            autopilot.send_garbage(b);
         }
         for m in sim.outbox.mocap.drain(..) {
             mocap.send(&mut enc_mc, &m);

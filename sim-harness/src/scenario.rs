@@ -90,6 +90,41 @@ pub struct RotorFailure {
     pub efficiency: f64,
 }
 
+/// What a link fault does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// Random bytes and truncated MAVLink frames on the low-level (serial) link, between whole
+    /// frames, as a noisy or glitching line would deliver them.
+    SerialGarbage,
+}
+
+/// Which way a link fault acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultDirection {
+    /// Written into the link toward the companion (its parser sees it).
+    ToCompanion,
+    /// Fed to the harness's own parser as if received from the companion.
+    FromCompanion,
+    /// Both.
+    #[default]
+    Both,
+}
+
+/// A fault injected on a link during `[start_s, end_s)` (`[[faults]]` tables).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    pub kind: FaultKind,
+    pub start_s: f64,
+    pub end_s: f64,
+    /// Bursts per second in each direction.
+    pub rate_hz: f64,
+    #[serde(default)]
+    pub direction: FaultDirection,
+}
+
 /// A complete scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -115,6 +150,8 @@ pub struct Scenario {
     pub wind: Wind,
     pub wrenches: Vec<WrenchPulse>,
     pub rotor_failures: Vec<RotorFailure>,
+    /// Link faults (the I/O shell injects them; in-process runs ignore them).
+    pub faults: Vec<Fault>,
 }
 
 impl Default for Scenario {
@@ -134,6 +171,7 @@ impl Default for Scenario {
             wind: Wind::default(),
             wrenches: Vec::new(),
             rotor_failures: Vec::new(),
+            faults: Vec::new(),
         }
     }
 }
@@ -200,6 +238,17 @@ impl Scenario {
         for (i, f) in self.rotor_failures.iter().enumerate() {
             if !(1..=6).contains(&f.rotor) {
                 return bad(format!("rotor_failures[{i}].rotor"), "must be 1 to 6");
+            }
+        }
+        for (i, f) in self.faults.iter().enumerate() {
+            if !(f.start_s.is_finite() && f.end_s.is_finite() && f.start_s < f.end_s) {
+                return bad(
+                    format!("faults[{i}].end_s"),
+                    "must be finite and after start_s",
+                );
+            }
+            if !(f.rate_hz.is_finite() && f.rate_hz > 0.0 && f.rate_hz <= 1000.0) {
+                return bad(format!("faults[{i}].rate_hz"), "must be in (0, 1000]");
             }
         }
         for (i, r) in self.operator.reference.iter().enumerate() {
@@ -397,6 +446,18 @@ mod tests {
                 "rotor_failures[0].rotor",
                 "1 to 6",
             ),
+            (
+                "[[faults]]\nkind = \"serial_garbage\"\nstart_s = 2.0\nend_s = 1.0\nrate_hz = 10.0\n"
+                    .into(),
+                "faults[0].end_s",
+                "after start_s",
+            ),
+            (
+                "[[faults]]\nkind = \"serial_garbage\"\nstart_s = 1.0\nend_s = 2.0\nrate_hz = 0.0\n"
+                    .into(),
+                "faults[0].rate_hz",
+                "(0, 1000]",
+            ),
         ];
         for (text, field, reason) in cases {
             let (f, msg) = error(&text);
@@ -432,6 +493,44 @@ mod tests {
         assert!(msg.starts_with("sc.toml: line 2, column 13: "), "{msg}");
         let (_, msg) = error("duration_s 5\n");
         assert!(msg.starts_with("sc.toml: line 1, column"), "{msg}");
+    }
+
+    #[test]
+    fn link_faults_parse_with_their_direction_and_round_trip() {
+        let s = Scenario::from_toml(
+            "[[faults]]\nkind = \"serial_garbage\"\nstart_s = 3.0\nend_s = 7.0\nrate_hz = 50.0\n\
+             [[faults]]\nkind = \"serial_garbage\"\nstart_s = 1.0\nend_s = 2.0\nrate_hz = 5.0\n\
+             direction = \"to_companion\"\n",
+            "x",
+        )
+        .unwrap();
+        assert_eq!(
+            s.faults,
+            vec![
+                Fault {
+                    kind: FaultKind::SerialGarbage,
+                    start_s: 3.0,
+                    end_s: 7.0,
+                    rate_hz: 50.0,
+                    direction: FaultDirection::Both,
+                },
+                Fault {
+                    kind: FaultKind::SerialGarbage,
+                    start_s: 1.0,
+                    end_s: 2.0,
+                    rate_hz: 5.0,
+                    direction: FaultDirection::ToCompanion,
+                },
+            ]
+        );
+        let text = toml::to_string_pretty(&s).unwrap();
+        assert_eq!(Scenario::from_toml(&text, "x").unwrap(), s);
+        let e = Scenario::from_toml(
+            "[[faults]]\nkind = \"cosmic_rays\"\nstart_s = 1.0\nend_s = 2.0\nrate_hz = 5.0\n",
+            "x",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("unknown variant"), "{e}");
     }
 
     #[test]

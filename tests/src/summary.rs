@@ -70,6 +70,10 @@ pub struct LinkStats {
     pub parse_errors: u64,
     pub sequence_gaps: u64,
     pub tx_dropped: u64,
+    /// Garbage a link fault wrote toward the companion, bytes.
+    pub injected_tx_bytes: u64,
+    /// Garbage a link fault fed to the harness's own decoder, bytes.
+    pub injected_rx_bytes: u64,
 }
 
 impl LinkStats {

@@ -1,7 +1,8 @@
 //! Faults of a real-time flight of the real binaries, each checked for what a user wants: the
 //! firmware process dying stops the rotors at the low-level controller's timeout; silent motion
 //! capture switches the firmware to its fallback within its timeout plus one control period
-//! and ends in a disarm, with no rotor command after it.
+//! and ends in a disarm, with no rotor command after it; garbage on the mocap port and on the
+//! serial link is counted and dropped while the vehicle flies on.
 
 mod common;
 
@@ -11,6 +12,7 @@ use fahex_e2e::summary::read_state;
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::flightlog::{CauseCode, EventKind, ModeCode};
 use fahex_sim::mocap::Window;
+use fahex_sim::scenario::{Fault, FaultDirection, FaultKind};
 
 /// Slack for the scheduling of three processes on a busy two-core machine, s.
 const SLACK_S: f64 = 0.25;
@@ -271,5 +273,94 @@ fn short_mocap_dropouts_and_garbage_on_the_mocap_port_leave_the_vehicle_flying()
         .expect("firmware counters");
     assert!(c.mocap.malformed() > 0, "{report}");
     assert!(c.mocap.accepted > 500, "{report}");
+    eprintln!("{report}");
+}
+
+#[test]
+fn serial_garbage_both_ways_is_counted_and_dropped_and_the_hover_is_unaffected() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("serial_garbage");
+    let hover = [0.0, 0.0, 0.8];
+    let (start, end) = (5.0, 11.5);
+    let mut sc = short_scenario(14.0, 1.0, vec![reference(0.0, hover)]);
+    sc.faults = vec![Fault {
+        kind: FaultKind::SerialGarbage,
+        start_s: start,
+        end_s: end,
+        rate_hz: 50.0,
+        direction: FaultDirection::Both,
+    }];
+    let scenario = write_scenario(&dir, "serial_garbage.toml", &sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let report = fahex_e2e::report::render(&o);
+    let ll = o.summary.links["autopilot"];
+    eprintln!("harness autopilot link: {ll:?}");
+
+    // Both ways: about 50 bursts a second for 6.5 s toward the firmware; fewer into the
+    // harness's parser, where a burst waits while a cut frame before it is still undecided
+    // (the harness's parser holds it until its claimed length has arrived).
+    assert!(ll.injected_tx_bytes > 5000, "{report}");
+    assert!(ll.injected_rx_bytes > 2000, "{report}");
+
+    // The harness dropped what it was fed, byte for byte (up to one frame's length for a
+    // burst still undecided at the end), and lost no real frame of the firmware's.
+    assert!(
+        ll.garbage_bytes <= ll.injected_rx_bytes && ll.garbage_bytes + 280 >= ll.injected_rx_bytes,
+        "garbage {} B, injected {} B\n{report}",
+        ll.garbage_bytes,
+        ll.injected_rx_bytes
+    );
+    assert_eq!(ll.sequence_gaps, 0, "{report}");
+    let armed = o.summary.metrics.armed_time_s;
+    assert!(
+        o.summary.setpoints_accepted as f64 > 0.9 * 20.0 * armed,
+        "{} setpoints in {armed:.1} s\n{report}",
+        o.summary.setpoints_accepted
+    );
+    assert_eq!(o.summary.setpoints_rejected, 0, "{report}");
+
+    // The firmware dropped and counted what the harness wrote toward it: skipped garbage
+    // bytes plus one byte per rejected candidate frame (bad checksum or unknown id) account
+    // for the injected bytes.
+    let c = o
+        .firmware
+        .as_ref()
+        .and_then(|f| f.counters)
+        .expect("firmware counters");
+    let a = c.autopilot;
+    let dropped = u64::from(a.garbage_bytes) + u64::from(a.crc) + u64::from(a.unknown_message);
+    eprintln!("firmware autopilot link: {a:?}");
+    assert!(
+        a.garbage_bytes > 0 && a.crc + a.unknown_message > 0,
+        "{a:?}\n{report}"
+    );
+    assert!(
+        dropped <= ll.injected_tx_bytes && dropped + 280 >= ll.injected_tx_bytes,
+        "firmware dropped {dropped} B, {} B injected\n{report}",
+        ll.injected_tx_bytes
+    );
+    assert_eq!(a.parse + a.unsupported_flags + a.wrong_sender, 0, "{a:?}");
+    assert!(a.accepted > 2000, "{a:?}");
+
+    // The flight: no failsafe on either side, armed to the end, within 5 cm of the hover
+    // point from the start of the garbage to the end.
+    assert_eq!(o.summary.failsafe_events, 0, "{report}");
+    assert!(o.summary.armed_at_end, "{report}");
+    assert_eq!(o.summary.touchdowns, 0, "{report}");
+    let fw = o.firmware.as_ref().unwrap();
+    assert_eq!(fw.fallback_periods, 0, "{report}");
+    assert_eq!(c.fallbacks, 0, "{report}");
+    let rows = read_state(&o.out_dir.join("state.csv")).unwrap();
+    let worst = rows
+        .iter()
+        .filter(|r| r.t_s >= start)
+        .map(|r| common::distance(r.position_m, hover))
+        .fold(0.0, f64::max);
+    eprintln!("largest distance from the hover point during and after the garbage: {worst:.4} m");
+    assert!(worst < 0.05, "{worst:.3} m off\n{report}");
     eprintln!("{report}");
 }
