@@ -787,8 +787,12 @@ fn log_file() -> Vec<u8> {
     let cfg = FirmwareConfig::default();
     let mut fl = new_loop(&cfg);
     let mut out = Outputs::default();
-    let mut w =
-        LogWriter::new(Vec::new(), &LogHeader::new(1, 0.05, 100.0, 20)).expect("writing to memory");
+    // A fixed opening time, so that the seed is the same on every generation.
+    let header = LogHeader {
+        unix_time_s: 1.8e9,
+        ..LogHeader::new(1, 0.05, 100.0, 20)
+    };
+    let mut w = LogWriter::new(Vec::new(), &header).expect("writing to memory");
     for k in 1..=30 {
         let t = 0.01 * f64::from(k);
         fl.step(
