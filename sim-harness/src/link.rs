@@ -154,12 +154,17 @@ impl Link {
             }
             Endpoint::UdpOut(a) => {
                 let peer = resolve(a)?;
-                let any: SocketAddr = if peer.is_ipv4() {
-                    "0.0.0.0:0".parse().map_err(io::Error::other)?
-                } else {
-                    "[::]:0".parse().map_err(io::Error::other)?
-                };
-                let sock = UdpSocket::bind(any)?;
+                // A loopback peer is answered from the loopback interface only, so the socket
+                // is not reachable from the network.
+                let local: SocketAddr = match (peer.is_ipv4(), peer.ip().is_loopback()) {
+                    (true, true) => "127.0.0.1:0",
+                    (true, false) => "0.0.0.0:0",
+                    (false, true) => "[::1]:0",
+                    (false, false) => "[::]:0",
+                }
+                .parse()
+                .map_err(io::Error::other)?;
+                let sock = UdpSocket::bind(local)?;
                 sock.set_nonblocking(true)?;
                 let local = sock.local_addr()?;
                 (
@@ -446,6 +451,15 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
         }
         got
+    }
+
+    #[test]
+    fn a_udpout_link_to_a_loopback_peer_is_bound_to_the_loopback_interface() {
+        let (_l, opened) = Link::open(&Endpoint::UdpOut("127.0.0.1:9".into())).unwrap();
+        let Some(Opened::Bound(a)) = opened else {
+            panic!("{opened:?}")
+        };
+        assert!(a.ip().is_loopback(), "{a}");
     }
 
     #[test]

@@ -78,10 +78,13 @@ fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {
             .unwrap_or_else(|_| panic!("harness did not start: {}", harness_err.text()));
         let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_default();
         match v["event"].as_str() {
-            Some("bound") if v["link"] == "autopilot" => {
+            Some("bound") => {
+                // Every socket of the harness's, the sending ones included, is on loopback.
                 let addr: std::net::SocketAddr = v["addr"].as_str().unwrap().parse().unwrap();
-                assert!(addr.ip().is_loopback(), "{addr}");
-                port = Some(addr.port());
+                assert!(addr.ip().is_loopback(), "{line}");
+                if v["link"] == "autopilot" {
+                    port = Some(addr.port());
+                }
             }
             Some("started") => break,
             _ => {}
