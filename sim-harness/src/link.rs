@@ -154,12 +154,17 @@ impl Link {
             }
             Endpoint::UdpOut(a) => {
                 let peer = resolve(a)?;
-                let any: SocketAddr = if peer.is_ipv4() {
-                    "0.0.0.0:0".parse().map_err(io::Error::other)?
-                } else {
-                    "[::]:0".parse().map_err(io::Error::other)?
-                };
-                let sock = UdpSocket::bind(any)?;
+                // A loopback peer is answered from the loopback interface only, so the socket
+                // is not reachable from the network.
+                let local: SocketAddr = match (peer.is_ipv4(), peer.ip().is_loopback()) {
+                    (true, true) => "127.0.0.1:0",
+                    (true, false) => "0.0.0.0:0",
+                    (false, true) => "[::1]:0",
+                    (false, false) => "[::]:0",
+                }
+                .parse()
+                .map_err(io::Error::other)?;
+                let sock = UdpSocket::bind(local)?;
                 sock.set_nonblocking(true)?;
                 let local = sock.local_addr()?;
                 (
@@ -232,7 +237,46 @@ impl Link {
         s.bytes_out = self.tx_stats.bytes_out;
         s.frames_out = self.tx_stats.frames_out;
         s.tx_dropped = self.tx_stats.tx_dropped;
+        s.injected_tx_bytes = self.tx_stats.injected_tx_bytes;
+        s.injected_rx_bytes = self.tx_stats.injected_rx_bytes;
         s
+    }
+
+    /// Writes `bytes` (not a frame: injected garbage) toward the peer between whole frames; a
+    /// datagram link sends them as one datagram. Counted as injected (and, on a stream link,
+    /// in `bytes_out` once written), not as frames.
+    pub fn send_garbage(&mut self, bytes: &[u8]) {
+        match &mut self.io {
+            Io::Udp { sock, peer, .. } => {
+                if let Some(p) = peer {
+                    if sock.send_to(bytes, *p).is_ok() {
+                        self.tx_stats.injected_tx_bytes += bytes.len() as u64;
+                    }
+                }
+            }
+            _ => {
+                if self.txq.len() + bytes.len() > TX_QUEUE_CAP {
+                    return;
+                }
+                // The queue holds whole frames (a partly written one at its head), so the end
+                // of the queue is a frame boundary.
+                self.txq.extend_from_slice(bytes);
+                self.tx_stats.injected_tx_bytes += bytes.len() as u64;
+                self.flush();
+            }
+        }
+    }
+
+    /// Feeds `bytes` to this link's decoder as if they had been received, if the decoder is
+    /// between frames (nothing of a frame pending); returns whether it did. The next
+    /// [`Link::poll`] decodes them with what arrives.
+    pub fn inject_received(&mut self, bytes: &[u8]) -> bool {
+        if self.decoder.buffered() > 0 {
+            return false;
+        }
+        self.decoder.push(bytes);
+        self.tx_stats.injected_rx_bytes += bytes.len() as u64;
+        true
     }
 
     /// Reads everything available now and returns the decoded messages.
@@ -407,6 +451,15 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
         }
         got
+    }
+
+    #[test]
+    fn a_udpout_link_to_a_loopback_peer_is_bound_to_the_loopback_interface() {
+        let (_l, opened) = Link::open(&Endpoint::UdpOut("127.0.0.1:9".into())).unwrap();
+        let Some(Opened::Bound(a)) = opened else {
+            panic!("{opened:?}")
+        };
+        assert!(a.ip().is_loopback(), "{a}");
     }
 
     #[test]
