@@ -99,7 +99,7 @@ pub fn compute(
         } else {
             tail.iter().map(|s| err(s)).sum::<f64>() / tail.len() as f64
         };
-        let band = (0.05 * step).max(0.02);
+        let band = SETTLING_BAND_M;
         let (mut rise, mut overshoot) = (None, None);
         if step > 1e-6 {
             let progress = |s: &Sample| (s.p - (target - d)).dot(&d) / (step * step);
@@ -159,6 +159,10 @@ pub fn compute(
     }
 }
 
+/// Settling band: the position error a step must stay within, m (the seed experiment's
+/// acceptance, 5 cm, whatever the size of the step).
+pub const SETTLING_BAND_M: f64 = 0.05;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -187,5 +191,28 @@ mod tests {
         assert_eq!(s.overshoot_pct, Some(0.0));
         assert!(s.steady_state_error_m < 1e-6);
         assert_eq!(m.peak_tilt_rad, 0.0);
+    }
+
+    #[test]
+    fn settling_band_is_five_centimetres_whatever_the_step() {
+        // A 2 m first-order step enters the 5 cm band at τ ln(2 / 0.05) = τ ln 40.
+        let tau = 0.4;
+        let dt = 1e-3;
+        let refs = [ReferencePose::level(0.0, [0.0, 2.0, 0.0])];
+        let samples: Vec<Sample> = (0..10_000)
+            .map(|i| {
+                let t = i as f64 * dt;
+                Sample {
+                    t,
+                    p: Vector3::new(0.0, 2.0 * (1.0 - (-t / tau).exp()), 0.0),
+                    r: Matrix3::identity(),
+                    armed: true,
+                }
+            })
+            .collect();
+        let m = compute(&samples, dt, &refs, Vector3::zeros(), 10.0);
+        let s = &m.steps[0];
+        assert_eq!(s.settling_band_m, 0.05);
+        assert!((s.settling_time_s.unwrap() - tau * 40f64.ln()).abs() < 2e-3);
     }
 }

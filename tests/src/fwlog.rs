@@ -65,7 +65,7 @@ pub struct FirmwareLog {
     pub events: Vec<LoggedEvent>,
     /// The last once-per-second counters.
     pub counters: Option<CountersRecord>,
-    /// Frames of the log that did not decode.
+    /// Frames of the log that did not decode, or a final frame cut off mid-write.
     pub corrupt_frames: u64,
 }
 
@@ -141,7 +141,7 @@ pub fn read_timeline(path: &Path) -> Result<Timeline, LogError> {
             Record::Counters(c) => tl.counters.push(c),
         }
     }
-    tl.corrupt_frames = r.corrupt;
+    tl.corrupt_frames = r.skipped();
     Ok(tl)
 }
 

@@ -86,7 +86,7 @@ pub fn render(o: &FlightOutcome) -> String {
     }
     let _ = writeln!(
         r,
-        "(rise 10-90 %, settling band 5 % of the step and at least 2 cm, sse = mean error over the step's last second)"
+        "(rise 10-90 %, settling band 5 cm, sse = mean error over the step's last second)"
     );
     let _ = writeln!(r);
     let _ = writeln!(

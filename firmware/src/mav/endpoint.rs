@@ -185,10 +185,13 @@ pub fn open(ep: &Endpoint) -> io::Result<(RxHalf, TxHalf)> {
         }
         Endpoint::UdpOut(a) | Endpoint::UdpBroadcast(a) => {
             let dest = resolve(a)?;
-            let bind: SocketAddr = if dest.is_ipv4() {
-                "0.0.0.0:0".parse().expect("literal")
-            } else {
-                "[::]:0".parse().expect("literal")
+            // A loopback peer is reached from the loopback interface only, so nothing on the
+            // network can send to this socket; any other peer needs every interface.
+            let bind: SocketAddr = match (dest.is_ipv4(), dest.ip().is_loopback()) {
+                (true, true) => "127.0.0.1:0".parse().expect("literal"),
+                (true, false) => "0.0.0.0:0".parse().expect("literal"),
+                (false, true) => "[::1]:0".parse().expect("literal"),
+                (false, false) => "[::]:0".parse().expect("literal"),
             };
             let s = UdpSocket::bind(bind)?;
             if matches!(ep, Endpoint::UdpBroadcast(_)) {
@@ -434,5 +437,15 @@ mod tests {
         assert!(f.allows(&"10.0.0.5:1511".parse().unwrap()));
         assert!(!f.allows(&"10.0.0.5:1512".parse().unwrap()));
         assert!(SourceFilter::parse("mocap.local").is_err());
+    }
+
+    #[test]
+    fn udpout_to_a_loopback_peer_binds_loopback_only() {
+        let (rx, _tx) = open(&Endpoint::UdpOut("127.0.0.1:9".into())).unwrap();
+        let RxHalf::Udp(sock, _, _) = rx else {
+            panic!("not a UDP link");
+        };
+        let local = sock.local_addr().unwrap();
+        assert!(local.ip().is_loopback(), "{local}");
     }
 }
