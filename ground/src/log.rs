@@ -217,7 +217,7 @@ pub fn event_text(k: &EventKind) -> String {
         }
         EventKind::ArmRefused { cause } => format!("arm refused{}", cause_text(cause)),
         EventKind::ReferenceSet { position_m: p } => {
-            format!("reference set to ({}, {}, {}) m", p[0], p[1], p[2])
+            format!("reference set to ({:.3}, {:.3}, {:.3}) m", p[0], p[1], p[2])
         }
         EventKind::ReferenceRejected => "reference rejected".into(),
         EventKind::LowLevelNotArmed => "low-level did not arm".into(),

@@ -300,7 +300,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
     assert_eq!(ev.len(), 2);
     assert_eq!(ev[0]["t_s"], 0.95);
     assert_eq!(ev[0]["text"], "disarmed -> nominal");
-    assert_eq!(ev[1]["text"], "reference set to (0, 2, 0.8) m");
+    assert_eq!(ev[1]["text"], "reference set to (0.000, 2.000, 0.800) m");
     assert_eq!(j["last_counters"]["control_periods"], 31);
     assert_eq!(j["last_counters"]["estimator_rejects"], 7);
     assert_eq!(j["skipped_corrupt"], 0);
