@@ -567,7 +567,7 @@ pub fn scenario(data: &[u8]) {
 }
 
 /// A flight log file into the reader: it ends, and every frame after the header is either a
-/// record or counted as corrupt.
+/// record or counted as corrupt or (the last one, cut off) truncated.
 pub fn fw_log(data: &[u8]) {
     let Ok(mut r) = LogReader::new(data) else {
         return;
@@ -588,8 +588,10 @@ pub fn fw_log(data: &[u8]) {
         records += 1;
         assert!(records <= rest.len(), "more records than bytes");
     }
+    // A torn last frame counts as truncated, every other bad frame as corrupt.
+    assert!(r.truncated <= 1, "more than one torn frame");
     assert_eq!(
-        records as u64 + r.corrupt,
+        records as u64 + r.skipped(),
         frames as u64,
         "frames unaccounted for"
     );
