@@ -23,18 +23,7 @@ fn one_y_step_settles_and_telemetry_reaches_a_ground_station_socket() {
 
 #[test]
 fn pymavlink_decodes_everything_the_firmware_sends() {
-    let have = Command::new("python3")
-        .args(["-c", "import pymavlink"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !have {
-        assert!(
-            std::env::var_os("FAHEX_REQUIRE_PYMAVLINK").is_none(),
-            "pymavlink is required (FAHEX_REQUIRE_PYMAVLINK is set) but not installed"
-        );
-        eprintln!("skipped: pymavlink not installed (pip install pymavlink)");
+    if !common::have_pymavlink() {
         return;
     }
     let _one = exclusive();

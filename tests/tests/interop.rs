@@ -8,7 +8,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{binaries, exclusive, short_scenario, test_dir};
+use common::{binaries, exclusive, have_pymavlink, short_scenario, test_dir};
 use fahex_e2e::flight::write_scenario;
 use fahex_e2e::procs::{lines_of, ChildGuard, Collector};
 use fahex_e2e::summary::{read_events, read_state, read_summary};
@@ -17,23 +17,6 @@ use fahex_e2e::summary::{read_events, read_state, read_summary};
 const HEXAROTOR: u64 = 13;
 /// MAV_CMD_COMPONENT_ARM_DISARM.
 const ARM_DISARM: u64 = 400;
-
-fn have_pymavlink() -> bool {
-    let have = Command::new("python3")
-        .args(["-c", "import pymavlink"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !have {
-        assert!(
-            std::env::var_os("FAHEX_REQUIRE_PYMAVLINK").is_none(),
-            "pymavlink is required (FAHEX_REQUIRE_PYMAVLINK is set) but not installed"
-        );
-        eprintln!("skipped: pymavlink not installed (pip install pymavlink)");
-    }
-    have
-}
 
 #[test]
 fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {

@@ -12,6 +12,25 @@ use fahex_e2e::telemetry::{FirmwareMode, GcsMonitor};
 use fahex_sim::operator::ReferencePose;
 use fahex_sim::scenario::Scenario;
 
+/// Whether pymavlink (the independent MAVLink peer) can be imported. Missing, the caller skips
+/// its test, unless `FAHEX_REQUIRE_PYMAVLINK` is set (CI sets it): then this fails the test.
+pub fn have_pymavlink() -> bool {
+    let have = std::process::Command::new("python3")
+        .args(["-c", "import pymavlink"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !have {
+        assert!(
+            std::env::var_os("FAHEX_REQUIRE_PYMAVLINK").is_none(),
+            "pymavlink is required (FAHEX_REQUIRE_PYMAVLINK is set) but not installed"
+        );
+        eprintln!("skipped: pymavlink not installed (pip install pymavlink)");
+    }
+    have
+}
+
 static ONE_FLIGHT_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// Flights of one test binary run one after another: each is real time and the machine may
