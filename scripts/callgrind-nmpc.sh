@@ -6,6 +6,7 @@
 # mean, median and maximum are over the periods after it.
 #
 # Usage: scripts/callgrind-nmpc.sh [PERIODS]   (default 200; the seed's run is 600 = 30 s)
+# FAHEX_NMPC_CONFIG=newton counts the Newton configuration (relinearised preconditioner).
 # Needs valgrind.
 set -euo pipefail
 

@@ -1,8 +1,8 @@
 //! The seed's Table 5.1 as closed loops (see `fahex_ground::bench`), plus a micro-benchmark of
 //! the cost and the two gradients. Run: `cargo bench -p fahex-ground --bench nmpc_table`
-//! (`-- --periods K` shortens every run; `ground bench nmpc` prints the same table).
+//! (`-- --periods K` shortens every run, `-- --newton` times the Newton configuration; `ground bench nmpc` prints the same table).
 
-use fahex_ground::bench::{gradient_micro_bench, run_table, write_table};
+use fahex_ground::bench::{gradient_micro_bench, run_table, write_table, Config};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -12,7 +12,16 @@ fn main() {
         .position(|a| a == "--periods")
         .and_then(|i| args.get(i + 1))
         .and_then(|s| s.parse().ok());
-    let rows = match run_table(periods, 5, &mut std::io::stderr()) {
+    let rows = match run_table(
+        periods,
+        5,
+        if args.iter().any(|a| a == "--newton") {
+            Config::Newton
+        } else {
+            Config::Flight
+        },
+        &mut std::io::stderr(),
+    ) {
         Ok(rows) => rows,
         Err(e) => {
             eprintln!("error: {e}");

@@ -9,6 +9,11 @@ use fahex_ground::bench::{Config, TableSetting};
 use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, Scenario};
 
 fn main() {
+    // `FAHEX_NMPC_CONFIG=newton` counts the Newton configuration instead of the flight one.
+    let config = match std::env::var("FAHEX_NMPC_CONFIG").as_deref() {
+        Ok("newton") => Config::Newton,
+        _ => Config::Flight,
+    };
     let periods: usize = std::env::args()
         .nth(1)
         .and_then(|s| s.parse().ok())
@@ -19,9 +24,8 @@ fn main() {
         t: 0.05,
         seed_s: [0.0; 3],
     };
-    let run = scenario_problem(setting.scenario, setting.t).and_then(|(p, x0)| {
-        run_closed_loop_n(setting.n, &p, x0, periods, &Config::Flight.options(1))
-    });
+    let run = scenario_problem(setting.scenario, setting.t)
+        .and_then(|(p, x0)| run_closed_loop_n(setting.n, &p, x0, periods, &config.options(1)));
     match run {
         Ok(res) => {
             let its: u32 = res.periods.iter().skip(1).map(|q| q.iterations).sum();

@@ -53,6 +53,10 @@ pub struct NmpcBenchArgs {
     /// Timed solves per period from the same warm start; the fastest is kept.
     #[arg(long, value_name = "R", default_value_t = 5)]
     pub repeats: usize,
+    /// Time the Newton configuration (preconditioner relinearised at each warm start) in the
+    /// flight columns instead of the flight configuration.
+    #[arg(long)]
+    pub newton: bool,
 }
 
 /// One setting of Table 5.1 with the seed's Raspberry Pi 3B+ times.
@@ -211,13 +215,16 @@ pub fn run_config(
     Ok(RunStats::of(&res))
 }
 
-/// Run every setting of Table 5.1, both configurations, writing one progress line per run to
+/// Run every setting of Table 5.1, both configurations (`flight`, normally
+/// [`Config::Flight`], against the seed-faithful one), writing one progress line per run to
 /// `progress`.
 pub fn run_table(
     periods: Option<usize>,
     repeats: usize,
+    flight: Config,
     progress: &mut dyn Write,
 ) -> Result<Vec<TableRow>, CliError> {
+    let flight_config = flight;
     let mut rows = Vec::with_capacity(TABLE_5_1.len());
     for setting in &TABLE_5_1 {
         let name = format!(
@@ -227,7 +234,7 @@ pub fn run_table(
             setting.t * 1e3
         );
         let started = Instant::now();
-        let flight = run_config(setting, Config::Flight, periods, repeats)?;
+        let flight = run_config(setting, flight_config, periods, repeats)?;
         writeln!(
             progress,
             "{name}: flight configuration, {} periods, {:.1} s",
@@ -429,10 +436,21 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
     if a.repeats == 0 {
         return Err(CliError::Invalid("--repeats: at least 1".into()));
     }
-    let rows = run_table(a.periods, a.repeats, &mut std::io::stderr())?;
+    let flight = if a.newton {
+        Config::Newton
+    } else {
+        Config::Flight
+    };
+    let rows = run_table(a.periods, a.repeats, flight, &mut std::io::stderr())?;
     if a.json {
         writeln!(out, "{}", rows_json(&rows))?;
     } else {
+        if a.newton {
+            writeln!(
+                out,
+                "flight columns: the Newton configuration (preconditioner relinearised at each warm start)"
+            )?;
+        }
         write_table(&rows, out)?;
     }
     Ok(())

@@ -387,6 +387,11 @@ pub enum SolverConfig {
     /// diagonal initial Hessian.
     #[value(name = "seed-faithful")]
     SeedFaithful,
+    /// The flight configuration with the preconditioner relinearised at each solve's warm
+    /// start (exact stage Hessians, active inputs removed): fewer iterations and a bounded
+    /// worst case, at a higher median.
+    #[value(name = "newton")]
+    Newton,
 }
 
 impl SolverConfig {
@@ -410,6 +415,14 @@ impl SolverConfig {
                     ..settings
                 },
                 forward_sensitivity: true,
+                repeats,
+            },
+            SolverConfig::Newton => LoopOptions {
+                settings: Settings {
+                    relinearize: true,
+                    ..settings
+                },
+                forward_sensitivity: false,
                 repeats,
             },
         }

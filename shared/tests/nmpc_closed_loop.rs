@@ -20,10 +20,21 @@ struct Run {
 }
 
 fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
+    closed_loop_with::<N>(problem, x0, steps, tol, false)
+}
+
+fn closed_loop_with<const N: usize>(
+    problem: &Problem,
+    x0: State,
+    steps: usize,
+    tol: f64,
+    relinearize: bool,
+) -> Run {
     let mut ws = Workspace::<N, 8>::new();
     let settings = Settings {
         tolerance: tol,
         max_iterations: 500,
+        relinearize,
         ..Settings::default()
     };
     let mut x = x0;
@@ -76,16 +87,8 @@ fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: 
 
 #[test]
 fn simulation_5a_converges_within_bounds() {
-    let i = Matrix6::identity();
-    let ub = Vector6::new(0.3, 0.3, 0.3, 0.2, 0.2, 0.2);
     let t = 0.05;
-    let p = Problem::new(t, 0.0, &i, &i, &i)
-        .unwrap()
-        .with_bounds(&-ub, &ub)
-        .unwrap();
-    let r0: Matrix3<f64> =
-        rot_x(core::f64::consts::FRAC_PI_4) * rot_z(core::f64::consts::FRAC_PI_6);
-    let x0 = state_from_pose(&r0, &Vector3::new(10.0, 0.0, 0.0), &Vector6::zeros(), t).unwrap();
+    let (p, x0) = sim_5a_problem(t);
     let run = closed_loop::<20>(&p, x0, 400, 1e-8);
     eprintln!(
         "5A: converged after {:?} periods, final |psi| {:.3e}, max iterations {}, max excess of |u| over 2|u_ub| {:.4}",
@@ -95,6 +98,48 @@ fn simulation_5a_converges_within_bounds() {
     assert!(run.bounded_ok);
     assert!(run.steps_to_converge.is_some_and(|k| k as f64 * t <= 20.0));
     assert!(run.final_psi < 1e-2);
+}
+
+fn sim_5a_problem(t: f64) -> (Problem, State) {
+    let i = Matrix6::identity();
+    let ub = Vector6::new(0.3, 0.3, 0.3, 0.2, 0.2, 0.2);
+    let p = Problem::new(t, 0.0, &i, &i, &i)
+        .unwrap()
+        .with_bounds(&-ub, &ub)
+        .unwrap();
+    let r0: Matrix3<f64> =
+        rot_x(core::f64::consts::FRAC_PI_4) * rot_z(core::f64::consts::FRAC_PI_6);
+    let x0 = state_from_pose(&r0, &Vector3::new(10.0, 0.0, 0.0), &Vector6::zeros(), t).unwrap();
+    (p, x0)
+}
+
+/// The Newton relinearisation changes the path to each period's optimum, not the optimum:
+/// the closed loops match the default solver's, with fewer iterations in the worst period.
+#[test]
+fn newton_relinearisation_reaches_the_same_closed_loops_in_fewer_iterations() {
+    let i = Matrix6::identity();
+    let p5b = Problem::new(0.05, 9.8, &i, &i, &i).unwrap();
+    let x5b = state_from_pose(
+        &Matrix3::identity(),
+        &Vector3::new(10.0, 6.0, 0.0),
+        &Vector6::zeros(),
+        0.05,
+    )
+    .unwrap();
+    let (p5a, x5a) = sim_5a_problem(0.1);
+    for (name, p, x0, steps) in [("5A", &p5a, x5a, 200), ("5B", &p5b, x5b, 300)] {
+        let plain = closed_loop_with::<20>(p, x0, steps, 1e-8, false);
+        let newton = closed_loop_with::<20>(p, x0, steps, 1e-8, true);
+        eprintln!(
+            "{name}: input cost {:.10} / {:.10}, max iterations {} / {}",
+            plain.input_cost, newton.input_cost, plain.max_iterations, newton.max_iterations
+        );
+        let rel = (plain.input_cost - newton.input_cost).abs() / plain.input_cost;
+        assert!(rel < 1e-6, "{name}: relative difference {rel}");
+        assert!((plain.final_psi - newton.final_psi).abs() < 1e-6);
+        assert!(newton.max_iterations < plain.max_iterations, "{name}");
+        assert!(newton.bounded_ok);
+    }
 }
 
 fn sim_5b(parallel: bool, steps: usize) -> Run {

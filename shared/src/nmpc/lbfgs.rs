@@ -24,6 +24,11 @@ pub(crate) trait Objective<const N: usize> {
     fn cost(&mut self, x: &[Vector6<f64>; N]) -> Option<f64>;
     /// Gradient at the point of the last successful `cost` call; `false` on non-finite values.
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool;
+    /// Rebuild `lq` linearised at the current iterate (the last costed point) for the free
+    /// mask `free`; `false` when not supported or not usable.
+    fn relinearize(&mut self, _lq: &mut LqPreconditioner<N>, _free: &[Vector6<f64>; N]) -> bool {
+        false
+    }
 }
 
 /// Why the iteration stopped.
@@ -59,6 +64,13 @@ pub struct Settings {
     /// Use the Riccati preconditioner of the problem linearised at the reference as the initial
     /// inverse Hessian (else a diagonal estimate).
     pub lq_preconditioner: bool,
+    /// With [`Self::lq_preconditioner`]: at the first iteration of a solve, rebuild the Riccati
+    /// preconditioner along the warm start with the exact stage Hessians (a Newton model
+    /// reduced to the free inputs; Gauss–Newton where that is not positive definite, the
+    /// reference linearisation where neither is usable). One rebuild per solve that iterates:
+    /// iterations drop to 1–3 in the transient of 5B (quadratic convergence) at the price of
+    /// the rebuild (about 0.5 M instructions at N = 20). Off by default.
+    pub relinearize: bool,
 }
 
 impl Default for Settings {
@@ -70,6 +82,7 @@ impl Default for Settings {
             max_backtracks: 30,
             reuse_pairs: false,
             lq_preconditioner: true,
+            relinearize: false,
         }
     }
 }
@@ -383,7 +396,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         lo: &Vector6<f64>,
         hi: &Vector6<f64>,
         settings: &Settings,
-        lq: Option<&LqPreconditioner<N>>,
+        mut lq: Option<&mut LqPreconditioner<N>>,
         deadline: &mut Option<&mut dyn FnMut() -> bool>,
     ) -> LbfgsOutcome {
         let mut evaluations = 0u32;
@@ -448,11 +461,20 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 // test above, which failed only through fixed axes; report convergence.
                 return done!(SolveStatus::Converged);
             }
-            self.direction(lq);
+            if iterations == 0 && settings.relinearize {
+                if let Some(l) = lq.as_deref_mut() {
+                    if !obj.relinearize(l, &self.free) {
+                        // Neither model is usable here: no preconditioner rather than stale
+                        // gains.
+                        lq = None;
+                    }
+                }
+            }
+            self.direction(lq.as_deref());
             let mut slope = dot(&self.g, &self.d);
             if slope.is_nan() || slope >= 0.0 {
                 self.clear_pairs();
-                self.direction(lq);
+                self.direction(lq.as_deref());
                 slope = dot(&self.g, &self.d);
                 if slope.is_nan() || slope >= 0.0 {
                     return done!(SolveStatus::NumericalFailure);

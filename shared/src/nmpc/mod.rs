@@ -5,7 +5,10 @@
 //! whose initial inverse Hessian is the exact inverse Hessian of the problem linearised at the
 //! reference, applied in O(N) by a Riccati recursion computed once per problem. That
 //! preconditioner removes the ill-conditioning of long horizons (a chain of integrators), so a
-//! warm-started solve typically takes one or two iterations.
+//! warm-started solve typically takes one or two iterations. With
+//! [`Settings::relinearize`] the preconditioner is instead rebuilt at each solve's warm start
+//! with the exact (Newton) stage Hessians, reduced to the free inputs: quadratic convergence
+//! and a bounded worst case, at the price of one rebuild per solve.
 //!
 //! Roles (after OpEn): [`Problem`] holds the data, [`Workspace`] is allocated once per horizon
 //! `N` and L-BFGS memory `M` (no heap, reused across solves for the warm start), and

@@ -47,6 +47,40 @@ pub fn model_step(problem: &Problem, state: &State, u: &Vector6<f64>) -> Result<
     }
 }
 
+/// One stage of the adjoint sweep: `(∂x_{k+1}/∂x_k)ᵀ λ_{k+1}` split as `(ψ, V)` parts, with
+/// `λ_{k+1} = (lp, lv)`, at the stage state `(psi, tw)` with its twist map `map` and body
+/// gravity `grav_body` (both used only when `G ≠ 0`). `None` on a singular step.
+#[inline(always)]
+pub(crate) fn stage_vjp(
+    p: &Problem,
+    psi: &Vector6<f64>,
+    tw: &Vector6<f64>,
+    map: &TwistMap,
+    grav_body: &Vector3<f64>,
+    lp: &Vector6<f64>,
+    lv: &Vector6<f64>,
+) -> Option<(Vector6<f64>, Vector6<f64>)> {
+    let t = p.period;
+    let (_, gp, gv) = cay_step_vjp(psi, tw, t, lp).ok()?;
+    let mut nlp = gp;
+    let mut nlv = lv + gv;
+    if p.gravity != 0.0 {
+        let lvv = head(lv) * t;
+        let eta = tail(psi);
+        // ∂u_grav/∂η⊙ = A · ∂(R(η)ᵀc)/∂η  (A symmetric).
+        let gp_g = rot_t_act_vjp(&eta, &p.gravity_ref, &map.linear_apply(&lvv));
+        // ∂u_grav/∂ω⊙ = T G(η, r) W⁻¹.
+        let gw_g = map.angular_inv_apply(&map.linear_accel_dir_vjp(grav_body, &lvv));
+        nlp[3] += gp_g.x;
+        nlp[4] += gp_g.y;
+        nlp[5] += gp_g.z;
+        nlv[3] += gw_g.x;
+        nlv[4] += gw_g.y;
+        nlv[5] += gw_g.z;
+    }
+    Some((nlp, nlv))
+}
+
 /// Cached rollout of one input sequence: the stage states `(ψ⊙_k, V⊙_k)` for `k = 0..N−1`, the
 /// final state, and per-stage gravity data for the adjoint sweep.
 #[derive(Debug, Clone, Copy)]
@@ -138,32 +172,23 @@ impl<const N: usize> Rollout<N> {
         grad: &mut [Vector6<f64>; N],
     ) -> bool {
         let t = p.period;
-        let gravity = p.gravity != 0.0;
         let mut lp = p.q_pose.apply(&self.psi_end);
         let mut lv = p.q_twist.apply(&self.twist_end);
         for k in (0..N).rev() {
             grad[k] = p.q_input.apply(&(u[k] - p.input_ref)) + lv * t;
-            let Ok((_, gp, gv)) = cay_step_vjp(&self.psi[k], &self.twist[k], t, &lp) else {
+            let Some((nlp0, nlv0)) = stage_vjp(
+                p,
+                &self.psi[k],
+                &self.twist[k],
+                &self.maps[k],
+                &self.grav_body[k],
+                &lp,
+                &lv,
+            ) else {
                 return false;
             };
-            let mut nlp = gp;
-            let mut nlv = lv + gv;
-            if gravity {
-                let map = &self.maps[k];
-                let lvv = head(&lv) * t;
-                let eta = tail(&self.psi[k]);
-                // ∂u_grav/∂η⊙ = A · ∂(R(η)ᵀc)/∂η  (A symmetric).
-                let gp_g = rot_t_act_vjp(&eta, &p.gravity_ref, &map.linear_apply(&lvv));
-                // ∂u_grav/∂ω⊙ = T G(η, r) W⁻¹.
-                let gw_g =
-                    map.angular_inv_apply(&map.linear_accel_dir_vjp(&self.grav_body[k], &lvv));
-                nlp[3] += gp_g.x;
-                nlp[4] += gp_g.y;
-                nlp[5] += gp_g.z;
-                nlv[3] += gw_g.x;
-                nlv[4] += gw_g.y;
-                nlv[5] += gw_g.z;
-            }
+            let mut nlp = nlp0;
+            let mut nlv = nlv0;
             if k > 0 {
                 nlp += p.q_pose.apply(&self.psi[k]);
                 nlv += p.q_twist.apply(&self.twist[k]);

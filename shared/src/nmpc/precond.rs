@@ -9,14 +9,45 @@
 //! of integrators); `H⁻¹q` is the solution of an LQ problem with linear input cost `−qᵀu` and
 //! zero initial state, computed by one backward and one forward sweep.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix, Vector6};
+use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
+use super::model::{stage_vjp, Rollout};
 use super::problem::Problem;
-use crate::lie::hat3;
+use crate::lie::step::cay_step_jacobians;
+use crate::lie::twist::TwistMap;
+use crate::lie::{cay_so3_transpose_act, hat3};
 
 type Mat12 = SMatrix<f64, 12, 12>;
 type Mat6x12 = SMatrix<f64, 6, 12>;
 type Mat12x6 = SMatrix<f64, 12, 6>;
+
+/// The state Jacobian of one stage, `A = [[F_ψ, F_V], [G_ψ, I + G_V]]`: the Cayley step's
+/// Jacobians and the gravity blocks `T·∂u_grav/∂η⊙`, `T·∂u_grav/∂ω⊙` (rows `v`).
+#[derive(Debug, Clone, Copy, Default)]
+struct StageJacobians {
+    fp: Matrix6<f64>,
+    fv: Matrix6<f64>,
+    ge: Matrix3<f64>,
+    gw: Matrix3<f64>,
+}
+
+/// `X·G` for `G` the 6×6 matrix with the 3×3 block `g` at rows 0..3, columns 3..6.
+#[inline]
+fn right_g(x: &Matrix6<f64>, g: &Matrix3<f64>) -> Matrix6<f64> {
+    let mut out = Matrix6::zeros();
+    out.fixed_view_mut::<6, 3>(0, 3)
+        .copy_from(&(x.fixed_view::<6, 3>(0, 0) * g));
+    out
+}
+
+/// `Gᵀ·X` for `G` as in [`right_g`].
+#[inline]
+fn left_gt(g: &Matrix3<f64>, x: &Matrix6<f64>) -> Matrix6<f64> {
+    let mut out = Matrix6::zeros();
+    out.fixed_view_mut::<3, 6>(3, 0)
+        .copy_from(&(g.transpose() * x.fixed_view::<3, 6>(0, 0)));
+    out
+}
 
 /// Riccati gains of the linearised problem for horizon `N`.
 #[derive(Debug, Clone, Copy)]
@@ -31,6 +62,12 @@ pub struct LqPreconditioner<const N: usize> {
     c_hat: Matrix3<f64>,
     /// The problem the gains were computed for (`None`: not built or not usable).
     built_for: Option<Problem>,
+    /// Stage Jacobians of the linearisation along the last [`Self::rebuild_at`].
+    stage: [StageJacobians; N],
+    /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
+    time_varying: bool,
+    /// The free-input mask the gains were built for.
+    pub(crate) built_free: [Vector6<f64>; N],
 }
 
 impl<const N: usize> Default for LqPreconditioner<N> {
@@ -42,6 +79,9 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             period: 0.0,
             c_hat: Matrix3::zeros(),
             built_for: None,
+            stage: [StageJacobians::default(); N],
+            time_varying: false,
+            built_free: [Vector6::zeros(); N],
         }
     }
 }
@@ -50,10 +90,13 @@ impl<const N: usize> LqPreconditioner<N> {
     /// Compute the gains for `p` unless they already are; `false` when the Riccati recursion
     /// is not usable (a singular `S_k`, e.g. a zero input weight on some axis).
     pub(crate) fn ensure(&mut self, p: &Problem) -> bool {
-        if self.built_for.as_ref() == Some(p) {
+        if self.built_for.as_ref() == Some(p) && !self.time_varying {
             return true;
         }
+        self.time_varying = false;
         self.built_for = None;
+        let free = [Vector6::<f64>::repeat(1.0); N];
+        self.built_free = free;
         let t = p.period;
         let c_hat = hat3(&p.gravity_ref);
         let mut a = Mat12::identity();
@@ -70,11 +113,28 @@ impl<const N: usize> LqPreconditioner<N> {
             // B = [0; T I]: P B = T·P[:, 6..12].
             let pb: Mat12x6 = pm.fixed_view::<12, 6>(0, 6) * t;
             let s = r + pb.fixed_view::<6, 6>(6, 0) * t;
-            let s = (s + s.transpose()) * 0.5;
+            let mut s = (s + s.transpose()) * 0.5;
+            for i in 0..6 {
+                if free[k][i] == 0.0 {
+                    for j in 0..6 {
+                        s[(i, j)] = 0.0;
+                        s[(j, i)] = 0.0;
+                    }
+                    s[(i, i)] = 1.0;
+                }
+            }
             let Some(ch) = s.cholesky() else {
                 return false;
             };
-            let s_inv = ch.inverse();
+            let mut s_inv = ch.inverse();
+            for i in 0..6 {
+                if free[k][i] == 0.0 {
+                    for j in 0..6 {
+                        s_inv[(i, j)] = 0.0;
+                        s_inv[(j, i)] = 0.0;
+                    }
+                }
+            }
             let apb = a.transpose() * pb;
             let gain = -(s_inv * apb.transpose());
             let mut next = a.transpose() * pm * a + apb * gain;
@@ -97,6 +157,140 @@ impl<const N: usize> LqPreconditioner<N> {
         true
     }
 
+    /// Rebuild the gains for the problem linearised along the rollout `ro` (the current
+    /// iterate), with the inputs masked out by `free` (0: at an active bound) removed from the
+    /// stage Riccati steps, so that [`Self::apply`] is the inverse of the Hessian reduced to the
+    /// free inputs. With `newton` the stage Hessians include the second-order terms
+    /// `λ_{k+1}ᵀ∇²f_k` of the dynamics (the exact Hessian of the condensed cost), else the
+    /// Gauss–Newton model. `false` when a stage `S_k` is not positive definite or a value is
+    /// not finite; the gains must then be rebuilt ([`Self::ensure`]) before use.
+    pub(crate) fn rebuild_at(
+        &mut self,
+        p: &Problem,
+        ro: &Rollout<N>,
+        free: &[Vector6<f64>; N],
+        newton: bool,
+    ) -> bool {
+        self.built_for = None;
+        self.built_free = *free;
+        let t = p.period;
+        let gravity = p.gravity != 0.0;
+        for k in 0..N {
+            let Ok((_, fp, fv)) = cay_step_jacobians(&ro.psi[k], &ro.twist[k], t) else {
+                return false;
+            };
+            let st = &mut self.stage[k];
+            st.fp = fp;
+            st.fv = fv;
+            if gravity {
+                let map = &ro.maps[k];
+                let eta = Vector3::new(ro.psi[k][3], ro.psi[k][4], ro.psi[k][5]);
+                let (r, dr) = cay_so3_transpose_act(&eta, &p.gravity_ref);
+                st.ge = map.linear_matrix() * dr * t;
+                st.gw = map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t;
+            } else {
+                st.ge = Matrix3::zeros();
+                st.gw = Matrix3::zeros();
+            }
+        }
+        let qp = p.q_pose.matrix();
+        let qv = p.q_twist.matrix();
+        let r = p.q_input.matrix();
+        let t2 = t * t;
+        // Co-state λ_{k+1} = (lp, lv) of the backward sweep.
+        let mut lp = p.q_pose.apply(&ro.psi_end);
+        let mut lv = p.q_twist.apply(&ro.twist_end);
+        // Cost-to-go P_{k+1} in (ψ, V) blocks.
+        let (mut p11, mut p12, mut p22) = (qp, Matrix6::zeros(), qv);
+        for k in (0..N).rev() {
+            let st = self.stage[k];
+            let p21 = p12.transpose();
+            // M = P A, A = [[F_ψ, F_V], [G_ψ, I + G_V]] (G_ψ, G_V: the gravity blocks).
+            let m11 = p11 * st.fp + right_g(&p12, &st.ge);
+            let m12 = p11 * st.fv + p12 + right_g(&p12, &st.gw);
+            let m21 = p21 * st.fp + right_g(&p22, &st.ge);
+            let m22 = p21 * st.fv + p22 + right_g(&p22, &st.gw);
+            // S = Q_u + BᵀPB with B = [0; T I], reduced to the free inputs.
+            let mut s = r + p22 * t2;
+            s = (s + s.transpose()) * 0.5;
+            for i in (0..6).filter(|&i| free[k][i] == 0.0) {
+                s.row_mut(i).fill(0.0);
+                s.column_mut(i).fill(0.0);
+                s[(i, i)] = 1.0;
+            }
+            let Some(ch) = s.cholesky() else {
+                return false;
+            };
+            let mut s_inv = ch.inverse();
+            for i in (0..6).filter(|&i| free[k][i] == 0.0) {
+                s_inv.row_mut(i).fill(0.0);
+                s_inv.column_mut(i).fill(0.0);
+            }
+            // BᵀPA = T [M21, M22]; gains K = −S⁻¹BᵀPA.
+            let y1 = m21 * t;
+            let y2 = m22 * t;
+            let g1 = -(s_inv * y1);
+            let g2 = -(s_inv * y2);
+            self.gain[k].fixed_view_mut::<6, 6>(0, 0).copy_from(&g1);
+            self.gain[k].fixed_view_mut::<6, 6>(0, 6).copy_from(&g2);
+            self.s_inv[k] = s_inv;
+            self.apb[k]
+                .fixed_view_mut::<6, 6>(0, 0)
+                .copy_from(&y1.transpose());
+            self.apb[k]
+                .fixed_view_mut::<6, 6>(6, 0)
+                .copy_from(&y2.transpose());
+            if k == 0 {
+                break;
+            }
+            // P_k = Q + H_k + AᵀPA + (BᵀPA)ᵀK.
+            let mut n11 = st.fp.transpose() * m11 + left_gt(&st.ge, &m21) + y1.transpose() * g1;
+            let mut n12 = st.fp.transpose() * m12 + left_gt(&st.ge, &m22) + y1.transpose() * g2;
+            let mut n22 =
+                st.fv.transpose() * m12 + m22 + left_gt(&st.gw, &m22) + y2.transpose() * g2;
+            n11 += qp;
+            n22 += qv;
+            if newton {
+                let Some(h) = lagrangian_hessian(p, ro, k, &lp, &lv) else {
+                    return false;
+                };
+                n11 += h.fixed_view::<6, 6>(0, 0);
+                n12 += h.fixed_view::<6, 6>(0, 6);
+                n22 += h.fixed_view::<6, 6>(6, 6);
+            }
+            p11 = (n11 + n11.transpose()) * 0.5;
+            p12 = n12;
+            p22 = (n22 + n22.transpose()) * 0.5;
+            let Some((gp, gv)) = stage_vjp(
+                p,
+                &ro.psi[k],
+                &ro.twist[k],
+                &ro.maps[k],
+                &ro.grav_body[k],
+                &lp,
+                &lv,
+            ) else {
+                return false;
+            };
+            lp = gp + p.q_pose.apply(&ro.psi[k]);
+            lv = gv + p.q_twist.apply(&ro.twist[k]);
+        }
+        let finite = self
+            .gain
+            .iter()
+            .all(|g| g.as_slice().iter().all(|c| c.is_finite()))
+            && self
+                .s_inv
+                .iter()
+                .all(|g| g.as_slice().iter().all(|c| c.is_finite()));
+        if !finite {
+            return false;
+        }
+        self.period = t;
+        self.time_varying = true;
+        true
+    }
+
     /// `x ← free ⊙ H⁻¹ (free ⊙ x)`; `kappa` is scratch.
     pub(crate) fn apply(
         &self,
@@ -104,6 +298,51 @@ impl<const N: usize> LqPreconditioner<N> {
         x: &mut [Vector6<f64>; N],
         kappa: &mut [Vector6<f64>; N],
     ) {
+        if self.time_varying {
+            let t = self.period;
+            // Backward sweep: p ← Aᵀp + AᵀPB κ.
+            let (mut pp, mut pv) = (Vector6::zeros(), Vector6::<f64>::zeros());
+            for k in (0..N).rev() {
+                let st = &self.stage[k];
+                let mut r = Vector6::zeros();
+                for i in 0..6 {
+                    r[i] = free[k][i] * x[k][i] - pv[i] * t;
+                }
+                let kap = self.s_inv[k] * r;
+                kappa[k] = kap;
+                let pvl = Vector3::new(pv[0], pv[1], pv[2]);
+                let mut npp = st.fp.transpose() * pp;
+                let mut npv = st.fv.transpose() * pp + pv;
+                let ge = st.ge.transpose() * pvl;
+                let gw = st.gw.transpose() * pvl;
+                for i in 0..3 {
+                    npp[3 + i] += ge[i];
+                    npv[3 + i] += gw[i];
+                }
+                let c = self.apb[k] * kap;
+                pp = npp + c.fixed_rows::<6>(0);
+                pv = npv + c.fixed_rows::<6>(6);
+            }
+            // Forward sweep from the zero state: s ← A s + B u.
+            let (mut sp, mut sv) = (Vector6::<f64>::zeros(), Vector6::<f64>::zeros());
+            for k in 0..N {
+                let st = &self.stage[k];
+                let g = &self.gain[k];
+                let u =
+                    g.fixed_view::<6, 6>(0, 0) * sp + g.fixed_view::<6, 6>(0, 6) * sv + kappa[k];
+                for i in 0..6 {
+                    x[k][i] = free[k][i] * u[i];
+                }
+                let grav = st.ge * Vector3::new(sp[3], sp[4], sp[5])
+                    + st.gw * Vector3::new(sv[3], sv[4], sv[5]);
+                sp = st.fp * sp + st.fv * sv;
+                sv += u * t;
+                for i in 0..3 {
+                    sv[i] += grav[i];
+                }
+            }
+            return;
+        }
         let t = self.period;
         let c = &self.c_hat;
         // Backward sweep: linear term p = [p_ψ; p_V] of the cost-to-go.
@@ -155,6 +394,84 @@ impl<const N: usize> LqPreconditioner<N> {
             }
         }
     }
+}
+
+/// `∂/∂x_k [(∂x_{k+1}/∂x_k)ᵀλ_{k+1}]`: the second-order term of the dynamics at stage `k`
+/// with co-state `λ_{k+1} = (lp, lv)`, a symmetric 12×12 matrix over `x = (ξ, η, v, ω)`.
+///
+/// The step is affine in `(ξ, v)` jointly for fixed `(η, ω)` ((5.5): the numerator of `ξ'` is
+/// linear in `ξ` and `b = vT`, the denominator depends on `η`, `ω` only) and gravity depends on
+/// `(η, ω)` alone, so the `(ξ, v)` block vanishes and the six columns along `η` and `ω`
+/// determine the rest by symmetry. They are forward differences of the exact stage
+/// vector-Jacobian product, relative step `√ε`: this matrix is a Hessian model for the
+/// preconditioner, the gradient stays exact.
+fn lagrangian_hessian<const N: usize>(
+    p: &Problem,
+    ro: &Rollout<N>,
+    k: usize,
+    lp: &Vector6<f64>,
+    lv: &Vector6<f64>,
+) -> Option<Mat12> {
+    let t = p.period;
+    let psi = ro.psi[k];
+    let tw = ro.twist[k];
+    let (b0p, b0v) = stage_vjp(p, &psi, &tw, &ro.maps[k], &ro.grav_body[k], lp, lv)?;
+    let mut h = Mat12::zeros();
+    // Columns 3..6 (η) and 9..12 (ω).
+    for (col, is_eta, i) in [
+        (3, true, 3),
+        (4, true, 4),
+        (5, true, 5),
+        (9, false, 3),
+        (10, false, 4),
+        (11, false, 5),
+    ] {
+        let (mut ps, mut ts) = (psi, tw);
+        let x = if is_eta { psi[i] } else { tw[i] };
+        let step = 1.5e-8 * (1.0 + libm::fabs(x));
+        let (map, gb);
+        if is_eta {
+            ps[i] += step;
+            map = ro.maps[k];
+            gb = if p.gravity != 0.0 {
+                super::problem::rot_t_act(&Vector3::new(ps[3], ps[4], ps[5]), &p.gravity_ref)
+            } else {
+                ro.grav_body[k]
+            };
+        } else {
+            ts[i] += step;
+            map = if p.gravity != 0.0 {
+                TwistMap::from_cayley(&ts, t).ok()?
+            } else {
+                ro.maps[k]
+            };
+            gb = ro.grav_body[k];
+        }
+        let (bp, bv) = stage_vjp(p, &ps, &ts, &map, &gb, lp, lv)?;
+        let inv = 1.0 / step;
+        for r in 0..6 {
+            h[(r, col)] = (bp[r] - b0p[r]) * inv;
+            h[(6 + r, col)] = (bv[r] - b0v[r]) * inv;
+        }
+    }
+    // The (ξ, v) rows of the (η, ω) columns give the (η, ω) rows of the (ξ, v) columns.
+    let idx = [3usize, 4, 5, 9, 10, 11];
+    for &c in idx.iter() {
+        for r in [0usize, 1, 2, 6, 7, 8] {
+            h[(c, r)] = h[(r, c)];
+        }
+    }
+    // Symmetrise the (η, ω) block.
+    for &a in idx.iter() {
+        for &b in idx.iter() {
+            if a < b {
+                let m = 0.5 * (h[(a, b)] + h[(b, a)]);
+                h[(a, b)] = m;
+                h[(b, a)] = m;
+            }
+        }
+    }
+    h.iter().all(|c| c.is_finite()).then_some(h)
 }
 
 /// `m·v` for an `R×C` matrix stored column-major in `m`.
@@ -230,6 +547,95 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Away from the reference, along a rollout of arbitrary inputs, the Newton rebuild must
+    /// invert the exact Hessian of the condensed cost (central differences of the exact
+    /// gradient), reduced to the free inputs when some are held at a bound.
+    #[test]
+    fn newton_rebuild_inverts_the_hessian_along_a_trajectory() {
+        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
+        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
+        let mut qu = Matrix6::identity() * 0.7;
+        qu[(1, 5)] = 0.1;
+        qu[(5, 1)] = 0.1;
+        let x0 = State {
+            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
+            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
+        };
+        for (g, masked) in [(0.0, false), (9.8, false), (9.8, true)] {
+            let p = Problem::new(0.1, g, &qp, &qv, &qu)
+                .unwrap()
+                .with_reference_attitude(&rot_x(0.3))
+                .unwrap();
+            let mut u0 = [p.input_reference(); N];
+            for (k, uk) in u0.iter_mut().enumerate() {
+                let s = k as f64;
+                *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
+            }
+            let mut free = [Vector6::repeat(1.0); N];
+            if masked {
+                free[2][1] = 0.0;
+                free[5][4] = 0.0;
+                free[N - 1][0] = 0.0;
+            }
+            let grad = |u: &[Vector6<f64>; N]| {
+                let mut ro = Rollout::<N>::default();
+                ro.run(&p, &x0, u).unwrap();
+                let mut gr = [Vector6::zeros(); N];
+                assert!(ro.adjoint_gradient(&p, u, &mut gr));
+                gr
+            };
+            let mut ro = Rollout::<N>::default();
+            ro.run(&p, &x0, &u0).unwrap();
+            let mut pre = LqPreconditioner::<N>::default();
+            assert!(pre.rebuild_at(&p, &ro, &free, true), "G {g}");
+            let mut kappa = [Vector6::zeros(); N];
+            for k in 0..N {
+                for i in (0..6).filter(|&i| free[k][i] == 1.0) {
+                    let h = 1e-5;
+                    let mut up = u0;
+                    let mut um = u0;
+                    up[k][i] += h;
+                    um[k][i] -= h;
+                    let (gp, gm) = (grad(&up), grad(&um));
+                    let mut col = [Vector6::zeros(); N];
+                    for j in 0..N {
+                        col[j] = (gp[j] - gm[j]) / (2.0 * h);
+                    }
+                    pre.apply(&free, &mut col, &mut kappa);
+                    for (j, cj) in col.iter().enumerate() {
+                        for (l, c) in cj.iter().enumerate() {
+                            let e = if j == k && l == i { 1.0 } else { 0.0 };
+                            assert!(
+                                (c - e).abs() < 1e-5,
+                                "G {g}, masked {masked}: column ({k},{i}) at ({j},{l}): {c}"
+                            );
+                        }
+                    }
+                }
+            }
+            // Gauss–Newton drops the second-order terms: far from the reference it is not
+            // the inverse (the test above would fail for it).
+            assert!(pre.rebuild_at(&p, &ro, &free, false));
+            let mut col = [Vector6::zeros(); N];
+            let (mut up, mut um) = (u0, u0);
+            up[1][3] += 1e-5;
+            um[1][3] -= 1e-5;
+            let (gp, gm) = (grad(&up), grad(&um));
+            for j in 0..N {
+                col[j] = (gp[j] - gm[j]) / 2e-5;
+            }
+            pre.apply(&free, &mut col, &mut kappa);
+            let off: f64 = (0..N)
+                .flat_map(|j| (0..6).map(move |l| (j, l)))
+                .map(|(j, l)| {
+                    let e = if (j, l) == (1, 3) { 1.0 } else { 0.0 };
+                    (col[j][l] - e).abs()
+                })
+                .fold(0.0, f64::max);
+            assert!(off > 1e-3, "G {g}: Gauss–Newton error {off}");
         }
     }
 

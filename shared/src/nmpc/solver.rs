@@ -87,6 +87,9 @@ impl<const N: usize> Objective<N> for AdjointObjective<'_, N> {
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool {
         self.rollout.adjoint_gradient(self.p, x, g)
     }
+    fn relinearize(&mut self, lq: &mut LqPreconditioner<N>, free: &[Vector6<f64>; N]) -> bool {
+        relinearize(self.p, self.rollout, lq, free)
+    }
 }
 
 struct SensitivityObjective<'a, const N: usize> {
@@ -103,6 +106,19 @@ impl<const N: usize> Objective<N> for SensitivityObjective<'_, N> {
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool {
         self.scratch.gradient(self.p, self.rollout, x, g)
     }
+    fn relinearize(&mut self, lq: &mut LqPreconditioner<N>, free: &[Vector6<f64>; N]) -> bool {
+        relinearize(self.p, self.rollout, lq, free)
+    }
+}
+
+/// The Newton model along `rollout`, else Gauss–Newton, else the reference gains.
+fn relinearize<const N: usize>(
+    p: &Problem,
+    rollout: &Rollout<N>,
+    lq: &mut LqPreconditioner<N>,
+    free: &[Vector6<f64>; N],
+) -> bool {
+    lq.rebuild_at(p, rollout, free, true) || lq.rebuild_at(p, rollout, free, false) || lq.ensure(p)
 }
 
 impl<const N: usize, const M: usize> Workspace<N, M> {
@@ -176,7 +192,9 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             self.lbfgs.precond = diagonal_preconditioner::<N>(problem);
             self.diag_for = Some(*problem);
         }
-        settings.lq_preconditioner && self.lq.ensure(problem)
+        // With relinearisation the gains are rebuilt at the first iteration (falling back to the
+        // reference ones there), so the reference gains are not needed up front.
+        settings.lq_preconditioner && (settings.relinearize || self.lq.ensure(problem))
     }
 
     /// Solve the NMPC problem from `state` with the adjoint gradient, starting from the inputs
@@ -193,7 +211,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             return Err(NmpcError::NonFiniteState);
         }
         let use_lq = self.start(problem, settings);
-        let lq = if use_lq { Some(&self.lq) } else { None };
+        let lq = if use_lq { Some(&mut self.lq) } else { None };
         let mut deadline = deadline;
         let out = {
             let mut obj = AdjointObjective {
@@ -227,7 +245,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             return Err(NmpcError::NonFiniteState);
         }
         let use_lq = self.start(problem, settings);
-        let lq = if use_lq { Some(&self.lq) } else { None };
+        let lq = if use_lq { Some(&mut self.lq) } else { None };
         let mut deadline = deadline;
         let out = {
             let mut obj = SensitivityObjective {
