@@ -15,7 +15,7 @@ use fahex_core::frames::quat_to_ned_frd;
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The messages of the common dialect.
 pub type Msg = MavMessage;
@@ -25,8 +25,10 @@ const STX_V2: u8 = 0xFD;
 const IFLAG_SIGNED: u8 = 0x01;
 const SIGNATURE_LEN: usize = 13;
 
-/// Counters of one link.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+/// Counters of one link, as the summary (`summary.json`, `links`) reports them; a counter
+/// missing from a summary reads as zero.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct LinkStats {
     /// Bytes received.
     pub bytes_in: u64,
@@ -60,6 +62,12 @@ impl LinkStats {
     /// Rejected frame candidates: CRC, unknown-message and parse errors.
     pub fn rx_errors(&self) -> u64 {
         self.crc_errors + self.unknown_messages + self.parse_errors
+    }
+
+    /// Frames lost or rejected on this link as the harness saw them: the rejected candidates,
+    /// the frames missing from the sequence and the frames not sent.
+    pub fn dropped_frames(&self) -> u64 {
+        self.rx_errors() + self.sequence_gaps + self.tx_dropped
     }
 }
 

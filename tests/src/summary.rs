@@ -56,37 +56,8 @@ pub struct FlightMetrics {
     pub armed_time_s: f64,
 }
 
-/// The harness's counters of one link.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct LinkStats {
-    pub bytes_in: u64,
-    pub bytes_out: u64,
-    pub frames_in: u64,
-    pub frames_out: u64,
-    pub garbage_bytes: u64,
-    pub crc_errors: u64,
-    pub unknown_messages: u64,
-    pub parse_errors: u64,
-    pub sequence_gaps: u64,
-    pub tx_dropped: u64,
-    /// Garbage a link fault wrote toward the companion, bytes.
-    pub injected_tx_bytes: u64,
-    /// Garbage a link fault fed to the harness's own decoder, bytes.
-    pub injected_rx_bytes: u64,
-}
-
-impl LinkStats {
-    /// Frames lost or rejected on this link as the harness saw them (CRC, unknown, unparsable,
-    /// missing from the sequence, not sent).
-    pub fn dropped_frames(&self) -> u64 {
-        self.crc_errors
-            + self.unknown_messages
-            + self.parse_errors
-            + self.sequence_gaps
-            + self.tx_dropped
-    }
-}
+/// The harness's counters of one link: its own type, read back from its JSON.
+pub use fahex_sim::mavio::LinkStats;
 
 /// The harness's end-of-run summary (`summary.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -225,6 +196,31 @@ mod tests {
         v["metrics"]["rms_position_error_m"] = serde_json::Value::Null;
         s = serde_json::from_value(v).unwrap();
         assert!(s.metrics.rms_position_error_m.is_nan());
+    }
+
+    #[test]
+    fn link_counters_round_trip_and_missing_ones_read_as_zero() {
+        let stats = LinkStats {
+            bytes_in: 100,
+            frames_in: 7,
+            crc_errors: 1,
+            unknown_messages: 2,
+            parse_errors: 3,
+            sequence_gaps: 4,
+            tx_dropped: 5,
+            injected_rx_bytes: 9,
+            ..LinkStats::default()
+        };
+        let mut v = serde_json::to_value(stats).unwrap();
+        assert_eq!(
+            serde_json::from_value::<LinkStats>(v.clone()).unwrap(),
+            stats
+        );
+        assert_eq!(stats.dropped_frames(), 1 + 2 + 3 + 4 + 5);
+        v.as_object_mut().unwrap().remove("injected_rx_bytes");
+        let back: LinkStats = serde_json::from_value(v).unwrap();
+        assert_eq!(back.injected_rx_bytes, 0);
+        assert_eq!(back.bytes_in, 100);
     }
 
     #[test]
