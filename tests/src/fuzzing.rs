@@ -33,7 +33,9 @@ use fahex_firmware::flight::{
 };
 use fahex_firmware::flightlog::{LogHeader, LogReader, LogWriter, Record};
 use fahex_firmware::mav::codec::{Codec, Decoded, LinkRole};
-use fahex_firmware::mav::frame::{Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter};
+use fahex_firmware::mav::frame::{
+    Decoded as Frame, Encoder, FrameCheck, FrameParser, RxCounters, RxSnapshot, SenderFilter,
+};
 use fahex_sim::mavio::{Decoder, Encoder as SimEncoder, Msg};
 use fahex_sim::scenario::Scenario;
 use fahex_sim::sim::Sim;
@@ -232,16 +234,57 @@ fn nominal_inputs(t: f64) -> Vec<Input> {
 }
 
 /// Decodes one frame on `role` and collects the input.
-fn collect(
-    codec: &Codec,
-    role: LinkRole,
-    t: f64,
-    d: &fahex_firmware::mav::frame::Decoded,
-) -> Option<Input> {
+fn collect(codec: &Codec, role: LinkRole, t: f64, d: &Frame) -> Option<Input> {
     match codec.decode(role, t, &d.header, &d.message) {
         Decoded::Input(i) => Some(i),
         Decoded::Ignored | Decoded::Unexpected => None,
     }
+}
+
+/// How a firmware link hands its bytes to the frame parser:
+/// [`FrameParser::push_stream`] or [`FrameParser::push_datagram`].
+type Push = fn(&mut FrameParser, &[u8], &FrameCheck, &RxCounters, &mut dyn FnMut(Frame));
+
+/// One firmware link under fuzzing: how its bytes arrive, whom it accepts and in what role the
+/// codec reads its frames.
+struct FwLink {
+    push: Push,
+    check: FrameCheck,
+    role: LinkRole,
+}
+
+/// Feeds `chunks` (the link's reads or datagrams, `bytes` in all) through the link's frame
+/// parser and codec, checking every frame handed on (its sender, then `on_frame` with the
+/// input it decoded to) and the counters against what came in. Returns the counters, for the
+/// link's own checks, and the decoded inputs of each chunk.
+fn fw_link(
+    cfg: &FirmwareConfig,
+    link: &FwLink,
+    bytes: &[u8],
+    chunks: Vec<&[u8]>,
+    on_frame: impl Fn(&Frame, Option<&Input>),
+) -> (RxSnapshot, Vec<Vec<Input>>) {
+    let codec = codec(cfg);
+    let counters = RxCounters::default();
+    let mut parser = FrameParser::new();
+    let mut handed_on = 0u32;
+    let mut batches = Vec::new();
+    for (k, chunk) in chunks.into_iter().enumerate() {
+        let t = 0.01 * (k + 1) as f64;
+        let mut batch = Vec::new();
+        (link.push)(&mut parser, chunk, &link.check, &counters, &mut |d| {
+            handed_on += 1;
+            assert!(link.check.senders.allows(&d.header), "{:?}", d.header);
+            let input = collect(&codec, link.role, t, &d);
+            on_frame(&d, input.as_ref());
+            batch.extend(input);
+        });
+        batches.push(batch);
+    }
+    let s = counters.snapshot();
+    assert_eq!(s.accepted, handed_on);
+    assert!(s.garbage_bytes as usize <= bytes.len());
+    (s, batches)
 }
 
 /// Serial bytes from the low-level controller into the firmware.
@@ -250,29 +293,16 @@ pub fn fw_autopilot(data: &[u8]) {
         return;
     };
     let cfg = FirmwareConfig::default();
-    let codec = codec(&cfg);
     let senders = SenderFilter::Exact {
         system_id: cfg.mavlink.system_id,
         component_id: cfg.mavlink.low_level_component_id,
     };
-    let check = FrameCheck::new(senders.clone(), None, 0);
-    let counters = RxCounters::default();
-    let mut parser = FrameParser::new();
-    let mut handed_on = 0u32;
-    let mut batches = Vec::new();
-    for (k, r) in reads(seed, bytes).into_iter().enumerate() {
-        let t = 0.01 * (k + 1) as f64;
-        let mut batch = Vec::new();
-        parser.push_stream(r, &check, &counters, &mut |d| {
-            handed_on += 1;
-            assert!(senders.allows(&d.header), "{:?}", d.header);
-            batch.extend(collect(&codec, LinkRole::Autopilot, t, &d));
-        });
-        batches.push(batch);
-    }
-    let s = counters.snapshot();
-    assert_eq!(s.accepted, handed_on);
-    assert!(s.garbage_bytes as usize <= bytes.len());
+    let link = FwLink {
+        push: FrameParser::push_stream,
+        check: FrameCheck::new(senders, None, 0),
+        role: LinkRole::Autopilot,
+    };
+    let (_, batches) = fw_link(&cfg, &link, bytes, reads(seed, bytes), |_, _| {});
     drive_loop(&cfg, &batches, seed & 1 == 1);
 }
 
@@ -283,36 +313,25 @@ pub fn fw_gcs(data: &[u8]) {
     };
     let signing = opt & 1 == 1;
     let cfg = FirmwareConfig::default();
-    let codec = codec(&cfg);
     let senders = SenderFilter::Systems(cfg.security.gcs_system_ids.clone());
-    let check = FrameCheck::new(
-        senders.clone(),
-        signing.then_some(GCS_KEY),
-        cfg.security.signing_link_id,
-    );
-    let counters = RxCounters::default();
-    let mut parser = FrameParser::new();
-    let mut handed_on = 0u32;
-    let mut batches = Vec::new();
-    for (k, dg) in datagrams(bytes).into_iter().enumerate() {
-        let t = 0.01 * (k + 1) as f64;
-        let mut batch = Vec::new();
-        parser.push_datagram(dg, &check, &counters, &mut |d| {
-            handed_on += 1;
-            assert!(senders.allows(&d.header), "{:?}", d.header);
-            if signing {
-                assert!(
-                    d.signed && d.version == MavlinkVersion::V2,
-                    "unsigned frame passed"
-                );
-            }
-            batch.extend(collect(&codec, LinkRole::Gcs, t, &d));
-        });
-        batches.push(batch);
-    }
-    let s = counters.snapshot();
-    assert_eq!(s.accepted, handed_on);
-    assert!(s.garbage_bytes as usize <= bytes.len());
+    let link = FwLink {
+        push: FrameParser::push_datagram,
+        check: FrameCheck::new(
+            senders,
+            signing.then_some(GCS_KEY),
+            cfg.security.signing_link_id,
+        ),
+        role: LinkRole::Gcs,
+    };
+    let only_signed = |d: &Frame, _: Option<&Input>| {
+        if signing {
+            assert!(
+                d.signed && d.version == MavlinkVersion::V2,
+                "unsigned frame passed"
+            );
+        }
+    };
+    let (s, batches) = fw_link(&cfg, &link, bytes, datagrams(bytes), only_signed);
     if !signing {
         assert_eq!(s.unsigned + s.bad_signature, 0);
     }
@@ -326,26 +345,17 @@ pub fn fw_mocap(data: &[u8]) {
     };
     let cfg = FirmwareConfig::default();
     let codec = codec(&cfg);
-    let check = FrameCheck::new(SenderFilter::Any, None, 0);
-    let counters = RxCounters::default();
-    let mut parser = FrameParser::new();
-    let mut handed_on = 0u32;
-    let mut batches = Vec::new();
-    for (k, dg) in datagrams(bytes).into_iter().enumerate() {
-        let t = 0.01 * (k + 1) as f64;
-        let mut batch = Vec::new();
-        parser.push_datagram(dg, &check, &counters, &mut |d| {
-            handed_on += 1;
-            if let Some(i) = collect(&codec, LinkRole::Mocap, t, &d) {
-                assert!(matches!(i, Input::Mocap { .. }), "{i:?}");
-                batch.push(i);
-            }
-        });
-        batches.push(batch);
-    }
-    let s = counters.snapshot();
-    assert_eq!(s.accepted, handed_on);
-    assert!(s.garbage_bytes as usize <= bytes.len());
+    let link = FwLink {
+        push: FrameParser::push_datagram,
+        check: FrameCheck::new(SenderFilter::Any, None, 0),
+        role: LinkRole::Mocap,
+    };
+    let only_poses = |_: &Frame, i: Option<&Input>| {
+        if let Some(i) = i {
+            assert!(matches!(i, Input::Mocap { .. }), "{i:?}");
+        }
+    };
+    let (_, batches) = fw_link(&cfg, &link, bytes, datagrams(bytes), only_poses);
     // With `opt` odd the low-level controller is live and armed as well, so the decoded poses
     // drive the controller; otherwise they only feed the estimator.
     let mut fl = new_loop(&cfg);
