@@ -28,6 +28,7 @@
 //! # let _ = u0;
 //! ```
 
+mod block;
 mod convert;
 mod lbfgs;
 mod model;

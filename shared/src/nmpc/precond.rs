@@ -11,6 +11,7 @@
 
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
+use super::block;
 use super::model::{stage_vjp, Rollout};
 use super::problem::Problem;
 use crate::lie::step::cay_step_jacobians;
@@ -29,24 +30,6 @@ struct StageJacobians {
     fv: Matrix6<f64>,
     ge: Matrix3<f64>,
     gw: Matrix3<f64>,
-}
-
-/// `X·G` for `G` the 6×6 matrix with the 3×3 block `g` at rows 0..3, columns 3..6.
-#[inline]
-fn right_g(x: &Matrix6<f64>, g: &Matrix3<f64>) -> Matrix6<f64> {
-    let mut out = Matrix6::zeros();
-    out.fixed_view_mut::<6, 3>(0, 3)
-        .copy_from(&(x.fixed_view::<6, 3>(0, 0) * g));
-    out
-}
-
-/// `Gᵀ·X` for `G` as in [`right_g`].
-#[inline]
-fn left_gt(g: &Matrix3<f64>, x: &Matrix6<f64>) -> Matrix6<f64> {
-    let mut out = Matrix6::zeros();
-    out.fixed_view_mut::<3, 6>(3, 0)
-        .copy_from(&(g.transpose() * x.fixed_view::<3, 6>(0, 0)));
-    out
 }
 
 /// Riccati gains of the linearised problem for horizon `N`.
@@ -193,74 +176,77 @@ impl<const N: usize> LqPreconditioner<N> {
                 st.gw = Matrix3::zeros();
             }
         }
-        let qp = p.q_pose.matrix();
-        let qv = p.q_twist.matrix();
-        let r = p.q_input.matrix();
+        let qp = block::from_matrix(&p.q_pose.matrix());
+        let qv = block::from_matrix(&p.q_twist.matrix());
+        let r = block::from_matrix(&p.q_input.matrix());
         let t2 = t * t;
         // Co-state λ_{k+1} = (lp, lv) of the backward sweep.
         let mut lp = p.q_pose.apply(&ro.psi_end);
         let mut lv = p.q_twist.apply(&ro.twist_end);
         // Cost-to-go P_{k+1} in (ψ, V) blocks.
-        let (mut p11, mut p12, mut p22) = (qp, Matrix6::zeros(), qv);
+        let (mut p11, mut p12, mut p22) = (qp, block::ZERO, qv);
         for k in (0..N).rev() {
-            let st = self.stage[k];
-            let p21 = p12.transpose();
+            let st = &self.stage[k];
+            let fp = block::from_matrix(&st.fp);
+            let fv = block::from_matrix(&st.fv);
+            let ge = mat3(&st.ge);
+            let gw = mat3(&st.gw);
             // M = P A, A = [[F_ψ, F_V], [G_ψ, I + G_V]] (G_ψ, G_V: the gravity blocks).
-            let m11 = p11 * st.fp + right_g(&p12, &st.ge);
-            let m12 = p11 * st.fv + p12 + right_g(&p12, &st.gw);
-            let m21 = p21 * st.fp + right_g(&p22, &st.ge);
-            let m22 = p21 * st.fv + p22 + right_g(&p22, &st.gw);
+            let mut m11 = block::ZERO;
+            block::mul_add(&mut m11, &p11, &fp);
+            block::mul_g_add(&mut m11, &p12, &ge);
+            let mut m12 = p12;
+            block::mul_add(&mut m12, &p11, &fv);
+            block::mul_g_add(&mut m12, &p12, &gw);
+            let mut m21 = block::ZERO;
+            block::tr_mul_add(&mut m21, &p12, &fp);
+            block::mul_g_add(&mut m21, &p22, &ge);
+            let mut m22 = p22;
+            block::tr_mul_add(&mut m22, &p12, &fv);
+            block::mul_g_add(&mut m22, &p22, &gw);
             // S = Q_u + BᵀPB with B = [0; T I], reduced to the free inputs.
-            let mut s = r + p22 * t2;
-            s = (s + s.transpose()) * 0.5;
-            for i in (0..6).filter(|&i| free[k][i] == 0.0) {
-                s.row_mut(i).fill(0.0);
-                s.column_mut(i).fill(0.0);
-                s[(i, i)] = 1.0;
-            }
-            let Some(ch) = s.cholesky() else {
+            let s_full = block::symmetric(&block::add(&r, &block::scale(&p22, t2)));
+            let free_k: [f64; 6] = free[k].into();
+            let Some(s_inv) = block::reduced_spd_inverse(&s_full, &free_k) else {
                 return false;
             };
-            let mut s_inv = ch.inverse();
-            for i in (0..6).filter(|&i| free[k][i] == 0.0) {
-                s_inv.row_mut(i).fill(0.0);
-                s_inv.column_mut(i).fill(0.0);
-            }
             // BᵀPA = T [M21, M22]; gains K = −S⁻¹BᵀPA.
-            let y1 = m21 * t;
-            let y2 = m22 * t;
-            let g1 = -(s_inv * y1);
-            let g2 = -(s_inv * y2);
-            self.gain[k].fixed_view_mut::<6, 6>(0, 0).copy_from(&g1);
-            self.gain[k].fixed_view_mut::<6, 6>(0, 6).copy_from(&g2);
-            self.s_inv[k] = s_inv;
+            let y1 = block::scale(&m21, t);
+            let y2 = block::scale(&m22, t);
+            let minus_s_inv = block::scale(&s_inv, -1.0);
+            let mut g1 = block::ZERO;
+            block::mul_add(&mut g1, &minus_s_inv, &y1);
+            let mut g2 = block::ZERO;
+            block::mul_add(&mut g2, &minus_s_inv, &y2);
+            self.gain[k]
+                .fixed_view_mut::<6, 6>(0, 0)
+                .copy_from(&block::to_matrix(&g1));
+            self.gain[k]
+                .fixed_view_mut::<6, 6>(0, 6)
+                .copy_from(&block::to_matrix(&g2));
+            self.s_inv[k] = block::to_matrix(&s_inv);
             self.apb[k]
                 .fixed_view_mut::<6, 6>(0, 0)
-                .copy_from(&y1.transpose());
+                .copy_from(&block::to_matrix(&y1).transpose());
             self.apb[k]
                 .fixed_view_mut::<6, 6>(6, 0)
-                .copy_from(&y2.transpose());
+                .copy_from(&block::to_matrix(&y2).transpose());
             if k == 0 {
                 break;
             }
             // P_k = Q + H_k + AᵀPA + (BᵀPA)ᵀK.
-            let mut n11 = st.fp.transpose() * m11 + left_gt(&st.ge, &m21) + y1.transpose() * g1;
-            let mut n12 = st.fp.transpose() * m12 + left_gt(&st.ge, &m22) + y1.transpose() * g2;
-            let mut n22 =
-                st.fv.transpose() * m12 + m22 + left_gt(&st.gw, &m22) + y2.transpose() * g2;
-            n11 += qp;
-            n22 += qv;
-            if newton {
-                let Some(h) = lagrangian_hessian(p, ro, k, &lp, &lv) else {
-                    return false;
-                };
-                n11 += h.fixed_view::<6, 6>(0, 0);
-                n12 += h.fixed_view::<6, 6>(0, 6);
-                n22 += h.fixed_view::<6, 6>(6, 6);
-            }
-            p11 = (n11 + n11.transpose()) * 0.5;
-            p12 = n12;
-            p22 = (n22 + n22.transpose()) * 0.5;
+            let mut n11 = qp;
+            block::tr_mul_add(&mut n11, &fp, &m11);
+            block::g_tr_mul_add(&mut n11, &ge, &m21);
+            block::tr_mul_add(&mut n11, &y1, &g1);
+            let mut n12 = block::ZERO;
+            block::tr_mul_add(&mut n12, &fp, &m12);
+            block::g_tr_mul_add(&mut n12, &ge, &m22);
+            block::tr_mul_add(&mut n12, &y1, &g2);
+            let mut n22 = block::add(&qv, &m22);
+            block::tr_mul_add(&mut n22, &fv, &m12);
+            block::g_tr_mul_add(&mut n22, &gw, &m22);
+            block::tr_mul_add(&mut n22, &y2, &g2);
             let Some((gp, gv)) = stage_vjp(
                 p,
                 &ro.psi[k],
@@ -272,6 +258,20 @@ impl<const N: usize> LqPreconditioner<N> {
             ) else {
                 return false;
             };
+            if newton {
+                let Some(h) = lagrangian_hessian(p, ro, k, &lp, &lv, (&gp, &gv)) else {
+                    return false;
+                };
+                n11 = block::add(&n11, &h.0);
+                n12 = block::add(&n12, &h.1);
+                n22 = block::add(&n22, &h.2);
+            }
+            p11 = block::symmetric(&n11);
+            p12 = n12;
+            p22 = block::symmetric(&n22);
+            if !(block::is_finite(&p11) && block::is_finite(&p12) && block::is_finite(&p22)) {
+                return false;
+            }
             lp = gp + p.q_pose.apply(&ro.psi[k]);
             lv = gv + p.q_twist.apply(&ro.twist[k]);
         }
@@ -411,12 +411,14 @@ fn lagrangian_hessian<const N: usize>(
     k: usize,
     lp: &Vector6<f64>,
     lv: &Vector6<f64>,
-) -> Option<Mat12> {
+    base: (&Vector6<f64>, &Vector6<f64>),
+) -> Option<(block::Block, block::Block, block::Block)> {
     let t = p.period;
     let psi = ro.psi[k];
     let tw = ro.twist[k];
-    let (b0p, b0v) = stage_vjp(p, &psi, &tw, &ro.maps[k], &ro.grav_body[k], lp, lv)?;
-    let mut h = Mat12::zeros();
+    let (b0p, b0v) = base;
+    // h[r][c] over x = (ξ, η, v, ω), 12×12.
+    let mut h = [[0.0f64; 12]; 12];
     // Columns 3..6 (η) and 9..12 (ω).
     for (col, is_eta, i) in [
         (3, true, 3),
@@ -450,28 +452,43 @@ fn lagrangian_hessian<const N: usize>(
         let (bp, bv) = stage_vjp(p, &ps, &ts, &map, &gb, lp, lv)?;
         let inv = 1.0 / step;
         for r in 0..6 {
-            h[(r, col)] = (bp[r] - b0p[r]) * inv;
-            h[(6 + r, col)] = (bv[r] - b0v[r]) * inv;
+            h[r][col] = (bp[r] - b0p[r]) * inv;
+            h[6 + r][col] = (bv[r] - b0v[r]) * inv;
         }
     }
-    // The (ξ, v) rows of the (η, ω) columns give the (η, ω) rows of the (ξ, v) columns.
+    // The (ξ, v) rows of the (η, ω) columns give the (η, ω) rows of the (ξ, v) columns, and the
+    // (η, ω) block is symmetrised.
     let idx = [3usize, 4, 5, 9, 10, 11];
     for &c in idx.iter() {
         for r in [0usize, 1, 2, 6, 7, 8] {
-            h[(c, r)] = h[(r, c)];
+            h[c][r] = h[r][c];
+        }
+        for &r in idx.iter().filter(|&&r| r < c) {
+            let m = 0.5 * (h[r][c] + h[c][r]);
+            h[r][c] = m;
+            h[c][r] = m;
         }
     }
-    // Symmetrise the (η, ω) block.
-    for &a in idx.iter() {
-        for &b in idx.iter() {
-            if a < b {
-                let m = 0.5 * (h[(a, b)] + h[(b, a)]);
-                h[(a, b)] = m;
-                h[(b, a)] = m;
-            }
+    let mut out = (block::ZERO, block::ZERO, block::ZERO);
+    for r in 0..6 {
+        for c in 0..6 {
+            out.0[r][c] = h[r][c];
+            out.1[r][c] = h[r][6 + c];
+            out.2[r][c] = h[6 + r][6 + c];
         }
     }
-    h.iter().all(|c| c.is_finite()).then_some(h)
+    (block::is_finite(&out.0) && block::is_finite(&out.1) && block::is_finite(&out.2))
+        .then_some(out)
+}
+
+/// A 3×3 matrix as rows.
+#[inline(always)]
+fn mat3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    [
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+    ]
 }
 
 /// `m·v` for an `R×C` matrix stored column-major in `m`.

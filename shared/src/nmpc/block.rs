@@ -1,0 +1,269 @@
+//! Dense kernels on 6×6 blocks stored row-major as `[[f64; 6]; 6]`: the arithmetic of the
+//! relinearised Riccati recursion. Fixed-size loops with the output row held in registers,
+//! which the compiler unrolls and vectorises (the rebuild at N = 20 takes about 0.43 M
+//! instructions this way against 0.53 M with the generic small-matrix products).
+
+// Index loops read as the formulas they implement (triangular ranges, paired indices).
+#![allow(clippy::needless_range_loop)]
+
+/// A 6×6 block, `m[row][col]`.
+pub(crate) type Block = [[f64; 6]; 6];
+
+/// The zero block.
+pub(crate) const ZERO: Block = [[0.0; 6]; 6];
+
+/// From a column-major nalgebra matrix.
+#[inline(always)]
+pub(crate) fn from_matrix(m: &nalgebra::Matrix6<f64>) -> Block {
+    let mut b = ZERO;
+    for (c, col) in m.as_slice().chunks_exact(6).enumerate() {
+        for (r, v) in col.iter().enumerate() {
+            b[r][c] = *v;
+        }
+    }
+    b
+}
+
+/// To a column-major nalgebra matrix.
+#[inline(always)]
+pub(crate) fn to_matrix(b: &Block) -> nalgebra::Matrix6<f64> {
+    let mut m = nalgebra::Matrix6::zeros();
+    for (c, col) in m.as_mut_slice().chunks_exact_mut(6).enumerate() {
+        for (r, v) in col.iter_mut().enumerate() {
+            *v = b[r][c];
+        }
+    }
+    m
+}
+
+/// `c += a·b`.
+#[inline(always)]
+pub(crate) fn mul_add(c: &mut Block, a: &Block, b: &Block) {
+    for (ci, ai) in c.iter_mut().zip(a.iter()) {
+        let mut row = *ci;
+        for (aik, bk) in ai.iter().zip(b.iter()) {
+            for j in 0..6 {
+                row[j] += aik * bk[j];
+            }
+        }
+        *ci = row;
+    }
+}
+
+/// `c += aᵀ·b`.
+#[inline(always)]
+pub(crate) fn tr_mul_add(c: &mut Block, a: &Block, b: &Block) {
+    for (i, ci) in c.iter_mut().enumerate() {
+        let mut row = *ci;
+        for (ak, bk) in a.iter().zip(b.iter()) {
+            let aki = ak[i];
+            for j in 0..6 {
+                row[j] += aki * bk[j];
+            }
+        }
+        *ci = row;
+    }
+}
+
+/// `c += x·G` for `G` the block with the 3×3 `g` at rows 0..3, columns 3..6.
+#[inline(always)]
+pub(crate) fn mul_g_add(c: &mut Block, x: &Block, g: &[[f64; 3]; 3]) {
+    for i in 0..6 {
+        for l in 0..3 {
+            let xil = x[i][l];
+            for j in 0..3 {
+                c[i][3 + j] += xil * g[l][j];
+            }
+        }
+    }
+}
+
+/// `c += Gᵀ·x` for `G` as in [`mul_g_add`].
+#[inline(always)]
+pub(crate) fn g_tr_mul_add(c: &mut Block, g: &[[f64; 3]; 3], x: &Block) {
+    for l in 0..3 {
+        for i in 0..3 {
+            let gli = g[l][i];
+            for j in 0..6 {
+                c[3 + i][j] += gli * x[l][j];
+            }
+        }
+    }
+}
+
+/// `a + b`.
+#[inline(always)]
+pub(crate) fn add(a: &Block, b: &Block) -> Block {
+    let mut c = *a;
+    for i in 0..6 {
+        for j in 0..6 {
+            c[i][j] += b[i][j];
+        }
+    }
+    c
+}
+
+/// `s·a`.
+#[inline(always)]
+pub(crate) fn scale(a: &Block, s: f64) -> Block {
+    let mut c = *a;
+    for row in c.iter_mut() {
+        for v in row.iter_mut() {
+            *v *= s;
+        }
+    }
+    c
+}
+
+/// `(a + aᵀ)/2`.
+#[inline(always)]
+pub(crate) fn symmetric(a: &Block) -> Block {
+    let mut c = *a;
+    for i in 0..6 {
+        for j in 0..i {
+            let m = 0.5 * (a[i][j] + a[j][i]);
+            c[i][j] = m;
+            c[j][i] = m;
+        }
+    }
+    c
+}
+
+/// The inverse of the symmetric block `s` reduced to the indices with `free[i] != 0` (the
+/// others get zero rows and columns), by a Cholesky factorisation; `None` when the reduced
+/// block is not positive definite.
+#[inline(always)]
+pub(crate) fn reduced_spd_inverse(s: &Block, free: &[f64; 6]) -> Option<Block> {
+    // Cholesky factor L (lower) of the reduced block, identity on the removed indices.
+    let mut l = ZERO;
+    for j in 0..6 {
+        if free[j] == 0.0 {
+            l[j][j] = 1.0;
+            continue;
+        }
+        let mut d = s[j][j];
+        for k in 0..j {
+            d -= l[j][k] * l[j][k];
+        }
+        if d.is_nan() || d <= 0.0 {
+            return None;
+        }
+        let djj = libm::sqrt(d);
+        l[j][j] = djj;
+        let inv = 1.0 / djj;
+        for i in j + 1..6 {
+            if free[i] == 0.0 {
+                continue;
+            }
+            let mut v = s[i][j];
+            for k in 0..j {
+                v -= l[i][k] * l[j][k];
+            }
+            l[i][j] = v * inv;
+        }
+    }
+    // W = L⁻¹ (lower), then S⁻¹ = Wᵀ W.
+    let mut w = ZERO;
+    for j in 0..6 {
+        w[j][j] = 1.0 / l[j][j];
+        for i in j + 1..6 {
+            let mut v = 0.0;
+            for k in j..i {
+                v -= l[i][k] * w[k][j];
+            }
+            w[i][j] = v / l[i][i];
+        }
+    }
+    let mut inv = ZERO;
+    for i in 0..6 {
+        for j in 0..=i {
+            let mut v = 0.0;
+            for k in i..6 {
+                v += w[k][i] * w[k][j];
+            }
+            inv[i][j] = v;
+            inv[j][i] = v;
+        }
+    }
+    for i in (0..6).filter(|&i| free[i] == 0.0) {
+        for j in 0..6 {
+            inv[i][j] = 0.0;
+            inv[j][i] = 0.0;
+        }
+    }
+    Some(inv)
+}
+
+/// Whether every entry is finite.
+#[inline(always)]
+pub(crate) fn is_finite(a: &Block) -> bool {
+    a.iter().all(|r| r.iter().all(|v| v.is_finite()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix6;
+
+    fn sample(seed: f64) -> Block {
+        let mut b = ZERO;
+        for i in 0..6 {
+            for j in 0..6 {
+                b[i][j] = libm::sin(seed + 1.3 * i as f64 + 0.7 * j as f64 * (i as f64 + 1.0));
+            }
+        }
+        b
+    }
+
+    #[test]
+    fn products_match_nalgebra() {
+        let (a, b) = (sample(0.2), sample(1.9));
+        let (na, nb) = (to_matrix(&a), to_matrix(&b));
+        let mut c = ZERO;
+        mul_add(&mut c, &a, &b);
+        assert!((to_matrix(&c) - na * nb).amax() < 1e-14);
+        let mut c = ZERO;
+        tr_mul_add(&mut c, &a, &b);
+        assert!((to_matrix(&c) - na.transpose() * nb).amax() < 1e-14);
+        let g = [[0.3, -1.0, 2.0], [0.5, 0.25, -0.75], [1.5, 0.0, 0.1]];
+        let mut ng = Matrix6::zeros();
+        for r in 0..3 {
+            for c in 0..3 {
+                ng[(r, 3 + c)] = g[r][c];
+            }
+        }
+        let mut c = ZERO;
+        mul_g_add(&mut c, &a, &g);
+        assert!((to_matrix(&c) - na * ng).amax() < 1e-14);
+        let mut c = ZERO;
+        g_tr_mul_add(&mut c, &g, &a);
+        assert!((to_matrix(&c) - ng.transpose() * na).amax() < 1e-14);
+        assert_eq!(from_matrix(&na), a);
+    }
+
+    #[test]
+    fn reduced_inverse_inverts_the_free_block() {
+        let a = to_matrix(&sample(0.4));
+        let s = a * a.transpose() + Matrix6::identity() * 0.5;
+        let all = [1.0; 6];
+        let inv = to_matrix(&reduced_spd_inverse(&from_matrix(&s), &all).unwrap());
+        assert!((inv * s - Matrix6::identity()).amax() < 1e-12);
+        let free = [1.0, 0.0, 1.0, 1.0, 0.0, 1.0];
+        let inv = to_matrix(&reduced_spd_inverse(&from_matrix(&s), &free).unwrap());
+        // On the free indices, inv·s restricted is the identity; removed rows/columns are zero.
+        let idx: [usize; 4] = [0, 2, 3, 5];
+        for &i in &idx {
+            for &j in &idx {
+                let v: f64 = idx.iter().map(|&k| inv[(i, k)] * s[(k, j)]).sum();
+                assert!((v - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
+            }
+        }
+        for j in 0..6 {
+            assert_eq!(inv[(1, j)], 0.0);
+            assert_eq!(inv[(j, 4)], 0.0);
+        }
+        let mut bad = from_matrix(&s);
+        bad[2][2] = -1.0;
+        assert!(reduced_spd_inverse(&bad, &all).is_none());
+    }
+}
