@@ -326,9 +326,73 @@ impl<R: Read> Iterator for LogReader<R> {
     }
 }
 
+/// Order statistics of a sample taken from a log (e.g. the solve times, ms, or iterations of
+/// the periods that ran the NMPC), as the log summaries report them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stats {
+    /// Finite values in the sample.
+    pub count: usize,
+    pub min: f64,
+    /// The middle value (the mean of the two middle values for an even count).
+    pub median: f64,
+    /// Nearest-rank 95th percentile: the `⌈0.95·count⌉`-th smallest value.
+    pub p95: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Stats {
+    /// Of the finite values in `values` (non-finite ones are left out); `None` when there are
+    /// none.
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Option<Self> {
+        let mut v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let rank = |p: f64| v[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
+        Some(Self {
+            count: n,
+            min: v[0],
+            median: if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            },
+            p95: rank(0.95),
+            max: v[n - 1],
+            mean: v.iter().sum::<f64>() / n as f64,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stats_nearest_rank_and_median() {
+        let s = Stats::of((1..=20).map(f64::from)).unwrap();
+        assert_eq!(
+            (s.count, s.min, s.median, s.p95, s.max),
+            (20, 1.0, 10.5, 19.0, 20.0)
+        );
+        assert_eq!(s.mean, 10.5);
+        let s = Stats::of([3.0, f64::NAN, 1.0, 2.0]).unwrap();
+        assert_eq!(
+            (s.count, s.min, s.median, s.p95, s.max),
+            (3, 1.0, 2.0, 3.0, 3.0)
+        );
+        let s = Stats::of([3.0, 1.0, f64::NAN, 2.0, 5.0, 4.0]).unwrap();
+        assert_eq!(
+            (s.count, s.min, s.median, s.p95, s.max),
+            (5, 1.0, 3.0, 5.0, 5.0)
+        );
+        assert!((s.mean - 3.0).abs() < 1e-12);
+        assert!(Stats::of([f64::INFINITY]).is_none());
+        assert!(Stats::of([]).is_none());
+    }
 
     fn period(t: f64) -> Record {
         Record::Period(PeriodRecord {

@@ -17,6 +17,9 @@ use fahex_firmware::flightlog::{
 };
 use serde::Serialize;
 
+/// Order statistics of the solve times and iterations: the log reader's own.
+pub use fahex_firmware::flightlog::Stats;
+
 use crate::plot::{Figure, LineChart, Panel, PlotError, Rgb, Series, PALETTE};
 use crate::CliError;
 
@@ -88,41 +91,6 @@ pub struct HeaderSummary {
     pub horizon: u32,
     /// Seconds since the Unix epoch when the log was opened (0 when unknown).
     pub unix_time_s: f64,
-}
-
-/// Order statistics of a sample.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Stats {
-    pub min: f64,
-    pub median: f64,
-    /// Nearest-rank 95th percentile.
-    pub p95: f64,
-    pub max: f64,
-    pub mean: f64,
-}
-
-impl Stats {
-    /// `None` for an empty sample; non-finite values are left out.
-    pub fn of(values: impl IntoIterator<Item = f64>) -> Option<Self> {
-        let mut v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let rank = |p: f64| v[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
-        Some(Self {
-            min: v[0],
-            median: if n % 2 == 1 {
-                v[n / 2]
-            } else {
-                0.5 * (v[n / 2 - 1] + v[n / 2])
-            },
-            p95: rank(0.95),
-            max: v[n - 1],
-            mean: v.iter().sum::<f64>() / n as f64,
-        })
-    }
 }
 
 /// The solves of the periods that carry one.
@@ -694,16 +662,6 @@ pub fn run(args: &LogArgs, out: &mut dyn Write) -> Result<(), CliError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn stats_nearest_rank_and_median() {
-        let s = Stats::of((1..=20).map(f64::from)).unwrap();
-        assert_eq!((s.min, s.median, s.p95, s.max), (1.0, 10.5, 19.0, 20.0));
-        assert_eq!(s.mean, 10.5);
-        let s = Stats::of([3.0, f64::NAN, 1.0, 2.0]).unwrap();
-        assert_eq!((s.min, s.median, s.p95, s.max), (1.0, 2.0, 3.0, 3.0));
-        assert!(Stats::of([f64::INFINITY]).is_none());
-    }
 
     #[test]
     fn roll_pitch_yaw_of_elementary_rotations() {

@@ -8,37 +8,8 @@ use fahex_firmware::flightlog::{
 };
 use serde::Serialize;
 
-/// Order statistics of a sample.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Stats {
-    pub count: usize,
-    pub min: f64,
-    pub median: f64,
-    pub p95: f64,
-    pub max: f64,
-    pub mean: f64,
-}
-
-impl Stats {
-    /// Of the finite values in `v`; `None` when there are none.
-    pub fn of(v: &[f64]) -> Option<Self> {
-        let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-        if s.is_empty() {
-            return None;
-        }
-        s.sort_by(f64::total_cmp);
-        let n = s.len();
-        let at = |q: f64| s[((q * (n - 1) as f64).round() as usize).min(n - 1)];
-        Some(Self {
-            count: n,
-            min: s[0],
-            median: at(0.5),
-            p95: at(0.95),
-            max: s[n - 1],
-            mean: s.iter().sum::<f64>() / n as f64,
-        })
-    }
-}
+/// Order statistics of the solve times and iterations: the log reader's own.
+pub use fahex_firmware::flightlog::Stats;
 
 /// A logged event in words, at firmware time `t_s`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -169,8 +140,8 @@ impl Timeline {
                 }
             }
         }
-        out.solve_ms = Stats::of(&solve_ms);
-        out.iterations = Stats::of(&iters);
+        out.solve_ms = Stats::of(solve_ms);
+        out.iterations = Stats::of(iters);
         // References are repeated by the ground station; keep only the changes.
         let mut last_ref = None;
         for e in self.events.iter().filter(|e| e.t_s <= until_s) {
@@ -192,19 +163,5 @@ impl Timeline {
             .find(|c| c.t_s <= until_s)
             .copied();
         out
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn stats_of_a_known_sample() {
-        let s = Stats::of(&[3.0, 1.0, f64::NAN, 2.0, 5.0, 4.0]).unwrap();
-        assert_eq!((s.count, s.min, s.median, s.max), (5, 1.0, 3.0, 5.0));
-        assert_eq!(s.p95, 5.0);
-        assert!((s.mean - 3.0).abs() < 1e-12);
-        assert!(Stats::of(&[f64::INFINITY]).is_none());
     }
 }
