@@ -19,8 +19,8 @@ use serde_json::{json, Value};
 
 pub use crate::nmpc::SolverConfig as Config;
 use crate::nmpc::{
-    run_closed_loop_n, scenario_duration_s, scenario_problem, LoopResult, Scenario, SolveTimes,
-    MEMORY,
+    json_num, ms_text, run_closed_loop_n, scenario_duration_s, scenario_problem, LoopResult,
+    Scenario, SolveTimes, MEMORY,
 };
 use crate::CliError;
 
@@ -259,13 +259,6 @@ pub fn workspace_sizes() -> [(usize, usize); 3] {
     ]
 }
 
-fn num(x: Option<f64>) -> Value {
-    match x {
-        Some(v) if v.is_finite() => json!(v),
-        _ => Value::Null,
-    }
-}
-
 /// The rows as JSON objects (`scenario`, `n`, `t`, `min_s`, `median_s`, `max_s`,
 /// `iterations`, `baseline_median_s`, `ratio`, and the details).
 pub fn rows_json(rows: &[TableRow]) -> Value {
@@ -278,27 +271,27 @@ pub fn rows_json(rows: &[TableRow]) -> Value {
                 "n": r.setting.n,
                 "t": r.setting.t,
                 "periods": f.periods,
-                "min_s": num(f.times.min),
-                "median_s": num(f.times.median),
-                "mean_s": num(f.times.mean),
-                "max_s": num(f.times.max),
+                "min_s": json_num(f.times.min),
+                "median_s": json_num(f.times.median),
+                "mean_s": json_num(f.times.mean),
+                "max_s": json_num(f.times.max),
                 "max_period": f.times.max_period,
-                "first_s": num(Some(f.times.first)),
+                "first_s": json_num(Some(f.times.first)),
                 "iterations": f.iterations_mean,
                 "iterations_max": f.iterations_max,
                 "evaluations": f.evaluations_mean,
                 "first_iterations": f.first_iterations,
                 "not_converged": f.not_converged,
                 "input_cost": f.input_cost,
-                "baseline_min_s": num(b.times.min),
-                "baseline_median_s": num(b.times.median),
-                "baseline_max_s": num(b.times.max),
-                "baseline_first_s": num(Some(b.times.first)),
+                "baseline_min_s": json_num(b.times.min),
+                "baseline_median_s": json_num(b.times.median),
+                "baseline_max_s": json_num(b.times.max),
+                "baseline_first_s": json_num(Some(b.times.first)),
                 "baseline_iterations": b.iterations_mean,
                 "baseline_not_converged": b.not_converged,
                 "baseline_input_cost": b.input_cost,
-                "ratio": num(Some(r.ratio())),
-                "input_cost_rel_diff": num(Some(r.input_cost_rel_diff())),
+                "ratio": json_num(Some(r.ratio())),
+                "input_cost_rel_diff": json_num(Some(r.input_cost_rel_diff())),
                 "seed_min_s": r.setting.seed_s[0],
                 "seed_median_s": r.setting.seed_s[1],
                 "seed_max_s": r.setting.seed_s[2],
@@ -315,7 +308,6 @@ pub fn rows_json(rows: &[TableRow]) -> Value {
 /// The table as text: the seed's layout (min / median / max in ms) for both configurations,
 /// the seed's numbers, the ratio of the medians and the input-cost agreement.
 pub fn write_table(rows: &[TableRow], out: &mut dyn Write) -> std::io::Result<()> {
-    let ms = |x: Option<f64>| x.map_or("-".to_string(), |s| format!("{:.4}", s * 1e3));
     for (n, bytes) in workspace_sizes() {
         writeln!(out, "size_of::<Workspace<{n}, {MEMORY}>>() = {bytes} bytes")?;
     }
@@ -350,15 +342,15 @@ pub fn write_table(rows: &[TableRow], out: &mut dyn Write) -> std::io::Result<()
                 r.setting.n,
                 r.setting.t * 1e3
             ),
-            ms(f.times.min),
-            ms(f.times.median),
-            ms(f.times.max),
-            format!("({})", ms(Some(f.times.first))),
+            ms_text(f.times.min),
+            ms_text(f.times.median),
+            ms_text(f.times.max),
+            format!("({})", ms_text(Some(f.times.first))),
             f.iterations_mean,
             f.iterations_max,
-            ms(b.times.min),
-            ms(b.times.median),
-            ms(b.times.max),
+            ms_text(b.times.min),
+            ms_text(b.times.median),
+            ms_text(b.times.max),
             b.iterations_mean,
             r.setting.seed_s[0] * 1e3,
             r.setting.seed_s[1] * 1e3,

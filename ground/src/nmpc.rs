@@ -693,6 +693,19 @@ impl SolveTimes {
     }
 }
 
+/// A solve time (s) as milliseconds with four decimals; `-` when there is none (or it is not
+/// finite).
+pub fn ms_text(s: Option<f64>) -> String {
+    s.filter(|s| s.is_finite())
+        .map_or("-".to_string(), |s| format!("{:.4}", s * 1e3))
+}
+
+/// A number of the JSON outputs: `null` when there is none (or it is not finite).
+pub fn json_num(x: Option<f64>) -> Value {
+    x.filter(|x| x.is_finite())
+        .map_or(Value::Null, |x| json!(x))
+}
+
 fn scenario_name(s: Scenario) -> &'static str {
     match s {
         Scenario::A => "5a",
@@ -720,13 +733,12 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
     opts.settings.max_iterations = a.max_iter;
     let res = run_closed_loop_n(a.n, &p, x0, steps, &opts)?;
     let times = SolveTimes::of(&res.periods);
-    let opt = |x: Option<f64>| x.map_or(Value::Null, |s| json!(s));
     let solve_s = json!({
-        "first": times.first,
-        "min": opt(times.min),
-        "median": opt(times.median),
-        "mean": opt(times.mean),
-        "max": opt(times.max),
+        "first": json_num(Some(times.first)),
+        "min": json_num(times.min),
+        "median": json_num(times.median),
+        "mean": json_num(times.mean),
+        "max": json_num(times.max),
     });
     let iterations_mean = res
         .periods
@@ -782,18 +794,14 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             None => writeln!(out, "|psi| < 1e-2: not reached")?,
         }
         writeln!(out, "not converged periods: {}", res.not_converged)?;
-        let ms = |x: &Value| {
-            x.as_f64()
-                .map_or("-".to_string(), |s| format!("{:.4}", s * 1e3))
-        };
         writeln!(
             out,
             "solve_ms: first {} | min {} median {} mean {} max {}",
-            ms(&solve_s["first"]),
-            ms(&solve_s["min"]),
-            ms(&solve_s["median"]),
-            ms(&solve_s["mean"]),
-            ms(&solve_s["max"])
+            ms_text(Some(times.first)),
+            ms_text(times.min),
+            ms_text(times.median),
+            ms_text(times.mean),
+            ms_text(times.max)
         )?;
         writeln!(out, "iterations_mean: {iterations_mean:.3}")?;
         for (k, path) in &plots {
