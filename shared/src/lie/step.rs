@@ -19,6 +19,9 @@ pub const STEP_DENOMINATOR_MIN: f64 = 1e-9;
 /// `(ψ⊙_{k+1}, ∂ψ⊙_{k+1}/∂ψ⊙_k, ∂ψ⊙_{k+1}/∂V⊙_k)` from [`cay_step_jacobians`].
 pub type StepJacobians = (Vector6<f64>, Matrix6<f64>, Matrix6<f64>);
 
+/// `(H_ψψ, H_ψV, H_VV)` from [`cay_step_hessian`].
+pub type StepHessian = (Matrix6<f64>, Matrix6<f64>, Matrix6<f64>);
+
 /// `(ψ⊙_{k+1}, (∂ψ⊙_{k+1}/∂ψ⊙_k)ᵀλ, (∂ψ⊙_{k+1}/∂V⊙_k)ᵀλ)` from [`cay_step_vjp`].
 pub type StepVjp = (Vector6<f64>, Vector6<f64>, Vector6<f64>);
 
@@ -133,7 +136,7 @@ pub fn cay_step_jacobians(
     jv.fixed_view_mut::<3, 3>(0, 0).copy_from(&d_xi_v);
     jv.fixed_view_mut::<3, 3>(0, 3).copy_from(&d_xi_w);
     jv.fixed_view_mut::<3, 3>(3, 3).copy_from(&d_eta_w);
-    if jp.iter().chain(jv.iter()).all(|c| c.is_finite()) {
+    if jp.as_slice().iter().chain(jv.as_slice()).all(|c| c.is_finite()) {
         Ok((out, jp, jv))
     } else {
         Err(LieError::NonFinite)
@@ -185,6 +188,73 @@ pub fn cay_step_vjp(
     let gv = join(&g_v, &g_w);
     if all_finite6(&out) && all_finite6(&gp) && all_finite6(&gv) {
         Ok((out, gp, gv))
+    } else {
+        Err(LieError::NonFinite)
+    }
+}
+
+/// `(H_ψψ, H_ψV, H_VV)`: the Hessian of the scalar `lamᵀψ⊙_{k+1}(ψ⊙_k, V⊙_k)` in blocks over
+/// `(ψ⊙_k, V⊙_k)` (the second-order term of the step in a Newton model), in closed form.
+///
+/// With `F = lamᵀn` (the numerators of (5.5), (5.6)), `f = F/d` and `∇d = (0, −a, 0, −η)`
+/// over `z = (ξ, η, b, a)`: `∇²f = (∇²F − ∇f∇dᵀ − ∇d∇fᵀ − f∇²d)/d`, where `∇²d` is `−I` in the
+/// `(η, a)` blocks and `∇²F` has the non-zero blocks (`λ = [l; m]`)
+/// `F_ξη = −(lᵀa)I`, `F_ξa = −ηlᵀ − l̂`, `F_ηb = −laᵀ − l̂`, `F_ηa = −ξlᵀ − lbᵀ − m̂`,
+/// `F_ba = −(lᵀη)I` and their transposes; `b = vT`, `a = ωT` scale the `V` rows and columns
+/// by `T`. Errors as [`cay_step`].
+pub fn cay_step_hessian(
+    psi_c: &Vector6<f64>,
+    vc: &Vector6<f64>,
+    t: f64,
+    lam: &Vector6<f64>,
+) -> Result<StepHessian, LieError> {
+    let (xi, eta) = split(psi_c);
+    let (v, w) = split(vc);
+    let a = w * t;
+    let b = v * t;
+    let d = denominator(&eta, &a)?;
+    let inv_d = 1.0 / d;
+    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
+    let (l, m) = split(lam);
+    let f = (l.dot(&n_xi) + m.dot(&n_eta)) * inv_d;
+    // ∇f over z = (ξ, η, b, a): the vector-Jacobian product with the V part divided by T.
+    let (_, gp, gv) = cay_step_vjp(psi_c, vc, t, lam)?;
+    let (g_xi, g_eta) = split(&gp);
+    let (g_v, g_w) = split(&gv);
+    let (g_b, g_a) = (g_v / t, g_w / t);
+    let i3 = Matrix3::identity();
+    let hl = hat3(&l);
+    // The non-zero blocks of d·∇²f over z; the (ξ, ξ), (ξ, b) and (b, b) blocks vanish.
+    let xe = g_xi * a.transpose() - i3 * l.dot(&a);
+    let ee = g_eta * a.transpose() + a * g_eta.transpose();
+    let xa = g_xi * eta.transpose() - eta * l.transpose() - hl;
+    let eb = a * g_b.transpose() - l * a.transpose() - hl;
+    let ea = g_eta * eta.transpose() + a * g_a.transpose()
+        - xi * l.transpose()
+        - l * b.transpose()
+        - hat3(&m)
+        + i3 * f;
+    let ba = g_b * eta.transpose() - i3 * l.dot(&eta);
+    let aa = g_a * eta.transpose() + eta * g_a.transpose();
+    // To (ψ, V) = (ξ, η, v, ω): b = vT and a = ωT scale the V rows and columns by T.
+    let (s0, s1, s2) = (inv_d, t * inv_d, t * t * inv_d);
+    let mut hpp = Matrix6::zeros();
+    hpp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(xe * s0));
+    hpp.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&(xe.transpose() * s0));
+    hpp.fixed_view_mut::<3, 3>(3, 3).copy_from(&(ee * s0));
+    let mut hpv = Matrix6::zeros();
+    hpv.fixed_view_mut::<3, 3>(0, 3).copy_from(&(xa * s1));
+    hpv.fixed_view_mut::<3, 3>(3, 0).copy_from(&(eb * s1));
+    hpv.fixed_view_mut::<3, 3>(3, 3).copy_from(&(ea * s1));
+    let mut hvv = Matrix6::zeros();
+    hvv.fixed_view_mut::<3, 3>(0, 3).copy_from(&(ba * s2));
+    hvv.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&(ba.transpose() * s2));
+    hvv.fixed_view_mut::<3, 3>(3, 3).copy_from(&(aa * s2));
+    let out = [hpp, hpv, hvv];
+    if out.iter().all(|x| x.as_slice().iter().all(|c| c.is_finite())) {
+        Ok((out[0], out[1], out[2]))
     } else {
         Err(LieError::NonFinite)
     }
@@ -273,6 +343,21 @@ pub(crate) mod tests {
             let fv = fd6(|v| cay_step(&psi, v, t).unwrap(), &vc);
             prop_assert!(rel(&jp, &fp) < 1e-7, "{jp} vs {fp}");
             prop_assert!(rel(&jv, &fv) < 1e-7, "{jv} vs {fv}");
+        }
+
+        #[test]
+        fn step_hessian_is_the_jacobian_of_the_vjp(psi in v6(1.0), vc in v6(1.0),
+                                                   t in 0.01..0.3f64, lam in v6(2.0)) {
+            let (hpp, hpv, hvv) = cay_step_hessian(&psi, &vc, t, &lam).unwrap();
+            // Central differences of the exact vector-Jacobian product.
+            let fpp = fd6(|p| cay_step_vjp(p, &vc, t, &lam).unwrap().1, &psi);
+            let fvp = fd6(|v| cay_step_vjp(&psi, v, t, &lam).unwrap().1, &vc);
+            let fvv = fd6(|v| cay_step_vjp(&psi, v, t, &lam).unwrap().2, &vc);
+            prop_assert!(rel(&hpp, &fpp) < 1e-7, "{hpp} vs {fpp}");
+            prop_assert!(rel(&hpv, &fvp) < 1e-7, "{hpv} vs {fvp}");
+            prop_assert!(rel(&hvv, &fvv) < 1e-7, "{hvv} vs {fvv}");
+            prop_assert!((hpp - hpp.transpose()).amax() < 1e-12 * (1.0 + hpp.amax()));
+            prop_assert!((hvv - hvv.transpose()).amax() < 1e-12 * (1.0 + hvv.amax()));
         }
 
         #[test]

@@ -65,20 +65,34 @@ pub(crate) fn stage_vjp(
     let mut nlp = gp;
     let mut nlv = lv + gv;
     if p.gravity != 0.0 {
-        let lvv = head(lv) * t;
-        let eta = tail(psi);
-        // ∂u_grav/∂η⊙ = A · ∂(R(η)ᵀc)/∂η  (A symmetric).
-        let gp_g = rot_t_act_vjp(&eta, &p.gravity_ref, &map.linear_apply(&lvv));
-        // ∂u_grav/∂ω⊙ = T G(η, r) W⁻¹.
-        let gw_g = map.angular_inv_apply(&map.linear_accel_dir_vjp(grav_body, &lvv));
-        nlp[3] += gp_g.x;
-        nlp[4] += gp_g.y;
-        nlp[5] += gp_g.z;
-        nlv[3] += gw_g.x;
-        nlv[4] += gw_g.y;
-        nlv[5] += gw_g.z;
+        let (ge, gw) = gravity_vjp(p, psi, map, grav_body, lv);
+        nlp[3] += ge.x;
+        nlp[4] += ge.y;
+        nlp[5] += ge.z;
+        nlv[3] += gw.x;
+        nlv[4] += gw.y;
+        nlv[5] += gw.z;
     }
     Some((nlp, nlv))
+}
+
+/// The gravity term's part of [`stage_vjp`]: `(∂(T·u_grav)/∂η⊙)ᵀlv` and `(∂(T·u_grav)/∂ω⊙)ᵀlv`
+/// (the term depends on the attitude and the angular twist only).
+#[inline(always)]
+pub(crate) fn gravity_vjp(
+    p: &Problem,
+    psi: &Vector6<f64>,
+    map: &TwistMap,
+    grav_body: &Vector3<f64>,
+    lv: &Vector6<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let lvv = head(lv) * p.period;
+    let eta = tail(psi);
+    // ∂u_grav/∂η⊙ = A · ∂(R(η)ᵀc)/∂η  (A symmetric).
+    let ge = rot_t_act_vjp(&eta, &p.gravity_ref, &map.linear_apply(&lvv));
+    // ∂u_grav/∂ω⊙ = T G(η, r) W⁻¹.
+    let gw = map.angular_inv_apply(&map.linear_accel_dir_vjp(grav_body, &lvv));
+    (ge, gw)
 }
 
 /// Cached rollout of one input sequence: the stage states `(ψ⊙_k, V⊙_k)` for `k = 0..N−1`, the

@@ -12,9 +12,9 @@
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 use super::block;
-use super::model::{stage_vjp, Rollout};
+use super::model::{gravity_vjp, stage_vjp, Rollout};
 use super::problem::Problem;
-use crate::lie::step::cay_step_jacobians;
+use crate::lie::step::{cay_step_hessian, cay_step_jacobians};
 use crate::lie::twist::TwistMap;
 use crate::lie::{cay_so3_transpose_act, hat3};
 
@@ -259,7 +259,7 @@ impl<const N: usize> LqPreconditioner<N> {
                 return false;
             };
             if newton {
-                let Some(h) = lagrangian_hessian(p, ro, k, &lp, &lv, (&gp, &gv)) else {
+                let Some(h) = lagrangian_hessian(p, ro, k, &lp, &lv) else {
                     return false;
                 };
                 n11 = block::add(&n11, &h.0);
@@ -397,84 +397,62 @@ impl<const N: usize> LqPreconditioner<N> {
 }
 
 /// `∂/∂x_k [(∂x_{k+1}/∂x_k)ᵀλ_{k+1}]`: the second-order term of the dynamics at stage `k`
-/// with co-state `λ_{k+1} = (lp, lv)`, a symmetric 12×12 matrix over `x = (ξ, η, v, ω)`.
+/// with co-state `λ_{k+1} = (lp, lv)`, a symmetric 12×12 matrix over `x = (ξ, η, v, ω)` as its
+/// `(ψψ, ψV, VV)` blocks.
 ///
-/// The step is affine in `(ξ, v)` jointly for fixed `(η, ω)` ((5.5): the numerator of `ξ'` is
-/// linear in `ξ` and `b = vT`, the denominator depends on `η`, `ω` only) and gravity depends on
-/// `(η, ω)` alone, so the `(ξ, v)` block vanishes and the six columns along `η` and `ω`
-/// determine the rest by symmetry. They are forward differences of the exact stage
-/// vector-Jacobian product, relative step `√ε`: this matrix is a Hessian model for the
-/// preconditioner, the gradient stays exact.
+/// The Cayley step's part is exact ([`cay_step_hessian`]). The gravity term depends on
+/// `(η, ω)` only; its 6×6 block comes from forward differences (relative step `√ε`) of its
+/// exact vector-Jacobian product. This matrix is a Hessian model for the preconditioner; the
+/// gradient stays exact.
 fn lagrangian_hessian<const N: usize>(
     p: &Problem,
     ro: &Rollout<N>,
     k: usize,
     lp: &Vector6<f64>,
     lv: &Vector6<f64>,
-    base: (&Vector6<f64>, &Vector6<f64>),
 ) -> Option<(block::Block, block::Block, block::Block)> {
     let t = p.period;
     let psi = ro.psi[k];
     let tw = ro.twist[k];
-    let (b0p, b0v) = base;
-    // h[r][c] over x = (ξ, η, v, ω), 12×12.
-    let mut h = [[0.0f64; 12]; 12];
-    // Columns 3..6 (η) and 9..12 (ω).
-    for (col, is_eta, i) in [
-        (3, true, 3),
-        (4, true, 4),
-        (5, true, 5),
-        (9, false, 3),
-        (10, false, 4),
-        (11, false, 5),
-    ] {
-        let (mut ps, mut ts) = (psi, tw);
-        let x = if is_eta { psi[i] } else { tw[i] };
-        let step = 1.5e-8 * (1.0 + libm::fabs(x));
-        let (map, gb);
-        if is_eta {
-            ps[i] += step;
-            map = ro.maps[k];
-            gb = if p.gravity != 0.0 {
-                super::problem::rot_t_act(&Vector3::new(ps[3], ps[4], ps[5]), &p.gravity_ref)
-            } else {
-                ro.grav_body[k]
-            };
-        } else {
-            ts[i] += step;
-            map = if p.gravity != 0.0 {
-                TwistMap::from_cayley(&ts, t).ok()?
-            } else {
-                ro.maps[k]
-            };
-            gb = ro.grav_body[k];
-        }
-        let (bp, bv) = stage_vjp(p, &ps, &ts, &map, &gb, lp, lv)?;
-        let inv = 1.0 / step;
-        for r in 0..6 {
-            h[r][col] = (bp[r] - b0p[r]) * inv;
-            h[6 + r][col] = (bv[r] - b0v[r]) * inv;
-        }
-    }
-    // The (ξ, v) rows of the (η, ω) columns give the (η, ω) rows of the (ξ, v) columns, and the
-    // (η, ω) block is symmetrised.
-    let idx = [3usize, 4, 5, 9, 10, 11];
-    for &c in idx.iter() {
-        for r in [0usize, 1, 2, 6, 7, 8] {
-            h[c][r] = h[r][c];
-        }
-        for &r in idx.iter().filter(|&&r| r < c) {
-            let m = 0.5 * (h[r][c] + h[c][r]);
-            h[r][c] = m;
-            h[c][r] = m;
-        }
-    }
-    let mut out = (block::ZERO, block::ZERO, block::ZERO);
-    for r in 0..6 {
+    let (hpp, hpv, hvv) = cay_step_hessian(&psi, &tw, t, lp).ok()?;
+    let mut out = (
+        block::from_matrix(&hpp),
+        block::from_matrix(&hpv),
+        block::from_matrix(&hvv),
+    );
+    if p.gravity != 0.0 {
+        // The gravity term depends on (η, ω): its 6×6 Hessian block from forward differences
+        // of its exact vector-Jacobian product, symmetrised.
+        let (b0e, b0w) = gravity_vjp(p, &psi, &ro.maps[k], &ro.grav_body[k], lv);
+        // g[r][c] over (η, ω).
+        let mut g = [[0.0f64; 6]; 6];
         for c in 0..6 {
-            out.0[r][c] = h[r][c];
-            out.1[r][c] = h[r][6 + c];
-            out.2[r][c] = h[6 + r][6 + c];
+            let (mut ps, mut ts) = (psi, tw);
+            let x = if c < 3 { psi[3 + c] } else { tw[c] };
+            let step = 1.5e-8 * (1.0 + libm::fabs(x));
+            let (map, gb) = if c < 3 {
+                ps[3 + c] += step;
+                let eta = Vector3::new(ps[3], ps[4], ps[5]);
+                (ro.maps[k], super::problem::rot_t_act(&eta, &p.gravity_ref))
+            } else {
+                ts[c] += step;
+                (TwistMap::from_cayley(&ts, t).ok()?, ro.grav_body[k])
+            };
+            let (ge, gw) = gravity_vjp(p, &ps, &map, &gb, lv);
+            let inv = 1.0 / step;
+            for r in 0..3 {
+                g[r][c] = (ge[r] - b0e[r]) * inv;
+                g[3 + r][c] = (gw[r] - b0w[r]) * inv;
+            }
+        }
+        let g = block::symmetric(&g);
+        // (η, ω) sit at rows/columns 3..6 of the ψ and V blocks.
+        for r in 0..3 {
+            for c in 0..3 {
+                out.0[3 + r][3 + c] += g[r][c];
+                out.1[3 + r][3 + c] += g[r][3 + c];
+                out.2[3 + r][3 + c] += g[3 + r][3 + c];
+            }
         }
     }
     (block::is_finite(&out.0) && block::is_finite(&out.1) && block::is_finite(&out.2))
