@@ -53,6 +53,40 @@ fn denominator(eta: &Vector3<f64>, a: &Vector3<f64>) -> Result<f64, LieError> {
     Ok(d)
 }
 
+/// The quantities every derivative of the step starts from: `ξ, η`, `a = ωT`, `b = vT`,
+/// `1/d` and the stepped `ξ', η'`.
+struct Step {
+    xi: Vector3<f64>,
+    eta: Vector3<f64>,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    inv_d: f64,
+    xi1: Vector3<f64>,
+    eta1: Vector3<f64>,
+}
+
+impl Step {
+    #[inline(always)]
+    fn new(psi_c: &Vector6<f64>, vc: &Vector6<f64>, t: f64) -> Result<Self, LieError> {
+        let (xi, eta) = split(psi_c);
+        let (v, w) = split(vc);
+        let a = w * t;
+        let b = v * t;
+        let d = denominator(&eta, &a)?;
+        let inv_d = 1.0 / d;
+        let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
+        Ok(Step {
+            xi,
+            eta,
+            a,
+            b,
+            inv_d,
+            xi1: n_xi * inv_d,
+            eta1: n_eta * inv_d,
+        })
+    }
+}
+
 /// Numerators of (5.5) and (5.6) for `ψ = [ξ; η]`, `a = ωT`, `b = vT`.
 #[inline]
 fn numerators(
@@ -105,15 +139,15 @@ pub fn cay_step_jacobians(
     vc: &Vector6<f64>,
     t: f64,
 ) -> Result<StepJacobians, LieError> {
-    let (xi, eta) = split(psi_c);
-    let (v, w) = split(vc);
-    let a = w * t;
-    let b = v * t;
-    let d = denominator(&eta, &a)?;
-    let inv_d = 1.0 / d;
-    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
-    let xi1 = n_xi * inv_d;
-    let eta1 = n_eta * inv_d;
+    let Step {
+        xi,
+        eta,
+        a,
+        b,
+        inv_d,
+        xi1,
+        eta1,
+    } = Step::new(psi_c, vc, t)?;
     let out = join(&xi1, &eta1);
     if !all_finite6(&out) {
         return Err(LieError::NonFinite);
@@ -136,7 +170,12 @@ pub fn cay_step_jacobians(
     jv.fixed_view_mut::<3, 3>(0, 0).copy_from(&d_xi_v);
     jv.fixed_view_mut::<3, 3>(0, 3).copy_from(&d_xi_w);
     jv.fixed_view_mut::<3, 3>(3, 3).copy_from(&d_eta_w);
-    if jp.as_slice().iter().chain(jv.as_slice()).all(|c| c.is_finite()) {
+    if jp
+        .as_slice()
+        .iter()
+        .chain(jv.as_slice())
+        .all(|c| c.is_finite())
+    {
         Ok((out, jp, jv))
     } else {
         Err(LieError::NonFinite)
@@ -154,15 +193,15 @@ pub fn cay_step_vjp(
     t: f64,
     lam: &Vector6<f64>,
 ) -> Result<StepVjp, LieError> {
-    let (xi, eta) = split(psi_c);
-    let (v, w) = split(vc);
-    let a = w * t;
-    let b = v * t;
-    let d = denominator(&eta, &a)?;
-    let inv_d = 1.0 / d;
-    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
-    let xi1 = n_xi * inv_d;
-    let eta1 = n_eta * inv_d;
+    let Step {
+        xi,
+        eta,
+        a,
+        b,
+        inv_d,
+        xi1,
+        eta1,
+    } = Step::new(psi_c, vc, t)?;
     let (lx, le) = split(lam);
     let lx = lx * inv_d;
     let le = le * inv_d;
@@ -208,15 +247,17 @@ pub fn cay_step_hessian(
     t: f64,
     lam: &Vector6<f64>,
 ) -> Result<StepHessian, LieError> {
-    let (xi, eta) = split(psi_c);
-    let (v, w) = split(vc);
-    let a = w * t;
-    let b = v * t;
-    let d = denominator(&eta, &a)?;
-    let inv_d = 1.0 / d;
-    let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
+    let Step {
+        xi,
+        eta,
+        a,
+        b,
+        inv_d,
+        xi1,
+        eta1,
+    } = Step::new(psi_c, vc, t)?;
     let (l, m) = split(lam);
-    let f = (l.dot(&n_xi) + m.dot(&n_eta)) * inv_d;
+    let f = l.dot(&xi1) + m.dot(&eta1);
     // ∇f over z = (ξ, η, b, a): the vector-Jacobian product with the V part divided by T.
     let (_, gp, gv) = cay_step_vjp(psi_c, vc, t, lam)?;
     let (g_xi, g_eta) = split(&gp);
@@ -253,7 +294,10 @@ pub fn cay_step_hessian(
         .copy_from(&(ba.transpose() * s2));
     hvv.fixed_view_mut::<3, 3>(3, 3).copy_from(&(aa * s2));
     let out = [hpp, hpv, hvv];
-    if out.iter().all(|x| x.as_slice().iter().all(|c| c.is_finite())) {
+    if out
+        .iter()
+        .all(|x| x.as_slice().iter().all(|c| c.is_finite()))
+    {
         Ok((out[0], out[1], out[2]))
     } else {
         Err(LieError::NonFinite)

@@ -490,6 +490,47 @@ mod tests {
 
     const N: usize = 8;
 
+    /// Gradient of the condensed cost at `u` (exact adjoint).
+    fn gradient(p: &Problem, x0: &State, u: &[Vector6<f64>; N]) -> [Vector6<f64>; N] {
+        let mut ro = Rollout::<N>::default();
+        ro.run(p, x0, u).unwrap();
+        let mut gr = [Vector6::zeros(); N];
+        assert!(ro.adjoint_gradient(p, u, &mut gr));
+        gr
+    }
+
+    /// Column `(k, i)` of the Hessian at `u` by central differences of the exact gradient.
+    fn hessian_column(
+        p: &Problem,
+        x0: &State,
+        u: &[Vector6<f64>; N],
+        k: usize,
+        i: usize,
+    ) -> [Vector6<f64>; N] {
+        let h = 1e-5;
+        let (mut up, mut um) = (*u, *u);
+        up[k][i] += h;
+        um[k][i] -= h;
+        let (gp, gm) = (gradient(p, x0, &up), gradient(p, x0, &um));
+        let mut col = [Vector6::zeros(); N];
+        for j in 0..N {
+            col[j] = (gp[j] - gm[j]) / (2.0 * h);
+        }
+        col
+    }
+
+    /// Largest deviation of `col` from the unit vector `e_(k, i)`.
+    fn unit_error(col: &[Vector6<f64>; N], k: usize, i: usize) -> f64 {
+        let mut worst = 0.0f64;
+        for (j, cj) in col.iter().enumerate() {
+            for (l, c) in cj.iter().enumerate() {
+                let e = if j == k && l == i { 1.0 } else { 0.0 };
+                worst = worst.max((c - e).abs());
+            }
+        }
+        worst
+    }
+
     /// At the reference (zero state, hover input) the co-states vanish, so the Hessian of the
     /// condensed cost is exactly the linearised one: the preconditioner must invert it.
     #[test]
@@ -508,38 +549,14 @@ mod tests {
             assert!(pre.ensure(&p));
             let x0 = State::default();
             let u0 = [p.input_reference(); N];
-            let grad = |u: &[Vector6<f64>; N]| {
-                let mut ro = Rollout::<N>::default();
-                ro.run(&p, &x0, u).unwrap();
-                let mut gr = [Vector6::zeros(); N];
-                assert!(ro.adjoint_gradient(&p, u, &mut gr));
-                gr
-            };
             let free = [Vector6::repeat(1.0); N];
             let mut kappa = [Vector6::zeros(); N];
             for k in 0..N {
                 for i in 0..6 {
-                    // Hessian column by central differences of the exact gradient.
-                    let h = 1e-5;
-                    let mut up = u0;
-                    let mut um = u0;
-                    up[k][i] += h;
-                    um[k][i] -= h;
-                    let (gp, gm) = (grad(&up), grad(&um));
-                    let mut col = [Vector6::zeros(); N];
-                    for j in 0..N {
-                        col[j] = (gp[j] - gm[j]) / (2.0 * h);
-                    }
+                    let mut col = hessian_column(&p, &x0, &u0, k, i);
                     pre.apply(&free, &mut col, &mut kappa);
-                    for (j, cj) in col.iter().enumerate() {
-                        for (l, c) in cj.iter().enumerate() {
-                            let e = if j == k && l == i { 1.0 } else { 0.0 };
-                            assert!(
-                                (c - e).abs() < 1e-6,
-                                "G {g}: column ({k},{i}) at ({j},{l}): {c}"
-                            );
-                        }
-                    }
+                    let err = unit_error(&col, k, i);
+                    assert!(err < 1e-6, "G {g}: column ({k},{i}): {err}");
                 }
             }
         }
@@ -575,13 +592,6 @@ mod tests {
                 free[5][4] = 0.0;
                 free[N - 1][0] = 0.0;
             }
-            let grad = |u: &[Vector6<f64>; N]| {
-                let mut ro = Rollout::<N>::default();
-                ro.run(&p, &x0, u).unwrap();
-                let mut gr = [Vector6::zeros(); N];
-                assert!(ro.adjoint_gradient(&p, u, &mut gr));
-                gr
-            };
             let mut ro = Rollout::<N>::default();
             ro.run(&p, &x0, &u0).unwrap();
             let mut pre = LqPreconditioner::<N>::default();
@@ -589,48 +599,22 @@ mod tests {
             let mut kappa = [Vector6::zeros(); N];
             for k in 0..N {
                 for i in (0..6).filter(|&i| free[k][i] == 1.0) {
-                    let h = 1e-5;
-                    let mut up = u0;
-                    let mut um = u0;
-                    up[k][i] += h;
-                    um[k][i] -= h;
-                    let (gp, gm) = (grad(&up), grad(&um));
-                    let mut col = [Vector6::zeros(); N];
-                    for j in 0..N {
-                        col[j] = (gp[j] - gm[j]) / (2.0 * h);
-                    }
+                    let mut col = hessian_column(&p, &x0, &u0, k, i);
                     pre.apply(&free, &mut col, &mut kappa);
-                    for (j, cj) in col.iter().enumerate() {
-                        for (l, c) in cj.iter().enumerate() {
-                            let e = if j == k && l == i { 1.0 } else { 0.0 };
-                            assert!(
-                                (c - e).abs() < 1e-5,
-                                "G {g}, masked {masked}: column ({k},{i}) at ({j},{l}): {c}"
-                            );
-                        }
-                    }
+                    let err = unit_error(&col, k, i);
+                    assert!(
+                        err < 1e-5,
+                        "G {g}, masked {masked}: column ({k},{i}): {err}"
+                    );
                 }
             }
             // Gauss–Newton drops the second-order terms: far from the reference it is not
             // the inverse (the test above would fail for it).
             assert!(pre.rebuild_at(&p, &ro, &free, false));
-            let mut col = [Vector6::zeros(); N];
-            let (mut up, mut um) = (u0, u0);
-            up[1][3] += 1e-5;
-            um[1][3] -= 1e-5;
-            let (gp, gm) = (grad(&up), grad(&um));
-            for j in 0..N {
-                col[j] = (gp[j] - gm[j]) / 2e-5;
-            }
+            let mut col = hessian_column(&p, &x0, &u0, 1, 3);
             pre.apply(&free, &mut col, &mut kappa);
-            let off: f64 = (0..N)
-                .flat_map(|j| (0..6).map(move |l| (j, l)))
-                .map(|(j, l)| {
-                    let e = if (j, l) == (1, 3) { 1.0 } else { 0.0 };
-                    (col[j][l] - e).abs()
-                })
-                .fold(0.0, f64::max);
-            assert!(off > 1e-3, "G {g}: Gauss–Newton error {off}");
+            let err = unit_error(&col, 1, 3);
+            assert!(err > 1e-3, "G {g}: Gauss–Newton error {err}");
         }
     }
 
