@@ -1,7 +1,7 @@
 //! Dense kernels on 6×6 blocks stored row-major as `[[f64; 6]; 6]`: the arithmetic of the
 //! relinearised Riccati recursion. Fixed-size loops with the output row held in registers,
-//! which the compiler unrolls and vectorises (the rebuild at N = 20 takes about 0.43 M
-//! instructions this way against 0.53 M with the generic small-matrix products).
+//! which the compiler unrolls and vectorises (about 0.1 M instructions fewer per rebuild at
+//! N = 20 than the generic small-matrix products).
 
 // Index loops read as the formulas they implement (triangular ranges, paired indices).
 #![allow(clippy::needless_range_loop)]

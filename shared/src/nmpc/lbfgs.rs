@@ -69,7 +69,7 @@ pub struct Settings {
     /// reduced to the free inputs; Gauss–Newton where that is not positive definite, the
     /// reference linearisation where neither is usable). One rebuild per solve that iterates:
     /// iterations drop to 1–3 in the transient of 5B (quadratic convergence) at the price of
-    /// the rebuild (about 0.43 M instructions at N = 20). Off by default.
+    /// the rebuild (about 0.4 M instructions at N = 20). Off by default.
     pub relinearize: bool,
 }
 
