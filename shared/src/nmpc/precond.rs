@@ -49,8 +49,6 @@ pub struct LqPreconditioner<const N: usize> {
     stage: [StageJacobians; N],
     /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
     time_varying: bool,
-    /// The free-input mask the gains were built for.
-    pub(crate) built_free: [Vector6<f64>; N],
 }
 
 impl<const N: usize> Default for LqPreconditioner<N> {
@@ -64,7 +62,6 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             built_for: None,
             stage: [StageJacobians::default(); N],
             time_varying: false,
-            built_free: [Vector6::zeros(); N],
         }
     }
 }
@@ -78,8 +75,6 @@ impl<const N: usize> LqPreconditioner<N> {
         }
         self.time_varying = false;
         self.built_for = None;
-        let free = [Vector6::<f64>::repeat(1.0); N];
-        self.built_free = free;
         let t = p.period;
         let c_hat = hat3(&p.gravity_ref);
         let mut a = Mat12::identity();
@@ -96,28 +91,11 @@ impl<const N: usize> LqPreconditioner<N> {
             // B = [0; T I]: P B = T·P[:, 6..12].
             let pb: Mat12x6 = pm.fixed_view::<12, 6>(0, 6) * t;
             let s = r + pb.fixed_view::<6, 6>(6, 0) * t;
-            let mut s = (s + s.transpose()) * 0.5;
-            for i in 0..6 {
-                if free[k][i] == 0.0 {
-                    for j in 0..6 {
-                        s[(i, j)] = 0.0;
-                        s[(j, i)] = 0.0;
-                    }
-                    s[(i, i)] = 1.0;
-                }
-            }
+            let s = (s + s.transpose()) * 0.5;
             let Some(ch) = s.cholesky() else {
                 return false;
             };
-            let mut s_inv = ch.inverse();
-            for i in 0..6 {
-                if free[k][i] == 0.0 {
-                    for j in 0..6 {
-                        s_inv[(i, j)] = 0.0;
-                        s_inv[(j, i)] = 0.0;
-                    }
-                }
-            }
+            let s_inv = ch.inverse();
             let apb = a.transpose() * pb;
             let gain = -(s_inv * apb.transpose());
             let mut next = a.transpose() * pm * a + apb * gain;
@@ -155,7 +133,6 @@ impl<const N: usize> LqPreconditioner<N> {
         newton: bool,
     ) -> bool {
         self.built_for = None;
-        self.built_free = *free;
         let t = p.period;
         let gravity = p.gravity != 0.0;
         for k in 0..N {
