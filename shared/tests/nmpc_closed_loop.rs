@@ -17,6 +17,8 @@ struct Run {
     /// Largest excess of the physical acceleration over the approximate bound `2·u⊙_ub`
     /// (section 5.1.4), over all periods and axes.
     max_bound_excess: f64,
+    /// Largest projected-gradient norm at which a period's solve reported convergence.
+    max_pg: f64,
 }
 
 fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
@@ -45,6 +47,7 @@ fn closed_loop_with<const N: usize>(
     let mut bounded_ok = true;
     let mut min_tilt_pitch = 0.0f64;
     let mut max_bound_excess = 0.0f64;
+    let mut max_pg = 0.0f64;
     for k in 0..steps {
         ws.shift(problem, ShiftFill::RepeatLast);
         let r = ws.solve(problem, &x, &settings, None).unwrap();
@@ -56,6 +59,7 @@ fn closed_loop_with<const N: usize>(
             r.projected_gradient_norm
         );
         max_iterations = max_iterations.max(r.iterations);
+        max_pg = max_pg.max(r.projected_gradient_norm);
         let u0 = ws.first_input();
         for i in 0..6 {
             bounded_ok &= u0[i] >= problem.lower()[i] && u0[i] <= problem.upper()[i];
@@ -82,6 +86,7 @@ fn closed_loop_with<const N: usize>(
         bounded_ok,
         min_tilt_pitch,
         max_bound_excess,
+        max_pg,
     }
 }
 
@@ -178,4 +183,33 @@ fn simulation_5b_tilting_beats_parallel_motion() {
     );
     assert!(tilting.input_cost < parallel.input_cost);
     assert!(parallel.final_psi < 1e-3 && tilting.final_psi < 1e-3);
+}
+
+/// The bounded 5A loop at N = 40, where inputs leave their bounds within a solve: in the
+/// Newton configuration such an input was removed from the rebuilt Riccati model and must
+/// still get a direction, so that every period reaches the tolerance (a zero direction on it
+/// once stalled solves at a projected gradient of 5e-3) and the closed loop matches the
+/// default solver's.
+#[test]
+fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
+    let (p, x0) = sim_5a_problem(0.1);
+    let tol = 1e-6;
+    let plain = closed_loop_with::<40>(&p, x0, 60, tol, false);
+    let newton = closed_loop_with::<40>(&p, x0, 60, tol, true);
+    eprintln!(
+        "5A N=40: input cost {:.10} / {:.10}, max pg {:.2e} / {:.2e}, max iterations {} / {}",
+        plain.input_cost,
+        newton.input_cost,
+        plain.max_pg,
+        newton.max_pg,
+        plain.max_iterations,
+        newton.max_iterations
+    );
+    // A solve may stop a little above the tolerance when its cost no longer changes to
+    // working precision; a stalled one stops orders of magnitude above it.
+    assert!(plain.max_pg <= 10.0 * tol, "default: {}", plain.max_pg);
+    assert!(newton.max_pg <= 10.0 * tol, "Newton: {}", newton.max_pg);
+    let rel = (plain.input_cost - newton.input_cost).abs() / plain.input_cost;
+    assert!(rel < 1e-6, "relative difference {rel}");
+    assert!(newton.bounded_ok);
 }

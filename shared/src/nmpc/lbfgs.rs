@@ -67,9 +67,10 @@ pub struct Settings {
     /// With [`Self::lq_preconditioner`]: at the first iteration of a solve, rebuild the Riccati
     /// preconditioner along the warm start with the exact stage Hessians (a Newton model
     /// reduced to the free inputs; Gauss–Newton where that is not positive definite, the
-    /// reference linearisation where neither is usable). One rebuild per solve that iterates:
+    /// reference linearisation where neither is usable). A rebuild per solve that iterates:
     /// iterations drop to 1–3 in the transient of 5B (quadratic convergence) at the price of
-    /// the rebuild (about 0.4 M instructions at N = 20). Off by default.
+    /// the rebuild (about 0.4 M instructions at N = 20). Rebuilt once more in a solve when an
+    /// input that was at a bound at the first rebuild leaves it. Off by default.
     pub relinearize: bool,
 }
 
@@ -431,6 +432,8 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         let mut iterations = 0u32;
         // Consecutive accepted steps whose cost change was at the rounding level.
         let mut flat_steps = 0u32;
+        // Relinearisations of the preconditioner in this run.
+        let mut rebuilds = 0u32;
         loop {
             let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
             macro_rules! done {
@@ -461,7 +464,14 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 // test above, which failed only through fixed axes; report convergence.
                 return done!(SolveStatus::Converged);
             }
-            if iterations == 0 && settings.relinearize {
+            // The Newton model is built at the first iteration, and once more when an input it
+            // removed (active then) has become free, which its gains only scale diagonally.
+            let rebuild = settings.relinearize
+                && (iterations == 0
+                    || (rebuilds < 2
+                        && lq.as_deref().is_some_and(|l| l.excludes_free(&self.free))));
+            if rebuild {
+                rebuilds += 1;
                 if let Some(l) = lq.as_deref_mut() {
                     if !obj.relinearize(l, &self.free) {
                         // Neither model is usable here: no preconditioner rather than stale

@@ -47,6 +47,11 @@ pub struct LqPreconditioner<const N: usize> {
     built_for: Option<Problem>,
     /// Stage Jacobians of the linearisation along the last [`Self::rebuild_at`].
     stage: [StageJacobians; N],
+    /// Per stage and input: `1/S_k,ii` for the inputs removed from the Riccati steps of the
+    /// last [`Self::rebuild_at`] (active at its mask), zero for the others. An input that is
+    /// free when the gains are applied but was removed when they were built gets this diagonal
+    /// scaling, decoupled from the rest, so that its direction is not zero.
+    released: [Vector6<f64>; N],
     /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
     time_varying: bool,
 }
@@ -61,6 +66,7 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             c_hat: Matrix3::zeros(),
             built_for: None,
             stage: [StageJacobians::default(); N],
+            released: [Vector6::zeros(); N],
             time_varying: false,
         }
     }
@@ -187,6 +193,13 @@ impl<const N: usize> LqPreconditioner<N> {
             let Some(s_inv) = block::reduced_spd_inverse(&s_full, &free_k) else {
                 return false;
             };
+            for i in 0..6 {
+                self.released[k][i] = if free_k[i] == 0.0 {
+                    1.0 / s_full[i][i]
+                } else {
+                    0.0
+                };
+            }
             // BᵀPA = T [M21, M22]; gains K = −S⁻¹BᵀPA.
             let y1 = block::scale(&m21, t);
             let y2 = block::scale(&m22, t);
@@ -268,6 +281,17 @@ impl<const N: usize> LqPreconditioner<N> {
         true
     }
 
+    /// Whether the gains are a rebuild that removed an input which `free` marks free (it then
+    /// gets only a diagonal scaling in [`Self::apply`]).
+    pub(crate) fn excludes_free(&self, free: &[Vector6<f64>; N]) -> bool {
+        self.time_varying
+            && self
+                .released
+                .iter()
+                .zip(free.iter())
+                .any(|(r, f)| (0..6).any(|i| r[i] != 0.0 && f[i] != 0.0))
+    }
+
     /// `x ← free ⊙ H⁻¹ (free ⊙ x)`; `kappa` is scratch.
     pub(crate) fn apply(
         &self,
@@ -286,7 +310,8 @@ impl<const N: usize> LqPreconditioner<N> {
                     r[i] = free[k][i] * x[k][i] - pv[i] * t;
                 }
                 let kap = self.s_inv[k] * r;
-                kappa[k] = kap;
+                // Inputs removed at the build and free now: their own diagonal scaling.
+                kappa[k] = kap + self.released[k].component_mul(&free[k].component_mul(&x[k]));
                 let pvl = Vector3::new(pv[0], pv[1], pv[2]);
                 let mut npp = st.fp.transpose() * pp;
                 let mut npv = st.fv.transpose() * pp + pv;
@@ -305,10 +330,14 @@ impl<const N: usize> LqPreconditioner<N> {
             for k in 0..N {
                 let st = &self.stage[k];
                 let g = &self.gain[k];
-                let u =
+                let mut u =
                     g.fixed_view::<6, 6>(0, 0) * sp + g.fixed_view::<6, 6>(0, 6) * sv + kappa[k];
                 for i in 0..6 {
                     x[k][i] = free[k][i] * u[i];
+                    if self.released[k][i] != 0.0 {
+                        // Not part of the Riccati model: no effect on the states.
+                        u[i] = 0.0;
+                    }
                 }
                 let grav = st.ge * Vector3::new(sp[3], sp[4], sp[5])
                     + st.gw * Vector3::new(sv[3], sv[4], sv[5]);
@@ -592,6 +621,59 @@ mod tests {
             pre.apply(&free, &mut col, &mut kappa);
             let err = unit_error(&col, 1, 3);
             assert!(err > 1e-3, "G {g}: Gauss–Newton error {err}");
+        }
+    }
+
+    /// Inputs removed at the rebuild (active then) that are free when the gains are applied
+    /// get a positive diagonal scaling of their own: not a zero direction, and no effect on
+    /// the other inputs, so the applied operator stays symmetric positive definite.
+    #[test]
+    fn inputs_released_after_the_rebuild_get_their_own_scaling() {
+        let i6 = Matrix6::identity();
+        let p = Problem::new(0.1, 9.8, &i6, &i6, &(i6 * 0.7)).unwrap();
+        let x0 = State {
+            psi: Vector6::new(1.0, -0.5, 0.2, 0.2, -0.1, 0.3),
+            twist: Vector6::new(0.3, -0.2, 0.1, 0.1, 0.2, -0.2),
+        };
+        let u0 = [p.input_reference() + Vector6::repeat(0.05); N];
+        let mut ro = Rollout::<N>::default();
+        ro.run(&p, &x0, &u0).unwrap();
+        let mut built = [Vector6::repeat(1.0); N];
+        built[2][1] = 0.0;
+        built[5][4] = 0.0;
+        let mut pre = LqPreconditioner::<N>::default();
+        assert!(pre.rebuild_at(&p, &ro, &built, true));
+        let all = [Vector6::repeat(1.0); N];
+        assert!(pre.excludes_free(&all));
+        assert!(!pre.excludes_free(&built));
+        let mut kappa = [Vector6::zeros(); N];
+        let mut x = [Vector6::zeros(); N];
+        for (k, xk) in x.iter_mut().enumerate() {
+            *xk = Vector6::new(0.3, -1.0, 0.5 * k as f64, 0.2, 1.0, -0.4);
+        }
+        // On the inputs of the build, the same as the reduced inverse.
+        let (mut with_all, mut with_built) = (x, x);
+        pre.apply(&all, &mut with_all, &mut kappa);
+        pre.apply(&built, &mut with_built, &mut kappa);
+        for k in 0..N {
+            for i in 0..6 {
+                if built[k][i] == 1.0 {
+                    assert!(
+                        (with_all[k][i] - with_built[k][i]).abs() < 1e-12,
+                        "({k},{i})"
+                    );
+                }
+            }
+        }
+        // A released input maps onto itself only, with a positive factor.
+        for (k, i) in [(2, 1), (5, 4)] {
+            let mut e = [Vector6::zeros(); N];
+            e[k][i] = 1.0;
+            pre.apply(&all, &mut e, &mut kappa);
+            assert!(e[k][i] > 0.0 && e[k][i].is_finite());
+            e[k][i] = 0.0;
+            let off: f64 = e.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            assert_eq!(off, 0.0, "({k},{i}) couples to other inputs");
         }
     }
 
