@@ -55,6 +55,7 @@ fn denominator(eta: &Vector3<f64>, a: &Vector3<f64>) -> Result<f64, LieError> {
 
 /// The quantities every derivative of the step starts from: `ξ, η`, `a = ωT`, `b = vT`,
 /// `1/d` and the stepped `ξ', η'`.
+#[derive(Clone, Copy)]
 struct Step {
     xi: Vector3<f64>,
     eta: Vector3<f64>,
@@ -84,6 +85,49 @@ impl Step {
             xi1: n_xi * inv_d,
             eta1: n_eta * inv_d,
         })
+    }
+
+    /// `(∂ψ'/∂ξ)ᵀλ, (∂ψ'/∂η)ᵀλ, (∂ψ'/∂v)ᵀλ, (∂ψ'/∂ω)ᵀλ` for the co-vector `lam` of `ψ'`.
+    #[inline(always)]
+    fn vjp(
+        &self,
+        t: f64,
+        lam: &Vector6<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+        let Step {
+            xi,
+            eta,
+            a,
+            b,
+            inv_d,
+            xi1,
+            eta1,
+        } = *self;
+        let (lx, le) = split(lam);
+        let lx = lx * inv_d;
+        let le = le * inv_d;
+        // Scalars shared by several products.
+        let a_lx = a.dot(&lx);
+        let xi1_lx = xi1.dot(&lx);
+        let eta1_le = eta1.dot(&le);
+        let eta_lx = eta.dot(&lx);
+        // (∂ξ'/∂ξ)ᵀ lx: (I − η aᵀ + â) lx
+        let g_xi = lx - eta * a_lx + a.cross(&lx);
+        // (∂ξ'/∂η)ᵀ lx + (∂η'/∂η)ᵀ le: (−ξ aᵀ − (aᵀb)I + b̂ + a ξ'ᵀ) lx + (I + â + a η'ᵀ) le
+        let g_eta = -xi * a_lx - lx * a.dot(&b)
+            + b.cross(&lx)
+            + a * xi1_lx
+            + le
+            + a.cross(&le)
+            + a * eta1_le;
+        // (∂ξ'/∂v)ᵀ lx: T (I − a ηᵀ − η̂) lx
+        let g_v = (lx - a * eta_lx - eta.cross(&lx)) * t;
+        // (∂ξ'/∂ω)ᵀ lx + (∂η'/∂ω)ᵀ le: T[(−ξ̂ − (ηᵀξ)I − b ηᵀ + η ξ'ᵀ) lx + (I − η̂ + η η'ᵀ) le]
+        let g_w = (-xi.cross(&lx) - lx * eta.dot(&xi) - b * eta_lx + eta * xi1_lx + le
+            - eta.cross(&le)
+            + eta * eta1_le)
+            * t;
+        (g_xi, g_eta, g_v, g_w)
     }
 }
 
@@ -193,35 +237,9 @@ pub fn cay_step_vjp(
     t: f64,
     lam: &Vector6<f64>,
 ) -> Result<StepVjp, LieError> {
-    let Step {
-        xi,
-        eta,
-        a,
-        b,
-        inv_d,
-        xi1,
-        eta1,
-    } = Step::new(psi_c, vc, t)?;
-    let (lx, le) = split(lam);
-    let lx = lx * inv_d;
-    let le = le * inv_d;
-    // Scalars shared by several products.
-    let a_lx = a.dot(&lx);
-    let xi1_lx = xi1.dot(&lx);
-    let eta1_le = eta1.dot(&le);
-    let eta_lx = eta.dot(&lx);
-    // (∂ξ'/∂ξ)ᵀ lx: (I − η aᵀ + â) lx
-    let g_xi = lx - eta * a_lx + a.cross(&lx);
-    // (∂ξ'/∂η)ᵀ lx + (∂η'/∂η)ᵀ le: (−ξ aᵀ − (aᵀb)I + b̂ + a ξ'ᵀ) lx + (I + â + a η'ᵀ) le
-    let g_eta =
-        -xi * a_lx - lx * a.dot(&b) + b.cross(&lx) + a * xi1_lx + le + a.cross(&le) + a * eta1_le;
-    // (∂ξ'/∂v)ᵀ lx: T (I − a ηᵀ − η̂) lx
-    let g_v = (lx - a * eta_lx - eta.cross(&lx)) * t;
-    // (∂ξ'/∂ω)ᵀ lx + (∂η'/∂ω)ᵀ le: T[(−ξ̂ − (ηᵀξ)I − b ηᵀ + η ξ'ᵀ) lx + (I − η̂ + η η'ᵀ) le]
-    let g_w = (-xi.cross(&lx) - lx * eta.dot(&xi) - b * eta_lx + eta * xi1_lx + le
-        - eta.cross(&le)
-        + eta * eta1_le)
-        * t;
+    let step = Step::new(psi_c, vc, t)?;
+    let (g_xi, g_eta, g_v, g_w) = step.vjp(t, lam);
+    let (xi1, eta1) = (step.xi1, step.eta1);
     let out = join(&xi1, &eta1);
     let gp = join(&g_xi, &g_eta);
     let gv = join(&g_v, &g_w);
@@ -247,6 +265,18 @@ pub fn cay_step_hessian(
     t: f64,
     lam: &Vector6<f64>,
 ) -> Result<StepHessian, LieError> {
+    cay_step_vjp_hessian(psi_c, vc, t, lam).map(|(_, h)| h)
+}
+
+/// [`cay_step_vjp`] and [`cay_step_hessian`] from one set-up: what a Newton model's backward
+/// sweep needs at each stage. Errors as [`cay_step`].
+pub fn cay_step_vjp_hessian(
+    psi_c: &Vector6<f64>,
+    vc: &Vector6<f64>,
+    t: f64,
+    lam: &Vector6<f64>,
+) -> Result<(StepVjp, StepHessian), LieError> {
+    let step = Step::new(psi_c, vc, t)?;
     let Step {
         xi,
         eta,
@@ -255,13 +285,15 @@ pub fn cay_step_hessian(
         inv_d,
         xi1,
         eta1,
-    } = Step::new(psi_c, vc, t)?;
+    } = step;
     let (l, m) = split(lam);
     let f = l.dot(&xi1) + m.dot(&eta1);
     // ∇f over z = (ξ, η, b, a): the vector-Jacobian product with the V part divided by T.
-    let (_, gp, gv) = cay_step_vjp(psi_c, vc, t, lam)?;
-    let (g_xi, g_eta) = split(&gp);
-    let (g_v, g_w) = split(&gv);
+    let (g_xi, g_eta, g_v, g_w) = step.vjp(t, lam);
+    let vjp = (join(&xi1, &eta1), join(&g_xi, &g_eta), join(&g_v, &g_w));
+    if !(all_finite6(&vjp.0) && all_finite6(&vjp.1) && all_finite6(&vjp.2)) {
+        return Err(LieError::NonFinite);
+    }
     let (g_b, g_a) = (g_v / t, g_w / t);
     let i3 = Matrix3::identity();
     let hl = hat3(&l);
@@ -298,7 +330,7 @@ pub fn cay_step_hessian(
         .iter()
         .all(|x| x.as_slice().iter().all(|c| c.is_finite()))
     {
-        Ok((out[0], out[1], out[2]))
+        Ok((vjp, (out[0], out[1], out[2])))
     } else {
         Err(LieError::NonFinite)
     }
@@ -392,7 +424,9 @@ pub(crate) mod tests {
         #[test]
         fn step_hessian_is_the_jacobian_of_the_vjp(psi in v6(1.0), vc in v6(1.0),
                                                    t in 0.01..0.3f64, lam in v6(2.0)) {
-            let (hpp, hpv, hvv) = cay_step_hessian(&psi, &vc, t, &lam).unwrap();
+            let (vjp, (hpp, hpv, hvv)) = cay_step_vjp_hessian(&psi, &vc, t, &lam).unwrap();
+            prop_assert_eq!(cay_step_hessian(&psi, &vc, t, &lam).unwrap(), (hpp, hpv, hvv));
+            prop_assert_eq!(vjp, cay_step_vjp(&psi, &vc, t, &lam).unwrap());
             // Central differences of the exact vector-Jacobian product.
             let fpp = fd6(|p| cay_step_vjp(p, &vc, t, &lam).unwrap().1, &psi);
             let fvp = fd6(|v| cay_step_vjp(&psi, v, t, &lam).unwrap().1, &vc);

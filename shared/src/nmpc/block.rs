@@ -53,15 +53,15 @@ pub(crate) fn mul_add(c: &mut Block, a: &Block, b: &Block) {
 /// `c += aᵀ·b`.
 #[inline(always)]
 pub(crate) fn tr_mul_add(c: &mut Block, a: &Block, b: &Block) {
-    for (i, ci) in c.iter_mut().enumerate() {
-        let mut row = *ci;
-        for (ak, bk) in a.iter().zip(b.iter()) {
-            let aki = ak[i];
+    for i in 0..6 {
+        let mut row = c[i];
+        for k in 0..6 {
+            let aki = a[k][i];
             for j in 0..6 {
-                row[j] += aki * bk[j];
+                row[j] += aki * b[k][j];
             }
         }
-        *ci = row;
+        c[i] = row;
     }
 }
 

@@ -60,12 +60,24 @@ pub(crate) fn stage_vjp(
     lp: &Vector6<f64>,
     lv: &Vector6<f64>,
 ) -> Option<(Vector6<f64>, Vector6<f64>)> {
-    let t = p.period;
-    let (_, gp, gv) = cay_step_vjp(psi, tw, t, lp).ok()?;
-    let mut nlp = gp;
+    let (_, gp, gv) = cay_step_vjp(psi, tw, p.period, lp).ok()?;
+    let grav = (p.gravity != 0.0).then(|| gravity_vjp(p, psi, map, grav_body, lv));
+    Some(stage_costate(&gp, &gv, lv, grav.as_ref()))
+}
+
+/// `(∂x_{k+1}/∂x_k)ᵀ λ_{k+1}` from the Cayley step's vector-Jacobian product `(gp, gv)`, the
+/// co-state `lv` of `V⊙_{k+1}` (the identity part of the twist update) and the gravity term's
+/// product ([`gravity_vjp`], `None` when `G = 0`).
+#[inline(always)]
+pub(crate) fn stage_costate(
+    gp: &Vector6<f64>,
+    gv: &Vector6<f64>,
+    lv: &Vector6<f64>,
+    grav: Option<&(Vector3<f64>, Vector3<f64>)>,
+) -> (Vector6<f64>, Vector6<f64>) {
+    let mut nlp = *gp;
     let mut nlv = lv + gv;
-    if p.gravity != 0.0 {
-        let (ge, gw) = gravity_vjp(p, psi, map, grav_body, lv);
+    if let Some((ge, gw)) = grav {
         nlp[3] += ge.x;
         nlp[4] += ge.y;
         nlp[5] += ge.z;
@@ -73,7 +85,7 @@ pub(crate) fn stage_vjp(
         nlv[4] += gw.y;
         nlv[5] += gw.z;
     }
-    Some((nlp, nlv))
+    (nlp, nlv)
 }
 
 /// The gravity term's part of [`stage_vjp`]: `(∂(T·u_grav)/∂η⊙)ᵀlv` and `(∂(T·u_grav)/∂ω⊙)ᵀlv`

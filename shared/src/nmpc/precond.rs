@@ -12,9 +12,9 @@
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 use super::block;
-use super::model::{gravity_vjp, stage_vjp, Rollout};
+use super::model::{gravity_vjp, stage_costate, Rollout};
 use super::problem::Problem;
-use crate::lie::step::{cay_step_hessian, cay_step_jacobians};
+use crate::lie::step::{cay_step_jacobians, cay_step_vjp, cay_step_vjp_hessian, StepHessian};
 use crate::lie::twist::TwistMap;
 use crate::lie::{cay_so3_transpose_act, hat3};
 
@@ -237,25 +237,27 @@ impl<const N: usize> LqPreconditioner<N> {
             block::tr_mul_add(&mut n22, &fv, &m12);
             block::g_tr_mul_add(&mut n22, &gw, &m22);
             block::tr_mul_add(&mut n22, &y2, &g2);
-            let Some((gp, gv)) = stage_vjp(
-                p,
-                &ro.psi[k],
-                &ro.twist[k],
-                &ro.maps[k],
-                &ro.grav_body[k],
-                &lp,
-                &lv,
-            ) else {
-                return false;
-            };
-            if newton {
-                let Some(h) = lagrangian_hessian(p, ro, k, &lp, &lv) else {
+            // The co-state step, and with `newton` the stage Hessian, from one set-up of the
+            // Cayley step.
+            let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
+            let grav = gravity.then(|| gravity_vjp(p, psi, &ro.maps[k], &ro.grav_body[k], &lv));
+            let (gp, gv) = if newton {
+                let Ok(((_, sp, sv), hess)) = cay_step_vjp_hessian(psi, tw, t, &lp) else {
+                    return false;
+                };
+                let Some(h) = lagrangian_hessian(p, ro, k, &hess, &lv, grav.as_ref()) else {
                     return false;
                 };
                 n11 = block::add(&n11, &h.0);
                 n12 = block::add(&n12, &h.1);
                 n22 = block::add(&n22, &h.2);
-            }
+                stage_costate(&sp, &sv, &lv, grav.as_ref())
+            } else {
+                let Ok((_, sp, sv)) = cay_step_vjp(psi, tw, t, &lp) else {
+                    return false;
+                };
+                stage_costate(&sp, &sv, &lv, grav.as_ref())
+            };
             p11 = block::symmetric(&n11);
             p12 = n12;
             p22 = block::symmetric(&n22);
@@ -406,7 +408,7 @@ impl<const N: usize> LqPreconditioner<N> {
 /// with co-state `λ_{k+1} = (lp, lv)`, a symmetric 12×12 matrix over `x = (ξ, η, v, ω)` as its
 /// `(ψψ, ψV, VV)` blocks.
 ///
-/// The Cayley step's part is exact ([`cay_step_hessian`]). The gravity term depends on
+/// The Cayley step's part is exact (`step`, from [`cay_step_vjp_hessian`] with `lp`). The gravity term depends on
 /// `(η, ω)` only; its 6×6 block comes from forward differences (relative step `√ε`) of its
 /// exact vector-Jacobian product. This matrix is a Hessian model for the preconditioner; the
 /// gradient stays exact.
@@ -414,22 +416,22 @@ fn lagrangian_hessian<const N: usize>(
     p: &Problem,
     ro: &Rollout<N>,
     k: usize,
-    lp: &Vector6<f64>,
+    step: &StepHessian,
     lv: &Vector6<f64>,
+    grav: Option<&(Vector3<f64>, Vector3<f64>)>,
 ) -> Option<(block::Block, block::Block, block::Block)> {
     let t = p.period;
     let psi = ro.psi[k];
     let tw = ro.twist[k];
-    let (hpp, hpv, hvv) = cay_step_hessian(&psi, &tw, t, lp).ok()?;
+    let (hpp, hpv, hvv) = step;
     let mut out = (
-        block::from_matrix(&hpp),
-        block::from_matrix(&hpv),
-        block::from_matrix(&hvv),
+        block::from_matrix(hpp),
+        block::from_matrix(hpv),
+        block::from_matrix(hvv),
     );
-    if p.gravity != 0.0 {
+    if let Some((b0e, b0w)) = grav {
         // The gravity term depends on (η, ω): its 6×6 Hessian block from forward differences
-        // of its exact vector-Jacobian product, symmetrised.
-        let (b0e, b0w) = gravity_vjp(p, &psi, &ro.maps[k], &ro.grav_body[k], lv);
+        // of its exact vector-Jacobian product (`grav`, at the stage), symmetrised.
         // g[r][c] over (η, ω).
         let mut g = [[0.0f64; 6]; 6];
         for c in 0..6 {
