@@ -19,6 +19,8 @@ struct Run {
     max_bound_excess: f64,
     /// Largest projected-gradient norm at which a period's solve reported convergence.
     max_pg: f64,
+    /// Most iterations of a warm-started period (all but the first).
+    max_iterations_warm: u32,
 }
 
 fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
@@ -48,6 +50,7 @@ fn closed_loop_with<const N: usize>(
     let mut min_tilt_pitch = 0.0f64;
     let mut max_bound_excess = 0.0f64;
     let mut max_pg = 0.0f64;
+    let mut max_iterations_warm = 0;
     for k in 0..steps {
         ws.shift(problem, ShiftFill::RepeatLast);
         let r = ws.solve(problem, &x, &settings, None).unwrap();
@@ -60,6 +63,9 @@ fn closed_loop_with<const N: usize>(
         );
         max_iterations = max_iterations.max(r.iterations);
         max_pg = max_pg.max(r.projected_gradient_norm);
+        if k > 0 {
+            max_iterations_warm = max_iterations_warm.max(r.iterations);
+        }
         let u0 = ws.first_input();
         for i in 0..6 {
             bounded_ok &= u0[i] >= problem.lower()[i] && u0[i] <= problem.upper()[i];
@@ -87,6 +93,7 @@ fn closed_loop_with<const N: usize>(
         min_tilt_pitch,
         max_bound_excess,
         max_pg,
+        max_iterations_warm,
     }
 }
 
@@ -185,11 +192,11 @@ fn simulation_5b_tilting_beats_parallel_motion() {
     assert!(parallel.final_psi < 1e-3 && tilting.final_psi < 1e-3);
 }
 
-/// The bounded 5A loop at N = 40, where inputs leave their bounds within a solve: in the
-/// Newton configuration such an input was removed from the rebuilt Riccati model and must
-/// still get a direction, so that every period reaches the tolerance (a zero direction on it
-/// once stalled solves at a projected gradient of 5e-3) and the closed loop matches the
-/// default solver's.
+/// The bounded 5A loop at N = 40, where inputs change between active and free within a solve:
+/// in the Newton configuration an input removed from the rebuilt Riccati model must still get
+/// a direction when it leaves its bound, so that every period reaches the tolerance (a zero
+/// direction on it once stalled solves at a projected gradient of 5e-2), the closed loop
+/// matches the default solver's, and the warm-started periods take few iterations.
 #[test]
 fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let (p, x0) = sim_5a_problem(0.1);
@@ -197,13 +204,15 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let plain = closed_loop_with::<40>(&p, x0, 60, tol, false);
     let newton = closed_loop_with::<40>(&p, x0, 60, tol, true);
     eprintln!(
-        "5A N=40: input cost {:.10} / {:.10}, max pg {:.2e} / {:.2e}, max iterations {} / {}",
+        "5A N=40: input cost {:.10} / {:.10}, max pg {:.2e} / {:.2e}, max iterations {} / {} (warm {} / {})",
         plain.input_cost,
         newton.input_cost,
         plain.max_pg,
         newton.max_pg,
         plain.max_iterations,
-        newton.max_iterations
+        newton.max_iterations,
+        plain.max_iterations_warm,
+        newton.max_iterations_warm
     );
     // A solve may stop a little above the tolerance when its cost no longer changes to
     // working precision; a stalled one stops orders of magnitude above it.
@@ -212,4 +221,13 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let rel = (plain.input_cost - newton.input_cost).abs() / plain.input_cost;
     assert!(rel < 1e-6, "relative difference {rel}");
     assert!(newton.bounded_ok);
+    // Warm-started Newton solves hold released inputs at their bounds until the free ones are
+    // nearly optimal: a few iterations instead of the default solver's tens (40 against 6).
+    assert!(
+        newton.max_iterations_warm <= 10
+            && 3 * newton.max_iterations_warm < plain.max_iterations_warm,
+        "warm iterations {} / {}",
+        plain.max_iterations_warm,
+        newton.max_iterations_warm
+    );
 }

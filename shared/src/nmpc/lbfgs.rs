@@ -88,6 +88,11 @@ impl Default for Settings {
     }
 }
 
+/// With [`LbfgsMemory::face_first`]: variables at a bound whose gradient points into the box
+/// are released once the projected gradient on the free variables is at most this fraction of
+/// theirs.
+const FACE_FIRST_RATIO: f64 = 0.1;
+
 /// Outcome of one run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LbfgsOutcome {
@@ -121,6 +126,9 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     pair_dots: [(f64, f64, f64); M],
     /// Whether no variable was active at the last [`Self::update_free`] (the mask is all ones).
     all_free: bool,
+    /// Release variables from their bounds only once the current face is nearly optimal
+    /// ([`FACE_FIRST_RATIO`]); set for warm-started solves with the Newton model.
+    pub(crate) face_first: bool,
     /// Index of the oldest pair and number of stored pairs.
     head: usize,
     len: usize,
@@ -143,6 +151,7 @@ impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
             rho: [0.0; M],
             pair_dots: [(0.0, 0.0, 0.0); M],
             all_free: false,
+            face_first: false,
             head: 0,
             len: 0,
         }
@@ -259,9 +268,37 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         }
     }
 
-    /// Mark free variables (1) and active/fixed ones (0) at the current iterate; records in
+    /// Mark free variables (1) and active/fixed ones (0) at the current iterate (a variable at a
+    /// bound is active when its gradient points out of the box; with [`Self::face_first`] also
+    /// when it points in while the rest is still far from optimal); records in
     /// [`Self::all_free`] whether nothing is active. Returns whether any variable is free.
     fn update_free(&mut self, lo: &Vector6<f64>, hi: &Vector6<f64>) -> bool {
+        // Projected-gradient magnitudes on the current face (variables off their bounds) and
+        // of the variables at a bound whose gradient points into the box.
+        let mut face = 0.0f64;
+        let mut binding = 0.0f64;
+        for i in 0..6 {
+            if lo[i] == f64::NEG_INFINITY && hi[i] == f64::INFINITY {
+                for gk in self.g.iter() {
+                    face = max_of(face, libm::fabs(gk[i]));
+                }
+            } else if lo[i] < hi[i] {
+                for k in 0..N {
+                    let x = self.x[k][i];
+                    let g = self.g[k][i];
+                    let m = libm::fabs(x - (x - g).max(lo[i]).min(hi[i]));
+                    if (x <= lo[i] && g < 0.0) || (x >= hi[i] && g > 0.0) {
+                        binding = max_of(binding, m);
+                    } else if x > lo[i] && x < hi[i] {
+                        face = max_of(face, m);
+                    }
+                }
+            }
+        }
+        // With `face_first`, stay on the face (keep those variables at their bounds) until its
+        // own projected gradient is small against theirs (Moré–Toraldo): the Newton steps then
+        // converge on a fixed free set instead of trading variables in and out every iteration.
+        let release = !self.face_first || face <= FACE_FIRST_RATIO * binding;
         let mut free_count = 0usize;
         for i in 0..6 {
             if lo[i] == f64::NEG_INFINITY && hi[i] == f64::INFINITY {
@@ -277,7 +314,10 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 for k in 0..N {
                     let x = self.x[k][i];
                     let g = self.g[k][i];
-                    let active = (x <= lo[i] && g > 0.0) || (x >= hi[i] && g < 0.0);
+                    let at_lo = x <= lo[i];
+                    let at_hi = x >= hi[i];
+                    let active =
+                        (at_lo && (g > 0.0 || !release)) || (at_hi && (g < 0.0 || !release));
                     self.free[k][i] = if active { 0.0 } else { 1.0 };
                     free_count += usize::from(!active);
                 }
@@ -479,6 +519,10 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                         lq = None;
                     }
                 }
+            }
+            if let Some(l) = lq.as_deref_mut() {
+                // A relinearised model follows the free set (`xt` is scratch here).
+                l.prepare(&self.free, &mut self.xt);
             }
             self.direction(lq.as_deref());
             let mut slope = dot(&self.g, &self.d);

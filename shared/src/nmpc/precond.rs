@@ -52,9 +52,26 @@ pub struct LqPreconditioner<const N: usize> {
     /// free when the gains are applied but was removed when they were built gets this diagonal
     /// scaling, decoupled from the rest, so that its direction is not zero.
     released: [Vector6<f64>; N],
+    /// The free mask of the last [`Self::rebuild_at`].
+    built_free: [Vector6<f64>; N],
+    /// Columns `H_F⁻¹e_j` (`H_F`: the model reduced to the build's free set) computed for
+    /// inputs `j = (stage, axis)` that turned active after the build, kept until the next
+    /// build: `cols[s]` belongs to `col_idx[s]`, `s < col_n`.
+    col_idx: [(usize, usize); SCHUR_MAX],
+    col_n: usize,
+    cols: [[Vector6<f64>; N]; SCHUR_MAX],
+    /// The columns of the inputs removed from the current free set ([`Self::prepare`]) and
+    /// the Cholesky factor (lower) of `M`, the inverse model restricted to them.
+    schur_slots: [usize; SCHUR_MAX],
+    schur_len: usize,
+    schur_chol: [[f64; SCHUR_MAX]; SCHUR_MAX],
     /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
     time_varying: bool,
 }
+
+/// Most inputs that may turn active after a rebuild and still be removed exactly (by a
+/// Schur-complement correction); beyond that they are only masked out.
+pub(crate) const SCHUR_MAX: usize = 8;
 
 impl<const N: usize> Default for LqPreconditioner<N> {
     fn default() -> Self {
@@ -67,6 +84,13 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             built_for: None,
             stage: [StageJacobians::default(); N],
             released: [Vector6::zeros(); N],
+            built_free: [Vector6::zeros(); N],
+            col_idx: [(0, 0); SCHUR_MAX],
+            col_n: 0,
+            cols: [[Vector6::zeros(); N]; SCHUR_MAX],
+            schur_slots: [0; SCHUR_MAX],
+            schur_len: 0,
+            schur_chol: [[0.0; SCHUR_MAX]; SCHUR_MAX],
             time_varying: false,
         }
     }
@@ -80,6 +104,7 @@ impl<const N: usize> LqPreconditioner<N> {
             return true;
         }
         self.time_varying = false;
+        self.schur_len = 0;
         self.built_for = None;
         let t = p.period;
         let c_hat = hat3(&p.gravity_ref);
@@ -139,6 +164,10 @@ impl<const N: usize> LqPreconditioner<N> {
         newton: bool,
     ) -> bool {
         self.built_for = None;
+        self.time_varying = false;
+        self.schur_len = 0;
+        self.col_n = 0;
+        self.built_free = *free;
         let t = p.period;
         let gravity = p.gravity != 0.0;
         for k in 0..N {
@@ -294,7 +323,97 @@ impl<const N: usize> LqPreconditioner<N> {
                 .any(|(r, f)| (0..6).any(|i| r[i] != 0.0 && f[i] != 0.0))
     }
 
-    /// `x ← free ⊙ H⁻¹ (free ⊙ x)`; `kappa` is scratch.
+    /// Prepare [`Self::apply`] for the free mask `free` after a [`Self::rebuild_at`]: inputs
+    /// free at the build and active now are removed from the model exactly, by the
+    /// Schur-complement update of active-set methods, `H_F'⁻¹ = [H_F⁻¹ − C M⁻¹ Cᵀ]_F'` with
+    /// `C = H_F⁻¹E` (one application per such input) and `M = EᵀH_F⁻¹E`. More than
+    /// [`SCHUR_MAX`] of them (or a numerically indefinite `M`): they are only masked out.
+    /// `kappa` is scratch.
+    // Triangular index ranges read as the factorisation they implement.
+    #[allow(clippy::needless_range_loop)]
+    pub(crate) fn prepare(&mut self, free: &[Vector6<f64>; N], kappa: &mut [Vector6<f64>; N]) {
+        if !self.time_varying {
+            return;
+        }
+        // The inputs to remove, in stage order.
+        let mut idx = [(0usize, 0usize); SCHUR_MAX];
+        let mut len = 0;
+        for (k, (built, now)) in self.built_free.iter().zip(free.iter()).enumerate() {
+            for i in 0..6 {
+                if built[i] != 0.0 && now[i] == 0.0 {
+                    if len == SCHUR_MAX {
+                        self.schur_len = 0;
+                        return;
+                    }
+                    idx[len] = (k, i);
+                    len += 1;
+                }
+            }
+        }
+        let current = self.schur_slots[..self.schur_len]
+            .iter()
+            .map(|&s| self.col_idx[s]);
+        if current.eq(idx[..len].iter().copied()) {
+            return;
+        }
+        self.schur_len = 0;
+        // A column per input, computed once per build; a cached column no longer needed makes
+        // room when the cache is full.
+        let mut slots = [0usize; SCHUR_MAX];
+        for (a, j) in idx[..len].iter().enumerate() {
+            let slot = match self.col_idx[..self.col_n].iter().position(|c| c == j) {
+                Some(s) => s,
+                None => {
+                    let s = if self.col_n < SCHUR_MAX {
+                        self.col_n += 1;
+                        self.col_n - 1
+                    } else {
+                        let Some(s) =
+                            (0..SCHUR_MAX).find(|s| !idx[..len].contains(&self.col_idx[*s]))
+                        else {
+                            return;
+                        };
+                        s
+                    };
+                    let mut col = [Vector6::zeros(); N];
+                    col[j.0][j.1] = 1.0;
+                    let built = self.built_free;
+                    self.apply_model(&built, &mut col, kappa, &mut [0.0; SCHUR_MAX]);
+                    self.cols[s] = col;
+                    self.col_idx[s] = *j;
+                    s
+                }
+            };
+            slots[a] = slot;
+        }
+        // M and its Cholesky factor.
+        let mut l = [[0.0f64; SCHUR_MAX]; SCHUR_MAX];
+        for a in 0..len {
+            for b in 0..=a {
+                let (kb, ib) = idx[b];
+                let mut v = self.cols[slots[a]][kb][ib];
+                for c in 0..b {
+                    v -= l[a][c] * l[b][c];
+                }
+                if a == b {
+                    if v.is_nan() || v <= 0.0 {
+                        return;
+                    }
+                    l[a][a] = libm::sqrt(v);
+                } else {
+                    l[a][b] = v / l[b][b];
+                }
+            }
+        }
+        self.schur_slots = slots;
+        self.schur_chol = l;
+        self.schur_len = len;
+    }
+
+    /// `x ← free ⊙ H⁻¹ (free ⊙ x)`; `kappa` is scratch. After a [`Self::rebuild_at`], `H` is
+    /// the model reduced to `free` as far as [`Self::prepare`] was called for it.
+    // Triangular index ranges read as the substitutions they implement.
+    #[allow(clippy::needless_range_loop)]
     pub(crate) fn apply(
         &self,
         free: &[Vector6<f64>; N],
@@ -302,55 +421,112 @@ impl<const N: usize> LqPreconditioner<N> {
         kappa: &mut [Vector6<f64>; N],
     ) {
         if self.time_varying {
-            let t = self.period;
-            // Backward sweep: p ← Aᵀp + AᵀPB κ.
-            let (mut pp, mut pv) = (Vector6::zeros(), Vector6::<f64>::zeros());
-            for k in (0..N).rev() {
-                let st = &self.stage[k];
-                let mut r = Vector6::zeros();
-                for i in 0..6 {
-                    r[i] = free[k][i] * x[k][i] - pv[i] * t;
-                }
-                let kap = self.s_inv[k] * r;
-                // Inputs removed at the build and free now: their own diagonal scaling.
-                kappa[k] = kap + self.released[k].component_mul(&free[k].component_mul(&x[k]));
-                let pvl = Vector3::new(pv[0], pv[1], pv[2]);
-                let mut npp = st.fp.transpose() * pp;
-                let mut npv = st.fv.transpose() * pp + pv;
-                let ge = st.ge.transpose() * pvl;
-                let gw = st.gw.transpose() * pvl;
-                for i in 0..3 {
-                    npp[3 + i] += ge[i];
-                    npv[3 + i] += gw[i];
-                }
-                let c = self.apb[k] * kap;
-                pp = npp + c.fixed_rows::<6>(0);
-                pv = npv + c.fixed_rows::<6>(6);
+            let len = self.schur_len;
+            let mut w = [0.0f64; SCHUR_MAX];
+            self.apply_model(free, x, kappa, &mut w);
+            if len == 0 {
+                return;
             }
-            // Forward sweep from the zero state: s ← A s + B u.
-            let (mut sp, mut sv) = (Vector6::<f64>::zeros(), Vector6::<f64>::zeros());
-            for k in 0..N {
-                let st = &self.stage[k];
-                let g = &self.gain[k];
-                let mut u =
-                    g.fixed_view::<6, 6>(0, 0) * sp + g.fixed_view::<6, 6>(0, 6) * sv + kappa[k];
-                for i in 0..6 {
-                    x[k][i] = free[k][i] * u[i];
-                    if self.released[k][i] != 0.0 {
-                        // Not part of the Riccati model: no effect on the states.
-                        u[i] = 0.0;
-                    }
+            // v = M⁻¹w (w: the model's output at the removed inputs), x −= C v on `free`.
+            let l = &self.schur_chol;
+            let mut v = [0.0f64; SCHUR_MAX];
+            for a in 0..len {
+                let mut s = w[a];
+                for c in 0..a {
+                    s -= l[a][c] * v[c];
                 }
-                let grav = st.ge * Vector3::new(sp[3], sp[4], sp[5])
-                    + st.gw * Vector3::new(sv[3], sv[4], sv[5]);
-                sp = st.fp * sp + st.fv * sv;
-                sv += u * t;
-                for i in 0..3 {
-                    sv[i] += grav[i];
+                v[a] = s / l[a][a];
+            }
+            for a in (0..len).rev() {
+                let mut s = v[a];
+                for c in a + 1..len {
+                    s -= l[c][a] * v[c];
+                }
+                v[a] = s / l[a][a];
+            }
+            for (va, &slot) in v[..len].iter().zip(self.schur_slots.iter()) {
+                let col = &self.cols[slot];
+                for k in 0..N {
+                    x[k] -= free[k].component_mul(&col[k]) * *va;
                 }
             }
             return;
         }
+        self.apply_reference(free, x, kappa);
+    }
+
+    /// The time-varying model of [`Self::rebuild_at`]: `x ← free ⊙ H_F⁻¹ (free ⊙ x)` plus the
+    /// diagonal scaling of released inputs; `w` receives the unmasked output at the inputs of
+    /// the Schur correction.
+    fn apply_model(
+        &self,
+        free: &[Vector6<f64>; N],
+        x: &mut [Vector6<f64>; N],
+        kappa: &mut [Vector6<f64>; N],
+        w: &mut [f64; SCHUR_MAX],
+    ) {
+        let t = self.period;
+        // Backward sweep: p ← Aᵀp + AᵀPB κ.
+        let (mut pp, mut pv) = (Vector6::zeros(), Vector6::<f64>::zeros());
+        for k in (0..N).rev() {
+            let st = &self.stage[k];
+            let mut r = Vector6::zeros();
+            for i in 0..6 {
+                r[i] = free[k][i] * x[k][i] - pv[i] * t;
+            }
+            let kap = self.s_inv[k] * r;
+            // Inputs removed at the build and free now: their own diagonal scaling.
+            kappa[k] = kap + self.released[k].component_mul(&free[k].component_mul(&x[k]));
+            let pvl = Vector3::new(pv[0], pv[1], pv[2]);
+            let mut npp = st.fp.transpose() * pp;
+            let mut npv = st.fv.transpose() * pp + pv;
+            let ge = st.ge.transpose() * pvl;
+            let gw = st.gw.transpose() * pvl;
+            for i in 0..3 {
+                npp[3 + i] += ge[i];
+                npv[3 + i] += gw[i];
+            }
+            let c = self.apb[k] * kap;
+            pp = npp + c.fixed_rows::<6>(0);
+            pv = npv + c.fixed_rows::<6>(6);
+        }
+        // Forward sweep from the zero state: s ← A s + B u.
+        let (mut sp, mut sv) = (Vector6::<f64>::zeros(), Vector6::<f64>::zeros());
+        for k in 0..N {
+            let st = &self.stage[k];
+            let g = &self.gain[k];
+            let mut u =
+                g.fixed_view::<6, 6>(0, 0) * sp + g.fixed_view::<6, 6>(0, 6) * sv + kappa[k];
+            for (wa, &slot) in w.iter_mut().zip(self.schur_slots[..self.schur_len].iter()) {
+                let (ka, ia) = self.col_idx[slot];
+                if ka == k {
+                    *wa = u[ia];
+                }
+            }
+            for i in 0..6 {
+                x[k][i] = free[k][i] * u[i];
+                if self.released[k][i] != 0.0 {
+                    // Not part of the Riccati model: no effect on the states.
+                    u[i] = 0.0;
+                }
+            }
+            let grav = st.ge * Vector3::new(sp[3], sp[4], sp[5])
+                + st.gw * Vector3::new(sv[3], sv[4], sv[5]);
+            sp = st.fp * sp + st.fv * sv;
+            sv += u * t;
+            for i in 0..3 {
+                sv[i] += grav[i];
+            }
+        }
+    }
+
+    /// The reference model of [`Self::ensure`]: `x ← free ⊙ H⁻¹ (free ⊙ x)`.
+    fn apply_reference(
+        &self,
+        free: &[Vector6<f64>; N],
+        x: &mut [Vector6<f64>; N],
+        kappa: &mut [Vector6<f64>; N],
+    ) {
         let t = self.period;
         let c = &self.c_hat;
         // Backward sweep: linear term p = [p_ψ; p_V] of the cost-to-go.
@@ -624,6 +800,85 @@ mod tests {
             let err = unit_error(&col, 1, 3);
             assert!(err > 1e-3, "G {g}: Gauss–Newton error {err}");
         }
+    }
+
+    /// Inputs free at the rebuild that turn active later: after [`LqPreconditioner::prepare`]
+    /// the model is the exact inverse of the Hessian reduced to the smaller free set (the
+    /// Schur-complement update), where masking alone is not; the cached columns serve any
+    /// later subset, and more removals than [`SCHUR_MAX`] fall back to masking.
+    #[test]
+    fn prepare_reduces_the_rebuilt_model_to_a_smaller_free_set() {
+        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
+        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
+        let qu = Matrix6::identity() * 0.7;
+        let p = Problem::new(0.1, 9.8, &qp, &qv, &qu)
+            .unwrap()
+            .with_reference_attitude(&rot_x(0.3))
+            .unwrap();
+        let x0 = State {
+            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
+            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
+        };
+        let mut u0 = [p.input_reference(); N];
+        for (k, uk) in u0.iter_mut().enumerate() {
+            let s = k as f64;
+            *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
+        }
+        let mut ro = Rollout::<N>::default();
+        ro.run(&p, &x0, &u0).unwrap();
+        let mut built = [Vector6::repeat(1.0); N];
+        built[2][1] = 0.0;
+        let mut pre = LqPreconditioner::<N>::default();
+        assert!(pre.rebuild_at(&p, &ro, &built, true));
+        let mut kappa = [Vector6::zeros(); N];
+        let worst = |pre: &LqPreconditioner<N>, free: &[Vector6<f64>; N]| {
+            let mut kappa = [Vector6::zeros(); N];
+            let mut worst = 0.0f64;
+            for k in 0..N {
+                for i in (0..6).filter(|&i| free[k][i] == 1.0) {
+                    let mut col = hessian_column(&p, &x0, &u0, k, i);
+                    pre.apply(free, &mut col, &mut kappa);
+                    worst = worst.max(unit_error(&col, k, i));
+                }
+            }
+            worst
+        };
+        let mut smaller = built;
+        for (k, i) in [(1, 3), (4, 0), (6, 5), (N - 1, 2)] {
+            smaller[k][i] = 0.0;
+        }
+        // Masking alone is not the reduced inverse.
+        let masked = worst(&pre, &smaller);
+        assert!(masked > 1e-3, "masked: {masked}");
+        pre.prepare(&smaller, &mut kappa);
+        let err = worst(&pre, &smaller);
+        assert!(err < 1e-5, "after prepare: {err}");
+        // A subset of the cached columns, then a set that needs new ones (and evicts).
+        let mut fewer = built;
+        fewer[4][0] = 0.0;
+        pre.prepare(&fewer, &mut kappa);
+        assert!(worst(&pre, &fewer) < 1e-5);
+        let mut other = smaller;
+        for (k, i) in [(0, 0), (3, 4), (5, 1), (7, 0), (2, 3)] {
+            other[k][i] = 0.0;
+        }
+        // Eight removals, five of them new: one cached column, (1, 3), is evicted.
+        other[1][3] = 1.0;
+        pre.prepare(&other, &mut kappa);
+        assert!(worst(&pre, &other) < 1e-5);
+        // Beyond SCHUR_MAX removals: masking, finite.
+        let mut many = built;
+        for k in 0..N {
+            many[k][0] = 0.0;
+            many[k][4] = 0.0;
+        }
+        pre.prepare(&many, &mut kappa);
+        let mut x = [Vector6::repeat(1.0); N];
+        pre.apply(&many, &mut x, &mut kappa);
+        assert!(x.iter().all(|v| v.iter().all(|c| c.is_finite())));
+        // Back to the build's own free set: no correction.
+        pre.prepare(&built, &mut kappa);
+        assert!(worst(&pre, &built) < 1e-5);
     }
 
     /// Inputs removed at the rebuild (active then) that are free when the gains are applied

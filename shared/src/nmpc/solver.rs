@@ -179,6 +179,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     }
 
     fn start(&mut self, problem: &Problem, settings: &Settings) -> bool {
+        self.lbfgs.face_first = settings.relinearize && self.warm;
         if !self.warm {
             let r = problem.project(&problem.input_ref);
             self.u = [r; N];
