@@ -868,9 +868,9 @@ mod tests {
         assert!(worst(&pre, &other) < 1e-5);
         // Beyond SCHUR_MAX removals: masking, finite.
         let mut many = built;
-        for k in 0..N {
-            many[k][0] = 0.0;
-            many[k][4] = 0.0;
+        for m in many.iter_mut() {
+            m[0] = 0.0;
+            m[4] = 0.0;
         }
         pre.prepare(&many, &mut kappa);
         let mut x = [Vector6::repeat(1.0); N];
