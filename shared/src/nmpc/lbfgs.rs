@@ -69,8 +69,10 @@ pub struct Settings {
     /// reduced to the free inputs; Gauss–Newton where that is not positive definite, the
     /// reference linearisation where neither is usable). A rebuild per solve that iterates:
     /// iterations drop to 1–3 in the transient of 5B (quadratic convergence) at the price of
-    /// the rebuild (about 0.4 M instructions at N = 20). Rebuilt once more in a solve when an
-    /// input that was at a bound at the first rebuild leaves it. Off by default.
+    /// the rebuild (about 0.4 M instructions at N = 20). The model follows the free set: inputs
+    /// that turn active are removed exactly (Schur-complement update), one that leaves its
+    /// bound triggers one more rebuild, and warm-started solves release inputs only once the
+    /// free ones are nearly optimal. Off by default.
     pub relinearize: bool,
 }
 
