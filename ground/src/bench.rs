@@ -136,6 +136,8 @@ pub struct RunStats {
     pub first_iterations: u32,
     /// Periods whose solve did not report convergence.
     pub not_converged: usize,
+    /// Largest projected-gradient norm of a period that reported convergence.
+    pub max_converged_pg: f64,
     /// `Σ‖u⊙_0 − u_term⊙‖²` over the run (the solution-quality check).
     pub input_cost: f64,
 }
@@ -153,6 +155,7 @@ impl RunStats {
             evaluations_mean: rest.iter().map(|q| f64::from(q.evaluations)).sum::<f64>() / count,
             first_iterations: res.periods.first().map_or(0, |q| q.iterations),
             not_converged: res.not_converged,
+            max_converged_pg: res.max_converged_pg,
             input_cost: res.input_cost,
         }
     }
@@ -289,6 +292,7 @@ pub fn rows_json(rows: &[TableRow]) -> Value {
                 "evaluations": f.evaluations_mean,
                 "first_iterations": f.first_iterations,
                 "not_converged": f.not_converged,
+                "max_converged_pg": f.max_converged_pg,
                 "input_cost": f.input_cost,
                 "baseline_min_s": json_num(b.times.min),
                 "baseline_median_s": json_num(b.times.median),
@@ -296,6 +300,7 @@ pub fn rows_json(rows: &[TableRow]) -> Value {
                 "baseline_first_s": json_num(Some(b.times.first)),
                 "baseline_iterations": b.iterations_mean,
                 "baseline_not_converged": b.not_converged,
+                "baseline_max_converged_pg": b.max_converged_pg,
                 "baseline_input_cost": b.input_cost,
                 "ratio": json_num(Some(r.ratio())),
                 "input_cost_rel_diff": json_num(Some(r.input_cost_rel_diff())),
@@ -370,9 +375,13 @@ pub fn write_table(rows: &[TableRow], out: &mut dyn Write) -> std::io::Result<()
         .iter()
         .map(|r| r.flight.not_converged + r.baseline.not_converged)
         .sum();
+    let max_pg = rows
+        .iter()
+        .map(|r| r.flight.max_converged_pg.max(r.baseline.max_converged_pg))
+        .fold(0.0f64, f64::max);
     writeln!(
         out,
-        "ratio: seed-faithful median / flight median; cost diff: relative difference of the closed-loop input costs Σ‖u⊙_0 − u_term⊙‖²; unconverged solves: {unconverged}"
+        "ratio: seed-faithful median / flight median; cost diff: relative difference of the closed-loop input costs Σ‖u⊙_0 − u_term⊙‖²; unconverged solves: {unconverged}; largest projected gradient of a converged solve: {max_pg:.1e}"
     )?;
     Ok(())
 }

@@ -471,6 +471,8 @@ pub struct Period {
     pub evaluations: u32,
     /// Why the solver stopped.
     pub status: SolveStatus,
+    /// `‖u − P(u − ∇J)‖_∞` at the returned inputs.
+    pub projected_gradient_norm: f64,
 }
 
 /// A closed-loop run with the model as plant.
@@ -487,6 +489,10 @@ pub struct LoopResult {
     pub max_bound_excess: Option<f64>,
     /// Periods whose solve did not report convergence.
     pub not_converged: usize,
+    /// Largest projected-gradient norm at which a period's solve reported convergence (a
+    /// solve may stop a little above the tolerance when its cost no longer changes to working
+    /// precision; far above it means it stalled).
+    pub max_converged_pg: f64,
 }
 
 /// The problem and initial state of a scenario at period `t` (s): unit weights; 5A without
@@ -581,6 +587,7 @@ pub fn run_closed_loop<const N: usize>(
     let mut input_cost = 0.0;
     let mut max_bound_excess: Option<f64> = None;
     let mut not_converged = 0;
+    let mut max_converged_pg = 0.0f64;
     for _ in 0..steps {
         ws.shift(p, ShiftFill::RepeatLast);
         if repeats > 1 {
@@ -601,7 +608,9 @@ pub fn run_closed_loop<const N: usize>(
         let Some(r) = report else {
             unreachable!("at least one solve per period")
         };
-        if r.status != SolveStatus::Converged {
+        if r.status == SolveStatus::Converged {
+            max_converged_pg = max_converged_pg.max(r.projected_gradient_norm);
+        } else {
             not_converged += 1;
         }
         let u = ws.first_input();
@@ -623,6 +632,7 @@ pub fn run_closed_loop<const N: usize>(
             iterations: r.iterations,
             evaluations: r.evaluations,
             status: r.status,
+            projected_gradient_norm: r.projected_gradient_norm,
         });
         x = model_step(p, &x, &u).map_err(|e| nmpc_err("plant step", e))?;
     }
@@ -632,6 +642,7 @@ pub fn run_closed_loop<const N: usize>(
         input_cost,
         max_bound_excess,
         not_converged,
+        max_converged_pg,
     })
 }
 
@@ -785,6 +796,7 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             "max_bound_excess": res.max_bound_excess,
             "converged_step": converged_step,
             "not_converged": res.not_converged,
+            "max_converged_pg": res.max_converged_pg,
             "solve_s": solve_s,
             "iterations_mean": iterations_mean,
             "plots": plots_json,
@@ -807,6 +819,11 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             None => writeln!(out, "|psi| < 1e-2: not reached")?,
         }
         writeln!(out, "not converged periods: {}", res.not_converged)?;
+        writeln!(
+            out,
+            "max_converged_pg: {:.3e} (largest projected gradient of a converged period)",
+            res.max_converged_pg
+        )?;
         writeln!(
             out,
             "solve_ms: first {} | min {} median {} mean {} max {}",

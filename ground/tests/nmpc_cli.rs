@@ -141,6 +141,29 @@ fn closed_loop_5a_and_5b_converge_and_write_csv() {
     ]);
     assert!(v["final_psi_norm"].as_f64().unwrap() < 1e-2);
     assert!(v["max_bound_excess"].as_f64().unwrap() < 0.1);
+    // Every period converged to the default tolerance (1e-6), up to a flat-cost stop.
+    assert_eq!(v["not_converged"], 0);
+    let pg = v["max_converged_pg"].as_f64().unwrap();
+    assert!(pg > 0.0 && pg < 1e-5, "{pg}");
+    // Also in the Newton configuration, where inputs leave their bounds within a solve.
+    let nv = json(&[
+        "nmpc",
+        "closed-loop",
+        "--scenario",
+        "5a",
+        "--n",
+        "40",
+        "--t",
+        "0.1",
+        "--steps",
+        "60",
+        "--solver",
+        "newton",
+        "--json",
+    ]);
+    assert_eq!(nv["not_converged"], 0);
+    let pg = nv["max_converged_pg"].as_f64().unwrap();
+    assert!(pg > 0.0 && pg < 1e-5, "Newton: {pg}");
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 401);
     assert!(text.starts_with("k,time_s,px"));
@@ -223,6 +246,10 @@ fn bench_nmpc_prints_the_seven_settings_of_table_5_1() {
         assert!(ratio.is_finite() && ratio > 0.0, "{r}");
         assert!((ratio - f("baseline_median_s") / median).abs() <= 1e-9 * ratio);
         assert!(f("iterations") >= 0.0 && f("first_s") > 0.0);
+        assert!(
+            f("max_converged_pg") < 1e-5 && f("baseline_max_converged_pg") < 1e-5,
+            "{r}"
+        );
         assert_eq!(r["periods"], 2);
     }
     assert!(v["workspace_bytes"]["n20"].as_u64().unwrap() > 0);
