@@ -275,24 +275,26 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     /// when it points in while the rest is still far from optimal); records in
     /// [`Self::all_free`] whether nothing is active. Returns whether any variable is free.
     fn update_free(&mut self, lo: &Vector6<f64>, hi: &Vector6<f64>) -> bool {
-        // Projected-gradient magnitudes on the current face (variables off their bounds) and
-        // of the variables at a bound whose gradient points into the box.
+        // With `face_first`: projected-gradient magnitudes on the current face (variables off
+        // their bounds) and of the variables at a bound whose gradient points into the box.
         let mut face = 0.0f64;
         let mut binding = 0.0f64;
-        for i in 0..6 {
-            if lo[i] == f64::NEG_INFINITY && hi[i] == f64::INFINITY {
-                for gk in self.g.iter() {
-                    face = max_of(face, libm::fabs(gk[i]));
-                }
-            } else if lo[i] < hi[i] {
-                for k in 0..N {
-                    let x = self.x[k][i];
-                    let g = self.g[k][i];
-                    let m = libm::fabs(x - (x - g).max(lo[i]).min(hi[i]));
-                    if (x <= lo[i] && g < 0.0) || (x >= hi[i] && g > 0.0) {
-                        binding = max_of(binding, m);
-                    } else if x > lo[i] && x < hi[i] {
-                        face = max_of(face, m);
+        if self.face_first {
+            for i in 0..6 {
+                if lo[i] == f64::NEG_INFINITY && hi[i] == f64::INFINITY {
+                    for gk in self.g.iter() {
+                        face = max_of(face, libm::fabs(gk[i]));
+                    }
+                } else if lo[i] < hi[i] {
+                    for k in 0..N {
+                        let x = self.x[k][i];
+                        let g = self.g[k][i];
+                        let m = libm::fabs(x - (x - g).max(lo[i]).min(hi[i]));
+                        if (x <= lo[i] && g < 0.0) || (x >= hi[i] && g > 0.0) {
+                            binding = max_of(binding, m);
+                        } else if x > lo[i] && x < hi[i] {
+                            face = max_of(face, m);
+                        }
                     }
                 }
             }

@@ -47,14 +47,13 @@ pub struct LqPreconditioner<const N: usize> {
     built_for: Option<Problem>,
     /// Stage Jacobians of the linearisation along the last [`Self::rebuild_at`].
     stage: [StageJacobians; N],
-    /// Per stage and input: `1/S_k,ii` for the inputs removed from the Riccati steps of the
-    /// last [`Self::rebuild_at`] (active at its mask), zero for the others. An input that is
+    /// Per stage and input: `1/S_k,ii > 0` for the inputs removed from the Riccati steps of the
+    /// last [`Self::rebuild_at`] (active at its mask), zero for the others (so also the
+    /// build's free mask). An input that is
     /// free when the gains are applied but was removed when they were built gets this diagonal
     /// scaling, decoupled from the rest, so that its direction is not zero.
     released: [Vector6<f64>; N],
-    /// The free mask of the last [`Self::rebuild_at`].
-    built_free: [Vector6<f64>; N],
-    /// Columns `H_F⁻¹e_j` (`H_F`: the model reduced to the build's free set) computed for
+    /// Columns `H_F⁻¹e_j` (`H_F`: the model reduced to the build's free set `F`) computed for
     /// inputs `j = (stage, axis)` that turned active after the build, kept until the next
     /// build: `cols[s]` belongs to `col_idx[s]`, `s < col_n`.
     col_idx: [(usize, usize); SCHUR_MAX],
@@ -84,7 +83,6 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             built_for: None,
             stage: [StageJacobians::default(); N],
             released: [Vector6::zeros(); N],
-            built_free: [Vector6::zeros(); N],
             col_idx: [(0, 0); SCHUR_MAX],
             col_n: 0,
             cols: [[Vector6::zeros(); N]; SCHUR_MAX],
@@ -167,7 +165,6 @@ impl<const N: usize> LqPreconditioner<N> {
         self.time_varying = false;
         self.schur_len = 0;
         self.col_n = 0;
-        self.built_free = *free;
         let t = p.period;
         let gravity = p.gravity != 0.0;
         for k in 0..N {
@@ -224,7 +221,12 @@ impl<const N: usize> LqPreconditioner<N> {
             };
             for i in 0..6 {
                 self.released[k][i] = if free_k[i] == 0.0 {
-                    1.0 / s_full[i][i]
+                    // Positive for every removed input: also the record of the build's mask.
+                    let sii = s_full[i][i];
+                    if !(sii > 0.0 && sii.is_finite()) {
+                        return false;
+                    }
+                    1.0 / sii
                 } else {
                     0.0
                 };
@@ -338,9 +340,9 @@ impl<const N: usize> LqPreconditioner<N> {
         // The inputs to remove, in stage order.
         let mut idx = [(0usize, 0usize); SCHUR_MAX];
         let mut len = 0;
-        for (k, (built, now)) in self.built_free.iter().zip(free.iter()).enumerate() {
+        for (k, (removed, now)) in self.released.iter().zip(free.iter()).enumerate() {
             for i in 0..6 {
-                if built[i] != 0.0 && now[i] == 0.0 {
+                if removed[i] == 0.0 && now[i] == 0.0 {
                     if len == SCHUR_MAX {
                         self.schur_len = 0;
                         return;
@@ -377,7 +379,9 @@ impl<const N: usize> LqPreconditioner<N> {
                     };
                     let mut col = [Vector6::zeros(); N];
                     col[j.0][j.1] = 1.0;
-                    let built = self.built_free;
+                    let built = self
+                        .released
+                        .map(|r| r.map(|v| if v == 0.0 { 1.0 } else { 0.0 }));
                     self.apply_model(&built, &mut col, kappa, &mut [0.0; SCHUR_MAX]);
                     self.cols[s] = col;
                     self.col_idx[s] = *j;
