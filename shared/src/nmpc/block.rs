@@ -25,7 +25,7 @@ pub(crate) fn from_matrix(m: &nalgebra::Matrix6<f64>) -> Block {
 }
 
 /// To a column-major nalgebra matrix.
-#[inline(always)]
+#[cfg(test)]
 pub(crate) fn to_matrix(b: &Block) -> nalgebra::Matrix6<f64> {
     let mut m = nalgebra::Matrix6::zeros();
     for (c, col) in m.as_mut_slice().chunks_exact_mut(6).enumerate() {
@@ -65,29 +65,142 @@ pub(crate) fn tr_mul_add(c: &mut Block, a: &Block, b: &Block) {
     }
 }
 
+/// `c += x·F` for `F` a Cayley-step Jacobian block (`∂ψ⊙'/∂ψ⊙` or `∂ψ⊙'/∂V⊙`), whose
+/// lower-left 3×3 is zero (`η'` depends on neither `ξ` nor `v`).
+#[inline(always)]
+pub(crate) fn mul_add_f(c: &mut Block, x: &Block, f: &Block) {
+    for (ci, xi) in c.iter_mut().zip(x.iter()) {
+        let mut row = *ci;
+        for l in 0..3 {
+            for j in 0..6 {
+                row[j] += xi[l] * f[l][j];
+            }
+        }
+        for l in 3..6 {
+            for j in 3..6 {
+                row[j] += xi[l] * f[l][j];
+            }
+        }
+        *ci = row;
+    }
+}
+
+/// `c += Fᵀ·x` for `F` as in [`mul_add_f`].
+#[inline(always)]
+pub(crate) fn f_tr_mul_add(c: &mut Block, f: &Block, x: &Block) {
+    // F[k][i] = 0 for k ≥ 3 and i < 3.
+    for i in 0..3 {
+        let mut row = c[i];
+        for k in 0..3 {
+            let fki = f[k][i];
+            for j in 0..6 {
+                row[j] += fki * x[k][j];
+            }
+        }
+        c[i] = row;
+    }
+    for i in 3..6 {
+        let mut row = c[i];
+        for k in 0..6 {
+            let fki = f[k][i];
+            for j in 0..6 {
+                row[j] += fki * x[k][j];
+            }
+        }
+        c[i] = row;
+    }
+}
+
+/// The lower triangle set from the upper one (a symmetric sum formed in full, made exactly
+/// symmetric).
+#[inline(always)]
+pub(crate) fn mirror_upper(c: &mut Block) {
+    for i in 1..6 {
+        for j in 0..i {
+            c[i][j] = c[j][i];
+        }
+    }
+}
+
+/// `aᵀ`.
+#[inline(always)]
+pub(crate) fn transpose(a: &Block) -> Block {
+    let mut t = ZERO;
+    for i in 0..6 {
+        for j in 0..6 {
+            t[j][i] = a[i][j];
+        }
+    }
+    t
+}
+
+/// `a·v`.
+#[inline(always)]
+pub(crate) fn mat_vec(a: &Block, v: &[f64; 6]) -> [f64; 6] {
+    let mut out = [0.0; 6];
+    for (o, ai) in out.iter_mut().zip(a.iter()) {
+        let mut s = 0.0;
+        for j in 0..6 {
+            s += ai[j] * v[j];
+        }
+        *o = s;
+    }
+    out
+}
+
+/// `out += aᵀ·v`.
+#[inline(always)]
+pub(crate) fn tr_mat_vec_add(out: &mut [f64; 6], a: &Block, v: &[f64; 6]) {
+    let mut o = *out;
+    for (ai, vi) in a.iter().zip(v.iter()) {
+        for (oj, aij) in o.iter_mut().zip(ai.iter()) {
+            *oj += aij * vi;
+        }
+    }
+    *out = o;
+}
+
+/// Whether the sum of every entry of the blocks is finite: a NaN or infinite entry makes it
+/// non-finite (so does an overflowing sum of huge entries, which is as unusable).
+#[inline(always)]
+pub(crate) fn sum_is_finite(blocks: &[&Block]) -> bool {
+    let mut s = 0.0;
+    for b in blocks {
+        for row in b.iter() {
+            for v in row {
+                s += v;
+            }
+        }
+    }
+    s.is_finite()
+}
+
 /// `c += x·G` for `G` the block with the 3×3 `g` at rows 0..3, columns 3..6.
 #[inline(always)]
 pub(crate) fn mul_g_add(c: &mut Block, x: &Block, g: &[[f64; 3]; 3]) {
-    for i in 0..6 {
+    for (ci, xi) in c.iter_mut().zip(x.iter()) {
+        let mut tail = [ci[3], ci[4], ci[5]];
         for l in 0..3 {
-            let xil = x[i][l];
             for j in 0..3 {
-                c[i][3 + j] += xil * g[l][j];
+                tail[j] += xi[l] * g[l][j];
             }
         }
+        ci[3..].copy_from_slice(&tail);
     }
 }
 
 /// `c += Gᵀ·x` for `G` as in [`mul_g_add`].
 #[inline(always)]
 pub(crate) fn g_tr_mul_add(c: &mut Block, g: &[[f64; 3]; 3], x: &Block) {
-    for l in 0..3 {
-        for i in 0..3 {
+    for i in 0..3 {
+        let mut row = c[3 + i];
+        for l in 0..3 {
             let gli = g[l][i];
             for j in 0..6 {
-                c[3 + i][j] += gli * x[l][j];
+                row[j] += gli * x[l][j];
             }
         }
+        c[3 + i] = row;
     }
 }
 
@@ -192,12 +305,6 @@ pub(crate) fn reduced_spd_inverse(s: &Block, free: &[f64; 6]) -> Option<Block> {
         }
     }
     Some(inv)
-}
-
-/// Whether every entry is finite.
-#[inline(always)]
-pub(crate) fn is_finite(a: &Block) -> bool {
-    a.iter().all(|r| r.iter().all(|v| v.is_finite()))
 }
 
 #[cfg(test)]

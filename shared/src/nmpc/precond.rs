@@ -11,7 +11,7 @@
 
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
-use super::block;
+use super::block::{self, Block};
 use super::model::{gravity_vjp, stage_costate, Rollout};
 use super::problem::Problem;
 use crate::lie::step::{cay_step_jacobians, cay_step_vjp, cay_step_vjp_hessian, StepHessian};
@@ -19,28 +19,28 @@ use crate::lie::twist::TwistMap;
 use crate::lie::{cay_so3_transpose_act, hat3};
 
 type Mat12 = SMatrix<f64, 12, 12>;
-type Mat6x12 = SMatrix<f64, 6, 12>;
 type Mat12x6 = SMatrix<f64, 12, 6>;
 
 /// The state Jacobian of one stage, `A = [[F_ψ, F_V], [G_ψ, I + G_V]]`: the Cayley step's
 /// Jacobians and the gravity blocks `T·∂u_grav/∂η⊙`, `T·∂u_grav/∂ω⊙` (rows `v`).
 #[derive(Debug, Clone, Copy, Default)]
 struct StageJacobians {
-    fp: Matrix6<f64>,
-    fv: Matrix6<f64>,
-    ge: Matrix3<f64>,
-    gw: Matrix3<f64>,
+    fp: Block,
+    fv: Block,
+    ge: [[f64; 3]; 3],
+    gw: [[f64; 3]; 3],
 }
 
 /// Riccati gains of the linearised problem for horizon `N`.
 #[derive(Debug, Clone, Copy)]
 pub struct LqPreconditioner<const N: usize> {
-    /// Feedback gains `K_k` (6×12).
-    gain: [Mat6x12; N],
+    /// Transposed feedback gains `[K_ψᵀ, K_Vᵀ]` of `K_k = [K_ψ, K_V]` (6×12), so that the
+    /// sweeps of [`Self::apply`] run over rows.
+    gain_t: [[Block; 2]; N],
     /// `S_k⁻¹ = (Q_u + BᵀP_{k+1}B)⁻¹`.
-    s_inv: [Matrix6<f64>; N],
-    /// `AᵀP_{k+1}B` (12×6).
-    apb: [Mat12x6; N],
+    s_inv: [Block; N],
+    /// `Y_k = BᵀP_{k+1}A_k = [Y_ψ, Y_V]` (6×12 as two 6×6 blocks).
+    bpa: [[Block; 2]; N],
     period: f64,
     c_hat: Matrix3<f64>,
     /// The problem the gains were computed for (`None`: not built or not usable).
@@ -75,9 +75,9 @@ pub(crate) const SCHUR_MAX: usize = 8;
 impl<const N: usize> Default for LqPreconditioner<N> {
     fn default() -> Self {
         LqPreconditioner {
-            gain: [Mat6x12::zeros(); N],
-            s_inv: [Matrix6::zeros(); N],
-            apb: [Mat12x6::zeros(); N],
+            gain_t: [[block::ZERO; 2]; N],
+            s_inv: [block::ZERO; N],
+            bpa: [[block::ZERO; 2]; N],
             period: 0.0,
             c_hat: Matrix3::zeros(),
             built_for: None,
@@ -132,14 +132,21 @@ impl<const N: usize> LqPreconditioner<N> {
                 next += q;
             }
             pm = (next + next.transpose()) * 0.5;
-            self.gain[k] = gain;
-            self.s_inv[k] = s_inv;
-            self.apb[k] = apb;
-        }
-        let finite = self.gain.iter().all(|g| g.iter().all(|c| c.is_finite()))
-            && self.s_inv.iter().all(|g| g.iter().all(|c| c.is_finite()));
-        if !finite {
-            return false;
+            let (g1, g2) = (gain.fixed_view::<6, 6>(0, 0), gain.fixed_view::<6, 6>(0, 6));
+            let (y1, y2) = (apb.fixed_view::<6, 6>(0, 0), apb.fixed_view::<6, 6>(6, 0));
+            self.gain_t[k] = [
+                block::from_matrix(&g1.transpose()),
+                block::from_matrix(&g2.transpose()),
+            ];
+            self.s_inv[k] = block::from_matrix(&s_inv);
+            self.bpa[k] = [
+                block::from_matrix(&y1.transpose()),
+                block::from_matrix(&y2.transpose()),
+            ];
+            let [g1, g2] = &self.gain_t[k];
+            if !block::sum_is_finite(&[g1, g2, &self.s_inv[k]]) {
+                return false;
+            }
         }
         self.period = t;
         self.c_hat = c_hat;
@@ -172,17 +179,17 @@ impl<const N: usize> LqPreconditioner<N> {
                 return false;
             };
             let st = &mut self.stage[k];
-            st.fp = fp;
-            st.fv = fv;
+            st.fp = block::from_matrix(&fp);
+            st.fv = block::from_matrix(&fv);
             if gravity {
                 let map = &ro.maps[k];
                 let eta = Vector3::new(ro.psi[k][3], ro.psi[k][4], ro.psi[k][5]);
                 let (r, dr) = cay_so3_transpose_act(&eta, &p.gravity_ref);
-                st.ge = map.linear_matrix() * dr * t;
-                st.gw = map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t;
+                st.ge = mat3(&(map.linear_matrix() * dr * t));
+                st.gw = mat3(&(map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t));
             } else {
-                st.ge = Matrix3::zeros();
-                st.gw = Matrix3::zeros();
+                st.ge = [[0.0; 3]; 3];
+                st.gw = [[0.0; 3]; 3];
             }
         }
         let qp = block::from_matrix(&p.q_pose.matrix());
@@ -196,23 +203,21 @@ impl<const N: usize> LqPreconditioner<N> {
         let (mut p11, mut p12, mut p22) = (qp, block::ZERO, qv);
         for k in (0..N).rev() {
             let st = &self.stage[k];
-            let fp = block::from_matrix(&st.fp);
-            let fv = block::from_matrix(&st.fv);
-            let ge = mat3(&st.ge);
-            let gw = mat3(&st.gw);
+            let (fp, fv, ge, gw) = (&st.fp, &st.fv, &st.ge, &st.gw);
+            let p21 = block::transpose(&p12);
             // M = P A, A = [[F_ψ, F_V], [G_ψ, I + G_V]] (G_ψ, G_V: the gravity blocks).
             let mut m11 = block::ZERO;
-            block::mul_add(&mut m11, &p11, &fp);
-            block::mul_g_add(&mut m11, &p12, &ge);
+            block::mul_add_f(&mut m11, &p11, fp);
+            block::mul_g_add(&mut m11, &p12, ge);
             let mut m12 = p12;
-            block::mul_add(&mut m12, &p11, &fv);
-            block::mul_g_add(&mut m12, &p12, &gw);
+            block::mul_add_f(&mut m12, &p11, fv);
+            block::mul_g_add(&mut m12, &p12, gw);
             let mut m21 = block::ZERO;
-            block::tr_mul_add(&mut m21, &p12, &fp);
-            block::mul_g_add(&mut m21, &p22, &ge);
+            block::mul_add_f(&mut m21, &p21, fp);
+            block::mul_g_add(&mut m21, &p22, ge);
             let mut m22 = p22;
-            block::tr_mul_add(&mut m22, &p12, &fv);
-            block::mul_g_add(&mut m22, &p22, &gw);
+            block::mul_add_f(&mut m22, &p21, fv);
+            block::mul_g_add(&mut m22, &p22, gw);
             // S = Q_u + BᵀPB with B = [0; T I], reduced to the free inputs.
             let s_full = block::symmetric(&block::add(&r, &block::scale(&p22, t2)));
             let free_k: [f64; 6] = free[k].into();
@@ -231,43 +236,38 @@ impl<const N: usize> LqPreconditioner<N> {
                     0.0
                 };
             }
-            // BᵀPA = T [M21, M22]; gains K = −S⁻¹BᵀPA.
+            // Y = BᵀPA = T [M21, M22]; gains K = −S⁻¹Y, formed transposed: Kᵀ = −YᵀS⁻¹
+            // (S⁻¹ is symmetric).
             let y1 = block::scale(&m21, t);
             let y2 = block::scale(&m22, t);
             let minus_s_inv = block::scale(&s_inv, -1.0);
             let mut g1 = block::ZERO;
-            block::mul_add(&mut g1, &minus_s_inv, &y1);
+            block::tr_mul_add(&mut g1, &y1, &minus_s_inv);
             let mut g2 = block::ZERO;
-            block::mul_add(&mut g2, &minus_s_inv, &y2);
-            self.gain[k]
-                .fixed_view_mut::<6, 6>(0, 0)
-                .copy_from(&block::to_matrix(&g1));
-            self.gain[k]
-                .fixed_view_mut::<6, 6>(0, 6)
-                .copy_from(&block::to_matrix(&g2));
-            self.s_inv[k] = block::to_matrix(&s_inv);
-            self.apb[k]
-                .fixed_view_mut::<6, 6>(0, 0)
-                .copy_from(&block::to_matrix(&y1).transpose());
-            self.apb[k]
-                .fixed_view_mut::<6, 6>(6, 0)
-                .copy_from(&block::to_matrix(&y2).transpose());
+            block::tr_mul_add(&mut g2, &y2, &minus_s_inv);
+            // A non-finite Jacobian, co-state or cost-to-go reaches the gains.
+            if !block::sum_is_finite(&[&g1, &g2, &s_inv]) {
+                return false;
+            }
+            self.gain_t[k] = [g1, g2];
+            self.s_inv[k] = s_inv;
+            self.bpa[k] = [y1, y2];
             if k == 0 {
                 break;
             }
-            // P_k = Q + H_k + AᵀPA + (BᵀPA)ᵀK.
+            // P_k = Q + H_k + AᵀPA + YᵀK (YᵀK = KᵀY).
             let mut n11 = qp;
-            block::tr_mul_add(&mut n11, &fp, &m11);
-            block::g_tr_mul_add(&mut n11, &ge, &m21);
-            block::tr_mul_add(&mut n11, &y1, &g1);
+            block::f_tr_mul_add(&mut n11, fp, &m11);
+            block::g_tr_mul_add(&mut n11, ge, &m21);
+            block::mul_add(&mut n11, &g1, &y1);
             let mut n12 = block::ZERO;
-            block::tr_mul_add(&mut n12, &fp, &m12);
-            block::g_tr_mul_add(&mut n12, &ge, &m22);
-            block::tr_mul_add(&mut n12, &y1, &g2);
+            block::f_tr_mul_add(&mut n12, fp, &m12);
+            block::g_tr_mul_add(&mut n12, ge, &m22);
+            block::mul_add(&mut n12, &g1, &y2);
             let mut n22 = block::add(&qv, &m22);
-            block::tr_mul_add(&mut n22, &fv, &m12);
-            block::g_tr_mul_add(&mut n22, &gw, &m22);
-            block::tr_mul_add(&mut n22, &y2, &g2);
+            block::f_tr_mul_add(&mut n22, fv, &m12);
+            block::g_tr_mul_add(&mut n22, gw, &m22);
+            block::mul_add(&mut n22, &g2, &y2);
             // The co-state step, and with `newton` the stage Hessian, from one set-up of the
             // Cayley step.
             let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
@@ -289,25 +289,12 @@ impl<const N: usize> LqPreconditioner<N> {
                 };
                 stage_costate(&sp, &sv, &lv, grav.as_ref())
             };
-            p11 = block::symmetric(&n11);
-            p12 = n12;
-            p22 = block::symmetric(&n22);
-            if !(block::is_finite(&p11) && block::is_finite(&p12) && block::is_finite(&p22)) {
-                return false;
-            }
+            // Exactly symmetric diagonal blocks.
+            block::mirror_upper(&mut n11);
+            block::mirror_upper(&mut n22);
+            (p11, p12, p22) = (n11, n12, n22);
             lp = gp + p.q_pose.apply(&ro.psi[k]);
             lv = gv + p.q_twist.apply(&ro.twist[k]);
-        }
-        let finite = self
-            .gain
-            .iter()
-            .all(|g| g.as_slice().iter().all(|c| c.is_finite()))
-            && self
-                .s_inv
-                .iter()
-                .all(|g| g.as_slice().iter().all(|c| c.is_finite()));
-        if !finite {
-            return false;
         }
         self.period = t;
         self.time_varying = true;
@@ -462,6 +449,8 @@ impl<const N: usize> LqPreconditioner<N> {
     /// The time-varying model of [`Self::rebuild_at`]: `x ← free ⊙ H_F⁻¹ (free ⊙ x)` plus the
     /// diagonal scaling of released inputs; `w` receives the unmasked output at the inputs of
     /// the Schur correction.
+    // Index loops read as the block formulas they implement.
+    #[allow(clippy::needless_range_loop)]
     fn apply_model(
         &self,
         free: &[Vector6<f64>; N],
@@ -470,37 +459,44 @@ impl<const N: usize> LqPreconditioner<N> {
         w: &mut [f64; SCHUR_MAX],
     ) {
         let t = self.period;
-        // Backward sweep: p ← Aᵀp + AᵀPB κ.
-        let (mut pp, mut pv) = (Vector6::zeros(), Vector6::<f64>::zeros());
+        // Backward sweep: p ← Aᵀp + Yᵀκ.
+        let (mut pp, mut pv) = ([0.0f64; 6], [0.0f64; 6]);
         for k in (0..N).rev() {
             let st = &self.stage[k];
-            let mut r = Vector6::zeros();
+            let mut r = [0.0f64; 6];
             for i in 0..6 {
                 r[i] = free[k][i] * x[k][i] - pv[i] * t;
             }
-            let kap = self.s_inv[k] * r;
+            // S⁻¹ is symmetric: S⁻¹r = (S⁻¹)ᵀr, summed over rows.
+            let mut kap = [0.0f64; 6];
+            block::tr_mat_vec_add(&mut kap, &self.s_inv[k], &r);
             // Inputs removed at the build and free now: their own diagonal scaling.
-            kappa[k] = kap + self.released[k].component_mul(&free[k].component_mul(&x[k]));
-            let pvl = Vector3::new(pv[0], pv[1], pv[2]);
-            let mut npp = st.fp.transpose() * pp;
-            let mut npv = st.fv.transpose() * pp + pv;
-            let ge = st.ge.transpose() * pvl;
-            let gw = st.gw.transpose() * pvl;
-            for i in 0..3 {
-                npp[3 + i] += ge[i];
-                npv[3 + i] += gw[i];
+            for i in 0..6 {
+                kappa[k][i] = kap[i] + self.released[k][i] * free[k][i] * x[k][i];
             }
-            let c = self.apb[k] * kap;
-            pp = npp + c.fixed_rows::<6>(0);
-            pv = npv + c.fixed_rows::<6>(6);
+            let [y1, y2] = &self.bpa[k];
+            let mut npp = [0.0f64; 6];
+            block::tr_mat_vec_add(&mut npp, &st.fp, &pp);
+            block::tr_mat_vec_add(&mut npp, y1, &kap);
+            let mut npv = pv;
+            block::tr_mat_vec_add(&mut npv, &st.fv, &pp);
+            block::tr_mat_vec_add(&mut npv, y2, &kap);
+            for i in 0..3 {
+                for l in 0..3 {
+                    npp[3 + i] += st.ge[l][i] * pv[l];
+                    npv[3 + i] += st.gw[l][i] * pv[l];
+                }
+            }
+            (pp, pv) = (npp, npv);
         }
         // Forward sweep from the zero state: s ← A s + B u.
-        let (mut sp, mut sv) = (Vector6::<f64>::zeros(), Vector6::<f64>::zeros());
+        let (mut sp, mut sv) = ([0.0f64; 6], [0.0f64; 6]);
         for k in 0..N {
             let st = &self.stage[k];
-            let g = &self.gain[k];
-            let mut u =
-                g.fixed_view::<6, 6>(0, 0) * sp + g.fixed_view::<6, 6>(0, 6) * sv + kappa[k];
+            let [g1, g2] = &self.gain_t[k];
+            let mut u: [f64; 6] = kappa[k].into();
+            block::tr_mat_vec_add(&mut u, g1, &sp);
+            block::tr_mat_vec_add(&mut u, g2, &sv);
             for (wa, &slot) in w.iter_mut().zip(self.schur_slots[..self.schur_len].iter()) {
                 let (ka, ia) = self.col_idx[slot];
                 if ka == k {
@@ -514,10 +510,18 @@ impl<const N: usize> LqPreconditioner<N> {
                     u[i] = 0.0;
                 }
             }
-            let grav = st.ge * Vector3::new(sp[3], sp[4], sp[5])
-                + st.gw * Vector3::new(sv[3], sv[4], sv[5]);
-            sp = st.fp * sp + st.fv * sv;
-            sv += u * t;
+            let mut grav = [0.0f64; 3];
+            for (i, gi) in grav.iter_mut().enumerate() {
+                for j in 0..3 {
+                    *gi += st.ge[i][j] * sp[3 + j] + st.gw[i][j] * sv[3 + j];
+                }
+            }
+            let fs = block::mat_vec(&st.fp, &sp);
+            let fw = block::mat_vec(&st.fv, &sv);
+            for i in 0..6 {
+                sp[i] = fs[i] + fw[i];
+                sv[i] += u[i] * t;
+            }
             for i in 0..3 {
                 sv[i] += grav[i];
             }
@@ -534,51 +538,54 @@ impl<const N: usize> LqPreconditioner<N> {
         let t = self.period;
         let c = &self.c_hat;
         // Backward sweep: linear term p = [p_ψ; p_V] of the cost-to-go.
-        let mut p = [0.0f64; 12];
+        let (mut pp, mut pv) = ([0.0f64; 6], [0.0f64; 6]);
         for k in (0..N).rev() {
+            let (fk, xk): ([f64; 6], [f64; 6]) = (free[k].into(), x[k].into());
             let mut r = [0.0f64; 6];
             for i in 0..6 {
-                r[i] = free[k][i] * x[k][i] - p[6 + i] * t;
+                r[i] = fk[i] * xk[i] - pv[i] * t;
             }
-            let kap = mat_vec::<6, 6>(self.s_inv[k].as_slice(), &r);
+            let mut kap = [0.0f64; 6];
+            block::tr_mat_vec_add(&mut kap, &self.s_inv[k], &r);
             kappa[k] = Vector6::from(kap);
-            // p ← Aᵀp + AᵀPB κ with Aᵀ = [[I, T Cᵀ], [T I, I]], Cᵀp_V = [0; ĉᵀ p_v].
-            let mut np = mat_vec::<12, 6>(self.apb[k].as_slice(), &kap);
+            // p ← Aᵀp + Yᵀκ with Aᵀ = [[I, T Cᵀ], [T I, I]], Cᵀp_V = [0; ĉᵀ p_v].
+            let mut npp = pp;
+            let mut npv = pv;
+            block::tr_mat_vec_add(&mut npp, &self.bpa[k][0], &kap);
+            block::tr_mat_vec_add(&mut npv, &self.bpa[k][1], &kap);
             for i in 0..6 {
-                np[i] += p[i];
-                np[6 + i] += p[6 + i] + p[i] * t;
+                npv[i] += pp[i] * t;
             }
             for j in 0..3 {
                 // (ĉᵀ p_v)_j = Σ_i ĉ_ij p_v,i
                 let mut acc = 0.0;
                 for i in 0..3 {
-                    acc += c[(i, j)] * p[6 + i];
+                    acc += c[(i, j)] * pv[i];
                 }
-                np[3 + j] += acc * t;
+                npp[3 + j] += acc * t;
             }
-            p = np;
+            (pp, pv) = (npp, npv);
         }
         // Forward sweep from the zero state.
-        let mut s = [0.0f64; 12];
+        let (mut sp, mut sv) = ([0.0f64; 6], [0.0f64; 6]);
         for k in 0..N {
-            let mut u = mat_vec::<6, 12>(self.gain[k].as_slice(), &s);
-            for i in 0..6 {
-                u[i] += kappa[k][i];
-                x[k][i] = free[k][i] * u[i];
-            }
+            let mut u: [f64; 6] = kappa[k].into();
+            block::tr_mat_vec_add(&mut u, &self.gain_t[k][0], &sp);
+            block::tr_mat_vec_add(&mut u, &self.gain_t[k][1], &sv);
+            x[k] = free[k].component_mul(&Vector6::from(u));
             // s ← A s + B u.
             let mut ce = [0.0f64; 3];
             for (i, cei) in ce.iter_mut().enumerate() {
                 for j in 0..3 {
-                    *cei += c[(i, j)] * s[3 + j];
+                    *cei += c[(i, j)] * sp[3 + j];
                 }
             }
             for i in 0..6 {
-                s[i] += s[6 + i] * t;
-                s[6 + i] += u[i] * t;
+                sp[i] += sv[i] * t;
+                sv[i] += u[i] * t;
             }
             for i in 0..3 {
-                s[6 + i] += ce[i] * t;
+                sv[i] += ce[i] * t;
             }
         }
     }
@@ -643,8 +650,8 @@ fn lagrangian_hessian<const N: usize>(
             }
         }
     }
-    (block::is_finite(&out.0) && block::is_finite(&out.1) && block::is_finite(&out.2))
-        .then_some(out)
+    // Non-finite entries reach the gains of the next stage, which are checked.
+    Some(out)
 }
 
 /// A 3×3 matrix as rows.
@@ -655,18 +662,6 @@ fn mat3(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
         [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
         [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
     ]
-}
-
-/// `m·v` for an `R×C` matrix stored column-major in `m`.
-#[inline(always)]
-fn mat_vec<const R: usize, const C: usize>(m: &[f64], v: &[f64; C]) -> [f64; R] {
-    let mut out = [0.0f64; R];
-    for (col, vj) in m.chunks_exact(R).zip(v.iter()) {
-        for (o, mij) in out.iter_mut().zip(col.iter()) {
-            *o += mij * vj;
-        }
-    }
-    out
 }
 
 #[cfg(test)]
