@@ -174,7 +174,9 @@ impl<const N: usize> LqPreconditioner<N> {
         self.col_n = 0;
         let t = p.period;
         let gravity = p.gravity != 0.0;
-        for k in 0..N {
+        // ∂(R(η⊙_k)ᵀc)/∂η⊙ per stage, for the gravity term's Hessian.
+        let mut dr_stage = [Matrix3::zeros(); N];
+        for (k, dr_k) in dr_stage.iter_mut().enumerate() {
             let Ok((_, fp, fv)) = cay_step_jacobians(&ro.psi[k], &ro.twist[k], t) else {
                 return false;
             };
@@ -186,6 +188,7 @@ impl<const N: usize> LqPreconditioner<N> {
                 let eta = Vector3::new(ro.psi[k][3], ro.psi[k][4], ro.psi[k][5]);
                 let (r, dr) = cay_so3_transpose_act(&eta, &p.gravity_ref);
                 st.ge = mat3(&(map.linear_matrix() * dr * t));
+                *dr_k = dr;
                 st.gw = mat3(&(map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t));
             } else {
                 st.ge = [[0.0; 3]; 3];
@@ -276,7 +279,8 @@ impl<const N: usize> LqPreconditioner<N> {
                 let Ok(((_, sp, sv), hess)) = cay_step_vjp_hessian(psi, tw, t, &lp) else {
                     return false;
                 };
-                let Some(h) = lagrangian_hessian(p, ro, k, &hess, &lv, grav.as_ref()) else {
+                let gh = grav.as_ref().map(|g| (g, &dr_stage[k]));
+                let Some(h) = lagrangian_hessian(p, ro, k, &hess, &lv, gh) else {
                     return false;
                 };
                 n11 = block::add(&n11, &h.0);
@@ -591,62 +595,68 @@ impl<const N: usize> LqPreconditioner<N> {
     }
 }
 
+/// The gravity term's vector-Jacobian product `(g_η, g_ω)` of [`gravity_vjp`].
+type GravityProducts = (Vector3<f64>, Vector3<f64>);
+
 /// `∂/∂x_k [(∂x_{k+1}/∂x_k)ᵀλ_{k+1}]`: the second-order term of the dynamics at stage `k`
 /// with co-state `λ_{k+1} = (lp, lv)`, a symmetric 12×12 matrix over `x = (ξ, η, v, ω)` as its
 /// `(ψψ, ψV, VV)` blocks.
 ///
-/// The Cayley step's part is exact (`step`, from [`cay_step_vjp_hessian`] with `lp`). The gravity term depends on
-/// `(η, ω)` only; its 6×6 block comes from forward differences (relative step `√ε`) of its
-/// exact vector-Jacobian product. This matrix is a Hessian model for the preconditioner; the
-/// gradient stays exact.
+/// The Cayley step's part is exact (`step`, from [`cay_step_vjp_hessian`] with `lp`). The
+/// gravity term `T·A(ω⊙)·r(η⊙)` (`r = R(η⊙)ᵀc`, `A` the linear block of the twist map) depends
+/// on `(η, ω)` only; `grav` holds its vector-Jacobian product `(g_η, g_ω)` at the stage and
+/// `∂r/∂η⊙`. Since `g_ω` is linear in `r`, the mixed block `∂g_ω/∂η⊙` is exact; the `ηη` and
+/// `ωω` blocks come from forward differences (relative step `√ε`) of `g_η` (attitude only) and of
+/// `g_ω` (a twist map at each shifted `ω⊙`). This matrix is a Hessian model for the
+/// preconditioner; the gradient stays exact.
 fn lagrangian_hessian<const N: usize>(
     p: &Problem,
     ro: &Rollout<N>,
     k: usize,
     step: &StepHessian,
     lv: &Vector6<f64>,
-    grav: Option<&(Vector3<f64>, Vector3<f64>)>,
-) -> Option<(block::Block, block::Block, block::Block)> {
+    grav: Option<(&GravityProducts, &Matrix3<f64>)>,
+) -> Option<(Block, Block, Block)> {
     let t = p.period;
-    let psi = ro.psi[k];
-    let tw = ro.twist[k];
     let (hpp, hpv, hvv) = step;
     let mut out = (
         block::from_matrix(hpp),
         block::from_matrix(hpv),
         block::from_matrix(hvv),
     );
-    if let Some((b0e, b0w)) = grav {
-        // The gravity term depends on (η, ω): its 6×6 Hessian block from forward differences
-        // of its exact vector-Jacobian product (`grav`, at the stage), symmetrised.
-        // g[r][c] over (η, ω).
-        let mut g = [[0.0f64; 6]; 6];
-        for c in 0..6 {
-            let (mut ps, mut ts) = (psi, tw);
-            let x = if c < 3 { psi[3 + c] } else { tw[c] };
-            let step = 1.5e-8 * (1.0 + libm::fabs(x));
-            let (map, gb) = if c < 3 {
-                ps[3 + c] += step;
-                let eta = Vector3::new(ps[3], ps[4], ps[5]);
-                (ro.maps[k], super::problem::rot_t_act(&eta, &p.gravity_ref))
-            } else {
-                ts[c] += step;
-                (TwistMap::from_cayley(&ts, t).ok()?, ro.grav_body[k])
-            };
-            let (ge, gw) = gravity_vjp(p, &ps, &map, &gb, lv);
-            let inv = 1.0 / step;
+    if let Some(((b0e, b0w), dr)) = grav {
+        let psi = &ro.psi[k];
+        let map = &ro.maps[k];
+        let lvv = Vector3::new(lv[0], lv[1], lv[2]) * t;
+        let eta = Vector3::new(psi[3], psi[4], psi[5]);
+        // g_η = (∂r/∂η)ᵀ A·lvv: A·lvv does not depend on η.
+        let a_l = map.linear_apply(&lvv);
+        let (mut hee, mut hwe, mut hww) = ([[0.0f64; 3]; 3], [[0.0f64; 3]; 3], [[0.0f64; 3]; 3]);
+        for c in 0..3 {
+            let step = 1.5e-8 * (1.0 + libm::fabs(eta[c]));
+            let mut e = eta;
+            e[c] += step;
+            let ge = super::problem::rot_t_act_vjp(&e, &p.gravity_ref, &a_l);
+            // ∂g_ω/∂η_c = W⁻¹ G(η, ∂r/∂η_c)ᵀ lvv, exactly (g_ω is linear in r).
+            let gw = map.angular_inv_apply(&map.linear_accel_dir_vjp(&dr.column(c).into(), &lvv));
+            let mut tw = ro.twist[k];
+            let step_w = 1.5e-8 * (1.0 + libm::fabs(tw[3 + c]));
+            tw[3 + c] += step_w;
+            let map_w = TwistMap::from_cayley(&tw, t).ok()?;
+            let gww = map_w.angular_inv_apply(&map_w.linear_accel_dir_vjp(&ro.grav_body[k], &lvv));
             for r in 0..3 {
-                g[r][c] = (ge[r] - b0e[r]) * inv;
-                g[3 + r][c] = (gw[r] - b0w[r]) * inv;
+                hee[r][c] = (ge[r] - b0e[r]) / step;
+                hwe[r][c] = gw[r];
+                hww[r][c] = (gww[r] - b0w[r]) / step_w;
             }
         }
-        let g = block::symmetric(&g);
-        // (η, ω) sit at rows/columns 3..6 of the ψ and V blocks.
+        // (η, ω) sit at rows/columns 3..6 of the ψ and V blocks; the differenced blocks are
+        // symmetrised.
         for r in 0..3 {
             for c in 0..3 {
-                out.0[3 + r][3 + c] += g[r][c];
-                out.1[3 + r][3 + c] += g[r][3 + c];
-                out.2[3 + r][3 + c] += g[3 + r][3 + c];
+                out.0[3 + r][3 + c] += 0.5 * (hee[r][c] + hee[c][r]);
+                out.1[3 + r][3 + c] += hwe[c][r];
+                out.2[3 + r][3 + c] += 0.5 * (hww[r][c] + hww[c][r]);
             }
         }
     }
