@@ -111,8 +111,83 @@ pub(crate) fn f_tr_mul_add(c: &mut Block, f: &Block, x: &Block) {
     }
 }
 
-/// The lower triangle set from the upper one (a symmetric sum formed in full, made exactly
-/// symmetric).
+/// Row `I` of `c += aᵀ·b` over `k < KN` (the non-zero rows of `a` in column `I`), entries
+/// `j ≥ J0` only. Const bounds, so that every loop unrolls.
+#[inline(always)]
+fn tr_row_add<const I: usize, const KN: usize, const J0: usize>(
+    c: &mut Block,
+    a: &Block,
+    b: &Block,
+) {
+    let mut row = c[I];
+    for k in 0..KN {
+        let aki = a[k][I];
+        for j in J0..6 {
+            row[j] += aki * b[k][j];
+        }
+    }
+    c[I] = row;
+}
+
+/// Row `I` of `c += a·b`, entries `j ≥ I` only.
+#[inline(always)]
+fn upper_row_add<const I: usize>(c: &mut Block, a: &Block, b: &Block) {
+    let mut row = c[I];
+    for k in 0..6 {
+        let aik = a[I][k];
+        for j in I..6 {
+            row[j] += aik * b[k][j];
+        }
+    }
+    c[I] = row;
+}
+
+/// Row `3 + I` of `c += Gᵀ·x` (`G` as in [`mul_g_add`]), entries `j ≥ 3 + I` only.
+#[inline(always)]
+fn g_upper_row_add<const I: usize>(c: &mut Block, g: &[[f64; 3]; 3], x: &Block) {
+    let mut row = c[3 + I];
+    for l in 0..3 {
+        let gli = g[l][I];
+        for j in 3 + I..6 {
+            row[j] += gli * x[l][j];
+        }
+    }
+    c[3 + I] = row;
+}
+
+/// [`f_tr_mul_add`] on and above the diagonal only (for a symmetric sum completed by
+/// [`mirror_upper`]).
+#[inline(always)]
+pub(crate) fn f_tr_mul_add_upper(c: &mut Block, f: &Block, x: &Block) {
+    tr_row_add::<0, 3, 0>(c, f, x);
+    tr_row_add::<1, 3, 1>(c, f, x);
+    tr_row_add::<2, 3, 2>(c, f, x);
+    tr_row_add::<3, 6, 3>(c, f, x);
+    tr_row_add::<4, 6, 4>(c, f, x);
+    tr_row_add::<5, 6, 5>(c, f, x);
+}
+
+/// [`g_tr_mul_add`] on and above the diagonal only.
+#[inline(always)]
+pub(crate) fn g_tr_mul_add_upper(c: &mut Block, g: &[[f64; 3]; 3], x: &Block) {
+    g_upper_row_add::<0>(c, g, x);
+    g_upper_row_add::<1>(c, g, x);
+    g_upper_row_add::<2>(c, g, x);
+}
+
+/// [`mul_add`] on and above the diagonal only.
+#[inline(always)]
+pub(crate) fn mul_add_upper(c: &mut Block, a: &Block, b: &Block) {
+    upper_row_add::<0>(c, a, b);
+    upper_row_add::<1>(c, a, b);
+    upper_row_add::<2>(c, a, b);
+    upper_row_add::<3>(c, a, b);
+    upper_row_add::<4>(c, a, b);
+    upper_row_add::<5>(c, a, b);
+}
+
+/// The lower triangle set from the upper one: completes a symmetric block whose products were
+/// formed on and above the diagonal.
 #[inline(always)]
 pub(crate) fn mirror_upper(c: &mut Block) {
     for i in 1..6 {
@@ -346,6 +421,89 @@ mod tests {
         g_tr_mul_add(&mut c, &g, &a);
         assert!((to_matrix(&c) - ng.transpose() * na).amax() < 1e-14);
         assert_eq!(from_matrix(&na), a);
+    }
+
+    /// The kernels that exploit structure (the zero lower-left block of a Cayley-step Jacobian,
+    /// upper triangles of symmetric sums) against plain nalgebra products.
+    #[test]
+    fn structured_products_match_nalgebra() {
+        let (a, x) = (sample(0.6), sample(2.3));
+        let mut f = sample(1.1);
+        for row in f.iter_mut().skip(3) {
+            row[..3].fill(0.0);
+        }
+        let (na, nx, nf) = (to_matrix(&a), to_matrix(&x), to_matrix(&f));
+        let c0 = sample(3.7);
+        let nc0 = to_matrix(&c0);
+        let mut c = c0;
+        mul_add_f(&mut c, &x, &f);
+        assert!((to_matrix(&c) - (nc0 + nx * nf)).amax() < 1e-14);
+        let mut c = c0;
+        f_tr_mul_add(&mut c, &f, &x);
+        assert!((to_matrix(&c) - (nc0 + nf.transpose() * nx)).amax() < 1e-14);
+        // Upper variants: equal on and above the diagonal, the lower part untouched.
+        let g = [[0.3, -1.0, 2.0], [0.5, 0.25, -0.75], [1.5, 0.0, 0.1]];
+        let mut ng = Matrix6::zeros();
+        for r in 0..3 {
+            for c in 0..3 {
+                ng[(r, 3 + c)] = g[r][c];
+            }
+        }
+        let cases: [(Block, nalgebra::Matrix6<f64>); 3] = [
+            (
+                {
+                    let mut c = c0;
+                    f_tr_mul_add_upper(&mut c, &f, &x);
+                    c
+                },
+                nc0 + nf.transpose() * nx,
+            ),
+            (
+                {
+                    let mut c = c0;
+                    g_tr_mul_add_upper(&mut c, &g, &x);
+                    c
+                },
+                nc0 + ng.transpose() * nx,
+            ),
+            (
+                {
+                    let mut c = c0;
+                    mul_add_upper(&mut c, &a, &x);
+                    c
+                },
+                nc0 + na * nx,
+            ),
+        ];
+        for (got, want) in cases {
+            for i in 0..6 {
+                for j in 0..6 {
+                    let expect = if j >= i { want[(i, j)] } else { c0[i][j] };
+                    assert!((got[i][j] - expect).abs() < 1e-14, "({i},{j})");
+                }
+            }
+            let mut m = got;
+            mirror_upper(&mut m);
+            for i in 0..6 {
+                for j in 0..6 {
+                    assert_eq!(m[i][j], got[i.min(j)][i.max(j)]);
+                }
+            }
+        }
+        assert_eq!(to_matrix(&transpose(&a)), na.transpose());
+        let v = [0.5, -1.0, 2.0, 0.25, -0.75, 1.5];
+        let nv = nalgebra::Vector6::from(v);
+        let mv = mat_vec(&a, &v);
+        assert!((nalgebra::Vector6::from(mv) - na * nv).amax() < 1e-14);
+        let mut tv = v;
+        tr_mat_vec_add(&mut tv, &a, &v);
+        assert!((nalgebra::Vector6::from(tv) - (nv + na.transpose() * nv)).amax() < 1e-14);
+        assert!(sum_is_finite(&[&a, &x]));
+        let mut bad = a;
+        bad[4][1] = f64::NAN;
+        assert!(!sum_is_finite(&[&x, &bad]));
+        bad[4][1] = f64::INFINITY;
+        assert!(!sum_is_finite(&[&bad]));
     }
 
     #[test]

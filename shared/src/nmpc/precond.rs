@@ -258,19 +258,20 @@ impl<const N: usize> LqPreconditioner<N> {
             if k == 0 {
                 break;
             }
-            // P_k = Q + H_k + AᵀPA + YᵀK (YᵀK = KᵀY).
+            // P_k = Q + H_k + AᵀPA + YᵀK (YᵀK = KᵀY); the diagonal blocks are symmetric: their
+            // products are formed on and above the diagonal, the rest mirrored.
             let mut n11 = qp;
-            block::f_tr_mul_add(&mut n11, fp, &m11);
-            block::g_tr_mul_add(&mut n11, ge, &m21);
-            block::mul_add(&mut n11, &g1, &y1);
+            block::f_tr_mul_add_upper(&mut n11, fp, &m11);
+            block::g_tr_mul_add_upper(&mut n11, ge, &m21);
+            block::mul_add_upper(&mut n11, &g1, &y1);
             let mut n12 = block::ZERO;
             block::f_tr_mul_add(&mut n12, fp, &m12);
             block::g_tr_mul_add(&mut n12, ge, &m22);
             block::mul_add(&mut n12, &g1, &y2);
             let mut n22 = block::add(&qv, &m22);
-            block::f_tr_mul_add(&mut n22, fv, &m12);
-            block::g_tr_mul_add(&mut n22, gw, &m22);
-            block::mul_add(&mut n22, &g2, &y2);
+            block::f_tr_mul_add_upper(&mut n22, fv, &m12);
+            block::g_tr_mul_add_upper(&mut n22, gw, &m22);
+            block::mul_add_upper(&mut n22, &g2, &y2);
             // The co-state step, and with `newton` the stage Hessian, from one set-up of the
             // Cayley step.
             let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
@@ -293,7 +294,6 @@ impl<const N: usize> LqPreconditioner<N> {
                 };
                 stage_costate(&sp, &sv, &lv, grav.as_ref())
             };
-            // Exactly symmetric diagonal blocks.
             block::mirror_upper(&mut n11);
             block::mirror_upper(&mut n22);
             (p11, p12, p22) = (n11, n12, n22);
