@@ -53,16 +53,12 @@ pub(crate) fn mul_add(c: &mut Block, a: &Block, b: &Block) {
 /// `c += aᵀ·b`.
 #[inline(always)]
 pub(crate) fn tr_mul_add(c: &mut Block, a: &Block, b: &Block) {
-    for i in 0..6 {
-        let mut row = c[i];
-        for k in 0..6 {
-            let aki = a[k][i];
-            for j in 0..6 {
-                row[j] += aki * b[k][j];
-            }
-        }
-        c[i] = row;
-    }
+    tr_row_add::<0, 6, 0>(c, a, b);
+    tr_row_add::<1, 6, 0>(c, a, b);
+    tr_row_add::<2, 6, 0>(c, a, b);
+    tr_row_add::<3, 6, 0>(c, a, b);
+    tr_row_add::<4, 6, 0>(c, a, b);
+    tr_row_add::<5, 6, 0>(c, a, b);
 }
 
 /// `c += x·F` for `F` a Cayley-step Jacobian block (`∂ψ⊙'/∂ψ⊙` or `∂ψ⊙'/∂V⊙`), whose
@@ -85,30 +81,15 @@ pub(crate) fn mul_add_f(c: &mut Block, x: &Block, f: &Block) {
     }
 }
 
-/// `c += Fᵀ·x` for `F` as in [`mul_add_f`].
+/// `c += Fᵀ·x` for `F` as in [`mul_add_f`] (`F[k][i] = 0` for `k ≥ 3`, `i < 3`).
 #[inline(always)]
 pub(crate) fn f_tr_mul_add(c: &mut Block, f: &Block, x: &Block) {
-    // F[k][i] = 0 for k ≥ 3 and i < 3.
-    for i in 0..3 {
-        let mut row = c[i];
-        for k in 0..3 {
-            let fki = f[k][i];
-            for j in 0..6 {
-                row[j] += fki * x[k][j];
-            }
-        }
-        c[i] = row;
-    }
-    for i in 3..6 {
-        let mut row = c[i];
-        for k in 0..6 {
-            let fki = f[k][i];
-            for j in 0..6 {
-                row[j] += fki * x[k][j];
-            }
-        }
-        c[i] = row;
-    }
+    tr_row_add::<0, 3, 0>(c, f, x);
+    tr_row_add::<1, 3, 0>(c, f, x);
+    tr_row_add::<2, 3, 0>(c, f, x);
+    tr_row_add::<3, 6, 0>(c, f, x);
+    tr_row_add::<4, 6, 0>(c, f, x);
+    tr_row_add::<5, 6, 0>(c, f, x);
 }
 
 /// Row `I` of `c += aᵀ·b` over `k < KN` (the non-zero rows of `a` in column `I`), entries
@@ -129,13 +110,13 @@ fn tr_row_add<const I: usize, const KN: usize, const J0: usize>(
     c[I] = row;
 }
 
-/// Row `I` of `c += a·b`, entries `j ≥ I` only.
+/// Row `I` of `c += a·b`, entries `j ≥ J0` only.
 #[inline(always)]
-fn upper_row_add<const I: usize>(c: &mut Block, a: &Block, b: &Block) {
+fn row_add<const I: usize, const J0: usize>(c: &mut Block, a: &Block, b: &Block) {
     let mut row = c[I];
     for k in 0..6 {
         let aik = a[I][k];
-        for j in I..6 {
+        for j in J0..6 {
             row[j] += aik * b[k][j];
         }
     }
@@ -178,12 +159,12 @@ pub(crate) fn g_tr_mul_add_upper(c: &mut Block, g: &[[f64; 3]; 3], x: &Block) {
 /// [`mul_add`] on and above the diagonal only.
 #[inline(always)]
 pub(crate) fn mul_add_upper(c: &mut Block, a: &Block, b: &Block) {
-    upper_row_add::<0>(c, a, b);
-    upper_row_add::<1>(c, a, b);
-    upper_row_add::<2>(c, a, b);
-    upper_row_add::<3>(c, a, b);
-    upper_row_add::<4>(c, a, b);
-    upper_row_add::<5>(c, a, b);
+    row_add::<0, 0>(c, a, b);
+    row_add::<1, 1>(c, a, b);
+    row_add::<2, 2>(c, a, b);
+    row_add::<3, 3>(c, a, b);
+    row_add::<4, 4>(c, a, b);
+    row_add::<5, 5>(c, a, b);
 }
 
 /// The lower triangle set from the upper one: completes a symmetric block whose products were
