@@ -7,6 +7,7 @@
 #
 # Usage: scripts/callgrind-nmpc.sh [PERIODS]   (default 200; the seed's run is 600 = 30 s)
 # FAHEX_NMPC_CONFIG=newton counts the Newton configuration (relinearised preconditioner).
+# FAHEX_NMPC_SETTING=5a,40,0.1 counts another setting of Table 5.1 (scenario, N, T in s).
 # Needs valgrind.
 set -euo pipefail
 

@@ -1,5 +1,5 @@
-//! Only the closed loop of Simulation 5B with N = 20, T = 50 ms in the flight configuration,
-//! for instruction counts: `scripts/callgrind-nmpc.sh` runs it under callgrind, collecting
+//! The closed loop of Simulation 5B with N = 20, T = 50 ms in the flight configuration (by
+//! default), for instruction counts: `scripts/callgrind-nmpc.sh` runs it under callgrind, collecting
 //! inside `fahex_ground::nmpc::solve_period` with one dump per period.
 //!
 //! Usage: `nmpc_callgrind [PERIODS]` (default 200); prints the periods, the mean iterations
@@ -18,12 +18,36 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(200);
-    let setting = TableSetting {
+    // `FAHEX_NMPC_SETTING=5a,40,0.1` counts another setting of the table (scenario, N, T [s]).
+    let mut setting = TableSetting {
         scenario: Scenario::B,
         n: 20,
         t: 0.05,
         seed_s: [0.0; 3],
     };
+    if let Ok(spec) = std::env::var("FAHEX_NMPC_SETTING") {
+        let parts: Vec<&str> = spec.split(',').collect();
+        let parsed = match parts.as_slice() {
+            [sc, n, t] => {
+                let scenario = match *sc {
+                    "5a" => Some(Scenario::A),
+                    "5b" => Some(Scenario::B),
+                    _ => None,
+                };
+                scenario.zip(n.parse().ok()).zip(t.parse().ok())
+            }
+            _ => None,
+        };
+        let Some(((scenario, n), t)) = parsed else {
+            eprintln!(
+                "error: FAHEX_NMPC_SETTING must read SCENARIO,N,T (e.g. 5a,40,0.1), got {spec:?}"
+            );
+            std::process::exit(2);
+        };
+        setting.scenario = scenario;
+        setting.n = n;
+        setting.t = t;
+    }
     let run = scenario_problem(setting.scenario, setting.t)
         .and_then(|(p, x0)| run_closed_loop_n(setting.n, &p, x0, periods, &config.options(1)));
     match run {
