@@ -35,9 +35,11 @@ fn join(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector6<f64> {
     Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z)
 }
 
+/// Whether every entry of the vectors is finite, by one sum: NaN or an infinity makes it
+/// non-finite (so does an overflowing sum of huge entries, which is as unusable).
 #[inline]
-fn all_finite6(x: &Vector6<f64>) -> bool {
-    x.iter().all(|c| c.is_finite())
+fn all_finite(xs: &[&Vector6<f64>]) -> bool {
+    xs.iter().map(|x| x.sum()).sum::<f64>().is_finite()
 }
 
 /// Denominator `d = 1 − ηᵀa` of (5.5)/(5.6), checked against [`STEP_DENOMINATOR_MIN`].
@@ -160,8 +162,9 @@ pub fn cay_step(psi_c: &Vector6<f64>, vc: &Vector6<f64>, t: f64) -> Result<Vecto
     let b = v * t;
     let d = denominator(&eta, &a)?;
     let (n_xi, n_eta) = numerators(&xi, &eta, &a, &b);
-    let out = join(&(n_xi / d), &(n_eta / d));
-    if all_finite6(&out) {
+    let inv_d = 1.0 / d;
+    let out = join(&(n_xi * inv_d), &(n_eta * inv_d));
+    if all_finite(&[&out]) {
         Ok(out)
     } else {
         Err(LieError::NonFinite)
@@ -193,7 +196,7 @@ pub fn cay_step_jacobians(
         eta1,
     } = Step::new(psi_c, vc, t)?;
     let out = join(&xi1, &eta1);
-    if !all_finite6(&out) {
+    if !all_finite(&[&out]) {
         return Err(LieError::NonFinite);
     }
     let i3 = Matrix3::identity();
@@ -243,7 +246,7 @@ pub fn cay_step_vjp(
     let out = join(&xi1, &eta1);
     let gp = join(&g_xi, &g_eta);
     let gv = join(&g_v, &g_w);
-    if all_finite6(&out) && all_finite6(&gp) && all_finite6(&gv) {
+    if all_finite(&[&out, &gp, &gv]) {
         Ok((out, gp, gv))
     } else {
         Err(LieError::NonFinite)
@@ -291,7 +294,7 @@ pub fn cay_step_vjp_hessian(
     // ∇f over z = (ξ, η, b, a): the vector-Jacobian product with the V part divided by T.
     let (g_xi, g_eta, g_v, g_w) = step.vjp(t, lam);
     let vjp = (join(&xi1, &eta1), join(&g_xi, &g_eta), join(&g_v, &g_w));
-    if !(all_finite6(&vjp.0) && all_finite6(&vjp.1) && all_finite6(&vjp.2)) {
+    if !all_finite(&[&vjp.0, &vjp.1, &vjp.2]) {
         return Err(LieError::NonFinite);
     }
     let (g_b, g_a) = (g_v / t, g_w / t);

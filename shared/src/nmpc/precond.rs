@@ -66,6 +66,8 @@ pub struct LqPreconditioner<const N: usize> {
     schur_chol: [[f64; SCHUR_MAX]; SCHUR_MAX],
     /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
     time_varying: bool,
+    /// Whether the rebuilt stage Jacobians have gravity blocks (`G ≠ 0`).
+    gravity: bool,
 }
 
 /// Most inputs that may turn active after a rebuild and still be removed exactly (by a
@@ -90,6 +92,7 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             schur_len: 0,
             schur_chol: [[0.0; SCHUR_MAX]; SCHUR_MAX],
             time_varying: false,
+            gravity: false,
         }
     }
 }
@@ -302,6 +305,7 @@ impl<const N: usize> LqPreconditioner<N> {
         }
         self.period = t;
         self.time_varying = true;
+        self.gravity = gravity;
         true
     }
 
@@ -485,10 +489,12 @@ impl<const N: usize> LqPreconditioner<N> {
             let mut npv = pv;
             block::tr_mat_vec_add(&mut npv, &st.fv, &pp);
             block::tr_mat_vec_add(&mut npv, y2, &kap);
-            for i in 0..3 {
+            if self.gravity {
                 for l in 0..3 {
-                    npp[3 + i] += st.ge[l][i] * pv[l];
-                    npv[3 + i] += st.gw[l][i] * pv[l];
+                    for i in 0..3 {
+                        npp[3 + i] += st.ge[l][i] * pv[l];
+                        npv[3 + i] += st.gw[l][i] * pv[l];
+                    }
                 }
             }
             (pp, pv) = (npp, npv);
@@ -514,20 +520,24 @@ impl<const N: usize> LqPreconditioner<N> {
                     u[i] = 0.0;
                 }
             }
-            let mut grav = [0.0f64; 3];
-            for (i, gi) in grav.iter_mut().enumerate() {
-                for j in 0..3 {
-                    *gi += st.ge[i][j] * sp[3 + j] + st.gw[i][j] * sv[3 + j];
-                }
-            }
             let fs = block::mat_vec(&st.fp, &sp);
             let fw = block::mat_vec(&st.fv, &sv);
+            if self.gravity {
+                // The gravity rows act on v (rows 0..3 of V) through η and ω of this stage.
+                let (eta, om) = ([sp[3], sp[4], sp[5]], [sv[3], sv[4], sv[5]]);
+                for i in 0..3 {
+                    let (ge, gw) = (&st.ge[i], &st.gw[i]);
+                    sv[i] += ge[0] * eta[0]
+                        + ge[1] * eta[1]
+                        + ge[2] * eta[2]
+                        + gw[0] * om[0]
+                        + gw[1] * om[1]
+                        + gw[2] * om[2];
+                }
+            }
             for i in 0..6 {
                 sp[i] = fs[i] + fw[i];
                 sv[i] += u[i] * t;
-            }
-            for i in 0..3 {
-                sv[i] += grav[i];
             }
         }
     }
