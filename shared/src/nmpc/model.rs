@@ -102,9 +102,18 @@ pub(crate) fn gravity_vjp(
     let eta = tail(psi);
     // ∂u_grav/∂η⊙ = A · ∂(R(η)ᵀc)/∂η  (A symmetric).
     let ge = rot_t_act_vjp(&eta, &p.gravity_ref, &map.linear_apply(&lvv));
-    // ∂u_grav/∂ω⊙ = T G(η, r) W⁻¹.
-    let gw = map.angular_inv_apply(&map.linear_accel_dir_vjp(grav_body, &lvv));
-    (ge, gw)
+    (ge, gravity_vjp_omega(map, grav_body, &lvv))
+}
+
+/// The angular part of [`gravity_vjp`], `(∂(T·u_grav)/∂ω⊙)ᵀlv = W⁻¹ (T·G(η, r))ᵀ lvv` with
+/// `lvv = T·lv_v` and `r` the body-frame gravity: linear in `r`.
+#[inline(always)]
+pub(crate) fn gravity_vjp_omega(
+    map: &TwistMap,
+    grav_body: &Vector3<f64>,
+    lvv: &Vector3<f64>,
+) -> Vector3<f64> {
+    map.angular_inv_apply(&map.linear_accel_dir_vjp(grav_body, lvv))
 }
 
 /// Cached rollout of one input sequence: the stage states `(ψ⊙_k, V⊙_k)` for `k = 0..N−1`, the

@@ -12,7 +12,7 @@
 use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 use super::block::{self, Block};
-use super::model::{gravity_vjp, stage_costate, Rollout};
+use super::model::{gravity_vjp, gravity_vjp_omega, stage_costate, Rollout};
 use super::problem::Problem;
 use crate::lie::step::{cay_step_jacobians, cay_step_vjp, cay_step_vjp_hessian, StepHessian};
 use crate::lie::twist::TwistMap;
@@ -648,12 +648,12 @@ fn lagrangian_hessian<const N: usize>(
             e[c] += step;
             let ge = super::problem::rot_t_act_vjp(&e, &p.gravity_ref, &a_l);
             // ∂g_ω/∂η_c = W⁻¹ G(η, ∂r/∂η_c)ᵀ lvv, exactly (g_ω is linear in r).
-            let gw = map.angular_inv_apply(&map.linear_accel_dir_vjp(&dr.column(c).into(), &lvv));
+            let gw = gravity_vjp_omega(map, &dr.column(c).into(), &lvv);
             let mut tw = ro.twist[k];
             let step_w = 1.5e-8 * (1.0 + libm::fabs(tw[3 + c]));
             tw[3 + c] += step_w;
             let map_w = TwistMap::from_cayley(&tw, t).ok()?;
-            let gww = map_w.angular_inv_apply(&map_w.linear_accel_dir_vjp(&ro.grav_body[k], &lvv));
+            let gww = gravity_vjp_omega(&map_w, &ro.grav_body[k], &lvv);
             for r in 0..3 {
                 hee[r][c] = (ge[r] - b0e[r]) / step;
                 hwe[r][c] = gw[r];
