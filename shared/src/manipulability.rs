@@ -261,10 +261,11 @@ fn sigmas_from_squares(sq: [f64; 6]) -> Option<Sigmas> {
 fn rotational_squares(v: &Vehicle, beta: f64, gamma: f64) -> (f64, f64) {
     let (cb, cg, sg) = (libm::cos(beta), libm::cos(gamma), libm::sin(gamma));
     let (r, k) = (v.arm, v.kappa);
-    let s2g = libm::sin(2.0 * gamma);
     let rx = 3.0 * d_term(v, beta, gamma) / (v.i_h() * v.i_h());
-    let rz = 6.0 * (r * r * sg * sg + k * k * cb * cb * cg * cg - k * r * cb * s2g)
-        / (v.i_v() * v.i_v());
+    // r²sγ² + κ²cβ²cγ² − κ r cβ sin 2γ, kept as the square it is: expanded, it cancels to a few
+    // digits where the drag torque nearly balances the tilt torque (σ_rz → 0).
+    let z = r * sg - k * cb * cg;
+    let rz = 6.0 * z * z / (v.i_v() * v.i_v());
     (rx, rz)
 }
 
@@ -282,10 +283,9 @@ pub fn sigmas_sctr(v: &Vehicle, beta: f64, gamma: f64) -> Option<Sigmas> {
     if d <= 0.0 {
         return None;
     }
-    let num = k * k * a * a
-        + r * r * cb * cb * cg * cg * sg * sg
-        + k * a * r * cb * libm::sin(2.0 * gamma);
-    let tx = 3.0 * num / (m * m * d);
+    // κ²A² + r²cβ²cγ²sγ² + κ A r cβ sin 2γ = (κA + r cβ cγ sγ)², formed as the square.
+    let num = k * a + r * cb * cg * sg;
+    let tx = 3.0 * num * num / (m * m * d);
     let tz = 6.0 * cb * cb * cg * cg / (m * m);
     let (rx, rz) = rotational_squares(v, beta, gamma);
     sigmas_from_squares([tx, tx, tz, rx, rx, rz])
@@ -464,18 +464,31 @@ mod tests {
         }
 
         #[test]
+        fn sigma_rz_near_the_drag_balance(b in tilt(), kappa in 0.005..0.05f64, dg in -1e-3..1e-3f64) {
+            // At tan γ = κ cβ / r the rotors' drag torque cancels the tilt torque about z and
+            // σ_rz = 0; just off it the closed form must keep its relative accuracy.
+            let v = Vehicle { kappa, ..Vehicle::table_3_2() };
+            let g = libm::atan(kappa * libm::cos(b) / v.arm) + dg;
+            let n = sigmas_numeric(&Structure::sctr(&v, b, g).unwrap()).unwrap().rz;
+            let c = sigmas_sctr(&v, b, g).unwrap().rz;
+            prop_assert!((n - c).abs() < 1e-9 * c.abs() + 1e-13, "{n} vs {c}");
+        }
+
+        #[test]
         fn sigmas_match_appendix_a2(b in tilt(), g in tilt(), kappa in 0.0..0.05f64) {
             let v = Vehicle { kappa, ..Vehicle::table_3_2() };
             let sc = sigmas_numeric(&Structure::sctr(&v, b, g).unwrap()).unwrap();
             let sc_closed = sigmas_sctr(&v, b, g).unwrap();
             let pc = sigmas_numeric(&Structure::pctr(&v, b, g).unwrap()).unwrap();
             let pc_closed = sigmas_pctr(&v, b, g).unwrap();
+            // Relative agreement per σ, so that a small σ (σ_rz where the drag torque nearly
+            // balances the tilt torque) is held to the same digits as the large ones.
             for (n, c) in sc.to_array().iter().zip(sc_closed.to_array()).chain(pc.to_array().iter().zip(pc_closed.to_array())) {
-                prop_assert!((n - c).abs() < 1e-8 * (1.0 + c.abs()), "{n} vs {c}");
+                prop_assert!((n - c).abs() < 1e-9 * c.abs() + 1e-13, "{n} vs {c}");
             }
             let w = dmm(&gamma(&Structure::sctr(&v, b, g).unwrap(), &Vector3::zeros()).unwrap()).unwrap()
             .w_d;
-            prop_assert!((sc_closed.product() - w).abs() < 1e-8 * (1.0 + w));
+            prop_assert!((sc_closed.product() - w).abs() < 1e-9 * w + 1e-12, "{} vs {w}", sc_closed.product());
         }
     }
 }
