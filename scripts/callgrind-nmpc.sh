@@ -6,7 +6,8 @@
 # mean, median and maximum are over the periods after it.
 #
 # Usage: scripts/callgrind-nmpc.sh [PERIODS]   (default 200; the seed's run is 600 = 30 s)
-# FAHEX_NMPC_CONFIG=newton counts the Newton configuration (relinearised preconditioner).
+# FAHEX_NMPC_CONFIG=newton (or newton-spread) counts that configuration (relinearised
+# preconditioner, rebuilt at each solve or spread over four solves).
 # FAHEX_NMPC_SETTING=5a,40,0.1 counts another setting of Table 5.1 (scenario, N, T in s).
 # Needs valgrind.
 set -euo pipefail

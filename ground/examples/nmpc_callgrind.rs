@@ -9,9 +9,11 @@ use fahex_ground::bench::{Config, TableSetting};
 use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, Scenario};
 
 fn main() {
-    // `FAHEX_NMPC_CONFIG=newton` counts the Newton configuration instead of the flight one.
+    // `FAHEX_NMPC_CONFIG=newton` (or `newton-spread`) counts that configuration instead of the
+    // flight one.
     let config = match std::env::var("FAHEX_NMPC_CONFIG").as_deref() {
         Ok("newton") => Config::Newton,
+        Ok("newton-spread") => Config::NewtonSpread,
         _ => Config::Flight,
     };
     let periods: usize = std::env::args()

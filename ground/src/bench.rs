@@ -54,9 +54,13 @@ pub struct NmpcBenchArgs {
     #[arg(long, value_name = "R", default_value_t = 5)]
     pub repeats: usize,
     /// Time the Newton configuration (preconditioner relinearised at each warm start) in the
-    /// flight columns instead of the flight configuration.
-    #[arg(long)]
+    /// flight columns instead of the flight configuration (as `--config newton`).
+    #[arg(long, conflicts_with = "config")]
     pub newton: bool,
+    /// The configuration timed in the flight columns (the other columns are always the
+    /// seed-faithful one).
+    #[arg(long, value_enum, value_name = "CONFIG", default_value = "flight")]
+    pub config: Config,
 }
 
 /// One setting of Table 5.1 with the seed's Raspberry Pi 3B+ times.
@@ -437,20 +441,21 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
     if a.repeats == 0 {
         return Err(CliError::Invalid("--repeats: at least 1".into()));
     }
-    let flight = if a.newton {
-        Config::Newton
-    } else {
-        Config::Flight
-    };
+    let flight = if a.newton { Config::Newton } else { a.config };
     let rows = run_table(a.periods, a.repeats, flight, &mut std::io::stderr())?;
     if a.json {
         writeln!(out, "{}", rows_json(&rows))?;
     } else {
-        if a.newton {
-            writeln!(
+        match flight {
+            Config::Newton => writeln!(
                 out,
                 "flight columns: the Newton configuration (preconditioner relinearised at each warm start)"
-            )?;
+            )?,
+            Config::NewtonSpread => writeln!(
+                out,
+                "flight columns: the Newton configuration with each rebuild spread over four solves"
+            )?,
+            Config::Flight | Config::SeedFaithful => {}
         }
         write_table(&rows, out)?;
     }

@@ -392,6 +392,11 @@ pub enum SolverConfig {
     /// worst case, at a higher median.
     #[value(name = "newton")]
     Newton,
+    /// The Newton configuration with each rebuild spread over four solves in the background
+    /// (`Settings::relinearize_spread`): the model lags the warm start by 4 to 7 periods, and
+    /// no period after the first pays a whole rebuild.
+    #[value(name = "newton-spread")]
+    NewtonSpread,
 }
 
 impl SolverConfig {
@@ -420,6 +425,15 @@ impl SolverConfig {
             SolverConfig::Newton => LoopOptions {
                 settings: Settings {
                     relinearize: true,
+                    ..settings
+                },
+                forward_sensitivity: false,
+                repeats,
+            },
+            SolverConfig::NewtonSpread => LoopOptions {
+                settings: Settings {
+                    relinearize: true,
+                    relinearize_spread: 4,
                     ..settings
                 },
                 forward_sensitivity: false,

@@ -24,7 +24,7 @@ struct Run {
 }
 
 fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
-    closed_loop_with::<N>(problem, x0, steps, tol, false)
+    closed_loop_with::<N>(problem, x0, steps, tol, None)
 }
 
 fn closed_loop_with<const N: usize>(
@@ -32,13 +32,15 @@ fn closed_loop_with<const N: usize>(
     x0: State,
     steps: usize,
     tol: f64,
-    relinearize: bool,
+    // `Some(k)`: the Newton configuration with each rebuild spread over `k` solves (1: none).
+    relinearize: Option<u32>,
 ) -> Run {
     let mut ws = Workspace::<N, 8>::new();
     let settings = Settings {
         tolerance: tol,
         max_iterations: 500,
-        relinearize,
+        relinearize: relinearize.is_some(),
+        relinearize_spread: relinearize.unwrap_or(1),
         ..Settings::default()
     };
     let mut x = x0;
@@ -140,17 +142,27 @@ fn newton_relinearisation_reaches_the_same_closed_loops_in_fewer_iterations() {
     .unwrap();
     let (p5a, x5a) = sim_5a_problem(0.1);
     for (name, p, x0, steps) in [("5A", &p5a, x5a, 200), ("5B", &p5b, x5b, 300)] {
-        let plain = closed_loop_with::<20>(p, x0, steps, 1e-8, false);
-        let newton = closed_loop_with::<20>(p, x0, steps, 1e-8, true);
+        let plain = closed_loop_with::<20>(p, x0, steps, 1e-8, None);
+        let newton = closed_loop_with::<20>(p, x0, steps, 1e-8, Some(1));
+        // The model built in the background over four solves, lagging the warm start.
+        let spread = closed_loop_with::<20>(p, x0, steps, 1e-8, Some(4));
         eprintln!(
-            "{name}: input cost {:.10} / {:.10}, max iterations {} / {}",
-            plain.input_cost, newton.input_cost, plain.max_iterations, newton.max_iterations
+            "{name}: input cost {:.10} / {:.10} / {:.10}, max iterations {} / {} / {} (warm {})",
+            plain.input_cost,
+            newton.input_cost,
+            spread.input_cost,
+            plain.max_iterations,
+            newton.max_iterations,
+            spread.max_iterations,
+            spread.max_iterations_warm
         );
-        let rel = (plain.input_cost - newton.input_cost).abs() / plain.input_cost;
-        assert!(rel < 1e-6, "{name}: relative difference {rel}");
-        assert!((plain.final_psi - newton.final_psi).abs() < 1e-6);
-        assert!(newton.max_iterations < plain.max_iterations, "{name}");
-        assert!(newton.bounded_ok);
+        for run in [&newton, &spread] {
+            let rel = (plain.input_cost - run.input_cost).abs() / plain.input_cost;
+            assert!(rel < 1e-6, "{name}: relative difference {rel}");
+            assert!((plain.final_psi - run.final_psi).abs() < 1e-6);
+            assert!(run.max_iterations < plain.max_iterations, "{name}");
+            assert!(run.bounded_ok);
+        }
     }
 }
 
@@ -201,8 +213,8 @@ fn simulation_5b_tilting_beats_parallel_motion() {
 fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let (p, x0) = sim_5a_problem(0.1);
     let tol = 1e-6;
-    let plain = closed_loop_with::<40>(&p, x0, 60, tol, false);
-    let newton = closed_loop_with::<40>(&p, x0, 60, tol, true);
+    let plain = closed_loop_with::<40>(&p, x0, 60, tol, None);
+    let newton = closed_loop_with::<40>(&p, x0, 60, tol, Some(1));
     eprintln!(
         "5A N=40: input cost {:.10} / {:.10}, max pg {:.2e} / {:.2e}, max iterations {} / {} (warm {} / {})",
         plain.input_cost,
@@ -221,6 +233,17 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let rel = (plain.input_cost - newton.input_cost).abs() / plain.input_cost;
     assert!(rel < 1e-6, "relative difference {rel}");
     assert!(newton.bounded_ok);
+    // With the rebuild spread over four solves the lagging model still brings every period
+    // to the tolerance and the same closed loop (with more iterations in this transient).
+    let spread = closed_loop_with::<40>(&p, x0, 60, tol, Some(4));
+    eprintln!(
+        "spread: input cost {:.10}, max pg {:.2e}, max iterations warm {}",
+        spread.input_cost, spread.max_pg, spread.max_iterations_warm
+    );
+    assert!(spread.max_pg <= 10.0 * tol, "spread: {}", spread.max_pg);
+    let rel = (plain.input_cost - spread.input_cost).abs() / plain.input_cost;
+    assert!(rel < 1e-6, "spread: relative difference {rel}");
+    assert!(spread.bounded_ok);
     // Warm-started Newton solves hold released inputs at their bounds until the free ones are
     // nearly optimal: a few iterations instead of the default solver's tens (40 against 6).
     assert!(

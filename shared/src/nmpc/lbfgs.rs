@@ -74,6 +74,14 @@ pub struct Settings {
     /// bound triggers one more rebuild, and warm-started solves release inputs only once the
     /// free ones are nearly optimal. Off by default.
     pub relinearize: bool,
+    /// With [`Self::relinearize`]: the number of solves one rebuild is spread over (0 and 1:
+    /// a rebuild at the start of every solve). With `k > 1`, after the first solve the model
+    /// is built in the background, `⌈N/k⌉` stages at the end of each solve, along the solution
+    /// of the solve that started the build, and replaces the model in use when it is complete,
+    /// every `k` solves. The model then lags the warm start by `k` to `2k − 1` periods; no solve
+    /// pays a whole rebuild (after the first, a cold start, or a change of problem), and an
+    /// input that leaves its bound gets its diagonal scaling instead of a second rebuild.
+    pub relinearize_spread: u32,
 }
 
 impl Default for Settings {
@@ -86,6 +94,7 @@ impl Default for Settings {
             reuse_pairs: false,
             lq_preconditioner: true,
             relinearize: false,
+            relinearize_spread: 1,
         }
     }
 }

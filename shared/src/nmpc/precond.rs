@@ -31,6 +31,20 @@ struct StageJacobians {
     gw: [[f64; 3]; 3],
 }
 
+/// The backward sweep of a build between two stages: co-state `λ_{k+1} = (lp, lv)`, cost-to-go
+/// `P_{k+1}` in `(ψ, V)` blocks, and the weights as blocks.
+#[derive(Debug, Clone, Copy)]
+struct Sweep {
+    lp: Vector6<f64>,
+    lv: Vector6<f64>,
+    p11: Block,
+    p12: Block,
+    p22: Block,
+    qp: Block,
+    qv: Block,
+    r: Block,
+}
+
 /// Riccati gains of the linearised problem for horizon `N`.
 #[derive(Debug, Clone, Copy)]
 pub struct LqPreconditioner<const N: usize> {
@@ -68,6 +82,116 @@ pub struct LqPreconditioner<const N: usize> {
     time_varying: bool,
     /// Whether the rebuilt stage Jacobians have gravity blocks (`G ≠ 0`).
     gravity: bool,
+}
+
+/// A Newton model built over several solves ([`super::Settings::relinearize_spread`]): the
+/// trajectory of the solve that started it, and the backward sweep between stages. The gains
+/// are written into a preconditioner that is not in use until the build completes.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BackgroundBuild<const N: usize> {
+    ro: Rollout<N>,
+    free: [Vector6<f64>; N],
+    problem: Option<Problem>,
+    sweep: Sweep,
+    /// Stages still to build (`next − 1` is the next one); 0: idle.
+    next: usize,
+    /// Newton model (else Gauss–Newton, after the Newton build failed on this trajectory).
+    newton: bool,
+}
+
+impl<const N: usize> Default for BackgroundBuild<N> {
+    fn default() -> Self {
+        BackgroundBuild {
+            ro: Rollout::default(),
+            free: [Vector6::zeros(); N],
+            problem: None,
+            sweep: Sweep {
+                lp: Vector6::zeros(),
+                lv: Vector6::zeros(),
+                p11: block::ZERO,
+                p12: block::ZERO,
+                p22: block::ZERO,
+                qp: block::ZERO,
+                qv: block::ZERO,
+                r: block::ZERO,
+            },
+            next: 0,
+            newton: true,
+        }
+    }
+}
+
+/// What one [`BackgroundBuild::advance`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum BuildProgress {
+    /// Stages remain.
+    Building,
+    /// The target holds a complete model of the problem.
+    Done,
+    /// Neither the Newton nor the Gauss–Newton model is usable along the trajectory: the build
+    /// is dropped and the next call starts from a new one.
+    Failed,
+}
+
+impl<const N: usize> BackgroundBuild<N> {
+    /// Forget the build in progress.
+    pub(crate) fn cancel(&mut self) {
+        self.next = 0;
+    }
+
+    /// Whether a new build must start before [`Self::advance`]: none is in progress, or it is
+    /// of another problem.
+    pub(crate) fn needs_start(&self, p: &Problem) -> bool {
+        self.next == 0 || self.problem.as_ref() != Some(p)
+    }
+
+    /// The trajectory and free mask (0: at a bound, removed from the model) of the next build,
+    /// to be filled before [`Self::start`].
+    pub(crate) fn snapshot_mut(&mut self) -> (&mut Rollout<N>, &mut [Vector6<f64>; N]) {
+        (&mut self.ro, &mut self.free)
+    }
+
+    /// Start a build of the model of `p` along the snapshot, into `target` (which is unusable
+    /// until the build is done).
+    pub(crate) fn start(&mut self, target: &mut LqPreconditioner<N>, p: &Problem) {
+        self.problem = Some(*p);
+        self.newton = true;
+        self.sweep = target.begin_build(p, &self.ro);
+        self.next = N;
+    }
+
+    /// Build up to `stages` more stages of the started build into `target`.
+    pub(crate) fn advance(
+        &mut self,
+        target: &mut LqPreconditioner<N>,
+        p: &Problem,
+        stages: usize,
+    ) -> BuildProgress {
+        if self.needs_start(p) {
+            return BuildProgress::Failed;
+        }
+        for _ in 0..stages.max(1) {
+            let Some(k) = self.next.checked_sub(1) else {
+                break;
+            };
+            if target.build_stage(p, &self.ro, &self.free, self.newton, k, &mut self.sweep) {
+                self.next = k;
+            } else if self.newton {
+                // The Gauss–Newton model of the same trajectory, from the end of the horizon.
+                self.newton = false;
+                self.sweep = target.begin_build(p, &self.ro);
+                self.next = N;
+            } else {
+                self.next = 0;
+                return BuildProgress::Failed;
+            }
+        }
+        if self.next > 0 {
+            return BuildProgress::Building;
+        }
+        target.end_build(p);
+        BuildProgress::Done
+    }
 }
 
 /// Most inputs that may turn active after a rebuild and still be removed exactly (by a
@@ -171,142 +295,191 @@ impl<const N: usize> LqPreconditioner<N> {
         free: &[Vector6<f64>; N],
         newton: bool,
     ) -> bool {
+        let mut sweep = self.begin_build(p, ro);
+        for k in (0..N).rev() {
+            if !self.build_stage(p, ro, free, newton, k, &mut sweep) {
+                return false;
+            }
+        }
+        self.end_build(p);
+        true
+    }
+
+    /// Start a build along `ro` ([`Self::rebuild_at`] stage by stage): the gains become unusable
+    /// until [`Self::end_build`]; returns the sweep's state at the end of the horizon.
+    fn begin_build(&mut self, p: &Problem, ro: &Rollout<N>) -> Sweep {
         self.built_for = None;
         self.time_varying = false;
         self.schur_len = 0;
         self.col_n = 0;
-        let t = p.period;
-        let gravity = p.gravity != 0.0;
-        // ∂(R(η⊙_k)ᵀc)/∂η⊙ per stage, for the gravity term's Hessian.
-        let mut dr_stage = [Matrix3::zeros(); N];
-        for (k, dr_k) in dr_stage.iter_mut().enumerate() {
-            let Ok((_, fp, fv)) = cay_step_jacobians(&ro.psi[k], &ro.twist[k], t) else {
-                return false;
-            };
-            let st = &mut self.stage[k];
-            st.fp = block::from_matrix(&fp);
-            st.fv = block::from_matrix(&fv);
-            if gravity {
-                let map = &ro.maps[k];
-                let eta = Vector3::new(ro.psi[k][3], ro.psi[k][4], ro.psi[k][5]);
-                let (r, dr) = cay_so3_transpose_act(&eta, &p.gravity_ref);
-                st.ge = mat3(&(map.linear_matrix() * dr * t));
-                *dr_k = dr;
-                st.gw = mat3(&(map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t));
-            } else {
-                st.ge = [[0.0; 3]; 3];
-                st.gw = [[0.0; 3]; 3];
-            }
-        }
         let qp = block::from_matrix(&p.q_pose.matrix());
         let qv = block::from_matrix(&p.q_twist.matrix());
-        let r = block::from_matrix(&p.q_input.matrix());
-        let t2 = t * t;
-        // Co-state λ_{k+1} = (lp, lv) of the backward sweep.
-        let mut lp = p.q_pose.apply(&ro.psi_end);
-        let mut lv = p.q_twist.apply(&ro.twist_end);
-        // Cost-to-go P_{k+1} in (ψ, V) blocks.
-        let (mut p11, mut p12, mut p22) = (qp, block::ZERO, qv);
-        for k in (0..N).rev() {
-            let st = &self.stage[k];
-            let (fp, fv, ge, gw) = (&st.fp, &st.fv, &st.ge, &st.gw);
-            let p21 = block::transpose(&p12);
-            // M = P A, A = [[F_ψ, F_V], [G_ψ, I + G_V]] (G_ψ, G_V: the gravity blocks).
-            let mut m11 = block::ZERO;
-            block::mul_add_f(&mut m11, &p11, fp);
-            block::mul_g_add(&mut m11, &p12, ge);
-            let mut m12 = p12;
-            block::mul_add_f(&mut m12, &p11, fv);
-            block::mul_g_add(&mut m12, &p12, gw);
-            let mut m21 = block::ZERO;
-            block::mul_add_f(&mut m21, &p21, fp);
-            block::mul_g_add(&mut m21, &p22, ge);
-            let mut m22 = p22;
-            block::mul_add_f(&mut m22, &p21, fv);
-            block::mul_g_add(&mut m22, &p22, gw);
-            // S = Q_u + BᵀPB with B = [0; T I], reduced to the free inputs.
-            let s_full = block::symmetric(&block::add(&r, &block::scale(&p22, t2)));
-            let free_k: [f64; 6] = free[k].into();
-            let Some(s_inv) = block::reduced_spd_inverse(&s_full, &free_k) else {
-                return false;
-            };
-            for i in 0..6 {
-                self.released[k][i] = if free_k[i] == 0.0 {
-                    // Positive for every removed input: also the record of the build's mask.
-                    let sii = s_full[i][i];
-                    if !(sii > 0.0 && sii.is_finite()) {
-                        return false;
-                    }
-                    1.0 / sii
-                } else {
-                    0.0
-                };
-            }
-            // Y = BᵀPA = T [M21, M22]; gains K = −S⁻¹Y, formed transposed: Kᵀ = −YᵀS⁻¹
-            // (S⁻¹ is symmetric).
-            let y1 = block::scale(&m21, t);
-            let y2 = block::scale(&m22, t);
-            let minus_s_inv = block::scale(&s_inv, -1.0);
-            let mut g1 = block::ZERO;
-            block::tr_mul_add(&mut g1, &y1, &minus_s_inv);
-            let mut g2 = block::ZERO;
-            block::tr_mul_add(&mut g2, &y2, &minus_s_inv);
-            // A non-finite Jacobian, co-state or cost-to-go reaches the gains.
-            if !block::sum_is_finite(&[&g1, &g2, &s_inv]) {
-                return false;
-            }
-            self.gain_t[k] = [g1, g2];
-            self.s_inv[k] = s_inv;
-            self.bpa[k] = [y1, y2];
-            if k == 0 {
-                break;
-            }
-            // P_k = Q + H_k + AᵀPA + YᵀK (YᵀK = KᵀY); the diagonal blocks are symmetric: their
-            // products are formed on and above the diagonal, the rest mirrored.
-            let mut n11 = qp;
-            block::f_tr_mul_add_upper(&mut n11, fp, &m11);
-            block::g_tr_mul_add_upper(&mut n11, ge, &m21);
-            block::mul_add_upper(&mut n11, &g1, &y1);
-            let mut n12 = block::ZERO;
-            block::f_tr_mul_add(&mut n12, fp, &m12);
-            block::g_tr_mul_add(&mut n12, ge, &m22);
-            block::mul_add(&mut n12, &g1, &y2);
-            let mut n22 = block::add(&qv, &m22);
-            block::f_tr_mul_add_upper(&mut n22, fv, &m12);
-            block::g_tr_mul_add_upper(&mut n22, gw, &m22);
-            block::mul_add_upper(&mut n22, &g2, &y2);
-            // The co-state step, and with `newton` the stage Hessian, from one set-up of the
-            // Cayley step.
-            let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
-            let grav = gravity.then(|| gravity_vjp(p, psi, &ro.maps[k], &ro.grav_body[k], &lv));
-            let (gp, gv) = if newton {
-                let Ok(((_, sp, sv), hess)) = cay_step_vjp_hessian(psi, tw, t, &lp) else {
-                    return false;
-                };
-                let gh = grav.as_ref().map(|g| (g, &dr_stage[k]));
-                let Some(h) = lagrangian_hessian(p, ro, k, &hess, &lv, gh) else {
-                    return false;
-                };
-                n11 = block::add(&n11, &h.0);
-                n12 = block::add(&n12, &h.1);
-                n22 = block::add(&n22, &h.2);
-                stage_costate(&sp, &sv, &lv, grav.as_ref())
-            } else {
-                let Ok((_, sp, sv)) = cay_step_vjp(psi, tw, t, &lp) else {
-                    return false;
-                };
-                stage_costate(&sp, &sv, &lv, grav.as_ref())
-            };
-            block::mirror_upper(&mut n11);
-            block::mirror_upper(&mut n22);
-            (p11, p12, p22) = (n11, n12, n22);
-            lp = gp + p.q_pose.apply(&ro.psi[k]);
-            lv = gv + p.q_twist.apply(&ro.twist[k]);
+        Sweep {
+            lp: p.q_pose.apply(&ro.psi_end),
+            lv: p.q_twist.apply(&ro.twist_end),
+            p11: qp,
+            p12: block::ZERO,
+            p22: qv,
+            qp,
+            qv,
+            r: block::from_matrix(&p.q_input.matrix()),
         }
-        self.period = t;
+    }
+
+    /// Mark a build whose stages `N−1..0` all succeeded as the model of `p`.
+    fn end_build(&mut self, p: &Problem) {
+        self.period = p.period;
         self.time_varying = true;
-        self.gravity = gravity;
+        self.gravity = p.gravity != 0.0;
+        self.built_for = Some(*p);
+    }
+
+    /// Stage `k` of a build (called for `k = N−1` down to `0`): its Jacobians, Riccati gains
+    /// and, for `k > 0`, the step of `sweep` to `P_k` and `λ_k`. `false` as [`Self::rebuild_at`].
+    #[inline(always)]
+    fn build_stage(
+        &mut self,
+        p: &Problem,
+        ro: &Rollout<N>,
+        free: &[Vector6<f64>; N],
+        newton: bool,
+        k: usize,
+        sweep: &mut Sweep,
+    ) -> bool {
+        let t = p.period;
+        let gravity = p.gravity != 0.0;
+        let Ok((_, fp, fv)) = cay_step_jacobians(&ro.psi[k], &ro.twist[k], t) else {
+            return false;
+        };
+        // ∂(R(η⊙_k)ᵀc)/∂η⊙, for the gravity term's Hessian.
+        let mut dr_k = Matrix3::zeros();
+        let mut st = StageJacobians {
+            fp: block::from_matrix(&fp),
+            fv: block::from_matrix(&fv),
+            ..StageJacobians::default()
+        };
+        if gravity {
+            let map = &ro.maps[k];
+            let eta = Vector3::new(ro.psi[k][3], ro.psi[k][4], ro.psi[k][5]);
+            let (r, dr) = cay_so3_transpose_act(&eta, &p.gravity_ref);
+            st.ge = mat3(&(map.linear_matrix() * dr * t));
+            dr_k = dr;
+            st.gw = mat3(&(map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t));
+        }
+        self.stage[k] = st;
+        let (fp, fv, ge, gw) = (&st.fp, &st.fv, &st.ge, &st.gw);
+        let Sweep {
+            lp,
+            lv,
+            p11,
+            p12,
+            p22,
+            qp,
+            qv,
+            r,
+        } = sweep;
+        let t2 = t * t;
+        let p21 = block::transpose(p12);
+        // M = P A, A = [[F_ψ, F_V], [G_ψ, I + G_V]] (G_ψ, G_V: the gravity blocks).
+        let mut m11 = block::ZERO;
+        block::mul_add_f(&mut m11, p11, fp);
+        block::mul_g_add(&mut m11, p12, ge);
+        let mut m12 = *p12;
+        block::mul_add_f(&mut m12, p11, fv);
+        block::mul_g_add(&mut m12, p12, gw);
+        let mut m21 = block::ZERO;
+        block::mul_add_f(&mut m21, &p21, fp);
+        block::mul_g_add(&mut m21, p22, ge);
+        let mut m22 = *p22;
+        block::mul_add_f(&mut m22, &p21, fv);
+        block::mul_g_add(&mut m22, p22, gw);
+        // S = Q_u + BᵀPB with B = [0; T I], reduced to the free inputs.
+        let s_full = block::symmetric(&block::add(r, &block::scale(p22, t2)));
+        let free_k: [f64; 6] = free[k].into();
+        let Some(s_inv) = block::reduced_spd_inverse(&s_full, &free_k) else {
+            return false;
+        };
+        for i in 0..6 {
+            self.released[k][i] = if free_k[i] == 0.0 {
+                // Positive for every removed input: also the record of the build's mask.
+                let sii = s_full[i][i];
+                if !(sii > 0.0 && sii.is_finite()) {
+                    return false;
+                }
+                1.0 / sii
+            } else {
+                0.0
+            };
+        }
+        // Y = BᵀPA = T [M21, M22]; gains K = −S⁻¹Y, formed transposed: Kᵀ = −YᵀS⁻¹
+        // (S⁻¹ is symmetric).
+        let y1 = block::scale(&m21, t);
+        let y2 = block::scale(&m22, t);
+        let minus_s_inv = block::scale(&s_inv, -1.0);
+        let mut g1 = block::ZERO;
+        block::tr_mul_add(&mut g1, &y1, &minus_s_inv);
+        let mut g2 = block::ZERO;
+        block::tr_mul_add(&mut g2, &y2, &minus_s_inv);
+        // A non-finite Jacobian, co-state or cost-to-go reaches the gains.
+        if !block::sum_is_finite(&[&g1, &g2, &s_inv]) {
+            return false;
+        }
+        self.gain_t[k] = [g1, g2];
+        self.s_inv[k] = s_inv;
+        self.bpa[k] = [y1, y2];
+        if k == 0 {
+            return true;
+        }
+        // P_k = Q + H_k + AᵀPA + YᵀK (YᵀK = KᵀY); the diagonal blocks are symmetric: their
+        // products are formed on and above the diagonal, the rest mirrored.
+        let mut n11 = *qp;
+        block::f_tr_mul_add_upper(&mut n11, fp, &m11);
+        block::g_tr_mul_add_upper(&mut n11, ge, &m21);
+        block::mul_add_upper(&mut n11, &g1, &y1);
+        let mut n12 = block::ZERO;
+        block::f_tr_mul_add(&mut n12, fp, &m12);
+        block::g_tr_mul_add(&mut n12, ge, &m22);
+        block::mul_add(&mut n12, &g1, &y2);
+        let mut n22 = block::add(qv, &m22);
+        block::f_tr_mul_add_upper(&mut n22, fv, &m12);
+        block::g_tr_mul_add_upper(&mut n22, gw, &m22);
+        block::mul_add_upper(&mut n22, &g2, &y2);
+        // The co-state step, and with `newton` the stage Hessian, from one set-up of the
+        // Cayley step.
+        let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
+        let grav = gravity.then(|| gravity_vjp(p, psi, &ro.maps[k], &ro.grav_body[k], lv));
+        let (gp, gv) = if newton {
+            let Ok(((_, sp, sv), hess)) = cay_step_vjp_hessian(psi, tw, t, lp) else {
+                return false;
+            };
+            let gh = grav.as_ref().map(|g| (g, &dr_k));
+            let Some(h) = lagrangian_hessian(p, ro, k, &hess, lv, gh) else {
+                return false;
+            };
+            n11 = block::add(&n11, &h.0);
+            n12 = block::add(&n12, &h.1);
+            n22 = block::add(&n22, &h.2);
+            stage_costate(&sp, &sv, lv, grav.as_ref())
+        } else {
+            let Ok((_, sp, sv)) = cay_step_vjp(psi, tw, t, lp) else {
+                return false;
+            };
+            stage_costate(&sp, &sv, lv, grav.as_ref())
+        };
+        block::mirror_upper(&mut n11);
+        block::mirror_upper(&mut n22);
+        *p11 = n11;
+        *p12 = n12;
+        *p22 = n22;
+        *lp = gp + p.q_pose.apply(psi);
+        *lv = gv + p.q_twist.apply(tw);
         true
+    }
+
+    /// Whether the gains are a Newton (or Gauss–Newton) model of `p`, built along some
+    /// trajectory ([`Self::rebuild_at`] or a [`BackgroundBuild`]).
+    pub(crate) fn is_model_of(&self, p: &Problem) -> bool {
+        self.time_varying && self.built_for.as_ref() == Some(p)
     }
 
     /// Whether the gains are a rebuild that removed an input which `free` marks free (it then
@@ -819,6 +992,78 @@ mod tests {
             let err = unit_error(&col, 1, 3);
             assert!(err > 1e-3, "G {g}: Gauss–Newton error {err}");
         }
+    }
+
+    /// A build spread over calls of [`BackgroundBuild::advance`] (any number of stages per call)
+    /// is the model [`LqPreconditioner::rebuild_at`] computes in one go, to the last bit; it is
+    /// unusable until its last stage, and starting over for another problem discards it.
+    #[test]
+    fn background_build_equals_the_rebuild() {
+        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
+        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
+        let qu = Matrix6::identity() * 0.7;
+        let x0 = State {
+            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
+            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
+        };
+        let p = Problem::new(0.1, 9.8, &qp, &qv, &qu)
+            .unwrap()
+            .with_reference_attitude(&rot_x(0.3))
+            .unwrap();
+        let mut u0 = [p.input_reference(); N];
+        for (k, uk) in u0.iter_mut().enumerate() {
+            let s = k as f64;
+            *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
+        }
+        let mut free = [Vector6::repeat(1.0); N];
+        free[2][1] = 0.0;
+        free[N - 1][0] = 0.0;
+        let mut ro = Rollout::<N>::default();
+        ro.run(&p, &x0, &u0).unwrap();
+        let mut sync = LqPreconditioner::<N>::default();
+        assert!(sync.rebuild_at(&p, &ro, &free, true));
+        for stages in [1, 3, N] {
+            let mut bg = BackgroundBuild::<N>::default();
+            let mut pre = LqPreconditioner::<N>::default();
+            assert!(bg.needs_start(&p));
+            let (r, f) = bg.snapshot_mut();
+            *r = ro;
+            *f = free;
+            bg.start(&mut pre, &p);
+            let mut calls = 0;
+            loop {
+                assert!(!pre.is_model_of(&p), "usable before its last stage");
+                calls += 1;
+                match bg.advance(&mut pre, &p, stages) {
+                    BuildProgress::Building => {}
+                    BuildProgress::Done => break,
+                    BuildProgress::Failed => panic!("build failed"),
+                }
+            }
+            assert_eq!(calls, N.div_ceil(stages));
+            // Done: the model is usable and the next call starts a new build.
+            assert!(pre.is_model_of(&p));
+            assert!(bg.needs_start(&p));
+            for k in 0..N {
+                assert_eq!(pre.gain_t[k], sync.gain_t[k], "stages {stages}, gains {k}");
+                assert_eq!(pre.s_inv[k], sync.s_inv[k]);
+                assert_eq!(pre.bpa[k], sync.bpa[k]);
+                assert_eq!(pre.released[k], sync.released[k]);
+            }
+        }
+        // Another problem (a different period) while a build is in progress: the build must
+        // start over rather than mix two problems.
+        let mut bg = BackgroundBuild::<N>::default();
+        let mut pre = LqPreconditioner::<N>::default();
+        let (r, f) = bg.snapshot_mut();
+        *r = ro;
+        *f = free;
+        bg.start(&mut pre, &p);
+        assert_eq!(bg.advance(&mut pre, &p, 2), BuildProgress::Building);
+        let p2 = Problem::new(0.05, 9.8, &qp, &qv, &qu).unwrap();
+        assert!(bg.needs_start(&p2));
+        assert_eq!(bg.advance(&mut pre, &p2, N), BuildProgress::Failed);
+        assert!(!pre.is_model_of(&p) && !pre.is_model_of(&p2));
     }
 
     /// Inputs free at the rebuild that turn active later: after [`LqPreconditioner::prepare`]

@@ -5,7 +5,7 @@ use nalgebra::Vector6;
 
 use super::lbfgs::{LbfgsMemory, Objective, Settings, SolveStatus};
 use super::model::{Rollout, SensitivityScratch};
-use super::precond::LqPreconditioner;
+use super::precond::{BackgroundBuild, BuildProgress, LqPreconditioner};
 use super::problem::{Problem, State};
 use super::NmpcError;
 
@@ -54,9 +54,16 @@ pub struct Workspace<const N: usize, const M: usize> {
     pub(crate) u: [Vector6<f64>; N],
     /// Whether `u` holds a previous solution to warm-start from.
     pub(crate) warm: bool,
-    /// Riccati gains of the problem linearised at the reference (rebuilt when the problem
-    /// changes).
-    pub(crate) lq: LqPreconditioner<N>,
+    /// Riccati gains: `lq[active]` is in use, of the problem linearised at the reference
+    /// (rebuilt when the problem changes) or of a Newton model; the other one receives the
+    /// background build of [`Settings::relinearize_spread`].
+    pub(crate) lq: [LqPreconditioner<N>; 2],
+    active: usize,
+    background: BackgroundBuild<N>,
+    /// Background builds dropped because no model was usable along their trajectory.
+    background_failures: u32,
+    /// The fill of the last [`Self::shift`] (for the background build's look-ahead).
+    fill: ShiftFill,
     /// The problem the diagonal preconditioner was computed for.
     diag_for: Option<Problem>,
 }
@@ -68,7 +75,11 @@ impl<const N: usize, const M: usize> Default for Workspace<N, M> {
             rollout: Rollout::default(),
             u: [Vector6::zeros(); N],
             warm: false,
-            lq: LqPreconditioner::default(),
+            lq: [LqPreconditioner::default(); 2],
+            active: 0,
+            background: BackgroundBuild::default(),
+            background_failures: 0,
+            fill: ShiftFill::RepeatLast,
             diag_for: None,
         }
     }
@@ -162,6 +173,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if N == 0 || !self.warm {
             return;
         }
+        self.fill = fill;
         let last = self.u[N - 1];
         for k in 0..N - 1 {
             self.u[k] = self.u[k + 1];
@@ -178,8 +190,28 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         self.rollout.predicted(k)
     }
 
-    fn start(&mut self, problem: &Problem, settings: &Settings) -> bool {
+    /// Background builds of [`Settings::relinearize_spread`] dropped so far because neither
+    /// the Newton nor the Gauss–Newton model was usable along their trajectory (the model in
+    /// use is kept).
+    pub fn background_failures(&self) -> u32 {
+        self.background_failures
+    }
+
+    /// Prepare a solve: the warm start and the preconditioner. Returns whether the Riccati
+    /// preconditioner is used and the settings of the run (with a background-built model that
+    /// is current, the run does not rebuild it).
+    fn start(&mut self, problem: &Problem, settings: &Settings) -> (bool, Settings) {
         self.lbfgs.face_first = settings.relinearize && self.warm;
+        let mut run = *settings;
+        if spread(settings).is_some() {
+            if self.warm && self.lq[self.active].is_model_of(problem) {
+                run.relinearize = false;
+            } else {
+                // A cold start or a new problem: this solve rebuilds the model in use, and the
+                // next build starts from its solution.
+                self.background.cancel();
+            }
+        }
         if !self.warm {
             let r = problem.project(&problem.input_ref);
             self.u = [r; N];
@@ -195,7 +227,61 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         }
         // With relinearisation the gains are rebuilt at the first iteration (falling back to the
         // reference ones there), so the reference gains are not needed up front.
-        settings.lq_preconditioner && (settings.relinearize || self.lq.ensure(problem))
+        let use_lq = settings.lq_preconditioner
+            && (settings.relinearize || self.lq[self.active].ensure(problem));
+        (use_lq, run)
+    }
+
+    /// With [`Settings::relinearize_spread`] `k > 1`: the next `⌈N/k⌉` stages of the background
+    /// build (started along the solution just returned when none is in progress), and the
+    /// switch to its model when complete.
+    fn advance_background(&mut self, problem: &Problem, settings: &Settings, report: &SolveReport) {
+        let Some(k) = spread(settings) else {
+            return;
+        };
+        if report.status == SolveStatus::NumericalFailure {
+            return;
+        }
+        let idle = 1 - self.active;
+        if self.background.needs_start(problem) {
+            // The model is in use from `k` to `2k − 1` solves after this one. It is built for
+            // the middle of that window (`3k/2` periods ahead) as the warm start will hold it
+            // then: the solution shifted by that many stages and filled, from its predicted
+            // state there. (A model misaligned with the horizon by a stage costs a bounded
+            // problem many iterations: its removed inputs no longer match the active set.)
+            let shift = (k + k / 2).min(N);
+            let x = if shift < N {
+                State {
+                    psi: self.rollout.psi[shift],
+                    twist: self.rollout.twist[shift],
+                }
+            } else {
+                State {
+                    psi: self.rollout.psi_end,
+                    twist: self.rollout.twist_end,
+                }
+            };
+            let fill = match self.fill {
+                ShiftFill::RepeatLast => self.u[N - 1],
+                ShiftFill::Reference => problem.project(&problem.input_ref),
+            };
+            let u: [Vector6<f64>; N] =
+                core::array::from_fn(|i| if i + shift < N { self.u[i + shift] } else { fill });
+            let (ro, free) = self.background.snapshot_mut();
+            if ro.run(problem, &x, &u).is_none() {
+                return;
+            }
+            *free = bound_mask(&u, &problem.lower, &problem.upper);
+            self.background.start(&mut self.lq[idle], problem);
+        }
+        let progress = self
+            .background
+            .advance(&mut self.lq[idle], problem, N.div_ceil(k));
+        match progress {
+            BuildProgress::Done => self.active = idle,
+            BuildProgress::Failed => self.background_failures = self.background_failures.saturating_add(1),
+            BuildProgress::Building => {}
+        }
     }
 
     /// Solve the NMPC problem from `state` with the adjoint gradient, starting from the inputs
@@ -211,8 +297,12 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
-        let use_lq = self.start(problem, settings);
-        let lq = if use_lq { Some(&mut self.lq) } else { None };
+        let (use_lq, run) = self.start(problem, settings);
+        let lq = if use_lq {
+            Some(&mut self.lq[self.active])
+        } else {
+            None
+        };
         let mut deadline = deadline;
         let out = {
             let mut obj = AdjointObjective {
@@ -224,12 +314,14 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                 &mut obj,
                 &problem.lower,
                 &problem.upper,
-                settings,
+                &run,
                 lq,
                 &mut deadline,
             )
         };
-        Ok(self.finish(problem, state, out))
+        let report = self.finish(problem, state, out);
+        self.advance_background(problem, settings, &report);
+        Ok(report)
     }
 
     /// As [`Self::solve`] with the seed's forward-sensitivity gradient (5.16), using `scratch`
@@ -245,8 +337,12 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
-        let use_lq = self.start(problem, settings);
-        let lq = if use_lq { Some(&mut self.lq) } else { None };
+        let (use_lq, run) = self.start(problem, settings);
+        let lq = if use_lq {
+            Some(&mut self.lq[self.active])
+        } else {
+            None
+        };
         let mut deadline = deadline;
         let out = {
             let mut obj = SensitivityObjective {
@@ -259,12 +355,14 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                 &mut obj,
                 &problem.lower,
                 &problem.upper,
-                settings,
+                &run,
                 lq,
                 &mut deadline,
             )
         };
-        Ok(self.finish(problem, state, out))
+        let report = self.finish(problem, state, out);
+        self.advance_background(problem, settings, &report);
+        Ok(report)
     }
 
     fn finish(
@@ -302,6 +400,21 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             projected_gradient_norm: out.pg_norm,
         }
     }
+}
+
+/// The number of solves a rebuild is spread over, when more than one.
+fn spread(settings: &Settings) -> Option<usize> {
+    (settings.relinearize && settings.lq_preconditioner && settings.relinearize_spread > 1)
+        .then_some(settings.relinearize_spread as usize)
+}
+
+/// 1 for the inputs strictly inside their box, 0 for those at a bound (or fixed).
+fn bound_mask<const N: usize>(
+    u: &[Vector6<f64>; N],
+    lo: &Vector6<f64>,
+    hi: &Vector6<f64>,
+) -> [Vector6<f64>; N] {
+    u.map(|uk| Vector6::from_fn(|i, _| if uk[i] > lo[i] && uk[i] < hi[i] { 1.0 } else { 0.0 }))
 }
 
 /// Inverse of the Hessian diagonal of the cost for the small-angle linear model
