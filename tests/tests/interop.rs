@@ -26,8 +26,12 @@ fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {
     let _one = exclusive();
     let bins = binaries();
     let dir = test_dir("pymavlink_companion");
-    let duration = 8.0;
-    let mut sc = short_scenario(duration, 1.0, Vec::new());
+    // The companion's own timeline (arm at 1 s, disarm 2 s before its end), counted from its
+    // start: how long Python takes to import pymavlink on a loaded machine does not matter,
+    // because the harness runs until the test closes its standard input after the peer is
+    // done (its scenario duration is only a bound).
+    let duration = 7.0;
+    let mut sc = short_scenario(60.0, 1.0, Vec::new());
     // No operator: the companion arms the low-level controller itself.
     sc.operator.arm_at_s = None;
     let hover_z = sc.vehicle.mass_kg * sc.vehicle.gravity_m_s2 / (6.0 * sc.vehicle.f_max_n);
@@ -49,7 +53,7 @@ fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     let mut harness = ChildGuard::spawn("sim-harness", &mut cmd).unwrap();
-    let _stdin = harness.child_mut().stdin.take();
+    let stdin = harness.child_mut().stdin.take();
     let lines = lines_of(harness.child_mut().stdout.take().unwrap());
     let mut harness_err = Collector::start(harness.child_mut().stderr.take().unwrap(), None);
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -82,7 +86,7 @@ fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {
     let mut cmd = Command::new("python3");
     cmd.arg(script)
         .arg(port.to_string())
-        .arg((duration - 1.0).to_string())
+        .arg(duration.to_string())
         .arg(thrust_z.to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -90,7 +94,7 @@ fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {
     let mut peer = ChildGuard::spawn("pymavlink companion", &mut cmd).unwrap();
     let peer_out = lines_of(peer.child_mut().stdout.take().unwrap());
     let peer_err = BufReader::new(peer.child_mut().stderr.take().unwrap());
-    let line = peer_out.recv_timeout(Duration::from_secs_f64(duration + 20.0));
+    let line = peer_out.recv_timeout(Duration::from_secs_f64(duration + 40.0));
     let peer_status = peer.wait_timeout(Duration::from_secs(5)).unwrap();
     let Ok(line) = line else {
         let e: Vec<String> = peer_err.lines().map_while(Result::ok).collect();
@@ -99,7 +103,8 @@ fn pymavlink_as_the_companion_arms_the_harness_and_reads_its_telemetry() {
             e.join("\n")
         );
     };
-    // The harness ends at its duration and writes its outputs.
+    // Closing its standard input ends the harness's run; it writes its outputs.
+    drop(stdin);
     let mut got_summary = false;
     let end = Instant::now() + Duration::from_secs(30);
     while let Ok(l) = lines.recv_timeout(end.saturating_duration_since(Instant::now())) {
