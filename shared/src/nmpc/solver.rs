@@ -64,6 +64,9 @@ pub struct Workspace<const N: usize, const M: usize> {
     background_failures: u32,
     /// The fill of the last [`Self::shift`] (for the background build's look-ahead).
     fill: ShiftFill,
+    /// Whether the solve in progress rebuilds the model in use itself (no usable background
+    /// model: cold start or new problem).
+    model_rebuilt: bool,
     /// The problem the diagonal preconditioner was computed for.
     diag_for: Option<Problem>,
 }
@@ -80,6 +83,7 @@ impl<const N: usize, const M: usize> Default for Workspace<N, M> {
             background: BackgroundBuild::default(),
             background_failures: 0,
             fill: ShiftFill::RepeatLast,
+            model_rebuilt: false,
             diag_for: None,
         }
     }
@@ -207,9 +211,10 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             if self.warm && self.lq[self.active].is_model_of(problem) {
                 run.relinearize = false;
             } else {
-                // A cold start or a new problem: this solve rebuilds the model in use, and the
-                // next build starts from its solution.
+                // A cold start or a new problem: this solve rebuilds the model in use, and a
+                // build along its solution replaces it at the end of the solve.
                 self.background.cancel();
+                self.model_rebuilt = true;
             }
         }
         if !self.warm {
@@ -236,6 +241,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     /// build (started along the solution just returned when none is in progress), and the
     /// switch to its model when complete.
     fn advance_background(&mut self, problem: &Problem, settings: &Settings, report: &SolveReport) {
+        let rebuilt = core::mem::take(&mut self.model_rebuilt);
         let Some(k) = spread(settings) else {
             return;
         };
@@ -243,13 +249,21 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             return;
         }
         let idle = 1 - self.active;
+        // After a solve that rebuilt the model at its own start (along a cold or stale warm
+        // start), the whole build along its solution is done at once, for the next `k` solves
+        // (centred `(k + 1)/2` periods ahead); otherwise `⌈N/k⌉` stages, as below.
+        let (ahead, stages) = if rebuilt {
+            (k.div_ceil(2), N)
+        } else {
+            (k + k / 2, N.div_ceil(k))
+        };
         if self.background.needs_start(problem) {
-            // The model is in use from `k` to `2k − 1` solves after this one. It is built for
-            // the middle of that window (`3k/2` periods ahead) as the warm start will hold it
-            // then: the solution shifted by that many stages and filled, from its predicted
+            // A spread build is in use from `k` to `2k − 1` solves after this one. It is built
+            // for the middle of that window (`3k/2` periods ahead) as the warm start will hold
+            // it then: the solution shifted by that many stages and filled, from its predicted
             // state there. (A model misaligned with the horizon by a stage costs a bounded
             // problem many iterations: its removed inputs no longer match the active set.)
-            let shift = (k + k / 2).min(N);
+            let shift = ahead.min(N);
             let x = if shift < N {
                 State {
                     psi: self.rollout.psi[shift],
@@ -274,9 +288,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             *free = bound_mask(&u, &problem.lower, &problem.upper);
             self.background.start(&mut self.lq[idle], problem);
         }
-        let progress = self
-            .background
-            .advance(&mut self.lq[idle], problem, N.div_ceil(k));
+        let progress = self.background.advance(&mut self.lq[idle], problem, stages);
         match progress {
             BuildProgress::Done => self.active = idle,
             BuildProgress::Failed => self.background_failures = self.background_failures.saturating_add(1),
