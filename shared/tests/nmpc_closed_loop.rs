@@ -233,8 +233,10 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let rel = (plain.input_cost - newton.input_cost).abs() / plain.input_cost;
     assert!(rel < 1e-6, "relative difference {rel}");
     assert!(newton.bounded_ok);
-    // With the rebuild spread over four solves the lagging model still brings every period
-    // to the tolerance and the same closed loop (with more iterations in this transient).
+    // With the rebuild spread over four solves the lagging model (realigned with the horizon
+    // when the active set changes) still brings every period to the tolerance and the same
+    // closed loop, with more iterations than the Newton configuration in this transient and
+    // fewer than the default solver.
     let spread = closed_loop_with::<40>(&p, x0, 60, tol, Some(4));
     eprintln!(
         "spread: input cost {:.10}, max pg {:.2e}, max iterations warm {}",
@@ -244,6 +246,11 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let rel = (plain.input_cost - spread.input_cost).abs() / plain.input_cost;
     assert!(rel < 1e-6, "spread: relative difference {rel}");
     assert!(spread.bounded_ok);
+    assert!(
+        spread.max_iterations_warm < plain.max_iterations_warm,
+        "spread warm iterations {}",
+        spread.max_iterations_warm
+    );
     // Warm-started Newton solves hold released inputs at their bounds until the free ones are
     // nearly optimal: a few iterations instead of the default solver's tens (40 against 6).
     assert!(

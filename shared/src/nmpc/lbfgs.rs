@@ -75,12 +75,16 @@ pub struct Settings {
     /// free ones are nearly optimal. Off by default.
     pub relinearize: bool,
     /// With [`Self::relinearize`]: the number of solves one rebuild is spread over (0 and 1:
-    /// a rebuild at the start of every solve). With `k > 1`, after the first solve the model
-    /// is built in the background, `⌈N/k⌉` stages at the end of each solve, along the solution
-    /// of the solve that started the build, and replaces the model in use when it is complete,
-    /// every `k` solves. The model then lags the warm start by `k` to `2k − 1` periods; no solve
-    /// pays a whole rebuild (after the first, a cold start, or a change of problem), and an
-    /// input that leaves its bound gets its diagonal scaling instead of a second rebuild.
+    /// a rebuild at the start of every solve). With `k > 1` the model is built in the
+    /// background, `⌈N/k⌉` stages at the end of each solve, along the solution of the solve
+    /// that started the build (looked ahead to the horizon of the solve that completes it), and
+    /// replaces the model in use when complete, every `k` solves: it lags the warm start by up
+    /// to `2k − 1` periods. No solve after the first pays a whole rebuild: a cold start or a new
+    /// problem rebuilds at the start of the solve and builds along its solution at its end.
+    /// When the free set differs from the model's (bounds turning active or inactive), the
+    /// model's stages are moved along with the horizon and its Riccati recursion is run again
+    /// for the free set (once per solve); an input that leaves its bound later in the solve
+    /// gets its diagonal scaling instead of a second rebuild.
     pub relinearize_spread: u32,
 }
 
@@ -140,6 +144,10 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     /// Release variables from their bounds only once the current face is nearly optimal
     /// ([`FACE_FIRST_RATIO`]); set for warm-started solves with the Newton model.
     pub(crate) face_first: bool,
+    /// With a relinearised model that this run does not rebuild (a background build): when the
+    /// free set no longer matches the model's, move its stages along with the horizon and
+    /// recompute its gains for the free set (once per run).
+    pub(crate) realign: bool,
     /// Index of the oldest pair and number of stored pairs.
     head: usize,
     len: usize,
@@ -163,6 +171,7 @@ impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
             pair_dots: [(0.0, 0.0, 0.0); M],
             all_free: false,
             face_first: false,
+            realign: false,
             head: 0,
             len: 0,
         }
@@ -487,6 +496,8 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         let mut flat_steps = 0u32;
         // Relinearisations of the preconditioner in this run.
         let mut rebuilds = 0u32;
+        // Whether the model was realigned with the horizon in this run.
+        let mut realigned = false;
         loop {
             let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
             macro_rules! done {
@@ -530,6 +541,16 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                         // Neither model is usable here: no preconditioner rather than stale
                         // gains.
                         lq = None;
+                    }
+                }
+            }
+            if self.realign && !realigned {
+                if let Some(l) = lq.as_deref_mut() {
+                    if l.mask_differs(&self.free) {
+                        realigned = true;
+                        if !l.realign(&self.free) {
+                            lq = None;
+                        }
                     }
                 }
             }

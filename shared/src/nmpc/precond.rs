@@ -61,6 +61,12 @@ pub struct LqPreconditioner<const N: usize> {
     built_for: Option<Problem>,
     /// Stage Jacobians of the linearisation along the last [`Self::rebuild_at`].
     stage: [StageJacobians; N],
+    /// The stage Hessians `(ψψ, ψV, VV)` of that build (zero for Gauss–Newton; stage 0 unused),
+    /// for [`Self::realign`].
+    hess: [[Block; 3]; N],
+    /// Whether `hess` belongs to the gains (a [`BackgroundBuild`] keeps it, [`Self::rebuild_at`]
+    /// does not).
+    hess_kept: bool,
     /// Per stage and input: `1/S_k,ii > 0` for the inputs removed from the Riccati steps of the
     /// last [`Self::rebuild_at`] (active at its mask), zero for the others (so also the
     /// build's free mask). An input that is
@@ -82,6 +88,9 @@ pub struct LqPreconditioner<const N: usize> {
     time_varying: bool,
     /// Whether the rebuilt stage Jacobians have gravity blocks (`G ≠ 0`).
     gravity: bool,
+    /// Periods the horizon has moved on since the stage linearisations were aligned with it
+    /// ([`Self::advance_offset`], [`Self::realign`]).
+    offset: usize,
 }
 
 /// A Newton model built over several solves ([`super::Settings::relinearize_spread`]): the
@@ -174,7 +183,15 @@ impl<const N: usize> BackgroundBuild<N> {
             let Some(k) = self.next.checked_sub(1) else {
                 break;
             };
-            if target.build_stage(p, &self.ro, &self.free, self.newton, k, &mut self.sweep) {
+            if target.build_stage(
+                p,
+                &self.ro,
+                &self.free,
+                self.newton,
+                true,
+                k,
+                &mut self.sweep,
+            ) {
                 self.next = k;
             } else if self.newton {
                 // The Gauss–Newton model of the same trajectory, from the end of the horizon.
@@ -190,6 +207,7 @@ impl<const N: usize> BackgroundBuild<N> {
             return BuildProgress::Building;
         }
         target.end_build(p);
+        target.hess_kept = true;
         BuildProgress::Done
     }
 }
@@ -208,6 +226,8 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             c_hat: Matrix3::zeros(),
             built_for: None,
             stage: [StageJacobians::default(); N],
+            hess: [[block::ZERO; 3]; N],
+            hess_kept: false,
             released: [Vector6::zeros(); N],
             col_idx: [(0, 0); SCHUR_MAX],
             col_n: 0,
@@ -217,6 +237,7 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             schur_chol: [[0.0; SCHUR_MAX]; SCHUR_MAX],
             time_varying: false,
             gravity: false,
+            offset: 0,
         }
     }
 }
@@ -297,7 +318,7 @@ impl<const N: usize> LqPreconditioner<N> {
     ) -> bool {
         let mut sweep = self.begin_build(p, ro);
         for k in (0..N).rev() {
-            if !self.build_stage(p, ro, free, newton, k, &mut sweep) {
+            if !self.build_stage(p, ro, free, newton, false, k, &mut sweep) {
                 return false;
             }
         }
@@ -308,6 +329,16 @@ impl<const N: usize> LqPreconditioner<N> {
     /// Start a build along `ro` ([`Self::rebuild_at`] stage by stage): the gains become unusable
     /// until [`Self::end_build`]; returns the sweep's state at the end of the horizon.
     fn begin_build(&mut self, p: &Problem, ro: &Rollout<N>) -> Sweep {
+        self.hess_kept = false;
+        let mut sweep = self.begin_riccati(p);
+        sweep.lp = p.q_pose.apply(&ro.psi_end);
+        sweep.lv = p.q_twist.apply(&ro.twist_end);
+        sweep
+    }
+
+    /// Start a Riccati recursion of `p`: the gains become unusable until [`Self::end_build`];
+    /// returns `P_N` (the co-state is left zero).
+    fn begin_riccati(&mut self, p: &Problem) -> Sweep {
         self.built_for = None;
         self.time_varying = false;
         self.schur_len = 0;
@@ -315,8 +346,8 @@ impl<const N: usize> LqPreconditioner<N> {
         let qp = block::from_matrix(&p.q_pose.matrix());
         let qv = block::from_matrix(&p.q_twist.matrix());
         Sweep {
-            lp: p.q_pose.apply(&ro.psi_end),
-            lv: p.q_twist.apply(&ro.twist_end),
+            lp: Vector6::zeros(),
+            lv: Vector6::zeros(),
             p11: qp,
             p12: block::ZERO,
             p22: qv,
@@ -329,20 +360,25 @@ impl<const N: usize> LqPreconditioner<N> {
     /// Mark a build whose stages `N−1..0` all succeeded as the model of `p`.
     fn end_build(&mut self, p: &Problem) {
         self.period = p.period;
+        self.offset = 0;
         self.time_varying = true;
         self.gravity = p.gravity != 0.0;
         self.built_for = Some(*p);
     }
 
     /// Stage `k` of a build (called for `k = N−1` down to `0`): its Jacobians, Riccati gains
-    /// and, for `k > 0`, the step of `sweep` to `P_k` and `λ_k`. `false` as [`Self::rebuild_at`].
+    /// and, for `k > 0`, the step of `sweep` to `P_k` and `λ_k`; with `keep_hess` the stage
+    /// Hessian is kept for [`Self::realign`]. `false` as [`Self::rebuild_at`].
     #[inline(always)]
+    // The stages' data and the sweep, as the build's steps need them.
+    #[allow(clippy::too_many_arguments)]
     fn build_stage(
         &mut self,
         p: &Problem,
         ro: &Rollout<N>,
         free: &[Vector6<f64>; N],
         newton: bool,
+        keep_hess: bool,
         k: usize,
         sweep: &mut Sweep,
     ) -> bool {
@@ -367,16 +403,73 @@ impl<const N: usize> LqPreconditioner<N> {
             st.gw = mat3(&(map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t));
         }
         self.stage[k] = st;
+        let Some([mut n11, mut n12, mut n22]) = self.riccati_stage(k, &free[k], sweep, t) else {
+            return false;
+        };
+        if k == 0 {
+            return true;
+        }
+        // The co-state step, and with `newton` the stage Hessian, from one set-up of the
+        // Cayley step.
+        let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
+        let (lp, lv) = (&sweep.lp, &sweep.lv);
+        let grav = gravity.then(|| gravity_vjp(p, psi, &ro.maps[k], &ro.grav_body[k], lv));
+        let (gp, gv) = if newton {
+            let Ok(((_, sp, sv), hess)) = cay_step_vjp_hessian(psi, tw, t, lp) else {
+                return false;
+            };
+            let gh = grav.as_ref().map(|g| (g, &dr_k));
+            let Some(h) = lagrangian_hessian(p, ro, k, &hess, lv, gh) else {
+                return false;
+            };
+            n11 = block::add(&n11, &h.0);
+            n12 = block::add(&n12, &h.1);
+            n22 = block::add(&n22, &h.2);
+            if keep_hess {
+                self.hess[k] = [h.0, h.1, h.2];
+            }
+            stage_costate(&sp, &sv, lv, grav.as_ref())
+        } else {
+            let Ok((_, sp, sv)) = cay_step_vjp(psi, tw, t, lp) else {
+                return false;
+            };
+            if keep_hess {
+                self.hess[k] = [block::ZERO; 3];
+            }
+            stage_costate(&sp, &sv, lv, grav.as_ref())
+        };
+        block::mirror_upper(&mut n11);
+        block::mirror_upper(&mut n22);
+        sweep.p11 = n11;
+        sweep.p12 = n12;
+        sweep.p22 = n22;
+        sweep.lp = gp + p.q_pose.apply(psi);
+        sweep.lv = gv + p.q_twist.apply(tw);
+        true
+    }
+
+    /// The Riccati step of stage `k` from `P_{k+1}` in `sweep`, with the stage's Jacobians in
+    /// `self.stage[k]` and the inputs that `free_k` marks 0 removed: stores the gains and returns
+    /// `Q + AᵀPA + YᵀK` (`P_k` without the stage Hessian; its diagonal blocks on and above the
+    /// diagonal only). `None` when `S_k` is not positive definite or a value is not finite.
+    #[inline(always)]
+    fn riccati_stage(
+        &mut self,
+        k: usize,
+        free_k: &Vector6<f64>,
+        sweep: &Sweep,
+        t: f64,
+    ) -> Option<[Block; 3]> {
+        let st = &self.stage[k];
         let (fp, fv, ge, gw) = (&st.fp, &st.fv, &st.ge, &st.gw);
         let Sweep {
-            lp,
-            lv,
             p11,
             p12,
             p22,
             qp,
             qv,
             r,
+            ..
         } = sweep;
         let t2 = t * t;
         let p21 = block::transpose(p12);
@@ -395,16 +488,14 @@ impl<const N: usize> LqPreconditioner<N> {
         block::mul_g_add(&mut m22, p22, gw);
         // S = Q_u + BᵀPB with B = [0; T I], reduced to the free inputs.
         let s_full = block::symmetric(&block::add(r, &block::scale(p22, t2)));
-        let free_k: [f64; 6] = free[k].into();
-        let Some(s_inv) = block::reduced_spd_inverse(&s_full, &free_k) else {
-            return false;
-        };
+        let free_k: [f64; 6] = (*free_k).into();
+        let s_inv = block::reduced_spd_inverse(&s_full, &free_k)?;
         for i in 0..6 {
             self.released[k][i] = if free_k[i] == 0.0 {
                 // Positive for every removed input: also the record of the build's mask.
                 let sii = s_full[i][i];
                 if !(sii > 0.0 && sii.is_finite()) {
-                    return false;
+                    return None;
                 }
                 1.0 / sii
             } else {
@@ -422,13 +513,13 @@ impl<const N: usize> LqPreconditioner<N> {
         block::tr_mul_add(&mut g2, &y2, &minus_s_inv);
         // A non-finite Jacobian, co-state or cost-to-go reaches the gains.
         if !block::sum_is_finite(&[&g1, &g2, &s_inv]) {
-            return false;
+            return None;
         }
         self.gain_t[k] = [g1, g2];
         self.s_inv[k] = s_inv;
         self.bpa[k] = [y1, y2];
         if k == 0 {
-            return true;
+            return Some([block::ZERO; 3]);
         }
         // P_k = Q + H_k + AᵀPA + YᵀK (YᵀK = KᵀY); the diagonal blocks are symmetric: their
         // products are formed on and above the diagonal, the rest mirrored.
@@ -444,35 +535,57 @@ impl<const N: usize> LqPreconditioner<N> {
         block::f_tr_mul_add_upper(&mut n22, fv, &m12);
         block::g_tr_mul_add_upper(&mut n22, gw, &m22);
         block::mul_add_upper(&mut n22, &g2, &y2);
-        // The co-state step, and with `newton` the stage Hessian, from one set-up of the
-        // Cayley step.
-        let (psi, tw) = (&ro.psi[k], &ro.twist[k]);
-        let grav = gravity.then(|| gravity_vjp(p, psi, &ro.maps[k], &ro.grav_body[k], lv));
-        let (gp, gv) = if newton {
-            let Ok(((_, sp, sv), hess)) = cay_step_vjp_hessian(psi, tw, t, lp) else {
-                return false;
-            };
-            let gh = grav.as_ref().map(|g| (g, &dr_k));
-            let Some(h) = lagrangian_hessian(p, ro, k, &hess, lv, gh) else {
-                return false;
-            };
-            n11 = block::add(&n11, &h.0);
-            n12 = block::add(&n12, &h.1);
-            n22 = block::add(&n22, &h.2);
-            stage_costate(&sp, &sv, lv, grav.as_ref())
-        } else {
-            let Ok((_, sp, sv)) = cay_step_vjp(psi, tw, t, lp) else {
-                return false;
-            };
-            stage_costate(&sp, &sv, lv, grav.as_ref())
+        Some([n11, n12, n22])
+    }
+
+    /// The horizon moved on by one period (the warm start was shifted by a stage): counted
+    /// until [`Self::realign`] moves the model's stages along.
+    pub(crate) fn advance_offset(&mut self) {
+        if self.time_varying {
+            self.offset = (self.offset + 1).min(N);
+        }
+    }
+
+    /// Move the stage linearisations of the model in use on by the periods counted since it was
+    /// built or last realigned (the last stage's stands in for those beyond the model), and
+    /// recompute the gains over them with the inputs that `free` marks 0 removed: the Riccati
+    /// recursion only, without relinearising. Gains that are not a [`BackgroundBuild`]'s (no
+    /// stage Hessians kept) are left as they are. Returns whether the gains are usable: `false`
+    /// when the recursion failed, or there is no relinearised model.
+    pub(crate) fn realign(&mut self, free: &[Vector6<f64>; N]) -> bool {
+        let Some(p) = self.built_for.filter(|_| self.time_varying) else {
+            return false;
         };
-        block::mirror_upper(&mut n11);
-        block::mirror_upper(&mut n22);
-        *p11 = n11;
-        *p12 = n12;
-        *p22 = n22;
-        *lp = gp + p.q_pose.apply(psi);
-        *lv = gv + p.q_twist.apply(tw);
+        if !self.hess_kept {
+            return true;
+        }
+        let o = core::mem::take(&mut self.offset);
+        if o > 0 && N > 0 {
+            for k in 0..N {
+                let b = (k + o).min(N - 1);
+                self.stage[k] = self.stage[b];
+                self.hess[k] = self.hess[b];
+            }
+        }
+        let mut sweep = self.begin_riccati(&p);
+        for k in (0..N).rev() {
+            let Some([mut n11, n12, mut n22]) = self.riccati_stage(k, &free[k], &sweep, p.period)
+            else {
+                return false;
+            };
+            if k == 0 {
+                break;
+            }
+            let h = &self.hess[k];
+            n11 = block::add(&n11, &h[0]);
+            n22 = block::add(&n22, &h[2]);
+            block::mirror_upper(&mut n11);
+            block::mirror_upper(&mut n22);
+            sweep.p11 = n11;
+            sweep.p12 = block::add(&n12, &h[1]);
+            sweep.p22 = n22;
+        }
+        self.end_build(&p);
         true
     }
 
@@ -480,6 +593,17 @@ impl<const N: usize> LqPreconditioner<N> {
     /// trajectory ([`Self::rebuild_at`] or a [`BackgroundBuild`]).
     pub(crate) fn is_model_of(&self, p: &Problem) -> bool {
         self.time_varying && self.built_for.as_ref() == Some(p)
+    }
+
+    /// Whether `free` (0: at a bound) differs from the free mask the model in use was built
+    /// or realigned for.
+    pub(crate) fn mask_differs(&self, free: &[Vector6<f64>; N]) -> bool {
+        self.time_varying
+            && self
+                .released
+                .iter()
+                .zip(free.iter())
+                .any(|(r, f)| (0..6).any(|i| (r[i] != 0.0) != (f[i] == 0.0)))
     }
 
     /// Whether the gains are a rebuild that removed an input which `free` marks free (it then
@@ -1064,6 +1188,87 @@ mod tests {
         assert!(bg.needs_start(&p2));
         assert_eq!(bg.advance(&mut pre, &p2, N), BuildProgress::Failed);
         assert!(!pre.is_model_of(&p) && !pre.is_model_of(&p2));
+    }
+
+    /// [`LqPreconditioner::realign`] runs the build's Riccati recursion again: for the build's
+    /// own mask it gives the build's gains to the last bit, for another mask those of a
+    /// rebuild with that mask, and after the horizon moved on it moves the stage
+    /// linearisations along (the last one standing in beyond the model).
+    #[test]
+    fn realign_reruns_the_riccati_recursion_of_the_build() {
+        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
+        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
+        let qu = Matrix6::identity() * 0.7;
+        let x0 = State {
+            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
+            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
+        };
+        let p = Problem::new(0.1, 9.8, &qp, &qv, &qu)
+            .unwrap()
+            .with_reference_attitude(&rot_x(0.3))
+            .unwrap();
+        let mut u0 = [p.input_reference(); N];
+        for (k, uk) in u0.iter_mut().enumerate() {
+            let s = k as f64;
+            *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
+        }
+        let mut ro = Rollout::<N>::default();
+        ro.run(&p, &x0, &u0).unwrap();
+        let all = [Vector6::repeat(1.0); N];
+        let mut masked = all;
+        masked[1][2] = 0.0;
+        masked[4][5] = 0.0;
+        let same = |a: &LqPreconditioner<N>, b: &LqPreconditioner<N>| {
+            (0..N).all(|k| {
+                a.gain_t[k] == b.gain_t[k]
+                    && a.s_inv[k] == b.s_inv[k]
+                    && a.bpa[k] == b.bpa[k]
+                    && a.released[k] == b.released[k]
+            })
+        };
+        let background = |free: &[Vector6<f64>; N]| {
+            let mut bg = BackgroundBuild::<N>::default();
+            let mut pre = LqPreconditioner::<N>::default();
+            let (r, f) = bg.snapshot_mut();
+            *r = ro;
+            *f = *free;
+            bg.start(&mut pre, &p);
+            assert_eq!(bg.advance(&mut pre, &p, N), BuildProgress::Done);
+            pre
+        };
+        let built = background(&all);
+        let with_mask = background(&masked);
+        assert!(!same(&built, &with_mask));
+        // A rebuild keeps no stage Hessians: realigning leaves its gains as they are.
+        let mut sync = LqPreconditioner::<N>::default();
+        assert!(sync.rebuild_at(&p, &ro, &all, true));
+        assert!(same(&sync, &built));
+        assert!(sync.realign(&masked) && same(&sync, &built));
+
+        let mut pre = built;
+        assert!(!pre.mask_differs(&all) && pre.mask_differs(&masked));
+        assert!(pre.realign(&all));
+        assert!(same(&pre, &built));
+        assert!(pre.realign(&masked));
+        assert!(same(&pre, &with_mask) && pre.is_model_of(&p));
+        assert!(!pre.mask_differs(&masked));
+
+        // Two periods on: stage k of the horizon is stage k + 2 of the build.
+        let mut pre = built;
+        pre.advance_offset();
+        pre.advance_offset();
+        assert!(pre.realign(&all));
+        for k in 0..N {
+            let b = (k + 2).min(N - 1);
+            assert_eq!(pre.stage[k].fp, built.stage[b].fp, "stage {k}");
+            assert_eq!(pre.stage[k].gw, built.stage[b].gw, "stage {k}");
+            assert_eq!(pre.hess[k], built.hess[b], "stage {k}");
+        }
+        assert!(pre.is_model_of(&p) && pre.offset == 0);
+        // The reference gains are not a relinearised model: nothing to realign.
+        let mut reference = LqPreconditioner::<N>::default();
+        assert!(reference.ensure(&p));
+        assert!(!reference.realign(&all));
     }
 
     /// Inputs free at the rebuild that turn active later: after [`LqPreconditioner::prepare`]

@@ -187,6 +187,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             ShiftFill::Reference => problem.input_ref,
         };
         self.lbfgs.shift_pairs();
+        self.lq[self.active].advance_offset();
     }
 
     /// The predicted state `(ψ⊙_k, V⊙_k)` for `k = 1..=N` under the last solve's inputs.
@@ -207,9 +208,11 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     fn start(&mut self, problem: &Problem, settings: &Settings) -> (bool, Settings) {
         self.lbfgs.face_first = settings.relinearize && self.warm;
         let mut run = *settings;
+        let mut realign = false;
         if spread(settings).is_some() {
             if self.warm && self.lq[self.active].is_model_of(problem) {
                 run.relinearize = false;
+                realign = true;
             } else {
                 // A cold start or a new problem: this solve rebuilds the model in use, and a
                 // build along its solution replaces it at the end of the solve.
@@ -217,6 +220,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                 self.model_rebuilt = true;
             }
         }
+        self.lbfgs.realign = realign;
         if !self.warm {
             let r = problem.project(&problem.input_ref);
             self.u = [r; N];
@@ -250,19 +254,20 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         }
         let idle = 1 - self.active;
         // After a solve that rebuilt the model at its own start (along a cold or stale warm
-        // start), the whole build along its solution is done at once, for the next `k` solves
-        // (centred `(k + 1)/2` periods ahead); otherwise `⌈N/k⌉` stages, as below.
+        // start), the whole build along its solution is done at once and used from the next
+        // solve on; otherwise `⌈N/k⌉` stages per solve, in use from the solve after the one
+        // that completes it. Either way the model is built for the horizon of the solve that
+        // completes it (`ahead` periods on), so that the stage offset counted by `shift` from
+        // there is what [`LqPreconditioner::realign`] moves it by.
         let (ahead, stages) = if rebuilt {
-            (k.div_ceil(2), N)
+            (0, N)
         } else {
-            (k + k / 2, N.div_ceil(k))
+            let stages = N.div_ceil(k);
+            (N.div_ceil(stages) - 1, stages)
         };
         if self.background.needs_start(problem) {
-            // A spread build is in use from `k` to `2k − 1` solves after this one. It is built
-            // for the middle of that window (`3k/2` periods ahead) as the warm start will hold
-            // it then: the solution shifted by that many stages and filled, from its predicted
-            // state there. (A model misaligned with the horizon by a stage costs a bounded
-            // problem many iterations: its removed inputs no longer match the active set.)
+            // That horizon as the warm start will hold it: the solution shifted by `ahead`
+            // stages and filled, from its predicted state there.
             let shift = ahead.min(N);
             let x = if shift < N {
                 State {
@@ -279,8 +284,13 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                 ShiftFill::RepeatLast => self.u[N - 1],
                 ShiftFill::Reference => problem.project(&problem.input_ref),
             };
-            let u: [Vector6<f64>; N] =
-                core::array::from_fn(|i| if i + shift < N { self.u[i + shift] } else { fill });
+            let u: [Vector6<f64>; N] = core::array::from_fn(|i| {
+                if i + shift < N {
+                    self.u[i + shift]
+                } else {
+                    fill
+                }
+            });
             let (ro, free) = self.background.snapshot_mut();
             if ro.run(problem, &x, &u).is_none() {
                 return;
@@ -291,7 +301,9 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         let progress = self.background.advance(&mut self.lq[idle], problem, stages);
         match progress {
             BuildProgress::Done => self.active = idle,
-            BuildProgress::Failed => self.background_failures = self.background_failures.saturating_add(1),
+            BuildProgress::Failed => {
+                self.background_failures = self.background_failures.saturating_add(1)
+            }
             BuildProgress::Building => {}
         }
     }
@@ -426,7 +438,15 @@ fn bound_mask<const N: usize>(
     lo: &Vector6<f64>,
     hi: &Vector6<f64>,
 ) -> [Vector6<f64>; N] {
-    u.map(|uk| Vector6::from_fn(|i, _| if uk[i] > lo[i] && uk[i] < hi[i] { 1.0 } else { 0.0 }))
+    u.map(|uk| {
+        Vector6::from_fn(|i, _| {
+            if uk[i] > lo[i] && uk[i] < hi[i] {
+                1.0
+            } else {
+                0.0
+            }
+        })
+    })
 }
 
 /// Inverse of the Hessian diagonal of the cost for the small-angle linear model
