@@ -1072,20 +1072,13 @@ mod tests {
         let mut qu = Matrix6::identity() * 0.7;
         qu[(1, 5)] = 0.1;
         qu[(5, 1)] = 0.1;
-        let x0 = State {
-            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
-            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
-        };
+        let x0 = far_state();
         for (g, masked) in [(0.0, false), (9.8, false), (9.8, true)] {
             let p = Problem::new(0.1, g, &qp, &qv, &qu)
                 .unwrap()
                 .with_reference_attitude(&rot_x(0.3))
                 .unwrap();
-            let mut u0 = [p.input_reference(); N];
-            for (k, uk) in u0.iter_mut().enumerate() {
-                let s = k as f64;
-                *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
-            }
+            let u0 = far_inputs(&p);
             let mut free = [Vector6::repeat(1.0); N];
             if masked {
                 free[2][1] = 0.0;
@@ -1118,32 +1111,48 @@ mod tests {
         }
     }
 
-    /// A build spread over calls of [`BackgroundBuild::advance`] (any number of stages per call)
-    /// is the model [`LqPreconditioner::rebuild_at`] computes in one go, to the last bit; it is
-    /// unusable until its last stage, and starting over for another problem discards it.
-    #[test]
-    fn background_build_equals_the_rebuild() {
+    /// A problem with gravity and a trajectory far from the reference, for the build tests.
+    fn gravity_trajectory() -> (Problem, Rollout<N>) {
         let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
         let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
         let qu = Matrix6::identity() * 0.7;
-        let x0 = State {
-            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
-            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
-        };
         let p = Problem::new(0.1, 9.8, &qp, &qv, &qu)
             .unwrap()
             .with_reference_attitude(&rot_x(0.3))
             .unwrap();
+        let mut ro = Rollout::<N>::default();
+        ro.run(&p, &far_state(), &far_inputs(&p)).unwrap();
+        (p, ro)
+    }
+
+    /// A state far from the reference, in position, attitude and twist.
+    fn far_state() -> State {
+        State {
+            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
+            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
+        }
+    }
+
+    /// Inputs varying along the horizon around the input reference of `p`.
+    fn far_inputs(p: &Problem) -> [Vector6<f64>; N] {
         let mut u0 = [p.input_reference(); N];
         for (k, uk) in u0.iter_mut().enumerate() {
             let s = k as f64;
             *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
         }
+        u0
+    }
+
+    /// A build spread over calls of [`BackgroundBuild::advance`] (any number of stages per call)
+    /// is the model [`LqPreconditioner::rebuild_at`] computes in one go, to the last bit; it is
+    /// unusable until its last stage, and starting over for another problem discards it.
+    #[test]
+    fn background_build_equals_the_rebuild() {
+        let (p, ro) = gravity_trajectory();
+        let (qp, qv, qu) = (p.q_pose.matrix(), p.q_twist.matrix(), p.q_input.matrix());
         let mut free = [Vector6::repeat(1.0); N];
         free[2][1] = 0.0;
         free[N - 1][0] = 0.0;
-        let mut ro = Rollout::<N>::default();
-        ro.run(&p, &x0, &u0).unwrap();
         let mut sync = LqPreconditioner::<N>::default();
         assert!(sync.rebuild_at(&p, &ro, &free, true));
         for stages in [1, 3, N] {
@@ -1196,24 +1205,7 @@ mod tests {
     /// linearisations along (the last one standing in beyond the model).
     #[test]
     fn realign_reruns_the_riccati_recursion_of_the_build() {
-        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
-        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
-        let qu = Matrix6::identity() * 0.7;
-        let x0 = State {
-            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
-            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
-        };
-        let p = Problem::new(0.1, 9.8, &qp, &qv, &qu)
-            .unwrap()
-            .with_reference_attitude(&rot_x(0.3))
-            .unwrap();
-        let mut u0 = [p.input_reference(); N];
-        for (k, uk) in u0.iter_mut().enumerate() {
-            let s = k as f64;
-            *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
-        }
-        let mut ro = Rollout::<N>::default();
-        ro.run(&p, &x0, &u0).unwrap();
+        let (p, ro) = gravity_trajectory();
         let all = [Vector6::repeat(1.0); N];
         let mut masked = all;
         masked[1][2] = 0.0;
@@ -1277,24 +1269,8 @@ mod tests {
     /// later subset, and more removals than [`SCHUR_MAX`] fall back to masking.
     #[test]
     fn prepare_reduces_the_rebuilt_model_to_a_smaller_free_set() {
-        let qp = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 0.5, 1.5, 1.0, 3.0));
-        let qv = Matrix6::from_diagonal(&Vector6::new(0.5, 1.0, 1.0, 2.0, 0.3, 1.0));
-        let qu = Matrix6::identity() * 0.7;
-        let p = Problem::new(0.1, 9.8, &qp, &qv, &qu)
-            .unwrap()
-            .with_reference_attitude(&rot_x(0.3))
-            .unwrap();
-        let x0 = State {
-            psi: Vector6::new(2.0, -1.0, 0.5, 0.3, -0.2, 0.25),
-            twist: Vector6::new(0.5, 0.8, -0.3, 0.2, -0.4, 0.3),
-        };
-        let mut u0 = [p.input_reference(); N];
-        for (k, uk) in u0.iter_mut().enumerate() {
-            let s = k as f64;
-            *uk += Vector6::new(0.3 * s.sin(), -0.2, 0.1 * s, 0.2 * s.cos(), 0.1, -0.15);
-        }
-        let mut ro = Rollout::<N>::default();
-        ro.run(&p, &x0, &u0).unwrap();
+        let (p, ro) = gravity_trajectory();
+        let (x0, u0) = (far_state(), far_inputs(&p));
         let mut built = [Vector6::repeat(1.0); N];
         built[2][1] = 0.0;
         let mut pre = LqPreconditioner::<N>::default();
