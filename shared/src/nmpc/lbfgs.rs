@@ -36,7 +36,7 @@ pub(crate) trait Objective<const N: usize> {
 pub enum SolveStatus {
     /// The projected-gradient norm reached the tolerance, or the cost can no longer resolve a
     /// decrease (the predicted decrease of a full step, or three accepted steps in a row, below
-    /// [`ROUNDING_FLOOR`] relative to the cost): optimal to working precision.
+    /// `ROUNDING_FLOOR` relative to the cost): optimal to working precision.
     Converged,
     /// The iteration cap was reached.
     MaxIterations,

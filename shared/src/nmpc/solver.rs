@@ -60,7 +60,7 @@ pub struct Workspace<const N: usize, const M: usize> {
     pub(crate) lq: [LqPreconditioner<N>; 2],
     active: usize,
     background: BackgroundBuild<N>,
-    /// Background builds dropped because no model was usable along their trajectory.
+    /// Background builds dropped ([`Self::background_failures`]).
     background_failures: u32,
     /// The fill of the last [`Self::shift`] (for the background build's look-ahead).
     fill: ShiftFill,
@@ -195,9 +195,9 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         self.rollout.predicted(k)
     }
 
-    /// Background builds of [`Settings::relinearize_spread`] dropped so far because neither
-    /// the Newton nor the Gauss–Newton model was usable along their trajectory (the model in
-    /// use is kept).
+    /// Background builds of [`Settings::relinearize_spread`] dropped so far because their
+    /// look-ahead trajectory could not be simulated or neither the Newton nor the Gauss–Newton
+    /// model was usable along it (the model in use is kept).
     pub fn background_failures(&self) -> u32 {
         self.background_failures
     }
@@ -293,6 +293,9 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             });
             let (ro, free) = self.background.snapshot_mut();
             if ro.run(problem, &x, &u).is_none() {
+                // No trajectory to build along (a singular step ahead): counted, and tried
+                // again after the next solve.
+                self.background_failures = self.background_failures.saturating_add(1);
                 return;
             }
             *free = bound_mask(&u, &problem.lower, &problem.upper);
