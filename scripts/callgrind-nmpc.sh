@@ -9,6 +9,8 @@
 # FAHEX_NMPC_CONFIG=newton (or newton-spread) counts that configuration (relinearised
 # preconditioner, rebuilt at each solve or spread over four solves).
 # FAHEX_NMPC_SETTING=5a,40,0.1 counts another setting of Table 5.1 (scenario, N, T in s).
+# FAHEX_NMPC_PARTS=FILE also writes every period's count to FILE, one "PERIOD INSTRUCTIONS"
+# line per period (from 1, the cold start), to find and profile single periods.
 # Needs valgrind.
 set -euo pipefail
 
@@ -39,6 +41,9 @@ dumps="$(awk '$2 > 0' "$work/parts.txt" | wc -l)"
 if (( dumps != periods )); then
     echo "expected $periods per-period counts, got $dumps (symbol not found?)" >&2
     exit 1
+fi
+if [[ -n "${FAHEX_NMPC_PARTS:-}" ]]; then
+    awk '$2 > 0' "$work/parts.txt" > "$FAHEX_NMPC_PARTS"
 fi
 first="$(awk 'NR == 1 {print $2}' "$work/parts.txt")"
 awk 'NR > 1 && $2 > 0 {print $2}' "$work/parts.txt" | sort -n > "$work/rest.txt"

@@ -135,14 +135,16 @@ pub struct ClosedLoopArgs {
     #[arg(long, value_enum, default_value = "flight")]
     pub solver: SolverConfig,
     /// Write the per-period trajectory (pose, Cayley parameters, Cayley and physical inputs,
-    /// solve time) to this CSV file: the data of Figs. 5.3-5.5.
+    /// solve time, iterations, cost evaluations, status, projected gradient) to this CSV file:
+    /// the data of Figs. 5.3-5.5.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<std::path::PathBuf>,
     /// Write the figures (pose, Cayley parameters, Cayley inputs, physical accelerations, solve
     /// time; Figs. 5.3-5.7) as PNG files `<scenario>_<kind>.png` into this directory.
     #[arg(long, value_name = "DIR")]
     pub out: Option<std::path::PathBuf>,
-    /// Print one JSON object.
+    /// Print one JSON object: the summary, and under `periods` each period's solve time,
+    /// iterations, evaluations, status and projected gradient.
     #[arg(long)]
     pub json: bool,
 }
@@ -777,6 +779,7 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
         "median": json_num(times.median),
         "mean": json_num(times.mean),
         "max": json_num(times.max),
+        "max_period": times.max_period,
     });
     let iterations_mean = res
         .periods
@@ -813,6 +816,7 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             "max_converged_pg": res.max_converged_pg,
             "solve_s": solve_s,
             "iterations_mean": iterations_mean,
+            "periods": periods_json(&res),
             "plots": plots_json,
         });
         writeln!(out, "{obj}")?;
@@ -840,12 +844,15 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
         )?;
         writeln!(
             out,
-            "solve_ms: first {} | min {} median {} mean {} max {}",
+            "solve_ms: first {} | min {} median {} mean {} max {}{}",
             ms_text(Some(times.first)),
             ms_text(times.min),
             ms_text(times.median),
             ms_text(times.mean),
-            ms_text(times.max)
+            ms_text(times.max),
+            times
+                .max_period
+                .map_or(String::new(), |k| format!(" (period {k})"))
         )?;
         writeln!(out, "iterations_mean: {iterations_mean:.3}")?;
         for (k, path) in &plots {
@@ -1046,11 +1053,33 @@ fn write_plots(
     Ok(out)
 }
 
+/// The solver's record of every period, for scripts that look at single periods (the worst
+/// one, the transient): index, solve time (s), iterations, cost evaluations, status and the
+/// projected-gradient norm at the returned inputs.
+fn periods_json(res: &LoopResult) -> Value {
+    Value::Array(
+        res.periods
+            .iter()
+            .enumerate()
+            .map(|(k, q)| {
+                json!({
+                    "k": k,
+                    "solve_s": json_num(Some(q.solve_s)),
+                    "iterations": q.iterations,
+                    "evaluations": q.evaluations,
+                    "status": status_name(q.status),
+                    "projected_gradient": json_num(Some(q.projected_gradient_norm)),
+                })
+            })
+            .collect(),
+    )
+}
+
 fn write_csv(path: &std::path::Path, res: &LoopResult, t: f64) -> std::io::Result<()> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         f,
-        "k,time_s,px,py,pz,rx,ry,rz,xi1,xi2,xi3,eta1,eta2,eta3,uc1,uc2,uc3,uc4,uc5,uc6,u1,u2,u3,u4,u5,u6,solve_s,iterations"
+        "k,time_s,px,py,pz,rx,ry,rz,xi1,xi2,xi3,eta1,eta2,eta3,uc1,uc2,uc3,uc4,uc5,uc6,u1,u2,u3,u4,u5,u6,solve_s,iterations,evaluations,status,projected_gradient"
     )?;
     for (k, q) in res.periods.iter().enumerate() {
         let (r, pos) = pose_from_psi(&q.state.psi);
@@ -1067,6 +1096,9 @@ fn write_csv(path: &std::path::Path, res: &LoopResult, t: f64) -> std::io::Resul
         }
         cells.push(format!("{}", q.solve_s));
         cells.push(q.iterations.to_string());
+        cells.push(q.evaluations.to_string());
+        cells.push(status_name(q.status).to_string());
+        cells.push(format!("{}", q.projected_gradient_norm));
         writeln!(f, "{}", cells.join(","))?;
     }
     f.flush()

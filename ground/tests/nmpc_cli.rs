@@ -285,3 +285,105 @@ fn closed_loop_5b_stopped_early_matches_the_seed_tilting_value() {
     assert_eq!(code, 2);
     assert!(err.contains("--max-iter"), "{err}");
 }
+
+/// The per-period records of `--json` and `--csv` describe the same run as the summary: the
+/// summary's statistics recomputed from them agree, and the two files agree row by row.
+#[test]
+fn closed_loop_periods_agree_with_the_summary_and_the_csv() {
+    let dir = std::env::temp_dir().join(format!("fahex-nmpc-periods-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("5a.csv");
+    // A capped spread-Newton run of the bounded transient, so that statuses other than
+    // `converged` occur.
+    let v = json(&[
+        "nmpc",
+        "closed-loop",
+        "--scenario",
+        "5a",
+        "--steps",
+        "80",
+        "--solver",
+        "newton-spread",
+        "--max-iter",
+        "2",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    let periods = v["periods"].as_array().unwrap();
+    assert_eq!(periods.len(), 80);
+    let status: Vec<&str> = periods
+        .iter()
+        .map(|p| p["status"].as_str().unwrap())
+        .collect();
+    let not_converged = status.iter().filter(|s| **s != "converged").count();
+    assert_eq!(v["not_converged"].as_u64().unwrap() as usize, not_converged);
+    assert!(not_converged > 0 && not_converged < 80, "{not_converged}");
+    assert!(status
+        .iter()
+        .all(|s| ["converged", "max_iterations"].contains(s)));
+    let its: Vec<f64> = periods
+        .iter()
+        .map(|p| p["iterations"].as_f64().unwrap())
+        .collect();
+    assert!(its.iter().all(|i| *i <= 2.0));
+    let mean = its.iter().sum::<f64>() / 80.0;
+    assert!((mean - v["iterations_mean"].as_f64().unwrap()).abs() < 1e-12);
+    // The largest projected gradient of a converged period, and the capped periods' above the
+    // tolerance.
+    let pg: Vec<f64> = periods
+        .iter()
+        .map(|p| p["projected_gradient"].as_f64().unwrap())
+        .collect();
+    let max_converged = status
+        .iter()
+        .zip(&pg)
+        .filter(|(s, _)| **s == "converged")
+        .fold(0.0f64, |m, (_, g)| m.max(*g));
+    assert_eq!(max_converged, v["max_converged_pg"].as_f64().unwrap());
+    for (s, g) in status.iter().zip(&pg) {
+        if *s == "max_iterations" {
+            assert!(*g > 1e-6, "{g}");
+        }
+    }
+    // Solve times: the first period apart, then min / median / max over the rest and the
+    // period of the maximum.
+    let t: Vec<f64> = periods
+        .iter()
+        .map(|p| p["solve_s"].as_f64().unwrap())
+        .collect();
+    let s = &v["solve_s"];
+    assert_eq!(s["first"].as_f64().unwrap(), t[0]);
+    let mut rest = t[1..].to_vec();
+    rest.sort_by(f64::total_cmp);
+    assert_eq!(s["min"].as_f64().unwrap(), rest[0]);
+    assert_eq!(s["median"].as_f64().unwrap(), rest[rest.len() / 2]);
+    assert_eq!(s["max"].as_f64().unwrap(), rest[rest.len() - 1]);
+    let k = s["max_period"].as_u64().unwrap() as usize;
+    assert!(k >= 1);
+    assert_eq!(t[k], rest[rest.len() - 1]);
+    // The CSV holds the same periods (numbers to the last digit or so: serde_json's parser
+    // is not exact to the ulp).
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-14 * b.abs();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (ci, cs, cg, ct) = (
+        col("iterations"),
+        col("status"),
+        col("projected_gradient"),
+        col("solve_s"),
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 80);
+    for (k, r) in rows.iter().enumerate() {
+        assert_eq!(r.len(), head.len());
+        assert_eq!(r[0].parse::<usize>().unwrap(), k);
+        assert_eq!(r[ci].parse::<f64>().unwrap(), its[k]);
+        assert_eq!(r[cs], status[k]);
+        assert!(close(r[cg].parse().unwrap(), pg[k]), "{} {}", r[cg], pg[k]);
+        assert!(close(r[ct].parse().unwrap(), t[k]), "{} {}", r[ct], t[k]);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
