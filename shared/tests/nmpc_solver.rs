@@ -201,18 +201,92 @@ proptest! {
         prop_assert!(kkt_residual(&p, &x0, ws.inputs()) < 1e-5);
     }
 
-    /// Whatever the (finite) initial state, a solve returns finite inputs and cost.
+    /// Whatever the (finite) initial state, a solve returns finite inputs and cost, in each
+    /// configuration (0: flight, 1: Newton, 2: spread Newton) and in the warm-started solves
+    /// after it.
     #[test]
-    fn extreme_states_give_finite_inputs(psi in v6(50.0), tw in v6(50.0), gravity in proptest::bool::ANY) {
+    fn extreme_states_give_finite_inputs(psi in v6(50.0), tw in v6(50.0), gravity in proptest::bool::ANY,
+                                         config in 0u32..3) {
         let g = if gravity { 9.8 } else { 0.0 };
         let p = Problem::new(0.1, g, &unit(), &unit(), &unit()).unwrap();
         let mut ws = Workspace::<10, 4>::new();
-        let s = Settings { max_iterations: 30, ..Settings::default() };
-        let r = ws.solve(&p, &State { psi, twist: tw }, &s, None).unwrap();
-        prop_assert!(ws.inputs().iter().all(|u| u.iter().all(|c| c.is_finite())));
-        if r.status != SolveStatus::NumericalFailure {
-            prop_assert!(r.cost.is_finite());
+        let s = Settings {
+            max_iterations: 30,
+            relinearize: config > 0,
+            relinearize_spread: if config == 2 { 4 } else { 1 },
+            ..Settings::default()
+        };
+        for period in 0..3 {
+            if period > 0 {
+                ws.shift(&p, ShiftFill::RepeatLast);
+            }
+            let r = ws.solve(&p, &State { psi, twist: tw }, &s, None).unwrap();
+            prop_assert!(ws.inputs().iter().all(|u| u.iter().all(|c| c.is_finite())));
+            if r.status != SolveStatus::NumericalFailure {
+                prop_assert!(r.cost.is_finite());
+            }
         }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+
+    /// The relinearised configurations (Newton, rebuilt at every solve or spread over four
+    /// solves in the background) over a run of warm-started periods whose state jumps now and
+    /// then (a new, far initial state with the background model of the old one in progress):
+    /// every period returns finite inputs inside the bounds, and every converged one is a KKT
+    /// point of its own problem, recomputed with the reference gradient.
+    #[test]
+    fn relinearised_runs_end_at_kkt_points(p0 in v6(4.0), jump in v6(4.0),
+                                           ang in proptest::array::uniform3(-1.0..1.0f64),
+                                           tw in v6(0.5), gravity in proptest::bool::ANY,
+                                           bounded in proptest::bool::ANY,
+                                           spread in proptest::bool::ANY) {
+        let g = if gravity { 9.8 } else { 0.0 };
+        let mut p = Problem::new(0.1, g, &unit(), &unit(), &unit()).unwrap();
+        if bounded {
+            let ub = Vector6::new(0.5, 0.5, 8.0, 0.3, 0.3, 0.3);
+            let lb = Vector6::new(-0.5, -0.5, 0.0, -0.3, -0.3, -0.3);
+            p = p.with_bounds(&lb, &ub).unwrap();
+        }
+        let s = Settings {
+            tolerance: 1e-8,
+            max_iterations: 500,
+            relinearize: true,
+            relinearize_spread: if spread { 4 } else { 1 },
+            ..Settings::default()
+        };
+        let r0 = rot_z(ang[0]) * rot_y(ang[1]) * rot_x(ang[2]);
+        let mut x = state_from_pose(&r0, &Vector3::new(p0[0], p0[1], p0[2]), &tw, 0.1).unwrap();
+        let mut ws = Workspace::<10, 8>::new();
+        let mut converged = 0;
+        for period in 0..12 {
+            if period > 0 {
+                ws.shift(&p, ShiftFill::RepeatLast);
+            }
+            let r = ws.solve(&p, &x, &s, None).unwrap();
+            prop_assert!(r.status != SolveStatus::NumericalFailure, "period {}", period);
+            for u in ws.inputs() {
+                for i in 0..6 {
+                    prop_assert!(u[i].is_finite());
+                    prop_assert!(u[i] >= p.lower()[i] && u[i] <= p.upper()[i]);
+                }
+            }
+            prop_assert!(r.cost.is_finite());
+            if r.status == SolveStatus::Converged {
+                converged += 1;
+                let kkt = kkt_residual(&p, &x, ws.inputs());
+                prop_assert!(kkt < 1e-5, "period {}: {}", period, kkt);
+            }
+            x = if period == 5 {
+                state_from_pose(&r0, &Vector3::new(jump[0], jump[1], jump[2]), &tw, 0.1).unwrap()
+            } else {
+                model_step(&p, &x, &ws.first_input()).unwrap()
+            };
+        }
+        prop_assert!(converged >= 10, "{}", converged);
+        prop_assert_eq!(ws.background_failures(), 0);
     }
 }
 
