@@ -20,6 +20,13 @@ fn json(args: &[&str]) -> serde_json::Value {
     serde_json::from_str(out.trim()).unwrap()
 }
 
+/// A fresh directory for one test's files (`tag` and the process id).
+fn scratch_dir(tag: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 #[test]
 fn solve_prints_inputs_and_trajectory() {
     let v = json(&[
@@ -123,8 +130,7 @@ fn closed_loop_5b_parallel_reproduces_the_seed() {
 
 #[test]
 fn closed_loop_5a_and_5b_converge_and_write_csv() {
-    let dir = std::env::temp_dir().join(format!("fahex-nmpc-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch_dir("fahex-nmpc-cli");
     let csv = dir.join("5a.csv");
     let v = json(&[
         "nmpc",
@@ -290,26 +296,16 @@ fn closed_loop_5b_stopped_early_matches_the_seed_tilting_value() {
 /// summary's statistics recomputed from them agree, and the two files agree row by row.
 #[test]
 fn closed_loop_periods_agree_with_the_summary_and_the_csv() {
-    let dir = std::env::temp_dir().join(format!("fahex-nmpc-periods-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch_dir("fahex-nmpc-periods");
     let csv = dir.join("5a.csv");
     // A capped spread-Newton run of the bounded transient, so that statuses other than
     // `converged` occur.
-    let v = json(&[
-        "nmpc",
-        "closed-loop",
-        "--scenario",
-        "5a",
-        "--steps",
-        "80",
-        "--solver",
-        "newton-spread",
-        "--max-iter",
-        "2",
-        "--json",
-        "--csv",
-        csv.to_str().unwrap(),
-    ]);
+    let args = format!(
+        "nmpc closed-loop --scenario 5a --steps 80 --solver newton-spread --max-iter 2 --json \
+         --csv {}",
+        csv.display()
+    );
+    let v = json(&args.split_whitespace().collect::<Vec<_>>());
     let periods = v["periods"].as_array().unwrap();
     assert_eq!(periods.len(), 80);
     let status: Vec<&str> = periods

@@ -25,6 +25,20 @@ fn state(p: [f64; 3]) -> State {
     }
 }
 
+/// The problem of the random tests: T = 0.1 s, unit weights, with or without gravity and the
+/// input box (the vertical axis bounded to [0, 8], the others to ±0.5 and ±0.3).
+fn random_problem(gravity: bool, bounded: bool) -> Problem {
+    let g = if gravity { 9.8 } else { 0.0 };
+    let p = Problem::new(0.1, g, &unit(), &unit(), &unit()).unwrap();
+    if bounded {
+        let ub = Vector6::new(0.5, 0.5, 8.0, 0.3, 0.3, 0.3);
+        let lb = Vector6::new(-0.5, -0.5, 0.0, -0.3, -0.3, -0.3);
+        p.with_bounds(&lb, &ub).unwrap()
+    } else {
+        p
+    }
+}
+
 /// `‖u − P(u − ∇J)‖_∞` recomputed from the reference gradient at the returned inputs.
 fn kkt_residual<const N: usize>(p: &Problem, x0: &State, u: &[Vector6<f64>; N]) -> f64 {
     let mut ro = fahex_core::nmpc::Rollout::<N>::default();
@@ -180,13 +194,7 @@ proptest! {
     fn converged_cost_matches_the_reference(p0 in v6(4.0), ang in proptest::array::uniform3(-1.0..1.0f64),
                                             tw in v6(0.5), gravity in proptest::bool::ANY,
                                             bounded in proptest::bool::ANY) {
-        let g = if gravity { 9.8 } else { 0.0 };
-        let mut p = Problem::new(0.1, g, &unit(), &unit(), &unit()).unwrap();
-        if bounded {
-            let ub = Vector6::new(0.5, 0.5, 8.0, 0.3, 0.3, 0.3);
-            let lb = Vector6::new(-0.5, -0.5, 0.0, -0.3, -0.3, -0.3);
-            p = p.with_bounds(&lb, &ub).unwrap();
-        }
+        let p = random_problem(gravity, bounded);
         let r0 = rot_z(ang[0]) * rot_y(ang[1]) * rot_x(ang[2]);
         let x0 = state_from_pose(&r0, &Vector3::new(p0[0], p0[1], p0[2]), &tw, 0.1).unwrap();
         let s = Settings { tolerance: 1e-9, max_iterations: 2000, ..Settings::default() };
@@ -243,13 +251,7 @@ proptest! {
                                            tw in v6(0.5), gravity in proptest::bool::ANY,
                                            bounded in proptest::bool::ANY,
                                            spread in proptest::bool::ANY) {
-        let g = if gravity { 9.8 } else { 0.0 };
-        let mut p = Problem::new(0.1, g, &unit(), &unit(), &unit()).unwrap();
-        if bounded {
-            let ub = Vector6::new(0.5, 0.5, 8.0, 0.3, 0.3, 0.3);
-            let lb = Vector6::new(-0.5, -0.5, 0.0, -0.3, -0.3, -0.3);
-            p = p.with_bounds(&lb, &ub).unwrap();
-        }
+        let p = random_problem(gravity, bounded);
         let s = Settings {
             tolerance: 1e-8,
             max_iterations: 500,
