@@ -15,6 +15,7 @@ fn main() {
     let rows = match run_table(
         periods,
         5,
+        fahex_ground::bench::RETIME,
         if args.iter().any(|a| a == "--newton") {
             Config::Newton
         } else {

@@ -19,8 +19,8 @@ use serde_json::{json, Value};
 
 pub use crate::nmpc::SolverConfig as Config;
 use crate::nmpc::{
-    json_num, ms_text, run_closed_loop_n, scenario_duration_s, scenario_problem, LoopResult,
-    Scenario, SolveTimes, MEMORY,
+    json_num, ms_text, run_closed_loop_n, scenario_duration_s, scenario_problem, LoopOptions,
+    LoopResult, Scenario, SolveTimes, MEMORY,
 };
 use crate::CliError;
 
@@ -53,6 +53,11 @@ pub struct NmpcBenchArgs {
     /// Timed solves per period from the same warm start; the fastest is kept.
     #[arg(long, value_name = "R", default_value_t = 5)]
     pub repeats: usize,
+    /// After each run, time its K slowest periods again in a replay (4 × R solves each from
+    /// their own warm start) and keep the faster time, so that a burst of interference on the
+    /// host does not pass for a worst case (0: off).
+    #[arg(long, value_name = "K", default_value_t = RETIME)]
+    pub retime: usize,
     /// Time the Newton configuration (preconditioner relinearised at each warm start) in the
     /// flight columns instead of the flight configuration (as `--config newton`).
     #[arg(long, conflicts_with = "config")]
@@ -204,12 +209,19 @@ pub fn setting_periods(setting: &TableSetting, periods: Option<usize>) -> usize 
     periods.unwrap_or((scenario_duration_s(setting.scenario) / setting.t).round() as usize)
 }
 
-/// Run one configuration of one setting.
+/// The slowest periods of each run timed again by default ([`LoopOptions::retime`]).
+///
+/// [`LoopOptions::retime`]: LoopOptions::retime
+pub const RETIME: usize = 10;
+
+/// Run one configuration of one setting: `repeats` timed solves per period, the `retime`
+/// slowest periods timed again after the run.
 pub fn run_config(
     setting: &TableSetting,
     config: Config,
     periods: Option<usize>,
     repeats: usize,
+    retime: usize,
 ) -> Result<RunStats, CliError> {
     let steps = setting_periods(setting, periods);
     if steps < 2 {
@@ -218,7 +230,11 @@ pub fn run_config(
         ));
     }
     let (p, x0) = scenario_problem(setting.scenario, setting.t)?;
-    let res = run_closed_loop_n(setting.n, &p, x0, steps, &config.options(repeats))?;
+    let opts = LoopOptions {
+        retime,
+        ..config.options(repeats)
+    };
+    let res = run_closed_loop_n(setting.n, &p, x0, steps, &opts)?;
     Ok(RunStats::of(&res))
 }
 
@@ -228,6 +244,7 @@ pub fn run_config(
 pub fn run_table(
     periods: Option<usize>,
     repeats: usize,
+    retime: usize,
     flight: Config,
     progress: &mut dyn Write,
 ) -> Result<Vec<TableRow>, CliError> {
@@ -241,7 +258,7 @@ pub fn run_table(
             setting.t * 1e3
         );
         let started = Instant::now();
-        let flight = run_config(setting, flight_config, periods, repeats)?;
+        let flight = run_config(setting, flight_config, periods, repeats, retime)?;
         writeln!(
             progress,
             "{name}: flight configuration, {} periods, {:.1} s",
@@ -249,7 +266,7 @@ pub fn run_table(
             started.elapsed().as_secs_f64()
         )?;
         let started = Instant::now();
-        let baseline = run_config(setting, Config::SeedFaithful, periods, repeats)?;
+        let baseline = run_config(setting, Config::SeedFaithful, periods, repeats, retime)?;
         writeln!(
             progress,
             "{name}: seed-faithful configuration, {:.1} s",
@@ -329,7 +346,7 @@ pub fn write_table(rows: &[TableRow], out: &mut dyn Write) -> std::io::Result<()
     }
     writeln!(
         out,
-        "Solve time per control period [ms] over the closed loop, first period excluded (its time in parentheses); iterations per period (mean / max)."
+        "Solve time per control period [ms] over the closed loop (fastest of the repeated solves; the slowest periods timed again after the run), first period excluded (its time in parentheses); iterations per period (mean / max)."
     )?;
     writeln!(
         out,
@@ -442,7 +459,13 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
         return Err(CliError::Invalid("--repeats: at least 1".into()));
     }
     let flight = if a.newton { Config::Newton } else { a.config };
-    let rows = run_table(a.periods, a.repeats, flight, &mut std::io::stderr())?;
+    let rows = run_table(
+        a.periods,
+        a.repeats,
+        a.retime,
+        flight,
+        &mut std::io::stderr(),
+    )?;
     if a.json {
         writeln!(out, "{}", rows_json(&rows))?;
     } else {

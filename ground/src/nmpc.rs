@@ -135,8 +135,8 @@ pub struct ClosedLoopArgs {
     #[arg(long, value_enum, default_value = "flight")]
     pub solver: SolverConfig,
     /// Write the per-period trajectory (pose, Cayley parameters, Cayley and physical inputs,
-    /// solve time, iterations, cost evaluations, status, projected gradient) to this CSV file:
-    /// the data of Figs. 5.3-5.5.
+    /// solve time, iterations, cost evaluations, status, projected gradient, cost) to this CSV
+    /// file: the data of Figs. 5.3-5.5.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<std::path::PathBuf>,
     /// Write the figures (pose, Cayley parameters, Cayley inputs, physical accelerations, solve
@@ -144,7 +144,7 @@ pub struct ClosedLoopArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<std::path::PathBuf>,
     /// Print one JSON object: the summary, and under `periods` each period's solve time,
-    /// iterations, evaluations, status and projected gradient.
+    /// iterations, evaluations, status, projected gradient and cost.
     #[arg(long)]
     pub json: bool,
 }
@@ -415,6 +415,7 @@ impl SolverConfig {
                 settings,
                 forward_sensitivity: false,
                 repeats,
+                retime: 0,
             },
             SolverConfig::SeedFaithful => LoopOptions {
                 settings: Settings {
@@ -423,6 +424,7 @@ impl SolverConfig {
                 },
                 forward_sensitivity: true,
                 repeats,
+                retime: 0,
             },
             SolverConfig::Newton => LoopOptions {
                 settings: Settings {
@@ -431,6 +433,7 @@ impl SolverConfig {
                 },
                 forward_sensitivity: false,
                 repeats,
+                retime: 0,
             },
             SolverConfig::NewtonSpread => LoopOptions {
                 settings: Settings {
@@ -440,6 +443,7 @@ impl SolverConfig {
                 },
                 forward_sensitivity: false,
                 repeats,
+                retime: 0,
             },
         }
     }
@@ -456,6 +460,13 @@ pub struct LoopOptions {
     /// deterministic, so the fastest is kept and preemption on a busy machine does not count
     /// as solve time.
     pub repeats: usize,
+    /// After the run, this many of its slowest periods (after the first) are timed again, each
+    /// from its own warm start in a replay of the run, with four times `repeats` solves; the
+    /// faster time is kept. A burst of interference on the host can slow all of a period's
+    /// back-to-back repeats, which would put it into the worst case; seconds later it is gone,
+    /// while a period that is slow by its own work stays slow. The replay must reproduce each
+    /// re-timed period's solve (iterations, status, cost), or the run is an error.
+    pub retime: usize,
 }
 
 impl Default for LoopOptions {
@@ -466,6 +477,7 @@ impl Default for LoopOptions {
             settings: Settings::default(),
             forward_sensitivity: false,
             repeats: 1,
+            retime: 0,
         }
     }
 }
@@ -489,6 +501,8 @@ pub struct Period {
     pub status: SolveStatus,
     /// `‖u − P(u − ∇J)‖_∞` at the returned inputs.
     pub projected_gradient_norm: f64,
+    /// The cost (5.9) of the returned inputs.
+    pub cost: f64,
 }
 
 /// A closed-loop run with the model as plant.
@@ -584,6 +598,88 @@ pub fn solve_period<const N: usize>(
     solve_with(ws, scratch, p, x, opts)
 }
 
+/// One period of a closed loop: shift the previous solution (warm start) and solve from `x`
+/// `repeats` times from that warm start (restored from `start` between solves), keeping the
+/// fastest time (s). The workspace holds the solution afterwards.
+fn timed_period<const N: usize>(
+    ws: &mut Workspace<N, MEMORY>,
+    start: &mut Workspace<N, MEMORY>,
+    scratch: &mut SensitivityScratch<N>,
+    p: &Problem,
+    x: &State,
+    opts: &LoopOptions,
+    repeats: usize,
+) -> Result<(SolveReport, f64), CliError> {
+    ws.shift(p, ShiftFill::RepeatLast);
+    if repeats > 1 {
+        *start = *ws;
+    }
+    let mut solve_s = f64::INFINITY;
+    let mut report = None;
+    for r in 0..repeats.max(1) {
+        if r > 0 {
+            *ws = *start;
+        }
+        let t0 = Instant::now();
+        let rep = solve_period(ws, scratch, p, x, opts).map_err(|e| nmpc_err("solve", e))?;
+        solve_s = solve_s.min(t0.elapsed().as_secs_f64());
+        report = Some(rep);
+    }
+    let Some(r) = report else {
+        unreachable!("at least one solve per period")
+    };
+    Ok((r, solve_s))
+}
+
+/// [`LoopOptions::retime`]: replay the run from `x0` with its recorded inputs' plant steps
+/// and time its slowest periods after the first again, keeping the faster of the two times.
+fn retime_slowest<const N: usize>(
+    periods: &mut [Period],
+    ws: &mut Workspace<N, MEMORY>,
+    start: &mut Workspace<N, MEMORY>,
+    scratch: &mut SensitivityScratch<N>,
+    p: &Problem,
+    x0: State,
+    opts: &LoopOptions,
+) -> Result<(), CliError> {
+    let mut order: Vec<usize> = (1..periods.len()).collect();
+    order.sort_by(|a, b| periods[*b].solve_s.total_cmp(&periods[*a].solve_s));
+    order.truncate(opts.retime);
+    let Some(&last) = order.iter().max() else {
+        return Ok(());
+    };
+    let repeats = opts.repeats.max(1) * 4;
+    *ws = Workspace::new();
+    let mut x = x0;
+    for (k, q) in periods.iter_mut().enumerate().take(last + 1) {
+        let again = order.contains(&k);
+        let (r, solve_s) = timed_period(
+            ws,
+            start,
+            scratch,
+            p,
+            &x,
+            opts,
+            if again { repeats } else { 1 },
+        )?;
+        if (r.iterations, r.status, r.cost.to_bits()) != (q.iterations, q.status, q.cost.to_bits())
+        {
+            return Err(CliError::Invalid(format!(
+                "the replay of period {k} solved differently ({} iterations, {}; the run: {}, {})",
+                r.iterations,
+                status_name(r.status),
+                q.iterations,
+                status_name(q.status)
+            )));
+        }
+        if again {
+            q.solve_s = q.solve_s.min(solve_s);
+        }
+        x = model_step(p, &x, &ws.first_input()).map_err(|e| nmpc_err("plant step", e))?;
+    }
+    Ok(())
+}
+
 /// Run `steps` control periods from `x0` with the model as plant: each period shifts the
 /// previous solution (warm start), solves, applies `u⊙_0` and steps the model (5.7), (5.8).
 pub fn run_closed_loop<const N: usize>(
@@ -605,25 +701,7 @@ pub fn run_closed_loop<const N: usize>(
     let mut not_converged = 0;
     let mut max_converged_pg = 0.0f64;
     for _ in 0..steps {
-        ws.shift(p, ShiftFill::RepeatLast);
-        if repeats > 1 {
-            *start = *ws;
-        }
-        let mut solve_s = f64::INFINITY;
-        let mut report = None;
-        for r in 0..repeats {
-            if r > 0 {
-                *ws = *start;
-            }
-            let t0 = Instant::now();
-            let rep = solve_period(&mut ws, &mut scratch, p, &x, opts)
-                .map_err(|e| nmpc_err("solve", e))?;
-            solve_s = solve_s.min(t0.elapsed().as_secs_f64());
-            report = Some(rep);
-        }
-        let Some(r) = report else {
-            unreachable!("at least one solve per period")
-        };
+        let (r, solve_s) = timed_period(&mut ws, &mut start, &mut scratch, p, &x, opts, repeats)?;
         if r.status == SolveStatus::Converged {
             max_converged_pg = max_converged_pg.max(r.projected_gradient_norm);
         } else {
@@ -649,8 +727,12 @@ pub fn run_closed_loop<const N: usize>(
             evaluations: r.evaluations,
             status: r.status,
             projected_gradient_norm: r.projected_gradient_norm,
+            cost: r.cost,
         });
         x = model_step(p, &x, &u).map_err(|e| nmpc_err("plant step", e))?;
+    }
+    if opts.retime > 0 {
+        retime_slowest(&mut periods, &mut ws, &mut start, &mut scratch, p, x0, opts)?;
     }
     Ok(LoopResult {
         periods,
@@ -1054,8 +1136,8 @@ fn write_plots(
 }
 
 /// The solver's record of every period, for scripts that look at single periods (the worst
-/// one, the transient): index, solve time (s), iterations, cost evaluations, status and the
-/// projected-gradient norm at the returned inputs.
+/// one, the transient): index, solve time (s), iterations, cost evaluations, status, the
+/// projected-gradient norm at the returned inputs and their cost.
 fn periods_json(res: &LoopResult) -> Value {
     Value::Array(
         res.periods
@@ -1069,6 +1151,7 @@ fn periods_json(res: &LoopResult) -> Value {
                     "evaluations": q.evaluations,
                     "status": status_name(q.status),
                     "projected_gradient": json_num(Some(q.projected_gradient_norm)),
+                    "cost": json_num(Some(q.cost)),
                 })
             })
             .collect(),
@@ -1079,7 +1162,7 @@ fn write_csv(path: &std::path::Path, res: &LoopResult, t: f64) -> std::io::Resul
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         f,
-        "k,time_s,px,py,pz,rx,ry,rz,xi1,xi2,xi3,eta1,eta2,eta3,uc1,uc2,uc3,uc4,uc5,uc6,u1,u2,u3,u4,u5,u6,solve_s,iterations,evaluations,status,projected_gradient"
+        "k,time_s,px,py,pz,rx,ry,rz,xi1,xi2,xi3,eta1,eta2,eta3,uc1,uc2,uc3,uc4,uc5,uc6,u1,u2,u3,u4,u5,u6,solve_s,iterations,evaluations,status,projected_gradient,cost"
     )?;
     for (k, q) in res.periods.iter().enumerate() {
         let (r, pos) = pose_from_psi(&q.state.psi);
@@ -1099,6 +1182,7 @@ fn write_csv(path: &std::path::Path, res: &LoopResult, t: f64) -> std::io::Resul
         cells.push(q.evaluations.to_string());
         cells.push(status_name(q.status).to_string());
         cells.push(format!("{}", q.projected_gradient_norm));
+        cells.push(format!("{}", q.cost));
         writeln!(f, "{}", cells.join(","))?;
     }
     f.flush()
