@@ -467,7 +467,10 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
         &mut std::io::stderr(),
     )?;
     if a.json {
-        writeln!(out, "{}", rows_json(&rows))?;
+        let mut v = rows_json(&rows);
+        v["repeats"] = json!(a.repeats);
+        v["retime"] = json!(a.retime);
+        writeln!(out, "{v}")?;
     } else {
         match flight {
             Config::Newton => writeln!(

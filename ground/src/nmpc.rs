@@ -134,6 +134,14 @@ pub struct ClosedLoopArgs {
     /// gradient, no preconditioner).
     #[arg(long, value_enum, default_value = "flight")]
     pub solver: SolverConfig,
+    /// Timed solves per period from the same warm start; the fastest is kept (as in
+    /// `ground bench nmpc`).
+    #[arg(long, value_name = "R", default_value_t = 1)]
+    pub repeats: usize,
+    /// After the run, time its K slowest periods again in a replay (4 × R solves each) and
+    /// keep the faster time (as `ground bench nmpc --retime`).
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub retime: usize,
     /// Write the per-period trajectory (pose, Cayley parameters, Cayley and physical inputs,
     /// solve time, iterations, cost evaluations, status, projected gradient, cost) to this CSV
     /// file: the data of Figs. 5.3-5.5.
@@ -851,8 +859,12 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
     if a.max_iter == 0 {
         return Err(CliError::Invalid("--max-iter: must be at least 1".into()));
     }
-    let mut opts = a.solver.options(1);
+    if a.repeats == 0 {
+        return Err(CliError::Invalid("--repeats: must be at least 1".into()));
+    }
+    let mut opts = a.solver.options(a.repeats);
     opts.settings.max_iterations = a.max_iter;
+    opts.retime = a.retime;
     let res = run_closed_loop_n(a.n, &p, x0, steps, &opts)?;
     let times = SolveTimes::of(&res.periods);
     let solve_s = json!({
@@ -898,6 +910,8 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
             "max_converged_pg": res.max_converged_pg,
             "solve_s": solve_s,
             "iterations_mean": iterations_mean,
+            "repeats": a.repeats,
+            "retime": a.retime,
             "periods": periods_json(&res),
             "plots": plots_json,
         });

@@ -259,6 +259,10 @@ fn bench_nmpc_prints_the_seven_settings_of_table_5_1() {
         assert_eq!(r["periods"], 2);
     }
     assert!(v["workspace_bytes"]["n20"].as_u64().unwrap() > 0);
+    assert_eq!(
+        (v["repeats"].as_u64(), v["retime"].as_u64()),
+        (Some(1), Some(10))
+    );
     let (code, _, err) = ground(&["bench", "nmpc", "--periods", "1"]);
     assert_eq!(code, 2);
     assert!(err.contains("--periods"), "{err}");
@@ -381,5 +385,36 @@ fn closed_loop_periods_agree_with_the_summary_and_the_csv() {
         assert!(close(r[cg].parse().unwrap(), pg[k]), "{} {}", r[cg], pg[k]);
         assert!(close(r[ct].parse().unwrap(), t[k]), "{} {}", r[ct], t[k]);
     }
+    // Timed three times per period with the slowest five re-timed: the same run, the
+    // options recorded.
+    let v3 = json(
+        &format!("{args} --repeats 3 --retime 5")
+            .split_whitespace()
+            .collect::<Vec<_>>(),
+    );
+    assert_eq!(
+        (v3["repeats"].as_u64(), v3["retime"].as_u64()),
+        (Some(3), Some(5))
+    );
+    assert_eq!(
+        (v["repeats"].as_u64(), v["retime"].as_u64()),
+        (Some(1), Some(0))
+    );
+    assert_eq!(v3["input_cost"], v["input_cost"]);
+    for (a, b) in periods.iter().zip(v3["periods"].as_array().unwrap()) {
+        for key in [
+            "k",
+            "iterations",
+            "evaluations",
+            "status",
+            "projected_gradient",
+            "cost",
+        ] {
+            assert_eq!(a[key], b[key], "{key}");
+        }
+    }
+    let (code, _, err) = ground(&["nmpc", "closed-loop", "--scenario", "5a", "--repeats", "0"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--repeats"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
