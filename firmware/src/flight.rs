@@ -1030,12 +1030,12 @@ impl<C: Controller> FlightLoop<C> {
         out.gcs(GcsMsg::Named {
             t_s: now_s,
             name: "solve_ms",
-            value: (dt * 1e3) as f32,
+            value: crate::mav::codec::wire_f32(dt * 1e3),
         });
         out.gcs(GcsMsg::Named {
             t_s: now_s,
             name: "cost",
-            value: info.cost as f32,
+            value: crate::mav::codec::wire_f32(info.cost),
         });
         out.gcs(GcsMsg::Named {
             t_s: now_s,

@@ -19,6 +19,17 @@ use num_traits::FromPrimitive;
 use crate::flight::{AckResult, GcsMsg, Input, LowLevelMsg, Peer, Severity};
 use crate::reference::ReferenceRequest;
 
+/// `x` as the `float` of a MAVLink field: rounded to nearest, and a finite value beyond the
+/// range of `f32` saturated to `±f32::MAX` instead of becoming an infinity (a plain `as` cast
+/// turns e.g. a cost of 1e40 into `inf`, which ground stations cannot plot or compare).
+pub fn wire_f32(x: f64) -> f32 {
+    if x.is_finite() {
+        x.clamp(-f64::from(f32::MAX), f64::from(f32::MAX)) as f32
+    } else {
+        x as f32
+    }
+}
+
 /// Which link a message arrived on (decides how it is read).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkRole {
@@ -218,16 +229,16 @@ impl Codec {
                 MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
                     time_boot_ms: ms(t_s),
                     q: [1.0, 0.0, 0.0, 0.0],
-                    body_roll_rate: rate.x as f32,
-                    body_pitch_rate: rate.y as f32,
-                    body_yaw_rate: rate.z as f32,
+                    body_roll_rate: wire_f32(rate.x),
+                    body_pitch_rate: wire_f32(rate.y),
+                    body_yaw_rate: wire_f32(rate.z),
                     thrust: 0.0,
                     target_system: self.system_id,
                     target_component: self.low_level_component_id,
                     type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
                         | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
                         | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET,
-                    thrust_body: [thrust.x as f32, thrust.y as f32, thrust.z as f32],
+                    thrust_body: [wire_f32(thrust.x), wire_f32(thrust.y), wire_f32(thrust.z)],
                 })
             }
             LowLevelMsg::Arm(arm) => MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -249,13 +260,13 @@ impl Codec {
                 let w = body_to_frd(&v3(*omega));
                 MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
                     time_boot_ms: ms(*t_s),
-                    q1: q[0] as f32,
-                    q2: q[1] as f32,
-                    q3: q[2] as f32,
-                    q4: q[3] as f32,
-                    rollspeed: w.x as f32,
-                    pitchspeed: w.y as f32,
-                    yawspeed: w.z as f32,
+                    q1: wire_f32(q[0]),
+                    q2: wire_f32(q[1]),
+                    q3: wire_f32(q[2]),
+                    q4: wire_f32(q[3]),
+                    rollspeed: wire_f32(w.x),
+                    pitchspeed: wire_f32(w.y),
+                    yawspeed: wire_f32(w.z),
                     repr_offset_q: [0.0; 4],
                 })
             }
@@ -264,12 +275,12 @@ impl Codec {
                 let v = world_to_ned(&v3(*v));
                 MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                     time_boot_ms: ms(*t_s),
-                    x: p.x as f32,
-                    y: p.y as f32,
-                    z: p.z as f32,
-                    vx: v.x as f32,
-                    vy: v.y as f32,
-                    vz: v.z as f32,
+                    x: wire_f32(p.x),
+                    y: wire_f32(p.y),
+                    z: wire_f32(p.z),
+                    vx: wire_f32(v.x),
+                    vy: wire_f32(v.y),
+                    vz: wire_f32(v.z),
                 })
             }
             GcsMsg::Named { t_s, name, value } => {
@@ -327,6 +338,29 @@ mod tests {
             component_id: 190,
             sequence: 0,
         }
+    }
+
+    /// Values beyond the range of `f32` reach the wire as `±f32::MAX`, not as infinities;
+    /// values inside it are the nearest `f32`, as with a cast.
+    #[test]
+    fn wire_floats_saturate_instead_of_overflowing() {
+        assert_eq!(wire_f32(1e40), f32::MAX);
+        assert_eq!(wire_f32(-1e300), -f32::MAX);
+        assert_eq!(wire_f32(f64::from(f32::MAX)), f32::MAX);
+        for x in [0.0, -0.0, 1.0 / 3.0, -2.5e-39, 3.4e38, 123_456.789] {
+            assert_eq!(wire_f32(x).to_bits(), (x as f32).to_bits(), "{x}");
+        }
+        let m = codec().encode_gcs(&GcsMsg::Position {
+            t_s: 1.0,
+            p: [1e300, 2.0, -1e39],
+            v: [0.0, -1e50, 0.0],
+        });
+        let MavMessage::LOCAL_POSITION_NED(d) = m else {
+            panic!("{m:?}")
+        };
+        // NED: (x, −y, −z).
+        assert_eq!((d.x, d.y, d.z), (f32::MAX, -2.0, f32::MAX));
+        assert_eq!((d.vx, d.vy, d.vz), (0.0, f32::MAX, 0.0));
     }
 
     #[test]
