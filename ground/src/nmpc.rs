@@ -418,41 +418,36 @@ impl SolverConfig {
             max_iterations: 2000,
             ..Settings::default()
         };
-        match self {
-            SolverConfig::Flight => LoopOptions {
-                settings,
-                forward_sensitivity: false,
-                repeats,
-                retime: 0,
-            },
-            SolverConfig::SeedFaithful => LoopOptions {
-                settings: Settings {
+        let (settings, forward_sensitivity) = match self {
+            SolverConfig::Flight => (settings, false),
+            SolverConfig::SeedFaithful => (
+                Settings {
                     lq_preconditioner: false,
                     ..settings
                 },
-                forward_sensitivity: true,
-                repeats,
-                retime: 0,
-            },
-            SolverConfig::Newton => LoopOptions {
-                settings: Settings {
+                true,
+            ),
+            SolverConfig::Newton => (
+                Settings {
                     relinearize: true,
                     ..settings
                 },
-                forward_sensitivity: false,
-                repeats,
-                retime: 0,
-            },
-            SolverConfig::NewtonSpread => LoopOptions {
-                settings: Settings {
+                false,
+            ),
+            SolverConfig::NewtonSpread => (
+                Settings {
                     relinearize: true,
                     relinearize_spread: 4,
                     ..settings
                 },
-                forward_sensitivity: false,
-                repeats,
-                retime: 0,
-            },
+                false,
+            ),
+        };
+        LoopOptions {
+            settings,
+            forward_sensitivity,
+            repeats,
+            retime: 0,
         }
     }
 }
@@ -639,8 +634,9 @@ fn timed_period<const N: usize>(
     Ok((r, solve_s))
 }
 
-/// [`LoopOptions::retime`]: replay the run from `x0` with its recorded inputs' plant steps
-/// and time its slowest periods after the first again, keeping the faster of the two times.
+/// [`LoopOptions::retime`]: replay the run from `x0` (every period solved again, once, and the
+/// model stepped with its input) and time its slowest periods after the first again, keeping
+/// the faster of the two times.
 fn retime_slowest<const N: usize>(
     periods: &mut [Period],
     ws: &mut Workspace<N, MEMORY>,
