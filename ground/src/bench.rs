@@ -479,7 +479,9 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
             )?,
             Config::NewtonSpread => writeln!(
                 out,
-                "flight columns: the Newton configuration with each rebuild spread over four solves"
+                "flight columns: the Newton configuration with each rebuild spread over {} solves \
+                 where no input has a movable bound (5B), rebuilt at each solve where one has (5A)",
+                crate::nmpc::SPREAD_SOLVES
             )?,
             Config::Flight | Config::SeedFaithful => {}
         }

@@ -402,12 +402,19 @@ pub enum SolverConfig {
     /// worst case, at a higher median.
     #[value(name = "newton")]
     Newton,
-    /// The Newton configuration with each rebuild spread over four solves in the background
-    /// (`Settings::relinearize_spread`): the model lags the warm start by 4 to 7 periods, and
-    /// no period after the first pays a whole rebuild.
+    /// The Newton configuration with each rebuild spread over three solves in the background
+    /// (`Settings::relinearize_spread`) where the free set cannot change (no input has a
+    /// movable bound): the model lags the warm start by 3 to 5 periods, and no period after the
+    /// first pays a whole rebuild. Problems with movable bounds rebuild at every solve, as the
+    /// Newton configuration does, for a worst period at most 3× the median.
     #[value(name = "newton-spread")]
     NewtonSpread,
 }
+
+/// The solves [`SolverConfig::NewtonSpread`] spreads a rebuild over. At N = 20, T = 50 ms on
+/// Simulation 5B, four gave a lower mean (205k instructions per period against 229k) but a
+/// worst period 3.04× the median at N = 40 against 2.96× (`scripts/callgrind-nmpc.sh`).
+pub const SPREAD_SOLVES: u32 = 3;
 
 impl SolverConfig {
     /// The closed-loop options of this configuration with `repeats` timed solves per period.
@@ -437,7 +444,7 @@ impl SolverConfig {
             SolverConfig::NewtonSpread => (
                 Settings {
                     relinearize: true,
-                    relinearize_spread: 4,
+                    relinearize_spread: SPREAD_SOLVES,
                     ..settings
                 },
                 false,

@@ -302,8 +302,8 @@ fn closed_loop_5b_stopped_early_matches_the_seed_tilting_value() {
 fn closed_loop_periods_agree_with_the_summary_and_the_csv() {
     let dir = scratch_dir("fahex-nmpc-periods");
     let csv = dir.join("5a.csv");
-    // A capped spread-Newton run of the bounded transient, so that statuses other than
-    // `converged` occur.
+    // A capped spread-Newton run of the bounded transient (a rebuild at every solve there), so
+    // that statuses other than `converged` occur.
     let args = format!(
         "nmpc closed-loop --scenario 5a --steps 80 --solver newton-spread --max-iter 2 --json \
          --csv {}",

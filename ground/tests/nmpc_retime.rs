@@ -7,9 +7,10 @@ use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, LoopOptions, Scena
 #[test]
 fn retiming_the_slowest_periods_changes_nothing_but_their_times() {
     for (scenario, n, t, config) in [
-        (Scenario::A, 20, 0.05, Config::NewtonSpread),
+        (Scenario::A, 20, 0.05, Config::Newton),
         (Scenario::A, 10, 0.1, Config::Flight),
-        (Scenario::B, 20, 0.05, Config::Newton),
+        // Unbounded: the model is built in the background, which the replay must reproduce.
+        (Scenario::B, 20, 0.05, Config::NewtonSpread),
         (Scenario::B, 10, 0.1, Config::SeedFaithful),
     ] {
         let (p, x0) = scenario_problem(scenario, t).unwrap();

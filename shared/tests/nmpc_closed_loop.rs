@@ -21,6 +21,9 @@ struct Run {
     max_pg: f64,
     /// Most iterations of a warm-started period (all but the first).
     max_iterations_warm: u32,
+    /// Iterations and cost evaluations over the run.
+    total_iterations: u64,
+    total_evaluations: u64,
 }
 
 fn closed_loop<const N: usize>(problem: &Problem, x0: State, steps: usize, tol: f64) -> Run {
@@ -32,15 +35,17 @@ fn closed_loop_with<const N: usize>(
     x0: State,
     steps: usize,
     tol: f64,
-    // `Some(k)`: the Newton configuration with each rebuild spread over `k` solves (1: none).
-    relinearize: Option<u32>,
+    // `Some((k, bounded))`: the Newton configuration with each rebuild spread over `k` solves
+    // (1: none), also on problems with movable bounds when `bounded`.
+    relinearize: Option<(u32, bool)>,
 ) -> Run {
     let mut ws = Workspace::<N, 8>::new();
     let settings = Settings {
         tolerance: tol,
         max_iterations: 500,
         relinearize: relinearize.is_some(),
-        relinearize_spread: relinearize.unwrap_or(1),
+        relinearize_spread: relinearize.map_or(1, |r| r.0),
+        spread_bounded: relinearize.is_some_and(|r| r.1),
         ..Settings::default()
     };
     let mut x = x0;
@@ -53,6 +58,7 @@ fn closed_loop_with<const N: usize>(
     let mut max_bound_excess = 0.0f64;
     let mut max_pg = 0.0f64;
     let mut max_iterations_warm = 0;
+    let (mut total_iterations, mut total_evaluations) = (0u64, 0u64);
     for k in 0..steps {
         ws.shift(problem, ShiftFill::RepeatLast);
         let r = ws.solve(problem, &x, &settings, None).unwrap();
@@ -64,6 +70,8 @@ fn closed_loop_with<const N: usize>(
             r.projected_gradient_norm
         );
         max_iterations = max_iterations.max(r.iterations);
+        total_iterations += u64::from(r.iterations);
+        total_evaluations += u64::from(r.evaluations);
         max_pg = max_pg.max(r.projected_gradient_norm);
         if k > 0 {
             max_iterations_warm = max_iterations_warm.max(r.iterations);
@@ -96,6 +104,8 @@ fn closed_loop_with<const N: usize>(
         max_bound_excess,
         max_pg,
         max_iterations_warm,
+        total_iterations,
+        total_evaluations,
     }
 }
 
@@ -143,9 +153,10 @@ fn newton_relinearisation_reaches_the_same_closed_loops_in_fewer_iterations() {
     let (p5a, x5a) = sim_5a_problem(0.1);
     for (name, p, x0, steps) in [("5A", &p5a, x5a, 200), ("5B", &p5b, x5b, 300)] {
         let plain = closed_loop_with::<20>(p, x0, steps, 1e-8, None);
-        let newton = closed_loop_with::<20>(p, x0, steps, 1e-8, Some(1));
-        // The model built in the background over four solves, lagging the warm start.
-        let spread = closed_loop_with::<20>(p, x0, steps, 1e-8, Some(4));
+        let newton = closed_loop_with::<20>(p, x0, steps, 1e-8, Some((1, false)));
+        // The model built in the background over four solves, lagging the warm start (on 5A
+        // also realigned when the active set changes).
+        let spread = closed_loop_with::<20>(p, x0, steps, 1e-8, Some((4, true)));
         eprintln!(
             "{name}: input cost {:.10} / {:.10} / {:.10}, max iterations {} / {} / {} (warm {})",
             plain.input_cost,
@@ -214,7 +225,7 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     let (p, x0) = sim_5a_problem(0.1);
     let tol = 1e-6;
     let plain = closed_loop_with::<40>(&p, x0, 60, tol, None);
-    let newton = closed_loop_with::<40>(&p, x0, 60, tol, Some(1));
+    let newton = closed_loop_with::<40>(&p, x0, 60, tol, Some((1, false)));
     eprintln!(
         "5A N=40: input cost {:.10} / {:.10}, max pg {:.2e} / {:.2e}, max iterations {} / {} (warm {} / {})",
         plain.input_cost,
@@ -237,7 +248,7 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
     // when the active set changes) still brings every period to the tolerance and the same
     // closed loop, with more iterations than the Newton configuration in this transient and
     // fewer than the default solver.
-    let spread = closed_loop_with::<40>(&p, x0, 60, tol, Some(4));
+    let spread = closed_loop_with::<40>(&p, x0, 60, tol, Some((4, true)));
     eprintln!(
         "spread: input cost {:.10}, max pg {:.2e}, max iterations warm {}",
         spread.input_cost, spread.max_pg, spread.max_iterations_warm
@@ -260,4 +271,64 @@ fn newton_relinearisation_converges_when_inputs_leave_their_bounds() {
         plain.max_iterations_warm,
         newton.max_iterations_warm
     );
+}
+
+/// Without [`Settings::spread_bounded`] the rebuild is spread only where no input has a movable
+/// bound: on the bounded 5A loop the spread settings run the Newton configuration's loop to the
+/// last bit, while on the unbounded 5B loop and on 5B with the roll input fixed at zero (bounds
+/// that cannot move) they run the background build, as with `spread_bounded`.
+#[test]
+fn the_rebuild_is_spread_only_where_the_free_set_cannot_change() {
+    let same = |a: &Run, b: &Run| {
+        a.input_cost.to_bits() == b.input_cost.to_bits()
+            && a.final_psi.to_bits() == b.final_psi.to_bits()
+            && a.total_iterations == b.total_iterations
+            && a.total_evaluations == b.total_evaluations
+    };
+    let (p5a, x5a) = sim_5a_problem(0.05);
+    assert!(p5a.has_movable_bounds());
+    let newton = closed_loop_with::<20>(&p5a, x5a, 120, 1e-8, Some((1, false)));
+    let spread = closed_loop_with::<20>(&p5a, x5a, 120, 1e-8, Some((3, false)));
+    let spread_bounded = closed_loop_with::<20>(&p5a, x5a, 120, 1e-8, Some((3, true)));
+    assert!(
+        same(&newton, &spread),
+        "5A: the spread settings left the Newton loop"
+    );
+    assert!(
+        !same(&newton, &spread_bounded),
+        "5A: spread_bounded did not spread"
+    );
+
+    let i = Matrix6::identity();
+    let inf = f64::INFINITY;
+    let p5b = Problem::new(0.1, 9.8, &i, &i, &i).unwrap();
+    let fixed = p5b
+        .with_bounds(
+            &Vector6::new(-inf, -inf, -inf, 0.0, -inf, -inf),
+            &Vector6::new(inf, inf, inf, 0.0, inf, inf),
+        )
+        .unwrap();
+    let x5b = state_from_pose(
+        &Matrix3::identity(),
+        &Vector3::new(10.0, 6.0, 0.0),
+        &Vector6::zeros(),
+        0.1,
+    )
+    .unwrap();
+    for (name, p) in [("5B", &p5b), ("5B, roll fixed", &fixed)] {
+        assert!(!p.has_movable_bounds(), "{name}");
+        let newton = closed_loop_with::<20>(p, x5b, 100, 1e-8, Some((1, false)));
+        let spread = closed_loop_with::<20>(p, x5b, 100, 1e-8, Some((3, false)));
+        let spread_bounded = closed_loop_with::<20>(p, x5b, 100, 1e-8, Some((3, true)));
+        assert!(
+            same(&spread, &spread_bounded),
+            "{name}: the policy changed an unbounded loop"
+        );
+        assert!(
+            !same(&newton, &spread),
+            "{name}: the rebuild was not spread"
+        );
+        let rel = (newton.input_cost - spread.input_cost).abs() / newton.input_cost;
+        assert!(rel < 1e-6, "{name}: relative difference {rel}");
+    }
 }

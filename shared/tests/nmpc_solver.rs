@@ -241,7 +241,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(16))]
 
     /// The relinearised configurations (Newton, rebuilt at every solve or spread over four
-    /// solves in the background) over a run of warm-started periods whose state jumps now and
+    /// solves in the background, on bounded problems too) over a run of warm-started periods whose state jumps now and
     /// then (a new, far initial state with the background model of the old one in progress):
     /// every period returns finite inputs inside the bounds, and every converged one is a KKT
     /// point of its own problem, recomputed with the reference gradient.
@@ -257,6 +257,7 @@ proptest! {
             max_iterations: 500,
             relinearize: true,
             relinearize_spread: if spread { 4 } else { 1 },
+            spread_bounded: true,
             ..Settings::default()
         };
         let r0 = rot_z(ang[0]) * rot_y(ang[1]) * rot_x(ang[2]);
@@ -403,4 +404,40 @@ proptest! {
 fn half_turn_pose_is_rejected() {
     let r = rot_x(core::f64::consts::PI);
     assert!(state_from_pose(&r, &Vector3::zeros(), &Vector6::zeros(), 0.1).is_err());
+}
+
+/// An input can move onto or off a bound on an axis with a finite bound that is not fixed:
+/// one-sided bounds count, unbounded and fixed axes do not.
+#[test]
+fn movable_bounds_are_finite_bounds_of_free_axes() {
+    let inf = f64::INFINITY;
+    let p = Problem::new(0.1, 9.8, &unit(), &unit(), &unit()).unwrap();
+    assert!(!p.has_movable_bounds());
+    let with = |lo: [f64; 6], hi: [f64; 6]| {
+        p.with_bounds(&Vector6::from(lo), &Vector6::from(hi))
+            .unwrap()
+            .has_movable_bounds()
+    };
+    let (lo, hi) = ([-inf; 6], [inf; 6]);
+    // Fixed axes only.
+    assert!(!with(
+        [0.0, 1.0, -inf, -inf, -inf, -inf],
+        [0.0, 1.0, inf, inf, inf, inf]
+    ));
+    for i in 0..6 {
+        let mut l = lo;
+        l[i] = -0.3;
+        assert!(with(l, hi), "lower bound on axis {i}");
+        let mut h = hi;
+        h[i] = 0.3;
+        assert!(with(lo, h), "upper bound on axis {i}");
+        // A fixed axis beside the bounded one changes nothing.
+        let mut f = (l, hi);
+        f.0[(i + 1) % 6] = 0.0;
+        f.1[(i + 1) % 6] = 0.0;
+        assert!(
+            with(f.0, f.1),
+            "lower bound on axis {i} beside a fixed axis"
+        );
+    }
 }

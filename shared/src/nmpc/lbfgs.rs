@@ -81,11 +81,18 @@ pub struct Settings {
     /// replaces the model in use when complete, every `k` solves: it lags the warm start by up
     /// to `2k − 1` periods. No solve after the first pays a whole rebuild: a cold start or a new
     /// problem rebuilds at the start of the solve and builds along its solution at its end.
-    /// When the free set differs from the model's (bounds turning active or inactive), the
-    /// model's stages are moved along with the horizon and its Riccati recursion is run again
-    /// for the free set (once per solve); an input that leaves its bound later in the solve
-    /// gets its diagonal scaling instead of a second rebuild.
+    /// Problems on which an input can move onto or off a bound
+    /// ([`Problem::has_movable_bounds`](super::Problem::has_movable_bounds)) rebuild at every
+    /// solve instead, unless [`Self::spread_bounded`]: there the lagging model costs extra
+    /// iterations whenever the active set moves, so the spread build lowers the mean but not the
+    /// worst period, and the work per period varies 3–7× instead of at most 3×.
     pub relinearize_spread: u32,
+    /// With [`Self::relinearize_spread`] `k > 1`: spread the build on problems with movable
+    /// bounds as well. When the free set differs from the model's (bounds turning active or
+    /// inactive), the model's stages are moved along with the horizon and its Riccati recursion
+    /// is run again for the free set (once per solve); an input that leaves its bound later in
+    /// the solve gets its diagonal scaling instead of a second rebuild. Off by default.
+    pub spread_bounded: bool,
 }
 
 impl Default for Settings {
@@ -99,6 +106,7 @@ impl Default for Settings {
             lq_preconditioner: true,
             relinearize: false,
             relinearize_spread: 1,
+            spread_bounded: false,
         }
     }
 }

@@ -10,8 +10,9 @@
 //! with the exact (Newton) stage Hessians, reduced to the free inputs: quadratic convergence
 //! and a bounded worst case, at the price of one rebuild per solve; with
 //! [`Settings::relinearize_spread`] the rebuild is spread over several solves in the background
-//! (a model lagging the warm start by a few periods, realigned with the horizon when the active
-//! set changes).
+//! on problems whose free set cannot change (a model lagging the warm start by a few periods;
+//! with [`Settings::spread_bounded`] also on bounded ones, realigned with the horizon when the
+//! active set changes).
 //!
 //! Roles (after OpEn): [`Problem`] holds the data, [`Workspace`] is allocated once per horizon
 //! `N` and L-BFGS memory `M` (no heap, reused across solves for the warm start), and

@@ -245,6 +245,15 @@ impl Problem {
         self.input_cost
     }
 
+    /// Whether some input can move onto or off a bound: an axis with a finite bound that is not
+    /// fixed (`lower < upper`). Without one the free set of every solve is the same.
+    pub fn has_movable_bounds(&self) -> bool {
+        (0..6).any(|i| {
+            self.lower[i] < self.upper[i]
+                && (self.lower[i].is_finite() || self.upper[i].is_finite())
+        })
+    }
+
     /// Clamp `u` into the bounds.
     #[inline]
     pub fn project(&self, u: &Vector6<f64>) -> Vector6<f64> {

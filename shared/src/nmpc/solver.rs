@@ -209,7 +209,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         self.lbfgs.face_first = settings.relinearize && self.warm;
         let mut run = *settings;
         let mut realign = false;
-        if spread(settings).is_some() {
+        if spread(settings, problem).is_some() {
             if self.warm && self.lq[self.active].is_model_of(problem) {
                 run.relinearize = false;
                 realign = true;
@@ -246,7 +246,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     /// switch to its model when complete.
     fn advance_background(&mut self, problem: &Problem, settings: &Settings, report: &SolveReport) {
         let rebuilt = core::mem::take(&mut self.model_rebuilt);
-        let Some(k) = spread(settings) else {
+        let Some(k) = spread(settings, problem) else {
             return;
         };
         if report.status == SolveStatus::NumericalFailure {
@@ -429,10 +429,13 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     }
 }
 
-/// The number of solves a rebuild is spread over, when more than one.
-fn spread(settings: &Settings) -> Option<usize> {
-    (settings.relinearize && settings.lq_preconditioner && settings.relinearize_spread > 1)
-        .then_some(settings.relinearize_spread as usize)
+/// The number of solves a rebuild of `problem`'s model is spread over, when more than one.
+fn spread(settings: &Settings, problem: &Problem) -> Option<usize> {
+    (settings.relinearize
+        && settings.lq_preconditioner
+        && settings.relinearize_spread > 1
+        && (settings.spread_bounded || !problem.has_movable_bounds()))
+    .then_some(settings.relinearize_spread as usize)
 }
 
 /// 1 for the inputs strictly inside their box, 0 for those at a bound (or fixed).
