@@ -8,6 +8,7 @@
 # mean, median, p95 and maximum are over the periods after it.
 #
 # Usage: scripts/callgrind-firmware.sh [SECONDS]   (default 40: take-off and both y steps)
+# FAHEX_FIRMWARE_SOLVER=newton (or newton-spread) flies that NMPC solver (controller.solver).
 # Needs valgrind.
 set -euo pipefail
 

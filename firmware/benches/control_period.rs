@@ -20,7 +20,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use common::{seed_scenario, Sil};
-use fahex_firmware::config::FirmwareConfig;
+use fahex_firmware::config::{FirmwareConfig, SolverKind};
 use fahex_firmware::control::Controller;
 use fahex_firmware::flight::{Clock, FlightLoop, Input, Outputs, ShellStatus};
 use fahex_firmware::flightlog::Record;
@@ -142,7 +142,21 @@ fn main() {
         nums.get(1).copied().unwrap_or(3.0) as usize
     };
 
-    let cfg = FirmwareConfig::default();
+    let mut cfg = FirmwareConfig::default();
+    // `FAHEX_FIRMWARE_SOLVER=newton` (or `newton-spread`, `lbfgs`) flies that NMPC solver.
+    if let Ok(name) = std::env::var("FAHEX_FIRMWARE_SOLVER") {
+        cfg.controller.solver = match name.as_str() {
+            "lbfgs" => SolverKind::Lbfgs,
+            "newton" => SolverKind::Newton,
+            "newton-spread" => SolverKind::NewtonSpread,
+            other => {
+                eprintln!(
+                    "error: FAHEX_FIRMWARE_SOLVER must be lbfgs, newton or newton-spread, got {other:?}"
+                );
+                std::process::exit(2);
+            }
+        };
+    }
     let mut sil = Sil::new(
         seed_scenario(),
         cfg.clone(),
@@ -159,11 +173,12 @@ fn main() {
         .collect();
     let per_period = (cfg.controller.period_s * cfg.estimator.rate_hz).round() as usize;
     println!(
-        "recorded {} steps ({seconds} s of the seed experiment, N = {}, T = {} s); {} steps \
-         per period",
+        "recorded {} steps ({seconds} s of the seed experiment, N = {}, T = {} s, solver {:?}); \
+         {} steps per period",
         steps.len(),
         cfg.controller.horizon,
         cfg.controller.period_s,
+        cfg.controller.solver,
         per_period
     );
 

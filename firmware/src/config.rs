@@ -100,6 +100,24 @@ pub enum ControllerKind {
     Analytic,
 }
 
+/// How the NMPC solves each period (all three reach the same optimum to the tolerance; they
+/// differ in the work per period: `ground bench nmpc --config`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverKind {
+    /// Projected L-BFGS preconditioned by the Riccati recursion of the problem linearised at
+    /// the reference: the lowest mean work, a worst period up to tens of times the median on
+    /// bounded transients.
+    Lbfgs,
+    /// The preconditioner relinearised at every solve's warm start (exact stage Hessians,
+    /// active inputs removed): a few iterations in every period, the worst period at most about
+    /// 3× the median, at a higher median.
+    Newton,
+    /// As `newton`, with each rebuild spread over three solves in the background where no
+    /// input has a movable bound (with bounds it rebuilds at every solve).
+    NewtonSpread,
+}
+
 /// The nominal controller (Section 5.2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -119,6 +137,8 @@ pub struct ControllerConfig {
     pub input_lower: [f64; 6],
     /// Upper bounds of the Cayley input u⊙ (`inf` for none).
     pub input_upper: [f64; 6],
+    /// The NMPC's solver configuration.
+    pub solver: SolverKind,
     /// Iteration cap of one solve.
     pub max_iterations: u32,
     /// Projected-gradient tolerance of one solve.
@@ -155,6 +175,7 @@ impl Default for ControllerConfig {
             q_input: [1.0; 6],
             input_lower: [-0.5, -0.5, -inf, -inf, -inf, -inf],
             input_upper: [0.5, 0.5, inf, inf, inf, inf],
+            solver: SolverKind::Lbfgs,
             max_iterations: 100,
             tolerance: 1e-6,
             deadline_fraction: 0.8,
@@ -939,6 +960,25 @@ mod tests {
         assert_eq!(e.field, "controller.q_pose", "{e}");
         let e = err("[failsafe]\non_mocap_lost = \"panic\"\n");
         assert_eq!(e.field, "failsafe.on_mocap_lost", "{e}");
+        let e = err("[controller]\nsolver = \"newton_spread\"\n");
+        assert_eq!(e.field, "controller.solver", "{e}");
+    }
+
+    #[test]
+    fn solver_names_parse() {
+        for (name, kind) in [
+            ("lbfgs", SolverKind::Lbfgs),
+            ("newton", SolverKind::Newton),
+            ("newton-spread", SolverKind::NewtonSpread),
+        ] {
+            let text = format!("[controller]\nsolver = \"{name}\"\n");
+            let c = FirmwareConfig::from_toml_str(&text, None).unwrap();
+            assert_eq!(c.controller.solver, kind, "{name}");
+            // And back to the same name.
+            assert!(toml::to_string(&c)
+                .unwrap()
+                .contains(&format!("solver = \"{name}\"")));
+        }
     }
 
     #[test]

@@ -7,7 +7,7 @@ use fahex_core::nmpc::{
 };
 use nalgebra::{Matrix3, Matrix6, Vector6};
 
-use crate::config::{ControllerConfig, ControllerKind, FirmwareConfig};
+use crate::config::{ControllerConfig, ControllerKind, FirmwareConfig, SolverKind};
 use crate::control::{
     error_pose, AnalyticController, ControlError, ControlOutput, ControlState, Controller,
     SolveInfo, SolveOutcome,
@@ -15,6 +15,10 @@ use crate::control::{
 
 /// L-BFGS memory of the firmware's solver.
 pub const LBFGS_MEMORY: usize = 6;
+
+/// The solves [`SolverKind::NewtonSpread`] spreads a rebuild over (as `ground`'s
+/// `newton-spread`).
+pub const SPREAD_SOLVES: u32 = 3;
 
 /// The NMPC with horizon `N` (and L-BFGS memory `M`).
 pub struct NmpcController<const N: usize, const M: usize> {
@@ -48,6 +52,12 @@ impl<const N: usize, const M: usize> NmpcController<N, M> {
         let settings = Settings {
             tolerance: c.tolerance,
             max_iterations: c.max_iterations,
+            relinearize: c.solver != SolverKind::Lbfgs,
+            relinearize_spread: if c.solver == SolverKind::NewtonSpread {
+                SPREAD_SOLVES
+            } else {
+                1
+            },
             ..Settings::default()
         };
         Ok(Self {
@@ -199,6 +209,78 @@ mod tests {
         let out = c.compute(&st, &mut || true).unwrap();
         assert!(out.accel.iter().all(|x| x.is_finite()));
         assert!(out.accel[1].abs() <= 1.0 + 1e-9);
+    }
+
+    /// The three solver configurations fly the same loop: from 2 m off along y and a yaw error,
+    /// with the default bounds (the horizontal input saturating; `newton-spread` then rebuilds
+    /// at every solve) and without bounds (the rebuild spread), twenty periods with the model as
+    /// plant give the same commands to the tolerance, and the relinearised ones never iterate
+    /// more than the L-BFGS one in its worst period.
+    #[test]
+    fn the_solver_configurations_command_the_same_accelerations() {
+        for bounded in [true, false] {
+            same_accelerations(bounded);
+        }
+    }
+
+    fn same_accelerations(bounded: bool) {
+        let reference = Se3::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 0.8));
+        let mut runs = [(SolverKind::Lbfgs, [Vector6::zeros(); 20], 0u32); 3];
+        for (i, solver) in [
+            SolverKind::Lbfgs,
+            SolverKind::Newton,
+            SolverKind::NewtonSpread,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut cfg = FirmwareConfig::default();
+            cfg.controller.solver = solver;
+            cfg.controller.max_iterations = 1000;
+            if !bounded {
+                cfg.controller.input_lower = [f64::NEG_INFINITY; 6];
+                cfg.controller.input_upper = [f64::INFINITY; 6];
+            }
+            let mut c = NmpcController::<20, LBFGS_MEMORY>::new(&cfg.controller, 9.8).unwrap();
+            let period = cfg.controller.period_s;
+            let mut pose = Se3::new(rot_z(0.4), Vector3::new(0.0, 2.0, 0.8));
+            let mut twist = Vector6::zeros();
+            runs[i].0 = solver;
+            for k in 0..20 {
+                let st = ControlState {
+                    pose,
+                    twist,
+                    reference,
+                };
+                let out = c.compute(&st, &mut || false).unwrap();
+                assert_eq!(
+                    out.info.outcome,
+                    SolveOutcome::Converged,
+                    "{solver:?} period {k} (bounded: {bounded})"
+                );
+                runs[i].1[k] = out.accel;
+                if k > 0 {
+                    runs[i].2 = runs[i].2.max(out.info.iterations);
+                }
+                // The model as plant: the predicted error pose one period on, back in the world
+                // (the reference attitude is the identity).
+                let next = c.workspace().predicted(1).unwrap();
+                let (rot, pos) = fahex_core::nmpc::pose_from_psi(&next.psi);
+                pose = Se3::new(rot, pos + reference.pos);
+                twist = fahex_core::lie::twist::physical_twist(&next.twist, period);
+            }
+        }
+        for (solver, accel, iterations) in &runs[1..] {
+            for (k, (a, a0)) in accel.iter().zip(&runs[0].1).enumerate() {
+                let d = (a - a0).norm();
+                assert!(d < 1e-4, "{solver:?} period {k} (bounded: {bounded}): {d}");
+            }
+            assert!(
+                *iterations <= runs[0].2,
+                "{solver:?} (bounded: {bounded}): {iterations} > {}",
+                runs[0].2
+            );
+        }
     }
 
     #[test]

@@ -411,8 +411,8 @@ pub enum SolverConfig {
     NewtonSpread,
 }
 
-/// The solves [`SolverConfig::NewtonSpread`] spreads a rebuild over. At N = 20, T = 50 ms on
-/// Simulation 5B, four gave a lower mean (205k instructions per period against 229k) but a
+/// The solves [`SolverConfig::NewtonSpread`] spreads a rebuild over. On Simulation 5B four
+/// gave a lower mean at N = 20, T = 50 ms (205k instructions per period against 229k) but a
 /// worst period 3.04× the median at N = 40 against 2.96× (`scripts/callgrind-nmpc.sh`).
 pub const SPREAD_SOLVES: u32 = 3;
 
