@@ -20,7 +20,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use common::{seed_scenario, Sil};
-use fahex_firmware::config::{FirmwareConfig, SolverKind};
+use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::Controller;
 use fahex_firmware::flight::{Clock, FlightLoop, Input, Outputs, ShellStatus};
 use fahex_firmware::flightlog::Record;
@@ -142,21 +142,18 @@ fn main() {
         nums.get(1).copied().unwrap_or(3.0) as usize
     };
 
-    let mut cfg = FirmwareConfig::default();
-    // `FAHEX_FIRMWARE_SOLVER=newton` (or `newton-spread`, `lbfgs`) flies that NMPC solver.
-    if let Ok(name) = std::env::var("FAHEX_FIRMWARE_SOLVER") {
-        cfg.controller.solver = match name.as_str() {
-            "lbfgs" => SolverKind::Lbfgs,
-            "newton" => SolverKind::Newton,
-            "newton-spread" => SolverKind::NewtonSpread,
-            other => {
-                eprintln!(
-                    "error: FAHEX_FIRMWARE_SOLVER must be lbfgs, newton or newton-spread, got {other:?}"
-                );
-                std::process::exit(2);
-            }
-        };
-    }
+    // `FAHEX_FIRMWARE_SOLVER=newton` (or `newton-spread`, `lbfgs`) flies that NMPC solver: the
+    // value of `controller.solver`, read by the configuration parser.
+    let cfg = match std::env::var("FAHEX_FIRMWARE_SOLVER") {
+        Ok(name) => {
+            FirmwareConfig::from_toml_str(&format!("[controller]\nsolver = {name:?}\n"), None)
+                .unwrap_or_else(|e| {
+                    eprintln!("error: FAHEX_FIRMWARE_SOLVER: {e}");
+                    std::process::exit(2);
+                })
+        }
+        Err(_) => FirmwareConfig::default(),
+    };
     let mut sil = Sil::new(
         seed_scenario(),
         cfg.clone(),

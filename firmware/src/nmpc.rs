@@ -4,6 +4,7 @@
 
 use fahex_core::nmpc::{
     command, state_from_pose, NmpcError, Problem, Settings, ShiftFill, SolveStatus, Workspace,
+    SPREAD_SOLVES,
 };
 use nalgebra::{Matrix3, Matrix6, Vector6};
 
@@ -15,10 +16,6 @@ use crate::control::{
 
 /// L-BFGS memory of the firmware's solver.
 pub const LBFGS_MEMORY: usize = 6;
-
-/// The solves [`SolverKind::NewtonSpread`] spreads a rebuild over (as `ground`'s
-/// `newton-spread`).
-pub const SPREAD_SOLVES: u32 = 3;
 
 /// The NMPC with horizon `N` (and L-BFGS memory `M`).
 pub struct NmpcController<const N: usize, const M: usize> {

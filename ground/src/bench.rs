@@ -481,7 +481,7 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
                 out,
                 "flight columns: the Newton configuration with each rebuild spread over {} solves \
                  where no input has a movable bound (5B), rebuilt at each solve where one has (5A)",
-                crate::nmpc::SPREAD_SOLVES
+                fahex_core::nmpc::SPREAD_SOLVES
             )?,
             Config::Flight | Config::SeedFaithful => {}
         }

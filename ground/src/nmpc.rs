@@ -8,7 +8,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use fahex_core::lie::{exp_so3, log_so3, rot_x, rot_z};
 use fahex_core::nmpc::{
     command, model_step, pose_from_psi, state_from_pose, NmpcError, Problem, SensitivityScratch,
-    Settings, ShiftFill, SolveReport, SolveStatus, State, Workspace,
+    Settings, ShiftFill, SolveReport, SolveStatus, State, Workspace, SPREAD_SOLVES,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 use serde_json::{json, Value};
@@ -410,11 +410,6 @@ pub enum SolverConfig {
     #[value(name = "newton-spread")]
     NewtonSpread,
 }
-
-/// The solves [`SolverConfig::NewtonSpread`] spreads a rebuild over. On Simulation 5B four
-/// gave a lower mean at N = 20, T = 50 ms (205k instructions per period against 229k) but a
-/// worst period 3.04× the median at N = 40 against 2.96× (`scripts/callgrind-nmpc.sh`).
-pub const SPREAD_SOLVES: u32 = 3;
 
 impl SolverConfig {
     /// The closed-loop options of this configuration with `repeats` timed solves per period.

@@ -137,19 +137,24 @@ fn sim_5a_problem(t: f64) -> (Problem, State) {
     (p, x0)
 }
 
+/// The initial state of Simulation 5B (R₀ = I, p₀ = (10, 6, 0), at rest) for period `t`.
+fn sim_5b_start(t: f64) -> State {
+    state_from_pose(
+        &Matrix3::identity(),
+        &Vector3::new(10.0, 6.0, 0.0),
+        &Vector6::zeros(),
+        t,
+    )
+    .unwrap()
+}
+
 /// The Newton relinearisation changes the path to each period's optimum, not the optimum:
 /// the closed loops match the default solver's, with fewer iterations in the worst period.
 #[test]
 fn newton_relinearisation_reaches_the_same_closed_loops_in_fewer_iterations() {
     let i = Matrix6::identity();
     let p5b = Problem::new(0.05, 9.8, &i, &i, &i).unwrap();
-    let x5b = state_from_pose(
-        &Matrix3::identity(),
-        &Vector3::new(10.0, 6.0, 0.0),
-        &Vector6::zeros(),
-        0.05,
-    )
-    .unwrap();
+    let x5b = sim_5b_start(0.05);
     let (p5a, x5a) = sim_5a_problem(0.1);
     for (name, p, x0, steps) in [("5A", &p5a, x5a, 200), ("5B", &p5b, x5b, 300)] {
         let plain = closed_loop_with::<20>(p, x0, steps, 1e-8, None);
@@ -187,13 +192,7 @@ fn sim_5b(parallel: bool, steps: usize) -> Run {
         let ub = Vector6::new(inf, inf, inf, 0.0, 0.0, 0.0);
         p = p.with_bounds(&lb, &ub).unwrap();
     }
-    let x0 = state_from_pose(
-        &Matrix3::identity(),
-        &Vector3::new(10.0, 6.0, 0.0),
-        &Vector6::zeros(),
-        t,
-    )
-    .unwrap();
+    let x0 = sim_5b_start(t);
     closed_loop::<20>(&p, x0, steps, 1e-8)
 }
 
@@ -285,11 +284,14 @@ fn the_rebuild_is_spread_only_where_the_free_set_cannot_change() {
             && a.total_iterations == b.total_iterations
             && a.total_evaluations == b.total_evaluations
     };
+    // The Newton loop, the spread one and the spread one with `spread_bounded`.
+    let runs = |p: &Problem, x0: State, steps: usize| {
+        [(1, false), (3, false), (3, true)]
+            .map(|config| closed_loop_with::<20>(p, x0, steps, 1e-8, Some(config)))
+    };
     let (p5a, x5a) = sim_5a_problem(0.05);
     assert!(p5a.has_movable_bounds());
-    let newton = closed_loop_with::<20>(&p5a, x5a, 120, 1e-8, Some((1, false)));
-    let spread = closed_loop_with::<20>(&p5a, x5a, 120, 1e-8, Some((3, false)));
-    let spread_bounded = closed_loop_with::<20>(&p5a, x5a, 120, 1e-8, Some((3, true)));
+    let [newton, spread, spread_bounded] = runs(&p5a, x5a, 120);
     assert!(
         same(&newton, &spread),
         "5A: the spread settings left the Newton loop"
@@ -308,18 +310,10 @@ fn the_rebuild_is_spread_only_where_the_free_set_cannot_change() {
             &Vector6::new(inf, inf, inf, 0.0, inf, inf),
         )
         .unwrap();
-    let x5b = state_from_pose(
-        &Matrix3::identity(),
-        &Vector3::new(10.0, 6.0, 0.0),
-        &Vector6::zeros(),
-        0.1,
-    )
-    .unwrap();
+    let x5b = sim_5b_start(0.1);
     for (name, p) in [("5B", &p5b), ("5B, roll fixed", &fixed)] {
         assert!(!p.has_movable_bounds(), "{name}");
-        let newton = closed_loop_with::<20>(p, x5b, 100, 1e-8, Some((1, false)));
-        let spread = closed_loop_with::<20>(p, x5b, 100, 1e-8, Some((3, false)));
-        let spread_bounded = closed_loop_with::<20>(p, x5b, 100, 1e-8, Some((3, true)));
+        let [newton, spread, spread_bounded] = runs(p, x5b, 100);
         assert!(
             same(&spread, &spread_bounded),
             "{name}: the policy changed an unbounded loop"

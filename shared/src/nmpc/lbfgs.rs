@@ -95,6 +95,12 @@ pub struct Settings {
     pub spread_bounded: bool,
 }
 
+/// The solves a rebuild is spread over in the spread Newton configuration
+/// ([`Settings::relinearize_spread`]) of `ground` and the firmware. On Simulation 5B four gave a
+/// lower mean at N = 20, T = 50 ms (205k instructions per period against 229k) but a worst
+/// period 3.04× the median at N = 40 against 2.96× (`scripts/callgrind-nmpc.sh`).
+pub const SPREAD_SOLVES: u32 = 3;
+
 impl Default for Settings {
     fn default() -> Self {
         Settings {

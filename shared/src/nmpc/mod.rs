@@ -41,7 +41,7 @@ mod problem;
 mod solver;
 
 pub use convert::{command, pose_from_psi, state_from_pose, Command};
-pub use lbfgs::{Settings, SolveStatus};
+pub use lbfgs::{Settings, SolveStatus, SPREAD_SOLVES};
 pub use model::{model_step, Rollout, SensitivityScratch};
 pub use problem::{InputCost, Problem, State};
 pub use solver::{GradientMethod, ShiftFill, SolveReport, Workspace};
