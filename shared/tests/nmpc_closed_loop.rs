@@ -326,3 +326,69 @@ fn the_rebuild_is_spread_only_where_the_free_set_cannot_change() {
         assert!(rel < 1e-6, "{name}: relative difference {rel}");
     }
 }
+
+/// A constant world-frame force the controller does not model leaves a steady offset; the same
+/// force given to the prediction ([`Problem::with_external_acceleration`]) removes it: the
+/// closed loop with the disturbed model as plant comes to rest on the reference, with the hover
+/// input that holds the vehicle against gravity and the force together. Also with the Newton
+/// configuration, whose cached models are built without the disturbance.
+#[test]
+fn a_modelled_external_force_makes_the_steady_state_offset_free() {
+    let t = 0.05;
+    let g = 9.8;
+    let q = Matrix6::from_diagonal(&Vector6::new(1.0, 1.0, 1.0, 1.0, 1.0, 1.0));
+    let nominal = Problem::new(t, g, &q, &q, &(Matrix6::identity() * 0.1)).unwrap();
+    // A 0.3 N breeze along x and 10 % of the weight pulling down, on a 0.69 kg vehicle.
+    let d = Vector3::new(0.3 / 0.69, 0.0, -0.98);
+    let plant = nominal.with_external_acceleration(&d).unwrap();
+    assert!(nominal
+        .with_external_acceleration(&Vector3::new(f64::NAN, 0.0, 0.0))
+        .is_err());
+    let run = |controller: &Problem, relinearize: bool| {
+        let mut ws = Workspace::<20, 8>::new();
+        let settings = Settings {
+            tolerance: 1e-9,
+            max_iterations: 500,
+            relinearize,
+            ..Settings::default()
+        };
+        let mut x = state_from_pose(
+            &Matrix3::identity(),
+            &Vector3::new(0.5, -0.3, 0.2),
+            &Vector6::zeros(),
+            t,
+        )
+        .unwrap();
+        let mut u0 = Vector6::zeros();
+        for _ in 0..600 {
+            ws.shift(controller, ShiftFill::RepeatLast);
+            let r = ws.solve(controller, &x, &settings, None).unwrap();
+            assert_eq!(r.status, SolveStatus::Converged);
+            u0 = ws.first_input();
+            x = model_step(&plant, &x, &u0).unwrap();
+        }
+        (x, u0)
+    };
+    let (x_blind, _) = run(&nominal, false);
+    let offset = x_blind.psi.fixed_rows::<3>(0).norm();
+    assert!(
+        offset > 0.1,
+        "an unmodelled force must leave an offset: {offset}"
+    );
+    for relinearize in [false, true] {
+        let (x, u0) = run(&plant, relinearize);
+        assert!(
+            x.psi.norm() < 1e-6,
+            "offset {} (Newton: {relinearize})",
+            x.psi.norm()
+        );
+        assert!(x.twist.norm() < 1e-6);
+        // The input holds gravity and the force: ½((0, 0, G) − d) at the reference attitude.
+        let want = (Vector3::new(0.0, 0.0, g) - d) * 0.5;
+        assert!((u0.fixed_rows::<3>(0) - want).norm() < 1e-6, "{u0}");
+        assert!(
+            (plant.hover_input() - Vector6::new(want.x, want.y, want.z, 0.0, 0.0, 0.0)).norm()
+                < 1e-12
+        );
+    }
+}

@@ -55,6 +55,8 @@ pub enum NmpcError {
     InvalidPeriod,
     /// The gravitational acceleration is not finite.
     InvalidGravity,
+    /// The external acceleration is not finite.
+    InvalidDisturbance,
     /// A weight is not finite, symmetric and positive semidefinite.
     InvalidWeight,
     /// A bound is NaN, `lower > upper`, or an empty infinite interval.
@@ -74,6 +76,7 @@ impl core::fmt::Display for NmpcError {
         match self {
             NmpcError::InvalidPeriod => f.write_str("period must be positive and finite"),
             NmpcError::InvalidGravity => f.write_str("gravity must be finite"),
+            NmpcError::InvalidDisturbance => f.write_str("external acceleration must be finite"),
             NmpcError::InvalidWeight => {
                 f.write_str("weight must be finite, symmetric and positive semidefinite")
             }

@@ -31,7 +31,7 @@ pub fn model_step(problem: &Problem, state: &State, u: &Vector6<f64>) -> Result<
     }
     let t = problem.period;
     let mut acc = *u;
-    if problem.gravity != 0.0 {
+    if problem.has_gravity_term() {
         let map = TwistMap::from_cayley(&state.twist, t).map_err(NmpcError::Geometry)?;
         acc += problem.gravity_term(&state.psi, &map).1;
     }
@@ -61,7 +61,7 @@ pub(crate) fn stage_vjp(
     lv: &Vector6<f64>,
 ) -> Option<(Vector6<f64>, Vector6<f64>)> {
     let (_, gp, gv) = cay_step_vjp(psi, tw, p.period, lp).ok()?;
-    let grav = (p.gravity != 0.0).then(|| gravity_vjp(p, psi, map, grav_body, lv));
+    let grav = (p.has_gravity_term()).then(|| gravity_vjp(p, psi, map, grav_body, lv));
     Some(stage_costate(&gp, &gv, lv, grav.as_ref()))
 }
 
@@ -148,7 +148,7 @@ impl<const N: usize> Rollout<N> {
     /// or anything becomes non-finite (the caller treats that as an infinite cost).
     pub fn run(&mut self, p: &Problem, x0: &State, u: &[Vector6<f64>; N]) -> Option<f64> {
         let t = p.period;
-        let gravity = p.gravity != 0.0;
+        let gravity = p.has_gravity_term();
         let mut psi = x0.psi;
         let mut tw = x0.twist;
         let mut cost = 0.0;
@@ -267,7 +267,7 @@ impl<const N: usize> SensitivityScratch<N> {
         grad: &mut [Vector6<f64>; N],
     ) -> bool {
         let t = p.period;
-        let gravity = p.gravity != 0.0;
+        let gravity = p.has_gravity_term();
         for k in 0..N {
             let Ok((_, fp, fv)) = cay_step_jacobians(&rollout.psi[k], &rollout.twist[k], t) else {
                 return false;

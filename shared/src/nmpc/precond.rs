@@ -246,6 +246,8 @@ impl<const N: usize> LqPreconditioner<N> {
     /// Compute the gains for `p` unless they already are; `false` when the Riccati recursion
     /// is not usable (a singular `S_k`, e.g. a zero input weight on some axis).
     pub(crate) fn ensure(&mut self, p: &Problem) -> bool {
+        let key = p.model_key();
+        let p = &key;
         if self.built_for.as_ref() == Some(p) && !self.time_varying {
             return true;
         }
@@ -362,8 +364,8 @@ impl<const N: usize> LqPreconditioner<N> {
         self.period = p.period;
         self.offset = 0;
         self.time_varying = true;
-        self.gravity = p.gravity != 0.0;
-        self.built_for = Some(*p);
+        self.gravity = p.has_gravity_term();
+        self.built_for = Some(p.model_key());
     }
 
     /// Stage `k` of a build (called for `k = N−1` down to `0`): its Jacobians, Riccati gains
@@ -383,7 +385,7 @@ impl<const N: usize> LqPreconditioner<N> {
         sweep: &mut Sweep,
     ) -> bool {
         let t = p.period;
-        let gravity = p.gravity != 0.0;
+        let gravity = p.has_gravity_term();
         let Ok((_, fp, fv)) = cay_step_jacobians(&ro.psi[k], &ro.twist[k], t) else {
             return false;
         };
@@ -592,7 +594,7 @@ impl<const N: usize> LqPreconditioner<N> {
     /// Whether the gains are a Newton (or Gauss–Newton) model of `p`, built along some
     /// trajectory ([`Self::rebuild_at`] or a [`BackgroundBuild`]).
     pub(crate) fn is_model_of(&self, p: &Problem) -> bool {
-        self.time_varying && self.built_for.as_ref() == Some(p)
+        self.time_varying && self.built_for.as_ref() == Some(&p.model_key())
     }
 
     /// Whether `free` (0: at a bound) differs from the free mask the model in use was built

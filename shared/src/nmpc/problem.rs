@@ -105,6 +105,9 @@ pub struct Problem {
     pub(crate) gravity_ref: Vector3<f64>,
     /// The input the cost is measured from (`u_term⊙` or zero).
     pub(crate) input_ref: Vector6<f64>,
+    /// Unmodelled acceleration `d` acting on the vehicle, world frame (m/s²): it enters the
+    /// dynamics with gravity, `V̇ = u + [Rᵀ((0, 0, −G) + d); 0]`.
+    pub(crate) ext_accel: Vector3<f64>,
 }
 
 impl Problem {
@@ -137,6 +140,7 @@ impl Problem {
             r_ref: Matrix3::identity(),
             gravity_ref: Vector3::zeros(),
             input_ref: Vector6::zeros(),
+            ext_accel: Vector3::zeros(),
         };
         p.update_gravity();
         Ok(p)
@@ -192,8 +196,53 @@ impl Problem {
         Ok(self)
     }
 
+    /// An unmodelled acceleration `d` (world frame, m/s², e.g. a force observer's estimate:
+    /// external force over mass, mass error included) in the prediction: gravity becomes
+    /// `(0, 0, −G) + d` and the hover input the one that holds the vehicle against both, so the
+    /// steady state sits on the reference whatever constant `d` acts. Errors on a non-finite `d`.
+    pub fn with_external_acceleration(mut self, d: &Vector3<f64>) -> Result<Self, NmpcError> {
+        self.set_external_acceleration(d)?;
+        Ok(self)
+    }
+
+    /// [`Self::with_external_acceleration`] in place (once per control period). A non-finite
+    /// `d` is refused and leaves the problem as it was.
+    pub fn set_external_acceleration(&mut self, d: &Vector3<f64>) -> Result<(), NmpcError> {
+        if !d.iter().all(|c| c.is_finite()) {
+            return Err(NmpcError::InvalidDisturbance);
+        }
+        self.ext_accel = *d;
+        self.update_gravity();
+        Ok(())
+    }
+
+    /// The unmodelled acceleration in the prediction (world frame, m/s²).
+    pub fn external_acceleration(&self) -> Vector3<f64> {
+        self.ext_accel
+    }
+
+    /// The problem without its external acceleration: what the cached linear-quadratic
+    /// models are built and compared for, so that an estimate that moves every period does not
+    /// make them all new (they stay exact for `d = 0` and good preconditioners near it).
+    pub(crate) fn model_key(&self) -> Problem {
+        if self.ext_accel == Vector3::zeros() {
+            return *self;
+        }
+        let mut k = *self;
+        k.ext_accel = Vector3::zeros();
+        k.update_gravity();
+        k
+    }
+
+    /// Whether the gravity term (gravity plus external acceleration) is not identically zero.
+    #[inline]
+    pub(crate) fn has_gravity_term(&self) -> bool {
+        self.gravity_ref != Vector3::zeros()
+    }
+
     fn update_gravity(&mut self) {
-        self.gravity_ref = self.r_ref.transpose() * Vector3::new(0.0, 0.0, -self.gravity);
+        self.gravity_ref =
+            self.r_ref.transpose() * (Vector3::new(0.0, 0.0, -self.gravity) + self.ext_accel);
         self.input_ref = match self.input_cost {
             InputCost::HoverOffset => {
                 let h = -self.gravity_ref * 0.5;
@@ -213,8 +262,8 @@ impl Problem {
         self.gravity
     }
 
-    /// The hover input `u_term⊙ = ½[R_refᵀ(0, 0, G); 0]` (the equilibrium Cayley input at the
-    /// reference pose), whatever the input cost.
+    /// The hover input `u_term⊙ = ½[R_refᵀ((0, 0, G) − d); 0]` (the equilibrium Cayley input at
+    /// the reference pose, `d` the external acceleration), whatever the input cost.
     pub fn hover_input(&self) -> Vector6<f64> {
         let h = -self.gravity_ref * 0.5;
         Vector6::new(h.x, h.y, h.z, 0.0, 0.0, 0.0)

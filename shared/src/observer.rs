@@ -1,0 +1,482 @@
+//! Estimation of the force the model does not know (offset-free flight).
+//!
+//! A real vehicle is never its model: a payload or a battery swap changes the mass, the rotors'
+//! thrust coefficients differ, wind pushes. All of these show up as an acceleration the
+//! controller did not ask for. This observer estimates it in the **world frame** (z up), per
+//! axis, from the motion-capture position and the commanded specific force:
+//!
+//! ```text
+//!   ṗ = v,   v̇ = a_cmd + d,   ḋ = 0,     a_cmd = R·F_cmd/m − (0, 0, G)
+//! ```
+//!
+//! where `F_cmd/m` is the body force the companion commanded divided by the model's mass, and
+//! `d` (m/s²) is the unmodelled acceleration: `m·d` is the external force, with the mass
+//! error folded in. The controllers then predict with `v̇ = a_cmd + d̂` (the NMPC through its
+//! gravity term, the fallback through its gravity compensation), so their steady state sits on
+//! the reference whatever constant force acts.
+//!
+//! The observer runs at the mocap samples' **capture** times (the samples are late by the mocap
+//! latency; the flight loop feeds the commands that were in force then), as a discrete
+//! estimator `x̂ = x̄ + K(p_meas − p̄)` with `x̄ = F x̂⁻ + B a_cmd` over the sample interval `h`.
+//! Its gain `K` places all three poles of the error dynamics `(I − KC)F` at `z = e^{−ω h}`:
+//! the estimation error decays like a third-order system with a triple pole at `−ω`
+//! ([`ObserverConfig::bandwidth_rad_s`]), whatever the sampling interval. After a step in the
+//! force, `d̂` settles in about `6.3/ω` (to 2 %). While [frozen](ForceObserver::set_frozen)
+//! (on the ground, where the floor's reaction is not a disturbance), `d̂` is held and the
+//! position and velocity track the samples with a double pole at `−ω`.
+//!
+//! An estimate beyond [`ObserverConfig::max_accel_mps2`] is not a disturbance but a fault (a
+//! failed rotor, a collision, a wrong model): the estimate is clamped to that bound and
+//! [`ForceObserver::fault`] is raised until the next reset. Non-finite or out-of-order inputs
+//! are rejected and counted and leave the state unchanged.
+
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+
+/// Settings of the [`ForceObserver`]. Field names carry their units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverConfig {
+    /// `ω`: the estimation error's triple pole, rad/s. The bandwidth of `d̂`.
+    pub bandwidth_rad_s: f64,
+    /// Largest credible `|d̂|`, m/s²; beyond it the estimate is a fault.
+    pub max_accel_mps2: f64,
+    /// Gap between samples beyond which the position restarts from the sample, s.
+    pub max_gap_s: f64,
+}
+
+impl Default for ObserverConfig {
+    /// `ω` = 4 rad/s (settles in about 1.6 s), faults beyond G/2, restart after 0.5 s.
+    fn default() -> Self {
+        Self {
+            bandwidth_rad_s: 4.0,
+            max_accel_mps2: 4.9,
+            max_gap_s: 0.5,
+        }
+    }
+}
+
+impl ObserverConfig {
+    /// Whether every field is in its range (finite, positive).
+    pub fn is_valid(&self) -> bool {
+        [self.bandwidth_rad_s, self.max_accel_mps2, self.max_gap_s]
+            .iter()
+            .all(|x| x.is_finite() && *x > 0.0)
+    }
+}
+
+/// Why an observer input was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObserverReject {
+    /// A value was NaN or infinite.
+    NonFinite,
+    /// The time stamp did not increase.
+    OutOfOrder,
+}
+
+/// What the observer is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObserverStatus {
+    /// No sample since the last reset.
+    Idle,
+    /// Tracking position and velocity with the estimate held (on the ground).
+    Frozen,
+    /// Estimating.
+    Tracking,
+}
+
+/// Error-dynamics gains for one sample interval `h`: the three-state gain (estimating) or the
+/// two-state one (frozen), both with every pole at `λ = e^{−ωh}`.
+///
+/// Ackermann's formula for the current estimator: `K = φ(F)·[CF; CF²; CF³]⁻¹·e₃` with
+/// `φ(z) = (z − λ)³` (and its two-state analogue).
+pub fn gains(h: f64, omega: f64) -> Option<(Vector3<f64>, Vector2<f64>)> {
+    let lambda = libm::exp(-omega * h);
+    let f = Matrix3::new(1.0, h, 0.5 * h * h, 0.0, 1.0, h, 0.0, 0.0, 1.0);
+    let c = |m: &Matrix3<f64>| m.row(0).into_owned();
+    let f2 = f * f;
+    let f3 = f2 * f;
+    let obs = Matrix3::from_rows(&[c(&f), c(&f2), c(&f3)]);
+    let li = Matrix3::identity() * lambda;
+    let phi = (f - li) * (f - li) * (f - li);
+    let k3 = phi * obs.try_inverse()? * Vector3::new(0.0, 0.0, 1.0);
+    let g = Matrix2::new(1.0, h, 0.0, 1.0);
+    let obs2 = Matrix2::new(1.0, h, 1.0, 2.0 * h);
+    let l2 = Matrix2::identity() * lambda;
+    let k2 = (g - l2) * (g - l2) * obs2.try_inverse()? * Vector2::new(0.0, 1.0);
+    (k3.iter().chain(k2.iter()).all(|x| x.is_finite())).then_some((k3, k2))
+}
+
+/// Counters of rejected inputs and restarts, for telemetry.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ObserverCounters {
+    pub non_finite: u32,
+    pub out_of_order: u32,
+    /// Samples after a gap longer than `max_gap_s`.
+    pub restarts: u32,
+    /// Samples whose unclamped estimate exceeded `max_accel_mps2`.
+    pub beyond_limit: u32,
+}
+
+/// The world-frame force observer. Plain data, no heap.
+#[derive(Debug, Clone)]
+pub struct ForceObserver {
+    cfg: ObserverConfig,
+    last_t: Option<f64>,
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    d: Vector3<f64>,
+    frozen: bool,
+    fault: bool,
+    counters: ObserverCounters,
+}
+
+impl ForceObserver {
+    /// An idle observer. An invalid configuration ([`ObserverConfig::is_valid`]) is replaced
+    /// by the default.
+    pub fn new(cfg: ObserverConfig) -> Self {
+        Self {
+            cfg: if cfg.is_valid() {
+                cfg
+            } else {
+                ObserverConfig::default()
+            },
+            last_t: None,
+            p: Vector3::zeros(),
+            v: Vector3::zeros(),
+            d: Vector3::zeros(),
+            frozen: true,
+            fault: false,
+            counters: ObserverCounters::default(),
+        }
+    }
+
+    pub fn config(&self) -> &ObserverConfig {
+        &self.cfg
+    }
+
+    /// Forgets everything (at arming): no sample, `d̂ = 0`, no fault, frozen.
+    pub fn reset(&mut self) {
+        self.last_t = None;
+        self.p = Vector3::zeros();
+        self.v = Vector3::zeros();
+        self.d = Vector3::zeros();
+        self.frozen = true;
+        self.fault = false;
+    }
+
+    /// Holds `d̂` (on the ground) or lets it follow the samples.
+    pub fn set_frozen(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+
+    pub fn status(&self) -> ObserverStatus {
+        match (self.last_t, self.frozen) {
+            (None, _) => ObserverStatus::Idle,
+            (Some(_), true) => ObserverStatus::Frozen,
+            (Some(_), false) => ObserverStatus::Tracking,
+        }
+    }
+
+    /// `d̂`: the unmodelled acceleration, world frame, m/s², never beyond `max_accel_mps2`.
+    pub fn accel(&self) -> Vector3<f64> {
+        self.d
+    }
+
+    /// The observer's filtered world velocity at the last sample's capture time, m/s.
+    pub fn velocity(&self) -> Vector3<f64> {
+        self.v
+    }
+
+    /// Whether an estimate beyond `max_accel_mps2` was seen since the last reset.
+    pub fn fault(&self) -> bool {
+        self.fault
+    }
+
+    pub fn counters(&self) -> ObserverCounters {
+        self.counters
+    }
+
+    /// One mocap position `p_m` (world, m) captured at `t_s`, with `a_cmd` the mean commanded
+    /// world acceleration `R·F_cmd/m − (0, 0, G)` (m/s²) since the previous sample.
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        p_m: &Vector3<f64>,
+        a_cmd: &Vector3<f64>,
+    ) -> Result<(), ObserverReject> {
+        let finite = t_s.is_finite() && p_m.iter().chain(a_cmd.iter()).all(|x| x.is_finite());
+        if !finite {
+            self.counters.non_finite = self.counters.non_finite.saturating_add(1);
+            return Err(ObserverReject::NonFinite);
+        }
+        let Some(t0) = self.last_t else {
+            self.last_t = Some(t_s);
+            self.p = *p_m;
+            self.v = Vector3::zeros();
+            return Ok(());
+        };
+        let h = t_s - t0;
+        if !(h > 0.0) {
+            self.counters.out_of_order = self.counters.out_of_order.saturating_add(1);
+            return Err(ObserverReject::OutOfOrder);
+        }
+        self.last_t = Some(t_s);
+        if h > self.cfg.max_gap_s {
+            // Too long to bridge: restart the position, keep the velocity and the estimate.
+            self.counters.restarts = self.counters.restarts.saturating_add(1);
+            self.p = *p_m;
+            return Ok(());
+        }
+        let Some((k3, k2)) = gains(h, self.cfg.bandwidth_rad_s) else {
+            self.p = *p_m;
+            return Ok(());
+        };
+        // Prediction over h with the command and the estimate held.
+        let acc = a_cmd + self.d;
+        let p_bar = self.p + self.v * h + acc * (0.5 * h * h);
+        let v_bar = self.v + acc * h;
+        let r = p_m - p_bar;
+        let (p, v, d) = if self.frozen {
+            (p_bar + r * k2[0], v_bar + r * k2[1], self.d)
+        } else {
+            (p_bar + r * k3[0], v_bar + r * k3[1], self.d + r * k3[2])
+        };
+        if !(p
+            .iter()
+            .chain(v.iter())
+            .chain(d.iter())
+            .all(|x| x.is_finite()))
+        {
+            self.counters.non_finite = self.counters.non_finite.saturating_add(1);
+            return Err(ObserverReject::NonFinite);
+        }
+        self.p = p;
+        self.v = v;
+        let n = d.norm();
+        if n > self.cfg.max_accel_mps2 {
+            self.fault = true;
+            self.counters.beyond_limit = self.counters.beyond_limit.saturating_add(1);
+            self.d = d * (self.cfg.max_accel_mps2 / n);
+        } else {
+            self.d = d;
+        }
+        Ok(())
+    }
+}
+
+/// The mass that would explain a vertical estimate `d_z` (m/s²) at the commanded vertical
+/// specific force `a_z` (m/s², `(R·F_cmd/m)_z`, about G at hover), for a model of mass
+/// `mass_kg`: the thrust `m·a_z` accelerates the true mass by `a_z + d_z`. `None` when that is
+/// not positive and finite.
+pub fn equivalent_mass(mass_kg: f64, a_z: f64, d_z: f64) -> Option<f64> {
+    let m = mass_kg * a_z / (a_z + d_z);
+    (m.is_finite() && m > 0.0).then_some(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const G: f64 = 9.8;
+
+    /// Characteristic polynomial coefficients of a 3×3 matrix: z³ + c2 z² + c1 z + c0.
+    fn charpoly(m: &Matrix3<f64>) -> (f64, f64, f64) {
+        let tr = m.trace();
+        let minors = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)] + m[(0, 0)] * m[(2, 2)]
+            - m[(0, 2)] * m[(2, 0)]
+            + m[(1, 1)] * m[(2, 2)]
+            - m[(1, 2)] * m[(2, 1)];
+        (-tr, minors, -m.determinant())
+    }
+
+    proptest! {
+        /// The gains place every pole of the error dynamics at e^{−ωh}: the characteristic
+        /// polynomial of (I − KC)F is (z − λ)³ (and (z − λ)² for the frozen two-state one).
+        #[test]
+        fn gains_place_the_poles(h in 1e-3..0.3f64, omega in 0.5..20.0f64) {
+            let (k3, k2) = gains(h, omega).unwrap();
+            let f = Matrix3::new(1.0, h, 0.5 * h * h, 0.0, 1.0, h, 0.0, 0.0, 1.0);
+            let mut ikc = Matrix3::<f64>::identity();
+            for i in 0..3 {
+                ikc[(i, 0)] -= k3[i];
+            }
+            let (c2, c1, c0) = charpoly(&(ikc * f));
+            let l = (-omega * h).exp();
+            prop_assert!((c2 + 3.0 * l).abs() < 1e-9);
+            prop_assert!((c1 - 3.0 * l * l).abs() < 1e-9);
+            prop_assert!((c0 + l * l * l).abs() < 1e-9);
+            let e2 = (Matrix2::identity() - Matrix2::new(k2[0], 0.0, k2[1], 0.0))
+                * Matrix2::new(1.0, h, 0.0, 1.0);
+            prop_assert!((e2.trace() - 2.0 * l).abs() < 1e-9);
+            prop_assert!((e2.determinant() - l * l).abs() < 1e-9);
+        }
+
+        /// A constant force on a vehicle that follows the commanded acceleration otherwise is
+        /// estimated exactly (to the integration error of the test), from any start.
+        #[test]
+        fn converges_on_a_constant_force(
+            d in proptest::array::uniform3(-2.0..2.0f64),
+            p0 in proptest::array::uniform3(-1.0..1.0f64),
+            omega in 2.0..8.0f64,
+        ) {
+            let d = Vector3::from(d);
+            let mut obs = ForceObserver::new(ObserverConfig {
+                bandwidth_rad_s: omega,
+                ..ObserverConfig::default()
+            });
+            obs.set_frozen(false);
+            let h = 0.01;
+            // The true motion under a command that leaves the force unopposed: p = p0 + d t²/2.
+            let a_cmd = Vector3::new(0.0, 0.0, 0.0);
+            for k in 0..(4000.0 / omega) as usize {
+                let t = k as f64 * h;
+                let p = Vector3::from(p0) + d * (0.5 * t * t);
+                obs.update(t, &p, &a_cmd).unwrap();
+            }
+            prop_assert!((obs.accel() - d).norm() < 1e-6, "{} vs {}", obs.accel(), d);
+            prop_assert!(!obs.fault());
+        }
+
+        /// Garbage in (NaN, inf, time going backwards, absurd magnitudes) never makes the
+        /// estimate non-finite or larger than its bound.
+        #[test]
+        fn bounded_under_any_input(
+            inputs in proptest::collection::vec(
+                (prop_oneof![Just(f64::NAN), Just(f64::INFINITY), -1e9..1e9f64, 0.0..0.02f64],
+                 proptest::array::uniform3(prop_oneof![Just(f64::NAN), -1e12..1e12f64, -1.0..1.0f64]),
+                 proptest::array::uniform3(prop_oneof![Just(f64::NEG_INFINITY), -1e6..1e6f64])),
+                1..60),
+        ) {
+            let cfg = ObserverConfig::default();
+            let mut obs = ForceObserver::new(cfg);
+            obs.set_frozen(false);
+            let mut t = 0.0;
+            for (dt, p, a) in inputs {
+                t += dt;
+                let _ = obs.update(t, &Vector3::from(p), &Vector3::from(a));
+                let d = obs.accel();
+                prop_assert!(d.iter().all(|x| x.is_finite()));
+                prop_assert!(d.norm() <= cfg.max_accel_mps2 * (1.0 + 1e-12));
+            }
+        }
+    }
+
+    #[test]
+    fn no_drift_with_a_perfect_model() {
+        // The vehicle does exactly what is commanded: a manoeuvre whose acceleration changes
+        // at every sample (held in between, as the observer assumes), integrated exactly. The
+        // estimate stays zero to rounding.
+        let mut obs = ForceObserver::new(ObserverConfig::default());
+        obs.set_frozen(false);
+        let h = 0.01;
+        let mut p = Vector3::new(0.0, 0.0, 0.8);
+        let mut v = Vector3::zeros();
+        obs.update(0.0, &p, &Vector3::zeros()).unwrap();
+        for k in 1..3000 {
+            let t = k as f64 * h;
+            let a = Vector3::new(
+                (0.7 * t).sin(),
+                0.3 * (2.1 * t).cos(),
+                -0.2 * (1.3 * t).sin(),
+            );
+            p += v * h + a * (0.5 * h * h);
+            v += a * h;
+            obs.update(t, &p, &a).unwrap();
+        }
+        assert!(obs.accel().norm() < 1e-9, "{}", obs.accel());
+        assert!((obs.velocity() - v).norm() < 1e-9);
+    }
+
+    #[test]
+    fn frozen_holds_the_estimate_and_reset_forgets_it() {
+        let mut obs = ForceObserver::new(ObserverConfig::default());
+        assert_eq!(obs.status(), ObserverStatus::Idle);
+        let h = 0.01;
+        let d = Vector3::new(0.0, 0.0, -0.9);
+        obs.set_frozen(false);
+        for k in 0..400 {
+            let t = k as f64 * h;
+            obs.update(t, &(d * (0.5 * t * t)), &Vector3::zeros())
+                .unwrap();
+        }
+        assert_eq!(obs.status(), ObserverStatus::Tracking);
+        let held = obs.accel();
+        assert!((held - d).norm() < 1e-3);
+        // On the ground the floor holds the vehicle: the samples stop moving, the estimate
+        // is held.
+        obs.set_frozen(true);
+        let p_floor = d * (0.5 * 4.0 * 4.0);
+        for k in 400..600 {
+            obs.update(k as f64 * h, &p_floor, &Vector3::new(0.0, 0.0, -G))
+                .unwrap();
+        }
+        assert_eq!(obs.status(), ObserverStatus::Frozen);
+        assert_eq!(obs.accel(), held);
+        obs.reset();
+        assert_eq!(obs.accel(), Vector3::zeros());
+        assert_eq!(obs.status(), ObserverStatus::Idle);
+    }
+
+    #[test]
+    fn a_force_beyond_the_limit_is_a_fault_and_clamped() {
+        let cfg = ObserverConfig::default();
+        let mut obs = ForceObserver::new(cfg);
+        obs.set_frozen(false);
+        let h = 0.01;
+        // A rotor failure-like loss: the vehicle falls at 0.8 G without the command.
+        let d = Vector3::new(0.0, 0.0, -0.8 * G);
+        for k in 0..300 {
+            let t = k as f64 * h;
+            obs.update(t, &(d * (0.5 * t * t)), &Vector3::zeros())
+                .unwrap();
+        }
+        assert!(obs.fault());
+        assert!((obs.accel().norm() - cfg.max_accel_mps2).abs() < 1e-9);
+        assert!(obs.counters().beyond_limit > 0);
+    }
+
+    #[test]
+    fn bad_samples_are_rejected_counted_and_ignored() {
+        let mut obs = ForceObserver::new(ObserverConfig::default());
+        obs.set_frozen(false);
+        obs.update(0.0, &Vector3::zeros(), &Vector3::zeros())
+            .unwrap();
+        obs.update(0.01, &Vector3::new(0.0, 0.0, 1e-4), &Vector3::zeros())
+            .unwrap();
+        let before = (obs.accel(), obs.velocity());
+        assert_eq!(
+            obs.update(0.02, &Vector3::new(f64::NAN, 0.0, 0.0), &Vector3::zeros()),
+            Err(ObserverReject::NonFinite)
+        );
+        assert_eq!(
+            obs.update(
+                0.02,
+                &Vector3::zeros(),
+                &Vector3::new(0.0, f64::INFINITY, 0.0)
+            ),
+            Err(ObserverReject::NonFinite)
+        );
+        assert_eq!(
+            obs.update(0.01, &Vector3::zeros(), &Vector3::zeros()),
+            Err(ObserverReject::OutOfOrder)
+        );
+        assert_eq!((obs.accel(), obs.velocity()), before);
+        let c = obs.counters();
+        assert_eq!((c.non_finite, c.out_of_order), (2, 1));
+        // A long gap restarts the position, without a jump in the estimate.
+        obs.update(5.0, &Vector3::new(3.0, 0.0, 0.0), &Vector3::zeros())
+            .unwrap();
+        assert_eq!(obs.counters().restarts, 1);
+        assert_eq!(obs.accel(), before.0);
+    }
+
+    #[test]
+    fn equivalent_mass_of_a_payload() {
+        // 0.63 kg model carrying 0.06 kg: hover thrust 0.63 G accelerates 0.69 kg by
+        // 0.63/0.69 G, i.e. d_z = G (0.63/0.69 − 1).
+        let d_z = G * (0.63 / 0.69 - 1.0);
+        let m = equivalent_mass(0.63, G, d_z).unwrap();
+        assert!((m - 0.69).abs() < 1e-12);
+        assert_eq!(equivalent_mass(0.63, G, -G), None);
+    }
+}
