@@ -17,6 +17,7 @@ use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile};
 use fahex_core::estimator::EstimatorConfig;
 use fahex_core::failsafe::{Action, FailsafeConfig};
 use fahex_core::model::{Structure, Vehicle};
+use fahex_core::observer::ObserverConfig;
 use serde::{Deserialize, Serialize};
 
 /// Horizons the firmware is compiled for (the NMPC workspace is sized at compile time).
@@ -254,6 +255,12 @@ pub struct FailsafeSection {
     pub recover_after_s: f64,
     /// Time the low-level may take to report armed after the arm command, s.
     pub arm_confirm_timeout_s: f64,
+    /// Tilt (body z from world z) beyond which the vehicle is flipping or has crashed, rad.
+    pub max_tilt_rad: f64,
+    /// A tilt beyond `max_tilt_rad` for this long stops the motors, s.
+    pub tilt_time_s: f64,
+    /// What an estimated external force beyond `observer.max_accel_mps2` does.
+    pub on_disturbance_fault: ActionName,
 }
 
 impl Default for FailsafeSection {
@@ -268,6 +275,9 @@ impl Default for FailsafeSection {
             fallback_max_s: f.fallback_max_s,
             recover_after_s: 0.5,
             arm_confirm_timeout_s: 1.0,
+            max_tilt_rad: f.max_tilt_rad,
+            tilt_time_s: f.tilt_time_s,
+            on_disturbance_fault: ActionName::Fallback,
         }
     }
 }
@@ -292,6 +302,11 @@ pub struct FallbackConfig {
     /// `estimator.replay_prediction` and ends anyway when latency + timeout + hold exceed the
     /// predictor's 1 s replay.
     pub mocap_hold_s: f64,
+    /// Integral action on the position error, `k_i` in 1/s³ (0: none): the fallback holds
+    /// position on a vehicle that differs from its model even without the force estimate.
+    pub integral_gain: f64,
+    /// Bound of the integral term per world axis, m/s².
+    pub integral_limit_mps2: f64,
 }
 
 impl Default for FallbackConfig {
@@ -301,6 +316,8 @@ impl Default for FallbackConfig {
             gamma_sqrt_diag: None,
             descent_accel_mps2: 1.0,
             mocap_hold_s: 0.3,
+            integral_gain: 1.0,
+            integral_limit_mps2: 2.0,
         }
     }
 }
@@ -455,6 +472,8 @@ pub struct FirmwareConfig {
     pub structure: StructureFile,
     pub controller: ControllerConfig,
     pub estimator: EstimatorSection,
+    /// The force observer of offset-free flight ([`fahex_core::observer`]).
+    pub observer: ObserverConfig,
     pub failsafe: FailsafeSection,
     pub fallback: FallbackConfig,
     pub limits: LimitsConfig,
@@ -471,6 +490,7 @@ impl Default for FirmwareConfig {
             structure: default_structure(),
             controller: ControllerConfig::default(),
             estimator: EstimatorSection::default(),
+            observer: ObserverConfig::default(),
             failsafe: FailsafeSection::default(),
             fallback: FallbackConfig::default(),
             limits: LimitsConfig::default(),
@@ -708,6 +728,23 @@ impl FirmwareConfig {
         positive(f.fallback_max_s, "failsafe.fallback_max_s")?;
         non_negative(f.recover_after_s, "failsafe.recover_after_s")?;
         positive(f.arm_confirm_timeout_s, "failsafe.arm_confirm_timeout_s")?;
+        check(
+            f.max_tilt_rad > 0.0 && f.max_tilt_rad <= std::f64::consts::PI,
+            "failsafe.max_tilt_rad",
+            "must be in (0, π]",
+        )?;
+        non_negative(f.tilt_time_s, "failsafe.tilt_time_s")?;
+        if let Some(field) = self.observer.invalid_field() {
+            return Err(ConfigError::new(
+                &format!("observer.{field}"),
+                "must be finite and positive (liftoff_height_m may be 0)",
+            ));
+        }
+        non_negative(self.fallback.integral_gain, "fallback.integral_gain")?;
+        positive(
+            self.fallback.integral_limit_mps2,
+            "fallback.integral_limit_mps2",
+        )?;
 
         positive(self.fallback.mu, "fallback.mu")?;
         check(
@@ -888,6 +925,9 @@ impl FirmwareConfig {
             on_solver_failure: f.on_solver_failure.into(),
             fallback_max_s: f.fallback_max_s,
             recover_after_periods: (f.recover_after_s * self.estimator.rate_hz).ceil() as u32,
+            max_tilt_rad: f.max_tilt_rad,
+            tilt_time_s: f.tilt_time_s,
+            on_disturbance_fault: f.on_disturbance_fault.into(),
         }
     }
 }

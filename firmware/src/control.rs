@@ -20,6 +20,9 @@ pub struct ControlState {
     pub twist: Vector6<f64>,
     /// Reference world pose.
     pub reference: Se3,
+    /// Estimated unmodelled acceleration `d` acting on the vehicle, world frame, m/s²
+    /// ([`fahex_core::observer`]): the controllers predict with `V̇ = u + [Rᵀ((0, 0, −G) + d); 0]`.
+    pub disturbance: Vector3<f64>,
 }
 
 /// How a solve ended.
@@ -123,12 +126,32 @@ fn finite6(v: &Vector6<f64>) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
+/// Integral action on the position error (world frame) for the analytic law: the integral
+/// of `e = p − p_ref` adds `−k_i ∫e dt` to the world acceleration, each axis bounded to
+/// `±limit`. Anti-windup: an axis stops integrating while its term is at the bound and the
+/// error would push it further, and while the last setpoint was clipped
+/// ([`AnalyticController::set_saturated`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IntegralAction {
+    /// `k_i`, 1/s³ (m/s² of acceleration per m·s of accumulated error).
+    pub gain: f64,
+    /// Bound of the integral term per world axis, m/s².
+    pub limit_mps2: f64,
+    /// Time between two [`Controller::compute`] calls, s.
+    pub dt_s: f64,
+}
+
 /// The analytic optimal PD law of Theorem 4.1 in the hexarotor form (4.14), flying under
-/// gravity: the closed-loop acceleration of the law plus the gravity compensation.
+/// gravity: the closed-loop acceleration of the law plus the gravity compensation (with the
+/// estimated external acceleration taken off) and, when configured, integral action.
 #[derive(Debug, Clone, Copy)]
 pub struct AnalyticController {
     law: OptimalPd,
     gravity: f64,
+    integral: Option<IntegralAction>,
+    /// The integral term, world frame, m/s².
+    term: Vector3<f64>,
+    saturated: bool,
 }
 
 impl AnalyticController {
@@ -137,17 +160,75 @@ impl AnalyticController {
     pub fn new(ggt_diag: &[f64; 6], mu: f64, gravity: f64) -> Option<Self> {
         let ggt = Vector6::from_row_slice(ggt_diag);
         let law = OptimalPd::for_hexarotor(&ggt, mu).ok()?;
-        gravity.is_finite().then_some(Self { law, gravity })
+        gravity.is_finite().then_some(Self {
+            law,
+            gravity,
+            integral: None,
+            term: Vector3::zeros(),
+            saturated: false,
+        })
     }
 
-    /// The fallback law of a configuration (`[fallback]`, structure and gravity).
+    /// With integral action (`None` when a value is not finite and positive).
+    pub fn with_integral(mut self, i: IntegralAction) -> Option<Self> {
+        let ok = [i.gain, i.limit_mps2, i.dt_s]
+            .iter()
+            .all(|x| x.is_finite() && *x > 0.0);
+        ok.then(|| {
+            self.integral = Some(i);
+            self
+        })
+    }
+
+    /// The fallback law of a configuration (`[fallback]`, structure and gravity), called
+    /// every `dt_s` seconds.
     pub fn from_config(
         cfg: &crate::config::FirmwareConfig,
+        dt_s: f64,
     ) -> Result<Self, crate::config::ConfigError> {
         let d = cfg.fallback_weight_diag()?;
-        Self::new(&d, cfg.fallback.mu, cfg.vehicle.gravity_m_s2).ok_or_else(|| {
+        let law = Self::new(&d, cfg.fallback.mu, cfg.vehicle.gravity_m_s2).ok_or_else(|| {
             crate::config::ConfigError::new("fallback.mu", "the analytic law cannot be built")
+        })?;
+        let f = &cfg.fallback;
+        if f.integral_gain == 0.0 {
+            return Ok(law);
+        }
+        law.with_integral(IntegralAction {
+            gain: f.integral_gain,
+            limit_mps2: f.integral_limit_mps2,
+            dt_s,
         })
+        .ok_or_else(|| {
+            crate::config::ConfigError::new(
+                "fallback.integral_gain",
+                "integral action needs a positive gain, limit and period",
+            )
+        })
+    }
+
+    /// Whether the setpoint shaped from the last output was clipped (stops the integration).
+    pub fn set_saturated(&mut self, saturated: bool) {
+        self.saturated = saturated;
+    }
+
+    /// The integral term, world frame, m/s².
+    pub fn integral_term(&self) -> Vector3<f64> {
+        self.term
+    }
+
+    fn integrate(&mut self, e_world: &Vector3<f64>) {
+        let Some(i) = self.integral else {
+            return;
+        };
+        if self.saturated || !e_world.iter().all(|x| x.is_finite()) {
+            return;
+        }
+        for k in 0..3 {
+            let next = self.term[k] - i.gain * e_world[k] * i.dt_s;
+            // Conditional integration: never past the bound.
+            self.term[k] = next.clamp(-i.limit_mps2, i.limit_mps2);
+        }
     }
 }
 
@@ -157,7 +238,11 @@ impl Controller for AnalyticController {
         state: &ControlState,
         _deadline: &mut dyn FnMut() -> bool,
     ) -> Result<ControlOutput, ControlError> {
-        if !(state.pose.is_finite() && state.reference.is_finite() && finite6(&state.twist)) {
+        if !(state.pose.is_finite()
+            && state.reference.is_finite()
+            && finite6(&state.twist)
+            && state.disturbance.iter().all(|x| x.is_finite()))
+        {
             return Err(ControlError::InvalidState);
         }
         let e = error_pose(state);
@@ -165,7 +250,12 @@ impl Controller for AnalyticController {
             .law
             .evaluate(&e.rot, &e.pos, &state.twist)
             .map_err(|_| ControlError::InvalidState)?;
-        let accel = out.accel + gravity_compensation(&state.pose, self.gravity);
+        self.integrate(&(state.pose.pos - state.reference.pos));
+        let world = self.term - state.disturbance;
+        let extra = state.pose.rot.transpose() * world;
+        let accel = out.accel
+            + gravity_compensation(&state.pose, self.gravity)
+            + Vector6::new(extra.x, extra.y, extra.z, 0.0, 0.0, 0.0);
         if !finite6(&accel) {
             return Err(ControlError::NonFinite);
         }
@@ -177,6 +267,11 @@ impl Controller for AnalyticController {
                 cost: out.value,
             },
         })
+    }
+
+    fn reset(&mut self) {
+        self.term = Vector3::zeros();
+        self.saturated = false;
     }
 
     fn name(&self) -> &'static str {
@@ -303,6 +398,7 @@ mod tests {
             pose: reference,
             twist: Vector6::zeros(),
             reference,
+            disturbance: Vector3::zeros(),
         };
         let out = c.compute(&st, &mut || false).unwrap();
         assert!((out.accel - Vector6::new(0.0, 0.0, 9.8, 0.0, 0.0, 0.0)).norm() < 1e-9);
@@ -320,6 +416,7 @@ mod tests {
             pose: Se3::new(r, reference.pos),
             reference: Se3::new(r, reference.pos),
             twist: Vector6::zeros(),
+            disturbance: Vector3::zeros(),
         };
         let out = c.compute(&st, &mut || false).unwrap();
         let g = r.transpose() * Vector3::new(0.0, 0.0, 9.8);
@@ -332,5 +429,87 @@ mod tests {
             c.compute(&bad, &mut || false),
             Err(ControlError::InvalidState)
         );
+    }
+
+    /// The estimated external acceleration is taken off the command (at the reference the
+    /// vehicle then hovers against gravity and the force together), and the integral term
+    /// removes what the estimate misses: against the model as plant with a constant force it
+    /// does not know, the analytic law with integral action comes to rest on the reference,
+    /// without it it keeps an offset.
+    #[test]
+    fn disturbance_feed_forward_and_integral_action() {
+        let mut c =
+            AnalyticController::new(&[4.0, 4.0, 7.113, 3642.1, 3642.1, 1352.0], 1.0, 9.8).unwrap();
+        let reference = Se3::new(rot_z(0.3), Vector3::new(0.0, 0.0, 0.8));
+        let d = Vector3::new(0.4, -0.2, -0.9);
+        let st = ControlState {
+            pose: reference,
+            twist: Vector6::zeros(),
+            reference,
+            disturbance: d,
+        };
+        let out = c.compute(&st, &mut || false).unwrap();
+        let world = reference.rot * out.accel.fixed_rows::<3>(0).into_owned();
+        assert!(
+            (world - (Vector3::new(0.0, 0.0, 9.8) - d)).norm() < 1e-9,
+            "{world}"
+        );
+
+        // Closed loop on the translational dynamics p̈ = R u_tr − (0, 0, G) + d at 100 Hz.
+        let fly = |mut c: AnalyticController| {
+            let dt = 0.01;
+            let mut p = reference.pos;
+            let mut v = Vector3::zeros();
+            for _ in 0..3000 {
+                let vb = reference.rot.transpose() * v;
+                let st = ControlState {
+                    pose: Se3::new(reference.rot, p),
+                    twist: Vector6::new(vb.x, vb.y, vb.z, 0.0, 0.0, 0.0),
+                    reference,
+                    disturbance: Vector3::zeros(),
+                };
+                let u = c.compute(&st, &mut || false).unwrap().accel;
+                let a = reference.rot * u.fixed_rows::<3>(0).into_owned()
+                    - Vector3::new(0.0, 0.0, 9.8)
+                    + d;
+                p += v * dt + a * (0.5 * dt * dt);
+                v += a * dt;
+            }
+            (p - reference.pos, c.integral_term())
+        };
+        let (offset, _) = fly(c);
+        assert!(offset.norm() > 0.05, "{offset}");
+        let with_i = c
+            .with_integral(IntegralAction {
+                gain: 4.0,
+                limit_mps2: 2.0,
+                dt_s: 0.01,
+            })
+            .unwrap();
+        let (offset, term) = fly(with_i);
+        assert!(offset.norm() < 1e-3, "{offset}");
+        // The integral term settles on the force it replaces.
+        assert!((term + d).norm() < 1e-2, "{term}");
+        // Bounded: a force beyond the limit saturates the term at the limit.
+        let weak = c
+            .with_integral(IntegralAction {
+                gain: 4.0,
+                limit_mps2: 0.3,
+                dt_s: 0.01,
+            })
+            .unwrap();
+        let (_, term) = fly(weak);
+        assert!(term.iter().all(|x| x.abs() <= 0.3 + 1e-12));
+        assert!(
+            (term.x + 0.3).abs() < 1e-12 && (term.z - 0.3).abs() < 1e-12,
+            "{term}"
+        );
+        assert!(c
+            .with_integral(IntegralAction {
+                gain: f64::NAN,
+                limit_mps2: 1.0,
+                dt_s: 0.01
+            })
+            .is_none());
     }
 }

@@ -11,6 +11,7 @@
 use fahex_core::estimator::{Estimate, Estimator, Rejected};
 use fahex_core::failsafe::{Cause, Event, Failsafe, Health, Mode, Request};
 use fahex_core::lie::Se3;
+use fahex_core::observer::ForceObserver;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::config::{ConfigError, FirmwareConfig};
@@ -237,6 +238,7 @@ struct Params {
     rate_hold_s: f64,
     mocap_timeout_s: f64,
     mocap_hold_s: f64,
+    gravity: f64,
 }
 
 const ARM_RESEND_S: f64 = 0.2;
@@ -308,6 +310,12 @@ pub struct FlightLoop<C: Controller> {
     estimator: Estimator,
     mocap_clock: MocapClock,
     predictor: Predictor,
+    /// The force observer, fed at the mocap samples' capture times.
+    observer: ForceObserver,
+    /// Capture time of the last sample the observer took, s.
+    observer_last_tc: Option<f64>,
+    /// Whether the observer's fault has been reported since arming.
+    observer_fault_reported: bool,
     failsafe: Failsafe,
     controller: C,
     fallback: AnalyticController,
@@ -345,8 +353,8 @@ impl<C: Controller> FlightLoop<C> {
     /// Builds the loop around the nominal `controller`.
     pub fn new(cfg: &FirmwareConfig, controller: C) -> Result<Self, ConfigError> {
         cfg.validate()?;
-        let fallback = AnalyticController::from_config(cfg)?;
         let step_s = 1.0 / cfg.estimator.rate_hz;
+        let fallback = AnalyticController::from_config(cfg, step_s)?;
         let p = Params {
             period_s: cfg.controller.period_s,
             step_s,
@@ -366,6 +374,7 @@ impl<C: Controller> FlightLoop<C> {
             rate_hold_s: cfg.controller.rate_hold_s(),
             mocap_timeout_s: cfg.failsafe.mocap_timeout_s,
             mocap_hold_s: cfg.fallback.mocap_hold_s,
+            gravity: cfg.vehicle.gravity_m_s2,
         };
         let mut est_cfg = cfg.estimator_config();
         // The loop predicts over the latency itself (see `predicted_estimate`).
@@ -375,6 +384,9 @@ impl<C: Controller> FlightLoop<C> {
             estimator: Estimator::new(est_cfg),
             mocap_clock: MocapClock::default(),
             predictor: Predictor::new(cfg.vehicle.gravity_m_s2),
+            observer: ForceObserver::new(cfg.observer),
+            observer_last_tc: None,
+            observer_fault_reported: false,
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
             fallback,
@@ -414,6 +426,21 @@ impl<C: Controller> FlightLoop<C> {
 
     pub fn estimator(&self) -> &Estimator {
         &self.estimator
+    }
+
+    /// The force observer.
+    pub fn observer(&self) -> &ForceObserver {
+        &self.observer
+    }
+
+    /// The external acceleration the controllers are given now (world, m/s²): the observer's
+    /// estimate, or zero after its fault.
+    pub fn disturbance(&self) -> Vector3<f64> {
+        if self.observer.fault() {
+            Vector3::zeros()
+        } else {
+            self.observer.accel()
+        }
     }
 
     pub fn reference(&self) -> Se3 {
@@ -484,6 +511,20 @@ impl<C: Controller> FlightLoop<C> {
             self.counters.invalid_inputs = self.counters.invalid_inputs.saturating_add(1);
         }
 
+        if self.observer.fault() && !self.observer_fault_reported {
+            self.observer_fault_reported = true;
+            out.status(
+                Severity::Critical,
+                "force estimate beyond the rotors' limit",
+            );
+            out.log(Record::Event(EventRecord {
+                t_s: now_s,
+                kind: EventKind::ObserverFault {
+                    disturbance_mps2: self.observer.accel().into(),
+                },
+            }));
+        }
+
         // Reference schedule.
         let since_arm = self.armed_at_s.map(|t| now_s - t);
         if self.reference.update(since_arm) {
@@ -527,6 +568,7 @@ impl<C: Controller> FlightLoop<C> {
                     pose: e.pose,
                     twist: e.twist,
                     reference: self.reference.pose(),
+                    disturbance: self.disturbance(),
                 };
                 let t0 = clock.now_s();
                 let budget = self.p.deadline_s;
@@ -574,6 +616,8 @@ impl<C: Controller> FlightLoop<C> {
             inputs_valid: !invalid,
             solver_ok: self.last_solver_ok,
             deadline_overrun: shell.overrun,
+            tilt_rad: self.tilt(now_s, estimate.as_ref()),
+            disturbance_fault: self.observer.fault(),
         };
         let (mode, event) = self.failsafe.update(&health);
         if let Some(ev) = event {
@@ -647,7 +691,7 @@ impl<C: Controller> FlightLoop<C> {
         let t_c = now_s - age - self.p.latency_s;
         let replay = if self.p.replay {
             self.predictor
-                .predict(&at_rx.pose, &at_rx.twist, t_c, now_s)
+                .predict(&at_rx.pose, &at_rx.twist, t_c, now_s, &self.disturbance())
         } else {
             None
         };
@@ -689,7 +733,11 @@ impl<C: Controller> FlightLoop<C> {
                 p,
             } => {
                 let t = self.mocap_clock.local_time(t_s, capture_s);
-                bad(self.estimator.on_mocap(t, q, p))
+                let r = self.estimator.on_mocap(t, q, p);
+                if r.is_ok() {
+                    self.observe(t - self.p.latency_s, q, p);
+                }
+                bad(r)
             }
             Input::LowLevelAttitude { t_s, q, omega } => {
                 self.ll_seen(t_s);
@@ -768,6 +816,36 @@ impl<C: Controller> FlightLoop<C> {
         }
     }
 
+    /// Feeds the force observer one accepted mocap sample, captured at `t_c` (local time),
+    /// with the mean commanded world acceleration since the previous one. Disarmed, the
+    /// estimate is held; the observer's own lift-off rule holds it on the ground after arming.
+    fn observe(&mut self, t_c: f64, q: [f64; 4], p: [f64; 3]) {
+        self.observer
+            .set_frozen(self.failsafe.mode() == Mode::Disarmed);
+        let rot = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+            .to_rotation_matrix()
+            .into_inner();
+        let f = self
+            .observer_last_tc
+            .and_then(|t0| self.predictor.mean_command(t0, t_c))
+            .unwrap_or_else(Vector3::zeros);
+        let a_cmd = rot * f - Vector3::new(0.0, 0.0, self.p.gravity);
+        if self.observer.update(t_c, &Vector3::from(p), &a_cmd).is_ok() {
+            self.observer_last_tc = Some(t_c);
+        }
+    }
+
+    /// Tilt of the body (angle between body z and world z), rad: from the estimate, else
+    /// from a fresh low-level attitude; `None` when neither is known.
+    fn tilt(&self, now_s: f64, estimate: Option<&Estimate>) -> Option<f64> {
+        let rot = match (estimate, self.ll_attitude) {
+            (Some(e), _) => e.pose.rot,
+            (None, Some((t, q))) if now_s - t < 0.2 => q.to_rotation_matrix().into_inner(),
+            _ => return None,
+        };
+        Some(rot[(2, 2)].clamp(-1.0, 1.0).acos())
+    }
+
     fn ll_seen(&mut self, t_s: f64) {
         if t_s.is_finite() {
             self.ll_last_s = Some(self.ll_last_s.map_or(t_s, |l| l.max(t_s)));
@@ -800,6 +878,11 @@ impl<C: Controller> FlightLoop<C> {
         match (ev.from, ev.to) {
             (Mode::Disarmed, Mode::Nominal) => {
                 self.controller.reset();
+                self.fallback.reset();
+                let ground = self.last_estimate.map(|e| e.pose.pos.z);
+                self.observer.reset(ground);
+                self.observer_last_tc = None;
+                self.observer_fault_reported = false;
                 self.last_solver_ok = true;
                 self.reference.on_arm();
                 self.armed_at_s = Some(now_s);
@@ -809,6 +892,9 @@ impl<C: Controller> FlightLoop<C> {
             }
             (Mode::Fallback(_), Mode::Nominal) => {
                 self.controller.reset();
+            }
+            (Mode::Nominal, Mode::Fallback(_)) => {
+                self.fallback.reset();
             }
             (_, Mode::Disarmed) => {
                 self.armed_at_s = None;
@@ -890,7 +976,7 @@ impl<C: Controller> FlightLoop<C> {
         }
         let t_c = now_s - age - self.p.latency_s;
         self.predictor
-            .predict(&at_rx.pose, &at_rx.twist, t_c, now_s)
+            .predict(&at_rx.pose, &at_rx.twist, t_c, now_s, &self.disturbance())
             .filter(|(g, v)| g.is_finite() && finite6(v))
     }
 
@@ -921,6 +1007,7 @@ impl<C: Controller> FlightLoop<C> {
                     pose,
                     twist,
                     reference,
+                    disturbance: self.disturbance(),
                 },
                 false,
             ),
@@ -942,6 +1029,7 @@ impl<C: Controller> FlightLoop<C> {
                         pose,
                         twist: Vector6::new(0.0, 0.0, 0.0, omega.x, omega.y, omega.z),
                         reference: Se3::new(reference.rot, reference.pos),
+                        disturbance: self.disturbance(),
                     },
                     true,
                 )
@@ -960,6 +1048,7 @@ impl<C: Controller> FlightLoop<C> {
         });
         match shaped {
             Some((_, accel, sp)) => {
+                self.fallback.set_saturated(sp.saturated);
                 self.send_setpoint(now_s, sp, out);
                 let solve = nominal.map(|(info, dt)| SolveRecord {
                     outcome: info.outcome.code(),
@@ -1023,6 +1112,31 @@ impl<C: Controller> FlightLoop<C> {
             force_cmd_n: [sp.force.x, sp.force.y, sp.force.z],
             saturated: sp.saturated,
             solve,
+            disturbance_mps2: self.disturbance().into(),
+        }
+    }
+
+    /// The force observer's estimate as NAMED_VALUE_FLOAT: `ext_f_n`, `ext_f_e`, `ext_f_d`, the
+    /// external force in N (the model's mass times the estimate, NED like the rest of the
+    /// link), and `mass_est`, the mass in kg that would explain the vertical part at hover.
+    fn publish_observer(&self, now_s: f64, out: &mut Outputs) {
+        let d = self.observer.accel();
+        let m = self.p.shape.mass;
+        let g = self.p.gravity;
+        let mass = fahex_core::observer::equivalent_mass(m, g, d.z).unwrap_or(f64::NAN);
+        for (name, value) in [
+            ("ext_f_n", m * d.x),
+            ("ext_f_e", -m * d.y),
+            ("ext_f_d", -m * d.z),
+            ("mass_est", mass),
+        ] {
+            if value.is_finite() {
+                out.gcs(GcsMsg::Named {
+                    t_s: now_s,
+                    name,
+                    value: crate::mav::codec::wire_f32(value),
+                });
+            }
         }
     }
 
@@ -1079,6 +1193,9 @@ impl<C: Controller> FlightLoop<C> {
                     p: [e.pose.pos.x, e.pose.pos.y, e.pose.pos.z],
                     v: [v.x, v.y, v.z],
                 });
+            }
+            if mode != Mode::Disarmed {
+                self.publish_observer(now_s, out);
             }
         }
         let security = shell
@@ -1141,7 +1258,11 @@ mod tests {
 
     fn fl() -> FlightLoop<AnalyticController> {
         let cfg = FirmwareConfig::default();
-        FlightLoop::new(&cfg, AnalyticController::from_config(&cfg).unwrap()).unwrap()
+        FlightLoop::new(
+            &cfg,
+            AnalyticController::from_config(&cfg, cfg.controller.period_s).unwrap(),
+        )
+        .unwrap()
     }
 
     const GCS: Peer = Peer {

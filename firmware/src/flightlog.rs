@@ -13,7 +13,7 @@ use crate::mav::frame::RxSnapshot;
 /// Identifies a fahex flight log.
 pub const LOG_MAGIC: [u8; 8] = *b"FAHEXLOG";
 /// Bumped on any incompatible change of [`Record`].
-pub const LOG_FORMAT_VERSION: u16 = 1;
+pub const LOG_FORMAT_VERSION: u16 = 2;
 /// Largest encoded frame (a period record is about 400 bytes).
 pub const MAX_RECORD_BYTES: usize = 1024;
 
@@ -61,6 +61,8 @@ pub enum CauseCode {
     LowLevelLost,
     FallbackExpired,
     Commanded,
+    Flip,
+    DisturbanceLimit,
 }
 
 impl From<fahex_core::failsafe::Cause> for CauseCode {
@@ -73,6 +75,8 @@ impl From<fahex_core::failsafe::Cause> for CauseCode {
             C::LowLevelLost => CauseCode::LowLevelLost,
             C::FallbackExpired => CauseCode::FallbackExpired,
             C::Commanded => CauseCode::Commanded,
+            C::Flip => CauseCode::Flip,
+            C::DisturbanceLimit => CauseCode::DisturbanceLimit,
         }
     }
 }
@@ -130,6 +134,9 @@ pub struct PeriodRecord {
     pub saturated: bool,
     /// The nominal solve of this period (absent in fallback steps without a solve).
     pub solve: Option<SolveRecord>,
+    /// The force observer's estimate of the unmodelled acceleration, world frame, m/s² (the
+    /// external force over the model's mass).
+    pub disturbance_mps2: [f64; 3],
 }
 
 /// Something that happened.
@@ -152,6 +159,10 @@ pub enum EventKind {
     FallbackUnavailable,
     SecurityRejects {
         total: u32,
+    },
+    /// The force observer's estimate went beyond its limit (m/s², world frame, clamped).
+    ObserverFault {
+        disturbance_mps2: [f64; 3],
     },
 }
 
@@ -414,6 +425,7 @@ mod tests {
                 cost: 1.5,
                 solve_time_s: 1e-4,
             }),
+            disturbance_mps2: [0.1, -0.2, -0.9],
         })
     }
 

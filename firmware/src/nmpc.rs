@@ -83,10 +83,16 @@ impl<const N: usize, const M: usize> Controller for NmpcController<N, M> {
         if !(state.pose.is_finite() && state.reference.is_finite()) {
             return Err(ControlError::InvalidState);
         }
+        // The estimated external acceleration enters the prediction beside gravity (a
+        // constant-time update; the cached linear-quadratic models are keyed without it).
+        self.problem
+            .set_external_acceleration(&state.disturbance)
+            .map_err(|_| ControlError::InvalidState)?;
         if state.reference.rot != self.r_ref {
             self.problem = self
                 .base
                 .with_reference_attitude(&state.reference.rot)
+                .and_then(|p| p.with_external_acceleration(&state.disturbance))
                 .map_err(|_| ControlError::InvalidState)?;
             self.r_ref = state.reference.rot;
             self.workspace.reset();
@@ -151,7 +157,7 @@ pub fn build_controller(
     let err =
         |e: NmpcError| ConfigError::new("controller", format!("the NMPC cannot be built: {e}"));
     Ok(match c.kind {
-        ControllerKind::Analytic => Box::new(AnalyticController::from_config(cfg)?),
+        ControllerKind::Analytic => Box::new(AnalyticController::from_config(cfg, c.period_s)?),
         ControllerKind::Nmpc => match c.horizon {
             10 => Box::new(NmpcController::<10, LBFGS_MEMORY>::new(c, g).map_err(err)?),
             20 => Box::new(NmpcController::<20, LBFGS_MEMORY>::new(c, g).map_err(err)?),
@@ -182,6 +188,7 @@ mod tests {
             pose: reference,
             twist: Vector6::zeros(),
             reference,
+            disturbance: Vector3::zeros(),
         };
         let out = c.compute(&st, &mut || false).unwrap();
         assert!(
@@ -194,6 +201,7 @@ mod tests {
             pose: Se3::new(Matrix3::identity(), Vector3::new(0.0, 2.0, 0.8)),
             reference: Se3::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 0.8)),
             twist: Vector6::zeros(),
+            disturbance: Vector3::zeros(),
         };
         let out = c.compute(&st, &mut || false).unwrap();
         assert!(
@@ -248,6 +256,7 @@ mod tests {
                     pose,
                     twist,
                     reference,
+                    disturbance: Vector3::zeros(),
                 };
                 let out = c.compute(&st, &mut || false).unwrap();
                 assert_eq!(
@@ -288,6 +297,7 @@ mod tests {
             pose: Se3::new(rot_z(core::f64::consts::PI), Vector3::zeros()),
             reference: Se3::identity(),
             twist: Vector6::zeros(),
+            disturbance: Vector3::zeros(),
         };
         assert_eq!(c.compute(&st, &mut || false), Err(ControlError::Singular));
     }

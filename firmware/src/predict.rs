@@ -120,16 +120,42 @@ impl Predictor {
         self.specific_force.clear();
     }
 
+    /// The time average of the commanded specific force (body, m/s²) over `[t0_s, t1_s]`,
+    /// zero where no command was in force. `None` for an empty or non-finite interval.
+    pub fn mean_command(&self, t0_s: f64, t1_s: f64) -> Option<Vector3<f64>> {
+        let span = t1_s - t0_s;
+        if !(span.is_finite() && span > 0.0) {
+            return None;
+        }
+        let h = &self.specific_force;
+        let mut sum = Vector3::zeros();
+        for i in 0..h.len {
+            let (t, f) = h.at(i);
+            let end = if i + 1 < h.len {
+                h.at(i + 1).0
+            } else {
+                f64::INFINITY
+            };
+            let overlap = end.min(t1_s) - t.max(t0_s);
+            if overlap > 0.0 {
+                sum += f * overlap;
+            }
+        }
+        Some(sum / span)
+    }
+
     /// Predicts the pose and body twist at `now_s` from the pose `g_c` and body twist
-    /// `twist_c` at the capture time `t_c_s`. Without recorded commands the vehicle is
-    /// assumed unforced beyond its velocity (resting or coasting); without recorded rates
-    /// the angular rate of `twist_c` is held. `None` if the interval is not usable.
+    /// `twist_c` at the capture time `t_c_s`, with the estimated unmodelled acceleration
+    /// `disturbance` (world, m/s²) added to the commanded one. Without recorded commands the
+    /// vehicle is assumed unforced beyond its velocity (resting or coasting); without recorded
+    /// rates the angular rate of `twist_c` is held. `None` if the interval is not usable.
     pub fn predict(
         &self,
         g_c: &Se3,
         twist_c: &Vector6<f64>,
         t_c_s: f64,
         now_s: f64,
+        disturbance: &Vector3<f64>,
     ) -> Option<(Se3, Vector6<f64>)> {
         let span = now_s - t_c_s;
         if !(span.is_finite() && (0.0..=MAX_REPLAY_S).contains(&span)) {
@@ -150,7 +176,7 @@ impl Predictor {
             w = self.rates.value(&mut rc, t).unwrap_or(w0);
             let r_mid = r * exp_so3(&(w * (0.5 * h)));
             let a = match self.specific_force.value(&mut fc, t) {
-                Some(f) => r_mid * f - g,
+                Some(f) => r_mid * f - g + disturbance,
                 None => Vector3::zeros(),
             };
             p += v * h + a * (0.5 * h * h);
@@ -184,7 +210,13 @@ mod tests {
         pr.on_command(0.0, Vector3::new(0.0, 1.0, 9.8));
         let g0 = Se3::new(nalgebra::Matrix3::identity(), Vector3::new(1.0, 2.0, 3.0));
         let (g, tw) = pr
-            .predict(&g0, &Vector6::new(0.5, 0.0, 0.0, 0.0, 0.0, 0.8), 0.1, 0.4)
+            .predict(
+                &g0,
+                &Vector6::new(0.5, 0.0, 0.0, 0.0, 0.0, 0.8),
+                0.1,
+                0.4,
+                &Vector3::zeros(),
+            )
             .unwrap();
         let t = 0.3;
         let th = 0.8 * t;
@@ -212,10 +244,34 @@ mod tests {
         let pr = Predictor::new(9.8);
         let g0 = Se3::new(rot_x(0.1), Vector3::zeros());
         let tw = Vector6::new(0.0, 0.0, 0.0, 0.2, 0.0, 0.0);
-        let (g, t) = pr.predict(&g0, &tw, 0.0, 0.15).unwrap();
+        let z = Vector3::zeros();
+        let (g, t) = pr.predict(&g0, &tw, 0.0, 0.15, &z).unwrap();
         assert!((g.rot - rot_x(0.13)).norm() < 1e-9);
         assert_eq!(t, tw);
-        assert!(pr.predict(&g0, &tw, 0.0, MAX_REPLAY_S + 0.1).is_none());
-        assert!(pr.predict(&g0, &tw, 0.2, 0.1).is_none());
+        assert!(pr.predict(&g0, &tw, 0.0, MAX_REPLAY_S + 0.1, &z).is_none());
+        assert!(pr.predict(&g0, &tw, 0.2, 0.1, &z).is_none());
+    }
+
+    #[test]
+    fn mean_command_weights_by_time_and_disturbance_adds_to_the_command() {
+        let mut pr = Predictor::new(9.8);
+        assert_eq!(pr.mean_command(0.0, 1.0), Some(Vector3::zeros()));
+        pr.on_command(0.0, Vector3::new(0.0, 0.0, 9.8));
+        pr.on_command(0.05, Vector3::new(1.0, 0.0, 9.8));
+        // [0.03, 0.08]: 0.02 s of the first, 0.03 s of the second.
+        let m = pr.mean_command(0.03, 0.08).unwrap();
+        assert!((m - Vector3::new(0.6, 0.0, 9.8)).norm() < 1e-12, "{m}");
+        // Before the first command nothing was in force.
+        let m = pr.mean_command(-0.05, 0.05).unwrap();
+        assert!((m - Vector3::new(0.0, 0.0, 4.9)).norm() < 1e-12, "{m}");
+        assert!(pr.mean_command(0.1, 0.1).is_none());
+        // A hover command with a downward disturbance d: the replay falls as d t²/2.
+        let mut pr = Predictor::new(9.8);
+        pr.on_command(0.0, Vector3::new(0.0, 0.0, 9.8));
+        let g0 = Se3::new(nalgebra::Matrix3::identity(), Vector3::new(0.0, 0.0, 1.0));
+        let d = Vector3::new(0.2, 0.0, -0.9);
+        let (g, tw) = pr.predict(&g0, &Vector6::zeros(), 0.0, 0.2, &d).unwrap();
+        assert!((g.pos - (g0.pos + d * 0.02)).norm() < 1e-12, "{}", g.pos);
+        assert!((tw.fixed_rows::<3>(0) - d * 0.2).norm() < 1e-12);
     }
 }

@@ -66,7 +66,7 @@ fn decode_all(bytes: &[u8], parser: &mut FrameParser, check: &FrameCheck) -> Vec
 
 fn start(cfg: FirmwareConfig, opts: RunOptions) -> std::thread::JoinHandle<RunReport> {
     std::thread::spawn(move || {
-        let c = AnalyticController::from_config(&cfg).unwrap();
+        let c = AnalyticController::from_config(&cfg, cfg.controller.period_s).unwrap();
         run(&cfg, c, &opts, Arc::new(AtomicBool::new(false))).expect("run")
     })
 }

@@ -145,6 +145,8 @@ fn cause_name(c: CauseCode) -> &'static str {
         CauseCode::LowLevelLost => "low_level_lost",
         CauseCode::FallbackExpired => "fallback_expired",
         CauseCode::Commanded => "commanded",
+        CauseCode::Flip => "flip",
+        CauseCode::DisturbanceLimit => "disturbance_limit",
     }
 }
 
@@ -192,6 +194,12 @@ pub fn event_text(k: &EventKind) -> String {
         EventKind::LowLevelDisarmed => "low-level disarmed itself".into(),
         EventKind::FallbackUnavailable => "fallback unavailable".into(),
         EventKind::SecurityRejects { total } => format!("{total} frames rejected for security"),
+        EventKind::ObserverFault {
+            disturbance_mps2: d,
+        } => format!(
+            "force estimate beyond limit: ({:.2}, {:.2}, {:.2}) m/s²",
+            d[0], d[1], d[2]
+        ),
     }
 }
 
@@ -353,7 +361,7 @@ fn write_text(s: &LogSummary, out: &mut dyn Write) -> std::io::Result<()> {
 }
 
 /// The CSV columns, in order.
-pub const CSV_COLUMNS: [&str; 42] = [
+pub const CSV_COLUMNS: [&str; 45] = [
     "t_s",
     "mode",
     "px_m",
@@ -396,6 +404,9 @@ pub const CSV_COLUMNS: [&str; 42] = [
     "cost",
     "solve_time_s",
     "has_solve",
+    "ext_accel_x_mps2",
+    "ext_accel_y_mps2",
+    "ext_accel_z_mps2",
 ];
 
 /// Writes one row per control period (frames as logged: world z up, body x forward, z up; numbers in
@@ -429,6 +440,7 @@ pub fn write_csv(periods: &[PeriodRecord], out: &mut dyn Write) -> std::io::Resu
             ]),
             None => row.extend(["", "", "", "", "", "0"].map(String::from)),
         }
+        row.extend(p.disturbance_mps2.iter().map(|x| x.to_string()));
         writeln!(out, "{}", row.join(","))?;
     }
     Ok(())
@@ -481,7 +493,7 @@ fn figure(title: &str, cols: usize, height: u32, panels: Vec<Panel>) -> Figure {
         })
 }
 
-/// Writes `position.png`, `attitude.png`, `commands.png` and `solver.png` into `dir`
+/// Writes `position.png`, `attitude.png`, `commands.png`, `observer.png` and `solver.png` into `dir`
 /// (created if needed); returns the paths. A log without control periods is an error.
 pub fn write_plots(log: &FlightLog, dir: &Path) -> Result<Vec<PathBuf>, CliError> {
     let ps = &log.periods;
@@ -567,6 +579,23 @@ pub fn write_plots(log: &FlightLog, dir: &Path) -> Result<Vec<PathBuf>, CliError
     figs.push((
         "commands.png",
         figure("commanded acceleration and setpoints (body)", 3, 1200, cmd),
+    ));
+    figs.push((
+        "observer.png",
+        figure(
+            "estimated external acceleration (world, z up; force = model mass × this)",
+            3,
+            420,
+            chart3(
+                "external accel",
+                "m/s²",
+                &t,
+                ["x", "y", "z"],
+                |p| p.disturbance_mps2,
+                None,
+                ps,
+            ),
+        ),
     ));
     let solved: Vec<&PeriodRecord> = ps.iter().filter(|p| p.solve.is_some()).collect();
     let ts: Vec<f64> = solved.iter().map(|p| p.t_s).collect();

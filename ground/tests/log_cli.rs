@@ -64,6 +64,7 @@ fn period(k: usize) -> PeriodRecord {
             cost: 10.0 + v(k, 50),
             solve_time_s: 1e-4 * (1.0 + (k % 17) as f64),
         }),
+        disturbance_mps2: std::array::from_fn(|j| 0.5 * v(k, 60 + j)),
     }
 }
 
@@ -158,7 +159,7 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         m => panic!("unexpected mode {m:?}"),
     };
     assert_eq!(col("mode"), mode);
-    let groups: [(&[&str], &[f64]); 9] = [
+    let groups: [(&[&str], &[f64]); 10] = [
         (&["px_m", "py_m", "pz_m"], &p.position_m),
         (&["qw", "qx", "qy", "qz"], &p.attitude),
         (
@@ -188,6 +189,10 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         (
             &["force_cmd_x_n", "force_cmd_y_n", "force_cmd_z_n"],
             &p.force_cmd_n,
+        ),
+        (
+            &["ext_accel_x_mps2", "ext_accel_y_mps2", "ext_accel_z_mps2"],
+            &p.disturbance_mps2,
         ),
     ];
     for (names, values) in groups {
@@ -263,7 +268,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
         })
         .collect();
     let (head, rows) = parse_csv(&csv);
-    assert_eq!(head.len(), 42);
+    assert_eq!(head.len(), 45);
     assert_eq!(rows.len(), periods.len());
     for (row, p) in rows.iter().zip(&periods) {
         check_row(&head, row, p);
@@ -313,8 +318,14 @@ fn csv_json_and_plots_round_trip_the_records_written() {
         .iter()
         .map(|p| p.as_str().unwrap())
         .collect();
-    assert_eq!(listed.len(), 4);
-    for name in ["position.png", "attitude.png", "commands.png", "solver.png"] {
+    assert_eq!(listed.len(), 5);
+    for name in [
+        "position.png",
+        "attitude.png",
+        "commands.png",
+        "observer.png",
+        "solver.png",
+    ] {
         let p = plots.join(name);
         assert!(listed.contains(&p.to_str().unwrap()), "{name} listed");
         png_ok(&p);

@@ -32,6 +32,10 @@ pub enum Cause {
     FallbackExpired,
     /// A ground station asked for it.
     Commanded,
+    /// The tilt stayed beyond its limit for the configured time (flipped or crashed).
+    Flip,
+    /// The estimated external force is beyond what the rotors can be asked to oppose.
+    DisturbanceLimit,
 }
 
 /// What to do when a condition occurs.
@@ -57,6 +61,11 @@ pub struct FailsafeConfig {
     pub fallback_max_s: f64,
     /// Consecutive healthy periods needed to return from fallback to the NMPC (0: never).
     pub recover_after_periods: u32,
+    /// Tilt (angle between body z and world z) beyond which the vehicle is flipping, rad.
+    pub max_tilt_rad: f64,
+    /// How long the tilt may stay beyond `max_tilt_rad` before the motors stop, s.
+    pub tilt_time_s: f64,
+    pub on_disturbance_fault: Action,
 }
 
 impl Default for FailsafeConfig {
@@ -69,6 +78,9 @@ impl Default for FailsafeConfig {
             on_solver_failure: Action::Fallback,
             fallback_max_s: 3.0,
             recover_after_periods: 10,
+            max_tilt_rad: 1.0,
+            tilt_time_s: 0.2,
+            on_disturbance_fault: Action::Fallback,
         }
     }
 }
@@ -88,6 +100,10 @@ pub struct Health {
     pub solver_ok: bool,
     /// Whether the previous period overran its deadline.
     pub deadline_overrun: bool,
+    /// Tilt of the estimated attitude, rad (`None`: no attitude known).
+    pub tilt_rad: Option<f64>,
+    /// Whether the force observer reports an estimate beyond its limit.
+    pub disturbance_fault: bool,
 }
 
 impl Health {
@@ -125,6 +141,7 @@ impl Event {
                 Some(Cause::MocapLost) => "arm refused: no fresh mocap pose",
                 Some(Cause::LowLevelLost) => "arm refused: low-level link down",
                 Some(Cause::InvalidInput) => "arm refused: invalid input",
+                Some(Cause::Flip) => "arm refused: tilted beyond limit",
                 _ => "arm refused",
             };
         }
@@ -134,6 +151,9 @@ impl Event {
             (Mode::Fallback(Cause::MocapLost), _) => "failsafe: mocap lost, fallback",
             (Mode::Fallback(Cause::InvalidInput), _) => "failsafe: invalid input, fallback",
             (Mode::Fallback(Cause::SolverFailure), _) => "failsafe: solver failure, fallback",
+            (Mode::Fallback(Cause::DisturbanceLimit), _) => {
+                "failsafe: force beyond limits, fallback"
+            }
             (Mode::Fallback(_), _) => "failsafe: fallback",
             (Mode::Disarmed, Some(Cause::MocapLost)) => "failsafe: mocap lost, disarmed",
             (Mode::Disarmed, Some(Cause::InvalidInput)) => "failsafe: invalid input, disarmed",
@@ -141,6 +161,10 @@ impl Event {
             (Mode::Disarmed, Some(Cause::LowLevelLost)) => "failsafe: low-level lost, disarmed",
             (Mode::Disarmed, Some(Cause::FallbackExpired)) => {
                 "failsafe: fallback expired, disarmed"
+            }
+            (Mode::Disarmed, Some(Cause::Flip)) => "failsafe: tilt beyond limit, disarmed",
+            (Mode::Disarmed, Some(Cause::DisturbanceLimit)) => {
+                "failsafe: force beyond limits, disarmed"
             }
             (Mode::Disarmed, _) => "disarmed",
         }
@@ -164,6 +188,8 @@ pub struct Failsafe {
     fallback_since_s: f64,
     healthy_periods: u32,
     pending: Option<Request>,
+    /// Since when the tilt has been beyond its limit, s.
+    tilted_since_s: Option<f64>,
     counters: FailsafeCounters,
 }
 
@@ -175,6 +201,7 @@ impl Failsafe {
             fallback_since_s: 0.0,
             healthy_periods: 0,
             pending: None,
+            tilted_since_s: None,
             counters: FailsafeCounters::default(),
         }
     }
@@ -196,6 +223,9 @@ impl Failsafe {
         if !h.low_level_alive(&self.cfg) {
             return Some((Cause::LowLevelLost, Action::Disarm));
         }
+        if matches!(self.tilted_since_s, Some(t0) if h.now_s - t0 >= self.cfg.tilt_time_s) {
+            return Some((Cause::Flip, Action::Disarm));
+        }
         if !h.mocap_fresh(&self.cfg) {
             return Some((Cause::MocapLost, self.cfg.on_mocap_lost));
         }
@@ -204,6 +234,9 @@ impl Failsafe {
         }
         if !h.solver_ok {
             return Some((Cause::SolverFailure, self.cfg.on_solver_failure));
+        }
+        if h.disturbance_fault {
+            return Some((Cause::DisturbanceLimit, self.cfg.on_disturbance_fault));
         }
         None
     }
@@ -245,15 +278,33 @@ impl Failsafe {
         if h.deadline_overrun {
             self.counters.deadline_overruns = self.counters.deadline_overruns.saturating_add(1);
         }
-        let fault = self.first_fault(&h);
+        // A tilt beyond the limit (or a non-finite one) starts the flip timer; a known tilt
+        // within the limit stops it; without an attitude the timer keeps its state.
+        match h.tilt_rad {
+            Some(t) if !(t <= self.cfg.max_tilt_rad) => {
+                self.tilted_since_s.get_or_insert(h.now_s);
+            }
+            Some(_) => self.tilted_since_s = None,
+            None => {}
+        }
+        if self.mode == Mode::Disarmed {
+            self.tilted_since_s = None;
+        }
+        let mut fault = self.first_fault(&h);
+        let tilted = matches!(h.tilt_rad, Some(t) if !(t <= self.cfg.max_tilt_rad));
+        if self.mode == Mode::Disarmed && tilted && fault.is_none() {
+            // Never arm a vehicle lying on its side or upside down.
+            fault = Some((Cause::Flip, Action::Disarm));
+        }
         let event = match (self.pending.take(), self.mode) {
             (Some(Request::Disarm), m) if m != Mode::Disarmed => {
                 self.go(Mode::Disarmed, Some(Cause::Commanded), h.now_s)
             }
             (Some(Request::Arm), Mode::Disarmed) => match fault {
-                // Arming needs a fresh pose, a live low-level link and valid inputs; a solver
-                // failure at arming time is handled like any other period's.
-                Some((c, _)) if c != Cause::SolverFailure => {
+                // Arming needs a fresh pose, a live low-level link, valid inputs and a level
+                // vehicle; a solver failure at arming time is handled like any other period's,
+                // and arming resets the force observer.
+                Some((c, _)) if c != Cause::SolverFailure && c != Cause::DisturbanceLimit => {
                     self.counters.refused_arms = self.counters.refused_arms.saturating_add(1);
                     Some(Event {
                         from: Mode::Disarmed,
@@ -315,6 +366,8 @@ mod tests {
             inputs_valid: true,
             solver_ok: true,
             deadline_overrun: false,
+            tilt_rad: Some(0.0),
+            disturbance_fault: false,
         }
     }
 
@@ -417,6 +470,74 @@ mod tests {
     }
 
     #[test]
+    fn a_lasting_tilt_disarms_a_brief_one_does_not() {
+        let cfg = FailsafeConfig::default();
+        let mut f = armed();
+        let tilt = |t: f64, now: f64| Health {
+            tilt_rad: Some(t),
+            ..healthy(now)
+        };
+        // Beyond the limit for less than tilt_time_s, then back: nothing happens.
+        let mut now = 0.0;
+        for _ in 0..15 {
+            now += 0.01;
+            assert_eq!(
+                f.update(&tilt(cfg.max_tilt_rad + 0.1, now)).0,
+                Mode::Nominal
+            );
+        }
+        now += 0.01;
+        assert_eq!(f.update(&tilt(0.1, now)).0, Mode::Nominal);
+        // A lasting tilt (or a NaN one) disarms once tilt_time_s has passed since it began.
+        let start = now + 0.01;
+        let mut disarmed_at = None;
+        while disarmed_at.is_none() && now < 2.0 {
+            now += 0.01;
+            let t = if now < start + 0.05 { 2.5 } else { f64::NAN };
+            let (m, e) = f.update(&tilt(t, now));
+            if m == Mode::Disarmed {
+                assert_eq!(e.unwrap().text(), "failsafe: tilt beyond limit, disarmed");
+                disarmed_at = Some(now);
+            }
+        }
+        let dt = disarmed_at.unwrap() - start;
+        assert!(
+            dt >= cfg.tilt_time_s - 1e-9 && dt < cfg.tilt_time_s + 0.011,
+            "{dt}"
+        );
+        // Lying on its side, it does not arm.
+        f.request(Request::Arm);
+        let (m, e) = f.update(&tilt(1.6, now + 0.01));
+        assert_eq!(m, Mode::Disarmed);
+        let e = e.unwrap();
+        assert!(e.refused && e.cause == Some(Cause::Flip), "{e:?}");
+        assert_eq!(e.text(), "arm refused: tilted beyond limit");
+    }
+
+    #[test]
+    fn a_force_beyond_limits_falls_back() {
+        let mut f = armed();
+        let (m, e) = f.update(&Health {
+            disturbance_fault: true,
+            ..healthy(0.05)
+        });
+        assert_eq!(m, Mode::Fallback(Cause::DisturbanceLimit));
+        assert_eq!(e.unwrap().text(), "failsafe: force beyond limits, fallback");
+        let mut f = Failsafe::new(FailsafeConfig {
+            on_disturbance_fault: Action::Disarm,
+            ..FailsafeConfig::default()
+        });
+        f.request(Request::Arm);
+        f.update(&healthy(0.0));
+        let (m, e) = f.update(&Health {
+            disturbance_fault: true,
+            ..healthy(0.05)
+        });
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().text(), "failsafe: force beyond limits, disarmed");
+    }
+
+    #[test]
     fn commanded_disarm_and_overrun_counting() {
         let mut f = armed();
         f.update(&Health {
@@ -438,11 +559,16 @@ mod tests {
         #[test]
         fn never_flies_nominal_on_a_fault(
             steps in proptest::collection::vec(
-                (0.0..0.5f64, 0.0..1.0f64, any::<bool>(), any::<bool>(), 0u8..4), 1..200)
+                (0.0..0.5f64, 0.0..1.0f64, any::<bool>(), any::<bool>(), 0u8..4,
+                 (0.0..3.2f64, any::<bool>())), 1..200)
         ) {
             let mut f = Failsafe::new(FailsafeConfig::default());
             let mut prev = f.mode();
-            for (k, (mocap_age, ll_age, valid, ok, req)) in steps.into_iter().enumerate() {
+            let cfg = FailsafeConfig::default();
+            let mut tilted_since: Option<f64> = None;
+            for (k, (mocap_age, ll_age, valid, ok, req, (tilt, dist))) in
+                steps.into_iter().enumerate()
+            {
                 match req {
                     0 => f.request(Request::Arm),
                     1 => f.request(Request::Disarm),
@@ -455,10 +581,22 @@ mod tests {
                     inputs_valid: valid,
                     solver_ok: ok,
                     deadline_overrun: false,
+                    tilt_rad: Some(tilt),
+                    disturbance_fault: dist,
                 };
                 let (m, e) = f.update(&h);
                 if m == Mode::Nominal {
                     prop_assert!(mocap_age <= 0.2 && ll_age <= 0.5 && valid);
+                    // Arming resets the observer, so its fault refuses no arm; after that it
+                    // never flies the NMPC.
+                    prop_assert!(!dist || prev == Mode::Disarmed);
+                }
+                // Never armed for longer than tilt_time_s (plus a period) beyond the tilt limit.
+                if tilt > cfg.max_tilt_rad && m != Mode::Disarmed {
+                    let t0 = *tilted_since.get_or_insert(h.now_s);
+                    prop_assert!(h.now_s - t0 < cfg.tilt_time_s + 0.05 + 1e-9);
+                } else {
+                    tilted_since = None;
                 }
                 if ll_age > 0.5 {
                     prop_assert_eq!(m, Mode::Disarmed);

@@ -34,32 +34,55 @@ use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 /// Settings of the [`ForceObserver`]. Field names carry their units.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "config",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
 pub struct ObserverConfig {
+    /// Whether the estimate is used (false: it stays zero, as without an observer).
+    pub enabled: bool,
     /// `ω`: the estimation error's triple pole, rad/s. The bandwidth of `d̂`.
     pub bandwidth_rad_s: f64,
     /// Largest credible `|d̂|`, m/s²; beyond it the estimate is a fault.
     pub max_accel_mps2: f64,
     /// Gap between samples beyond which the position restarts from the sample, s.
     pub max_gap_s: f64,
+    /// Below this height above the ground altitude (the altitude at arming) the vehicle is
+    /// on the ground and the estimate is held, m.
+    pub liftoff_height_m: f64,
 }
 
 impl Default for ObserverConfig {
-    /// `ω` = 4 rad/s (settles in about 1.6 s), faults beyond G/2, restart after 0.5 s.
+    /// `ω` = 4 rad/s (settles in about 1.6 s), faults beyond G/2, restart after 0.5 s,
+    /// on the ground below 5 cm.
     fn default() -> Self {
         Self {
+            enabled: true,
             bandwidth_rad_s: 4.0,
             max_accel_mps2: 4.9,
             max_gap_s: 0.5,
+            liftoff_height_m: 0.05,
         }
     }
 }
 
 impl ObserverConfig {
-    /// Whether every field is in its range (finite, positive).
-    pub fn is_valid(&self) -> bool {
-        [self.bandwidth_rad_s, self.max_accel_mps2, self.max_gap_s]
-            .iter()
-            .all(|x| x.is_finite() && *x > 0.0)
+    /// The first field out of its range (finite and positive; the lift-off height may be 0),
+    /// by name.
+    pub fn invalid_field(&self) -> Option<&'static str> {
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if !positive(self.bandwidth_rad_s) {
+            Some("bandwidth_rad_s")
+        } else if !positive(self.max_accel_mps2) {
+            Some("max_accel_mps2")
+        } else if !positive(self.max_gap_s) {
+            Some("max_gap_s")
+        } else if !(self.liftoff_height_m.is_finite() && self.liftoff_height_m >= 0.0) {
+            Some("liftoff_height_m")
+        } else {
+            None
+        }
     }
 }
 
@@ -125,20 +148,23 @@ pub struct ForceObserver {
     v: Vector3<f64>,
     d: Vector3<f64>,
     frozen: bool,
+    /// Altitude of the ground (at arming), m; `None`: no ground rule.
+    ground_z: Option<f64>,
     fault: bool,
     counters: ObserverCounters,
 }
 
 impl ForceObserver {
-    /// An idle observer. An invalid configuration ([`ObserverConfig::is_valid`]) is replaced
-    /// by the default.
+    /// An idle observer. An invalid configuration ([`ObserverConfig::invalid_field`]) is
+    /// replaced by the default.
     pub fn new(cfg: ObserverConfig) -> Self {
         Self {
-            cfg: if cfg.is_valid() {
+            cfg: if cfg.invalid_field().is_none() {
                 cfg
             } else {
                 ObserverConfig::default()
             },
+            ground_z: None,
             last_t: None,
             p: Vector3::zeros(),
             v: Vector3::zeros(),
@@ -153,8 +179,11 @@ impl ForceObserver {
         &self.cfg
     }
 
-    /// Forgets everything (at arming): no sample, `d̂ = 0`, no fault, frozen.
-    pub fn reset(&mut self) {
+    /// Forgets everything (at arming): no sample, `d̂ = 0`, no fault, frozen; with
+    /// `ground_z` (the altitude at arming, m) the estimate is also held whenever a sample is
+    /// less than `liftoff_height_m` above it.
+    pub fn reset(&mut self, ground_z: Option<f64>) {
+        self.ground_z = ground_z.filter(|z| z.is_finite());
         self.last_t = None;
         self.p = Vector3::zeros();
         self.v = Vector3::zeros();
@@ -163,22 +192,35 @@ impl ForceObserver {
         self.fault = false;
     }
 
-    /// Holds `d̂` (on the ground) or lets it follow the samples.
+    /// Holds `d̂` (disarmed, on the ground) or lets it follow the samples (still held below
+    /// the lift-off height).
     pub fn set_frozen(&mut self, frozen: bool) {
         self.frozen = frozen;
     }
 
+    /// Whether a sample at altitude `z` (m) is on the ground.
+    fn on_ground(&self, z: f64) -> bool {
+        self.ground_z
+            .is_some_and(|g| z - g < self.cfg.liftoff_height_m)
+    }
+
     pub fn status(&self) -> ObserverStatus {
-        match (self.last_t, self.frozen) {
+        let held = self.frozen || self.on_ground(self.p.z);
+        match (self.last_t, held) {
             (None, _) => ObserverStatus::Idle,
             (Some(_), true) => ObserverStatus::Frozen,
             (Some(_), false) => ObserverStatus::Tracking,
         }
     }
 
-    /// `d̂`: the unmodelled acceleration, world frame, m/s², never beyond `max_accel_mps2`.
+    /// `d̂`: the unmodelled acceleration, world frame, m/s², never beyond `max_accel_mps2`
+    /// (zero when the observer is disabled).
     pub fn accel(&self) -> Vector3<f64> {
-        self.d
+        if self.cfg.enabled {
+            self.d
+        } else {
+            Vector3::zeros()
+        }
     }
 
     /// The observer's filtered world velocity at the last sample's capture time, m/s.
@@ -186,7 +228,8 @@ impl ForceObserver {
         self.v
     }
 
-    /// Whether an estimate beyond `max_accel_mps2` was seen since the last reset.
+    /// Whether an estimate beyond `max_accel_mps2` was seen since the last reset (never when
+    /// disabled).
     pub fn fault(&self) -> bool {
         self.fault
     }
@@ -235,7 +278,7 @@ impl ForceObserver {
         let p_bar = self.p + self.v * h + acc * (0.5 * h * h);
         let v_bar = self.v + acc * h;
         let r = p_m - p_bar;
-        let (p, v, d) = if self.frozen {
+        let (p, v, d) = if self.frozen || self.on_ground(p_m.z) {
             (p_bar + r * k2[0], v_bar + r * k2[1], self.d)
         } else {
             (p_bar + r * k3[0], v_bar + r * k3[1], self.d + r * k3[2])
@@ -253,7 +296,7 @@ impl ForceObserver {
         self.v = v;
         let n = d.norm();
         if n > self.cfg.max_accel_mps2 {
-            self.fault = true;
+            self.fault |= self.cfg.enabled;
             self.counters.beyond_limit = self.counters.beyond_limit.saturating_add(1);
             self.d = d * (self.cfg.max_accel_mps2 / n);
         } else {
@@ -412,9 +455,64 @@ mod tests {
         }
         assert_eq!(obs.status(), ObserverStatus::Frozen);
         assert_eq!(obs.accel(), held);
-        obs.reset();
+        obs.reset(None);
         assert_eq!(obs.accel(), Vector3::zeros());
         assert_eq!(obs.status(), ObserverStatus::Idle);
+    }
+
+    #[test]
+    fn held_below_the_liftoff_height_and_silent_when_disabled() {
+        let cfg = ObserverConfig::default();
+        let mut obs = ForceObserver::new(cfg);
+        obs.reset(Some(0.0));
+        obs.set_frozen(false);
+        let h = 0.01;
+        // Resting on the floor with the rotors spinning up: the floor's reaction is not a force
+        // to estimate.
+        for k in 0..100 {
+            obs.update(
+                k as f64 * h,
+                &Vector3::zeros(),
+                &Vector3::new(0.0, 0.0, -3.0),
+            )
+            .unwrap();
+        }
+        assert_eq!(obs.status(), ObserverStatus::Frozen);
+        assert_eq!(obs.accel(), Vector3::zeros());
+        // Airborne: estimating.
+        let d = Vector3::new(0.2, 0.0, 0.0);
+        for k in 100..600 {
+            let t = (k - 100) as f64 * h;
+            let p = Vector3::new(0.0, 0.0, 0.5) + d * (0.5 * t * t);
+            obs.update(k as f64 * h, &p, &Vector3::zeros()).unwrap();
+        }
+        assert_eq!(obs.status(), ObserverStatus::Tracking);
+        assert!((obs.accel() - d).norm() < 1e-3);
+        let mut off = ForceObserver::new(ObserverConfig {
+            enabled: false,
+            ..cfg
+        });
+        off.set_frozen(false);
+        for k in 0..300 {
+            let t = k as f64 * h;
+            off.update(
+                t,
+                &(Vector3::new(0.0, 0.0, -8.0) * (0.5 * t * t)),
+                &Vector3::zeros(),
+            )
+            .unwrap();
+        }
+        assert_eq!(off.accel(), Vector3::zeros());
+        assert!(!off.fault());
+        assert_eq!(
+            ObserverConfig {
+                max_gap_s: 0.0,
+                ..cfg
+            }
+            .invalid_field(),
+            Some("max_gap_s")
+        );
+        assert_eq!(cfg.invalid_field(), None);
     }
 
     #[test]

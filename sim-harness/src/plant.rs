@@ -2,6 +2,12 @@
 //! SE(3) × ℝ⁶ with the core's fourth-order Munthe-Kaas Runge-Kutta step
 //! ([`ClosedLoopState::step`]), six rotors with first-order lag and saturation, external loads,
 //! and a floor at z = 0.
+//!
+//! The plant can differ from the model the controllers use, as a real vehicle does: a centre of
+//! mass away from the point the rotor positions are given about (that point, the body frame's
+//! origin, is what [`Plant::state`] reports and the motion capture tracks), an inertia error, a
+//! per-rotor counter-torque error, and a payload attached or released in flight (mass step).
+//! The dynamics are integrated about the true centre of mass.
 
 use fahex_core::analytic::{AnalyticError, ClosedLoopLaw, ClosedLoopState};
 use nalgebra::{Matrix3, Vector3, Vector6};
@@ -65,6 +71,15 @@ pub struct PlantConfig {
     pub rotor_clearance_m: f64,
     /// Fraction of thrust lost per second of flight time (battery sag), 1/s.
     pub thrust_decay_per_s: f64,
+    /// Centre of mass of the vehicle (without payload) in the body frame, relative to the point
+    /// the rotor positions are given about, m.
+    pub com_offset_m: [f64; 3],
+    /// Relative error of the inertia per body axis: the true inertia is `D 𝓘 D` with
+    /// `D = diag(√(1 + e))` (the diagonal moments scaled by `1 + e`).
+    pub inertia_error: [f64; 3],
+    /// Relative error of each rotor's counter-torque constant: rotor i's drag torque is
+    /// `ς_i κ (1 + e_i) f_i` about its axis.
+    pub drag_error: [f64; 6],
 }
 
 impl Default for PlantConfig {
@@ -77,6 +92,9 @@ impl Default for PlantConfig {
             ground_effect_radius_m: 0.0,
             rotor_clearance_m: 0.05,
             thrust_decay_per_s: 0.0,
+            com_offset_m: [0.0; 3],
+            inertia_error: [0.0; 3],
+            drag_error: [0.0; 6],
         }
     }
 }
@@ -103,7 +121,7 @@ pub enum ContactEvent {
 /// `v̇ = f/m − ω × v + Rᵀ(0, 0, −G)`, `ω̇ = 𝓘⁻¹(τ − ω × 𝓘ω)`, where `[f; τ]` is the rotors'
 /// and the external body wrench plus the external world force rotated into the body.
 struct Dynamics {
-    /// Rotor and external body wrench `[f; τ]`, N and N·m.
+    /// Rotor and external body wrench `[f; τ]` about the centre of mass, N and N·m.
     wrench_body: Vector6<f64>,
     /// External force in the world frame, N.
     force_world: Vector3<f64>,
@@ -113,15 +131,65 @@ struct Dynamics {
     inertia_inv: Matrix3<f64>,
 }
 
-impl Dynamics {
-    fn new(af: &Airframe, thrusts: &[f64; 6], ext: &ExternalLoads) -> Self {
+/// Mass, centre of mass (body frame, from the rotors' reference point) and inertia about it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct MassProperties {
+    mass: f64,
+    com: Vector3<f64>,
+    inertia: Matrix3<f64>,
+}
+
+impl MassProperties {
+    /// The vehicle of `af` as `cfg` makes it differ from its model.
+    fn vehicle(af: &Airframe, cfg: &PlantConfig) -> Self {
+        let d = Matrix3::from_diagonal(
+            &Vector3::from(cfg.inertia_error).map(|e| (1.0 + e).max(0.0).sqrt()),
+        );
         Self {
-            wrench_body: af.wrench(thrusts) + ext.wrench_body,
-            force_world: ext.force_world,
             mass: af.mass,
+            com: Vector3::from(cfg.com_offset_m),
+            inertia: d * af.inertia * d,
+        }
+    }
+
+    /// With a point mass `m` (kg) at `r` (body frame, m), by the parallel-axis theorem.
+    fn with_point_mass(&self, m: f64, r: &Vector3<f64>) -> Self {
+        let total = self.mass + m;
+        let com = (self.com * self.mass + r * m) / total;
+        let s = |x: Vector3<f64>| Matrix3::identity() * x.norm_squared() - x * x.transpose();
+        Self {
+            mass: total,
+            com,
+            inertia: self.inertia + s(self.com - com) * self.mass + s(r - com) * m,
+        }
+    }
+}
+
+impl Dynamics {
+    fn new(
+        af: &Airframe,
+        mp: &MassProperties,
+        drag_error: &[f64; 6],
+        thrusts: &[f64; 6],
+        ext: &ExternalLoads,
+    ) -> Self {
+        let w = af.wrench(thrusts);
+        let f = w.fixed_rows::<3>(0).into_owned();
+        // About the centre of mass: τ_c = τ − c × f, plus the counter-torque errors.
+        let mut tau = w.fixed_rows::<3>(3).into_owned() - mp.com.cross(&f);
+        let kappa = af.structure.kappa;
+        for (i, r) in af.structure.rotors.iter().enumerate() {
+            if drag_error[i] != 0.0 {
+                tau += r.axis() * (f64::from(r.spin) * kappa * drag_error[i] * thrusts[i]);
+            }
+        }
+        Self {
+            wrench_body: Vector6::new(f.x, f.y, f.z, tau.x, tau.y, tau.z) + ext.wrench_body,
+            force_world: ext.force_world,
+            mass: mp.mass,
             gravity: af.gravity,
-            inertia: af.inertia,
-            inertia_inv: af.inertia.try_inverse().unwrap_or_else(Matrix3::zeros),
+            inertia: mp.inertia,
+            inertia_inv: mp.inertia.try_inverse().unwrap_or_else(Matrix3::zeros),
         }
     }
 
@@ -154,7 +222,15 @@ impl ClosedLoopLaw for Dynamics {
 pub struct Plant {
     pub airframe: Airframe,
     pub config: PlantConfig,
+    /// State of the centre of mass (integrated).
     state: RigidState,
+    /// State of the rotors' reference point (reported).
+    reported: RigidState,
+    /// The vehicle's own mass properties and, with a payload, the combined ones.
+    base: MassProperties,
+    body: MassProperties,
+    /// Rotors stuck at full thrust.
+    stuck: [bool; 6],
     /// Rotor thrust states after the lag, before the coefficient error, N.
     thrust_state: [f64; 6],
     /// Per-rotor efficiency (1 healthy, 0 failed).
@@ -179,10 +255,16 @@ impl Plant {
         }
         let g = airframe.gravity;
         let sf = state.r.transpose() * Vector3::new(0.0, 0.0, g);
+        let base = MassProperties::vehicle(&airframe, &config);
+        let com_state = Self::at_point(&state, &base.com);
         Self {
             airframe,
             config,
-            state,
+            state: com_state,
+            reported: state,
+            base,
+            body: base,
+            stuck: [false; 6],
             thrust_state: [0.0; 6],
             efficiency: [1.0; 6],
             landed,
@@ -191,8 +273,51 @@ impl Plant {
         }
     }
 
+    /// State of the body frame's origin (the rotors' reference point, which the motion
+    /// capture tracks; the centre of mass when there is no offset).
     pub fn state(&self) -> &RigidState {
-        &self.state
+        &self.reported
+    }
+
+    /// The state of the point at `c` (body frame) of a body whose origin is in state `s`:
+    /// `p + R c`, `v + ω × c`.
+    fn at_point(s: &RigidState, c: &Vector3<f64>) -> RigidState {
+        RigidState {
+            r: s.r,
+            p: s.p + s.r * c,
+            v: s.v + s.w.cross(c),
+            w: s.w,
+        }
+    }
+
+    /// Total mass now (with the payload), kg.
+    pub fn mass(&self) -> f64 {
+        self.body.mass
+    }
+
+    /// Centre of mass now (body frame, from the rotors' reference point), m.
+    pub fn com(&self) -> Vector3<f64> {
+        self.body.com
+    }
+
+    /// Attaches a point-mass payload of `mass_kg` at `offset_m` (body frame, from the rotors'
+    /// reference point), replacing any other; `None` or a non-positive mass releases it. The
+    /// reference point's motion is continuous.
+    pub fn set_payload(&mut self, payload: Option<(f64, Vector3<f64>)>) {
+        self.body = match payload {
+            Some((m, r)) if m > 0.0 && m.is_finite() && r.iter().all(|x| x.is_finite()) => {
+                self.base.with_point_mass(m, &r)
+            }
+            _ => self.base,
+        };
+        self.state = Self::at_point(&self.reported, &self.body.com);
+    }
+
+    /// Rotor `i` (0-based) keeps full thrust whatever it is commanded (a runaway ESC).
+    pub fn set_rotor_stuck(&mut self, i: usize) {
+        if i < 6 {
+            self.stuck[i] = true;
+        }
     }
 
     /// Whether the vehicle rests on the floor.
@@ -210,7 +335,7 @@ impl Plant {
             let mut k = (1.0 + c.thrust_error[i]) * self.efficiency[i] * sag;
             let radius = c.ground_effect_radius_m;
             if c.floor && radius > 0.0 {
-                let hub = self.state.p + self.state.r * self.airframe.structure.rotors[i].pos;
+                let hub = self.reported.p + self.reported.r * self.airframe.structure.rotors[i].pos;
                 let h = (hub.z + c.rotor_clearance_m).max(0.5 * radius);
                 k /= 1.0 - (radius / (4.0 * h)).powi(2);
             }
@@ -241,7 +366,9 @@ impl Plant {
             1.0
         };
         for (i, c) in cmd.iter().enumerate() {
-            let c = if c.is_finite() {
+            let c = if self.stuck[i] {
+                self.airframe.rotor_f_max(i)
+            } else if c.is_finite() {
                 c.clamp(0.0, self.airframe.rotor_f_max(i))
             } else {
                 0.0
@@ -250,10 +377,11 @@ impl Plant {
         }
 
         let mut event = None;
+        let (af, body, drag) = (&self.airframe, &self.body, &self.config.drag_error);
         if self.landed {
-            let dynamics = Dynamics::new(&self.airframe, &self.thrusts(), ext);
+            let dynamics = Dynamics::new(af, body, drag, &self.thrusts(), ext);
             let up = (self.state.r * dynamics.force_body(&self.state.r)).z;
-            if up > self.airframe.mass * self.airframe.gravity {
+            if up > self.body.mass * self.airframe.gravity {
                 self.landed = false;
                 event = Some(ContactEvent::Liftoff);
             } else {
@@ -265,7 +393,8 @@ impl Plant {
 
         // Fourth-order Munthe-Kaas step on SE(3) × ℝ⁶ (the core's integrator), the rotor
         // thrusts and loads held over the step.
-        let dynamics = Dynamics::new(&self.airframe, &self.thrusts(), ext);
+        let (af, body, drag) = (&self.airframe, &self.body, &self.config.drag_error);
+        let dynamics = Dynamics::new(af, body, drag, &self.thrusts(), ext);
         let s0 = self.state;
         let Ok(next) = ClosedLoopState::new(s0.r, s0.p, s0.twist()).step(&dynamics, h) else {
             // Keep the last finite state rather than propagate NaN; the caller sees no motion.
@@ -277,7 +406,7 @@ impl Plant {
             v: next.twist.fixed_rows::<3>(0).into_owned(),
             w: next.twist.fixed_rows::<3>(3).into_owned(),
         };
-        self.specific_force = dynamics.force_body(&s1.r) / self.airframe.mass;
+        self.specific_force = dynamics.force_body(&s1.r) / self.body.mass;
 
         if self.config.floor && s1.p.z < 0.0 {
             let vz = (s1.r * s1.v).z;
@@ -292,6 +421,7 @@ impl Plant {
             }
         }
         self.state = s1;
+        self.reported = Self::at_point(&s1, &-self.body.com);
         self.elapsed_s += h;
         event
     }
@@ -411,6 +541,93 @@ mod tests {
         );
         // An ideal accelerometer reads zero in free fall.
         assert!(p.specific_force().norm() < 1e-12);
+    }
+
+    /// A plant that differs from its model, checked against the Newton-Euler equations about
+    /// the true centre of mass for one short step from rest (the accelerations are constant to
+    /// first order): the hover thrusts of the model give `τ = −c × F` with a COM offset `c`,
+    /// the counter-torque errors `ς κ e f` about each axis, the inertia error scales the
+    /// angular acceleration, and a payload slows the climb.
+    #[test]
+    fn a_mismatched_vehicle_follows_newton_euler_about_its_true_centre_of_mass() {
+        let af = airframe(9.8);
+        let f = af.allocate(&af.hover_wrench(&Matrix3::identity()));
+        let c = Vector3::new(0.01, -0.005, 0.002);
+        let e = [0.2, -0.1, 0.3];
+        let drag = [0.1, 0.0, -0.2, 0.0, 0.05, 0.0];
+        let cfg = PlantConfig {
+            com_offset_m: c.into(),
+            inertia_error: e,
+            drag_error: drag,
+            ..free_config(1e-4)
+        };
+        let s0 = RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 1.0));
+        let mut p = Plant::new(af.clone(), cfg, s0);
+        // Reported at the reference point, integrated at the COM.
+        assert_eq!(p.state(), &s0);
+        assert_eq!(p.com(), c);
+        let h = 1e-4;
+        p.step(&f, &ExternalLoads::default());
+        let force = af.wrench(&f).fixed_rows::<3>(0).into_owned();
+        let mut tau = af.wrench(&f).fixed_rows::<3>(3).into_owned() - c.cross(&force);
+        for (i, r) in af.structure.rotors.iter().enumerate() {
+            tau += r.axis() * (f64::from(r.spin) * af.structure.kappa * drag[i] * f[i]);
+        }
+        let d = Matrix3::from_diagonal(&Vector3::from(e).map(|x| (1.0 + x).sqrt()));
+        let inertia = d * af.inertia * d;
+        let wdot = inertia.try_inverse().unwrap() * tau;
+        let w = p.state().w;
+        assert!(
+            (w - wdot * h).norm() < 1e-6 * wdot.norm() * h,
+            "{w} vs {}",
+            wdot * h
+        );
+        assert!(wdot.norm() > 0.5, "the offset must matter: {wdot}");
+
+        // A 60 g payload at the reference point: the hover thrusts of the model now accelerate
+        // 0.69 kg, so the vehicle sinks at G (m / (m + 0.06) − 1).
+        let mut p = Plant::new(af.clone(), free_config(1e-4), s0);
+        p.set_payload(Some((0.06, Vector3::zeros())));
+        assert!((p.mass() - (af.mass + 0.06)).abs() < 1e-15);
+        for _ in 0..100 {
+            p.step(&f, &ExternalLoads::default());
+        }
+        let az = 9.8 * (af.mass / (af.mass + 0.06) - 1.0);
+        let vz = p.state().world_velocity().z;
+        assert!((vz - az * 0.01).abs() < 1e-9, "{vz} vs {}", az * 0.01);
+        // Released: back to the model's equilibrium (the velocity gained stays).
+        p.set_payload(None);
+        let v = p.state().world_velocity();
+        for _ in 0..100 {
+            p.step(&f, &ExternalLoads::default());
+        }
+        assert!((p.state().world_velocity() - v).norm() < 1e-9);
+        // A payload off the centre makes a torque m g r about the new centre of mass.
+        let mut p = Plant::new(af.clone(), free_config(1e-4), s0);
+        let r = Vector3::new(0.05, 0.0, 0.0);
+        p.set_payload(Some((0.06, r)));
+        let com = r * 0.06 / (af.mass + 0.06);
+        assert!((p.com() - com).norm() < 1e-15);
+        assert_eq!(p.state().p, s0.p, "the reference point does not jump");
+        p.step(&f, &ExternalLoads::default());
+        // Thrust F through the reference point, weight through the COM: τ = −com × F.
+        assert!(
+            p.state().w.y > 0.0 && p.state().w.x.abs() < 1e-9,
+            "{}",
+            p.state().w
+        );
+    }
+
+    #[test]
+    fn a_stuck_rotor_runs_at_full_thrust_whatever_it_is_commanded() {
+        let af = airframe(9.8);
+        let s0 = RigidState::at_rest(Matrix3::identity(), Vector3::new(0.0, 0.0, 1.0));
+        let mut p = Plant::new(af.clone(), free_config(1e-3), s0);
+        p.set_rotor_stuck(2);
+        p.step(&[0.0; 6], &ExternalLoads::default());
+        let f = p.thrusts();
+        assert_eq!(f[2], af.rotor_f_max(2));
+        assert!(f.iter().enumerate().all(|(i, x)| i == 2 || *x == 0.0));
     }
 
     #[test]

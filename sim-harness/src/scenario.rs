@@ -88,6 +88,27 @@ pub struct RotorFailure {
     /// Remaining fraction of thrust (0 = dead).
     #[serde(default)]
     pub efficiency: f64,
+    /// The rotor runs away to full thrust instead, whatever it is commanded (`efficiency` is
+    /// then ignored).
+    #[serde(default)]
+    pub stuck_full: bool,
+}
+
+/// A payload picked up and (optionally) released in flight: a point mass rigidly attached to
+/// the body.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Payload {
+    /// When it is attached, s.
+    pub attach_s: f64,
+    /// When it is released, s (never when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detach_s: Option<f64>,
+    /// Its mass, kg.
+    pub mass_kg: f64,
+    /// Where it sits, body frame from the rotors' reference point, m.
+    #[serde(default)]
+    pub offset_m: [f64; 3],
 }
 
 /// What a link fault does.
@@ -150,6 +171,8 @@ pub struct Scenario {
     pub wind: Wind,
     pub wrenches: Vec<WrenchPulse>,
     pub rotor_failures: Vec<RotorFailure>,
+    /// Payloads attached and released in flight (at most one at a time).
+    pub payloads: Vec<Payload>,
     /// Link faults (the I/O shell injects them; in-process runs ignore them).
     pub faults: Vec<Fault>,
 }
@@ -171,6 +194,7 @@ impl Default for Scenario {
             wind: Wind::default(),
             wrenches: Vec::new(),
             rotor_failures: Vec::new(),
+            payloads: Vec::new(),
             faults: Vec::new(),
         }
     }
@@ -239,6 +263,45 @@ impl Scenario {
             if !(1..=6).contains(&f.rotor) {
                 return bad(format!("rotor_failures[{i}].rotor"), "must be 1 to 6");
             }
+        }
+        let pl = &self.plant;
+        for (key, v) in [
+            ("plant.com_offset_m", &pl.com_offset_m[..]),
+            ("plant.inertia_error", &pl.inertia_error[..]),
+            ("plant.drag_error", &pl.drag_error[..]),
+        ] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return bad(key.into(), "must be finite");
+            }
+        }
+        if pl.com_offset_m.iter().any(|x| x.abs() > 0.5) {
+            return bad("plant.com_offset_m".into(), "must be within ±0.5 m");
+        }
+        if pl.inertia_error.iter().any(|e| *e <= -1.0) {
+            return bad("plant.inertia_error".into(), "must be greater than -1");
+        }
+        let mut last_end = f64::NEG_INFINITY;
+        for (i, p) in self.payloads.iter().enumerate() {
+            if !(p.mass_kg.is_finite() && p.mass_kg > 0.0) {
+                return bad(format!("payloads[{i}].mass_kg"), "must be positive");
+            }
+            if !(p.attach_s.is_finite() && p.attach_s >= last_end) {
+                return bad(
+                    format!("payloads[{i}].attach_s"),
+                    "must be finite and not before the previous payload's release",
+                );
+            }
+            let end = p.detach_s.unwrap_or(f64::INFINITY);
+            if !(end > p.attach_s) {
+                return bad(format!("payloads[{i}].detach_s"), "must be after attach_s");
+            }
+            if !p.offset_m.iter().all(|x| x.is_finite() && x.abs() <= 0.5) {
+                return bad(
+                    format!("payloads[{i}].offset_m"),
+                    "must be finite, within ±0.5 m",
+                );
+            }
+            last_end = end;
         }
         for (i, f) in self.faults.iter().enumerate() {
             if !(f.start_s.is_finite() && f.end_s.is_finite() && f.start_s < f.end_s) {

@@ -84,6 +84,8 @@ pub struct Sim {
     max_touchdown_speed: f64,
     log: Option<Box<dyn Write + Send>>,
     mocap_buf: Vec<MocapSample>,
+    /// The payload being carried (mass, body-frame position).
+    payload: Option<(f64, Vector3<f64>)>,
 }
 
 const LOG_HEADER: &str =
@@ -133,6 +135,7 @@ impl Sim {
             max_touchdown_speed: 0.0,
             log: None,
             mocap_buf: Vec::new(),
+            payload: None,
         })
     }
 
@@ -209,12 +212,35 @@ impl Sim {
         for (k, f) in self.scenario.rotor_failures.clone().iter().enumerate() {
             if !self.failures_done[k] && t >= f.at_s {
                 self.failures_done[k] = true;
-                self.plant.set_rotor_efficiency(f.rotor - 1, f.efficiency);
-                self.event(
-                    "fault",
-                    serde_json::json!({"event": "rotor_failure", "rotor": f.rotor, "efficiency": f.efficiency}),
-                );
+                if f.stuck_full {
+                    self.plant.set_rotor_stuck(f.rotor - 1);
+                    self.event(
+                        "fault",
+                        serde_json::json!({"event": "rotor_stuck_full", "rotor": f.rotor}),
+                    );
+                } else {
+                    self.plant.set_rotor_efficiency(f.rotor - 1, f.efficiency);
+                    self.event(
+                        "fault",
+                        serde_json::json!({"event": "rotor_failure", "rotor": f.rotor, "efficiency": f.efficiency}),
+                    );
+                }
             }
+        }
+        let payload = self
+            .scenario
+            .payloads
+            .iter()
+            .find(|p| t >= p.attach_s && p.detach_s.is_none_or(|d| t < d));
+        let carried = payload.map(|p| (p.mass_kg, Vector3::from(p.offset_m)));
+        if carried != self.payload {
+            self.payload = carried;
+            self.plant.set_payload(carried);
+            let detail = match carried {
+                Some((m, _)) => serde_json::json!({"event": "payload_attached", "mass_kg": m}),
+                None => serde_json::json!({"event": "payload_released"}),
+            };
+            self.event("plant", detail);
         }
         // Sensors and the operator see the state at t, then the controller acts, then the
         // plant moves to t + dt.

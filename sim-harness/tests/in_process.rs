@@ -351,6 +351,7 @@ fn a_failed_rotor_stops_producing_thrust_at_its_time() {
             rotor: 3,
             at_s: 0.5,
             efficiency: 0.0,
+            stuck_full: false,
         }];
     });
     arm_sim(&mut sim);

@@ -127,7 +127,8 @@ fn codec(cfg: &FirmwareConfig) -> Codec {
 }
 
 fn new_loop(cfg: &FirmwareConfig) -> FlightLoop<AnalyticController> {
-    let c = AnalyticController::from_config(cfg).expect("the default configuration is valid");
+    let c = AnalyticController::from_config(cfg, cfg.controller.period_s)
+        .expect("the default configuration is valid");
     FlightLoop::new(cfg, c).expect("the default configuration is valid")
 }
 
@@ -530,7 +531,7 @@ pub fn fw_config(data: &[u8]) {
     let Ok(cfg) = FirmwareConfig::from_toml_str(text, None) else {
         return;
     };
-    let analytic = AnalyticController::from_config(&cfg);
+    let analytic = AnalyticController::from_config(&cfg, cfg.controller.period_s);
     assert!(
         analytic.is_ok(),
         "validated but no fallback: {:?}",

@@ -56,6 +56,8 @@ fn cause_text(c: &CauseCode) -> &'static str {
         CauseCode::LowLevelLost => "low-level lost",
         CauseCode::FallbackExpired => "fallback expired",
         CauseCode::Commanded => "commanded",
+        CauseCode::Flip => "tilt beyond limit",
+        CauseCode::DisturbanceLimit => "force beyond limits",
     }
 }
 
@@ -83,6 +85,7 @@ pub fn event_text(k: &EventKind) -> String {
         EventKind::LowLevelDisarmed => "low-level disarmed".into(),
         EventKind::FallbackUnavailable => "fallback unavailable".into(),
         EventKind::SecurityRejects { total } => format!("{total} frames rejected (security)"),
+        EventKind::ObserverFault { .. } => "force estimate beyond limit".to_string(),
     }
 }
 
