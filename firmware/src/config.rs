@@ -150,6 +150,11 @@ pub struct ControllerConfig {
     /// `ω + u_rot·T` is led so that a first-order rate loop reaches the planned rate at the end
     /// of the period: `ω + u_rot·T/(1 − e^(−T/τ))`.
     pub rate_time_constant_s: f64,
+    /// Integral gain of the low level's rate loop, 1/s² (0: a P loop), and the bound of its
+    /// integrator, rad: the angular observer replays that integrator
+    /// ([`fahex_core::observer::RateObserver`]). The defaults are the SIL stand-in's.
+    pub rate_integral_gain_s2: f64,
+    pub rate_integral_limit_rad: f64,
 }
 
 impl ControllerConfig {
@@ -181,6 +186,8 @@ impl Default for ControllerConfig {
             tolerance: 1e-6,
             deadline_fraction: 0.8,
             rate_time_constant_s: 0.05,
+            rate_integral_gain_s2: 40.0,
+            rate_integral_limit_rad: 2.0,
         }
     }
 }
@@ -700,6 +707,11 @@ impl FirmwareConfig {
         )?;
         positive(c.tolerance, "controller.tolerance")?;
         non_negative(c.rate_time_constant_s, "controller.rate_time_constant_s")?;
+        non_negative(c.rate_integral_gain_s2, "controller.rate_integral_gain_s2")?;
+        non_negative(
+            c.rate_integral_limit_rad,
+            "controller.rate_integral_limit_rad",
+        )?;
         check(
             c.deadline_fraction > 0.0 && c.deadline_fraction <= 1.0,
             "controller.deadline_fraction",

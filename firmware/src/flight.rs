@@ -11,7 +11,7 @@
 use fahex_core::estimator::{Estimate, Estimator, Rejected};
 use fahex_core::failsafe::{Cause, Event, Failsafe, Health, Mode, Request};
 use fahex_core::lie::Se3;
-use fahex_core::observer::ForceObserver;
+use fahex_core::observer::{ForceObserver, ImuForce, ObserverStatus, RateObserver};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::config::{ConfigError, FirmwareConfig};
@@ -50,6 +50,9 @@ pub enum Input {
         q: [f64; 4],
         omega: [f64; 3],
     },
+    /// The low-level controller's accelerometer: specific force (body, m/s²; reads `+G` up
+    /// at rest).
+    LowLevelImu { t_s: f64, specific_force: [f64; 3] },
     /// The low-level controller's heartbeat.
     LowLevelHeartbeat { t_s: f64, armed: bool },
     /// Any other valid frame from the low-level controller (proves the link).
@@ -239,6 +242,8 @@ struct Params {
     mocap_timeout_s: f64,
     mocap_hold_s: f64,
     gravity: f64,
+    /// The low-level rate loop's time constant, s.
+    rate_tau_s: f64,
 }
 
 const ARM_RESEND_S: f64 = 0.2;
@@ -316,6 +321,17 @@ pub struct FlightLoop<C: Controller> {
     observer_last_tc: Option<f64>,
     /// Whether the observer's fault has been reported since arming.
     observer_fault_reported: bool,
+    /// The unabsorbed angular acceleration, from the gyro rates and the rate commands.
+    rate_observer: RateObserver,
+    /// The body rate last commanded (in force until the next setpoint), rad/s.
+    rate_cmd: Option<Vector3<f64>>,
+    /// Altitude at arming (the floor), m.
+    ground_z: Option<f64>,
+    /// The accelerometer's part of the force estimate.
+    imu_force: ImuForce,
+    /// Whether that part is in use (fresh accelerometer, airborne).
+    imu_mode: bool,
+    use_imu: bool,
     failsafe: Failsafe,
     controller: C,
     fallback: AnalyticController,
@@ -375,6 +391,7 @@ impl<C: Controller> FlightLoop<C> {
             mocap_timeout_s: cfg.failsafe.mocap_timeout_s,
             mocap_hold_s: cfg.fallback.mocap_hold_s,
             gravity: cfg.vehicle.gravity_m_s2,
+            rate_tau_s: cfg.controller.rate_time_constant_s,
         };
         let mut est_cfg = cfg.estimator_config();
         // The loop predicts over the latency itself (see `predicted_estimate`).
@@ -387,6 +404,17 @@ impl<C: Controller> FlightLoop<C> {
             observer: ForceObserver::new(cfg.observer),
             observer_last_tc: None,
             observer_fault_reported: false,
+            rate_observer: RateObserver::new(
+                cfg.observer,
+                cfg.controller.rate_time_constant_s,
+                cfg.controller.rate_integral_gain_s2,
+                cfg.controller.rate_integral_limit_rad,
+            ),
+            rate_cmd: None,
+            ground_z: None,
+            imu_force: ImuForce::new(&cfg.observer),
+            imu_mode: false,
+            use_imu: cfg.observer.imu_enabled && cfg.observer.enabled,
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
             fallback,
@@ -433,14 +461,78 @@ impl<C: Controller> FlightLoop<C> {
         &self.observer
     }
 
+    /// The rate observer.
+    pub fn rate_observer(&self) -> &RateObserver {
+        &self.rate_observer
+    }
+
+    /// The control acceleration `accel` (net, as the controllers plan it) with the angular
+    /// feed-forward `f` ([`RateObserver::feedforward_accel`]) taken off, for a setpoint shaped
+    /// over `t_hold_s`: the rate loop (time constant `τ`) holds `−f` with a steady rate offset
+    /// `−f τ`, so `u_rot` loses `f τ / t_hold` (not `f`, which the shaping would scale by
+    /// `t_hold / τ`).
+    fn compensated(&self, accel: &Vector6<f64>, t_hold_s: f64) -> Vector6<f64> {
+        if !self.rate_observer.feedforward() || !(t_hold_s > 0.0) {
+            return *accel;
+        }
+        let scale = if self.p.rate_tau_s > 0.0 {
+            self.p.rate_tau_s / t_hold_s
+        } else {
+            1.0
+        };
+        let d = self.rate_observer.feedforward_accel() * scale;
+        accel - Vector6::new(0.0, 0.0, 0.0, d.x, d.y, d.z)
+    }
+
     /// The external acceleration the controllers are given now (world, m/s²): the observer's
-    /// estimate, or zero after its fault.
+    /// estimate plus, while airborne with a fresh accelerometer, the accelerometer's term
+    /// ([`ImuForce`]), bounded by `observer.max_accel_mps2`; zero after the observer's fault.
     pub fn disturbance(&self) -> Vector3<f64> {
         if self.observer.fault() {
-            Vector3::zeros()
-        } else {
-            self.observer.accel()
+            return Vector3::zeros();
         }
+        let mut d = self.observer.accel();
+        if self.imu_mode {
+            if let Some(r) = self.attitude_now() {
+                d += r * self.imu_force.value();
+            }
+        }
+        let lim = self.observer.config().max_accel_mps2;
+        let n = d.norm();
+        if n > lim {
+            d * (lim / n)
+        } else {
+            d
+        }
+    }
+
+    /// The attitude now: the low level's while fresh, else the last estimate's.
+    fn attitude_now(&self) -> Option<nalgebra::Matrix3<f64>> {
+        match (self.ll_attitude, self.last_estimate) {
+            (Some((_, q)), _) => Some(q.to_rotation_matrix().into_inner()),
+            (None, Some(e)) => Some(e.pose.rot),
+            _ => None,
+        }
+    }
+
+    /// Switches the accelerometer term on while airborne with a fresh accelerometer, and off
+    /// otherwise, moving its value into or out of the mocap observer's estimate so that the
+    /// sum does not jump.
+    fn update_imu_mode(&mut self, now_s: f64) {
+        let fresh = self
+            .imu_force
+            .last_time()
+            .is_some_and(|t| now_s - t <= self.p.rates_timeout_s);
+        let want = self.use_imu && fresh && self.observer.status() == ObserverStatus::Tracking;
+        if want == self.imu_mode {
+            return;
+        }
+        if let Some(r) = self.attitude_now() {
+            let part = r * self.imu_force.value();
+            self.observer.shift(&if want { -part } else { part });
+        }
+        self.observer.set_imu_mode(want);
+        self.imu_mode = want;
     }
 
     pub fn reference(&self) -> Se3 {
@@ -525,6 +617,8 @@ impl<C: Controller> FlightLoop<C> {
             }));
         }
 
+        self.update_imu_mode(now_s);
+
         // Reference schedule.
         let since_arm = self.armed_at_s.map(|t| now_s - t);
         if self.reference.update(since_arm) {
@@ -579,7 +673,12 @@ impl<C: Controller> FlightLoop<C> {
                 match r.map(|o| {
                     (
                         o,
-                        shape_setpoint(&o.accel, &e.twist, self.p.rate_hold_s, &self.p.shape),
+                        shape_setpoint(
+                            &self.compensated(&o.accel, self.p.rate_hold_s),
+                            &e.twist,
+                            self.p.rate_hold_s,
+                            &self.p.shape,
+                        ),
                     )
                 }) {
                     Ok((o, Some(sp))) => {
@@ -749,8 +848,34 @@ impl<C: Controller> FlightLoop<C> {
                 if w.iter().all(|x| x.is_finite()) {
                     self.ll_rates = Some((t_s, w));
                     self.predictor.on_rates(t_s, w);
+                    // Resting on the floor, the legs hold the attitude: no torque to estimate.
+                    // The rule (observer.resting_height_m) is tighter than the force
+                    // observer's lift-off height, since a torque tips the vehicle in its first
+                    // centimetres off the floor.
+                    let resting = self
+                        .last_estimate
+                        .is_none_or(|e| self.observer.resting(e.pose.pos.z));
+                    self.rate_observer
+                        .set_frozen(resting || self.failsafe.mode() == Mode::Disarmed);
+                    let _ = self.rate_observer.update(t_s, &w, self.rate_cmd.as_ref());
                 }
                 bad(self.estimator.on_rates(t_s, omega))
+            }
+            Input::LowLevelImu {
+                t_s,
+                specific_force,
+            } => {
+                self.ll_seen(t_s);
+                let f = Vector3::from(specific_force);
+                // 20 G is beyond any flight: a broken sample, dropped like a non-finite one.
+                if !(f.iter().all(|x| x.is_finite()) && f.norm() < 20.0 * self.p.gravity) {
+                    return true;
+                }
+                self.predictor.on_measured(t_s, f);
+                if let Some(cmd) = self.predictor.latest_command() {
+                    let _ = self.imu_force.update(t_s, &f, &cmd);
+                }
+                false
             }
             Input::LowLevelHeartbeat { t_s, armed } => {
                 self.ll_seen(t_s);
@@ -825,9 +950,20 @@ impl<C: Controller> FlightLoop<C> {
         let rot = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
             .to_rotation_matrix()
             .into_inner();
-        let f = self
+        // In accelerometer mode the input is the measured acceleration (the observer then
+        // estimates what the accelerometer misses, e.g. its bias), else the commanded one.
+        let measured = self
             .observer_last_tc
-            .and_then(|t0| self.predictor.mean_command(t0, t_c))
+            .filter(|_| self.imu_mode)
+            .and_then(|t0| {
+                self.predictor
+                    .mean_measured(t0, t_c, self.p.rates_timeout_s)
+            });
+        let f = measured
+            .or_else(|| {
+                self.observer_last_tc
+                    .and_then(|t0| self.predictor.mean_command(t0, t_c))
+            })
             .unwrap_or_else(Vector3::zeros);
         let a_cmd = rot * f - Vector3::new(0.0, 0.0, self.p.gravity);
         if self.observer.update(t_c, &Vector3::from(p), &a_cmd).is_ok() {
@@ -835,12 +971,15 @@ impl<C: Controller> FlightLoop<C> {
         }
     }
 
-    /// Tilt of the body (angle between body z and world z), rad: from the estimate, else
-    /// from a fresh low-level attitude; `None` when neither is known.
+    /// Tilt of the body (angle between body z and world z), rad: from the low-level's attitude
+    /// while it is fresh (it has no mocap latency), else from the estimate; `None` when
+    /// neither is known.
     fn tilt(&self, now_s: f64, estimate: Option<&Estimate>) -> Option<f64> {
-        let rot = match (estimate, self.ll_attitude) {
-            (Some(e), _) => e.pose.rot,
-            (None, Some((t, q))) if now_s - t < 0.2 => q.to_rotation_matrix().into_inner(),
+        let rot = match (self.ll_attitude, estimate) {
+            (Some((t, q)), _) if now_s - t <= self.p.rates_timeout_s => {
+                q.to_rotation_matrix().into_inner()
+            }
+            (_, Some(e)) => e.pose.rot,
             _ => return None,
         };
         Some(rot[(2, 2)].clamp(-1.0, 1.0).acos())
@@ -880,7 +1019,13 @@ impl<C: Controller> FlightLoop<C> {
                 self.controller.reset();
                 self.fallback.reset();
                 let ground = self.last_estimate.map(|e| e.pose.pos.z);
+                self.ground_z = ground;
                 self.observer.reset(ground);
+                self.rate_observer.reset();
+                self.imu_force.reset();
+                self.imu_mode = false;
+                self.observer.set_imu_mode(false);
+                self.rate_cmd = None;
                 self.observer_last_tc = None;
                 self.observer_fault_reported = false;
                 self.last_solver_ok = true;
@@ -898,6 +1043,7 @@ impl<C: Controller> FlightLoop<C> {
             }
             (_, Mode::Disarmed) => {
                 self.armed_at_s = None;
+                self.rate_cmd = None;
                 self.predictor.clear_commands();
                 self.last_solver_ok = true;
                 self.disarm_cmd_s = now_s;
@@ -951,6 +1097,7 @@ impl<C: Controller> FlightLoop<C> {
             self.counters.saturations = self.counters.saturations.saturating_add(1);
         }
         self.counters.setpoints_sent = self.counters.setpoints_sent.saturating_add(1);
+        self.rate_cmd = Some(sp.rate);
         self.predictor
             .on_command(now_s, sp.force / self.p.shape.mass);
         out.ll(LowLevelMsg::Setpoint(sp));
@@ -1043,8 +1190,13 @@ impl<C: Controller> FlightLoop<C> {
                 let d = gravity_compensation(&state.pose, self.p.descent_accel);
                 accel -= d;
             }
-            shape_setpoint(&accel, &state.twist, self.p.step_s, &self.p.shape)
-                .map(|sp| (o, accel, sp))
+            shape_setpoint(
+                &self.compensated(&accel, self.p.step_s),
+                &state.twist,
+                self.p.step_s,
+                &self.p.shape,
+            )
+            .map(|sp| (o, accel, sp))
         });
         match shaped {
             Some((_, accel, sp)) => {

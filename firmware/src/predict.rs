@@ -53,6 +53,34 @@ impl History {
         self.len = 0;
     }
 
+    /// The time average over `[t0, t1]` of the piecewise-constant history (each value in force
+    /// until the next), zero where none was in force.
+    fn mean(&self, t0: f64, t1: f64) -> Option<Vector3<f64>> {
+        let span = t1 - t0;
+        if !(span.is_finite() && span > 0.0) {
+            return None;
+        }
+        let mut sum = Vector3::zeros();
+        for i in 0..self.len {
+            let (t, f) = self.at(i);
+            let end = if i + 1 < self.len {
+                self.at(i + 1).0
+            } else {
+                f64::INFINITY
+            };
+            let overlap = end.min(t1) - t.max(t0);
+            if overlap > 0.0 {
+                sum += f * overlap;
+            }
+        }
+        Some(sum / span)
+    }
+
+    /// The latest value, if any.
+    fn latest(&self) -> Option<(f64, Vector3<f64>)> {
+        (self.len > 0).then(|| self.at(self.len - 1))
+    }
+
     fn at(&self, i: usize) -> (f64, Vector3<f64>) {
         let k = (self.head + CAP - self.len + i) % CAP;
         (self.t[k], self.v[k])
@@ -89,6 +117,7 @@ struct Cursor {
 pub struct Predictor {
     rates: History,
     specific_force: History,
+    measured: History,
     gravity: f64,
 }
 
@@ -97,6 +126,7 @@ impl Predictor {
         Self {
             rates: History::new(),
             specific_force: History::new(),
+            measured: History::new(),
             gravity,
         }
     }
@@ -123,25 +153,31 @@ impl Predictor {
     /// The time average of the commanded specific force (body, m/s²) over `[t0_s, t1_s]`,
     /// zero where no command was in force. `None` for an empty or non-finite interval.
     pub fn mean_command(&self, t0_s: f64, t1_s: f64) -> Option<Vector3<f64>> {
-        let span = t1_s - t0_s;
-        if !(span.is_finite() && span > 0.0) {
-            return None;
+        self.specific_force.mean(t0_s, t1_s)
+    }
+
+    /// The commanded specific force in force now (body, m/s²), if any.
+    pub fn latest_command(&self) -> Option<Vector3<f64>> {
+        self.specific_force.latest().map(|(_, f)| f)
+    }
+
+    /// Records a measured specific force (accelerometer, body, m/s²) at `t_s`.
+    pub fn on_measured(&mut self, t_s: f64, specific_force: Vector3<f64>) {
+        if t_s.is_finite() && specific_force.iter().all(|x| x.is_finite()) {
+            self.measured.push(t_s, specific_force);
         }
-        let h = &self.specific_force;
-        let mut sum = Vector3::zeros();
-        for i in 0..h.len {
-            let (t, f) = h.at(i);
-            let end = if i + 1 < h.len {
-                h.at(i + 1).0
-            } else {
-                f64::INFINITY
-            };
-            let overlap = end.min(t1_s) - t.max(t0_s);
-            if overlap > 0.0 {
-                sum += f * overlap;
-            }
-        }
-        Some(sum / span)
+    }
+
+    /// The time average of the measured specific force over `[t0_s, t1_s]` (body, m/s²), when
+    /// the samples cover the interval (the first at or before `t0_s`, the last within
+    /// `max_gap_s` of `t1_s`).
+    pub fn mean_measured(&self, t0_s: f64, t1_s: f64, max_gap_s: f64) -> Option<Vector3<f64>> {
+        let h = &self.measured;
+        let first = (h.len > 0).then(|| h.at(0).0)?;
+        let (last, _) = h.latest()?;
+        (first <= t0_s && t1_s - last <= max_gap_s)
+            .then(|| h.mean(t0_s, t1_s))
+            .flatten()
     }
 
     /// Predicts the pose and body twist at `now_s` from the pose `g_c` and body twist

@@ -190,6 +190,8 @@ pub struct Failsafe {
     pending: Option<Request>,
     /// Since when the tilt has been beyond its limit, s.
     tilted_since_s: Option<f64>,
+    /// Since when the tilt has been back within its limit, s.
+    level_since_s: Option<f64>,
     counters: FailsafeCounters,
 }
 
@@ -202,6 +204,7 @@ impl Failsafe {
             healthy_periods: 0,
             pending: None,
             tilted_since_s: None,
+            level_since_s: None,
             counters: FailsafeCounters::default(),
         }
     }
@@ -223,7 +226,10 @@ impl Failsafe {
         if !h.low_level_alive(&self.cfg) {
             return Some((Cause::LowLevelLost, Action::Disarm));
         }
-        if matches!(self.tilted_since_s, Some(t0) if h.now_s - t0 >= self.cfg.tilt_time_s) {
+        let beyond_now = self.level_since_s.is_none();
+        if beyond_now
+            && matches!(self.tilted_since_s, Some(t0) if h.now_s - t0 >= self.cfg.tilt_time_s)
+        {
             return Some((Cause::Flip, Action::Disarm));
         }
         if !h.mocap_fresh(&self.cfg) {
@@ -278,13 +284,20 @@ impl Failsafe {
         if h.deadline_overrun {
             self.counters.deadline_overruns = self.counters.deadline_overruns.saturating_add(1);
         }
-        // A tilt beyond the limit (or a non-finite one) starts the flip timer; a known tilt
-        // within the limit stops it; without an attitude the timer keeps its state.
+        // A tilt beyond the limit (or a non-finite one) starts the flip timer; only a tilt
+        // back within the limit for as long stops it (a tumbling vehicle passes upright now
+        // and then); without an attitude the timer keeps its state.
         match h.tilt_rad {
             Some(t) if !(t <= self.cfg.max_tilt_rad) => {
                 self.tilted_since_s.get_or_insert(h.now_s);
+                self.level_since_s = None;
             }
-            Some(_) => self.tilted_since_s = None,
+            Some(_) => {
+                let since = *self.level_since_s.get_or_insert(h.now_s);
+                if h.now_s - since >= self.cfg.tilt_time_s {
+                    self.tilted_since_s = None;
+                }
+            }
             None => {}
         }
         if self.mode == Mode::Disarmed {
@@ -486,8 +499,30 @@ mod tests {
                 Mode::Nominal
             );
         }
-        now += 0.01;
-        assert_eq!(f.update(&tilt(0.1, now)).0, Mode::Nominal);
+        // Back and staying level for tilt_time_s resets the timer.
+        for _ in 0..30 {
+            now += 0.01;
+            assert_eq!(f.update(&tilt(0.1, now)).0, Mode::Nominal);
+        }
+        // Tumbling (beyond the limit, briefly upright, beyond again) still disarms on time.
+        let mut g = armed();
+        let mut t = 0.0f64;
+        let mut disarm = None;
+        while disarm.is_none() && t < 1.0 {
+            t += 0.01;
+            let angle = if libm::round(t * 100.0) as i64 % 10 == 0 {
+                0.2
+            } else {
+                2.0
+            };
+            if g.update(&tilt(angle, t)).0 == Mode::Disarmed {
+                disarm = Some(t);
+            }
+        }
+        assert!(
+            disarm.is_some_and(|d| d <= 0.01 + cfg.tilt_time_s + 0.011),
+            "{disarm:?}"
+        );
         // A lasting tilt (or a NaN one) disarms once tilt_time_s has passed since it began.
         let start = now + 0.01;
         let mut disarmed_at = None;

@@ -22,8 +22,13 @@
 //! the estimation error decays like a third-order system with a triple pole at `−ω`
 //! ([`ObserverConfig::bandwidth_rad_s`]), whatever the sampling interval. After a step in the
 //! force, `d̂` settles in about `6.3/ω` (to 2 %). While [frozen](ForceObserver::set_frozen)
-//! (on the ground, where the floor's reaction is not a disturbance), `d̂` is held and the
-//! position and velocity track the samples with a double pole at `−ω`.
+//! (disarmed), `d̂` is held and the position and velocity track the samples with a double pole
+//! at `−ω`. On the ground after arming (below the lift-off height), the floor's reaction is not
+//! a disturbance: the estimate is held, except that a vehicle resting on its legs that does not
+//! lift although its command says it should is heavier than its model, and the vertical
+//! estimate ramps down ([`ObserverConfig::takeoff_ramp_mps3`]) until it does; and that off its
+//! legs (above [`ObserverConfig::resting_height_m`]) the horizontal estimate already follows the
+//! samples, since a wind that no friction holds any more blows the climbing vehicle away.
 //!
 //! An estimate beyond [`ObserverConfig::max_accel_mps2`] is not a disturbance but a fault (a
 //! failed rotor, a collision, a wrong model): the estimate is clamped to that bound and
@@ -31,6 +36,10 @@
 //! are rejected and counted and leave the state unchanged.
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+
+/// How far the prediction must be above a resting vehicle before the take-off ramp runs, m
+/// (the rotors' lag behind the command at spin-up stays below it).
+pub const RAMP_MARGIN_M: f64 = 0.003;
 
 /// Settings of the [`ForceObserver`]. Field names carry their units.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,6 +60,27 @@ pub struct ObserverConfig {
     /// Below this height above the ground altitude (the altitude at arming) the vehicle is
     /// on the ground and the estimate is held, m.
     pub liftoff_height_m: f64,
+    /// Below this height above the ground altitude the vehicle rests on its legs, m: there,
+    /// while it does not rise although commanded to, the vertical estimate ramps down (a
+    /// heavier vehicle than the model lifts), and the angular estimate is held.
+    pub resting_height_m: f64,
+    /// The rate of that ramp, m/s³.
+    pub takeoff_ramp_mps3: f64,
+    /// Whether the accelerometer ([`ImuForce`]) carries the fast part of the estimate when the
+    /// low level streams it.
+    pub imu_enabled: bool,
+    /// Time constant of the accelerometer term's low-pass, s.
+    pub imu_time_constant_s: f64,
+    /// With the accelerometer term in use, the mocap estimate only tracks what it misses (its
+    /// bias): `ω` is then this, rad/s.
+    pub imu_bias_bandwidth_rad_s: f64,
+    /// Whether the angular estimate ([`RateObserver`]) is taken off the rate commands (it is
+    /// estimated, reported and logged either way).
+    pub angular_feedforward: bool,
+    /// The angular estimate's double pole ([`RateObserver`]), rad/s.
+    pub angular_bandwidth_rad_s: f64,
+    /// Largest credible unmodelled angular acceleration, rad/s² (clamped beyond).
+    pub max_angular_accel_rad_s2: f64,
 }
 
 impl Default for ObserverConfig {
@@ -63,6 +93,14 @@ impl Default for ObserverConfig {
             max_accel_mps2: 4.9,
             max_gap_s: 0.5,
             liftoff_height_m: 0.05,
+            resting_height_m: 0.01,
+            takeoff_ramp_mps3: 2.0,
+            imu_enabled: true,
+            imu_time_constant_s: 0.05,
+            imu_bias_bandwidth_rad_s: 1.0,
+            angular_feedforward: true,
+            angular_bandwidth_rad_s: 30.0,
+            max_angular_accel_rad_s2: 60.0,
         }
     }
 }
@@ -80,6 +118,21 @@ impl ObserverConfig {
             Some("max_gap_s")
         } else if !(self.liftoff_height_m.is_finite() && self.liftoff_height_m >= 0.0) {
             Some("liftoff_height_m")
+        } else if !(self.resting_height_m.is_finite()
+            && self.resting_height_m >= 0.0
+            && self.resting_height_m <= self.liftoff_height_m)
+        {
+            Some("resting_height_m")
+        } else if !positive(self.takeoff_ramp_mps3) {
+            Some("takeoff_ramp_mps3")
+        } else if !positive(self.imu_time_constant_s) {
+            Some("imu_time_constant_s")
+        } else if !positive(self.imu_bias_bandwidth_rad_s) {
+            Some("imu_bias_bandwidth_rad_s")
+        } else if !positive(self.angular_bandwidth_rad_s) {
+            Some("angular_bandwidth_rad_s")
+        } else if !positive(self.max_angular_accel_rad_s2) {
+            Some("max_angular_accel_rad_s2")
         } else {
             None
         }
@@ -148,6 +201,8 @@ pub struct ForceObserver {
     v: Vector3<f64>,
     d: Vector3<f64>,
     frozen: bool,
+    /// `ω` in use, rad/s.
+    omega: f64,
     /// Altitude of the ground (at arming), m; `None`: no ground rule.
     ground_z: Option<f64>,
     fault: bool,
@@ -165,6 +220,11 @@ impl ForceObserver {
                 ObserverConfig::default()
             },
             ground_z: None,
+            omega: if cfg.invalid_field().is_none() {
+                cfg.bandwidth_rad_s
+            } else {
+                ObserverConfig::default().bandwidth_rad_s
+            },
             last_t: None,
             p: Vector3::zeros(),
             v: Vector3::zeros(),
@@ -192,6 +252,16 @@ impl ForceObserver {
         self.fault = false;
     }
 
+    /// Uses `ω` = `imu_bias_bandwidth_rad_s` (with the accelerometer term) or
+    /// `bandwidth_rad_s` (without).
+    pub fn set_imu_mode(&mut self, on: bool) {
+        self.omega = if on {
+            self.cfg.imu_bias_bandwidth_rad_s
+        } else {
+            self.cfg.bandwidth_rad_s
+        };
+    }
+
     /// Holds `d̂` (disarmed, on the ground) or lets it follow the samples (still held below
     /// the lift-off height).
     pub fn set_frozen(&mut self, frozen: bool) {
@@ -202,6 +272,13 @@ impl ForceObserver {
     fn on_ground(&self, z: f64) -> bool {
         self.ground_z
             .is_some_and(|g| z - g < self.cfg.liftoff_height_m)
+    }
+
+    /// Whether altitude `z` (m) is resting on the legs (below `resting_height_m` above the
+    /// ground altitude; true when no ground altitude is known).
+    pub fn resting(&self, z: f64) -> bool {
+        self.ground_z
+            .is_none_or(|g| z - g < self.cfg.resting_height_m)
     }
 
     pub fn status(&self) -> ObserverStatus {
@@ -226,6 +303,14 @@ impl ForceObserver {
     /// The observer's filtered world velocity at the last sample's capture time, m/s.
     pub fn velocity(&self) -> Vector3<f64> {
         self.v
+    }
+
+    /// Adds `delta` (world, m/s²) to the estimate, e.g. when part of it moves to another
+    /// source ([`ImuForce`]) so that the sum stays continuous. Non-finite deltas are ignored.
+    pub fn shift(&mut self, delta: &Vector3<f64>) {
+        if delta.iter().all(|x| x.is_finite()) {
+            self.d += delta;
+        }
     }
 
     /// Whether an estimate beyond `max_accel_mps2` was seen since the last reset (never when
@@ -269,7 +354,7 @@ impl ForceObserver {
             self.p = *p_m;
             return Ok(());
         }
-        let Some((k3, k2)) = gains(h, self.cfg.bandwidth_rad_s) else {
+        let Some((k3, k2)) = gains(h, self.omega) else {
             self.p = *p_m;
             return Ok(());
         };
@@ -278,8 +363,29 @@ impl ForceObserver {
         let p_bar = self.p + self.v * h + acc * (0.5 * h * h);
         let v_bar = self.v + acc * h;
         let r = p_m - p_bar;
-        let (p, v, d) = if self.frozen || self.on_ground(p_m.z) {
+        let (p, v, d) = if self.frozen {
             (p_bar + r * k2[0], v_bar + r * k2[1], self.d)
+        } else if self.on_ground(p_m.z) {
+            // The floor can only push up: a vehicle that does not rise although the command
+            // says it should (the prediction is above the sample) is heavier than its model,
+            // and the vertical estimate ramps down until it lifts; one resting on the floor at
+            // less than hover thrust is not pushed up, nor sideways by friction (held).
+            let resting = self.resting(p_m.z);
+            let dz = if r.z < -RAMP_MARGIN_M && resting {
+                self.d.z - self.cfg.takeoff_ramp_mps3 * h
+            } else {
+                self.d.z
+            };
+            // Off its legs (above the resting height), nothing holds it sideways any more:
+            // the horizontal estimate follows the samples; the vertical waits for lift-off
+            // (ground effect and the floor's cushion are no disturbance to learn).
+            let d = if resting {
+                Vector3::new(self.d.x, self.d.y, dz)
+            } else {
+                let t = self.d + r * k3[2];
+                Vector3::new(t.x, t.y, dz)
+            };
+            (p_bar + r * k3[0], v_bar + r * k3[1], d)
         } else {
             (p_bar + r * k3[0], v_bar + r * k3[1], self.d + r * k3[2])
         };
@@ -302,6 +408,260 @@ impl ForceObserver {
         } else {
             self.d = d;
         }
+        Ok(())
+    }
+}
+
+/// The fast part of the force estimate, from the low level's accelerometer.
+///
+/// The accelerometer measures the specific force of the real vehicle, `f = (F + F_ext)/m_true`
+/// (body, m/s²), without the motion capture's latency; the commanded specific force is
+/// `F_cmd/m`. Their difference, rotated to the world frame, is the unmodelled acceleration
+/// itself: `d = R(f − F_cmd/m)`. It is low-passed here (time constant
+/// [`ObserverConfig::imu_time_constant_s`], which also smooths the rotors' lag behind each
+/// new command), in the body frame. An accelerometer bias would pass into it unchecked, so the
+/// flight loop lets the [`ForceObserver`] estimate what remains from the mocap positions, with
+/// the measured acceleration as its input.
+#[derive(Debug, Clone)]
+pub struct ImuForce {
+    tau_s: f64,
+    last_t: Option<f64>,
+    value: Vector3<f64>,
+}
+
+impl ImuForce {
+    pub fn new(cfg: &ObserverConfig) -> Self {
+        Self {
+            tau_s: if cfg.imu_time_constant_s > 0.0 && cfg.imu_time_constant_s.is_finite() {
+                cfg.imu_time_constant_s
+            } else {
+                0.05
+            },
+            last_t: None,
+            value: Vector3::zeros(),
+        }
+    }
+
+    /// Forgets the filter state.
+    pub fn reset(&mut self) {
+        self.last_t = None;
+        self.value = Vector3::zeros();
+    }
+
+    /// The filtered `f − F_cmd/m`, body frame, m/s².
+    pub fn value(&self) -> Vector3<f64> {
+        self.value
+    }
+
+    /// Time of the last sample taken, s.
+    pub fn last_time(&self) -> Option<f64> {
+        self.last_t
+    }
+
+    /// An accelerometer sample `measured` (body specific force, m/s²) at `t_s` with the
+    /// commanded specific force `commanded` in force then.
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        measured: &Vector3<f64>,
+        commanded: &Vector3<f64>,
+    ) -> Result<(), ObserverReject> {
+        let x = measured - commanded;
+        if !t_s.is_finite() || !x.iter().all(|c| c.is_finite()) {
+            return Err(ObserverReject::NonFinite);
+        }
+        match self.last_t {
+            None => self.value = x,
+            Some(t0) if t_s <= t0 => return Err(ObserverReject::OutOfOrder),
+            Some(t0) => {
+                let a = 1.0 - libm::exp(-(t_s - t0) / self.tau_s);
+                self.value += (x - self.value) * a;
+            }
+        }
+        self.last_t = Some(t_s);
+        Ok(())
+    }
+}
+
+/// Gains `K` of a two-state current estimator for `F` with measurement `C = [1, 0]`, both poles
+/// of `(I − KC)F` at `λ` (Ackermann: `K = (F − λI)²·[CF; CF²]⁻¹·e₂`).
+fn gains2(f: &Matrix2<f64>, lambda: f64) -> Option<Vector2<f64>> {
+    let cf = f.row(0).into_owned();
+    let cf2 = (f * f).row(0).into_owned();
+    let obs = Matrix2::from_rows(&[cf, cf2]);
+    let l = f - Matrix2::identity() * lambda;
+    let k = l * l * obs.try_inverse()? * Vector2::new(0.0, 1.0);
+    k.iter().all(|x| x.is_finite()).then_some(k)
+}
+
+/// The unmodelled angular acceleration, body frame (rad/s²), from the low-level's gyro rates.
+///
+/// The firmware commands body rates; the low-level's rate loop is modelled as a PI loop,
+/// `ω̇ = (ω_cmd − ω)/τ + k_i I + d_α`, `İ = ω_cmd − ω` per axis (`τ` the controller's
+/// `rate_time_constant_s`, `k_i` and the bound of `I` its `rate_integral_gain_s2` and
+/// `rate_integral_limit_rad`), with the integrator `I` replayed here from the commands and the
+/// gyro. A torque (a centre of mass off the rotors' centre, a counter-torque error) is then
+/// `d_α` times the inertia, seen as soon as the rates lag their commands; the firmware takes
+/// it off the command, so the low level's integrator has nothing left to wind up and the
+/// vehicle does not drift by `d_α/k_i` in attitude as a rate loop alone lets it. Over a gyro
+/// interval `h` the model is `ω⁺ = aω + (1 − a)(ω_cmd + τ(d_α + k_i I))`, `a = e^{−h/τ}` (exact
+/// for `I` held); the estimator's two poles sit at `e^{−ω_α h}`
+/// ([`ObserverConfig::angular_bandwidth_rad_s`]). Without a command (disarmed) or
+/// [frozen](Self::set_frozen) (on the ground), `d_α` is held and `ω` follows the gyro.
+/// Estimates are clamped to [`ObserverConfig::max_angular_accel_rad_s2`].
+#[derive(Debug, Clone)]
+pub struct RateObserver {
+    cfg: ObserverConfig,
+    tau_s: f64,
+    ki: f64,
+    i_limit: f64,
+    last_t: Option<f64>,
+    w: Vector3<f64>,
+    /// The last gyro sample.
+    w_meas: Vector3<f64>,
+    /// The replayed low-level integrator, rad.
+    integral: Vector3<f64>,
+    d: Vector3<f64>,
+    frozen: bool,
+    counters: ObserverCounters,
+}
+
+impl RateObserver {
+    /// With the low level's rate time constant `tau_s` (s, positive; 0.05 when not), its
+    /// integral gain `ki` (1/s², 0: a P loop) and integrator bound `i_limit_rad`.
+    pub fn new(cfg: ObserverConfig, tau_s: f64, ki: f64, i_limit_rad: f64) -> Self {
+        Self {
+            cfg: if cfg.invalid_field().is_none() {
+                cfg
+            } else {
+                ObserverConfig::default()
+            },
+            tau_s: if tau_s.is_finite() && tau_s > 0.0 {
+                tau_s
+            } else {
+                0.05
+            },
+            ki: if ki.is_finite() && ki > 0.0 { ki } else { 0.0 },
+            i_limit: if i_limit_rad.is_finite() && i_limit_rad > 0.0 {
+                i_limit_rad
+            } else {
+                0.0
+            },
+            last_t: None,
+            w: Vector3::zeros(),
+            w_meas: Vector3::zeros(),
+            integral: Vector3::zeros(),
+            d: Vector3::zeros(),
+            frozen: true,
+            counters: ObserverCounters::default(),
+        }
+    }
+
+    /// Forgets everything (at arming, when the low level's integrator starts from zero too);
+    /// frozen until released.
+    pub fn reset(&mut self) {
+        self.last_t = None;
+        self.w = Vector3::zeros();
+        self.w_meas = Vector3::zeros();
+        self.integral = Vector3::zeros();
+        self.d = Vector3::zeros();
+        self.frozen = true;
+    }
+
+    pub fn set_frozen(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+
+    /// `d̂_α`, body frame, rad/s².
+    pub fn accel(&self) -> Vector3<f64> {
+        self.d
+    }
+
+    /// What the rate commands must carry for the vehicle to turn as a plain `ω̇ = u_rot` model
+    /// says (the NMPC's): the torque `d̂_α` and what the low level's integrator holds,
+    /// `k_i I` (rad/s², body frame). In a steady hover the integrator absorbs the torque by
+    /// itself and this tends to zero.
+    pub fn feedforward_accel(&self) -> Vector3<f64> {
+        let f = self.d + self.integral * self.ki;
+        let lim = self.cfg.max_angular_accel_rad_s2;
+        let n = f.norm();
+        if n > lim {
+            f * (lim / n)
+        } else {
+            f
+        }
+    }
+
+    /// Whether [`Self::feedforward_accel`] is to be taken off the rate commands
+    /// ([`ObserverConfig::angular_feedforward`]).
+    pub fn feedforward(&self) -> bool {
+        self.cfg.angular_feedforward
+    }
+
+    pub fn counters(&self) -> ObserverCounters {
+        self.counters
+    }
+
+    /// A gyro sample `omega` (body, rad/s) at `t_s`, with the rate command `omega_cmd` that was
+    /// in force since the previous sample (`None`: none).
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        omega: &Vector3<f64>,
+        omega_cmd: Option<&Vector3<f64>>,
+    ) -> Result<(), ObserverReject> {
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if !t_s.is_finite() || !finite(omega) || !omega_cmd.is_none_or(finite) {
+            self.counters.non_finite = self.counters.non_finite.saturating_add(1);
+            return Err(ObserverReject::NonFinite);
+        }
+        let Some(t0) = self.last_t else {
+            self.last_t = Some(t_s);
+            self.w = *omega;
+            self.w_meas = *omega;
+            return Ok(());
+        };
+        let h = t_s - t0;
+        if !(h > 0.0) {
+            self.counters.out_of_order = self.counters.out_of_order.saturating_add(1);
+            return Err(ObserverReject::OutOfOrder);
+        }
+        self.last_t = Some(t_s);
+        let w_prev = core::mem::replace(&mut self.w_meas, *omega);
+        let i0 = self.integral;
+        if let Some(cmd) = omega_cmd {
+            // The low level integrates its rate error whenever it flies a setpoint.
+            let lim = self.i_limit;
+            self.integral = (i0 + (cmd - (w_prev + omega) * 0.5) * h).map(|x| x.clamp(-lim, lim));
+        }
+        let (Some(cmd), false) = (omega_cmd, self.frozen || h > self.cfg.max_gap_s) else {
+            self.w = *omega;
+            return Ok(());
+        };
+        let a = libm::exp(-h / self.tau_s);
+        let f = Matrix2::new(a, (1.0 - a) * self.tau_s, 0.0, 1.0);
+        let lambda = libm::exp(-self.cfg.angular_bandwidth_rad_s * h);
+        let Some(k) = gains2(&f, lambda) else {
+            self.w = *omega;
+            return Ok(());
+        };
+        let w_bar = self.w * a + (cmd + (self.d + i0 * self.ki) * self.tau_s) * (1.0 - a);
+        let r = omega - w_bar;
+        let w = w_bar + r * k[0];
+        let d = self.d + r * k[1];
+        if !(finite(&w) && finite(&d)) {
+            self.counters.non_finite = self.counters.non_finite.saturating_add(1);
+            return Err(ObserverReject::NonFinite);
+        }
+        self.w = w;
+        let n = d.norm();
+        let lim = self.cfg.max_angular_accel_rad_s2;
+        self.d = if n > lim {
+            self.counters.beyond_limit = self.counters.beyond_limit.saturating_add(1);
+            d * (lim / n)
+        } else {
+            d
+        };
         Ok(())
     }
 }
@@ -481,8 +841,8 @@ mod tests {
         assert_eq!(obs.accel(), Vector3::zeros());
         // Airborne: estimating.
         let d = Vector3::new(0.2, 0.0, 0.0);
-        for k in 100..600 {
-            let t = (k - 100) as f64 * h;
+        for k in 400..900 {
+            let t = (k - 400) as f64 * h;
             let p = Vector3::new(0.0, 0.0, 0.5) + d * (0.5 * t * t);
             obs.update(k as f64 * h, &p, &Vector3::zeros()).unwrap();
         }
@@ -576,5 +936,110 @@ mod tests {
         let m = equivalent_mass(0.63, G, d_z).unwrap();
         assert!((m - 0.69).abs() < 1e-12);
         assert_eq!(equivalent_mass(0.63, G, -G), None);
+    }
+
+    /// A first-order rate loop with an unabsorbed angular acceleration, simulated exactly
+    /// between gyro samples: the estimate converges to it; with a perfect model it stays zero.
+    #[test]
+    fn the_rate_observer_finds_an_unabsorbed_torque() {
+        let tau = 0.05;
+        for d_true in [Vector3::new(7.0, -3.0, 0.5), Vector3::zeros()] {
+            let mut obs = RateObserver::new(ObserverConfig::default(), tau, 0.0, 0.0);
+            obs.set_frozen(false);
+            let h = 0.005;
+            let mut w = Vector3::new(0.1, 0.0, -0.2);
+            let mut held = Vector3::zeros();
+            for k in 0..800 {
+                let t = k as f64 * h;
+                // The command in force since the last sample, then a new one (the NMPC's).
+                obs.update(t, &w, Some(&held)).unwrap();
+                held = Vector3::new((2.0 * t).sin(), 0.3 * (t).cos(), 0.0);
+                let a = (-h / tau).exp();
+                w = w * a + (held + d_true * tau) * (1.0 - a);
+            }
+            assert!(
+                (obs.accel() - d_true).norm() < 1e-6,
+                "{} vs {d_true}",
+                obs.accel()
+            );
+        }
+        // Garbage is refused and counted, and the bound holds.
+        let mut obs = RateObserver::new(ObserverConfig::default(), tau, 0.0, 0.0);
+        obs.set_frozen(false);
+        assert_eq!(
+            obs.update(0.0, &Vector3::new(f64::NAN, 0.0, 0.0), None),
+            Err(ObserverReject::NonFinite)
+        );
+        obs.update(0.0, &Vector3::zeros(), None).unwrap();
+        for k in 1..200 {
+            let w = Vector3::new(1e3 * k as f64, 0.0, 0.0);
+            let _ = obs.update(k as f64 * 0.005, &w, Some(&Vector3::zeros()));
+            assert!(
+                obs.accel().norm() <= ObserverConfig::default().max_angular_accel_rad_s2 + 1e-9
+            );
+        }
+        assert!(obs.counters().beyond_limit > 0);
+    }
+
+    #[test]
+    fn the_imu_term_is_the_filtered_difference_of_measured_and_commanded() {
+        let cfg = ObserverConfig::default();
+        let mut f = ImuForce::new(&cfg);
+        let cmd = Vector3::new(0.0, 0.0, G);
+        // A payload: the same thrust accelerates 0.69 kg instead of 0.63.
+        let meas = cmd * (0.63 / 0.69);
+        f.update(0.0, &cmd, &cmd).unwrap();
+        for k in 1..=10 {
+            f.update(k as f64 * 0.005, &meas, &cmd).unwrap();
+        }
+        // First order: after 0.05 s = one time constant, 1 − e⁻¹ of the step.
+        let want = (meas - cmd) * (1.0 - (-1.0f64).exp());
+        assert!((f.value() - want).norm() < 1e-12, "{} vs {want}", f.value());
+        assert_eq!(f.update(0.01, &meas, &cmd), Err(ObserverReject::OutOfOrder));
+        assert_eq!(
+            f.update(1.0, &Vector3::new(f64::NAN, 0.0, 0.0), &cmd),
+            Err(ObserverReject::NonFinite)
+        );
+        assert!((f.value() - want).norm() < 1e-12);
+        let mut o = ForceObserver::new(cfg);
+        o.shift(&Vector3::new(0.1, 0.0, 0.0));
+        o.shift(&Vector3::new(f64::NAN, 0.0, 0.0));
+        assert_eq!(o.accel(), Vector3::new(0.1, 0.0, 0.0));
+    }
+
+    /// A PI rate loop (the low level's integrator included, as the stand-in runs it) with a
+    /// torque: the observer that replays the integrator finds the torque itself, not the part
+    /// the integrator has not absorbed yet, and without a torque the integrator's own work
+    /// during a manoeuvre is no disturbance.
+    #[test]
+    fn the_rate_observer_replays_the_low_level_integrator() {
+        let (tau, ki, lim) = (0.05, 40.0, 2.0);
+        for d_true in [Vector3::new(27.0, -5.0, 3.0), Vector3::zeros()] {
+            let mut obs = RateObserver::new(ObserverConfig::default(), tau, ki, lim);
+            obs.set_frozen(false);
+            let h = 0.005;
+            let sub = 20;
+            let dt = h / sub as f64;
+            let mut w = Vector3::zeros();
+            let mut integral = Vector3::zeros();
+            let mut held = Vector3::zeros();
+            let mut worst = 0.0f64;
+            for k in 0..1200 {
+                let t = k as f64 * h;
+                obs.update(t, &w, Some(&held)).unwrap();
+                if k > 400 {
+                    worst = worst.max((obs.accel() - d_true).norm());
+                }
+                held = Vector3::new((2.0 * t).sin(), 0.5 * (3.0 * t).cos(), 0.2);
+                // The plant and the low level's PI loop, finely integrated.
+                for _ in 0..sub {
+                    let e = held - w;
+                    integral = (integral + e * dt).map(|x| x.clamp(-lim, lim));
+                    w += (e / tau + integral * ki + d_true) * dt;
+                }
+            }
+            // The replayed integrator differs from the plant's by its coarser steps only.
+            assert!(worst < 0.05 * (1.0 + d_true.norm()), "{worst} for {d_true}");
+        }
     }
 }

@@ -48,7 +48,10 @@ pub struct LowLevelConfig {
     pub ki: [f64; 3],
     /// Derivative gain per body axis (on the measured rate), dimensionless.
     pub kd: [f64; 3],
-    /// Bound on each integrator state, rad.
+    /// Bound on each integrator state, rad. The default, 2 rad, lets the integrators hold
+    /// `ki · 2 = 80` rad/s² of angular acceleration, as a flight controller's rate integrators
+    /// hold a good share of the full torque (PX4's `MC_*RATE_INT_LIM` defaults to 30 %); on the
+    /// default vehicle a 1 cm centre-of-mass offset needs 27 rad/s².
     pub integral_limit_rad: f64,
     /// Companion timeout, s: while armed, no HEARTBEAT or SET_ATTITUDE_TARGET (companion
     /// silent), or no SET_ATTITUDE_TARGET, for longer than this stops the rotors.
@@ -74,7 +77,7 @@ impl Default for LowLevelConfig {
             kp: [20.0; 3],
             ki: [40.0; 3],
             kd: [0.0; 3],
-            integral_limit_rad: 0.5,
+            integral_limit_rad: 2.0,
             companion_timeout_s: 0.3,
             telemetry_hz: 200.0,
             heartbeat_hz: 2.0,

@@ -217,6 +217,21 @@ impl ClosedLoopLaw for Dynamics {
     }
 }
 
+/// Largest tilt at touchdown from which the landing gear brings the vehicle level, rad.
+pub const LEGS_TILT_RAD: f64 = 0.5;
+
+/// The attitude with the same heading as `r` and no roll or pitch.
+fn level(r: &Matrix3<f64>) -> Matrix3<f64> {
+    let x = r.column(0);
+    let yaw = if x.x.abs() + x.y.abs() > 1e-9 {
+        x.y.atan2(x.x)
+    } else {
+        (-r[(0, 1)]).atan2(r[(1, 1)])
+    };
+    let (s, c) = yaw.sin_cos();
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
 /// The simulated vehicle.
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -311,6 +326,42 @@ impl Plant {
             _ => self.base,
         };
         self.state = Self::at_point(&self.reported, &self.body.com);
+    }
+
+    /// The landing gear near the floor: legs reach out to the rotors' radius `ρ` at the height
+    /// of the centre of mass, so at height `z` a tilt beyond `asin(z/ρ)` puts a leg on the
+    /// floor. A roughly upright vehicle (tilt below [`LEGS_TILT_RAD`]) then pivots no further:
+    /// the tilt is held at that bound about its axis and the roll and pitch rates (world
+    /// frame) stop, the yaw rate is kept. A steeper one falls over.
+    fn legs_on_floor(&self, s: &mut RigidState) {
+        let rho = self
+            .airframe
+            .structure
+            .rotors
+            .iter()
+            .map(|r| (r.pos.x * r.pos.x + r.pos.y * r.pos.y).sqrt())
+            .fold(0.0, f64::max);
+        let ez = s.r.column(2).into_owned();
+        let tilt = ez.z.clamp(-1.0, 1.0).acos();
+        if !(rho > 0.0) || tilt >= LEGS_TILT_RAD {
+            return;
+        }
+        let allowed = (s.p.z.max(0.0) / rho).min(1.0).asin();
+        if tilt <= allowed {
+            return;
+        }
+        // Rotate body z back toward world z about the horizontal axis ez × ẑ.
+        let axis = ez.cross(&Vector3::z());
+        let n = axis.norm();
+        if n < 1e-12 {
+            return;
+        }
+        let back = fahex_core::lie::exp_so3(&(axis * ((tilt - allowed) / n)));
+        s.r = back * s.r;
+        let mut w_world = s.r * s.w;
+        w_world.x = 0.0;
+        w_world.y = 0.0;
+        s.w = s.r.transpose() * w_world;
     }
 
     /// Rotor `i` (0-based) keeps full thrust whatever it is commanded (a runaway ESC).
@@ -414,11 +465,20 @@ impl Plant {
             if vz <= 0.0 {
                 s1.v = Vector3::zeros();
                 s1.w = Vector3::zeros();
+                // On its legs: a touchdown within LEGS_TILT_RAD settles level (the yaw kept);
+                // a steeper one lies where it fell.
+                let tilt = s1.r[(2, 2)].clamp(-1.0, 1.0).acos();
+                if tilt < LEGS_TILT_RAD {
+                    s1.r = level(&s1.r);
+                }
                 self.landed = true;
                 self.specific_force =
                     s1.r.transpose() * Vector3::new(0.0, 0.0, self.airframe.gravity);
                 event = Some(ContactEvent::Touchdown { speed_mps: -vz });
             }
+        }
+        if self.config.floor && !self.landed {
+            self.legs_on_floor(&mut s1);
         }
         self.state = s1;
         self.reported = Self::at_point(&s1, &-self.body.com);

@@ -7,10 +7,10 @@ use fahex_core::frames::{
     body_to_frd, frd_to_body, ned_to_world, quat_from_ned_frd, quat_to_ned_frd, world_to_ned,
 };
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult,
-    MavSeverity, MavState, MavType, PositionTargetTypemask, ATTITUDE_QUATERNION_DATA,
-    COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    NAMED_VALUE_FLOAT_DATA, SET_ATTITUDE_TARGET_DATA, STATUSTEXT_DATA,
+    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavFrame, MavMessage,
+    MavModeFlag, MavResult, MavSeverity, MavState, MavType, PositionTargetTypemask,
+    ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, NAMED_VALUE_FLOAT_DATA, SET_ATTITUDE_TARGET_DATA, STATUSTEXT_DATA,
 };
 use mavlink::MavHeader;
 use nalgebra::Vector3;
@@ -116,6 +116,21 @@ impl Codec {
                         q: quat_from_ned_frd(f64x4([d.q1, d.q2, d.q3, d.q4])),
                         omega: [w.x, w.y, w.z],
                     })
+                }
+                MavMessage::HIGHRES_IMU(d) => {
+                    let acc = HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XACC
+                        | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YACC
+                        | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZACC;
+                    if d.fields_updated.contains(acc) {
+                        let a =
+                            frd_to_body(&Vector3::new(d.xacc.into(), d.yacc.into(), d.zacc.into()));
+                        Decoded::Input(Input::LowLevelImu {
+                            t_s,
+                            specific_force: [a.x, a.y, a.z],
+                        })
+                    } else {
+                        Decoded::Input(Input::LowLevelAlive { t_s })
+                    }
                 }
                 _ => Decoded::Input(Input::LowLevelAlive { t_s }),
             },
