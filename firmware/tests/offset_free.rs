@@ -1,0 +1,392 @@
+//! Offset-free flight: in-process SIL flights of the firmware against simulated vehicles that
+//! differ from the firmware's model (mass, thrust coefficients, centre of mass, wind, a
+//! payload, a weak rotor), with the seed's 0.15 s mocap latency and mocap noise. Each flight is
+//! also flown with the estimators off (`observer.enabled = false`,
+//! `observer.angular_feedforward = false`: the firmware as it was without them) for the
+//! comparison. The numbers are printed (`cargo test -p fahex-firmware --test offset_free --
+//! --nocapture`; `FAHEX_SIL_TRACE=DT` adds the true state every DT seconds).
+
+mod common;
+
+use common::{seed_scenario, Sil};
+use fahex_core::failsafe::Mode;
+use fahex_firmware::config::FirmwareConfig;
+use fahex_firmware::control::Controller;
+use fahex_firmware::flightlog::{CauseCode, EventKind, ModeCode, Record};
+use fahex_firmware::nmpc::build_controller;
+use fahex_sim::scenario::{Payload, RotorFailure, Scenario};
+use nalgebra::Vector3;
+
+type Flight = Sil<Box<dyn Controller + Send>>;
+
+fn fly(sc: Scenario, cfg: FirmwareConfig, seconds: f64) -> Flight {
+    let controller = build_controller(&cfg).unwrap();
+    let mut sil = Sil::new(sc, cfg, controller);
+    sil.run_for(seconds);
+    if let Some(dt) = std::env::var("FAHEX_SIL_TRACE")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+    {
+        let mut next = 0.0;
+        for s in &sil.samples {
+            if s.t < next {
+                continue;
+            }
+            next = s.t + dt;
+            let tilt = s.r[(2, 2)].clamp(-1.0, 1.0).acos();
+            eprintln!(
+                "{:7.3} p=({:+.3},{:+.3},{:+.3}) tilt={tilt:.3} armed={}",
+                s.t, s.p.x, s.p.y, s.p.z, s.armed
+            );
+        }
+    }
+    sil
+}
+
+/// The configuration without the estimators of offset-free flight.
+fn without_estimators() -> FirmwareConfig {
+    let mut cfg = FirmwareConfig::default();
+    cfg.observer.enabled = false;
+    cfg.observer.angular_feedforward = false;
+    cfg
+}
+
+/// The seed's references: hover at (0, 0, 0.8) from arming (2 s), y = −1 at 15 s, y = +1 at
+/// 25 s, to 40 s; `(from, to, target)`.
+fn segments() -> [(f64, f64, Vector3<f64>); 3] {
+    [
+        (2.0, 15.0, Vector3::new(0.0, 0.0, 0.8)),
+        (15.0, 25.0, Vector3::new(0.0, -1.0, 0.8)),
+        (25.0, 40.0, Vector3::new(0.0, 1.0, 0.8)),
+    ]
+}
+
+/// Distance of the mean position over `[from, to)` from `target`, m (the steady-state error
+/// when the window ends a reference step).
+fn offset(sil: &Flight, from: f64, to: f64, target: Vector3<f64>) -> f64 {
+    let ps: Vec<_> = sil
+        .samples
+        .iter()
+        .filter(|s| s.t >= from && s.t < to)
+        .map(|s| s.p)
+        .collect();
+    let mean = ps.iter().fold(Vector3::zeros(), |a, p| a + p) / ps.len().max(1) as f64;
+    (mean - target).norm()
+}
+
+/// Largest distance from `target` over `[from, to)`, m.
+fn worst(sil: &Flight, from: f64, to: f64, target: Vector3<f64>) -> f64 {
+    sil.samples
+        .iter()
+        .filter(|s| s.t >= from && s.t < to)
+        .map(|s| (s.p - target).norm())
+        .fold(0.0, f64::max)
+}
+
+/// Every failsafe mode change and observer fault.
+fn failsafe_events(sil: &Flight) -> Vec<(f64, EventKind)> {
+    sil.log
+        .iter()
+        .filter_map(|r| match r {
+            Record::Event(e) => match e.kind {
+                EventKind::ModeChange { to, .. } if to != ModeCode::Nominal => {
+                    Some((e.t_s, e.kind))
+                }
+                EventKind::ObserverFault { .. } => Some((e.t_s, e.kind)),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
+
+/// The seed experiment's figures of one flight.
+struct SeedResult {
+    /// Settling time of each reference (5 cm band), s after its start.
+    settle: [Option<f64>; 3],
+    /// Steady-state error of each reference (mean over its last second), m.
+    steady: [f64; 3],
+    /// Largest tilt from 3 s on, rad.
+    tilt: f64,
+}
+
+fn seed_result(name: &str, sil: &Flight) -> SeedResult {
+    let segs = segments();
+    let settle = segs.map(|(a, b, p)| sil.settling_time(a, b, p, 0.05));
+    let steady = segs.map(|(_, b, p)| offset(sil, b - 1.0, b, p));
+    let tilt = sil.peak_tilt(3.0, 40.0);
+    let s = |x: Option<f64>| x.map_or("never".into(), |x| format!("{x:.2} s"));
+    eprintln!(
+        "{name}: settles in {} / {} / {} (5 cm), steady-state error {:.1} / {:.1} / {:.1} mm, \
+         peak tilt {tilt:.3} rad, failsafe events {:?}",
+        s(settle[0]),
+        s(settle[1]),
+        s(settle[2]),
+        steady[0] * 1e3,
+        steady[1] * 1e3,
+        steady[2] * 1e3,
+        failsafe_events(sil),
+    );
+    SeedResult {
+        settle,
+        steady,
+        tilt,
+    }
+}
+
+/// The plant of the first acceptance row: +10 % mass, ±5 % thrust coefficients, the centre
+/// of mass 1 cm off, a 0.3 N steady wind.
+fn mismatched() -> Scenario {
+    let mut sc = seed_scenario();
+    sc.vehicle.mass_kg *= 1.1;
+    sc.plant.thrust_error = [0.05, -0.05, 0.05, -0.05, 0.05, -0.05];
+    sc.plant.com_offset_m = [0.01, 0.0, 0.0];
+    sc.wind.constant_n = [0.3, 0.0, 0.0];
+    sc
+}
+
+#[test]
+fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
+    let sil = fly(mismatched(), FirmwareConfig::default(), 40.0);
+    let r = seed_result("mismatched vehicle", &sil);
+    assert_eq!(sil.fl.mode(), Mode::Nominal, "texts: {:?}", sil.texts);
+    assert!(failsafe_events(&sil).is_empty());
+    // The take-off carries the lift-off transient of the offset centre of mass (about 6.4 s
+    // measured); the steps settle well inside 6 s.
+    let limits = [8.0, 6.0, 6.0];
+    for i in 0..3 {
+        let s = r.settle[i].unwrap_or_else(|| panic!("reference {i} never settles"));
+        assert!(s <= limits[i], "reference {i}: settles in {s} s");
+        assert!(r.steady[i] <= 0.01, "reference {i}: {} m off", r.steady[i]);
+    }
+    assert!(r.tilt <= 0.5, "peak tilt {}", r.tilt);
+
+    // Without the estimators the same vehicle does not hold the references.
+    let blind = fly(mismatched(), without_estimators(), 40.0);
+    let b = seed_result("mismatched vehicle, estimators off", &blind);
+    assert!(
+        b.steady.iter().any(|e| *e > 0.1) || b.tilt > 1.0,
+        "{:?}",
+        b.steady
+    );
+}
+
+#[test]
+fn disturbed_scenario_holds_through_the_gust_and_the_weak_rotor() {
+    let load = || {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../sim-harness/scenarios/disturbed.toml"
+        );
+        let mut sc = Scenario::load(std::path::Path::new(path)).unwrap();
+        sc.real_time = false;
+        sc
+    };
+    let hover = Vector3::new(0.0, 0.0, 0.8);
+    let last = segments()[2].2;
+    let figures = |name: &str, sil: &Flight| {
+        let _ = seed_result(name, sil);
+        let segs = segments();
+        // Steady-state errors: the last second before each step, and before the rotor fails.
+        let steady = [
+            offset(sil, 14.0, 15.0, segs[0].2),
+            offset(sil, 24.0, 25.0, segs[1].2),
+            offset(sil, 34.0, 35.0, segs[2].2),
+        ];
+        let gust = worst(sil, 10.0, 13.0, hover);
+        let rotor = worst(sil, 35.0, 40.0, last);
+        let after = offset(sil, 39.0, 40.0, last);
+        eprintln!(
+            "{name}: steady-state error {:.1} / {:.1} / {:.1} mm, largest error during the \
+             0.5 N gust {:.1} mm, after the rotor at 70 % {:.1} mm, {:.1} mm off 4 s after it",
+            steady[0] * 1e3,
+            steady[1] * 1e3,
+            steady[2] * 1e3,
+            gust * 1e3,
+            rotor * 1e3,
+            after * 1e3
+        );
+        (steady, gust, rotor, after, sil.peak_tilt(3.0, 40.0))
+    };
+    let sil = fly(load(), FirmwareConfig::default(), 40.0);
+    let (steady, gust, rotor, after, tilt) = figures("disturbed.toml", &sil);
+    // The only failsafe is the fallback through the 0.3 s mocap dropout at 20 s.
+    for (t, e) in failsafe_events(&sil) {
+        assert!(
+            matches!(
+                e,
+                EventKind::ModeChange {
+                    to: ModeCode::Fallback(CauseCode::MocapLost),
+                    ..
+                }
+            ) && (20.0..20.5).contains(&t),
+            "{t}: {e:?}"
+        );
+    }
+    assert_eq!(sil.fl.mode(), Mode::Nominal);
+    assert!(gust <= 0.1, "gust error {gust}");
+    assert!(rotor <= 0.6, "error after the rotor {rotor}");
+    assert!(after <= 0.1, "{after} m off after the rotor");
+    assert!(tilt <= 0.35, "peak tilt {tilt}");
+    // Measured 31 / 21 / 33 mm: the turbulence keeps the vehicle wandering by a few cm.
+    for (i, e) in steady.iter().enumerate() {
+        assert!(*e <= 0.05, "reference {i}: {e} m off");
+    }
+    let blind = fly(load(), without_estimators(), 40.0);
+    let (_, gust_blind, ..) = figures("disturbed.toml, estimators off", &blind);
+    assert!(gust_blind > 3.0 * gust, "{gust_blind} vs {gust}");
+}
+
+#[test]
+fn the_estimated_force_matches_a_steady_wind() {
+    // Only wind (0.3 N along x, 0.2 N along y), so the truth is the wind force.
+    let mut sc = seed_scenario();
+    let wind = Vector3::new(0.3, 0.2, 0.0);
+    sc.wind.constant_n = wind.into();
+    let cfg = FirmwareConfig::default();
+    let mass = cfg.vehicle.mass_kg;
+    let sil = fly(sc, cfg, 15.0);
+    let f = sil.fl.disturbance() * mass;
+    let err = (f - wind).norm();
+    eprintln!(
+        "steady wind {:?} N: estimated force {:?} N, error {:.4} N",
+        wind.as_slice(),
+        f.as_slice(),
+        err
+    );
+    assert!(err <= (0.1 * wind.norm()).max(0.02), "{f} vs {wind}");
+}
+
+#[test]
+fn the_nominal_seed_flight_is_not_worse() {
+    let sil = fly(seed_scenario(), FirmwareConfig::default(), 40.0);
+    let with = seed_result("nominal", &sil);
+    let sil_off = fly(seed_scenario(), without_estimators(), 40.0);
+    let without = seed_result("nominal, estimators off", &sil_off);
+    // Take-off and the 1 m step within 10 %; the 2 m step, where the angular feed-forward
+    // makes the tilting manoeuvre follow the NMPC's plan instead of the low level's integrator
+    // helping it along, within 15 % (measured 13 %).
+    for (i, bound) in [1.1, 1.1, 1.15].into_iter().enumerate() {
+        let (a, b) = (with.settle[i].unwrap(), without.settle[i].unwrap());
+        assert!(a <= b * bound + 0.05, "reference {i}: {a} s vs {b} s");
+    }
+    assert!(
+        with.tilt <= without.tilt * 1.1,
+        "{} vs {}",
+        with.tilt,
+        without.tilt
+    );
+    // No overshoot added on the steps: the largest excursion past the target along y.
+    let past = |sil: &Flight, from: f64, to: f64, y: f64, dir: f64| {
+        sil.samples
+            .iter()
+            .filter(|s| s.t >= from && s.t < to)
+            .map(|s| (s.p.y - y) * dir)
+            .fold(0.0, f64::max)
+    };
+    for (from, to, y, dir) in [(15.0, 25.0, -1.0, -1.0), (25.0, 40.0, 1.0, 1.0)] {
+        let a = past(&sil, from, to, y, dir);
+        let b = past(&sil_off, from, to, y, dir);
+        eprintln!("overshoot after {from} s: {a:.4} m with the estimators, {b:.4} m without");
+        assert!(a <= b + 0.005, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn a_payload_attached_and_released_in_hover() {
+    let scenario = || {
+        let mut sc = seed_scenario();
+        sc.operator.reference.truncate(1);
+        sc.payloads = vec![Payload {
+            attach_s: 10.0,
+            detach_s: Some(16.0),
+            mass_kg: 0.06,
+            offset_m: [0.0, 0.0, 0.0],
+        }];
+        sc
+    };
+    let target = Vector3::new(0.0, 0.0, 0.8);
+    let figures = |name: &str, sil: &Flight| {
+        let dz = |from: f64, to: f64| -> Vec<f64> {
+            sil.samples
+                .iter()
+                .filter(|s| s.t >= from && s.t < to)
+                .map(|s| s.p.z - target.z)
+                .collect()
+        };
+        let dip = -dz(10.0, 16.0).into_iter().fold(0.0, f64::min);
+        let rise = dz(16.0, 22.0).into_iter().fold(0.0, f64::max);
+        let b1 = sil.settling_time(10.0, 16.0, target, 0.01);
+        let b2 = sil.settling_time(16.0, 22.0, target, 0.01);
+        eprintln!(
+            "{name}: 60 g payload attached: dip {:.1} mm, within 1 cm again after {b1:?} s; \
+             released: rise {:.1} mm, within 1 cm after {b2:?} s",
+            dip * 1e3,
+            rise * 1e3,
+        );
+        (dip, rise, b1, b2)
+    };
+    let sil = fly(scenario(), FirmwareConfig::default(), 22.0);
+    let (dip, rise, b1, b2) = figures("payload", &sil);
+    assert!(failsafe_events(&sil).is_empty());
+    assert!(dip <= 0.05, "dip {dip}");
+    assert!(rise <= 0.05, "rise {rise}");
+    // Back within 1 cm in about 4.2 s (attached) and 5.2 s (released).
+    assert!(b1.is_some_and(|t| t <= 5.0), "{b1:?}");
+    assert!(b2.is_some_and(|t| t <= 6.0), "{b2:?}");
+    let blind = fly(scenario(), without_estimators(), 22.0);
+    let (dip_blind, ..) = figures("payload, estimators off", &blind);
+    assert!(dip_blind > 5.0 * dip, "{dip_blind} vs {dip}");
+}
+
+#[test]
+fn a_rotor_stuck_at_full_thrust_disarms_soon_after_the_tilt_limit() {
+    let mut sc = seed_scenario();
+    sc.operator.reference.truncate(1);
+    sc.rotor_failures = vec![RotorFailure {
+        rotor: 1,
+        at_s: 10.0,
+        efficiency: 1.0,
+        stuck_full: true,
+    }];
+    let cfg = FirmwareConfig::default();
+    let limit = cfg.failsafe.max_tilt_rad;
+    let sil = fly(sc, cfg, 14.0);
+    let beyond = sil
+        .samples
+        .iter()
+        .find(|s| s.t > 10.0 && s.r[(2, 2)].clamp(-1.0, 1.0).acos() > limit)
+        .map(|s| s.t)
+        .expect("the runaway rotor tilts the vehicle past the limit");
+    let disarm = sil.log.iter().find_map(|r| match r {
+        Record::Event(e) => match e.kind {
+            EventKind::ModeChange {
+                to: ModeCode::Disarmed,
+                cause: Some(CauseCode::Flip),
+                ..
+            } => Some(e.t_s),
+            _ => None,
+        },
+        _ => None,
+    });
+    let disarm = disarm.expect("a flip disarm");
+    let off = sil
+        .samples
+        .iter()
+        .find(|s| s.t > 10.0 && !s.armed)
+        .map(|s| s.t)
+        .expect("the low level stops the motors");
+    eprintln!(
+        "rotor 1 stuck at full thrust at 10 s: tilt past {limit} rad at {beyond:.3} s, flip \
+         disarm at {disarm:.3} s, motors off at {off:.3} s"
+    );
+    assert!(
+        off - beyond <= 0.5,
+        "{} s after the tilt limit",
+        off - beyond
+    );
+    assert!(sil
+        .texts
+        .iter()
+        .any(|(_, t)| t.contains("tilt beyond limit")));
+}
