@@ -13,6 +13,7 @@ pub mod nmpc;
 pub mod optimize;
 pub mod plot;
 pub mod simulate;
+pub mod sweep;
 pub mod task;
 
 use config::InputError;
@@ -35,6 +36,9 @@ pub enum CliError {
     /// A link failed or its peer did not answer in time (exit status 3).
     #[error("{0}")]
     Link(String),
+    /// A design study failed or is incomplete (its own exit status).
+    #[error("{0}")]
+    Sweep(#[from] sweep::SweepError),
 }
 
 impl CliError {
@@ -44,6 +48,7 @@ impl CliError {
             CliError::Input(_) | CliError::Invalid(_) => 2,
             CliError::Io(_) | CliError::Refused(_) => 1,
             CliError::Link(_) => 3,
+            CliError::Sweep(e) => e.exit_code(),
         }
     }
 }

@@ -1,7 +1,9 @@
 //! `ground`: command-line design and bench tools for fully actuated hexarotors.
 
 use clap::{Parser, Subcommand};
-use fahex_ground::{analyze, bench, design, export, log, mav, nmpc, optimize, plot, simulate};
+use fahex_ground::{
+    analyze, bench, design, export, log, mav, nmpc, optimize, plot, simulate, sweep,
+};
 
 /// fahex ground tools: structure analysis and design, plots, exports, MAVLink bench tools.
 #[derive(Parser)]
@@ -29,6 +31,9 @@ enum Command {
     /// Joint optimization of structure and control: the tilt angles that minimise the mean
     /// NMPC optimal cost of a task (section 5.3).
     Optimize(optimize::OptimizeArgs),
+    /// Design studies: every combination of a study file's lists optimized, locally in
+    /// parallel, as shards, or as a Slurm job array; merged into one summary.
+    Sweep(sweep::SweepArgs),
     /// Export a structure for other tools (PX4 control-allocator parameters).
     Export(export::ExportArgs),
     /// A firmware flight log: summary, CSV of the control periods, PNG plots.
@@ -48,6 +53,7 @@ fn main() {
         Command::Nmpc(args) => nmpc::run(args, &mut out),
         Command::Bench(args) => bench::run(args, &mut out),
         Command::Optimize(args) => optimize::run(args, &mut out),
+        Command::Sweep(args) => sweep::run(args, &mut out).map_err(Into::into),
         Command::Export(args) => export::run(args, &mut out),
         Command::Log(args) => log::run(args, &mut out),
         Command::Mav(args) => mav::run(args, &mut out),

@@ -166,11 +166,27 @@ fn line_chart(c: &LineChart, area: &Area) -> DrawResult {
         .y_label_area_size(62)
         .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)?;
     let (fx, fy) = (tick(xr.1 - xr.0), tick(yr.1 - yr.0));
+    // A categorical axis labels the whole numbers with their names and nothing else.
+    let names = &c.x_categories;
+    let fc = |v: &f64| {
+        let i = v.round();
+        if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < names.len() {
+            names[i as usize].clone()
+        } else {
+            String::new()
+        }
+    };
+    let x_format: &dyn Fn(&f64) -> String = if names.is_empty() { &fx } else { &fc };
     chart
         .configure_mesh()
+        .x_labels(if names.is_empty() {
+            11
+        } else {
+            2 * names.len() + 1
+        })
         .x_desc(c.x_label.as_str())
         .y_desc(c.y_label.as_str())
-        .x_label_formatter(&fx)
+        .x_label_formatter(&x_format)
         .y_label_formatter(&fy)
         .label_style((FONT, 13))
         .axis_desc_style((FONT, 14))
@@ -190,6 +206,20 @@ fn line_chart(c: &LineChart, area: &Area) -> DrawResult {
                 labelled = true;
             }
             first = false;
+        }
+        if s.marker_px > 0 {
+            let r = s.marker_px as i32;
+            let dots = s
+                .points
+                .iter()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+                .map(|&p| Circle::new(p, r, color.filled()));
+            let anno = chart.draw_series(dots)?;
+            if first && !s.label.is_empty() {
+                anno.label(s.label.as_str())
+                    .legend(move |(x, y)| Circle::new((x + 9, y), r, color.filled()));
+                labelled = true;
+            }
         }
     }
     if labelled {

@@ -52,6 +52,8 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Colour; `None` takes the next colour of [`PALETTE`].
     pub color: Option<Rgb>,
+    /// Radius of a dot drawn at every point, px (0: none).
+    pub marker_px: u32,
 }
 
 impl Series {
@@ -61,6 +63,7 @@ impl Series {
             label: label.into(),
             points,
             color: None,
+            marker_px: 0,
         }
     }
 
@@ -72,6 +75,12 @@ impl Series {
     /// Sets the colour.
     pub fn color(mut self, c: Rgb) -> Self {
         self.color = Some(c);
+        self
+    }
+
+    /// Draws a dot of radius `px` pixels at every point.
+    pub fn markers(mut self, px: u32) -> Self {
+        self.marker_px = px;
         self
     }
 }
@@ -91,6 +100,8 @@ pub struct LineChart {
     pub x_range: Option<(f64, f64)>,
     /// Fixed y range, else the data's (padded by 5 %).
     pub y_range: Option<(f64, f64)>,
+    /// Names of the x positions 0, 1, 2, …: a categorical x axis (empty: numeric).
+    pub x_categories: Vec<String>,
 }
 
 impl LineChart {
@@ -129,6 +140,14 @@ impl LineChart {
     /// Fixes the y range.
     pub fn y_range(mut self, lo: f64, hi: f64) -> Self {
         self.y_range = Some((lo, hi));
+        self
+    }
+
+    /// A categorical x axis: x = 0, 1, 2, … are labelled with `names`, and the x range is
+    /// `−0.5 … len − 0.5`.
+    pub fn x_categories(mut self, names: Vec<String>) -> Self {
+        self.x_range = Some((-0.5, names.len() as f64 - 0.5));
+        self.x_categories = names;
         self
     }
 }
