@@ -139,6 +139,7 @@ fn shards_merged_by_hand_equal_the_local_run_bit_for_bit() {
             read(&local.join("summary.txt"))
         );
     }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -219,6 +220,7 @@ fn merge_names_missing_jobs_and_refuses_another_studys_results() {
     // --spec pins the study a merge accepts.
     let out = ground(&["sweep", "merge", s(&other), "--spec", s(&spec)]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -290,6 +292,7 @@ fn resume_keeps_valid_results_and_recomputes_corrupt_ones() {
     // A third run has nothing to do.
     let r = json(&ok(&ground(&["sweep", s(&spec), "--out", s(&d), "--json"])));
     assert_eq!(r["skipped"], 4);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -345,6 +348,7 @@ fn a_failing_job_is_recorded_and_the_rest_go_on() {
         (r["skipped"].as_u64(), r["failed"].as_u64()),
         (Some(1), Some(1))
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `(study text, words the error must contain)`: each is refused before any work starts.
@@ -406,6 +410,7 @@ fn bad_input_is_refused_naming_the_field() {
         assert!(stderr(&out).contains("--shard"), "{}", stderr(&out));
     }
     assert!(!dir.join("o").exists());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -479,6 +484,7 @@ fn emit_slurm_writes_an_array_a_merge_job_and_their_submission() {
         array.contains("exec /opt/fahex/bin/ground sweep"),
         "{array}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -123,6 +123,7 @@ proptest! {
         let path = std::env::temp_dir().join(format!("fahex-sweep-record-{}.json", std::process::id()));
         record.write(&path).unwrap();
         let back = JobRecord::read(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
         prop_assert!(back.check(job).is_ok());
         let (JobOutcome::Ok(a), JobOutcome::Ok(b)) = (&record.outcome, &back.outcome) else {
             panic!("outcome changed");
