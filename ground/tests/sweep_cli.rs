@@ -65,7 +65,7 @@ fn json(text: &str) -> Value {
 
 /// The names of the jobs of shard `k/n` (all jobs without a shard), by `--list`.
 fn listed(spec: &Path, shard: Option<&str>) -> Vec<String> {
-    let mut args = vec!["sweep", s(spec), "--out", "unused", "--list", "--json"];
+    let mut args = vec!["sweep", s(spec), "--list", "--json"];
     if let Some(k) = shard {
         args.extend(["--shard", k]);
     }

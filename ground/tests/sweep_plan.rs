@@ -119,7 +119,7 @@ proptest! {
             max_projected_gradient: 1e-9,
             status: "complete".into(),
         };
-        let record = JobRecord::new(&s.hash(), job, JobOutcome::Ok(opt), 1.5);
+        let record = JobRecord::new(&s.hash(), job, JobOutcome::Ok(Box::new(opt)), 1.5);
         let path = std::env::temp_dir().join(format!("fahex-sweep-record-{}.json", std::process::id()));
         record.write(&path).unwrap();
         let back = JobRecord::read(&path).unwrap();

@@ -128,7 +128,7 @@ pub struct SweepArgs {
     #[arg(value_name = "SPEC.toml", required = true)]
     pub spec: Option<PathBuf>,
     /// Output folder: sweep.json, jobs/NAME/ per job, summary.json, summary.txt, plots.
-    #[arg(long, value_name = "DIR", required = true)]
+    #[arg(long, value_name = "DIR", required_unless_present = "list")]
     pub out: Option<PathBuf>,
     /// Run only shard K of N (0 ≤ K < N): the jobs whose index i has i mod N = K. Writes
     /// their result files, no summary.
@@ -211,20 +211,23 @@ pub fn run(args: &SweepArgs, out: &mut dyn Write) -> Result<(), SweepError> {
     if let Some(SweepCommand::Merge(m)) = &args.command {
         return merge_cmd(m, out);
     }
-    let (Some(spec_path), Some(dir)) = (&args.spec, &args.out) else {
-        return Err(InputError::whole("ground sweep", "needs SPEC.toml and --out DIR").into());
+    let Some(spec_path) = &args.spec else {
+        return Err(InputError::whole("ground sweep", "needs SPEC.toml").into());
     };
     let plan = Plan::new(spec::load(spec_path)?)?;
     let n_jobs = plan.jobs.len();
-    if let Some(n) = args.emit_slurm {
-        return emit_slurm(args, &plan, dir, n, out);
-    }
     let selection: Vec<usize> = match args.shard {
         Some(s) => s.jobs(n_jobs).collect(),
         None => (0..n_jobs).collect(),
     };
     if args.list {
         return list(&plan, &selection, args.json, out);
+    }
+    let Some(dir) = &args.out else {
+        return Err(InputError::whole("ground sweep", "needs --out DIR").into());
+    };
+    if let Some(n) = args.emit_slurm {
+        return emit_slurm(args, &plan, dir, n, out);
     }
     runner::prepare(dir, &plan.spec.study)?;
     let _ = ctrlc::set_handler(|| {
@@ -244,7 +247,12 @@ pub fn run(args: &SweepArgs, out: &mut dyn Write) -> Result<(), SweepError> {
     let count = |a: Action| reports.iter().filter(|r| r.action == a).count();
     let interrupted = count(Action::Interrupted);
     let summary = match (args.shard, interrupted) {
-        (None, 0) => Some(write_summary(&[dir.clone()], dir, None, args.no_plots)?),
+        (None, 0) => Some(write_summary(
+            std::slice::from_ref(dir),
+            dir,
+            None,
+            args.no_plots,
+        )?),
         _ => None,
     };
     let run = RunReport {
@@ -551,6 +559,7 @@ struct Progress {
     lines: bool,
     total: usize,
     finished: AtomicUsize,
+    skipped: AtomicUsize,
     start: Instant,
 }
 
@@ -574,12 +583,16 @@ impl Progress {
             lines: !terminal,
             total,
             finished: AtomicUsize::new(0),
+            skipped: AtomicUsize::new(0),
             start: Instant::now(),
         }
     }
 
     fn done(&self, r: &JobReport) {
         let k = self.finished.fetch_add(1, Ordering::SeqCst) + 1;
+        if r.action == Action::Skipped {
+            self.skipped.fetch_add(1, Ordering::SeqCst);
+        }
         let what = match (r.action, r.cost) {
             (Action::Skipped, _) => "kept (valid result)".to_string(),
             (Action::Computed, Some(c)) => format!("cost {c:.6}"),
@@ -588,14 +601,28 @@ impl Progress {
             (Action::Computed, None) => String::new(),
         };
         if let Some(b) = &self.bar {
-            b.inc(1);
+            // Kept results take no time: leave them out of the bar's rate (and so its ETA).
+            if r.action == Action::Skipped {
+                b.set_length(b.length().unwrap_or(1).saturating_sub(1));
+            } else {
+                b.inc(1);
+            }
             b.set_message(format!("{}: {what}", r.name));
         } else if self.lines {
+            // The ETA assumes the remaining jobs take the mean time of those run so far.
+            let ran = k - self.skipped.load(Ordering::SeqCst);
             let elapsed = self.start.elapsed().as_secs_f64();
-            let eta = elapsed / k as f64 * (self.total - k) as f64;
+            let eta = if ran == 0 {
+                String::new()
+            } else {
+                format!(
+                    "  ETA {:.0} s",
+                    elapsed / ran as f64 * (self.total - k) as f64
+                )
+            };
             eprintln!(
-                "[{k}/{}] {}: {what} ({:.1} s)  ETA {:.0} s",
-                self.total, r.name, r.wall_s, eta
+                "[{k}/{}] {}: {what} ({:.1} s){eta}",
+                self.total, r.name, r.wall_s
             );
         }
     }

@@ -167,7 +167,7 @@ impl From<&Optimum> for JobOptimum {
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum JobOutcome {
     /// The optimization finished.
-    Ok(JobOptimum),
+    Ok(Box<JobOptimum>),
     /// The optimization failed; the rest of the study went on.
     Failed {
         /// The error, as `ground optimize` reports it.

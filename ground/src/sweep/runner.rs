@@ -216,7 +216,7 @@ pub fn run(
                 }),
                 Ok(config) => match optimize(&config, Some(&dir), stop, |_| {}) {
                     Ok(o) if o.optimum.status == "interrupted" => None,
-                    Ok(o) => Some(JobOutcome::Ok(JobOptimum::from(&o.optimum))),
+                    Ok(o) => Some(JobOutcome::Ok(Box::new(JobOptimum::from(&o.optimum)))),
                     Err(_) if stop.load(Ordering::Relaxed) => None,
                     Err(e) => Some(JobOutcome::Failed {
                         error: e.to_string(),

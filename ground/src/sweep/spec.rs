@@ -250,9 +250,6 @@ pub struct Job {
     pub index: usize,
     /// Unique, file-name safe name: the index and the job's values.
     pub name: String,
-    /// Index into each list: vehicle, class, task, n, t, mu, particles, iterations, seeds,
-    /// fail_safe.
-    pub at: [usize; 10],
     /// The values.
     pub params: JobParams,
 }
@@ -309,11 +306,10 @@ impl Study {
                     seed: self.seeds[at[8]],
                     fail_safe: self.fail_safe[at[9]],
                 };
-                let name = self.job_name(index, &at, &params);
+                let name = self.job_name(index, &params);
                 Job {
                     index,
                     name,
-                    at,
                     params,
                 }
             })
@@ -322,7 +318,7 @@ impl Study {
 
     /// `0007-table-3.2-sctr-transport-s2`: the index, vehicle, class, task and seed, and the
     /// value of every other list with more than one value.
-    fn job_name(&self, index: usize, at: &[usize; 10], p: &JobParams) -> String {
+    fn job_name(&self, index: usize, p: &JobParams) -> String {
         let width = self.job_count().saturating_sub(1).to_string().len().max(4);
         let mut parts = vec![
             format!("{index:0width$}"),
@@ -345,7 +341,6 @@ impl Study {
         if p.fail_safe {
             parts.push("failsafe".into());
         }
-        let _ = at;
         parts
             .join("-")
             .chars()
