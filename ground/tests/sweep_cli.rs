@@ -465,6 +465,12 @@ fn emit_slurm_writes_an_array_a_merge_job_and_their_submission() {
         "{merge}"
     );
     assert!(submit.contains("--dependency=afterok:"), "{submit}");
+    // #SBATCH lines cannot quote a folder with a space; nothing is written.
+    let spaced = dir.join("with space");
+    let out = ground(&["sweep", s(&spec), "--out", s(&spaced), "--emit-slurm", "2"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--out"), "{}", stderr(&out));
+    assert!(!spaced.exists());
     // Without --emit-slurm the Slurm options are refused.
     let out = ground(&["sweep", s(&spec), "--out", s(&out_dir), "--time", "1:00"]);
     assert_eq!(out.status.code(), Some(2));

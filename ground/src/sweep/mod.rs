@@ -440,8 +440,9 @@ fn list(
     write!(out, "{text}").map_err(io_error("stdout"))
 }
 
+/// `p` from the root, for scripts that run elsewhere (the folder need not exist yet).
 fn absolute(p: &Path) -> Result<PathBuf, SweepError> {
-    std::fs::canonicalize(p).map_err(io_error(&p.display().to_string()))
+    std::path::absolute(p).map_err(io_error(&p.display().to_string()))
 }
 
 fn emit_slurm(
@@ -469,7 +470,6 @@ fn emit_slurm(
             }
         }
     }
-    runner::prepare(dir, &plan.spec.study)?;
     let out_dir = absolute(dir)?;
     let slurm_dir = out_dir.join("slurm");
     if !slurm::sbatch_safe(&slurm_dir.display().to_string()) {
@@ -482,6 +482,7 @@ fn emit_slurm(
         )
         .into());
     }
+    runner::prepare(dir, &plan.spec.study)?;
     let ground = match &args.ground {
         Some(g) => g.clone(),
         None => std::env::current_exe()
