@@ -1017,6 +1017,42 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_file_states_the_offset_free_defaults() {
+        // deploy/vehicle.toml writes the observer, tilt, disturbance and integral-action keys
+        // out in full; they must be the defaults, so the file documents what runs.
+        let text = include_str!("../deploy/vehicle.toml");
+        let cfg = FirmwareConfig::from_toml_str(text, None).unwrap();
+        let d = FirmwareConfig::default();
+        assert_eq!(cfg.observer, d.observer);
+        assert_eq!(cfg.failsafe.max_tilt_rad, d.failsafe.max_tilt_rad);
+        assert_eq!(cfg.failsafe.tilt_time_s, d.failsafe.tilt_time_s);
+        assert_eq!(
+            cfg.failsafe.on_disturbance_fault,
+            d.failsafe.on_disturbance_fault
+        );
+        assert_eq!(cfg.fallback.integral_gain, d.fallback.integral_gain);
+        assert_eq!(
+            cfg.fallback.integral_limit_mps2,
+            d.fallback.integral_limit_mps2
+        );
+        assert_eq!(
+            cfg.controller.rate_integral_gain_s2,
+            d.controller.rate_integral_gain_s2
+        );
+        assert_eq!(
+            cfg.controller.rate_integral_limit_rad,
+            d.controller.rate_integral_limit_rad
+        );
+        // A bad observer value is refused by its field name.
+        let bad = "[observer]\nbandwidth_rad_s = -1.0\n";
+        let e = FirmwareConfig::from_toml_str(bad, None).unwrap_err();
+        assert!(e.to_string().contains("observer.bandwidth_rad_s"), "{e}");
+        let bad = "[observer]\nbandwith_rad_s = 1.0\n";
+        let e = FirmwareConfig::from_toml_str(bad, None).unwrap_err();
+        assert!(e.to_string().contains("bandwith_rad_s"), "{e}");
+    }
+
+    #[test]
     fn solver_names_parse() {
         for (name, kind) in [
             ("lbfgs", SolverKind::Lbfgs),

@@ -472,7 +472,7 @@ impl<C: Controller> FlightLoop<C> {
     /// `−f τ`, so `u_rot` loses `f τ / t_hold` (not `f`, which the shaping would scale by
     /// `t_hold / τ`).
     fn compensated(&self, accel: &Vector6<f64>, t_hold_s: f64) -> Vector6<f64> {
-        if !self.rate_observer.feedforward() || !(t_hold_s > 0.0) {
+        if !self.rate_observer.feedforward() || t_hold_s.is_nan() || t_hold_s <= 0.0 {
             return *accel;
         }
         let scale = if self.p.rate_tau_s > 0.0 {

@@ -153,10 +153,9 @@ fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
     assert!(failsafe_events(&sil).is_empty());
     // The take-off carries the lift-off transient of the offset centre of mass (about 6.4 s
     // measured); the steps settle well inside 6 s.
-    let limits = [8.0, 6.0, 6.0];
-    for i in 0..3 {
+    for (i, limit) in [8.0, 6.0, 6.0].into_iter().enumerate() {
         let s = r.settle[i].unwrap_or_else(|| panic!("reference {i} never settles"));
-        assert!(s <= limits[i], "reference {i}: settles in {s} s");
+        assert!(s <= limit, "reference {i}: settles in {s} s");
         assert!(r.steady[i] <= 0.01, "reference {i}: {} m off", r.steady[i]);
     }
     assert!(r.tilt <= 0.5, "peak tilt {}", r.tilt);

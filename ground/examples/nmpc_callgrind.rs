@@ -50,8 +50,32 @@ fn main() {
         setting.n = n;
         setting.t = t;
     }
-    let run = scenario_problem(setting.scenario, setting.t)
-        .and_then(|(p, x0)| run_closed_loop_n(setting.n, &p, x0, periods, &config.options(1)));
+    // `FAHEX_NMPC_DISTURBANCE=AX,AY,AZ` puts a constant external acceleration (world frame,
+    // m/s², e.g. a force observer's estimate of a wind and a payload) into the prediction and
+    // the plant, as the firmware does with its estimate.
+    let disturbance = match std::env::var("FAHEX_NMPC_DISTURBANCE") {
+        Ok(spec) => {
+            let v: Vec<f64> = spec
+                .split(',')
+                .filter_map(|x| x.trim().parse().ok())
+                .collect();
+            if v.len() != 3 {
+                eprintln!("error: FAHEX_NMPC_DISTURBANCE must read AX,AY,AZ, got {spec:?}");
+                std::process::exit(2);
+            }
+            Some(fahex_core::Vector3::new(v[0], v[1], v[2]))
+        }
+        Err(_) => None,
+    };
+    let run = scenario_problem(setting.scenario, setting.t).and_then(|(p, x0)| {
+        let p = match disturbance {
+            Some(d) => p
+                .with_external_acceleration(&d)
+                .map_err(|e| fahex_ground::CliError::Invalid(e.to_string()))?,
+            None => p,
+        };
+        run_closed_loop_n(setting.n, &p, x0, periods, &config.options(1))
+    });
     match run {
         Ok(res) => {
             let its: u32 = res.periods.iter().skip(1).map(|q| q.iterations).sum();

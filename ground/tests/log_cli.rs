@@ -8,7 +8,7 @@ use std::process::Command;
 
 use fahex_firmware::flightlog::{
     CauseCode, CountersRecord, EventKind, EventRecord, LogHeader, LogWriter, ModeCode,
-    PeriodRecord, Record, SolveRecord,
+    PeriodRecord, Record, SolveRecord, LOG_FORMAT_VERSION,
 };
 
 fn ground(args: &[&str]) -> (i32, String, String) {
@@ -275,7 +275,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
     }
 
     // JSON: header and counts.
-    assert_eq!(j["header"]["format_version"], 1);
+    assert_eq!(j["header"]["format_version"], LOG_FORMAT_VERSION);
     assert_eq!(j["header"]["config_hash"], "0123456789abcdef");
     assert_eq!(j["header"]["period_s"], 0.05);
     assert_eq!(j["header"]["horizon"], 20);
@@ -334,7 +334,9 @@ fn csv_json_and_plots_round_trip_the_records_written() {
     // The text summary carries the same numbers.
     let (code, text, err) = ground(&["log", log.to_str().unwrap()]);
     assert_eq!(code, 0, "stderr: {err}");
-    assert!(text.contains("format version 1, config hash 0123456789abcdef"));
+    assert!(text.contains(&format!(
+        "format version {LOG_FORMAT_VERSION}, config hash 0123456789abcdef"
+    )));
     assert!(text.contains(&format!("{} control periods", N)));
     assert!(text.contains("skipped frames: 0 corrupt, 0 truncated"));
     assert!(text.contains("disarmed -> nominal"));

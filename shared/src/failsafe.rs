@@ -288,7 +288,7 @@ impl Failsafe {
         // back within the limit for as long stops it (a tumbling vehicle passes upright now
         // and then); without an attitude the timer keeps its state.
         match h.tilt_rad {
-            Some(t) if !(t <= self.cfg.max_tilt_rad) => {
+            Some(t) if t.is_nan() || t > self.cfg.max_tilt_rad => {
                 self.tilted_since_s.get_or_insert(h.now_s);
                 self.level_since_s = None;
             }
@@ -304,7 +304,7 @@ impl Failsafe {
             self.tilted_since_s = None;
         }
         let mut fault = self.first_fault(&h);
-        let tilted = matches!(h.tilt_rad, Some(t) if !(t <= self.cfg.max_tilt_rad));
+        let tilted = matches!(h.tilt_rad, Some(t) if t.is_nan() || t > self.cfg.max_tilt_rad);
         if self.mode == Mode::Disarmed && tilted && fault.is_none() {
             // Never arm a vehicle lying on its side or upside down.
             fault = Some((Cause::Flip, Action::Disarm));

@@ -343,7 +343,7 @@ impl ForceObserver {
             return Ok(());
         };
         let h = t_s - t0;
-        if !(h > 0.0) {
+        if h.is_nan() || h <= 0.0 {
             self.counters.out_of_order = self.counters.out_of_order.saturating_add(1);
             return Err(ObserverReject::OutOfOrder);
         }
@@ -622,7 +622,7 @@ impl RateObserver {
             return Ok(());
         };
         let h = t_s - t0;
-        if !(h > 0.0) {
+        if h.is_nan() || h <= 0.0 {
             self.counters.out_of_order = self.counters.out_of_order.saturating_add(1);
             return Err(ObserverReject::OutOfOrder);
         }

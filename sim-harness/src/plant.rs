@@ -238,9 +238,9 @@ pub struct Plant {
     pub airframe: Airframe,
     pub config: PlantConfig,
     /// State of the centre of mass (integrated).
-    state: RigidState,
+    com_state: RigidState,
     /// State of the rotors' reference point (reported).
-    reported: RigidState,
+    state: RigidState,
     /// The vehicle's own mass properties and, with a payload, the combined ones.
     base: MassProperties,
     body: MassProperties,
@@ -275,8 +275,8 @@ impl Plant {
         Self {
             airframe,
             config,
-            state: com_state,
-            reported: state,
+            com_state,
+            state,
             base,
             body: base,
             stuck: [false; 6],
@@ -291,7 +291,7 @@ impl Plant {
     /// State of the body frame's origin (the rotors' reference point, which the motion
     /// capture tracks; the centre of mass when there is no offset).
     pub fn state(&self) -> &RigidState {
-        &self.reported
+        &self.state
     }
 
     /// The state of the point at `c` (body frame) of a body whose origin is in state `s`:
@@ -325,7 +325,7 @@ impl Plant {
             }
             _ => self.base,
         };
-        self.state = Self::at_point(&self.reported, &self.body.com);
+        self.com_state = Self::at_point(&self.state, &self.body.com);
     }
 
     /// The landing gear near the floor: legs reach out to the rotors' radius `ρ` at the height
@@ -343,7 +343,7 @@ impl Plant {
             .fold(0.0, f64::max);
         let ez = s.r.column(2).into_owned();
         let tilt = ez.z.clamp(-1.0, 1.0).acos();
-        if !(rho > 0.0) || tilt >= LEGS_TILT_RAD {
+        if rho.is_nan() || rho <= 0.0 || tilt >= LEGS_TILT_RAD {
             return;
         }
         let allowed = (s.p.z.max(0.0) / rho).min(1.0).asin();
@@ -386,7 +386,7 @@ impl Plant {
             let mut k = (1.0 + c.thrust_error[i]) * self.efficiency[i] * sag;
             let radius = c.ground_effect_radius_m;
             if c.floor && radius > 0.0 {
-                let hub = self.reported.p + self.reported.r * self.airframe.structure.rotors[i].pos;
+                let hub = self.state.p + self.state.r * self.airframe.structure.rotors[i].pos;
                 let h = (hub.z + c.rotor_clearance_m).max(0.5 * radius);
                 k /= 1.0 - (radius / (4.0 * h)).powi(2);
             }
@@ -431,13 +431,13 @@ impl Plant {
         let (af, body, drag) = (&self.airframe, &self.body, &self.config.drag_error);
         if self.landed {
             let dynamics = Dynamics::new(af, body, drag, &self.thrusts(), ext);
-            let up = (self.state.r * dynamics.force_body(&self.state.r)).z;
+            let up = (self.com_state.r * dynamics.force_body(&self.com_state.r)).z;
             if up > self.body.mass * self.airframe.gravity {
                 self.landed = false;
                 event = Some(ContactEvent::Liftoff);
             } else {
                 self.specific_force =
-                    self.state.r.transpose() * Vector3::new(0.0, 0.0, self.airframe.gravity);
+                    self.com_state.r.transpose() * Vector3::new(0.0, 0.0, self.airframe.gravity);
                 return None;
             }
         }
@@ -446,7 +446,7 @@ impl Plant {
         // thrusts and loads held over the step.
         let (af, body, drag) = (&self.airframe, &self.body, &self.config.drag_error);
         let dynamics = Dynamics::new(af, body, drag, &self.thrusts(), ext);
-        let s0 = self.state;
+        let s0 = self.com_state;
         let Ok(next) = ClosedLoopState::new(s0.r, s0.p, s0.twist()).step(&dynamics, h) else {
             // Keep the last finite state rather than propagate NaN; the caller sees no motion.
             return event;
@@ -480,8 +480,8 @@ impl Plant {
         if self.config.floor && !self.landed {
             self.legs_on_floor(&mut s1);
         }
-        self.state = s1;
-        self.reported = Self::at_point(&s1, &-self.body.com);
+        self.com_state = s1;
+        self.state = Self::at_point(&s1, &-self.body.com);
         self.elapsed_s += h;
         event
     }

@@ -292,7 +292,7 @@ impl Scenario {
                 );
             }
             let end = p.detach_s.unwrap_or(f64::INFINITY);
-            if !(end > p.attach_s) {
+            if end.is_nan() || end <= p.attach_s {
                 return bad(format!("payloads[{i}].detach_s"), "must be after attach_s");
             }
             if !p.offset_m.iter().all(|x| x.is_finite() && x.abs() <= 0.5) {
