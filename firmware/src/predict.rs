@@ -61,8 +61,12 @@ impl History {
             return None;
         }
         let mut sum = Vector3::zeros();
-        for i in 0..self.len {
+        // From the entry in force at t0 to the last one that starts before t1.
+        for i in self.count_not_after(t0).saturating_sub(1)..self.len {
             let (t, f) = self.at(i);
+            if t >= t1 {
+                break;
+            }
             let end = if i + 1 < self.len {
                 self.at(i + 1).0
             } else {
@@ -86,13 +90,25 @@ impl History {
         (self.t[k], self.v[k])
     }
 
+    /// The number of entries not after `t` (binary search: the history is chronological).
+    fn count_not_after(&self, t: f64) -> usize {
+        let (mut lo, mut hi) = (0, self.len);
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if self.at(mid).0 <= t {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
     /// A cursor positioned at the last entry not after `t0`.
     fn cursor(&self, t0: f64) -> Cursor {
-        let mut i = 0;
-        while i + 1 < self.len && self.at(i + 1).0 <= t0 {
-            i += 1;
+        Cursor {
+            i: self.count_not_after(t0).saturating_sub(1),
         }
-        Cursor { i }
     }
 
     /// Value in force at `t` (the latest entry not after `t`), advancing `c`.
@@ -309,5 +325,44 @@ mod tests {
         let (g, tw) = pr.predict(&g0, &Vector6::zeros(), 0.0, 0.2, &d).unwrap();
         assert!((g.pos - (g0.pos + d * 0.02)).norm() < 1e-12, "{}", g.pos);
         assert!((tw.fixed_rows::<3>(0) - d * 0.2).norm() < 1e-12);
+    }
+
+    /// The searched average equals the plain sum over every entry, for intervals anywhere in a
+    /// history that has wrapped around its ring.
+    #[test]
+    fn the_interval_average_equals_the_plain_sum() {
+        let mut h = History::new();
+        let mut t = 0.0;
+        for k in 0..(CAP + 40) {
+            t += 0.003 + 0.004 * ((k * 7 % 11) as f64 / 11.0);
+            h.push(
+                t,
+                Vector3::new((k as f64).sin(), (k % 5) as f64, -(k as f64) * 0.01),
+            );
+        }
+        let plain = |t0: f64, t1: f64| {
+            let mut sum = Vector3::zeros();
+            for i in 0..h.len {
+                let (ti, f) = h.at(i);
+                let end = if i + 1 < h.len {
+                    h.at(i + 1).0
+                } else {
+                    f64::INFINITY
+                };
+                let overlap = end.min(t1) - ti.max(t0);
+                if overlap > 0.0 {
+                    sum += f * overlap;
+                }
+            }
+            sum / (t1 - t0)
+        };
+        let first = h.at(0).0;
+        for j in 0..200 {
+            let t0 = first - 0.05 + (t - first + 0.1) * (j as f64 / 200.0);
+            for span in [0.001, 0.01, 0.137, 0.9] {
+                let got = h.mean(t0, t0 + span).unwrap();
+                assert!((got - plain(t0, t0 + span)).norm() < 1e-12, "{t0} {span}");
+            }
+        }
     }
 }
