@@ -244,6 +244,8 @@ struct Params {
     gravity: f64,
     /// The low-level rate loop's time constant, s.
     rate_tau_s: f64,
+    /// The model's inertia, kg·m² (body frame).
+    inertia: nalgebra::Matrix3<f64>,
 }
 
 const ARM_RESEND_S: f64 = 0.2;
@@ -392,6 +394,7 @@ impl<C: Controller> FlightLoop<C> {
             mocap_hold_s: cfg.fallback.mocap_hold_s,
             gravity: cfg.vehicle.gravity_m_s2,
             rate_tau_s: cfg.controller.rate_time_constant_s,
+            inertia: cfg.vehicle.inertia_kg_m2.matrix(),
         };
         let mut est_cfg = cfg.estimator_config();
         // The loop predicts over the latency itself (see `predicted_estimate`).
@@ -1265,21 +1268,28 @@ impl<C: Controller> FlightLoop<C> {
             saturated: sp.saturated,
             solve,
             disturbance_mps2: self.disturbance().into(),
+            angular_disturbance_rad_s2: self.rate_observer.accel().into(),
         }
     }
 
-    /// The force observer's estimate as NAMED_VALUE_FLOAT: `ext_f_n`, `ext_f_e`, `ext_f_d`, the
+    /// The observers' estimates as NAMED_VALUE_FLOAT: `ext_f_n`, `ext_f_e`, `ext_f_d`, the
     /// external force in N (the model's mass times the estimate, NED like the rest of the
-    /// link), and `mass_est`, the mass in kg that would explain the vertical part at hover.
+    /// link); `ext_t_x`, `ext_t_y`, `ext_t_z`, the torque the low level does not absorb in
+    /// N·m (the model's inertia times the angular estimate, FRD); and `mass_est`, the mass in
+    /// kg that would explain the vertical force at hover.
     fn publish_observer(&self, now_s: f64, out: &mut Outputs) {
-        let d = self.observer.accel();
+        let d = self.disturbance();
         let m = self.p.shape.mass;
         let g = self.p.gravity;
         let mass = fahex_core::observer::equivalent_mass(m, g, d.z).unwrap_or(f64::NAN);
+        let tau = self.p.inertia * self.rate_observer.accel();
         for (name, value) in [
             ("ext_f_n", m * d.x),
             ("ext_f_e", -m * d.y),
             ("ext_f_d", -m * d.z),
+            ("ext_t_x", tau.x),
+            ("ext_t_y", -tau.y),
+            ("ext_t_z", -tau.z),
             ("mass_est", mass),
         ] {
             if value.is_finite() {
@@ -1455,6 +1465,45 @@ mod tests {
                 armed: ll_armed,
             },
         ]
+    }
+
+    /// While armed the observers' figures go to the ground station at the telemetry rate: the
+    /// external force and torque (zero on the ground, where they are held) and the mass they
+    /// imply (the model's), all finite.
+    #[test]
+    fn the_observers_figures_are_published_while_armed() {
+        let mut f = fl();
+        let mut out = Outputs::default();
+        let sh = ShellStatus::default();
+        let mut seen = std::collections::BTreeMap::new();
+        for k in 0..100 {
+            let t = 0.01 * k as f64;
+            let mut ins = healthy_inputs(t, k > 5).to_vec();
+            if k == 2 {
+                ins.push(Input::ArmDisarm {
+                    from: GCS,
+                    arm: true,
+                });
+            }
+            f.step(t, &ins, &sh, &FrozenClock(t), &mut out);
+            assert_eq!(out.dropped, 0);
+            for m in &out.gcs {
+                if let GcsMsg::Named { name, value, .. } = m {
+                    seen.insert(*name, *value);
+                }
+            }
+        }
+        assert_eq!(f.mode(), Mode::Nominal);
+        for name in [
+            "ext_f_n", "ext_f_e", "ext_f_d", "ext_t_x", "ext_t_y", "ext_t_z",
+        ] {
+            let v = seen
+                .get(name)
+                .unwrap_or_else(|| panic!("{name} not published"));
+            assert_eq!(*v, 0.0, "{name}");
+        }
+        let mass = seen["mass_est"];
+        assert!((f64::from(mass) - 0.63).abs() < 1e-6, "{mass}");
     }
 
     #[test]

@@ -137,6 +137,9 @@ pub struct PeriodRecord {
     /// The force observer's estimate of the unmodelled acceleration, world frame, m/s² (the
     /// external force over the model's mass).
     pub disturbance_mps2: [f64; 3],
+    /// The rate observer's estimate of the angular acceleration the low level does not absorb,
+    /// body frame, rad/s² (the unmodelled torque over the model's inertia).
+    pub angular_disturbance_rad_s2: [f64; 3],
 }
 
 /// Something that happened.
@@ -426,6 +429,7 @@ mod tests {
                 solve_time_s: 1e-4,
             }),
             disturbance_mps2: [0.1, -0.2, -0.9],
+            angular_disturbance_rad_s2: [2.0, -1.0, 0.5],
         })
     }
 

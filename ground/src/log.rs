@@ -361,7 +361,7 @@ fn write_text(s: &LogSummary, out: &mut dyn Write) -> std::io::Result<()> {
 }
 
 /// The CSV columns, in order.
-pub const CSV_COLUMNS: [&str; 45] = [
+pub const CSV_COLUMNS: [&str; 48] = [
     "t_s",
     "mode",
     "px_m",
@@ -407,6 +407,9 @@ pub const CSV_COLUMNS: [&str; 45] = [
     "ext_accel_x_mps2",
     "ext_accel_y_mps2",
     "ext_accel_z_mps2",
+    "ext_ang_accel_x_radps2",
+    "ext_ang_accel_y_radps2",
+    "ext_ang_accel_z_radps2",
 ];
 
 /// Writes one row per control period (frames as logged: world z up, body x forward, z up; numbers in
@@ -440,7 +443,12 @@ pub fn write_csv(periods: &[PeriodRecord], out: &mut dyn Write) -> std::io::Resu
             ]),
             None => row.extend(["", "", "", "", "", "0"].map(String::from)),
         }
-        row.extend(p.disturbance_mps2.iter().map(|x| x.to_string()));
+        row.extend(
+            p.disturbance_mps2
+                .iter()
+                .chain(&p.angular_disturbance_rad_s2)
+                .map(|x| x.to_string()),
+        );
         writeln!(out, "{}", row.join(","))?;
     }
     Ok(())
@@ -583,9 +591,9 @@ pub fn write_plots(log: &FlightLog, dir: &Path) -> Result<Vec<PathBuf>, CliError
     figs.push((
         "observer.png",
         figure(
-            "estimated external acceleration (world, z up; force = model mass × this)",
+            "estimated disturbances: acceleration (world, z up) and angular acceleration (body)",
             3,
-            420,
+            800,
             chart3(
                 "external accel",
                 "m/s²",
@@ -594,7 +602,18 @@ pub fn write_plots(log: &FlightLog, dir: &Path) -> Result<Vec<PathBuf>, CliError
                 |p| p.disturbance_mps2,
                 None,
                 ps,
-            ),
+            )
+            .into_iter()
+            .chain(chart3(
+                "unabsorbed angular accel",
+                "rad/s²",
+                &t,
+                ["x", "y", "z"],
+                |p| p.angular_disturbance_rad_s2,
+                None,
+                ps,
+            ))
+            .collect(),
         ),
     ));
     let solved: Vec<&PeriodRecord> = ps.iter().filter(|p| p.solve.is_some()).collect();

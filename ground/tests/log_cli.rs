@@ -65,6 +65,7 @@ fn period(k: usize) -> PeriodRecord {
             solve_time_s: 1e-4 * (1.0 + (k % 17) as f64),
         }),
         disturbance_mps2: std::array::from_fn(|j| 0.5 * v(k, 60 + j)),
+        angular_disturbance_rad_s2: std::array::from_fn(|j| 3.0 * v(k, 70 + j)),
     }
 }
 
@@ -159,7 +160,7 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         m => panic!("unexpected mode {m:?}"),
     };
     assert_eq!(col("mode"), mode);
-    let groups: [(&[&str], &[f64]); 10] = [
+    let groups: [(&[&str], &[f64]); 11] = [
         (&["px_m", "py_m", "pz_m"], &p.position_m),
         (&["qw", "qx", "qy", "qz"], &p.attitude),
         (
@@ -193,6 +194,14 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         (
             &["ext_accel_x_mps2", "ext_accel_y_mps2", "ext_accel_z_mps2"],
             &p.disturbance_mps2,
+        ),
+        (
+            &[
+                "ext_ang_accel_x_radps2",
+                "ext_ang_accel_y_radps2",
+                "ext_ang_accel_z_radps2",
+            ],
+            &p.angular_disturbance_rad_s2,
         ),
     ];
     for (names, values) in groups {
@@ -268,7 +277,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
         })
         .collect();
     let (head, rows) = parse_csv(&csv);
-    assert_eq!(head.len(), 45);
+    assert_eq!(head.len(), 48);
     assert_eq!(rows.len(), periods.len());
     for (row, p) in rows.iter().zip(&periods) {
         check_row(&head, row, p);
