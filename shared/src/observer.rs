@@ -97,7 +97,7 @@ impl Default for ObserverConfig {
             takeoff_ramp_mps3: 2.0,
             imu_enabled: true,
             imu_time_constant_s: 0.05,
-            imu_bias_bandwidth_rad_s: 1.0,
+            imu_bias_bandwidth_rad_s: 2.0,
             angular_feedforward: true,
             angular_bandwidth_rad_s: 30.0,
             max_angular_accel_rad_s2: 60.0,
