@@ -315,11 +315,18 @@ fn a_payload_attached_and_released_in_hover() {
         };
         let dip = -dz(10.0, 16.0).into_iter().fold(0.0, f64::min);
         let rise = dz(16.0, 22.0).into_iter().fold(0.0, f64::max);
-        let b1 = sil.settling_time(10.0, 16.0, target, 0.01);
-        let b2 = sil.settling_time(16.0, 22.0, target, 0.01);
+        // Altitude back within 1 cm: after the last sample of the window outside the band.
+        let back = |from: f64, to: f64| {
+            sil.samples
+                .iter()
+                .filter(|s| s.t >= from && s.t < to && (s.p.z - target.z).abs() > 0.01)
+                .map(|s| s.t - from)
+                .fold(None, |_, t| Some(t))
+        };
+        let (b1, b2) = (back(10.0, 16.0), back(16.0, 22.0));
         eprintln!(
-            "{name}: 60 g payload attached: dip {:.1} mm, within 1 cm again after {b1:?} s; \
-             released: rise {:.1} mm, within 1 cm after {b2:?} s",
+            "{name}: 60 g payload attached: dip {:.1} mm, altitude within 1 cm again after \
+             {b1:?} s; released: rise {:.1} mm, within 1 cm after {b2:?} s",
             dip * 1e3,
             rise * 1e3,
         );
@@ -330,9 +337,8 @@ fn a_payload_attached_and_released_in_hover() {
     assert!(failsafe_events(&sil).is_empty());
     assert!(dip <= 0.05, "dip {dip}");
     assert!(rise <= 0.05, "rise {rise}");
-    // Back within 1 cm in about 4.2 s (attached) and 5.2 s (released).
-    assert!(b1.is_some_and(|t| t <= 5.0), "{b1:?}");
-    assert!(b2.is_some_and(|t| t <= 6.0), "{b2:?}");
+    assert!(b1.is_some_and(|t| t <= 3.0), "{b1:?}");
+    assert!(b2.is_some_and(|t| t <= 3.0), "{b2:?}");
     let blind = fly(scenario(), without_estimators(), 22.0);
     let (dip_blind, ..) = figures("payload, estimators off", &blind);
     assert!(dip_blind > 5.0 * dip, "{dip_blind} vs {dip}");
