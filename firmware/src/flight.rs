@@ -11,7 +11,9 @@
 use fahex_core::estimator::{Estimate, Estimator, Rejected};
 use fahex_core::failsafe::{Cause, Event, Failsafe, Health, Mode, Request};
 use fahex_core::lie::Se3;
-use fahex_core::observer::{ForceObserver, ImuForce, ObserverStatus, RateObserver};
+use fahex_core::observer::{
+    ForceObserver, ImuForce, ObserverStatus, RateObserver, RotorEfficiency,
+};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::config::{ConfigError, FirmwareConfig};
@@ -137,7 +139,7 @@ pub enum GcsMsg {
 #[derive(Debug, Default)]
 pub struct Outputs {
     pub low_level: heapless::Vec<LowLevelMsg, 8>,
-    pub gcs: heapless::Vec<GcsMsg, 32>,
+    pub gcs: heapless::Vec<GcsMsg, 48>,
     pub log: heapless::Vec<Record, 8>,
     /// Messages that did not fit (never expected; counted).
     pub dropped: u32,
@@ -249,6 +251,8 @@ struct Params {
 }
 
 const ARM_RESEND_S: f64 = 0.2;
+/// Time constant of the rotor-efficiency estimate, s.
+const ROTOR_EFFICIENCY_TAU_S: f64 = 0.5;
 
 /// Maps the mocap system's capture stamps to the local clock, so that delivery jitter and
 /// bursts (a stalled network or scheduler) do not distort the differenced twist.
@@ -333,6 +337,8 @@ pub struct FlightLoop<C: Controller> {
     imu_force: ImuForce,
     /// Whether that part is in use (fresh accelerometer, airborne).
     imu_mode: bool,
+    /// The rotors' thrust efficiencies that would explain the unmodelled wrench.
+    rotor_eff: RotorEfficiency,
     use_imu: bool,
     failsafe: Failsafe,
     controller: C,
@@ -417,6 +423,12 @@ impl<C: Controller> FlightLoop<C> {
             ground_z: None,
             imu_force: ImuForce::new(&cfg.observer),
             imu_mode: false,
+            rotor_eff: {
+                let s = cfg.structure()?;
+                let alloc = fahex_core::alloc::Allocator::new(&s)
+                    .map_err(|e| ConfigError::new("structure", e.to_string()))?;
+                RotorEfficiency::new(&alloc, ROTOR_EFFICIENCY_TAU_S, 0.05 * cfg.vehicle.f_max_n)
+            },
             use_imu: cfg.observer.imu_enabled && cfg.observer.enabled,
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
@@ -467,6 +479,43 @@ impl<C: Controller> FlightLoop<C> {
     /// The rate observer.
     pub fn rate_observer(&self) -> &RateObserver {
         &self.rate_observer
+    }
+
+    /// The rotors' estimated thrust efficiencies (1 healthy), rotors 1 to 6.
+    pub fn rotor_efficiency(&self) -> [f64; 6] {
+        self.rotor_eff.efficiency()
+    }
+
+    /// Feeds the rotor-efficiency estimate while airborne with a setpoint in force and fresh
+    /// gyro rates: the commanded wrench (the body force sent, the torque the low level's rate
+    /// loop asks for) against the unmodelled one (`[m Rᵀ d; 𝓘 d_α]`).
+    fn estimate_rotor_efficiency(&mut self, now_s: f64) {
+        if self.observer.status() != ObserverStatus::Tracking {
+            return;
+        }
+        let (Some(sp_rate), Some(force), Some((t_w, w)), Some(r)) = (
+            self.rate_cmd,
+            self.predictor.latest_command(),
+            self.ll_rates,
+            self.attitude_now(),
+        ) else {
+            return;
+        };
+        if now_s - t_w > self.p.rates_timeout_s {
+            return;
+        }
+        let j = &self.p.inertia;
+        let (integral, ki) = self.rate_observer.integrator();
+        let tau_s = self.p.rate_tau_s.max(1e-3);
+        let alpha = integral * ki + (sp_rate - w) / tau_s;
+        let tau = j * alpha + w.cross(&(j * w));
+        let m = self.p.shape.mass;
+        let fc = force * m;
+        let commanded = Vector6::new(fc.x, fc.y, fc.z, tau.x, tau.y, tau.z);
+        let df = r.transpose() * self.disturbance() * m;
+        let dt = j * self.rate_observer.accel();
+        let residual = Vector6::new(df.x, df.y, df.z, dt.x, dt.y, dt.z);
+        let _ = self.rotor_eff.update(now_s, &commanded, &residual);
     }
 
     /// The control acceleration `accel` (net, as the controllers plan it) with the angular
@@ -621,6 +670,7 @@ impl<C: Controller> FlightLoop<C> {
         }
 
         self.update_imu_mode(now_s);
+        self.estimate_rotor_efficiency(now_s);
 
         // Reference schedule.
         let since_arm = self.armed_at_s.map(|t| now_s - t);
@@ -1028,6 +1078,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.imu_force.reset();
                 self.imu_mode = false;
                 self.observer.set_imu_mode(false);
+                self.rotor_eff.reset();
                 self.rate_cmd = None;
                 self.observer_last_tc = None;
                 self.observer_fault_reported = false;
@@ -1269,6 +1320,7 @@ impl<C: Controller> FlightLoop<C> {
             solve,
             disturbance_mps2: self.disturbance().into(),
             angular_disturbance_rad_s2: self.rate_observer.accel().into(),
+            rotor_efficiency: self.rotor_eff.efficiency(),
         }
     }
 
@@ -1408,6 +1460,16 @@ impl<C: Controller> FlightLoop<C> {
                     name,
                     value: value as f32,
                 });
+            }
+            if mode != Mode::Disarmed {
+                const NAMES: [&str; 6] = ["eff_1", "eff_2", "eff_3", "eff_4", "eff_5", "eff_6"];
+                for (name, eta) in NAMES.into_iter().zip(self.rotor_eff.efficiency()) {
+                    out.gcs(GcsMsg::Named {
+                        t_s: now_s,
+                        name,
+                        value: crate::mav::codec::wire_f32(eta),
+                    });
+                }
             }
             out.log(Record::Counters(self.counters_record(now_s, shell)));
         }

@@ -140,6 +140,9 @@ pub struct PeriodRecord {
     /// The rate observer's estimate of the angular acceleration the low level does not absorb,
     /// body frame, rad/s² (the unmodelled torque over the model's inertia).
     pub angular_disturbance_rad_s2: [f64; 3],
+    /// The rotors' estimated thrust efficiencies (1 healthy), rotors 1 to 6
+    /// ([`fahex_core::observer::RotorEfficiency`]).
+    pub rotor_efficiency: [f64; 6],
 }
 
 /// Something that happened.
@@ -430,6 +433,7 @@ mod tests {
             }),
             disturbance_mps2: [0.1, -0.2, -0.9],
             angular_disturbance_rad_s2: [2.0, -1.0, 0.5],
+            rotor_efficiency: [1.0, 0.9, 1.0, 1.0, 0.7, 1.0],
         })
     }
 

@@ -209,6 +209,12 @@ fn disturbed_scenario_holds_through_the_gust_and_the_weak_rotor() {
     };
     let sil = fly(load(), FirmwareConfig::default(), 40.0);
     let (steady, gust, rotor, after, tilt) = figures("disturbed.toml", &sil);
+    // Its rotor 2 at 70 %, read among thrust-coefficient errors of −4 % to +5 %, wind,
+    // turbulence and battery sag.
+    let eff = sil.fl.rotor_efficiency();
+    eprintln!("disturbed.toml: estimated rotor efficiencies at the end {eff:.3?}");
+    let weakest = (0..6).min_by(|a, b| eff[*a].total_cmp(&eff[*b])).unwrap();
+    assert_eq!(weakest, 1, "{eff:?}");
     // The only failsafe is the fallback through the 0.3 s mocap dropout at 20 s.
     for (t, e) in failsafe_events(&sil) {
         assert!(
@@ -394,4 +400,32 @@ fn a_rotor_stuck_at_full_thrust_disarms_soon_after_the_tilt_limit() {
         .texts
         .iter()
         .any(|(_, t)| t.contains("tilt beyond limit")));
+}
+
+#[test]
+fn a_weak_rotor_is_named_by_its_estimated_efficiency() {
+    // The seed's hover with rotor 3 dropping to 70 % at 8 s, nothing else mismatched.
+    let mut sc = seed_scenario();
+    sc.operator.reference.truncate(1);
+    sc.rotor_failures = vec![RotorFailure {
+        rotor: 3,
+        at_s: 8.0,
+        efficiency: 0.7,
+        stuck_full: false,
+    }];
+    let controller = build_controller(&FirmwareConfig::default()).unwrap();
+    let mut sil = Sil::new(sc, FirmwareConfig::default(), controller);
+    sil.run_for(7.9);
+    let before = sil.fl.rotor_efficiency();
+    sil.run_for(6.1);
+    let after = sil.fl.rotor_efficiency();
+    eprintln!("rotor efficiencies before the loss {before:.3?}, 6 s after rotor 3 drops to 70 % {after:.3?}");
+    assert!(failsafe_events(&sil).is_empty());
+    for (i, (b, a)) in before.iter().zip(after).enumerate() {
+        assert!((b - 1.0).abs() < 0.1, "rotor {} before: {b}", i + 1);
+        let want = if i == 2 { 0.7 } else { 1.0 };
+        assert!((a - want).abs() < 0.1, "rotor {}: {a} vs {want}", i + 1);
+    }
+    let hover = Vector3::new(0.0, 0.0, 0.8);
+    assert!(offset(&sil, 13.0, 14.0, hover) < 0.02);
 }

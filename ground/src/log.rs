@@ -361,7 +361,7 @@ fn write_text(s: &LogSummary, out: &mut dyn Write) -> std::io::Result<()> {
 }
 
 /// The CSV columns, in order.
-pub const CSV_COLUMNS: [&str; 48] = [
+pub const CSV_COLUMNS: [&str; 54] = [
     "t_s",
     "mode",
     "px_m",
@@ -410,6 +410,12 @@ pub const CSV_COLUMNS: [&str; 48] = [
     "ext_ang_accel_x_radps2",
     "ext_ang_accel_y_radps2",
     "ext_ang_accel_z_radps2",
+    "eff_1",
+    "eff_2",
+    "eff_3",
+    "eff_4",
+    "eff_5",
+    "eff_6",
 ];
 
 /// Writes one row per control period (frames as logged: world z up, body x forward, z up; numbers in
@@ -447,6 +453,7 @@ pub fn write_csv(periods: &[PeriodRecord], out: &mut dyn Write) -> std::io::Resu
             p.disturbance_mps2
                 .iter()
                 .chain(&p.angular_disturbance_rad_s2)
+                .chain(&p.rotor_efficiency)
                 .map(|x| x.to_string()),
         );
         writeln!(out, "{}", row.join(","))?;

@@ -66,6 +66,7 @@ fn period(k: usize) -> PeriodRecord {
         }),
         disturbance_mps2: std::array::from_fn(|j| 0.5 * v(k, 60 + j)),
         angular_disturbance_rad_s2: std::array::from_fn(|j| 3.0 * v(k, 70 + j)),
+        rotor_efficiency: std::array::from_fn(|j| 1.0 + 0.1 * v(k, 80 + j)),
     }
 }
 
@@ -160,7 +161,7 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         m => panic!("unexpected mode {m:?}"),
     };
     assert_eq!(col("mode"), mode);
-    let groups: [(&[&str], &[f64]); 11] = [
+    let groups: [(&[&str], &[f64]); 12] = [
         (&["px_m", "py_m", "pz_m"], &p.position_m),
         (&["qw", "qx", "qy", "qz"], &p.attitude),
         (
@@ -202,6 +203,10 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
                 "ext_ang_accel_z_radps2",
             ],
             &p.angular_disturbance_rad_s2,
+        ),
+        (
+            &["eff_1", "eff_2", "eff_3", "eff_4", "eff_5", "eff_6"],
+            &p.rotor_efficiency,
         ),
     ];
     for (names, values) in groups {
@@ -277,7 +282,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
         })
         .collect();
     let (head, rows) = parse_csv(&csv);
-    assert_eq!(head.len(), 48);
+    assert_eq!(head.len(), 54);
     assert_eq!(rows.len(), periods.len());
     for (row, p) in rows.iter().zip(&periods) {
         check_row(&head, row, p);

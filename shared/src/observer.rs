@@ -35,7 +35,9 @@
 //! [`ForceObserver::fault`] is raised until the next reset. Non-finite or out-of-order inputs
 //! are rejected and counted and leave the state unchanged.
 
-use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, Matrix6, Vector2, Vector3, Vector6};
+
+use crate::alloc::Allocator;
 
 /// How far the prediction must be above a resting vehicle before the take-off ramp runs, m
 /// (the rotors' lag behind the command at spin-up stays below it).
@@ -592,6 +594,11 @@ impl RateObserver {
         }
     }
 
+    /// The replayed low-level integrator `I` (rad) and its gain `k_i` (1/s²).
+    pub fn integrator(&self) -> (Vector3<f64>, f64) {
+        (self.integral, self.ki)
+    }
+
     /// Whether [`Self::feedforward_accel`] is to be taken off the rate commands
     /// ([`ObserverConfig::angular_feedforward`]).
     pub fn feedforward(&self) -> bool {
@@ -662,6 +669,84 @@ impl RateObserver {
         } else {
             d
         };
+        Ok(())
+    }
+}
+
+/// Per-rotor thrust efficiency: the fraction of its commanded thrust each rotor would have to
+/// give for the estimated unmodelled wrench to come from the rotors alone.
+///
+/// With the commanded body wrench `w` (the force sent to the low level and the torque its rate
+/// loop asks for) the rotors are commanded `f = B⁻¹w`; rotors at efficiencies `η` produce
+/// `B diag(f) η`, so the unmodelled wrench `Δw` (body, `[m Rᵀ d; 𝓘 d_α]`) gives
+/// `η_i = 1 + (B⁻¹Δw)_i / f_i`, low-passed over `time_constant_s`. A weak rotor shows as its
+/// own efficiency; a mass error shows on all six alike, and wind or a centre-of-mass offset are
+/// read as the efficiencies that would explain them, so the figure is a diagnosis, not a
+/// measurement. Rotors commanded below `min_thrust_n` keep their last value. Each estimate is
+/// kept within `[0, 2]`.
+#[derive(Debug, Clone)]
+pub struct RotorEfficiency {
+    b_inv: Matrix6<f64>,
+    tau_s: f64,
+    min_thrust_n: f64,
+    last_t: Option<f64>,
+    eta: [f64; 6],
+}
+
+impl RotorEfficiency {
+    /// For the vehicle of `alloc`, low-passed over `time_constant_s` (s, positive; 0.5 when
+    /// not), ignoring rotors commanded below `min_thrust_n` (N).
+    pub fn new(alloc: &Allocator, time_constant_s: f64, min_thrust_n: f64) -> Self {
+        Self {
+            b_inv: *alloc.inverse(),
+            tau_s: if time_constant_s.is_finite() && time_constant_s > 0.0 {
+                time_constant_s
+            } else {
+                0.5
+            },
+            min_thrust_n: min_thrust_n.max(0.0),
+            last_t: None,
+            eta: [1.0; 6],
+        }
+    }
+
+    /// Back to all rotors healthy.
+    pub fn reset(&mut self) {
+        self.last_t = None;
+        self.eta = [1.0; 6];
+    }
+
+    /// The estimated efficiencies (1 healthy, 0 no thrust), rotors 1 to 6.
+    pub fn efficiency(&self) -> [f64; 6] {
+        self.eta
+    }
+
+    /// One estimate at `t_s` from the commanded wrench `commanded` and the unmodelled wrench
+    /// `residual` (both body frame `[f; τ]`, N and N·m).
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        commanded: &Vector6<f64>,
+        residual: &Vector6<f64>,
+    ) -> Result<(), ObserverReject> {
+        let finite = |v: &Vector6<f64>| v.iter().all(|x| x.is_finite());
+        if !t_s.is_finite() || !finite(commanded) || !finite(residual) {
+            return Err(ObserverReject::NonFinite);
+        }
+        let a = match self.last_t {
+            Some(t0) if t_s <= t0 => return Err(ObserverReject::OutOfOrder),
+            Some(t0) => 1.0 - libm::exp(-(t_s - t0) / self.tau_s),
+            None => 1.0,
+        };
+        self.last_t = Some(t_s);
+        let f = self.b_inv * commanded;
+        let df = self.b_inv * residual;
+        for i in 0..6 {
+            if f[i] >= self.min_thrust_n && f[i] > 0.0 {
+                let raw = (1.0 + df[i] / f[i]).clamp(0.0, 2.0);
+                self.eta[i] += (raw - self.eta[i]) * a;
+            }
+        }
         Ok(())
     }
 }
@@ -1041,5 +1126,47 @@ mod tests {
             // The replayed integrator differs from the plant's by its coarser steps only.
             assert!(worst < 0.05 * (1.0 + d_true.norm()), "{worst} for {d_true}");
         }
+    }
+
+    /// A rotor at 70 % on the Table 3.2 vehicle: the wrench it leaves missing at hover gives its
+    /// efficiency back, the others stay at 1; a mass error shows on all six alike.
+    #[test]
+    fn a_weak_rotor_shows_as_its_efficiency() {
+        use crate::model::{Structure, Vehicle};
+        let v = Vehicle::table_3_2();
+        let s = Structure::sctr(&v, 0.0, 0.4234).unwrap();
+        let alloc = Allocator::new(&s).unwrap();
+        let hover = Vector6::new(0.0, 0.0, v.mass * v.gravity, 0.0, 0.0, 0.0);
+        let f = alloc.unconstrained(&hover).unwrap();
+        let mut eta_true = [1.0; 6];
+        eta_true[2] = 0.7;
+        let produced: [f64; 6] = core::array::from_fn(|i| f[i] * eta_true[i]);
+        let residual = alloc.wrench(&produced) - hover;
+        let mut e = RotorEfficiency::new(&alloc, 0.5, 0.05);
+        for k in 0..500 {
+            e.update(k as f64 * 0.01, &hover, &residual).unwrap();
+        }
+        for (i, (got, want)) in e.efficiency().iter().zip(eta_true).enumerate() {
+            assert!(
+                (got - want).abs() < 1e-6,
+                "rotor {}: {got} vs {want}",
+                i + 1
+            );
+        }
+        // 10 % more mass than the model: the same thrust falls short by the weight's tenth.
+        e.reset();
+        let short = Vector6::new(0.0, 0.0, -0.1 * v.mass * v.gravity, 0.0, 0.0, 0.0);
+        for k in 0..500 {
+            e.update(k as f64 * 0.01, &hover, &short).unwrap();
+        }
+        assert!(
+            e.efficiency().iter().all(|x| (x - 0.9).abs() < 1e-6),
+            "{:?}",
+            e.efficiency()
+        );
+        assert_eq!(
+            e.update(1.0, &hover, &Vector6::repeat(f64::NAN)),
+            Err(ObserverReject::NonFinite)
+        );
     }
 }
