@@ -1,28 +1,14 @@
 //! `ground optimize`, `ground export px4` and `ground plot` run as real processes, chained the
 //! way a designer uses them.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::{ground, ok};
 use serde_json::Value;
-
-fn ground(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .expect("run ground")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "status {:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout.clone()).unwrap()
-}
 
 fn temp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fahex-ground-{}-{name}", std::process::id()));

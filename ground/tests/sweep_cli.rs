@@ -2,27 +2,13 @@
 //! resuming, refusing another study's results, naming missing and failed jobs, bad input.
 //! Each study is tiny (horizon 5, 3 particles, 1 iteration, 4 polish designs).
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
+use common::{ground, ok, FOUR_JOB_STUDY};
 use serde_json::Value;
-
-fn ground(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .expect("run ground")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "status {:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout.clone()).unwrap()
-}
 
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
@@ -40,18 +26,7 @@ fn s(p: &Path) -> &str {
 }
 
 /// A 4-job study: two classes × two seeds.
-const STUDY: &str = r#"
-vehicle = ["table-3.2"]
-class = ["pctr", "sctr"]
-task = ["lift"]
-n = 5
-t = 1.0
-particles = 3
-iterations = 1
-seeds = [1, 2]
-fail_safe = [false]
-polish_evaluations = 4
-"#;
+const STUDY: &str = FOUR_JOB_STUDY;
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);

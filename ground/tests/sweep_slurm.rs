@@ -6,22 +6,13 @@
 //! Needs root and Debian's `slurmctld`, `slurmd` and `munge`. Without them the test is skipped
 //! with a message, unless `FAHEX_REQUIRE_SLURM=1` (as in CI), when it fails.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-const STUDY: &str = r#"
-vehicle = ["table-3.2"]
-class = ["pctr", "sctr"]
-task = ["lift"]
-n = 5
-t = 1.0
-particles = 3
-iterations = 1
-seeds = [1, 2]
-fail_safe = [false]
-polish_evaluations = 4
-"#;
+use common::{ground, FOUR_JOB_STUDY};
 
 /// Longest wait for one submission to finish.
 const TIMEOUT: Duration = Duration::from_secs(300);
@@ -134,21 +125,8 @@ impl Drop for Cluster {
     }
 }
 
-fn ground(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .expect("run ground")
-}
-
 fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "status {:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
+    common::ok(&out)
 }
 
 /// Submits the study with its `submit.sh` and waits for the merge job; the job ids.
@@ -218,7 +196,7 @@ fn a_slurm_job_array_gives_the_local_runs_summary() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let spec = dir.join("study.toml");
-    std::fs::write(&spec, STUDY).unwrap();
+    std::fs::write(&spec, FOUR_JOB_STUDY).unwrap();
     let spec_s = spec.to_str().unwrap();
 
     let local = dir.join("local");
