@@ -277,13 +277,16 @@ impl Scenario {
         if pl.com_offset_m.iter().any(|x| x.abs() > 0.5) {
             return bad("plant.com_offset_m".into(), "must be within ±0.5 m");
         }
-        if pl.inertia_error.iter().any(|e| *e <= -1.0) {
-            return bad("plant.inertia_error".into(), "must be greater than -1");
+        if pl.inertia_error.iter().any(|e| *e <= -1.0 || *e > 10.0) {
+            return bad("plant.inertia_error".into(), "must be in (-1, 10]");
+        }
+        if pl.drag_error.iter().any(|e| e.abs() > 2.0) {
+            return bad("plant.drag_error".into(), "must be within ±2");
         }
         let mut last_end = f64::NEG_INFINITY;
         for (i, p) in self.payloads.iter().enumerate() {
-            if !(p.mass_kg.is_finite() && p.mass_kg > 0.0) {
-                return bad(format!("payloads[{i}].mass_kg"), "must be positive");
+            if !(p.mass_kg.is_finite() && p.mass_kg > 0.0 && p.mass_kg <= 100.0) {
+                return bad(format!("payloads[{i}].mass_kg"), "must be in (0, 100] kg");
             }
             if !(p.attach_s.is_finite() && p.attach_s >= last_end) {
                 return bad(
@@ -416,6 +419,22 @@ impl Disturbances {
 
 #[cfg(test)]
 mod tests {
+    /// Every scenario shipped in `scenarios/` loads and validates, and builds a simulation.
+    #[test]
+    fn the_shipped_scenarios_load() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let sc = Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                crate::sim::Sim::new(sc).unwrap();
+                n += 1;
+            }
+        }
+        assert!(n >= 3, "{n} scenarios");
+    }
+
     use super::*;
 
     #[test]
@@ -520,6 +539,38 @@ mod tests {
                     .into(),
                 "faults[0].rate_hz",
                 "(0, 1000]",
+            ),
+            (
+                "[plant]\ncom_offset_m = [0.0, 0.7, 0.0]\n".into(),
+                "plant.com_offset_m",
+                "±0.5 m",
+            ),
+            (
+                "[plant]\ndrag_error = [0.0, 0.0, 3.0, 0.0, 0.0, 0.0]\n".into(),
+                "plant.drag_error",
+                "±2",
+            ),
+            (
+                "[plant]\ninertia_error = [-1.0, 0.0, 0.0]\n".into(),
+                "plant.inertia_error",
+                "(-1, 10]",
+            ),
+            (
+                "[[payloads]]\nattach_s = 1.0\nmass_kg = 0.0\n".into(),
+                "payloads[0].mass_kg",
+                "(0, 100]",
+            ),
+            (
+                "[[payloads]]\nattach_s = 2.0\ndetach_s = 1.0\nmass_kg = 0.1\n".into(),
+                "payloads[0].detach_s",
+                "after attach_s",
+            ),
+            (
+                "[[payloads]]\nattach_s = 1.0\ndetach_s = 3.0\nmass_kg = 0.1\n\
+                 [[payloads]]\nattach_s = 2.0\nmass_kg = 0.1\n"
+                    .into(),
+                "payloads[1].attach_s",
+                "previous payload",
             ),
         ];
         for (text, field, reason) in cases {
