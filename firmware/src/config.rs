@@ -246,7 +246,7 @@ impl From<ActionName> for Action {
     }
 }
 
-/// Failsafe timeouts and actions (DESIGN.md "Safety behaviour").
+/// Failsafe timeouts and actions (docs/design.md, "Safety behaviour").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FailsafeSection {
@@ -295,7 +295,7 @@ impl Default for FailsafeSection {
 pub struct FallbackConfig {
     /// Ratio μ of the input weight.
     pub mu: f64,
-    /// Diagonal of `(ΓΓᵀ)^½` at the special point (DESIGN.md gives diag(2.0, 2.0, 2.667,
+    /// Diagonal of `(ΓΓᵀ)^½` at the special point (docs/design.md gives diag(2.0, 2.0, 2.667,
     /// 60.35, 60.35, 36.77) for the Table 3.2 optimum); none: computed from the structure,
     /// which must then decouple at its special point (SCTR, PCTR).
     #[serde(default, skip_serializing_if = "Option::is_none")]

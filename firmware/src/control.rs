@@ -1,5 +1,5 @@
 //! Controllers the flight loop can run, and the shaping of their output into the low-level
-//! setpoint (DESIGN.md "Interfaces": body rates and body force).
+//! setpoint (docs/design.md, "Interfaces": body rates and body force).
 //!
 //! A [`Controller`] maps the estimated pose and twist plus the reference pose to the physical
 //! control acceleration `u = [u_tr; u_rot]` of (2.5) in the body frame: `V̇ = u + [Rᵀ(0,0,−G); 0]`,

@@ -872,7 +872,7 @@ impl<C: Controller> FlightLoop<C> {
         arm_requested: &mut bool,
         out: &mut Outputs,
     ) -> bool {
-        // Non-finite and non-unit samples make the inputs invalid (DESIGN.md); out-of-order
+        // Non-finite and non-unit samples make the inputs invalid (docs/design.md); out-of-order
         // and absurd ones are dropped and counted, and a stream of them ends in the timeout.
         let bad = |r: Result<(), Rejected>| {
             matches!(r, Err(Rejected::NonFinite | Rejected::NonUnitQuaternion))

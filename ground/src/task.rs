@@ -50,7 +50,7 @@ impl InitialState {
         }
     }
 
-    /// The NMPC state `(ψ⊙, V⊙)` for sampling period `period_s` (DESIGN.md: `ψ⊙ = Cay⁻¹(g)∨`,
+    /// The NMPC state `(ψ⊙, V⊙)` for sampling period `period_s` (docs/design.md: `ψ⊙ = Cay⁻¹(g)∨`,
     /// `V⊙ = Cay⁻¹(exp(V̂T))∨/T`).
     pub fn nmpc_state(&self, period_s: f64) -> Result<State, NmpcError> {
         state_from_pose(&self.attitude, &self.position, &self.twist, period_s)

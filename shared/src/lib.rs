@@ -1,6 +1,6 @@
 //! fahex-core: the `no_std`, heap-free core of fahex.
 //!
-//! Conventions (see the design notes):
+//! Conventions (docs/design.md in the repository):
 //! - world frame z-up (x north, y west, z up), body frame at the centre of mass with z along
 //!   the thrust of an untilted rotor;
 //! - six-vectors are ordered `[linear; angular]`: twist `V = [v; ω]`, wrench `[f; τ]`,

@@ -1,5 +1,5 @@
 //! Conversion between MAVLink messages and the flight loop's typed inputs and outputs. This is
-//! the only place where NED/FRD appear (DESIGN.md "Conventions"): positions `p_ned = (x, −y, −z)`,
+//! the only place where NED/FRD appear (docs/design.md, "Conventions"): positions `p_ned = (x, −y, −z)`,
 //! body vectors `(x, −y, −z)`, quaternions `(w, x, −y, −z)`, yaw `ψ_ned = −ψ`.
 
 use fahex_core::failsafe::Mode;

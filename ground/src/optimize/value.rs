@@ -1,5 +1,5 @@
 //! The value of a design (section 5.3): the mean over a task's initial states of the NMPC's
-//! converged open-loop optimal cost, with the energy cost of DESIGN.md ("Section 5.3"):
+//! converged open-loop optimal cost, with the energy cost of docs/design.md ("Section 5.3"):
 //! `J = ½ Σ_{k=1..N} (‖ψ⊙_k‖² + ‖V⊙_k‖² + ‖u⊙_{k−1}‖²_M)`, `M = μ(ΓΓᵀ)⁻¹` with Γ (3.6) at
 //! the centre of mass, on the raw Cayley input, inputs unconstrained, each solve cold-started
 //! from the hover input `u_term⊙`.

@@ -1,4 +1,4 @@
-//! Cayley twist and Cayley acceleration maps (DESIGN.md "Cayley twist", "Cayley acceleration")
+//! Cayley twist and Cayley acceleration maps (docs/design.md, "Cayley twist", "Cayley acceleration")
 //! with their inverses and Jacobians.
 //!
 //! For a body twist `V = [v; ω]` (m/s, rad/s) held over a period `T` (s), the Cayley twist is
@@ -471,7 +471,7 @@ pub fn physical_twist(vc: &Vector6<f64>, t: f64) -> Vector6<f64> {
     }
 }
 
-/// The Cayley acceleration matrix `J(V) = ∂V⊙/∂V` at the physical twist `v` (DESIGN.md
+/// The Cayley acceleration matrix `J(V) = ∂V⊙/∂V` at the physical twist `v` (docs/design.md
 /// "Cayley acceleration"; blocks (5.11), (5.12) at `ωT`). Errors as [`TwistMap::from_physical`].
 pub fn cayley_accel_matrix(v: &Vector6<f64>, t: f64) -> Result<Matrix6<f64>, LieError> {
     Ok(TwistMap::from_physical(v, t)?.accel_matrix())

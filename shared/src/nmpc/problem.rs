@@ -89,7 +89,7 @@ pub enum InputCost {
 /// NMPC problem data: period, gravity, weights, input bounds and the reference attitude.
 ///
 /// The controlled state is the error pose `g_ref⁻¹g` in Cayley parameters and the Cayley body
-/// twist; gravity enters through the world attitude `R_ref·R(η⊙)` (DESIGN.md).
+/// twist; gravity enters through the world attitude `R_ref·R(η⊙)` (docs/design.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Problem {
     pub(crate) period: f64,
