@@ -1,0 +1,190 @@
+//! The flight loop's typed messages: its inputs, what it sends to the low level and the ground
+//! stations, and the clock it times the solve with.
+
+use crate::control::Setpoint;
+use crate::flightlog::Record;
+use crate::mav::frame::RxSnapshot;
+use crate::reference::ReferenceRequest;
+use fahex_core::failsafe::Mode;
+
+/// A MAVLink sender.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Peer {
+    pub system_id: u8,
+    pub component_id: u8,
+}
+
+/// One input, already checked for its link and converted to fahex frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Input {
+    /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m),
+    /// and the capture time stamped by the mocap system on its own clock (s), if any.
+    Mocap {
+        t_s: f64,
+        capture_s: Option<f64>,
+        q: [f64; 4],
+        p: [f64; 3],
+    },
+    /// The low-level controller's attitude estimate and gyro rates (body, rad/s).
+    LowLevelAttitude {
+        t_s: f64,
+        q: [f64; 4],
+        omega: [f64; 3],
+    },
+    /// The low-level controller's accelerometer: specific force (body, m/s²; reads `+G` up
+    /// at rest).
+    LowLevelImu { t_s: f64, specific_force: [f64; 3] },
+    /// The low-level controller's heartbeat.
+    LowLevelHeartbeat { t_s: f64, armed: bool },
+    /// Any other valid frame from the low-level controller (proves the link).
+    LowLevelAlive { t_s: f64 },
+    /// A ground station's reference.
+    Reference {
+        from: Peer,
+        request: ReferenceRequest,
+    },
+    /// A ground station's arm (`true`) or disarm request.
+    ArmDisarm { from: Peer, arm: bool },
+    /// A command this firmware does not implement (answered as unsupported).
+    UnsupportedCommand { from: Peer, command: u32 },
+}
+
+/// A message for the low-level controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LowLevelMsg {
+    Heartbeat {
+        active: bool,
+    },
+    /// Body rate and body force (body frame).
+    Setpoint(Setpoint),
+    /// Arm (`true`) or disarm.
+    Arm(bool),
+}
+
+/// STATUSTEXT severity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    Critical,
+    Warning,
+    Info,
+}
+
+/// Result of a command, for COMMAND_ACK.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AckResult {
+    Accepted,
+    TemporarilyRejected,
+    Unsupported,
+}
+
+/// The command id of MAV_CMD_COMPONENT_ARM_DISARM.
+pub const CMD_ARM_DISARM: u32 = 400;
+
+/// A message for the ground stations.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GcsMsg {
+    Heartbeat {
+        mode: Mode,
+    },
+    /// Attitude `(w, x, y, z)` body → world and body rates.
+    Attitude {
+        t_s: f64,
+        q: [f64; 4],
+        omega: [f64; 3],
+    },
+    /// World position and velocity (z up).
+    Position {
+        t_s: f64,
+        p: [f64; 3],
+        v: [f64; 3],
+    },
+    Named {
+        t_s: f64,
+        name: &'static str,
+        value: f32,
+    },
+    Status {
+        severity: Severity,
+        text: heapless::String<50>,
+    },
+    Ack {
+        to: Peer,
+        command: u32,
+        result: AckResult,
+    },
+}
+
+/// Everything one step produced. Reused across steps (cleared by `step`).
+#[derive(Debug, Default)]
+pub struct Outputs {
+    pub low_level: heapless::Vec<LowLevelMsg, 8>,
+    pub gcs: heapless::Vec<GcsMsg, 48>,
+    pub log: heapless::Vec<Record, 8>,
+    /// Messages that did not fit (never expected; counted).
+    pub dropped: u32,
+}
+
+impl Outputs {
+    pub fn clear(&mut self) {
+        self.low_level.clear();
+        self.gcs.clear();
+        self.log.clear();
+        self.dropped = 0;
+    }
+    pub(super) fn ll(&mut self, m: LowLevelMsg) {
+        if self.low_level.push(m).is_err() {
+            self.dropped += 1;
+        }
+    }
+    pub(super) fn gcs(&mut self, m: GcsMsg) {
+        if self.gcs.push(m).is_err() {
+            self.dropped += 1;
+        }
+    }
+    pub(super) fn log(&mut self, r: Record) {
+        if self.log.push(r).is_err() {
+            self.dropped += 1;
+        }
+    }
+    pub(super) fn status(&mut self, severity: Severity, text: &str) {
+        let mut s = heapless::String::new();
+        for c in text.chars() {
+            if s.push(c).is_err() {
+                break;
+            }
+        }
+        self.gcs(GcsMsg::Status { severity, text: s });
+    }
+    /// The setpoint sent to the low-level controller this step, if any.
+    pub fn setpoint(&self) -> Option<Setpoint> {
+        self.low_level.iter().find_map(|m| match m {
+            LowLevelMsg::Setpoint(s) => Some(*s),
+            _ => None,
+        })
+    }
+}
+
+/// What the real-time shell reports to the loop each step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ShellStatus {
+    /// The previous step ran past its deadline.
+    pub overrun: bool,
+    pub autopilot: RxSnapshot,
+    pub mocap: RxSnapshot,
+    pub gcs: RxSnapshot,
+}
+
+/// A clock for timing the solve (monotonic seconds).
+pub trait Clock {
+    fn now_s(&self) -> f64;
+}
+
+/// A clock that always reads the same time (solves take no time): for virtual-time tests.
+#[derive(Debug, Clone, Copy)]
+pub struct FrozenClock(pub f64);
+
+impl Clock for FrozenClock {
+    fn now_s(&self) -> f64 {
+        self.0
+    }
+}

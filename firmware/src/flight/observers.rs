@@ -1,0 +1,204 @@
+//! The flight loop's estimators of offset-free flight (docs/offset-free.md): feeding the force,
+//! accelerometer, rate and rotor-efficiency observers, and what their estimates change in the
+//! loop (the controllers' external acceleration, the rate feed-forward, the flip check's tilt,
+//! the telemetry).
+
+use fahex_core::estimator::Estimate;
+use fahex_core::failsafe::Mode;
+use fahex_core::observer::{ForceObserver, ObserverStatus, RateObserver};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
+
+use super::{FlightLoop, GcsMsg, Outputs};
+use crate::control::Controller;
+
+impl<C: Controller> FlightLoop<C> {
+    /// The force observer.
+    pub fn observer(&self) -> &ForceObserver {
+        &self.observer
+    }
+
+    /// The rate observer.
+    pub fn rate_observer(&self) -> &RateObserver {
+        &self.rate_observer
+    }
+
+    /// The rotors' estimated thrust efficiencies (1 healthy), rotors 1 to 6.
+    pub fn rotor_efficiency(&self) -> [f64; 6] {
+        self.rotor_eff.efficiency()
+    }
+
+    /// Feeds the rotor-efficiency estimate while airborne with a setpoint in force and fresh
+    /// gyro rates: the commanded wrench (the body force sent, the torque the low level's rate
+    /// loop asks for) against the unmodelled one (`[m Rᵀ d; 𝓘 d_α]`).
+    pub(super) fn estimate_rotor_efficiency(&mut self, now_s: f64) {
+        if self.observer.status() != ObserverStatus::Tracking {
+            return;
+        }
+        let (Some(sp_rate), Some(force), Some((t_w, w)), Some(r)) = (
+            self.rate_cmd,
+            self.predictor.latest_command(),
+            self.ll_rates,
+            self.attitude_now(),
+        ) else {
+            return;
+        };
+        if now_s - t_w > self.p.rates_timeout_s {
+            return;
+        }
+        let j = &self.p.inertia;
+        let (integral, ki) = self.rate_observer.integrator();
+        let tau_s = self.p.rate_tau_s.max(1e-3);
+        let alpha = integral * ki + (sp_rate - w) / tau_s;
+        let tau = j * alpha + w.cross(&(j * w));
+        let m = self.p.shape.mass;
+        let fc = force * m;
+        let commanded = Vector6::new(fc.x, fc.y, fc.z, tau.x, tau.y, tau.z);
+        let df = r.transpose() * self.disturbance() * m;
+        let dt = j * self.rate_observer.accel();
+        let residual = Vector6::new(df.x, df.y, df.z, dt.x, dt.y, dt.z);
+        let _ = self.rotor_eff.update(now_s, &commanded, &residual);
+    }
+
+    /// The control acceleration `accel` (net, as the controllers plan it) with the angular
+    /// feed-forward `f` ([`RateObserver::feedforward_accel`]) taken off, for a setpoint shaped
+    /// over `t_hold_s`: the rate loop (time constant `τ`) holds `−f` with a steady rate offset
+    /// `−f τ`, so `u_rot` loses `f τ / t_hold` (not `f`, which the shaping would scale by
+    /// `t_hold / τ`).
+    pub(super) fn compensated(&self, accel: &Vector6<f64>, t_hold_s: f64) -> Vector6<f64> {
+        if !self.rate_observer.feedforward() || t_hold_s.is_nan() || t_hold_s <= 0.0 {
+            return *accel;
+        }
+        let scale = if self.p.rate_tau_s > 0.0 {
+            self.p.rate_tau_s / t_hold_s
+        } else {
+            1.0
+        };
+        let d = self.rate_observer.feedforward_accel() * scale;
+        accel - Vector6::new(0.0, 0.0, 0.0, d.x, d.y, d.z)
+    }
+
+    /// The external acceleration the controllers are given now (world, m/s²): the observer's
+    /// estimate plus, while airborne with a fresh accelerometer, the accelerometer's term
+    /// ([`ImuForce`]), bounded by `observer.max_accel_mps2`; zero after the observer's fault.
+    pub fn disturbance(&self) -> Vector3<f64> {
+        if self.observer.fault() {
+            return Vector3::zeros();
+        }
+        let mut d = self.observer.accel();
+        if self.imu_mode {
+            if let Some(r) = self.attitude_now() {
+                d += r * self.imu_force.value();
+            }
+        }
+        let lim = self.observer.config().max_accel_mps2;
+        let n = d.norm();
+        if n > lim {
+            d * (lim / n)
+        } else {
+            d
+        }
+    }
+
+    /// The attitude now: the low level's while fresh, else the last estimate's.
+    pub(super) fn attitude_now(&self) -> Option<nalgebra::Matrix3<f64>> {
+        match (self.ll_attitude, self.last_estimate) {
+            (Some((_, q)), _) => Some(q.to_rotation_matrix().into_inner()),
+            (None, Some(e)) => Some(e.pose.rot),
+            _ => None,
+        }
+    }
+
+    /// Switches the accelerometer term on while airborne with a fresh accelerometer, and off
+    /// otherwise, moving its value into or out of the mocap observer's estimate so that the
+    /// sum does not jump.
+    pub(super) fn update_imu_mode(&mut self, now_s: f64) {
+        let fresh = self
+            .imu_force
+            .last_time()
+            .is_some_and(|t| now_s - t <= self.p.rates_timeout_s);
+        let want = self.use_imu && fresh && self.observer.status() == ObserverStatus::Tracking;
+        if want == self.imu_mode {
+            return;
+        }
+        if let Some(r) = self.attitude_now() {
+            let part = r * self.imu_force.value();
+            self.observer.shift(&if want { -part } else { part });
+        }
+        self.observer.set_imu_mode(want);
+        self.imu_mode = want;
+    }
+
+    /// Feeds the force observer one accepted mocap sample, captured at `t_c` (local time),
+    /// with the mean commanded world acceleration since the previous one. Disarmed, the
+    /// estimate is held; the observer's own lift-off rule holds it on the ground after arming.
+    pub(super) fn observe(&mut self, t_c: f64, q: [f64; 4], p: [f64; 3]) {
+        self.observer
+            .set_frozen(self.failsafe.mode() == Mode::Disarmed);
+        let rot = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+            .to_rotation_matrix()
+            .into_inner();
+        // In accelerometer mode the input is the measured acceleration (the observer then
+        // estimates what the accelerometer misses, e.g. its bias), else the commanded one.
+        let measured = self
+            .observer_last_tc
+            .filter(|_| self.imu_mode)
+            .and_then(|t0| {
+                self.predictor
+                    .mean_measured(t0, t_c, self.p.rates_timeout_s)
+            });
+        let f = measured
+            .or_else(|| {
+                self.observer_last_tc
+                    .and_then(|t0| self.predictor.mean_command(t0, t_c))
+            })
+            .unwrap_or_else(Vector3::zeros);
+        let a_cmd = rot * f - Vector3::new(0.0, 0.0, self.p.gravity);
+        if self.observer.update(t_c, &Vector3::from(p), &a_cmd).is_ok() {
+            self.observer_last_tc = Some(t_c);
+        }
+    }
+
+    /// Tilt of the body (angle between body z and world z), rad: from the low-level's attitude
+    /// while it is fresh (it has no mocap latency), else from the estimate; `None` when
+    /// neither is known.
+    pub(super) fn tilt(&self, now_s: f64, estimate: Option<&Estimate>) -> Option<f64> {
+        let rot = match (self.ll_attitude, estimate) {
+            (Some((t, q)), _) if now_s - t <= self.p.rates_timeout_s => {
+                q.to_rotation_matrix().into_inner()
+            }
+            (_, Some(e)) => e.pose.rot,
+            _ => return None,
+        };
+        Some(rot[(2, 2)].clamp(-1.0, 1.0).acos())
+    }
+
+    /// The observers' estimates as NAMED_VALUE_FLOAT: `ext_f_n`, `ext_f_e`, `ext_f_d`, the
+    /// external force in N (the model's mass times the estimate, NED like the rest of the
+    /// link); `ext_t_x`, `ext_t_y`, `ext_t_z`, the torque the low level does not absorb in
+    /// N·m (the model's inertia times the angular estimate, FRD); and `mass_est`, the mass in
+    /// kg that would explain the vertical force at hover.
+    pub(super) fn publish_observer(&self, now_s: f64, out: &mut Outputs) {
+        let d = self.disturbance();
+        let m = self.p.shape.mass;
+        let g = self.p.gravity;
+        let mass = fahex_core::observer::equivalent_mass(m, g, d.z).unwrap_or(f64::NAN);
+        let tau = self.p.inertia * self.rate_observer.accel();
+        for (name, value) in [
+            ("ext_f_n", m * d.x),
+            ("ext_f_e", -m * d.y),
+            ("ext_f_d", -m * d.z),
+            ("ext_t_x", tau.x),
+            ("ext_t_y", -tau.y),
+            ("ext_t_z", -tau.z),
+            ("mass_est", mass),
+        ] {
+            if value.is_finite() {
+                out.gcs(GcsMsg::Named {
+                    t_s: now_s,
+                    name,
+                    value: crate::mav::codec::wire_f32(value),
+                });
+            }
+        }
+    }
+}
