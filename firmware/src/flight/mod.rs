@@ -95,8 +95,6 @@ pub struct FlightLoop<C: Controller> {
     rate_observer: RateObserver,
     /// The body rate last commanded (in force until the next setpoint), rad/s.
     rate_cmd: Option<Vector3<f64>>,
-    /// Altitude at arming (the floor), m.
-    ground_z: Option<f64>,
     /// The accelerometer's part of the force estimate.
     imu_force: ImuForce,
     /// Whether that part is in use (fresh accelerometer, airborne).
@@ -184,7 +182,6 @@ impl<C: Controller> FlightLoop<C> {
                 cfg.controller.rate_integral_limit_rad,
             ),
             rate_cmd: None,
-            ground_z: None,
             imu_force: ImuForce::new(&cfg.observer),
             imu_mode: false,
             rotor_eff: {
@@ -676,7 +673,6 @@ impl<C: Controller> FlightLoop<C> {
                 self.controller.reset();
                 self.fallback.reset();
                 let ground = self.last_estimate.map(|e| e.pose.pos.z);
-                self.ground_z = ground;
                 self.observer.reset(ground);
                 self.rate_observer.reset();
                 self.imu_force.reset();
