@@ -3,8 +3,8 @@
 //! mapped back to the physical acceleration by the inverse of (5.11), (5.12).
 
 use fahex_core::nmpc::{
-    command, state_from_pose, NmpcError, Problem, Settings, ShiftFill, SolveStatus, Workspace,
-    SPREAD_SOLVES,
+    command, state_from_pose, ModelStore, NmpcError, Problem, ReferenceOnly, Settings, ShiftFill,
+    SolveStatus, TimeVarying, Workspace, SPREAD_SOLVES,
 };
 use nalgebra::{Matrix3, Matrix6, Vector6};
 
@@ -17,13 +17,14 @@ use crate::control::{
 /// L-BFGS memory of the firmware's solver.
 pub const LBFGS_MEMORY: usize = 6;
 
-/// The NMPC with horizon `N` (and L-BFGS memory `M`).
-pub struct NmpcController<const N: usize, const M: usize> {
+/// The NMPC with horizon `N`, L-BFGS memory `M` and the workspace's model storage `S`
+/// ([`ReferenceOnly`] for the flight solver, [`TimeVarying`] for the Newton ones).
+pub struct NmpcController<const N: usize, const M: usize, S: ModelStore<N> = ReferenceOnly> {
     base: Problem,
     problem: Problem,
     r_ref: Matrix3<f64>,
     settings: Settings,
-    workspace: Box<Workspace<N, M>>,
+    workspace: Box<Workspace<N, M, S>>,
     warm: bool,
     period_s: f64,
 }
@@ -32,9 +33,13 @@ fn diag(d: &[f64; 6]) -> Matrix6<f64> {
     Matrix6::from_diagonal(&Vector6::from_row_slice(d))
 }
 
-impl<const N: usize, const M: usize> NmpcController<N, M> {
-    /// From the controller section and gravity (m/s²).
+impl<const N: usize, const M: usize, S: ModelStore<N>> NmpcController<N, M, S> {
+    /// From the controller section and gravity (m/s²). A Newton solver needs the
+    /// [`TimeVarying`] storage.
     pub fn new(c: &ControllerConfig, gravity: f64) -> Result<Self, NmpcError> {
+        if c.solver != SolverKind::Lbfgs && !S::RELINEARIZES {
+            return Err(NmpcError::NeedsNewtonWorkspace);
+        }
         let base = Problem::new(
             c.period_s,
             gravity,
@@ -69,12 +74,12 @@ impl<const N: usize, const M: usize> NmpcController<N, M> {
     }
 
     /// The workspace (inputs and predictions of the last solve).
-    pub fn workspace(&self) -> &Workspace<N, M> {
+    pub fn workspace(&self) -> &Workspace<N, M, S> {
         &self.workspace
     }
 }
 
-impl<const N: usize, const M: usize> Controller for NmpcController<N, M> {
+impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcController<N, M, S> {
     fn compute(
         &mut self,
         state: &ControlState,
@@ -156,13 +161,26 @@ pub fn build_controller(
     let g = cfg.vehicle.gravity_m_s2;
     let err =
         |e: NmpcError| ConfigError::new("controller", format!("the NMPC cannot be built: {e}"));
+    // The flight solver's workspace holds the reference model only; the Newton solvers' also
+    // the relinearised ones.
+    macro_rules! nmpc {
+        ($n:literal) => {
+            if c.solver == SolverKind::Lbfgs {
+                Box::new(NmpcController::<$n, LBFGS_MEMORY>::new(c, g).map_err(err)?)
+            } else {
+                Box::new(
+                    NmpcController::<$n, LBFGS_MEMORY, TimeVarying<$n>>::new(c, g).map_err(err)?,
+                )
+            }
+        };
+    }
     Ok(match c.kind {
         ControllerKind::Analytic => Box::new(AnalyticController::from_config(cfg, c.period_s)?),
         ControllerKind::Nmpc => match c.horizon {
-            10 => Box::new(NmpcController::<10, LBFGS_MEMORY>::new(c, g).map_err(err)?),
-            20 => Box::new(NmpcController::<20, LBFGS_MEMORY>::new(c, g).map_err(err)?),
-            30 => Box::new(NmpcController::<30, LBFGS_MEMORY>::new(c, g).map_err(err)?),
-            40 => Box::new(NmpcController::<40, LBFGS_MEMORY>::new(c, g).map_err(err)?),
+            10 => nmpc!(10),
+            20 => nmpc!(20),
+            30 => nmpc!(30),
+            40 => nmpc!(40),
             _ => {
                 return Err(ConfigError::new(
                     "controller.horizon",
@@ -246,7 +264,9 @@ mod tests {
                 cfg.controller.input_lower = [f64::NEG_INFINITY; 6];
                 cfg.controller.input_upper = [f64::INFINITY; 6];
             }
-            let mut c = NmpcController::<20, LBFGS_MEMORY>::new(&cfg.controller, 9.8).unwrap();
+            let mut c =
+                NmpcController::<20, LBFGS_MEMORY, TimeVarying<20>>::new(&cfg.controller, 9.8)
+                    .unwrap();
             let period = cfg.controller.period_s;
             let mut pose = Se3::new(rot_z(0.4), Vector3::new(0.0, 2.0, 0.8));
             let mut twist = Vector6::zeros();

@@ -13,7 +13,7 @@ use std::io::Write;
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
-use fahex_core::nmpc::{Rollout, SensitivityScratch, Workspace};
+use fahex_core::nmpc::{NewtonWorkspace, Rollout, SensitivityScratch, Workspace};
 use fahex_core::Vector6;
 use serde_json::{json, Value};
 
@@ -281,12 +281,26 @@ pub fn run_table(
     Ok(rows)
 }
 
-/// `size_of::<Workspace<N, 8>>()` for the horizons of the table (bytes).
-pub fn workspace_sizes() -> [(usize, usize); 3] {
+/// `(N, size_of::<Workspace<N, 8>>(), size_of::<NewtonWorkspace<N, 8>>())` for the horizons
+/// of the table (bytes): the flight solver's workspace and the Newton solvers'.
+pub fn workspace_sizes() -> [(usize, usize, usize); 3] {
+    use core::mem::size_of;
     [
-        (10, core::mem::size_of::<Workspace<10, MEMORY>>()),
-        (20, core::mem::size_of::<Workspace<20, MEMORY>>()),
-        (40, core::mem::size_of::<Workspace<40, MEMORY>>()),
+        (
+            10,
+            size_of::<Workspace<10, MEMORY>>(),
+            size_of::<NewtonWorkspace<10, MEMORY>>(),
+        ),
+        (
+            20,
+            size_of::<Workspace<20, MEMORY>>(),
+            size_of::<NewtonWorkspace<20, MEMORY>>(),
+        ),
+        (
+            40,
+            size_of::<Workspace<40, MEMORY>>(),
+            size_of::<NewtonWorkspace<40, MEMORY>>(),
+        ),
     ]
 }
 
@@ -333,16 +347,23 @@ pub fn rows_json(rows: &[TableRow]) -> Value {
         .collect();
     let sizes: serde_json::Map<String, Value> = workspace_sizes()
         .iter()
-        .map(|(n, bytes)| (format!("n{n}"), json!(bytes)))
+        .map(|(n, bytes, _)| (format!("n{n}"), json!(bytes)))
         .collect();
-    json!({ "rows": rows, "workspace_bytes": sizes })
+    let newton: serde_json::Map<String, Value> = workspace_sizes()
+        .iter()
+        .map(|(n, _, bytes)| (format!("n{n}"), json!(bytes)))
+        .collect();
+    json!({ "rows": rows, "workspace_bytes": sizes, "newton_workspace_bytes": newton })
 }
 
 /// The table as text: the seed's layout (min / median / max in ms) for both configurations,
 /// the seed's numbers, the ratio of the medians and the input-cost agreement.
 pub fn write_table(rows: &[TableRow], out: &mut dyn Write) -> std::io::Result<()> {
-    for (n, bytes) in workspace_sizes() {
-        writeln!(out, "size_of::<Workspace<{n}, {MEMORY}>>() = {bytes} bytes")?;
+    for (n, bytes, newton) in workspace_sizes() {
+        writeln!(
+            out,
+            "size_of::<Workspace<{n}, {MEMORY}>>() = {bytes} bytes (NewtonWorkspace: {newton})"
+        )?;
     }
     writeln!(
         out,

@@ -7,8 +7,8 @@ use std::time::Instant;
 use clap::{Args, Subcommand, ValueEnum};
 use fahex_core::lie::{exp_so3, log_so3, rot_x, rot_z};
 use fahex_core::nmpc::{
-    command, model_step, pose_from_psi, state_from_pose, NmpcError, Problem, SensitivityScratch,
-    Settings, ShiftFill, SolveReport, SolveStatus, State, Workspace, SPREAD_SOLVES,
+    command, model_step, pose_from_psi, state_from_pose, NewtonWorkspace, NmpcError, Problem,
+    SensitivityScratch, Settings, ShiftFill, SolveReport, SolveStatus, State, SPREAD_SOLVES,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 use serde_json::{json, Value};
@@ -377,7 +377,7 @@ fn solve_n<const N: usize>(
     state: &State,
     settings: &Settings,
 ) -> Result<SolveResult, CliError> {
-    let mut ws = Box::new(Workspace::<N, MEMORY>::new());
+    let mut ws = Box::new(NewtonWorkspace::<N, MEMORY>::new());
     let t0 = Instant::now();
     let report = ws
         .solve(problem, state, settings, None)
@@ -576,7 +576,7 @@ pub fn scenario_duration_s(s: Scenario) -> f64 {
 }
 
 fn solve_with<const N: usize>(
-    ws: &mut Workspace<N, MEMORY>,
+    ws: &mut NewtonWorkspace<N, MEMORY>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x: &State,
@@ -594,7 +594,7 @@ fn solve_with<const N: usize>(
 /// and dump after each call, one count per period.
 #[inline(never)]
 pub fn solve_period<const N: usize>(
-    ws: &mut Workspace<N, MEMORY>,
+    ws: &mut NewtonWorkspace<N, MEMORY>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x: &State,
@@ -607,8 +607,8 @@ pub fn solve_period<const N: usize>(
 /// `repeats` times from that warm start (restored from `start` between solves), keeping the
 /// fastest time (s). The workspace holds the solution afterwards.
 fn timed_period<const N: usize>(
-    ws: &mut Workspace<N, MEMORY>,
-    start: &mut Workspace<N, MEMORY>,
+    ws: &mut NewtonWorkspace<N, MEMORY>,
+    start: &mut NewtonWorkspace<N, MEMORY>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x: &State,
@@ -641,8 +641,8 @@ fn timed_period<const N: usize>(
 /// the faster of the two times.
 fn retime_slowest<const N: usize>(
     periods: &mut [Period],
-    ws: &mut Workspace<N, MEMORY>,
-    start: &mut Workspace<N, MEMORY>,
+    ws: &mut NewtonWorkspace<N, MEMORY>,
+    start: &mut NewtonWorkspace<N, MEMORY>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x0: State,
@@ -655,7 +655,7 @@ fn retime_slowest<const N: usize>(
         return Ok(());
     };
     let repeats = opts.repeats.max(1) * 4;
-    *ws = Workspace::new();
+    *ws = NewtonWorkspace::new();
     let mut x = x0;
     for (k, q) in periods.iter_mut().enumerate().take(last + 1) {
         let again = order.contains(&k);
@@ -694,9 +694,9 @@ pub fn run_closed_loop<const N: usize>(
     steps: usize,
     opts: &LoopOptions,
 ) -> Result<LoopResult, CliError> {
-    let mut ws = Box::new(Workspace::<N, MEMORY>::new());
+    let mut ws = Box::new(NewtonWorkspace::<N, MEMORY>::new());
     // The warm start of each period, restored before every repeated solve.
-    let mut start = Box::new(Workspace::<N, MEMORY>::new());
+    let mut start = Box::new(NewtonWorkspace::<N, MEMORY>::new());
     let mut scratch = Box::new(SensitivityScratch::<N>::default());
     let repeats = opts.repeats.max(1);
     let hover = p.hover_input();

@@ -2,8 +2,8 @@
 
 use fahex_core::lie::{rot_x, rot_z};
 use fahex_core::nmpc::{
-    command, model_step, state_from_pose, Problem, Settings, ShiftFill, SolveStatus, State,
-    Workspace,
+    command, model_step, state_from_pose, ModelStore, NewtonWorkspace, Problem, Settings,
+    ShiftFill, SolveStatus, State, Workspace,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 
@@ -39,7 +39,41 @@ fn closed_loop_with<const N: usize>(
     // (1: none), also on problems with movable bounds when `bounded`.
     relinearize: Option<(u32, bool)>,
 ) -> Run {
-    let mut ws = Workspace::<N, 8>::new();
+    if relinearize.is_some() {
+        return drive(
+            &mut NewtonWorkspace::<N, 8>::new(),
+            problem,
+            x0,
+            steps,
+            tol,
+            relinearize,
+        );
+    }
+    // The flight configuration: the reference-only workspace, and the Newton workspace with
+    // the same settings must take the same steps to the last bit.
+    let run = drive(&mut Workspace::<N, 8>::new(), problem, x0, steps, tol, None);
+    let twin = drive(
+        &mut NewtonWorkspace::<N, 8>::new(),
+        problem,
+        x0,
+        steps,
+        tol,
+        None,
+    );
+    assert_eq!(run.input_cost.to_bits(), twin.input_cost.to_bits());
+    assert_eq!(run.final_psi.to_bits(), twin.final_psi.to_bits());
+    assert_eq!(run.total_evaluations, twin.total_evaluations);
+    run
+}
+
+fn drive<const N: usize, S: ModelStore<N>>(
+    ws: &mut Workspace<N, 8, S>,
+    problem: &Problem,
+    x0: State,
+    steps: usize,
+    tol: f64,
+    relinearize: Option<(u32, bool)>,
+) -> Run {
     let settings = Settings {
         tolerance: tol,
         max_iterations: 500,
@@ -345,7 +379,7 @@ fn a_modelled_external_force_makes_the_steady_state_offset_free() {
         .with_external_acceleration(&Vector3::new(f64::NAN, 0.0, 0.0))
         .is_err());
     let run = |controller: &Problem, relinearize: bool| {
-        let mut ws = Workspace::<20, 8>::new();
+        let mut ws = NewtonWorkspace::<20, 8>::new();
         let settings = Settings {
             tolerance: 1e-9,
             max_iterations: 500,

@@ -4,8 +4,8 @@
 use fahex_core::lie::twist::{cayley_accel_matrix_inv, physical_twist};
 use fahex_core::lie::{rot_x, rot_y, rot_z};
 use fahex_core::nmpc::{
-    command, model_step, pose_from_psi, state_from_pose, NmpcError, Problem, SensitivityScratch,
-    Settings, ShiftFill, SolveStatus, Solver, State, Workspace,
+    command, model_step, pose_from_psi, state_from_pose, NewtonWorkspace, NmpcError, Problem,
+    SensitivityScratch, Settings, ShiftFill, SolveStatus, Solver, State, Workspace,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 use proptest::prelude::*;
@@ -217,7 +217,9 @@ proptest! {
                                          config in 0u32..3) {
         let g = if gravity { 9.8 } else { 0.0 };
         let p = Problem::new(0.1, g, &unit(), &unit(), &unit()).unwrap();
-        let mut ws = Workspace::<10, 4>::new();
+        let mut ws = NewtonWorkspace::<10, 4>::new();
+        // The flight workspace (reference model only), solving the flight configuration.
+        let mut wf = Workspace::<10, 4>::new();
         let s = Settings {
             max_iterations: 30,
             relinearize: config > 0,
@@ -230,6 +232,19 @@ proptest! {
             }
             let r = ws.solve(&p, &State { psi, twist: tw }, &s, None).unwrap();
             prop_assert!(ws.inputs().iter().all(|u| u.iter().all(|c| c.is_finite())));
+            if config == 0 {
+                if period > 0 {
+                    wf.shift(&p, ShiftFill::RepeatLast);
+                }
+                let rf = wf.solve(&p, &State { psi, twist: tw }, &s, None).unwrap();
+                prop_assert_eq!(rf, r);
+                prop_assert_eq!(wf.inputs(), ws.inputs());
+            } else {
+                prop_assert_eq!(
+                    wf.solve(&p, &State { psi, twist: tw }, &s, None),
+                    Err(NmpcError::NeedsNewtonWorkspace)
+                );
+            }
             if r.status != SolveStatus::NumericalFailure {
                 prop_assert!(r.cost.is_finite());
             }
@@ -262,7 +277,7 @@ proptest! {
         };
         let r0 = rot_z(ang[0]) * rot_y(ang[1]) * rot_x(ang[2]);
         let mut x = state_from_pose(&r0, &Vector3::new(p0[0], p0[1], p0[2]), &tw, 0.1).unwrap();
-        let mut ws = Workspace::<10, 8>::new();
+        let mut ws = NewtonWorkspace::<10, 8>::new();
         let mut converged = 0;
         for period in 0..12 {
             if period > 0 {
@@ -440,4 +455,15 @@ fn movable_bounds_are_finite_bounds_of_free_axes() {
             "lower bound on axis {i} beside a fixed axis"
         );
     }
+}
+
+/// The flight configuration's workspace fits a flight controller's RAM budget (64 KiB for
+/// `N = 20`, L-BFGS memory 8); the Newton storage is what the larger type adds.
+#[test]
+fn flight_workspace_fits_its_memory_budget() {
+    let flight = core::mem::size_of::<Workspace<20, 8>>();
+    let newton = core::mem::size_of::<NewtonWorkspace<20, 8>>();
+    eprintln!("Workspace<20, 8>: {flight} bytes, NewtonWorkspace<20, 8>: {newton} bytes");
+    assert!(flight <= 64 * 1024, "{flight} bytes");
+    assert!(newton > 2 * flight);
 }

@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use fahex_core::alloc::{hover, AllocError};
 use fahex_core::manipulability::gamma;
 use fahex_core::model::Structure;
-use fahex_core::nmpc::{Problem, Rollout, Settings, SolveStatus, State, Workspace};
+use fahex_core::nmpc::{NewtonWorkspace, Problem, Rollout, Settings, SolveStatus, State};
 use fahex_core::{Matrix6, Vector3, Vector6};
 use rayon::prelude::*;
 
@@ -191,7 +191,7 @@ fn solve_cold<const N: usize>(
     let hover = problem.problem.hover_input();
     let (outcome, u, rollout) = match solver {
         InnerSolver::Nmpc(settings) => {
-            let mut ws = Box::new(Workspace::<N, LBFGS_MEMORY>::new());
+            let mut ws = Box::new(NewtonWorkspace::<N, LBFGS_MEMORY>::new());
             ws.set_inputs(&[hover; N]);
             let r = ws.solve(&problem.problem, state, settings, None).ok()?;
             let u = *ws.inputs();

@@ -12,7 +12,7 @@
 
 use nalgebra::Vector6;
 
-use super::precond::LqPreconditioner;
+use super::precond::{LqPreconditioner, ModelStore};
 
 /// Relative cost change below which a failed line search is taken as having reached the
 /// rounding floor of the cost (the iterate is then reported converged).
@@ -26,7 +26,11 @@ pub(crate) trait Objective<const N: usize> {
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool;
     /// Rebuild `lq` linearised at the current iterate (the last costed point) for the free
     /// mask `free`; `false` when not supported or not usable.
-    fn relinearize(&mut self, _lq: &mut LqPreconditioner<N>, _free: &[Vector6<f64>; N]) -> bool {
+    fn relinearize<S: ModelStore<N>>(
+        &mut self,
+        _lq: &mut LqPreconditioner<N, S>,
+        _free: &[Vector6<f64>; N],
+    ) -> bool {
         false
     }
 }
@@ -366,7 +370,7 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     /// `d = −H g` on the free variables by the two-loop recursion over the pairs restricted
     /// to the free variables. The initial inverse Hessian is the LQ preconditioner when given
     /// (unscaled: it carries the model's curvature), else `γD` ([`Self::precond`]).
-    fn direction(&mut self, lq: Option<&LqPreconditioner<N>>) {
+    fn direction<S: ModelStore<N>>(&mut self, lq: Option<&LqPreconditioner<N, S>>) {
         // `d` holds q, then r; negated at the end. With nothing active the mask is all ones
         // and is not applied.
         let masked = !self.all_free;
@@ -467,13 +471,13 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     }
 
     /// Minimise `obj` over the box `[lo, hi]` from `self.x` (projected first).
-    pub(crate) fn run<O: Objective<N>>(
+    pub(crate) fn run<O: Objective<N>, S: ModelStore<N>>(
         &mut self,
         obj: &mut O,
         lo: &Vector6<f64>,
         hi: &Vector6<f64>,
         settings: &Settings,
-        mut lq: Option<&mut LqPreconditioner<N>>,
+        mut lq: Option<&mut LqPreconditioner<N, S>>,
         deadline: &mut Option<&mut dyn FnMut() -> bool>,
     ) -> LbfgsOutcome {
         let mut evaluations = 0u32;

@@ -43,8 +43,9 @@ mod solver;
 pub use convert::{command, pose_from_psi, state_from_pose, Command};
 pub use lbfgs::{Settings, SolveStatus, SPREAD_SOLVES};
 pub use model::{model_step, Rollout, SensitivityScratch};
+pub use precond::{ModelStore, NewtonModels, ReferenceOnly, TimeVarying};
 pub use problem::{InputCost, Problem, State};
-pub use solver::{GradientMethod, ShiftFill, SolveReport, Workspace};
+pub use solver::{GradientMethod, NewtonWorkspace, ShiftFill, SolveReport, Workspace};
 
 use crate::lie::LieError;
 
@@ -69,6 +70,9 @@ pub enum NmpcError {
     NonFiniteInput,
     /// A geometric map failed (half turn, singular step, non-finite result).
     Geometry(LieError),
+    /// The settings rebuild the model along the iterate ([`Settings::relinearize`]) but the
+    /// workspace holds the reference model only: use a [`NewtonWorkspace`].
+    NeedsNewtonWorkspace,
 }
 
 impl core::fmt::Display for NmpcError {
@@ -85,20 +89,23 @@ impl core::fmt::Display for NmpcError {
             NmpcError::NonFiniteState => f.write_str("state is not finite"),
             NmpcError::NonFiniteInput => f.write_str("input is not finite"),
             NmpcError::Geometry(e) => write!(f, "geometry: {e}"),
+            NmpcError::NeedsNewtonWorkspace => {
+                f.write_str("relinearised settings need a Newton workspace")
+            }
         }
     }
 }
 
 /// Borrows the problem and a workspace and solves (OpEn's optimizer role).
-pub struct Solver<'a, const N: usize, const M: usize> {
+pub struct Solver<'a, const N: usize, const M: usize, S: ModelStore<N> = ReferenceOnly> {
     problem: &'a Problem,
-    workspace: &'a mut Workspace<N, M>,
+    workspace: &'a mut Workspace<N, M, S>,
     settings: Settings,
 }
 
-impl<'a, const N: usize, const M: usize> Solver<'a, N, M> {
+impl<'a, const N: usize, const M: usize, S: ModelStore<N>> Solver<'a, N, M, S> {
     /// A solver with default [`Settings`].
-    pub fn new(problem: &'a Problem, workspace: &'a mut Workspace<N, M>) -> Self {
+    pub fn new(problem: &'a Problem, workspace: &'a mut Workspace<N, M, S>) -> Self {
         Solver {
             problem,
             workspace,

@@ -45,9 +45,11 @@ struct Sweep {
     r: Block,
 }
 
-/// Riccati gains of the linearised problem for horizon `N`.
+/// Riccati gains of the linearised problem for horizon `N`: those of the problem linearised at
+/// the reference ([`Self::ensure`]) and, when the storage `S` holds a [`TimeVarying`] part,
+/// those of a model rebuilt along a trajectory (Newton or Gauss–Newton).
 #[derive(Debug, Clone, Copy)]
-pub struct LqPreconditioner<const N: usize> {
+pub struct LqPreconditioner<const N: usize, S: ModelStore<N> = TimeVarying<N>> {
     /// Transposed feedback gains `[K_ψᵀ, K_Vᵀ]` of `K_k = [K_ψ, K_V]` (6×12), so that the
     /// sweeps of [`Self::apply`] run over rows.
     gain_t: [[Block; 2]; N],
@@ -59,19 +61,116 @@ pub struct LqPreconditioner<const N: usize> {
     c_hat: Matrix3<f64>,
     /// The problem the gains were computed for (`None`: not built or not usable).
     built_for: Option<Problem>,
-    /// Stage Jacobians of the linearisation along the last [`Self::rebuild_at`].
+    /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
+    time_varying: bool,
+    /// The storage of the rebuilt models (none for [`ReferenceOnly`]).
+    tv: S,
+}
+
+/// Where a preconditioner keeps what a model rebuilt along a trajectory needs beyond its gains,
+/// and what a workspace holds of preconditioners: [`TimeVarying`] (the Newton and Gauss–Newton
+/// rebuilds, and the second model of the spread builds) or [`ReferenceOnly`] (the gains of the
+/// reference linearisation only, in about a sixth of the memory).
+pub trait ModelStore<const N: usize>: Copy + core::fmt::Debug + Default {
+    /// Whether models can be rebuilt along the iterate ([`super::Settings::relinearize`]).
+    const RELINEARIZES: bool;
+    /// The preconditioners a workspace holds with this storage.
+    type Models: Copy + core::fmt::Debug + Default;
+    /// The time-varying part, when this storage has one.
+    fn get(&self) -> Option<&TimeVarying<N>>;
+    /// The time-varying part, when this storage has one.
+    fn get_mut(&mut self) -> Option<&mut TimeVarying<N>>;
+    /// The preconditioner in use.
+    fn active_mut(m: &mut Self::Models) -> &mut LqPreconditioner<N, Self>;
+    /// The two models of the spread builds, when this storage has them.
+    fn spread(m: &Self::Models) -> Option<&NewtonModels<N>>;
+    /// The two models of the spread builds, when this storage has them.
+    fn spread_mut(m: &mut Self::Models) -> Option<&mut NewtonModels<N>>;
+}
+
+/// No storage for rebuilt models: the preconditioner holds the reference gains only.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReferenceOnly;
+
+impl<const N: usize> ModelStore<N> for ReferenceOnly {
+    const RELINEARIZES: bool = false;
+    type Models = LqPreconditioner<N, ReferenceOnly>;
+    #[inline(always)]
+    fn get(&self) -> Option<&TimeVarying<N>> {
+        None
+    }
+    #[inline(always)]
+    fn get_mut(&mut self) -> Option<&mut TimeVarying<N>> {
+        None
+    }
+    #[inline(always)]
+    fn active_mut(m: &mut Self::Models) -> &mut LqPreconditioner<N, Self> {
+        m
+    }
+    #[inline(always)]
+    fn spread(_: &Self::Models) -> Option<&NewtonModels<N>> {
+        None
+    }
+    #[inline(always)]
+    fn spread_mut(_: &mut Self::Models) -> Option<&mut NewtonModels<N>> {
+        None
+    }
+}
+
+impl<const N: usize> ModelStore<N> for TimeVarying<N> {
+    const RELINEARIZES: bool = true;
+    type Models = NewtonModels<N>;
+    #[inline(always)]
+    fn get(&self) -> Option<&TimeVarying<N>> {
+        Some(self)
+    }
+    #[inline(always)]
+    fn get_mut(&mut self) -> Option<&mut TimeVarying<N>> {
+        Some(self)
+    }
+    #[inline(always)]
+    fn active_mut(m: &mut Self::Models) -> &mut LqPreconditioner<N, Self> {
+        &mut m.lq[m.active]
+    }
+    #[inline(always)]
+    fn spread(m: &Self::Models) -> Option<&NewtonModels<N>> {
+        Some(m)
+    }
+    #[inline(always)]
+    fn spread_mut(m: &mut Self::Models) -> Option<&mut NewtonModels<N>> {
+        Some(m)
+    }
+}
+
+/// The preconditioners of a Newton workspace: `lq[active]` is in use, of the problem linearised
+/// at the reference (rebuilt when the problem changes) or of a Newton model; the other one
+/// receives the background build of [`super::Settings::relinearize_spread`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NewtonModels<const N: usize> {
+    pub(crate) lq: [LqPreconditioner<N>; 2],
+    pub(crate) active: usize,
+    pub(crate) background: BackgroundBuild<N>,
+    /// Background builds dropped (see `Workspace::background_failures`).
+    pub(crate) background_failures: u32,
+}
+
+/// What a model rebuilt along a trajectory keeps beside its gains: the stage Jacobians and
+/// Hessians, the mask it was built for, and the Schur-complement columns of the active-set
+/// updates.
+#[derive(Debug, Clone, Copy)]
+pub struct TimeVarying<const N: usize> {
+    /// Stage Jacobians of the linearisation along the last [`LqPreconditioner::rebuild_at`].
     stage: [StageJacobians; N],
     /// The stage Hessians `(ψψ, ψV, VV)` of that build (zero for Gauss–Newton; stage 0 unused),
-    /// for [`Self::realign`].
+    /// for [`LqPreconditioner::realign`].
     hess: [[Block; 3]; N],
-    /// Whether `hess` belongs to the gains (a [`BackgroundBuild`] keeps it, [`Self::rebuild_at`]
-    /// does not).
+    /// Whether `hess` belongs to the gains (a [`BackgroundBuild`] keeps it,
+    /// [`LqPreconditioner::rebuild_at`] does not).
     hess_kept: bool,
     /// Per stage and input: `1/S_k,ii > 0` for the inputs removed from the Riccati steps of the
-    /// last [`Self::rebuild_at`] (active at its mask), zero for the others (so also the
-    /// build's free mask). An input that is
-    /// free when the gains are applied but was removed when they were built gets this diagonal
-    /// scaling, decoupled from the rest, so that its direction is not zero.
+    /// last rebuild (active at its mask), zero for the others (so also the build's free mask).
+    /// An input that is free when the gains are applied but was removed when they were built
+    /// gets this diagonal scaling, decoupled from the rest, so that its direction is not zero.
     released: [Vector6<f64>; N],
     /// Columns `H_F⁻¹e_j` (`H_F`: the model reduced to the build's free set `F`) computed for
     /// inputs `j = (stage, axis)` that turned active after the build, kept until the next
@@ -79,25 +178,43 @@ pub struct LqPreconditioner<const N: usize> {
     col_idx: [(usize, usize); SCHUR_MAX],
     col_n: usize,
     cols: [[Vector6<f64>; N]; SCHUR_MAX],
-    /// The columns of the inputs removed from the current free set ([`Self::prepare`]) and
-    /// the Cholesky factor (lower) of `M`, the inverse model restricted to them.
+    /// The columns of the inputs removed from the current free set
+    /// ([`LqPreconditioner::prepare`]) and the Cholesky factor (lower) of `M`, the inverse
+    /// model restricted to them.
     schur_slots: [usize; SCHUR_MAX],
     schur_len: usize,
     schur_chol: [[f64; SCHUR_MAX]; SCHUR_MAX],
-    /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
-    time_varying: bool,
     /// Whether the rebuilt stage Jacobians have gravity blocks (`G ≠ 0`).
     gravity: bool,
     /// Periods the horizon has moved on since the stage linearisations were aligned with it
-    /// ([`Self::advance_offset`], [`Self::realign`]).
+    /// ([`LqPreconditioner::advance_offset`], [`LqPreconditioner::realign`]).
     offset: usize,
+}
+
+impl<const N: usize> Default for TimeVarying<N> {
+    fn default() -> Self {
+        TimeVarying {
+            stage: [StageJacobians::default(); N],
+            hess: [[block::ZERO; 3]; N],
+            hess_kept: false,
+            released: [Vector6::zeros(); N],
+            col_idx: [(0, 0); SCHUR_MAX],
+            col_n: 0,
+            cols: [[Vector6::zeros(); N]; SCHUR_MAX],
+            schur_slots: [0; SCHUR_MAX],
+            schur_len: 0,
+            schur_chol: [[0.0; SCHUR_MAX]; SCHUR_MAX],
+            gravity: false,
+            offset: 0,
+        }
+    }
 }
 
 /// A Newton model built over several solves ([`super::Settings::relinearize_spread`]): the
 /// trajectory of the solve that started it, and the backward sweep between stages. The gains
 /// are written into a preconditioner that is not in use until the build completes.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct BackgroundBuild<const N: usize> {
+pub struct BackgroundBuild<const N: usize> {
     ro: Rollout<N>,
     free: [Vector6<f64>; N],
     problem: Option<Problem>,
@@ -207,7 +324,7 @@ impl<const N: usize> BackgroundBuild<N> {
             return BuildProgress::Building;
         }
         target.end_build(p);
-        target.hess_kept = true;
+        target.tv.hess_kept = true;
         BuildProgress::Done
     }
 }
@@ -216,7 +333,7 @@ impl<const N: usize> BackgroundBuild<N> {
 /// Schur-complement correction); beyond that they are only masked out.
 pub(crate) const SCHUR_MAX: usize = 8;
 
-impl<const N: usize> Default for LqPreconditioner<N> {
+impl<const N: usize, S: ModelStore<N>> Default for LqPreconditioner<N, S> {
     fn default() -> Self {
         LqPreconditioner {
             gain_t: [[block::ZERO; 2]; N],
@@ -225,24 +342,13 @@ impl<const N: usize> Default for LqPreconditioner<N> {
             period: 0.0,
             c_hat: Matrix3::zeros(),
             built_for: None,
-            stage: [StageJacobians::default(); N],
-            hess: [[block::ZERO; 3]; N],
-            hess_kept: false,
-            released: [Vector6::zeros(); N],
-            col_idx: [(0, 0); SCHUR_MAX],
-            col_n: 0,
-            cols: [[Vector6::zeros(); N]; SCHUR_MAX],
-            schur_slots: [0; SCHUR_MAX],
-            schur_len: 0,
-            schur_chol: [[0.0; SCHUR_MAX]; SCHUR_MAX],
             time_varying: false,
-            gravity: false,
-            offset: 0,
+            tv: S::default(),
         }
     }
 }
 
-impl<const N: usize> LqPreconditioner<N> {
+impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
     /// Compute the gains for `p` unless they already are; `false` when the Riccati recursion
     /// is not usable (a singular `S_k`, e.g. a zero input weight on some axis).
     pub(crate) fn ensure(&mut self, p: &Problem) -> bool {
@@ -252,7 +358,9 @@ impl<const N: usize> LqPreconditioner<N> {
             return true;
         }
         self.time_varying = false;
-        self.schur_len = 0;
+        if let Some(tv) = self.tv.get_mut() {
+            tv.schur_len = 0;
+        }
         self.built_for = None;
         let t = p.period;
         let c_hat = hat3(&p.gravity_ref);
@@ -318,6 +426,9 @@ impl<const N: usize> LqPreconditioner<N> {
         free: &[Vector6<f64>; N],
         newton: bool,
     ) -> bool {
+        if self.tv.get().is_none() {
+            return false;
+        }
         let mut sweep = self.begin_build(p, ro);
         for k in (0..N).rev() {
             if !self.build_stage(p, ro, free, newton, false, k, &mut sweep) {
@@ -331,7 +442,9 @@ impl<const N: usize> LqPreconditioner<N> {
     /// Start a build along `ro` ([`Self::rebuild_at`] stage by stage): the gains become unusable
     /// until [`Self::end_build`]; returns the sweep's state at the end of the horizon.
     fn begin_build(&mut self, p: &Problem, ro: &Rollout<N>) -> Sweep {
-        self.hess_kept = false;
+        if let Some(tv) = self.tv.get_mut() {
+            tv.hess_kept = false;
+        }
         let mut sweep = self.begin_riccati(p);
         sweep.lp = p.q_pose.apply(&ro.psi_end);
         sweep.lv = p.q_twist.apply(&ro.twist_end);
@@ -343,8 +456,10 @@ impl<const N: usize> LqPreconditioner<N> {
     fn begin_riccati(&mut self, p: &Problem) -> Sweep {
         self.built_for = None;
         self.time_varying = false;
-        self.schur_len = 0;
-        self.col_n = 0;
+        if let Some(tv) = self.tv.get_mut() {
+            tv.schur_len = 0;
+            tv.col_n = 0;
+        }
         let qp = block::from_matrix(&p.q_pose.matrix());
         let qv = block::from_matrix(&p.q_twist.matrix());
         Sweep {
@@ -361,10 +476,13 @@ impl<const N: usize> LqPreconditioner<N> {
 
     /// Mark a build whose stages `N−1..0` all succeeded as the model of `p`.
     fn end_build(&mut self, p: &Problem) {
+        let Some(tv) = self.tv.get_mut() else {
+            return;
+        };
+        tv.offset = 0;
+        tv.gravity = p.has_gravity_term();
         self.period = p.period;
-        self.offset = 0;
         self.time_varying = true;
-        self.gravity = p.has_gravity_term();
         self.built_for = Some(p.model_key());
     }
 
@@ -404,7 +522,10 @@ impl<const N: usize> LqPreconditioner<N> {
             dr_k = dr;
             st.gw = mat3(&(map.linear_accel_dir_matrix(&r) * map.angular_inv_matrix() * t));
         }
-        self.stage[k] = st;
+        let Some(tv) = self.tv.get_mut() else {
+            return false;
+        };
+        tv.stage[k] = st;
         let Some([mut n11, mut n12, mut n22]) = self.riccati_stage(k, &free[k], sweep, t) else {
             return false;
         };
@@ -428,7 +549,9 @@ impl<const N: usize> LqPreconditioner<N> {
             n12 = block::add(&n12, &h.1);
             n22 = block::add(&n22, &h.2);
             if keep_hess {
-                self.hess[k] = [h.0, h.1, h.2];
+                if let Some(tv) = self.tv.get_mut() {
+                    tv.hess[k] = [h.0, h.1, h.2];
+                }
             }
             stage_costate(&sp, &sv, lv, grav.as_ref())
         } else {
@@ -436,7 +559,9 @@ impl<const N: usize> LqPreconditioner<N> {
                 return false;
             };
             if keep_hess {
-                self.hess[k] = [block::ZERO; 3];
+                if let Some(tv) = self.tv.get_mut() {
+                    tv.hess[k] = [block::ZERO; 3];
+                }
             }
             stage_costate(&sp, &sv, lv, grav.as_ref())
         };
@@ -462,7 +587,8 @@ impl<const N: usize> LqPreconditioner<N> {
         sweep: &Sweep,
         t: f64,
     ) -> Option<[Block; 3]> {
-        let st = &self.stage[k];
+        let tv = self.tv.get_mut()?;
+        let st = &tv.stage[k];
         let (fp, fv, ge, gw) = (&st.fp, &st.fv, &st.ge, &st.gw);
         let Sweep {
             p11,
@@ -493,7 +619,7 @@ impl<const N: usize> LqPreconditioner<N> {
         let free_k: [f64; 6] = (*free_k).into();
         let s_inv = block::reduced_spd_inverse(&s_full, &free_k)?;
         for i in 0..6 {
-            self.released[k][i] = if free_k[i] == 0.0 {
+            tv.released[k][i] = if free_k[i] == 0.0 {
                 // Positive for every removed input: also the record of the build's mask.
                 let sii = s_full[i][i];
                 if !(sii > 0.0 && sii.is_finite()) {
@@ -543,8 +669,8 @@ impl<const N: usize> LqPreconditioner<N> {
     /// The horizon moved on by one period (the warm start was shifted by a stage): counted
     /// until [`Self::realign`] moves the model's stages along.
     pub(crate) fn advance_offset(&mut self) {
-        if self.time_varying {
-            self.offset = (self.offset + 1).min(N);
+        if let Some(tv) = self.tv.get_mut().filter(|_| self.time_varying) {
+            tv.offset = (tv.offset + 1).min(N);
         }
     }
 
@@ -558,15 +684,18 @@ impl<const N: usize> LqPreconditioner<N> {
         let Some(p) = self.built_for.filter(|_| self.time_varying) else {
             return false;
         };
-        if !self.hess_kept {
+        let Some(tv) = self.tv.get_mut() else {
+            return false;
+        };
+        if !tv.hess_kept {
             return true;
         }
-        let o = core::mem::take(&mut self.offset);
+        let o = core::mem::take(&mut tv.offset);
         if o > 0 && N > 0 {
             for k in 0..N {
                 let b = (k + o).min(N - 1);
-                self.stage[k] = self.stage[b];
-                self.hess[k] = self.hess[b];
+                tv.stage[k] = tv.stage[b];
+                tv.hess[k] = tv.hess[b];
             }
         }
         let mut sweep = self.begin_riccati(&p);
@@ -578,7 +707,10 @@ impl<const N: usize> LqPreconditioner<N> {
             if k == 0 {
                 break;
             }
-            let h = &self.hess[k];
+            let Some(tv) = self.tv.get() else {
+                return false;
+            };
+            let h = &tv.hess[k];
             n11 = block::add(&n11, &h[0]);
             n22 = block::add(&n22, &h[2]);
             block::mirror_upper(&mut n11);
@@ -601,22 +733,24 @@ impl<const N: usize> LqPreconditioner<N> {
     /// or realigned for.
     pub(crate) fn mask_differs(&self, free: &[Vector6<f64>; N]) -> bool {
         self.time_varying
-            && self
-                .released
-                .iter()
-                .zip(free.iter())
-                .any(|(r, f)| (0..6).any(|i| (r[i] != 0.0) != (f[i] == 0.0)))
+            && self.tv.get().is_some_and(|tv| {
+                tv.released
+                    .iter()
+                    .zip(free.iter())
+                    .any(|(r, f)| (0..6).any(|i| (r[i] != 0.0) != (f[i] == 0.0)))
+            })
     }
 
     /// Whether the gains are a rebuild that removed an input which `free` marks free (it then
     /// gets only a diagonal scaling in [`Self::apply`]).
     pub(crate) fn excludes_free(&self, free: &[Vector6<f64>; N]) -> bool {
         self.time_varying
-            && self
-                .released
-                .iter()
-                .zip(free.iter())
-                .any(|(r, f)| (0..6).any(|i| r[i] != 0.0 && f[i] != 0.0))
+            && self.tv.get().is_some_and(|tv| {
+                tv.released
+                    .iter()
+                    .zip(free.iter())
+                    .any(|(r, f)| (0..6).any(|i| r[i] != 0.0 && f[i] != 0.0))
+            })
     }
 
     /// Prepare [`Self::apply`] for the free mask `free` after a [`Self::rebuild_at`]: inputs
@@ -631,14 +765,17 @@ impl<const N: usize> LqPreconditioner<N> {
         if !self.time_varying {
             return;
         }
+        let Some(tv) = self.tv.get_mut() else {
+            return;
+        };
         // The inputs to remove, in stage order.
         let mut idx = [(0usize, 0usize); SCHUR_MAX];
         let mut len = 0;
-        for (k, (removed, now)) in self.released.iter().zip(free.iter()).enumerate() {
+        for (k, (removed, now)) in tv.released.iter().zip(free.iter()).enumerate() {
             for i in 0..6 {
                 if removed[i] == 0.0 && now[i] == 0.0 {
                     if len == SCHUR_MAX {
-                        self.schur_len = 0;
+                        tv.schur_len = 0;
                         return;
                     }
                     idx[len] = (k, i);
@@ -646,26 +783,28 @@ impl<const N: usize> LqPreconditioner<N> {
                 }
             }
         }
-        let current = self.schur_slots[..self.schur_len]
+        let current = tv.schur_slots[..tv.schur_len]
             .iter()
-            .map(|&s| self.col_idx[s]);
+            .map(|&s| tv.col_idx[s]);
         if current.eq(idx[..len].iter().copied()) {
             return;
         }
-        self.schur_len = 0;
+        tv.schur_len = 0;
         // A column per input, computed once per build; a cached column no longer needed makes
         // room when the cache is full.
         let mut slots = [0usize; SCHUR_MAX];
         for (a, j) in idx[..len].iter().enumerate() {
-            let slot = match self.col_idx[..self.col_n].iter().position(|c| c == j) {
+            let Some(tv) = self.tv.get() else {
+                return;
+            };
+            let slot = match tv.col_idx[..tv.col_n].iter().position(|c| c == j) {
                 Some(s) => s,
                 None => {
-                    let s = if self.col_n < SCHUR_MAX {
-                        self.col_n += 1;
-                        self.col_n - 1
+                    let s = if tv.col_n < SCHUR_MAX {
+                        tv.col_n
                     } else {
                         let Some(s) =
-                            (0..SCHUR_MAX).find(|s| !idx[..len].contains(&self.col_idx[*s]))
+                            (0..SCHUR_MAX).find(|s| !idx[..len].contains(&tv.col_idx[*s]))
                         else {
                             return;
                         };
@@ -673,23 +812,32 @@ impl<const N: usize> LqPreconditioner<N> {
                     };
                     let mut col = [Vector6::zeros(); N];
                     col[j.0][j.1] = 1.0;
-                    let built = self
+                    let built = tv
                         .released
                         .map(|r| r.map(|v| if v == 0.0 { 1.0 } else { 0.0 }));
                     self.apply_model(&built, &mut col, kappa, &mut [0.0; SCHUR_MAX]);
-                    self.cols[s] = col;
-                    self.col_idx[s] = *j;
+                    let Some(tv) = self.tv.get_mut() else {
+                        return;
+                    };
+                    if s == tv.col_n {
+                        tv.col_n += 1;
+                    }
+                    tv.cols[s] = col;
+                    tv.col_idx[s] = *j;
                     s
                 }
             };
             slots[a] = slot;
         }
+        let Some(tv) = self.tv.get_mut() else {
+            return;
+        };
         // M and its Cholesky factor.
         let mut l = [[0.0f64; SCHUR_MAX]; SCHUR_MAX];
         for a in 0..len {
             for b in 0..=a {
                 let (kb, ib) = idx[b];
-                let mut v = self.cols[slots[a]][kb][ib];
+                let mut v = tv.cols[slots[a]][kb][ib];
                 for c in 0..b {
                     v -= l[a][c] * l[b][c];
                 }
@@ -703,9 +851,9 @@ impl<const N: usize> LqPreconditioner<N> {
                 }
             }
         }
-        self.schur_slots = slots;
-        self.schur_chol = l;
-        self.schur_len = len;
+        tv.schur_slots = slots;
+        tv.schur_chol = l;
+        tv.schur_len = len;
     }
 
     /// `x ← free ⊙ H⁻¹ (free ⊙ x)`; `kappa` is scratch. After a [`Self::rebuild_at`], `H` is
@@ -718,15 +866,15 @@ impl<const N: usize> LqPreconditioner<N> {
         x: &mut [Vector6<f64>; N],
         kappa: &mut [Vector6<f64>; N],
     ) {
-        if self.time_varying {
-            let len = self.schur_len;
+        if let Some(tv) = self.tv.get().filter(|_| self.time_varying) {
+            let len = tv.schur_len;
             let mut w = [0.0f64; SCHUR_MAX];
             self.apply_model(free, x, kappa, &mut w);
             if len == 0 {
                 return;
             }
             // v = M⁻¹w (w: the model's output at the removed inputs), x −= C v on `free`.
-            let l = &self.schur_chol;
+            let l = &tv.schur_chol;
             let mut v = [0.0f64; SCHUR_MAX];
             for a in 0..len {
                 let mut s = w[a];
@@ -742,8 +890,8 @@ impl<const N: usize> LqPreconditioner<N> {
                 }
                 v[a] = s / l[a][a];
             }
-            for (va, &slot) in v[..len].iter().zip(self.schur_slots.iter()) {
-                let col = &self.cols[slot];
+            for (va, &slot) in v[..len].iter().zip(tv.schur_slots.iter()) {
+                let col = &tv.cols[slot];
                 for k in 0..N {
                     x[k] -= free[k].component_mul(&col[k]) * *va;
                 }
@@ -765,11 +913,14 @@ impl<const N: usize> LqPreconditioner<N> {
         kappa: &mut [Vector6<f64>; N],
         w: &mut [f64; SCHUR_MAX],
     ) {
+        let Some(tv) = self.tv.get() else {
+            return;
+        };
         let t = self.period;
         // Backward sweep: p ← Aᵀp + Yᵀκ.
         let (mut pp, mut pv) = ([0.0f64; 6], [0.0f64; 6]);
         for k in (0..N).rev() {
-            let st = &self.stage[k];
+            let st = &tv.stage[k];
             let mut r = [0.0f64; 6];
             for i in 0..6 {
                 r[i] = free[k][i] * x[k][i] - pv[i] * t;
@@ -779,7 +930,7 @@ impl<const N: usize> LqPreconditioner<N> {
             block::tr_mat_vec_add(&mut kap, &self.s_inv[k], &r);
             // Inputs removed at the build and free now: their own diagonal scaling.
             for i in 0..6 {
-                kappa[k][i] = kap[i] + self.released[k][i] * free[k][i] * x[k][i];
+                kappa[k][i] = kap[i] + tv.released[k][i] * free[k][i] * x[k][i];
             }
             let [y1, y2] = &self.bpa[k];
             let mut npp = [0.0f64; 6];
@@ -788,7 +939,7 @@ impl<const N: usize> LqPreconditioner<N> {
             let mut npv = pv;
             block::tr_mat_vec_add(&mut npv, &st.fv, &pp);
             block::tr_mat_vec_add(&mut npv, y2, &kap);
-            if self.gravity {
+            if tv.gravity {
                 for l in 0..3 {
                     for i in 0..3 {
                         npp[3 + i] += st.ge[l][i] * pv[l];
@@ -801,27 +952,27 @@ impl<const N: usize> LqPreconditioner<N> {
         // Forward sweep from the zero state: s ← A s + B u.
         let (mut sp, mut sv) = ([0.0f64; 6], [0.0f64; 6]);
         for k in 0..N {
-            let st = &self.stage[k];
+            let st = &tv.stage[k];
             let [g1, g2] = &self.gain_t[k];
             let mut u: [f64; 6] = kappa[k].into();
             block::tr_mat_vec_add(&mut u, g1, &sp);
             block::tr_mat_vec_add(&mut u, g2, &sv);
-            for (wa, &slot) in w.iter_mut().zip(self.schur_slots[..self.schur_len].iter()) {
-                let (ka, ia) = self.col_idx[slot];
+            for (wa, &slot) in w.iter_mut().zip(tv.schur_slots[..tv.schur_len].iter()) {
+                let (ka, ia) = tv.col_idx[slot];
                 if ka == k {
                     *wa = u[ia];
                 }
             }
             for i in 0..6 {
                 x[k][i] = free[k][i] * u[i];
-                if self.released[k][i] != 0.0 {
+                if tv.released[k][i] != 0.0 {
                     // Not part of the Riccati model: no effect on the states.
                     u[i] = 0.0;
                 }
             }
             let fs = block::mat_vec(&st.fp, &sp);
             let fw = block::mat_vec(&st.fv, &sv);
-            if self.gravity {
+            if tv.gravity {
                 // The gravity rows act on v (rows 0..3 of V) through η and ω of this stage.
                 let (eta, om) = ([sp[3], sp[4], sp[5]], [sv[3], sv[4], sv[5]]);
                 for i in 0..3 {
@@ -1183,7 +1334,7 @@ mod tests {
                 assert_eq!(pre.gain_t[k], sync.gain_t[k], "stages {stages}, gains {k}");
                 assert_eq!(pre.s_inv[k], sync.s_inv[k]);
                 assert_eq!(pre.bpa[k], sync.bpa[k]);
-                assert_eq!(pre.released[k], sync.released[k]);
+                assert_eq!(pre.tv.released[k], sync.tv.released[k]);
             }
         }
         // Another problem (a different period) while a build is in progress: the build must
@@ -1217,7 +1368,7 @@ mod tests {
                 a.gain_t[k] == b.gain_t[k]
                     && a.s_inv[k] == b.s_inv[k]
                     && a.bpa[k] == b.bpa[k]
-                    && a.released[k] == b.released[k]
+                    && a.tv.released[k] == b.tv.released[k]
             })
         };
         let background = |free: &[Vector6<f64>; N]| {
@@ -1254,11 +1405,11 @@ mod tests {
         assert!(pre.realign(&all));
         for k in 0..N {
             let b = (k + 2).min(N - 1);
-            assert_eq!(pre.stage[k].fp, built.stage[b].fp, "stage {k}");
-            assert_eq!(pre.stage[k].gw, built.stage[b].gw, "stage {k}");
-            assert_eq!(pre.hess[k], built.hess[b], "stage {k}");
+            assert_eq!(pre.tv.stage[k].fp, built.tv.stage[b].fp, "stage {k}");
+            assert_eq!(pre.tv.stage[k].gw, built.tv.stage[b].gw, "stage {k}");
+            assert_eq!(pre.tv.hess[k], built.tv.hess[b], "stage {k}");
         }
-        assert!(pre.is_model_of(&p) && pre.offset == 0);
+        assert!(pre.is_model_of(&p) && pre.tv.offset == 0);
         // The reference gains are not a relinearised model: nothing to realign.
         let mut reference = LqPreconditioner::<N>::default();
         assert!(reference.ensure(&p));

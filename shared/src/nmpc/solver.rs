@@ -5,7 +5,7 @@ use nalgebra::Vector6;
 
 use super::lbfgs::{LbfgsMemory, Objective, Settings, SolveStatus};
 use super::model::{Rollout, SensitivityScratch};
-use super::precond::{BackgroundBuild, BuildProgress, LqPreconditioner};
+use super::precond::{BuildProgress, LqPreconditioner, ModelStore, ReferenceOnly};
 use super::problem::{Problem, State};
 use super::NmpcError;
 
@@ -45,23 +45,23 @@ pub struct SolveReport {
     pub projected_gradient_norm: f64,
 }
 
-/// Everything the solver needs, sized at compile time: horizon `N`, L-BFGS memory `M`.
+/// Everything the solver needs, sized at compile time: horizon `N`, L-BFGS memory `M`, and the
+/// storage `S` of the preconditioner's models. The default, [`ReferenceOnly`], holds the Riccati
+/// gains of the problem linearised at the reference: the flight configuration (plain L-BFGS
+/// with that preconditioner), in about a third of the memory. [`NewtonWorkspace`] adds the
+/// models rebuilt along the iterate ([`Settings::relinearize`]) and the second model of the
+/// spread builds ([`Settings::relinearize_spread`]).
 #[derive(Debug, Clone, Copy)]
-pub struct Workspace<const N: usize, const M: usize> {
+pub struct Workspace<const N: usize, const M: usize, S: ModelStore<N> = ReferenceOnly> {
     pub(crate) lbfgs: LbfgsMemory<N, M>,
     pub(crate) rollout: Rollout<N>,
     /// Inputs of the last solve (always finite).
     pub(crate) u: [Vector6<f64>; N],
     /// Whether `u` holds a previous solution to warm-start from.
     pub(crate) warm: bool,
-    /// Riccati gains: `lq[active]` is in use, of the problem linearised at the reference
-    /// (rebuilt when the problem changes) or of a Newton model; the other one receives the
-    /// background build of [`Settings::relinearize_spread`].
-    pub(crate) lq: [LqPreconditioner<N>; 2],
-    active: usize,
-    background: BackgroundBuild<N>,
-    /// Background builds dropped ([`Self::background_failures`]).
-    background_failures: u32,
+    /// The preconditioner's models: one set of gains, or (Newton) the gains in use and the
+    /// one receiving the background build of [`Settings::relinearize_spread`].
+    models: S::Models,
     /// The fill of the last [`Self::shift`] (for the background build's look-ahead).
     fill: ShiftFill,
     /// Whether the solve in progress rebuilds the model in use itself (no usable background
@@ -71,17 +71,19 @@ pub struct Workspace<const N: usize, const M: usize> {
     diag_for: Option<Problem>,
 }
 
-impl<const N: usize, const M: usize> Default for Workspace<N, M> {
+/// A workspace that also holds the relinearised (Newton, Gauss–Newton) models and the spread
+/// builds: what [`Settings::relinearize`] needs.
+pub type NewtonWorkspace<const N: usize, const M: usize> =
+    Workspace<N, M, super::precond::TimeVarying<N>>;
+
+impl<const N: usize, const M: usize, S: ModelStore<N>> Default for Workspace<N, M, S> {
     fn default() -> Self {
         Workspace {
             lbfgs: LbfgsMemory::default(),
             rollout: Rollout::default(),
             u: [Vector6::zeros(); N],
             warm: false,
-            lq: [LqPreconditioner::default(); 2],
-            active: 0,
-            background: BackgroundBuild::default(),
-            background_failures: 0,
+            models: S::Models::default(),
             fill: ShiftFill::RepeatLast,
             model_rebuilt: false,
             diag_for: None,
@@ -102,7 +104,11 @@ impl<const N: usize> Objective<N> for AdjointObjective<'_, N> {
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool {
         self.rollout.adjoint_gradient(self.p, x, g)
     }
-    fn relinearize(&mut self, lq: &mut LqPreconditioner<N>, free: &[Vector6<f64>; N]) -> bool {
+    fn relinearize<S: ModelStore<N>>(
+        &mut self,
+        lq: &mut LqPreconditioner<N, S>,
+        free: &[Vector6<f64>; N],
+    ) -> bool {
         relinearize(self.p, self.rollout, lq, free)
     }
 }
@@ -121,22 +127,26 @@ impl<const N: usize> Objective<N> for SensitivityObjective<'_, N> {
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool {
         self.scratch.gradient(self.p, self.rollout, x, g)
     }
-    fn relinearize(&mut self, lq: &mut LqPreconditioner<N>, free: &[Vector6<f64>; N]) -> bool {
+    fn relinearize<S: ModelStore<N>>(
+        &mut self,
+        lq: &mut LqPreconditioner<N, S>,
+        free: &[Vector6<f64>; N],
+    ) -> bool {
         relinearize(self.p, self.rollout, lq, free)
     }
 }
 
 /// The Newton model along `rollout`, else Gauss–Newton, else the reference gains.
-fn relinearize<const N: usize>(
+fn relinearize<const N: usize, S: ModelStore<N>>(
     p: &Problem,
     rollout: &Rollout<N>,
-    lq: &mut LqPreconditioner<N>,
+    lq: &mut LqPreconditioner<N, S>,
     free: &[Vector6<f64>; N],
 ) -> bool {
     lq.rebuild_at(p, rollout, free, true) || lq.rebuild_at(p, rollout, free, false) || lq.ensure(p)
 }
 
-impl<const N: usize, const M: usize> Workspace<N, M> {
+impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
     /// A fresh workspace (no warm start).
     pub fn new() -> Self {
         Self::default()
@@ -187,7 +197,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             ShiftFill::Reference => problem.input_ref,
         };
         self.lbfgs.shift_pairs();
-        self.lq[self.active].advance_offset();
+        S::active_mut(&mut self.models).advance_offset();
     }
 
     /// The predicted state `(ψ⊙_k, V⊙_k)` for `k = 1..=N` under the last solve's inputs.
@@ -199,7 +209,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
     /// look-ahead trajectory could not be simulated or neither the Newton nor the Gauss–Newton
     /// model was usable along it (the model in use is kept).
     pub fn background_failures(&self) -> u32 {
-        self.background_failures
+        S::spread(&self.models).map_or(0, |m| m.background_failures)
     }
 
     /// Prepare a solve: the warm start and the preconditioner. Returns whether the Riccati
@@ -209,14 +219,14 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         self.lbfgs.face_first = settings.relinearize && self.warm;
         let mut run = *settings;
         let mut realign = false;
-        if spread(settings, problem).is_some() {
-            if self.warm && self.lq[self.active].is_model_of(problem) {
+        if let Some(m) = spread(settings, problem).and(S::spread_mut(&mut self.models)) {
+            if self.warm && m.lq[m.active].is_model_of(problem) {
                 run.relinearize = false;
                 realign = true;
             } else {
                 // A cold start or a new problem: this solve rebuilds the model in use, and a
                 // build along its solution replaces it at the end of the solve.
-                self.background.cancel();
+                m.background.cancel();
                 self.model_rebuilt = true;
             }
         }
@@ -237,7 +247,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         // With relinearisation the gains are rebuilt at the first iteration (falling back to the
         // reference ones there), so the reference gains are not needed up front.
         let use_lq = settings.lq_preconditioner
-            && (settings.relinearize || self.lq[self.active].ensure(problem));
+            && (settings.relinearize || S::active_mut(&mut self.models).ensure(problem));
         (use_lq, run)
     }
 
@@ -249,10 +259,13 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         let Some(k) = spread(settings, problem) else {
             return;
         };
+        let Some(m) = S::spread_mut(&mut self.models) else {
+            return;
+        };
         if report.status == SolveStatus::NumericalFailure {
             return;
         }
-        let idle = 1 - self.active;
+        let idle = 1 - m.active;
         // After a solve that rebuilt the model at its own start (along a cold or stale warm
         // start), the whole build along its solution is done at once and used from the next
         // solve on; otherwise `⌈N/k⌉` stages per solve, in use from the solve after the one
@@ -265,7 +278,7 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
             let stages = N.div_ceil(k);
             (N.div_ceil(stages) - 1, stages)
         };
-        if self.background.needs_start(problem) {
+        if m.background.needs_start(problem) {
             // That horizon as the warm start will hold it: the solution shifted by `ahead`
             // stages and filled, from its predicted state there.
             let shift = ahead.min(N);
@@ -291,21 +304,21 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
                     fill
                 }
             });
-            let (ro, free) = self.background.snapshot_mut();
+            let (ro, free) = m.background.snapshot_mut();
             if ro.run(problem, &x, &u).is_none() {
                 // No trajectory to build along (a singular step ahead): counted, and tried
                 // again after the next solve.
-                self.background_failures = self.background_failures.saturating_add(1);
+                m.background_failures = m.background_failures.saturating_add(1);
                 return;
             }
             *free = bound_mask(&u, &problem.lower, &problem.upper);
-            self.background.start(&mut self.lq[idle], problem);
+            m.background.start(&mut m.lq[idle], problem);
         }
-        let progress = self.background.advance(&mut self.lq[idle], problem, stages);
+        let progress = m.background.advance(&mut m.lq[idle], problem, stages);
         match progress {
-            BuildProgress::Done => self.active = idle,
+            BuildProgress::Done => m.active = idle,
             BuildProgress::Failed => {
-                self.background_failures = self.background_failures.saturating_add(1)
+                m.background_failures = m.background_failures.saturating_add(1)
             }
             BuildProgress::Building => {}
         }
@@ -324,9 +337,12 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
+        if settings.relinearize && settings.lq_preconditioner && !S::RELINEARIZES {
+            return Err(NmpcError::NeedsNewtonWorkspace);
+        }
         let (use_lq, run) = self.start(problem, settings);
         let lq = if use_lq {
-            Some(&mut self.lq[self.active])
+            Some(S::active_mut(&mut self.models))
         } else {
             None
         };
@@ -364,9 +380,12 @@ impl<const N: usize, const M: usize> Workspace<N, M> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
+        if settings.relinearize && settings.lq_preconditioner && !S::RELINEARIZES {
+            return Err(NmpcError::NeedsNewtonWorkspace);
+        }
         let (use_lq, run) = self.start(problem, settings);
         let lq = if use_lq {
-            Some(&mut self.lq[self.active])
+            Some(S::active_mut(&mut self.models))
         } else {
             None
         };
