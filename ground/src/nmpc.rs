@@ -7,8 +7,9 @@ use std::time::Instant;
 use clap::{Args, Subcommand, ValueEnum};
 use fahex_core::lie::{exp_so3, log_so3, rot_x, rot_z};
 use fahex_core::nmpc::{
-    command, model_step, pose_from_psi, state_from_pose, NewtonWorkspace, NmpcError, Problem,
-    SensitivityScratch, Settings, ShiftFill, SolveReport, SolveStatus, State, SPREAD_SOLVES,
+    command, model_step, pose_from_psi, state_from_pose, ModelStore, NewtonWorkspace, NmpcError,
+    Problem, ReferenceOnly, SensitivityScratch, Settings, ShiftFill, SolveReport, SolveStatus,
+    State, TimeVarying, Workspace, SPREAD_SOLVES,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 use serde_json::{json, Value};
@@ -575,8 +576,8 @@ pub fn scenario_duration_s(s: Scenario) -> f64 {
     }
 }
 
-fn solve_with<const N: usize>(
-    ws: &mut NewtonWorkspace<N, MEMORY>,
+fn solve_with<const N: usize, S: ModelStore<N>>(
+    ws: &mut Workspace<N, MEMORY, S>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x: &State,
@@ -593,8 +594,8 @@ fn solve_with<const N: usize>(
 /// `scripts/callgrind-nmpc.sh` has callgrind collect inside `fahex_ground::nmpc::solve_period`
 /// and dump after each call, one count per period.
 #[inline(never)]
-pub fn solve_period<const N: usize>(
-    ws: &mut NewtonWorkspace<N, MEMORY>,
+pub fn solve_period<const N: usize, S: ModelStore<N>>(
+    ws: &mut Workspace<N, MEMORY, S>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x: &State,
@@ -606,9 +607,9 @@ pub fn solve_period<const N: usize>(
 /// One period of a closed loop: shift the previous solution (warm start) and solve from `x`
 /// `repeats` times from that warm start (restored from `start` between solves), keeping the
 /// fastest time (s). The workspace holds the solution afterwards.
-fn timed_period<const N: usize>(
-    ws: &mut NewtonWorkspace<N, MEMORY>,
-    start: &mut NewtonWorkspace<N, MEMORY>,
+fn timed_period<const N: usize, S: ModelStore<N>>(
+    ws: &mut Workspace<N, MEMORY, S>,
+    start: &mut Workspace<N, MEMORY, S>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x: &State,
@@ -639,10 +640,10 @@ fn timed_period<const N: usize>(
 /// [`LoopOptions::retime`]: replay the run from `x0` (every period solved again, once, and the
 /// model stepped with its input) and time its slowest periods after the first again, keeping
 /// the faster of the two times.
-fn retime_slowest<const N: usize>(
+fn retime_slowest<const N: usize, S: ModelStore<N>>(
     periods: &mut [Period],
-    ws: &mut NewtonWorkspace<N, MEMORY>,
-    start: &mut NewtonWorkspace<N, MEMORY>,
+    ws: &mut Workspace<N, MEMORY, S>,
+    start: &mut Workspace<N, MEMORY, S>,
     scratch: &mut SensitivityScratch<N>,
     p: &Problem,
     x0: State,
@@ -655,7 +656,7 @@ fn retime_slowest<const N: usize>(
         return Ok(());
     };
     let repeats = opts.repeats.max(1) * 4;
-    *ws = NewtonWorkspace::new();
+    *ws = Workspace::new();
     let mut x = x0;
     for (k, q) in periods.iter_mut().enumerate().take(last + 1) {
         let again = order.contains(&k);
@@ -694,9 +695,24 @@ pub fn run_closed_loop<const N: usize>(
     steps: usize,
     opts: &LoopOptions,
 ) -> Result<LoopResult, CliError> {
-    let mut ws = Box::new(NewtonWorkspace::<N, MEMORY>::new());
+    // The flight configuration runs on the workspace the firmware flies (reference model
+    // only); the relinearising ones need the Newton storage.
+    if opts.settings.relinearize && opts.settings.lq_preconditioner {
+        run_loop::<N, TimeVarying<N>>(p, x0, steps, opts)
+    } else {
+        run_loop::<N, ReferenceOnly>(p, x0, steps, opts)
+    }
+}
+
+fn run_loop<const N: usize, S: ModelStore<N>>(
+    p: &Problem,
+    x0: State,
+    steps: usize,
+    opts: &LoopOptions,
+) -> Result<LoopResult, CliError> {
+    let mut ws = Box::new(Workspace::<N, MEMORY, S>::new());
     // The warm start of each period, restored before every repeated solve.
-    let mut start = Box::new(NewtonWorkspace::<N, MEMORY>::new());
+    let mut start = Box::new(Workspace::<N, MEMORY, S>::new());
     let mut scratch = Box::new(SensitivityScratch::<N>::default());
     let repeats = opts.repeats.max(1);
     let hover = p.hover_input();
