@@ -467,3 +467,36 @@ fn flight_workspace_fits_its_memory_budget() {
     assert!(flight <= 64 * 1024, "{flight} bytes");
     assert!(newton > 2 * flight);
 }
+
+/// The workspace built at compile time ([`Workspace::EMPTY`], for a static on a
+/// microcontroller) solves exactly as a fresh one: the same inputs, to the bit, over a closed
+/// loop with warm starts.
+#[test]
+fn the_compile_time_workspace_solves_as_a_fresh_one() {
+    static mut STATIC_WS: Workspace<20, 8> = Workspace::EMPTY;
+    let i = Matrix6::identity();
+    let p = Problem::new(0.05, 9.8, &i, &i, &i).unwrap();
+    let s = Settings {
+        max_iterations: 2000,
+        ..Settings::default()
+    };
+    let mut fresh = Box::new(Workspace::<20, 8>::new());
+    // SAFETY: the only reference to the static, in this test only.
+    let built = unsafe { &mut *core::ptr::addr_of_mut!(STATIC_WS) };
+    let mut x = state_from_pose(
+        &rot_x(0.3),
+        &Vector3::new(10.0, 6.0, 0.0),
+        &Vector6::zeros(),
+        0.05,
+    )
+    .unwrap();
+    for _ in 0..40 {
+        fresh.shift(&p, ShiftFill::RepeatLast);
+        built.shift(&p, ShiftFill::RepeatLast);
+        let a = fresh.solve(&p, &x, &s, None).unwrap();
+        let b = built.solve(&p, &x, &s, None).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(fresh.inputs(), built.inputs());
+        x = model_step(&p, &x, &fresh.first_input()).unwrap();
+    }
+}

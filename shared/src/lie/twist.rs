@@ -211,6 +211,29 @@ pub struct TwistMap {
     k: Coeffs,
 }
 
+impl TwistMap {
+    /// All fields zero: not a map of any twist, only a placeholder for storage that is written
+    /// before it is read (a workspace built at compile time).
+    pub(crate) const PLACEHOLDER: TwistMap = {
+        const Z: Vector3<f64> = Vector3::new(0.0, 0.0, 0.0);
+        TwistMap {
+            v: Z,
+            w: Z,
+            eta: Z,
+            period: 0.0,
+            k: Coeffs {
+                t: 0.0,
+                s: 0.0,
+                c2: 0.0,
+                c3: 0.0,
+                c4: 0.0,
+                c5: 0.0,
+                c6: 0.0,
+            },
+        }
+    };
+}
+
 impl Default for TwistMap {
     /// The map at the zero twist for a period of 1 s.
     fn default() -> Self {

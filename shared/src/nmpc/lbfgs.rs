@@ -171,6 +171,33 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     len: usize,
 }
 
+impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
+    /// Empty memory built at compile time: as [`Default`] but with a zero diagonal
+    /// preconditioner, which every solve computes before its first use.
+    pub(crate) const EMPTY: Self = {
+        const Z6: Vector6<f64> = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        LbfgsMemory {
+            x: [Z6; N],
+            g: [Z6; N],
+            xt: [Z6; N],
+            gt: [Z6; N],
+            d: [Z6; N],
+            free: [Z6; N],
+            precond: [Z6; N],
+            s: [[Z6; N]; M],
+            y: [[Z6; N]; M],
+            alpha: [0.0; M],
+            rho: [0.0; M],
+            pair_dots: [(0.0, 0.0, 0.0); M],
+            all_free: false,
+            face_first: false,
+            realign: false,
+            head: 0,
+            len: 0,
+        }
+    };
+}
+
 impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
     fn default() -> Self {
         let z = [Vector6::zeros(); N];

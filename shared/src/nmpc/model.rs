@@ -144,6 +144,21 @@ impl<const N: usize> Default for Rollout<N> {
 }
 
 impl<const N: usize> Rollout<N> {
+    /// A rollout with nothing simulated yet, built at compile time (its twist maps are
+    /// placeholders until [`Self::run`]).
+    pub(crate) const EMPTY: Self = {
+        const Z6: Vector6<f64> = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        const Z3: Vector3<f64> = Vector3::new(0.0, 0.0, 0.0);
+        Rollout {
+            psi: [Z6; N],
+            twist: [Z6; N],
+            psi_end: Z6,
+            twist_end: Z6,
+            grav_body: [Z3; N],
+            maps: [TwistMap::PLACEHOLDER; N],
+        }
+    };
+
     /// Simulate from `x0` under `u` and return the cost (5.9); `None` when a step is singular
     /// or anything becomes non-finite (the caller treats that as an infinite cost).
     pub fn run(&mut self, p: &Problem, x0: &State, u: &[Vector6<f64>; N]) -> Option<f64> {

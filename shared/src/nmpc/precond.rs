@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 use super::block::{self, Block};
 use super::model::{gravity_vjp, gravity_vjp_omega, stage_costate, Rollout};
-use super::problem::Problem;
+use super::problem::{Problem, ProblemKey};
 use crate::lie::step::{cay_step_jacobians, cay_step_vjp, cay_step_vjp_hessian, StepHessian};
 use crate::lie::twist::TwistMap;
 use crate::lie::{cay_so3_transpose_act, hat3};
@@ -60,7 +60,7 @@ pub struct LqPreconditioner<const N: usize, S: ModelStore<N> = TimeVarying<N>> {
     period: f64,
     c_hat: Matrix3<f64>,
     /// The problem the gains were computed for (`None`: not built or not usable).
-    built_for: Option<Problem>,
+    built_for: ProblemKey,
     /// Whether the gains are those of [`Self::rebuild_at`] (else of the reference).
     time_varying: bool,
     /// The storage of the rebuilt models (none for [`ReferenceOnly`]).
@@ -333,6 +333,20 @@ impl<const N: usize> BackgroundBuild<N> {
 /// Schur-complement correction); beyond that they are only masked out.
 pub(crate) const SCHUR_MAX: usize = 8;
 
+impl<const N: usize> LqPreconditioner<N, ReferenceOnly> {
+    /// No gains yet, built at compile time (as [`Default`]).
+    pub(crate) const EMPTY: Self = LqPreconditioner {
+        gain_t: [[block::ZERO; 2]; N],
+        s_inv: [block::ZERO; N],
+        bpa: [[block::ZERO; 2]; N],
+        period: 0.0,
+        c_hat: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        built_for: ProblemKey::NONE,
+        time_varying: false,
+        tv: ReferenceOnly,
+    };
+}
+
 impl<const N: usize, S: ModelStore<N>> Default for LqPreconditioner<N, S> {
     fn default() -> Self {
         LqPreconditioner {
@@ -341,7 +355,7 @@ impl<const N: usize, S: ModelStore<N>> Default for LqPreconditioner<N, S> {
             bpa: [[block::ZERO; 2]; N],
             period: 0.0,
             c_hat: Matrix3::zeros(),
-            built_for: None,
+            built_for: ProblemKey::NONE,
             time_varying: false,
             tv: S::default(),
         }
@@ -354,14 +368,14 @@ impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
     pub(crate) fn ensure(&mut self, p: &Problem) -> bool {
         let key = p.model_key();
         let p = &key;
-        if self.built_for.as_ref() == Some(p) && !self.time_varying {
+        if self.built_for.is(p) && !self.time_varying {
             return true;
         }
         self.time_varying = false;
         if let Some(tv) = self.tv.get_mut() {
             tv.schur_len = 0;
         }
-        self.built_for = None;
+        self.built_for = ProblemKey::NONE;
         let t = p.period;
         let c_hat = hat3(&p.gravity_ref);
         let mut a = Mat12::identity();
@@ -408,7 +422,7 @@ impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
         }
         self.period = t;
         self.c_hat = c_hat;
-        self.built_for = Some(*p);
+        self.built_for = ProblemKey::new(*p);
         true
     }
 
@@ -454,7 +468,7 @@ impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
     /// Start a Riccati recursion of `p`: the gains become unusable until [`Self::end_build`];
     /// returns `P_N` (the co-state is left zero).
     fn begin_riccati(&mut self, p: &Problem) -> Sweep {
-        self.built_for = None;
+        self.built_for = ProblemKey::NONE;
         self.time_varying = false;
         if let Some(tv) = self.tv.get_mut() {
             tv.schur_len = 0;
@@ -483,7 +497,7 @@ impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
         tv.gravity = p.has_gravity_term();
         self.period = p.period;
         self.time_varying = true;
-        self.built_for = Some(p.model_key());
+        self.built_for = ProblemKey::new(p.model_key());
     }
 
     /// Stage `k` of a build (called for `k = N−1` down to `0`): its Jacobians, Riccati gains
@@ -681,7 +695,7 @@ impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
     /// stage Hessians kept) are left as they are. Returns whether the gains are usable: `false`
     /// when the recursion failed, or there is no relinearised model.
     pub(crate) fn realign(&mut self, free: &[Vector6<f64>; N]) -> bool {
-        let Some(p) = self.built_for.filter(|_| self.time_varying) else {
+        let Some(p) = self.built_for.get().filter(|_| self.time_varying) else {
             return false;
         };
         let Some(tv) = self.tv.get_mut() else {
@@ -726,7 +740,7 @@ impl<const N: usize, S: ModelStore<N>> LqPreconditioner<N, S> {
     /// Whether the gains are a Newton (or Gauss–Newton) model of `p`, built along some
     /// trajectory ([`Self::rebuild_at`] or a [`BackgroundBuild`]).
     pub(crate) fn is_model_of(&self, p: &Problem) -> bool {
-        self.time_varying && self.built_for.as_ref() == Some(&p.model_key())
+        self.time_varying && self.built_for.is(&p.model_key())
     }
 
     /// Whether `free` (0: at a bound) differs from the free mask the model in use was built

@@ -86,6 +86,58 @@ pub enum InputCost {
     Raw,
 }
 
+/// The problem a cache was computed for, or none: an `Option<Problem>` whose empty state is
+/// all zero bytes, so that a workspace built at compile time can live in zero-initialised
+/// memory (`.bss`) rather than be copied from flash.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ProblemKey {
+    set: bool,
+    problem: Problem,
+}
+
+impl ProblemKey {
+    /// No problem.
+    pub(crate) const NONE: Self = {
+        const Z6: Vector6<f64> = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        const Z3: Vector3<f64> = Vector3::new(0.0, 0.0, 0.0);
+        ProblemKey {
+            set: false,
+            problem: Problem {
+                period: 0.0,
+                gravity: 0.0,
+                q_pose: Weight::Diag(Z6),
+                q_twist: Weight::Diag(Z6),
+                q_input: Weight::Diag(Z6),
+                input_cost: InputCost::HoverOffset,
+                lower: Z6,
+                upper: Z6,
+                r_ref: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                gravity_ref: Z3,
+                input_ref: Z6,
+                ext_accel: Z3,
+            },
+        }
+    };
+
+    /// The key of `p`.
+    pub(crate) fn new(p: Problem) -> Self {
+        ProblemKey {
+            set: true,
+            problem: p,
+        }
+    }
+
+    /// The problem, when one is set.
+    pub(crate) fn get(&self) -> Option<Problem> {
+        self.set.then_some(self.problem)
+    }
+
+    /// Whether the key is `p`.
+    pub(crate) fn is(&self, p: &Problem) -> bool {
+        self.set && self.problem == *p
+    }
+}
+
 /// NMPC problem data: period, gravity, weights, input bounds and the reference attitude.
 ///
 /// The controlled state is the error pose `g_ref⁻¹g` in Cayley parameters and the Cayley body

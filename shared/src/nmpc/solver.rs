@@ -6,7 +6,7 @@ use nalgebra::Vector6;
 use super::lbfgs::{LbfgsMemory, Objective, Settings, SolveStatus};
 use super::model::{Rollout, SensitivityScratch};
 use super::precond::{BuildProgress, LqPreconditioner, ModelStore, ReferenceOnly};
-use super::problem::{Problem, State};
+use super::problem::{Problem, ProblemKey, State};
 use super::NmpcError;
 
 /// How the warm start fills the last stage after shifting the previous solution by one period.
@@ -68,7 +68,23 @@ pub struct Workspace<const N: usize, const M: usize, S: ModelStore<N> = Referenc
     /// model: cold start or new problem).
     model_rebuilt: bool,
     /// The problem the diagonal preconditioner was computed for.
-    diag_for: Option<Problem>,
+    diag_for: ProblemKey,
+}
+
+impl<const N: usize, const M: usize> Workspace<N, M, ReferenceOnly> {
+    /// A fresh flight workspace built at compile time, for a `static` on targets whose stack
+    /// cannot hold a temporary of the workspace's size: `static mut WS: Workspace<20, 8> =
+    /// Workspace::EMPTY;`. It solves exactly as [`Self::new`] does.
+    pub const EMPTY: Self = Workspace {
+        lbfgs: LbfgsMemory::EMPTY,
+        rollout: Rollout::EMPTY,
+        u: [Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0); N],
+        warm: false,
+        models: LqPreconditioner::EMPTY,
+        fill: ShiftFill::RepeatLast,
+        model_rebuilt: false,
+        diag_for: ProblemKey::NONE,
+    };
 }
 
 /// A workspace that also holds the relinearised (Newton, Gauss–Newton) models and the spread
@@ -86,7 +102,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Default for Workspace<N, 
             models: S::Models::default(),
             fill: ShiftFill::RepeatLast,
             model_rebuilt: false,
-            diag_for: None,
+            diag_for: ProblemKey::NONE,
         }
     }
 }
@@ -240,9 +256,9 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
             *uk = problem.project(uk);
         }
         self.lbfgs.x = self.u;
-        if self.diag_for.as_ref() != Some(problem) {
+        if !self.diag_for.is(problem) {
             self.lbfgs.precond = diagonal_preconditioner::<N>(problem);
-            self.diag_for = Some(*problem);
+            self.diag_for = ProblemKey::new(*problem);
         }
         // With relinearisation the gains are rebuilt at the first iteration (falling back to the
         // reference ones there), so the reference gains are not needed up front.
