@@ -463,7 +463,14 @@ fn movable_bounds_are_finite_bounds_of_free_axes() {
 fn flight_workspace_fits_its_memory_budget() {
     let flight = core::mem::size_of::<Workspace<20, 8>>();
     let newton = core::mem::size_of::<NewtonWorkspace<20, 8>>();
-    eprintln!("Workspace<20, 8>: {flight} bytes, NewtonWorkspace<20, 8>: {newton} bytes");
+    eprintln!(
+        "Workspace<N, 8> / NewtonWorkspace<N, 8>: N = 10: {} / {}, N = 20: {flight} / {newton}, \
+         N = 40: {} / {} bytes",
+        core::mem::size_of::<Workspace<10, 8>>(),
+        core::mem::size_of::<NewtonWorkspace<10, 8>>(),
+        core::mem::size_of::<Workspace<40, 8>>(),
+        core::mem::size_of::<NewtonWorkspace<40, 8>>()
+    );
     assert!(flight <= 64 * 1024, "{flight} bytes");
     assert!(newton > 2 * flight);
 }
