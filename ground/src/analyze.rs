@@ -51,6 +51,25 @@ pub struct SigmaReport {
     pub rotational: [f64; 3],
 }
 
+/// One rotor lost ([`fahex_core::failure::rotor_loss`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RotorLossReport {
+    /// The lost rotor, 1-6.
+    pub rotor: usize,
+    /// Largest zero-torque thrust of the remaining rotors within [f_min, f_max], over the
+    /// weight (below 1: no static hover).
+    pub margin: f64,
+    /// The other rotors (1-6) that must be at zero for zero torque.
+    pub must_stop: Vec<usize>,
+    /// Rank of the torque map of the rotors left running (below 3: a torque direction is
+    /// available one way only, or not at all).
+    pub torque_rank: usize,
+    /// Angle of that largest force from body z, rad: the hover attitude's tilt.
+    pub force_tilt_rad: f64,
+    /// The thrusts of that force, N.
+    pub thrusts: [f64; 6],
+}
+
 /// Everything `ground analyze` reports. Field names are the stable JSON keys.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Analysis {
@@ -94,6 +113,8 @@ pub struct Analysis {
     pub seed_hover_margin: Option<f64>,
     /// B, row-major: `[f; τ] = B · (f₁..f₆)`.
     pub allocation: [[f64; 6]; 6],
+    /// What the other five rotors can do when one is lost, rotor 1 to 6.
+    pub rotor_loss: Vec<RotorLossReport>,
 }
 
 /// Analyses a structure (`vehicle` supplies f_max and G for the seed's hover constraint).
@@ -165,7 +186,26 @@ pub fn analyze(vehicle: &Vehicle, s: &Structure) -> Analysis {
         hover_thrusts: hover.map(|h| h.thrusts),
         seed_hover_margin: seed,
         allocation,
+        rotor_loss: rotor_loss_reports(s),
     }
+}
+
+/// [`RotorLossReport`]s of every rotor (none for a structure without a positive weight).
+pub fn rotor_loss_reports(s: &Structure) -> Vec<RotorLossReport> {
+    fahex_core::failure::rotor_losses(s)
+        .map(|l| {
+            l.iter()
+                .map(|x| RotorLossReport {
+                    rotor: x.rotor + 1,
+                    margin: x.margin,
+                    must_stop: (0..6).filter(|j| x.must_stop[*j]).map(|j| j + 1).collect(),
+                    torque_rank: x.torque_rank,
+                    force_tilt_rad: x.force_tilt(),
+                    thrusts: x.thrusts,
+                })
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// Rounds values that are zero up to rounding (|x| < 1e-12) to 0 for display, so the report
@@ -287,6 +327,31 @@ pub fn report(vehicle_spec: &str, structure_spec: &str, a: &Analysis) -> String 
             let _ = writeln!(o, "hover (level): infeasible (not fully actuated)");
         }
     }
+    if !a.rotor_loss.is_empty() {
+        let _ = writeln!(
+            o,
+            "one rotor lost: largest zero-torque thrust of the others / weight, rotors that must \
+             stop, torque rank of those left running, tilt of that force"
+        );
+        for l in &a.rotor_loss {
+            let stop: Vec<String> = l.must_stop.iter().map(|j| j.to_string()).collect();
+            let stop = if stop.is_empty() {
+                "none".to_owned()
+            } else {
+                stop.join(", ")
+            };
+            let _ =
+                writeln!(
+                o,
+                "  rotor {}: margin {:.3} ({}), must stop: {stop}, torque rank {}, tilt {:.1} deg",
+                l.rotor,
+                l.margin,
+                if l.margin >= 1.0 { "can hover" } else { "cannot hover" },
+                l.torque_rank,
+                l.force_tilt_rad.to_degrees()
+            );
+        }
+    }
     if let Some(m) = a.seed_hover_margin {
         let _ = writeln!(
             o,
@@ -314,6 +379,32 @@ pub fn run(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The figures of one rotor lost on the default vehicle, the γ = 0.8148 SCTR, Okuma's PCTR
+    /// and the section-5.3 PCTR optimum, through the CLI's own report.
+    #[test]
+    fn rotor_loss_is_reported_for_each_rotor() {
+        let v = Vehicle::table_3_2();
+        for (s, margin) in [
+            (Structure::sctr(&v, 0.0, 0.4234).unwrap(), 1.816),
+            (Structure::sctr(&v, 0.0, 0.8148).unwrap(), 1.509),
+            (Structure::okuma(&v).unwrap(), 1.374),
+            (Structure::pctr(&v, 0.1813, 0.0560).unwrap(), 1.918),
+        ] {
+            let a = analyze(&v, &s);
+            assert_eq!(a.rotor_loss.len(), 6);
+            for (i, l) in a.rotor_loss.iter().enumerate() {
+                assert_eq!(l.rotor, i + 1);
+                assert!((l.margin - margin).abs() < 1e-3, "{l:?}");
+                assert_eq!(l.must_stop, vec![(i + 3) % 6 + 1]);
+                assert_eq!(l.torque_rank, 2);
+            }
+            let text = report("table-3.2", "x", &a);
+            assert!(text.contains(&format!(
+                "rotor 3: margin {margin:.3} (can hover), must stop: 6, torque rank 2"
+            )));
+        }
+    }
 
     #[test]
     fn okuma_analysis() {

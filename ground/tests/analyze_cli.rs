@@ -221,3 +221,19 @@ fn human_report_has_every_section() {
     }
     assert!(!text.contains("-0.0000 "), "{text}");
 }
+
+/// `rotor_loss` in the JSON: one object per rotor of the default vehicle's structure, with the
+/// opposite rotor to stop and 1.82 × the weight left with zero torque.
+#[test]
+fn json_reports_every_single_rotor_loss() {
+    let v = json(&["--structure", "sctr:0,0.4234"]);
+    let losses = v["rotor_loss"].as_array().expect("rotor_loss is an array");
+    assert_eq!(losses.len(), 6);
+    for (i, l) in losses.iter().enumerate() {
+        assert_eq!(l["rotor"], (i + 1) as u64);
+        assert!((num(l, "margin") - 1.8164).abs() < 1e-3, "{l}");
+        assert_eq!(l["must_stop"], serde_json::json!([(i + 3) % 6 + 1]));
+        assert_eq!(l["torque_rank"], 2);
+        assert!((num(l, "force_tilt_rad").to_degrees() - 12.70).abs() < 0.01);
+    }
+}

@@ -21,6 +21,7 @@ pub mod analytic;
 pub mod config;
 pub mod estimator;
 pub mod failsafe;
+pub mod failure;
 pub mod frames;
 pub mod lie;
 pub mod manipulability;
