@@ -255,3 +255,61 @@ fn standalone_figures() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `--fail-safe`: on a 1.05 kg vehicle the best manipulation design leaves only 1.05 × the
+/// weight of zero-torque thrust when a rotor is lost; with the constraint the optimum keeps at
+/// least 1.1 ×, and pays for it in the task value.
+#[test]
+fn fail_safe_constraint_binds_on_a_heavy_vehicle() {
+    let dir = temp_dir("failsafe");
+    std::fs::create_dir_all(&dir).unwrap();
+    let vehicle = dir.join("v105.toml");
+    std::fs::write(
+        &vehicle,
+        "mass_kg = 1.05\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\narm_m = 0.11\n\
+         kappa_m = 0.016\nf_max_n = 3.0\n",
+    )
+    .unwrap();
+    let run = |fail_safe: bool| -> Value {
+        let out = dir.join(if fail_safe { "fs" } else { "free" });
+        let mut args = vec![
+            "optimize",
+            "--class",
+            "sctr",
+            "--task",
+            "manipulation",
+            "--vehicle",
+            vehicle.to_str().unwrap(),
+            "--particles",
+            "6",
+            "--iterations",
+            "4",
+            "--polish-evaluations",
+            "30",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ];
+        if fail_safe {
+            args.push("--fail-safe");
+        }
+        serde_json::from_str(&ok(&ground(&args))).unwrap()
+    };
+    let free = run(false);
+    let safe = run(true);
+    let margin = |v: &Value| v["rotor_loss_margin"].as_f64().unwrap();
+    assert!(margin(&free) < 1.1, "{free}");
+    assert!(free["fail_safe_margin"].is_null());
+    assert!(margin(&safe) >= 1.1 - 1e-9, "{safe}");
+    assert_eq!(safe["fail_safe_margin"], 1.1);
+    assert!(safe["rejected"].as_u64().unwrap() > free["rejected"].as_u64().unwrap());
+    // The constraint cuts off the unconstrained optimum: the value can only get worse.
+    assert!(
+        safe["cost"].as_f64().unwrap() > free["cost"].as_f64().unwrap(),
+        "{} vs {}",
+        safe["cost"],
+        free["cost"]
+    );
+}

@@ -354,10 +354,7 @@ fn bad_input_is_refused_naming_the_field() {
         ("particles = 0", &["`particles[0]`"]),
         ("seeds = [1, 1]", &["`seeds[1]`", "twice"]),
         ("seeds = [\"a\"]", &["`seeds`"]),
-        (
-            "fail_safe = [false, true]",
-            &["`fail_safe[1]`", "not available yet"],
-        ),
+        ("fail_safe = [true, true]", &["`fail_safe[1]`", "twice"]),
         ("beta_range = [1.0, -1.0]", &["`beta_range`"]),
     ];
     for (i, (text, words)) in cases.iter().enumerate() {

@@ -99,6 +99,14 @@ pub struct OptimizeArgs {
     /// Print the optimum as one JSON object (and hide the progress bar).
     #[arg(long)]
     pub json: bool,
+    /// The fail-safe constraint: reject designs where losing any one rotor leaves less than
+    /// `--fail-safe-margin` times the weight of zero-torque thrust (no static hover).
+    #[arg(long)]
+    pub fail_safe: bool,
+    /// The margin of `--fail-safe` (zero-torque thrust of the other five rotors over the
+    /// weight).
+    #[arg(long, value_name = "RATIO", default_value_t = 1.1)]
+    pub fail_safe_margin: f64,
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
@@ -170,6 +178,12 @@ impl Config {
         if a.particles == 0 {
             return Err(InputError::whole("--particles", "must be at least 1"));
         }
+        if !(a.fail_safe_margin > 0.0 && a.fail_safe_margin.is_finite()) {
+            return Err(InputError::whole(
+                "--fail-safe-margin",
+                "must be a positive ratio",
+            ));
+        }
         let starts = a
             .start
             .iter()
@@ -183,7 +197,10 @@ impl Config {
             task_spec: a.task.clone(),
             vehicle,
             vehicle_spec: a.vehicle.clone(),
-            value: ValueSettings::new(a.n, a.t, a.mu),
+            value: ValueSettings {
+                fail_safe_margin: a.fail_safe.then_some(a.fail_safe_margin),
+                ..ValueSettings::new(a.n, a.t, a.mu)
+            },
             pso: PsoSettings {
                 particles: a.particles,
                 iterations: a.iterations,
@@ -227,6 +244,11 @@ pub struct Optimum {
     pub w_d: f64,
     /// Hover thrust margin of the optimum, N.
     pub hover_margin_n: f64,
+    /// Smallest single-rotor-loss margin of the optimum (zero-torque thrust of the other five
+    /// over the weight).
+    pub rotor_loss_margin: f64,
+    /// The fail-safe constraint's margin, when it was on.
+    pub fail_safe_margin: Option<f64>,
     /// Designs evaluated (swarm and polish, rejected ones included).
     pub evaluations: usize,
     /// Designs rejected (hover infeasible, not fully actuated, failed solve).
@@ -626,6 +648,8 @@ fn build_optimum(config: &Config, b: &Best, st: OptimumStats) -> (Optimum, Struc
         per_state_costs: b.value.per_state.clone(),
         w_d,
         hover_margin_n: b.value.hover_margin,
+        rotor_loss_margin: b.value.rotor_loss_margin,
+        fail_safe_margin: config.value.fail_safe_margin,
         evaluations: st.evaluations,
         rejected: st.rejected,
         solves: st.solves,
@@ -808,8 +832,12 @@ pub fn summary(o: &Optimum, dir: &Path) -> String {
         o.cost, o.swarm_cost
     );
     s += &format!(
-        "design   w_d = {:.4e}, hover margin {:.3} N\n",
-        o.w_d, o.hover_margin_n
+        "design   w_d = {:.4e}, hover margin {:.3} N, one rotor lost: {:.3} x the weight{}\n",
+        o.w_d,
+        o.hover_margin_n,
+        o.rotor_loss_margin,
+        o.fail_safe_margin
+            .map_or(String::new(), |m| format!(" (fail-safe constraint >= {m})"))
     );
     s +=
         &format!(

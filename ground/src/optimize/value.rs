@@ -37,6 +37,10 @@ pub struct ValueSettings {
     pub mu: f64,
     /// The optimal-control solver and its settings.
     pub solver: InnerSolver,
+    /// With `Some(m)`, the fail-safe constraint: every single rotor loss must leave a
+    /// zero-torque thrust of at least `m` times the weight (a static hover with margin), else
+    /// the design is rejected.
+    pub fail_safe_margin: Option<f64>,
 }
 
 impl ValueSettings {
@@ -53,6 +57,7 @@ impl ValueSettings {
                 max_iterations: 2000,
                 ..Settings::default()
             }),
+            fail_safe_margin: None,
         }
     }
 }
@@ -76,6 +81,14 @@ pub enum Rejection {
     NotFullyActuated,
     /// The level-hover thrusts leave the thrust limits (margin in N, negative).
     HoverInfeasible(f64),
+    /// A single rotor loss leaves less zero-torque thrust than the fail-safe constraint asks
+    /// for (that rotor, 1-6, and its margin over the weight).
+    NotFailSafe {
+        /// The rotor whose loss breaks the constraint, 1-6.
+        rotor: usize,
+        /// Its margin (largest zero-torque thrust of the others over the weight).
+        margin: f64,
+    },
     /// The structure or the weight is invalid.
     Invalid(String),
     /// An inner solve failed numerically.
@@ -94,6 +107,10 @@ impl std::fmt::Display for Rejection {
             Rejection::HoverInfeasible(m) => {
                 write!(f, "hover infeasible (thrust margin {m:.4} N)")
             }
+            Rejection::NotFailSafe { rotor, margin } => write!(
+                f,
+                "not fail-safe: losing rotor {rotor} leaves {margin:.3} x the weight"
+            ),
             Rejection::Invalid(s) => write!(f, "invalid design: {s}"),
             Rejection::SolveFailed { state } => {
                 write!(f, "optimal-control solve failed for initial state {state}")
@@ -131,6 +148,18 @@ pub struct DesignValue {
     pub max_projected_gradient: f64,
     /// Hover thrust margin, N.
     pub hover_margin: f64,
+    /// Smallest single-rotor-loss margin (zero-torque thrust of the other five over the
+    /// weight, [`fahex_core::failure`]).
+    pub rotor_loss_margin: f64,
+}
+
+/// The smallest single-rotor-loss margin of `s` and its rotor (1-6).
+pub fn rotor_loss_margin(s: &Structure) -> Result<(usize, f64), Rejection> {
+    let l = fahex_core::failure::rotor_losses(s)
+        .ok_or_else(|| Rejection::Invalid("the weight is not positive".into()))?;
+    Ok(l.iter()
+        .map(|x| (x.rotor + 1, x.margin))
+        .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a }))
 }
 
 /// The input weight `M = μ(ΓΓᵀ)⁻¹` with Γ at the centre of mass (Cholesky inverse,
@@ -317,6 +346,15 @@ impl Evaluator {
     /// [`Rejection::Interrupted`]).
     pub fn evaluate(&self, s: &Structure, stop: &AtomicBool) -> Result<DesignValue, Rejection> {
         let margin = hover_margin(s)?;
+        let (rotor, loss) = rotor_loss_margin(s)?;
+        if let Some(min) = self.settings.fail_safe_margin {
+            if loss.is_nan() || loss < min {
+                return Err(Rejection::NotFailSafe {
+                    rotor,
+                    margin: loss,
+                });
+            }
+        }
         let p = problem(s, &self.settings)?;
         let outcomes: Vec<Option<SolveOutcome>> = self
             .states
@@ -356,6 +394,7 @@ impl Evaluator {
             iterations,
             max_projected_gradient: max_pg,
             hover_margin: margin,
+            rotor_loss_margin: loss,
         })
     }
 }

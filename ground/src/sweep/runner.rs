@@ -77,6 +77,8 @@ pub fn optimize_args(spec: &LoadedSpec, job: &Job) -> OptimizeArgs {
         polish_evaluations: s.polish_evaluations,
         out: PathBuf::new(),
         json: true,
+        fail_safe: p.fail_safe,
+        fail_safe_margin: 1.1,
     }
 }
 

@@ -566,15 +566,6 @@ fn check(f: SpecFile, origin: &str, base: &Path) -> Result<Study, InputError> {
     let iterations = list(origin, "iterations", f.iterations, 100)?;
     let seeds = list(origin, "seeds", f.seeds, 1)?;
     let fail_safe = list(origin, "fail_safe", f.fail_safe, false)?;
-    if let Some(i) = fail_safe.iter().position(|&on| on) {
-        return Err(field(
-            "fail_safe",
-            i,
-            "the fail-safe (rotor-failure) constraint is not available yet; only `false` is \
-             accepted"
-                .into(),
-        ));
-    }
     let range = |key: &str, r: Option<[f64; 2]>| -> Result<[f64; 2], InputError> {
         let r = r.unwrap_or([-1.0, 1.0]);
         let half = std::f64::consts::FRAC_PI_2;
