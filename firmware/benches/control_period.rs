@@ -54,11 +54,7 @@ impl Replay {
         let m = cfg.mavlink;
         Self {
             fl: FlightLoop::new(cfg, build_controller(cfg).unwrap()).unwrap(),
-            codec: Codec {
-                system_id: m.system_id,
-                component_id: m.component_id,
-                low_level_component_id: m.low_level_component_id,
-            },
+            codec: Codec::from_config(cfg),
             enc: Encoder::new(m.system_id, m.component_id, None, 0),
             out: Outputs::default(),
             clock: WallClock(Instant::now()),

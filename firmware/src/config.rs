@@ -419,6 +419,52 @@ impl Default for MavlinkConfig {
     }
 }
 
+/// What the firmware presents to ground stations (QGroundControl, MAVSDK, MAVProxy): its
+/// identity, the lab's place on the globe, and the take-off and landing manoeuvres
+/// (docs/ground-station.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundStationConfig {
+    /// Component id of the vehicle on the ground-station links (1 = MAV_COMP_ID_AUTOPILOT1);
+    /// the low-level link keeps `mavlink.component_id`.
+    pub component_id: u8,
+    /// Geodetic place of the world origin (x north, y west, z up), WGS-84 degrees and metres
+    /// above mean sea level: HOME_POSITION, GPS_GLOBAL_ORIGIN and GLOBAL_POSITION_INT.
+    pub origin_lat_deg: f64,
+    pub origin_lon_deg: f64,
+    pub origin_alt_m: f64,
+    /// Height (world z) NAV_TAKEOFF climbs to when it names none, m.
+    pub takeoff_height_m: f64,
+    /// Descent speed of NAV_LAND, m/s.
+    pub land_speed_m_s: f64,
+    /// Touchdown: within this height above the arming height, m, ...
+    pub touchdown_height_m: f64,
+    /// ... and slower than `touchdown_speed_m_s` for `touchdown_time_s`, then disarm.
+    pub touchdown_speed_m_s: f64,
+    pub touchdown_time_s: f64,
+    /// Rate of SYS_STATUS and EXTENDED_SYS_STATE, Hz (HOME_POSITION and GPS_GLOBAL_ORIGIN at a
+    /// quarter of it); the pose messages go at `mavlink.telemetry_hz`.
+    pub status_hz: f64,
+}
+
+impl Default for GroundStationConfig {
+    fn default() -> Self {
+        Self {
+            component_id: 1,
+            // A placeholder lab (the PX4 simulation's default home): set the real one.
+            origin_lat_deg: 47.397742,
+            origin_lon_deg: 8.545594,
+            origin_alt_m: 488.0,
+            takeoff_height_m: 1.0,
+            land_speed_m_s: 0.3,
+            touchdown_height_m: 0.05,
+            touchdown_speed_m_s: 0.1,
+            touchdown_time_s: 0.5,
+            status_hz: 2.0,
+        }
+    }
+}
+
 /// Endpoints (rust-mavlink connection strings); command-line options override them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -446,7 +492,8 @@ impl Default for LinksConfig {
 pub struct SecurityConfig {
     /// Accept mocap datagrams only from this address (`IP` or `IP:PORT`); none: any.
     pub mocap_source: Option<String>,
-    /// MAVLink system ids whose commands and references are accepted.
+    /// MAVLink system ids whose commands and references are accepted (default: 255,
+    /// QGroundControl and MAVProxy, and 245, MAVSDK); list only your own to restrict.
     pub gcs_system_ids: Vec<u8>,
     /// File holding the 32-byte MAVLink 2 signing key (raw, or 64 hex digits); none: no
     /// signing on the ground-station link.
@@ -459,7 +506,7 @@ impl Default for SecurityConfig {
     fn default() -> Self {
         Self {
             mocap_source: None,
-            gcs_system_ids: vec![255],
+            gcs_system_ids: vec![255, 245],
             signing_key_file: None,
             signing_link_id: 0,
         }
@@ -486,6 +533,7 @@ pub struct FirmwareConfig {
     pub limits: LimitsConfig,
     pub reference: ReferenceConfig,
     pub mavlink: MavlinkConfig,
+    pub ground_station: GroundStationConfig,
     pub links: LinksConfig,
     pub security: SecurityConfig,
 }
@@ -503,6 +551,7 @@ impl Default for FirmwareConfig {
             limits: LimitsConfig::default(),
             reference: ReferenceConfig::default(),
             mavlink: MavlinkConfig::default(),
+            ground_station: GroundStationConfig::default(),
             links: LinksConfig::default(),
             security: SecurityConfig::default(),
         }
@@ -830,6 +879,40 @@ impl FirmwareConfig {
             "must be at least 2 Hz",
         )?;
         positive(m.telemetry_hz, "mavlink.telemetry_hz")?;
+
+        let g = &self.ground_station;
+        check(
+            g.component_id > 0,
+            "ground_station.component_id",
+            "must be 1..255",
+        )?;
+        check(
+            g.origin_lat_deg.is_finite() && g.origin_lat_deg.abs() <= 89.0,
+            "ground_station.origin_lat_deg",
+            "must be a latitude within ±89 degrees",
+        )?;
+        check(
+            g.origin_lon_deg.is_finite() && g.origin_lon_deg.abs() <= 180.0,
+            "ground_station.origin_lon_deg",
+            "must be a longitude within ±180 degrees",
+        )?;
+        check(
+            g.origin_alt_m.is_finite() && g.origin_alt_m.abs() < 1e5,
+            "ground_station.origin_alt_m",
+            "must be finite and within ±100 km",
+        )?;
+        check(
+            g.takeoff_height_m.is_finite()
+                && g.takeoff_height_m > self.limits.reference_min_m[2]
+                && g.takeoff_height_m <= self.limits.reference_max_m[2],
+            "ground_station.takeoff_height_m",
+            "must be inside the reference limits' z range",
+        )?;
+        positive(g.land_speed_m_s, "ground_station.land_speed_m_s")?;
+        positive(g.touchdown_height_m, "ground_station.touchdown_height_m")?;
+        positive(g.touchdown_speed_m_s, "ground_station.touchdown_speed_m_s")?;
+        non_negative(g.touchdown_time_s, "ground_station.touchdown_time_s")?;
+        positive(g.status_hz, "ground_station.status_hz")?;
 
         for (name, s) in [
             ("links.autopilot", &self.links.autopilot),

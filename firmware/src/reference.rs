@@ -91,6 +91,29 @@ impl ReferenceManager {
         changed
     }
 
+    /// Whether ground stations may set the reference.
+    pub fn accepts_gcs(&self) -> bool {
+        self.accept_gcs
+    }
+
+    /// Whether a position (world, m) is inside the reference box.
+    pub fn allows(&self, p: [f64; 3]) -> bool {
+        (0..3).all(|i| p[i].is_finite() && p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+
+    /// Moves the reference to height `z` (world, m), keeping x, y and the attitude, for
+    /// take-off and landing (which choose their heights themselves; landing goes below the
+    /// box's floor to press the legs down). A non-finite height is ignored. Stops the schedule.
+    pub fn set_height(&mut self, z: f64) {
+        if z.is_finite() {
+            self.pose = Se3::new(
+                self.pose.rot,
+                Vector3::new(self.pose.pos.x, self.pose.pos.y, z),
+            );
+            self.gcs_override = true;
+        }
+    }
+
     /// A ground station's request.
     pub fn request(&mut self, req: &ReferenceRequest) -> Result<(), ReferenceReject> {
         if !self.accept_gcs {

@@ -95,6 +95,8 @@ struct LinkSpec<'a> {
     source: Option<SourceFilter>,
     signing_key: Option<[u8; 32]>,
     link_id: u8,
+    /// Our component id on this link.
+    component_id: u8,
 }
 
 /// Errors that stop the program before or while opening the links.
@@ -120,7 +122,6 @@ fn open_link(
     start: Instant,
     codec: Codec,
     system_id: u8,
-    component_id: u8,
     inbound: &SyncSender<(Input, ())>,
     stop: &Arc<AtomicBool>,
 ) -> Result<Link, ShellError> {
@@ -197,6 +198,7 @@ fn open_link(
     let wc = counters.clone();
     let key = spec.signing_key;
     let link_id = spec.link_id;
+    let component_id = spec.component_id;
     let writer = std::thread::Builder::new()
         .name(format!("tx-{}", spec.name))
         .spawn(move || {
@@ -250,26 +252,12 @@ pub fn run<C: Controller>(
     };
     let mut fl = FlightLoop::new(cfg, controller)?;
     let m = cfg.mavlink;
-    let codec = Codec {
-        system_id: m.system_id,
-        component_id: m.component_id,
-        low_level_component_id: m.low_level_component_id,
-    };
+    let codec = Codec::from_config(cfg);
     let start = Instant::now();
     // The link threads have their own flag: they keep running through the shutdown step.
     let links_stop = Arc::new(AtomicBool::new(false));
     let (in_tx, in_rx) = mpsc::sync_channel::<(Input, ())>(INBOUND_CAPACITY);
-    let open = |spec: LinkSpec| {
-        open_link(
-            &spec,
-            start,
-            codec,
-            m.system_id,
-            m.component_id,
-            &in_tx,
-            &links_stop,
-        )
-    };
+    let open = |spec: LinkSpec| open_link(&spec, start, codec, m.system_id, &in_tx, &links_stop);
     let autopilot = open(LinkSpec {
         name: "autopilot",
         endpoint: &opts.autopilot,
@@ -281,6 +269,7 @@ pub fn run<C: Controller>(
         source: None,
         signing_key: None,
         link_id: 0,
+        component_id: m.component_id,
     })?;
     let mocap = open(LinkSpec {
         name: "mocap",
@@ -290,6 +279,7 @@ pub fn run<C: Controller>(
         source: mocap_source,
         signing_key: None,
         link_id: 0,
+        component_id: m.component_id,
     })?;
     let mut gcs = Vec::new();
     for ep in &opts.gcs {
@@ -301,6 +291,7 @@ pub fn run<C: Controller>(
             source: None,
             signing_key,
             link_id: cfg.security.signing_link_id,
+            component_id: cfg.ground_station.component_id,
         })?);
     }
     drop(in_tx);

@@ -217,7 +217,10 @@ fn udp_links_security_and_arming() {
     assert_eq!(acks.len(), 1, "{acks:?}");
     assert_eq!(acks[0].result, MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(acks[0].target_system, 255);
-    assert!(got.iter().any(|m| matches!(m, MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_ONBOARD_CONTROLLER)));
+    // On the ground-station link the firmware is the vehicle: a hexarotor.
+    assert!(got.iter().any(
+        |m| matches!(m, MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_HEXAROTOR)
+    ));
     assert!(got
         .iter()
         .any(|m| matches!(m, MavMessage::LOCAL_POSITION_NED(p) if (p.z + 0.8).abs() < 1e-3)));

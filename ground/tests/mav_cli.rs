@@ -403,11 +403,7 @@ fn goto_sends_a_reference_the_firmware_reads_back_as_the_world_position() {
     }
     assert_eq!(frames.len(), 2);
     // The firmware's own decoder turns it back into the world-frame reference.
-    let codec = Codec {
-        system_id: 1,
-        component_id: 191,
-        low_level_component_id: 1,
-    };
+    let codec = Codec::from_config(&fahex_firmware::config::FirmwareConfig::default());
     for d in &frames {
         match codec.decode(LinkRole::Gcs, 0.0, &d.header, &d.message) {
             Read::Input(Input::Reference {

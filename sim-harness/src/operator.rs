@@ -66,6 +66,9 @@ pub struct OperatorConfig {
     pub target_component: u8,
     /// The reference-pose schedule.
     pub reference: Vec<ReferencePose>,
+    /// Send nothing at all (no heartbeat, arming or reference): another ground station flies
+    /// the vehicle.
+    pub silent: bool,
 }
 
 impl Default for OperatorConfig {
@@ -84,6 +87,7 @@ impl Default for OperatorConfig {
                 ReferencePose::level(15.0, [0.0, -1.0, 0.8]),
                 ReferencePose::level(25.0, [0.0, 1.0, 0.8]),
             ],
+            silent: false,
         }
     }
 }
@@ -211,6 +215,9 @@ impl Operator {
 
     /// Appends what the operator sends at `now_us`.
     pub fn step(&mut self, now_us: u64, out: &mut Vec<Msg>) {
+        if self.config.silent {
+            return;
+        }
         let t = now_us as f64 * 1e-6;
         if now_us >= self.next_heartbeat_us {
             self.next_heartbeat_us = now_us + 1_000_000;

@@ -304,6 +304,12 @@ impl Flight {
         })
     }
 
+    /// The flight's time zero on the wall clock, s since 1970 (for peers that stamp their
+    /// samples with the wall clock).
+    pub fn started_at_unix_s(&self) -> f64 {
+        self.started_at_unix_s
+    }
+
     /// Flight time now, s (the harness's clock, to within the start-up line's latency).
     pub fn time_s(&self) -> f64 {
         self.started_at.elapsed().as_secs_f64()

@@ -119,11 +119,7 @@ fn finite(xs: &[f64]) -> bool {
 }
 
 fn codec(cfg: &FirmwareConfig) -> Codec {
-    Codec {
-        system_id: cfg.mavlink.system_id,
-        component_id: cfg.mavlink.component_id,
-        low_level_component_id: cfg.mavlink.low_level_component_id,
-    }
+    Codec::from_config(cfg)
 }
 
 fn new_loop(cfg: &FirmwareConfig) -> FlightLoop<AnalyticController> {

@@ -127,6 +127,8 @@ pub struct StateRow {
     pub t_s: f64,
     /// Position, m (world z-up).
     pub position_m: [f64; 3],
+    /// Roll, pitch, yaw of the body in the world frame (z up), rad.
+    pub rpy_rad: [f64; 3],
     /// Produced rotor thrusts, N.
     pub thrust_n: [f64; 6],
     /// Rotor thrusts the low-level controller commands, N.
@@ -148,6 +150,7 @@ pub fn read_state(path: &Path) -> std::io::Result<Vec<StateRow>> {
     };
     let t = col("t_s")?;
     let pos = [col("x_m")?, col("y_m")?, col("z_m")?];
+    let rpy = [col("roll_rad")?, col("pitch_rad")?, col("yaw_rad")?];
     let mut thrust = [0; 6];
     let mut cmd = [0; 6];
     for k in 0..6 {
@@ -167,6 +170,7 @@ pub fn read_state(path: &Path) -> std::io::Result<Vec<StateRow>> {
         rows.push(StateRow {
             t_s: v[t],
             position_m: pos.map(|i| v[i]),
+            rpy_rad: rpy.map(|i| v[i]),
             thrust_n: thrust.map(|i| v[i]),
             thrust_cmd_n: cmd.map(|i| v[i]),
             armed: v[armed] != 0.0,

@@ -26,11 +26,12 @@ pub enum FirmwareMode {
 }
 
 impl FirmwareMode {
-    /// From HEARTBEAT `custom_mode` (0 disarmed, 1 NMPC, 2 fallback).
+    /// From HEARTBEAT `custom_mode` (0 standby, 1 position, 2 fallback, 3 take-off, 4 land:
+    /// docs/ground-station.md); the NMPC flies position, take-off and land.
     pub fn from_custom_mode(m: u32) -> Self {
         match m {
             0 => Self::Disarmed,
-            1 => Self::Nmpc,
+            1 | 3 | 4 => Self::Nmpc,
             2 => Self::Fallback,
             other => Self::Unknown(other),
         }

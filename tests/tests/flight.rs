@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::{
-    binaries, exclusive, one_y_step_flight, reference, short_scenario, test_dir, ONBOARD_CONTROLLER,
+    binaries, exclusive, one_y_step_flight, reference, short_scenario, test_dir, HEXAROTOR,
 };
 use fahex_e2e::flight::{write_scenario, Flight, FlightSpec, FIRMWARE_EXTRA_S};
 use fahex_e2e::ports::free_udp_port;
@@ -70,7 +70,7 @@ fn pymavlink_decodes_everything_the_firmware_sends() {
     assert_eq!(v["bad_data"], 0, "{v}");
     assert_eq!(v["receive_errors"], 0, "{v}");
     assert_eq!(v["sequence_gaps"], 0, "{v}");
-    assert_eq!(v["senders"], serde_json::json!([[1, 191]]), "{v}");
+    assert_eq!(v["senders"], serde_json::json!([[1, 1]]), "{v}");
     // Every message the firmware sent to the flight's own socket reached pymavlink decoded
     // (both sockets get the same stream, and both listened the whole time).
     for (name, n) in &mine.messages {
@@ -80,11 +80,7 @@ fn pymavlink_decodes_everything_the_firmware_sends() {
             "{name}: pymavlink {theirs}, ours {n}\n{v}"
         );
     }
-    assert_eq!(
-        v["heartbeat_types"],
-        serde_json::json!([ONBOARD_CONTROLLER]),
-        "{v}"
-    );
+    assert_eq!(v["heartbeat_types"], serde_json::json!([HEXAROTOR]), "{v}");
     assert_eq!(v["armed"], true, "{v}");
     assert!(
         v["modes"]

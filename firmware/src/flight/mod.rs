@@ -23,14 +23,18 @@ use crate::flightlog::{
     CountersRecord, EventKind, EventRecord, ModeCode, PeriodRecord, Record, SolveRecord,
 };
 use crate::predict::Predictor;
-use crate::reference::ReferenceManager;
+use crate::reference::{ReferenceManager, ReferenceReject, ReferenceRequest};
 
+mod guidance;
 mod mocap_clock;
 mod msg;
 mod observers;
+pub mod streams;
 
+pub use guidance::{Guidance, Phase, Progress};
 pub use mocap_clock::MocapClock;
 pub use msg::*;
+use streams::{Stream, Streams};
 
 /// Counters of the loop itself.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -64,6 +68,7 @@ struct Params {
     replay: bool,
     rate_hold_s: f64,
     mocap_timeout_s: f64,
+    low_level_timeout_s: f64,
     mocap_hold_s: f64,
     gravity: f64,
     /// The low-level rate loop's time constant, s.
@@ -124,6 +129,10 @@ pub struct FlightLoop<C: Controller> {
     reported_security: u32,
     last_estimate: Option<Estimate>,
     counters: LoopCounters,
+    /// The flight phase ground stations see and command.
+    guidance: Guidance,
+    /// The ground-station telemetry streams.
+    streams: Streams,
 }
 
 fn quat_array(r: &nalgebra::Matrix3<f64>) -> [f64; 4] {
@@ -159,6 +168,7 @@ impl<C: Controller> FlightLoop<C> {
             replay: cfg.estimator.replay_prediction,
             rate_hold_s: cfg.controller.rate_hold_s(),
             mocap_timeout_s: cfg.failsafe.mocap_timeout_s,
+            low_level_timeout_s: cfg.failsafe.low_level_timeout_s,
             mocap_hold_s: cfg.fallback.mocap_hold_s,
             gravity: cfg.vehicle.gravity_m_s2,
             rate_tau_s: cfg.controller.rate_time_constant_s,
@@ -213,11 +223,26 @@ impl<C: Controller> FlightLoop<C> {
             reported_security: 0,
             last_estimate: None,
             counters: LoopCounters::default(),
+            guidance: Guidance::new(&cfg.ground_station),
+            streams: Streams::new(
+                1.0 / cfg.mavlink.telemetry_hz,
+                1.0 / cfg.ground_station.status_hz,
+            ),
         })
     }
 
     pub fn mode(&self) -> Mode {
         self.failsafe.mode()
+    }
+
+    /// The flight phase (take-off, position, landing).
+    pub fn phase(&self) -> Phase {
+        self.guidance.phase()
+    }
+
+    /// The HEARTBEAT custom mode now.
+    pub fn custom_mode(&self) -> CustomMode {
+        self.guidance.custom_mode(self.failsafe.mode())
     }
 
     pub fn counters(&self) -> LoopCounters {
@@ -329,6 +354,11 @@ impl<C: Controller> FlightLoop<C> {
             }));
         }
 
+        // Landing: the reference descends.
+        if let Some(z) = self.guidance.land_reference_z(now_s) {
+            self.reference.set_height(z);
+        }
+
         // Estimate.
         let estimate = match self.predicted_estimate(now_s) {
             Ok(e) if e.pose.is_finite() && finite6(&e.twist) => Some(e),
@@ -339,6 +369,25 @@ impl<C: Controller> FlightLoop<C> {
             Err(_) => None,
         };
         self.last_estimate = estimate;
+
+        // Flight phase: take-off done, touchdown.
+        if let (Some(e), true) = (&estimate, self.failsafe.mode() != Mode::Disarmed) {
+            let vz = (e.pose.rot * e.twist.fixed_rows::<3>(0)).z;
+            let ref_z = self.reference.pose().pos.z;
+            match self.guidance.update(now_s, e.pose.pos.z, vz, ref_z) {
+                Progress::None => {}
+                Progress::TakeoffDone => {
+                    out.status_fmt(
+                        Severity::Info,
+                        format_args!("takeoff done at {:.2} m", e.pose.pos.z),
+                    );
+                }
+                Progress::Touchdown => {
+                    self.failsafe.request(Request::Disarm);
+                    out.status(Severity::Info, "landed: disarming");
+                }
+            }
+        }
 
         // Nominal controller on its fixed schedule.
         let next = *self.next_control_s.get_or_insert(now_s);
@@ -584,6 +633,12 @@ impl<C: Controller> FlightLoop<C> {
                 self.ll_seen(t_s);
                 false
             }
+            Input::Reference { .. } if self.guidance.landing() => {
+                // A landing is left by DO_REPOSITION or DO_SET_MODE, not by a stream of
+                // setpoints that were meant for the flight before it.
+                self.counters.references_rejected += 1;
+                false
+            }
             Input::Reference { request, .. } => {
                 let before = self.reference.pose();
                 match self.reference.request(&request) {
@@ -636,6 +691,147 @@ impl<C: Controller> FlightLoop<C> {
                 });
                 false
             }
+            Input::Command {
+                from,
+                command,
+                request,
+            } => {
+                let result = self.command(now_s, &request, out);
+                out.gcs(GcsMsg::Ack {
+                    to: from,
+                    command,
+                    result,
+                });
+                false
+            }
+        }
+    }
+
+    /// Carries out a ground-station command; a refusal says why in a STATUSTEXT.
+    fn command(&mut self, now_s: f64, request: &Command, out: &mut Outputs) -> AckResult {
+        let armed = self.failsafe.mode() != Mode::Disarmed;
+        let refuse = |out: &mut Outputs, result: AckResult, why: &str| {
+            out.status(Severity::Warning, why);
+            result
+        };
+        match *request {
+            Command::Takeoff { height_m } => {
+                if !armed {
+                    return refuse(
+                        out,
+                        AckResult::TemporarilyRejected,
+                        "takeoff refused: not armed",
+                    );
+                }
+                if !self.reference.accepts_gcs() {
+                    return refuse(
+                        out,
+                        AckResult::Denied,
+                        "takeoff refused: references from ground stations are off",
+                    );
+                }
+                let z = height_m.unwrap_or(self.guidance.takeoff_height_m());
+                let mut p = self.reference.pose().pos;
+                p.z = z;
+                if !self.reference.allows([p.x, p.y, p.z]) {
+                    out.status_fmt(
+                        Severity::Warning,
+                        format_args!("takeoff refused: {z:.2} m outside limits"),
+                    );
+                    return AckResult::Denied;
+                }
+                self.reference.set_height(z);
+                self.guidance.takeoff();
+                out.status_fmt(Severity::Info, format_args!("takeoff to {z:.2} m"));
+                AckResult::Accepted
+            }
+            Command::Land => {
+                if !armed {
+                    return refuse(
+                        out,
+                        AckResult::TemporarilyRejected,
+                        "land refused: not armed",
+                    );
+                }
+                self.guidance.land(now_s, self.reference.pose().pos.z);
+                out.status(Severity::Info, "landing");
+                AckResult::Accepted
+            }
+            Command::Reposition { p, yaw } => {
+                if !armed {
+                    return refuse(
+                        out,
+                        AckResult::TemporarilyRejected,
+                        "reposition refused: not armed",
+                    );
+                }
+                let now = self.reference.pose().pos;
+                let target = [
+                    p[0].unwrap_or(now.x),
+                    p[1].unwrap_or(now.y),
+                    p[2].unwrap_or(now.z),
+                ];
+                match self
+                    .reference
+                    .request(&ReferenceRequest::Position { p: target, yaw })
+                {
+                    Ok(()) => {
+                        self.guidance.position();
+                        out.log(Record::Event(EventRecord {
+                            t_s: now_s,
+                            kind: EventKind::ReferenceSet { position_m: target },
+                        }));
+                        AckResult::Accepted
+                    }
+                    Err(ReferenceReject::OutOfBounds) => refuse(
+                        out,
+                        AckResult::Denied,
+                        "reposition refused: outside the reference limits",
+                    ),
+                    Err(ReferenceReject::NotAccepted) => refuse(
+                        out,
+                        AckResult::Denied,
+                        "reposition refused: references from ground stations are off",
+                    ),
+                    Err(ReferenceReject::Invalid) => refuse(
+                        out,
+                        AckResult::Denied,
+                        "reposition refused: invalid position",
+                    ),
+                }
+            }
+            Command::SetMode { custom_mode } => match custom_mode {
+                m if m == CustomMode::Position as u32 => {
+                    if self.guidance.landing() {
+                        // Hold where the descent has come to.
+                        out.status(Severity::Info, "landing stopped: holding");
+                    }
+                    if armed {
+                        self.guidance.position();
+                    }
+                    AckResult::Accepted
+                }
+                m if m == CustomMode::Land as u32 => self.command(now_s, &Command::Land, out),
+                m if m == CustomMode::Takeoff as u32 => {
+                    self.command(now_s, &Command::Takeoff { height_m: None }, out)
+                }
+                _ => refuse(
+                    out,
+                    AckResult::Denied,
+                    "mode refused: only position, takeoff and land",
+                ),
+            },
+            Command::RequestMessage { id } => match self.streams.request(id) {
+                Ok(()) => AckResult::Accepted,
+                Err(_) => AckResult::Denied,
+            },
+            Command::SetMessageInterval { id, interval_us } => {
+                match self.streams.set_interval(id, interval_us) {
+                    Ok(()) => AckResult::Accepted,
+                    Err(_) => AckResult::Denied,
+                }
+            }
+            Command::Malformed => AckResult::Denied,
         }
     }
 
@@ -684,6 +880,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.observer_fault_reported = false;
                 self.last_solver_ok = true;
                 self.reference.on_arm();
+                self.guidance.on_arm(ground);
                 self.armed_at_s = Some(now_s);
                 self.ll_confirmed = self.ll_armed == Some(true);
                 self.arm_cmd_s = now_s;
@@ -947,6 +1144,121 @@ impl<C: Controller> FlightLoop<C> {
         });
     }
 
+    /// The sensor bits of SYS_STATUS: mocap (vision position), the low-level link (its gyro,
+    /// rate loop and motors), the estimator (AHRS), the NMPC (position, altitude, attitude
+    /// control, enabled while armed) and the pre-arm check.
+    fn sensors(&self, now_s: f64, mode: Mode, estimate: Option<&Estimate>) -> Sensors {
+        const VISION: u32 = 128;
+        const GYRO: u32 = 1;
+        const RATE_CONTROL: u32 = 1024;
+        const MOTORS: u32 = 32768;
+        const AHRS: u32 = 2_097_152;
+        const ATTITUDE: u32 = 2048;
+        const ALTITUDE: u32 = 8192;
+        const POSITION: u32 = 16384;
+        const PREARM: u32 = 268_435_456;
+        let low_level = GYRO | RATE_CONTROL | MOTORS;
+        let control = ATTITUDE | ALTITUDE | POSITION;
+        let present = VISION | low_level | AHRS | control | PREARM;
+        let mocap_ok = self
+            .estimator
+            .mocap_age(now_s)
+            .is_some_and(|a| a <= self.p.mocap_timeout_s);
+        let ll_ok = self
+            .ll_last_s
+            .is_some_and(|t| now_s - t <= self.p.low_level_timeout_s);
+        let est_ok = estimate.is_some();
+        let mut health = 0;
+        if mocap_ok {
+            health |= VISION;
+        }
+        if ll_ok {
+            health |= low_level;
+        }
+        if est_ok {
+            health |= AHRS;
+        }
+        if mode != Mode::Fallback(Cause::SolverFailure) && self.last_solver_ok {
+            health |= control;
+        }
+        if mocap_ok && ll_ok && est_ok {
+            health |= PREARM;
+        }
+        let mut enabled = present;
+        if mode == Mode::Disarmed {
+            enabled &= !(control | MOTORS);
+        }
+        Sensors {
+            present,
+            enabled,
+            health,
+        }
+    }
+
+    /// Sends stream `s` (the pose messages only with an estimate).
+    fn publish(
+        &self,
+        now_s: f64,
+        s: Stream,
+        mode: Mode,
+        estimate: Option<&Estimate>,
+        shell: &ShellStatus,
+        out: &mut Outputs,
+    ) {
+        match s {
+            Stream::SysStatus => out.gcs(GcsMsg::SysStatus {
+                sensors: self.sensors(now_s, mode, estimate),
+                errors: shell.gcs.malformed(),
+            }),
+            Stream::ExtendedSysState => out.gcs(GcsMsg::ExtendedState {
+                landed: self.guidance.landed(mode),
+            }),
+            Stream::HomePosition => out.gcs(GcsMsg::Home { t_s: now_s }),
+            Stream::GpsGlobalOrigin => out.gcs(GcsMsg::Origin { t_s: now_s }),
+            Stream::AutopilotVersion => out.gcs(GcsMsg::AutopilotVersion),
+            Stream::ProtocolVersion => out.gcs(GcsMsg::ProtocolVersion),
+            pose => {
+                let Some(e) = estimate else { return };
+                let q = quat_array(&e.pose.rot);
+                let p = [e.pose.pos.x, e.pose.pos.y, e.pose.pos.z];
+                let vb = e.twist.fixed_rows::<3>(0).into_owned();
+                let w = e.twist.fixed_rows::<3>(3).into_owned();
+                let v = e.pose.rot * vb;
+                let omega = [w.x, w.y, w.z];
+                out.gcs(match pose {
+                    Stream::Attitude => GcsMsg::AttitudeEuler {
+                        t_s: now_s,
+                        q,
+                        omega,
+                    },
+                    Stream::AttitudeQuaternion => GcsMsg::Attitude {
+                        t_s: now_s,
+                        q,
+                        omega,
+                    },
+                    Stream::LocalPositionNed => GcsMsg::Position {
+                        t_s: now_s,
+                        p,
+                        v: [v.x, v.y, v.z],
+                    },
+                    Stream::GlobalPositionInt => GcsMsg::GlobalPosition {
+                        t_s: now_s,
+                        p,
+                        v: [v.x, v.y, v.z],
+                        yaw: e.pose.rot[(1, 0)].atan2(e.pose.rot[(0, 0)]),
+                    },
+                    _ => GcsMsg::Odometry {
+                        t_s: now_s,
+                        p,
+                        q,
+                        v_body: [vb.x, vb.y, vb.z],
+                        omega,
+                    },
+                });
+            }
+        }
+    }
+
     fn periodic(
         &mut self,
         now_s: f64,
@@ -960,27 +1272,23 @@ impl<C: Controller> FlightLoop<C> {
             out.ll(LowLevelMsg::Heartbeat {
                 active: mode != Mode::Disarmed,
             });
-            out.gcs(GcsMsg::Heartbeat { mode });
+            out.gcs(GcsMsg::Heartbeat {
+                mode,
+                custom_mode: self.guidance.custom_mode(mode),
+            });
         }
         if now_s >= self.next_telemetry_s {
             self.next_telemetry_s = now_s + self.p.telemetry_s;
-            if let Some(e) = estimate {
-                let w = e.twist.fixed_rows::<3>(3).into_owned();
-                let v = e.pose.rot * e.twist.fixed_rows::<3>(0).into_owned();
-                out.gcs(GcsMsg::Attitude {
-                    t_s: now_s,
-                    q: quat_array(&e.pose.rot),
-                    omega: [w.x, w.y, w.z],
-                });
-                out.gcs(GcsMsg::Position {
-                    t_s: now_s,
-                    p: [e.pose.pos.x, e.pose.pos.y, e.pose.pos.z],
-                    v: [v.x, v.y, v.z],
-                });
-            }
             if mode != Mode::Disarmed {
                 self.publish_observer(now_s, out);
             }
+        }
+        let mut due = [None; streams::ALL.len()];
+        for (slot, s) in due.iter_mut().zip(self.streams.due(now_s)) {
+            *slot = Some(s);
+        }
+        for s in due.into_iter().flatten() {
+            self.publish(now_s, s, mode, estimate, shell, out);
         }
         let security = shell
             .mocap

@@ -47,6 +47,71 @@ pub enum Input {
     ArmDisarm { from: Peer, arm: bool },
     /// A command this firmware does not implement (answered as unsupported).
     UnsupportedCommand { from: Peer, command: u32 },
+    /// A ground station's command (COMMAND_LONG or COMMAND_INT) other than arm/disarm,
+    /// `command` its MAV_CMD id for the COMMAND_ACK.
+    Command {
+        from: Peer,
+        command: u32,
+        request: Command,
+    },
+}
+
+/// What a ground-station command asks for (world frame, z up, SI units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    /// NAV_TAKEOFF: climb to this height (world z, m), or the configured one.
+    Takeoff { height_m: Option<f64> },
+    /// NAV_LAND: descend, detect touchdown, disarm.
+    Land,
+    /// DO_REPOSITION (and DO_SET_MODE to position): fly to this position, each axis given or
+    /// kept (m), yaw about world z given or kept (rad).
+    Reposition {
+        p: [Option<f64>; 3],
+        yaw: Option<f64>,
+    },
+    /// DO_SET_MODE with this custom mode ([`CustomMode`]).
+    SetMode { custom_mode: u32 },
+    /// REQUEST_MESSAGE (and the older REQUEST_AUTOPILOT_CAPABILITIES and
+    /// REQUEST_PROTOCOL_VERSION): send this message once.
+    RequestMessage { id: u32 },
+    /// SET_MESSAGE_INTERVAL: stream message `id` every `interval_us` µs (−1: stop, 0: the
+    /// default rate).
+    SetMessageInterval { id: u32, interval_us: f64 },
+    /// A known command with parameters out of their range (answered as denied).
+    Malformed,
+}
+
+/// The vehicle's custom modes (HEARTBEAT `custom_mode`, docs/ground-station.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CustomMode {
+    /// Disarmed, on the ground.
+    Standby = 0,
+    /// The NMPC holds or flies to the reference.
+    Position = 1,
+    /// The failsafe's analytic fallback flies.
+    Fallback = 2,
+    /// Climbing to the take-off height after arming or NAV_TAKEOFF.
+    Takeoff = 3,
+    /// Descending to touchdown (NAV_LAND); disarms on the ground.
+    Land = 4,
+}
+
+/// The landed state of EXTENDED_SYS_STATE.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Landed {
+    OnGround,
+    Takeoff,
+    InAir,
+    Landing,
+}
+
+/// Sensor and subsystem bits of SYS_STATUS (MAV_SYS_STATUS_SENSOR values).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Sensors {
+    pub present: u32,
+    pub enabled: u32,
+    pub health: u32,
 }
 
 /// A message for the low-level controller.
@@ -74,6 +139,8 @@ pub enum Severity {
 pub enum AckResult {
     Accepted,
     TemporarilyRejected,
+    /// The command is understood but refused (a value out of range, a message not available).
+    Denied,
     Unsupported,
 }
 
@@ -85,19 +152,60 @@ pub const CMD_ARM_DISARM: u32 = 400;
 pub enum GcsMsg {
     Heartbeat {
         mode: Mode,
+        custom_mode: CustomMode,
     },
-    /// Attitude `(w, x, y, z)` body → world and body rates.
+    /// Attitude `(w, x, y, z)` body → world and body rates (ATTITUDE_QUATERNION).
     Attitude {
         t_s: f64,
         q: [f64; 4],
         omega: [f64; 3],
     },
-    /// World position and velocity (z up).
+    /// The same as Euler angles (ATTITUDE).
+    AttitudeEuler {
+        t_s: f64,
+        q: [f64; 4],
+        omega: [f64; 3],
+    },
+    /// World position and velocity (z up; LOCAL_POSITION_NED).
     Position {
         t_s: f64,
         p: [f64; 3],
         v: [f64; 3],
     },
+    /// The same on the globe, from the lab origin (GLOBAL_POSITION_INT); yaw about world z.
+    GlobalPosition {
+        t_s: f64,
+        p: [f64; 3],
+        v: [f64; 3],
+        yaw: f64,
+    },
+    /// World pose, body velocity and rates (ODOMETRY).
+    Odometry {
+        t_s: f64,
+        p: [f64; 3],
+        q: [f64; 4],
+        v_body: [f64; 3],
+        omega: [f64; 3],
+    },
+    /// SYS_STATUS; `errors` counts the malformed frames on the ground-station links.
+    SysStatus {
+        sensors: Sensors,
+        errors: u32,
+    },
+    /// EXTENDED_SYS_STATE.
+    ExtendedState {
+        landed: Landed,
+    },
+    /// HOME_POSITION (the world origin).
+    Home {
+        t_s: f64,
+    },
+    /// GPS_GLOBAL_ORIGIN (the world origin).
+    Origin {
+        t_s: f64,
+    },
+    AutopilotVersion,
+    ProtocolVersion,
     Named {
         t_s: f64,
         name: &'static str,
@@ -118,7 +226,7 @@ pub enum GcsMsg {
 #[derive(Debug, Default)]
 pub struct Outputs {
     pub low_level: heapless::Vec<LowLevelMsg, 8>,
-    pub gcs: heapless::Vec<GcsMsg, 48>,
+    pub gcs: heapless::Vec<GcsMsg, 64>,
     pub log: heapless::Vec<Record, 8>,
     /// Messages that did not fit (never expected; counted).
     pub dropped: u32,
@@ -154,6 +262,12 @@ impl Outputs {
             }
         }
         self.gcs(GcsMsg::Status { severity, text: s });
+    }
+    /// A STATUSTEXT formatted without allocating (cut at 50 characters).
+    pub(super) fn status_fmt(&mut self, severity: Severity, args: core::fmt::Arguments) {
+        let mut text: heapless::String<50> = heapless::String::new();
+        let _ = core::fmt::write(&mut text, args);
+        self.gcs(GcsMsg::Status { severity, text });
     }
     /// The setpoint sent to the low-level controller this step, if any.
     pub fn setpoint(&self) -> Option<Setpoint> {

@@ -7,16 +7,22 @@ use fahex_core::frames::{
     body_to_frd, frd_to_body, ned_to_world, quat_from_ned_frd, quat_to_ned_frd, world_to_ned,
 };
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavFrame, MavMessage,
-    MavModeFlag, MavResult, MavSeverity, MavState, MavType, PositionTargetTypemask,
-    ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, NAMED_VALUE_FLOAT_DATA, SET_ATTITUDE_TARGET_DATA, STATUSTEXT_DATA,
+    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavEstimatorType,
+    MavFrame, MavLandedState, MavMessage, MavModeFlag, MavProtocolCapability, MavResult,
+    MavSeverity, MavState, MavSysStatusSensor, MavType, MavVtolState, PositionTargetTypemask,
+    ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA,
+    COMMAND_LONG_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA, GPS_GLOBAL_ORIGIN_DATA,
+    HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, NAMED_VALUE_FLOAT_DATA,
+    ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use mavlink::MavHeader;
-use nalgebra::Vector3;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use num_traits::FromPrimitive;
 
-use crate::flight::{AckResult, GcsMsg, Input, LowLevelMsg, Peer, Severity};
+use super::geodetic::LabOrigin;
+use crate::flight::{
+    AckResult, Command, CustomMode, GcsMsg, Input, Landed, LowLevelMsg, Peer, Severity,
+};
 use crate::reference::ReferenceRequest;
 
 /// `x` as the `float` of a MAVLink field: rounded to nearest, and a finite value beyond the
@@ -38,12 +44,54 @@ pub enum LinkRole {
     Gcs,
 }
 
-/// Identities used to address and check messages.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Identities used to address and check messages, and the lab's place on the globe.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Codec {
     pub system_id: u8,
+    /// The companion's component on the low-level link.
     pub component_id: u8,
     pub low_level_component_id: u8,
+    /// The vehicle's component on the ground-station links.
+    pub gcs_component_id: u8,
+    pub origin: LabOrigin,
+}
+
+/// Where a command's position parameters are.
+#[derive(Debug, Clone, Copy)]
+enum CommandPosition {
+    /// COMMAND_LONG: params 5, 6, 7 are latitude, longitude (degrees) and altitude AMSL (m).
+    Long([f32; 3]),
+    /// COMMAND_INT: x, y in degrees · 1e7 (or local NED metres · 1e4), z in m, in `frame`.
+    Int {
+        frame: MavFrame,
+        x: i32,
+        y: i32,
+        z: f32,
+    },
+}
+
+/// The firmware version as AUTOPILOT_VERSION's `flight_sw_version`: major, minor, patch bytes
+/// and 0xFF (a release).
+fn sw_version() -> u32 {
+    let part = |s: &str| s.parse::<u32>().unwrap_or(0) & 0xFF;
+    let v = env!("CARGO_PKG_VERSION");
+    let mut it = v.split(['.', '-']);
+    let (a, b, c) = (
+        part(it.next().unwrap_or("0")),
+        part(it.next().unwrap_or("0")),
+        part(it.next().unwrap_or("0")),
+    );
+    (a << 24) | (b << 16) | (c << 8) | 0xFF
+}
+
+/// A float parameter given (finite), as f64.
+fn given(x: f32) -> Option<f64> {
+    x.is_finite().then_some(f64::from(x))
+}
+
+/// A float parameter that names a non-negative integer (a message id, a mode).
+fn integer(x: f32) -> Option<u32> {
+    ((0.0..16_777_216.0).contains(&x) && x.fract() == 0.0).then_some(x as u32)
 }
 
 /// What a received message means to the loop.
@@ -73,9 +121,155 @@ fn f64x4(q: [f32; 4]) -> [f64; 4] {
 }
 
 impl Codec {
+    /// The identities and the lab origin of a configuration.
+    pub fn from_config(cfg: &crate::config::FirmwareConfig) -> Self {
+        let g = &cfg.ground_station;
+        Self {
+            system_id: cfg.mavlink.system_id,
+            component_id: cfg.mavlink.component_id,
+            low_level_component_id: cfg.mavlink.low_level_component_id,
+            gcs_component_id: g.component_id,
+            origin: LabOrigin {
+                lat_deg: g.origin_lat_deg,
+                lon_deg: g.origin_lon_deg,
+                alt_m: g.origin_alt_m,
+            },
+        }
+    }
+
     fn for_us(&self, target_system: u8, target_component: u8) -> bool {
         target_system == self.system_id
-            && (target_component == self.component_id || target_component == 0)
+            && (target_component == self.gcs_component_id
+                || target_component == self.component_id
+                || target_component == 0)
+    }
+
+    /// World x, y and z (m) of a command's position, each `None` where not given. (The `_INT`
+    /// frames are deprecated synonyms that senders still use.)
+    #[allow(deprecated)]
+    fn command_position(&self, at: CommandPosition) -> Option<[Option<f64>; 3]> {
+        match at {
+            CommandPosition::Long([lat, lon, alt]) => {
+                let xy = match (given(lat), given(lon)) {
+                    (Some(la), Some(lo)) => {
+                        let w = self.origin.to_world_xy(la, lo);
+                        [Some(w[0]), Some(w[1])]
+                    }
+                    _ => [None, None],
+                };
+                Some([xy[0], xy[1], given(alt).map(|a| self.origin.to_world_z(a))])
+            }
+            CommandPosition::Int { frame, x, y, z } => {
+                let keep = |v: i32| v == i32::MAX;
+                match frame {
+                    MavFrame::MAV_FRAME_GLOBAL
+                    | MavFrame::MAV_FRAME_GLOBAL_INT
+                    | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                    | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
+                        let xy = if keep(x) || keep(y) {
+                            [None, None]
+                        } else {
+                            let w = self
+                                .origin
+                                .to_world_xy(f64::from(x) * 1e-7, f64::from(y) * 1e-7);
+                            [Some(w[0]), Some(w[1])]
+                        };
+                        let relative = matches!(
+                            frame,
+                            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                        );
+                        // Relative altitudes are above home, the world origin.
+                        let zw = given(z).map(|a| {
+                            if relative {
+                                a
+                            } else {
+                                self.origin.to_world_z(a)
+                            }
+                        });
+                        Some([xy[0], xy[1], zw])
+                    }
+                    MavFrame::MAV_FRAME_LOCAL_NED => {
+                        // x, y: metres · 1e4 (MAV_FRAME_LOCAL_NED in COMMAND_INT).
+                        let n = (!keep(x)).then_some(f64::from(x) * 1e-4);
+                        let e = (!keep(y)).then_some(f64::from(y) * 1e-4);
+                        Some([n, e.map(|e| -e), given(z).map(|d| -d)])
+                    }
+                    _ => None,
+                }
+            }
+        }
+    }
+
+    /// A ground-station command other than arm/disarm. (The superseded requests are what
+    /// older ground stations send.)
+    #[allow(deprecated)]
+    fn command(&self, from: Peer, cmd: MavCmd, p: [f32; 4], at: CommandPosition) -> Input {
+        let command = cmd as u32;
+        let request = match cmd {
+            MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                // COMMAND_LONG's param7 is the height above home (the world origin), as
+                // MAVSDK and ArduPilot send it; NaN and 0 (a common default of senders) ask
+                // for the configured height. COMMAND_INT's z is in its frame.
+                let z = match at {
+                    CommandPosition::Long([_, _, a]) => Some(given(a).filter(|h| *h != 0.0)),
+                    CommandPosition::Int { z, .. } if z == 0.0 || z.is_nan() => Some(None),
+                    CommandPosition::Int { .. } => self.command_position(at).map(|p| p[2]),
+                };
+                match z {
+                    Some(height_m) => Command::Takeoff { height_m },
+                    None => Command::Malformed,
+                }
+            }
+            MavCmd::MAV_CMD_NAV_LAND => Command::Land,
+            MavCmd::MAV_CMD_DO_REPOSITION => match self.command_position(at) {
+                Some(pos) => Command::Reposition {
+                    p: pos,
+                    // Yaw heading, degrees in NED (clockwise from north).
+                    yaw: given(p[3]).map(|d| -d.to_radians()),
+                },
+                None => Command::Malformed,
+            },
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let custom = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits();
+                match (integer(p[0]), integer(p[1])) {
+                    (Some(base), Some(m)) if base & u32::from(custom) != 0 => {
+                        Command::SetMode { custom_mode: m }
+                    }
+                    _ => Command::Malformed,
+                }
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => match integer(p[0]) {
+                Some(id) => Command::RequestMessage { id },
+                None => Command::Malformed,
+            },
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => Command::RequestMessage { id: 148 },
+            MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION => Command::RequestMessage { id: 300 },
+            MavCmd::MAV_CMD_GET_HOME_POSITION => Command::RequestMessage { id: 242 },
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => match (integer(p[0]), given(p[1])) {
+                (Some(id), Some(us)) => Command::SetMessageInterval {
+                    id,
+                    interval_us: us,
+                },
+                _ => Command::Malformed,
+            },
+            _ => return Input::UnsupportedCommand { from, command },
+        };
+        Input::Command {
+            from,
+            command,
+            request,
+        }
+    }
+
+    fn arm_disarm(from: Peer, param1: f32, command: u32) -> Input {
+        if param1 == 1.0 {
+            Input::ArmDisarm { from, arm: true }
+        } else if param1 == 0.0 {
+            Input::ArmDisarm { from, arm: false }
+        } else {
+            Input::UnsupportedCommand { from, command }
+        }
     }
 
     /// Reads a message received at `t_s` on a link with the given role.
@@ -139,29 +333,36 @@ impl Codec {
                     if !self.for_us(c.target_system, c.target_component) {
                         return Decoded::Ignored;
                     }
-                    if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
-                        if c.param1 == 1.0 {
-                            Decoded::Input(Input::ArmDisarm {
-                                from: peer,
-                                arm: true,
-                            })
-                        } else if c.param1 == 0.0 {
-                            Decoded::Input(Input::ArmDisarm {
-                                from: peer,
-                                arm: false,
-                            })
-                        } else {
-                            Decoded::Input(Input::UnsupportedCommand {
-                                from: peer,
-                                command: c.command as u32,
-                            })
-                        }
+                    Decoded::Input(if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
+                        Self::arm_disarm(peer, c.param1, c.command as u32)
                     } else {
-                        Decoded::Input(Input::UnsupportedCommand {
-                            from: peer,
-                            command: c.command as u32,
-                        })
+                        self.command(
+                            peer,
+                            c.command,
+                            [c.param1, c.param2, c.param3, c.param4],
+                            CommandPosition::Long([c.param5, c.param6, c.param7]),
+                        )
+                    })
+                }
+                MavMessage::COMMAND_INT(c) => {
+                    if !self.for_us(c.target_system, c.target_component) {
+                        return Decoded::Ignored;
                     }
+                    Decoded::Input(if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
+                        Self::arm_disarm(peer, c.param1, c.command as u32)
+                    } else {
+                        self.command(
+                            peer,
+                            c.command,
+                            [c.param1, c.param2, c.param3, c.param4],
+                            CommandPosition::Int {
+                                frame: c.frame,
+                                x: c.x,
+                                y: c.y,
+                                z: c.z,
+                            },
+                        )
+                    })
                 }
                 MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                     if !self.for_us(s.target_system, s.target_component) {
@@ -210,6 +411,31 @@ impl Codec {
         }
     }
 
+    /// The vehicle's HEARTBEAT on the ground-station links: a hexarotor's autopilot whose
+    /// custom mode is the flight phase.
+    fn vehicle_heartbeat(&self, mode: Mode, custom: CustomMode) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        if mode != Mode::Disarmed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let status = match mode {
+            Mode::Disarmed => MavState::MAV_STATE_STANDBY,
+            Mode::Nominal => MavState::MAV_STATE_ACTIVE,
+            Mode::Fallback(_) => MavState::MAV_STATE_CRITICAL,
+        };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: custom as u32,
+            mavtype: MavType::MAV_TYPE_HEXAROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode: base,
+            system_status: status,
+            mavlink_version: 3,
+        })
+    }
+
+    /// The companion's HEARTBEAT on the low-level link (unchanged: an onboard controller).
     fn heartbeat(&self, mode: Mode) -> MavMessage {
         let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
         if mode != Mode::Disarmed {
@@ -266,10 +492,170 @@ impl Codec {
         }
     }
 
-    /// The message for the ground stations.
+    /// The message for the ground stations. (PROTOCOL_VERSION is deprecated in the dialect,
+    /// but ground stations still ask for it.)
+    #[allow(deprecated)]
     pub fn encode_gcs(&self, m: &GcsMsg) -> MavMessage {
         match m {
-            GcsMsg::Heartbeat { mode } => self.heartbeat(*mode),
+            GcsMsg::Heartbeat { mode, custom_mode } => self.vehicle_heartbeat(*mode, *custom_mode),
+            GcsMsg::AttitudeEuler { t_s, q, omega } => {
+                let q = quat_to_ned_frd(*q);
+                let (roll, pitch, yaw) =
+                    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+                        .euler_angles();
+                let w = body_to_frd(&v3(*omega));
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms: ms(*t_s),
+                    roll: wire_f32(roll),
+                    pitch: wire_f32(pitch),
+                    yaw: wire_f32(yaw),
+                    rollspeed: wire_f32(w.x),
+                    pitchspeed: wire_f32(w.y),
+                    yawspeed: wire_f32(w.z),
+                })
+            }
+            GcsMsg::GlobalPosition { t_s, p, v, yaw } => {
+                let g = self.origin.to_global_int(*p);
+                let v = world_to_ned(&v3(*v));
+                let cm_s = |x: f64| {
+                    if x.is_finite() {
+                        (x * 100.0).round().clamp(-32767.0, 32767.0) as i16
+                    } else {
+                        0
+                    }
+                };
+                // Heading: NED yaw (clockwise from north) in centidegrees, 0..35999.
+                let hdg = if yaw.is_finite() {
+                    ((-yaw.to_degrees()).rem_euclid(360.0) * 100.0).round() as u32 % 36000
+                } else {
+                    u32::from(u16::MAX)
+                };
+                let rel = p[2] * 1e3;
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms: ms(*t_s),
+                    lat: g.lat_e7,
+                    lon: g.lon_e7,
+                    alt: g.alt_mm,
+                    relative_alt: if rel.is_finite() {
+                        rel.round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+                    } else {
+                        0
+                    },
+                    vx: cm_s(v.x),
+                    vy: cm_s(v.y),
+                    vz: cm_s(v.z),
+                    hdg: hdg as u16,
+                })
+            }
+            GcsMsg::Odometry {
+                t_s,
+                p,
+                q,
+                v_body,
+                omega,
+            } => {
+                let pn = world_to_ned(&v3(*p));
+                let q = quat_to_ned_frd(*q);
+                let v = body_to_frd(&v3(*v_body));
+                let w = body_to_frd(&v3(*omega));
+                // Covariances unknown: MAVLink's marker is NaN in the first element.
+                let mut unknown = [0.0f32; 21];
+                unknown[0] = f32::NAN;
+                MavMessage::ODOMETRY(ODOMETRY_DATA {
+                    time_usec: (t_s.max(0.0) * 1e6) as u64,
+                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                    x: wire_f32(pn.x),
+                    y: wire_f32(pn.y),
+                    z: wire_f32(pn.z),
+                    q: [
+                        wire_f32(q[0]),
+                        wire_f32(q[1]),
+                        wire_f32(q[2]),
+                        wire_f32(q[3]),
+                    ],
+                    vx: wire_f32(v.x),
+                    vy: wire_f32(v.y),
+                    vz: wire_f32(v.z),
+                    rollspeed: wire_f32(w.x),
+                    pitchspeed: wire_f32(w.y),
+                    yawspeed: wire_f32(w.z),
+                    pose_covariance: unknown,
+                    velocity_covariance: unknown,
+                    reset_counter: 0,
+                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
+                    quality: 0,
+                })
+            }
+            GcsMsg::SysStatus { sensors, errors } => {
+                let bits = MavSysStatusSensor::from_bits_truncate;
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: bits(sensors.present),
+                    onboard_control_sensors_enabled: bits(sensors.enabled),
+                    onboard_control_sensors_health: bits(sensors.health),
+                    load: 0,
+                    // Unknown battery: UINT16_MAX, -1, -1.
+                    voltage_battery: u16::MAX,
+                    current_battery: -1,
+                    battery_remaining: -1,
+                    drop_rate_comm: 0,
+                    errors_comm: (*errors).min(u32::from(u16::MAX)) as u16,
+                    ..SYS_STATUS_DATA::default()
+                })
+            }
+            GcsMsg::ExtendedState { landed } => {
+                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                    landed_state: match landed {
+                        Landed::OnGround => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+                        Landed::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+                        Landed::InAir => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                        Landed::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
+                    },
+                })
+            }
+            GcsMsg::Home { t_s } => {
+                let g = self.origin.to_global_int([0.0; 3]);
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: g.lat_e7,
+                    longitude: g.lon_e7,
+                    altitude: g.alt_mm,
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    approach_x: 0.0,
+                    approach_y: 0.0,
+                    approach_z: 0.0,
+                    time_usec: (t_s.max(0.0) * 1e6) as u64,
+                })
+            }
+            GcsMsg::Origin { t_s } => {
+                let g = self.origin.to_global_int([0.0; 3]);
+                MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                    latitude: g.lat_e7,
+                    longitude: g.lon_e7,
+                    altitude: g.alt_mm,
+                    time_usec: (t_s.max(0.0) * 1e6) as u64,
+                })
+            }
+            GcsMsg::AutopilotVersion => MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                    | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
+                flight_sw_version: sw_version(),
+                uid: u64::from(self.system_id),
+                ..AUTOPILOT_VERSION_DATA::default()
+            }),
+            GcsMsg::ProtocolVersion => {
+                MavMessage::PROTOCOL_VERSION(mavlink::dialects::common::PROTOCOL_VERSION_DATA {
+                    version: 200,
+                    min_version: 100,
+                    max_version: 200,
+                    ..Default::default()
+                })
+            }
             GcsMsg::Attitude { t_s, q, omega } => {
                 let q = quat_to_ned_frd(*q);
                 let w = body_to_frd(&v3(*omega));
@@ -323,6 +709,7 @@ impl Codec {
                 result: match result {
                     AckResult::Accepted => MavResult::MAV_RESULT_ACCEPTED,
                     AckResult::TemporarilyRejected => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    AckResult::Denied => MavResult::MAV_RESULT_DENIED,
                     AckResult::Unsupported => MavResult::MAV_RESULT_UNSUPPORTED,
                 },
                 target_system: to.system_id,
@@ -344,6 +731,12 @@ mod tests {
             system_id: 1,
             component_id: 191,
             low_level_component_id: 1,
+            gcs_component_id: 1,
+            origin: LabOrigin {
+                lat_deg: 47.397742,
+                lon_deg: 8.545594,
+                alt_m: 488.0,
+            },
         }
     }
 

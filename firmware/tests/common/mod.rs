@@ -56,7 +56,15 @@ pub struct Sil<C: Controller> {
     sim_ap: Encoder,
     sim_mocap: Encoder,
     sim_gcs: Encoder,
+    /// A second ground station (MAVSDK's ids, 245/190): [`Sil::send_gcs`].
+    peer_gcs: Encoder,
+    /// Messages that peer sends at the next step.
+    pub peer_outbox: Vec<MavMessage>,
+    /// Every message the firmware sent to the ground stations, decoded, with its time (s).
+    pub gcs_seen: Vec<(f64, MavMessage)>,
     fw_enc: Encoder,
+    /// The firmware's encoder for the ground-station links (its vehicle identity).
+    fw_gcs_enc: Encoder,
     fw_ap: Side,
     fw_mocap: Side,
     fw_gcs: Side,
@@ -98,11 +106,7 @@ impl<C: Controller> Sil<C> {
         let sim = Sim::new(scenario).expect("scenario");
         let fl = FlightLoop::new(&cfg, controller).expect("flight loop");
         let m = &cfg.mavlink;
-        let codec = Codec {
-            system_id: m.system_id,
-            component_id: m.component_id,
-            low_level_component_id: m.low_level_component_id,
-        };
+        let codec = Codec::from_config(&cfg);
         let ll = sim.lowlevel.config;
         let op = &sim.operator.config;
         Self {
@@ -115,7 +119,11 @@ impl<C: Controller> Sil<C> {
                 0,
             ),
             sim_gcs: Encoder::new(op.system_id, op.component_id, None, 0),
+            peer_gcs: Encoder::new(245, 190, None, 0),
+            peer_outbox: Vec::new(),
+            gcs_seen: Vec::new(),
             fw_enc: Encoder::new(m.system_id, m.component_id, None, 0),
+            fw_gcs_enc: Encoder::new(m.system_id, cfg.ground_station.component_id, None, 0),
             fw_ap: Side::new(SenderFilter::Exact {
                 system_id: m.system_id,
                 component_id: m.low_level_component_id,
@@ -182,6 +190,24 @@ impl<C: Controller> Sil<C> {
                     take(LinkRole::Gcs, d)
                 });
         }
+        for m in std::mem::take(&mut self.peer_outbox) {
+            let raw = self.peer_gcs.encode(&m);
+            let s = &mut self.fw_gcs;
+            s.parser
+                .push_datagram(raw.raw_bytes(), &s.check, &s.counters, &mut |d| {
+                    take(LinkRole::Gcs, d)
+                });
+        }
+    }
+
+    /// Queues a message from the second ground station (system 245, component 190).
+    pub fn send_gcs(&mut self, m: MavMessage) {
+        self.peer_outbox.push(m);
+    }
+
+    /// The messages the firmware sent to the ground stations after `from_s`.
+    pub fn gcs_after(&self, from_s: f64) -> impl Iterator<Item = &(f64, MavMessage)> {
+        self.gcs_seen.iter().filter(move |(t, _)| *t > from_s)
     }
 
     fn send(&mut self, t: f64) {
@@ -215,13 +241,14 @@ impl<C: Controller> Sil<C> {
             to_gcs.push(self.codec.encode_gcs(m));
         }
         for msg in to_gcs {
-            let raw = self.fw_enc.encode(&msg);
+            let raw = self.fw_gcs_enc.encode(&msg);
             let mut got = Vec::new();
             let s = &mut self.sim_side;
             s.parser
                 .push_datagram(raw.raw_bytes(), &s.check, &s.counters, &mut |d| got.push(d));
             for d in got {
                 self.sim.handle_gcs(&d.header, &d.message);
+                self.gcs_seen.push((t, d.message));
             }
         }
         self.log.extend(self.out.log.iter().copied());

@@ -37,6 +37,10 @@ struct Cli {
     /// "qemu-aarch64 -L /usr/aarch64-linux-gnu".
     #[arg(long, value_name = "COMMAND")]
     firmware_runner: Option<String>,
+    /// One more ground-station link of the firmware (repeatable), e.g.
+    /// `udpout:127.0.0.1:14550` for QGroundControl, MAVSDK or MAVProxy on this machine.
+    #[arg(long, value_name = "ENDPOINT")]
+    gcs: Vec<String>,
     /// Skip the PNG plots.
     #[arg(long)]
     no_plots: bool,
@@ -130,7 +134,7 @@ fn fly(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
         firmware_config: cli.firmware_config.clone(),
         out_dir: out,
         plots: !cli.no_plots,
-        extra_gcs: Vec::new(),
+        extra_gcs: cli.gcs.clone(),
         echo_stderr: cli.verbose,
         firmware_runner: cli
             .firmware_runner

@@ -31,6 +31,26 @@ pub fn have_pymavlink() -> bool {
     have
 }
 
+/// Whether a Python module can be imported. Missing, the caller skips its test, unless
+/// `require` names a set variable or `CI` is `true`: then this fails the test.
+pub fn have_python_module(module: &str, pip_name: &str, require: &str) -> bool {
+    let have = std::process::Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !have {
+        let ci = std::env::var("CI").is_ok_and(|v| v == "true");
+        assert!(
+            std::env::var_os(require).is_none() && !ci,
+            "{module} is required ({require} or CI is set) but not installed (pip install {pip_name})"
+        );
+        eprintln!("skipped: {module} not installed (pip install {pip_name})");
+    }
+    have
+}
+
 static ONE_FLIGHT_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// Flights of one test binary run one after another: each is real time and the machine may
@@ -90,10 +110,10 @@ pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-/// MAV_TYPE_ONBOARD_CONTROLLER.
-pub const ONBOARD_CONTROLLER: u32 = 18;
-/// The firmware's MAVLink ids.
-pub const FIRMWARE_ID: (u32, u8) = (1, 191);
+/// MAV_TYPE_HEXAROTOR: what the firmware is on the ground-station links.
+pub const HEXAROTOR: u32 = 13;
+/// The firmware's MAVLink ids on the ground-station links (the vehicle's autopilot component).
+pub const FIRMWARE_ID: (u32, u8) = (1, 1);
 
 /// The seed experiment shortened to one y step (armed at 1 s, y → −1 m at 4 s, 13 s), flown by
 /// the harness and the firmware (`firmware` instead of the native build, started through
@@ -170,7 +190,7 @@ pub fn one_y_step_flight(
     // NMPC, its position estimate at the target, the solver's named values.
     let t = gcs.snapshot();
     assert!(t.senders.contains(&FIRMWARE_ID), "{t:?}");
-    assert_eq!(t.heartbeat_type, Some(ONBOARD_CONTROLLER), "{t:?}");
+    assert_eq!(t.heartbeat_type, Some(HEXAROTOR), "{t:?}");
     assert!(t.armed_seen, "{t:?}");
     assert!(t.modes_seen.contains(&FirmwareMode::Nmpc), "{t:?}");
     let p = t.position_m.expect("LOCAL_POSITION_NED received");

@@ -1,0 +1,190 @@
+//! Standard ground stations against the real binaries over UDP: the harness flies the
+//! simulated vehicle (its own operator silent: no arming, no references) and the firmware
+//! presents itself to a ground-station client as the vehicle's autopilot.
+//!
+//! - MAVSDK (pip `mavsdk` ≥ 4): discovers the autopilot, arms it, takes off to the configured
+//!   1 m, reads telemetry that matches the harness's true state, lands and sees the disarm.
+//! - pymavlink: every message type the firmware streams decodes, with no sequence gap.
+//!
+//! Without the Python package a test is skipped, unless CI (`CI=true`) or its
+//! `FAHEX_REQUIRE_*` variable is set: then it fails.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::{binaries, exclusive, have_python_module, short_scenario, test_dir};
+use fahex_e2e::flight::{write_scenario, Flight, FlightSpec};
+use fahex_e2e::ports::free_udp_port;
+use fahex_e2e::procs::{lines_of, ChildGuard};
+use fahex_e2e::summary::{read_state, StateRow};
+
+/// The harness's true state nearest to flight time `t_s`.
+fn truth_at(rows: &[StateRow], t_s: f64) -> &StateRow {
+    rows.iter()
+        .min_by(|a, b| (a.t_s - t_s).abs().total_cmp(&(b.t_s - t_s).abs()))
+        .expect("state rows")
+}
+
+/// Runs `script PORT [args]` as a ground station on the firmware's extra `udpout` link during
+/// a silent-operator flight; returns its JSON line, the true states and the flight's wall-clock
+/// zero.
+fn fly_with_peer(
+    name: &str,
+    script: &str,
+    args: &[&str],
+    budget_s: f64,
+) -> (serde_json::Value, Vec<StateRow>, f64) {
+    let bins = binaries();
+    let dir = test_dir(name);
+    let mut sc = short_scenario(120.0, 0.0, Vec::new());
+    sc.operator.silent = true;
+    let scenario = write_scenario(&dir, "silent_operator.toml", &sc).unwrap();
+    let port = free_udp_port().unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.extra_gcs = vec![format!("udpout:127.0.0.1:{port}")];
+    let mut flight = Flight::start(&bins, &spec).unwrap();
+    let t0_unix = flight.started_at_unix_s();
+
+    let path = format!("{}/tests/support/{script}", env!("CARGO_MANIFEST_DIR"));
+    let mut cmd = Command::new("python3");
+    cmd.arg(&path)
+        .arg(port.to_string())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut peer = ChildGuard::spawn(script, &mut cmd).unwrap();
+    let out = lines_of(peer.child_mut().stdout.take().unwrap());
+    let err = BufReader::new(peer.child_mut().stderr.take().unwrap());
+    let line = loop {
+        match out.recv_timeout(Duration::from_secs_f64(budget_s)) {
+            Ok(l) if l.starts_with('{') => break Some(l),
+            Ok(_) => continue,
+            Err(_) => break None,
+        }
+    };
+    let _ = peer.wait_timeout(Duration::from_secs(5));
+    flight.request_stop();
+    let outcome = flight.finish().unwrap();
+    let Some(line) = line else {
+        let e: Vec<String> = err.lines().map_while(Result::ok).collect();
+        panic!("no result from {script}: {}", e.join("\n"));
+    };
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+    let rows = read_state(&outcome.out_dir.join("state.csv")).unwrap();
+    (v, rows, t0_unix)
+}
+
+#[test]
+fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
+    if !have_python_module("mavsdk", "mavsdk>=4", "FAHEX_REQUIRE_MAVSDK") {
+        return;
+    }
+    let _one = exclusive();
+    let (v, rows, t0) = fly_with_peer("mavsdk", "mavsdk_client.py", &[], 120.0);
+    let report = serde_json::to_string(&v["steps"]).unwrap();
+    eprintln!(
+        "mavsdk: {report}\nerrors: {}\ntexts: {}",
+        v["errors"], v["texts"]
+    );
+    assert_eq!(v["errors"], serde_json::json!([]), "{report}");
+    let steps: Vec<&str> = v["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        steps,
+        [
+            "discovered",
+            "takeoff_altitude_set",
+            "arm_acknowledged",
+            "takeoff_acknowledged",
+            "at_takeoff_height",
+            "hover_done",
+            "land_acknowledged",
+            "disarmed"
+        ],
+        "{report}"
+    );
+    // Discovered as the autopilot: component 1 of system 1.
+    let d = &v["steps"][0];
+    assert_eq!(d["system_id"], 1, "{report}");
+    assert_eq!(d["has_autopilot"], true, "{report}");
+    assert!(
+        d["component_ids"]
+            .as_array()
+            .unwrap()
+            .contains(&serde_json::json!(1)),
+        "{report}"
+    );
+    let at = |name: &str| {
+        v["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .and_then(|s| s["at"].as_f64())
+            .unwrap()
+    };
+    // The hover: from 1 s after reaching the height to the landing command.
+    let (from, to) = (at("at_takeoff_height") + 1.0, at("land_acknowledged"));
+    let mut worst_alt = 0.0f64;
+    let mut worst_truth = 0.0f64;
+    let mut n = 0;
+    for p in v["positions"].as_array().unwrap() {
+        let (t, rel) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+        if t < from || t > to {
+            continue;
+        }
+        n += 1;
+        let truth = truth_at(&rows, t - t0);
+        worst_alt = worst_alt.max((rel - 1.0).abs());
+        worst_truth = worst_truth.max((rel - truth.position_m[2]).abs());
+    }
+    let mut worst_att = 0.0f64;
+    let mut m = 0;
+    for a in v["attitudes"].as_array().unwrap() {
+        let t = a[0].as_f64().unwrap();
+        if t < from || t > to {
+            continue;
+        }
+        m += 1;
+        let truth = truth_at(&rows, t - t0);
+        // NED/FRD from the z-up world: roll, −pitch, −yaw.
+        let want = [truth.rpy_rad[0], -truth.rpy_rad[1], -truth.rpy_rad[2]];
+        for k in 0..3 {
+            let got = a[k + 1].as_f64().unwrap().to_radians();
+            let e = (got - want[k] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            worst_att = worst_att.max(e.abs());
+        }
+    }
+    eprintln!(
+        "hover: {n} positions, relative altitude within {worst_alt:.4} m of 1 m and \
+         {worst_truth:.4} m of the truth; {m} attitudes within {worst_att:.4} rad of the truth"
+    );
+    assert!(n >= 10 && m >= 10, "{n} {m}");
+    assert!(worst_alt < 0.1, "{worst_alt}");
+    assert!(worst_truth < 0.02, "{worst_truth}");
+    assert!(worst_att < 0.01, "{worst_att}");
+    // Landed states as MAVSDK reads them: on the ground, in the air, landing, on the ground.
+    let landed: Vec<u64> = v["landed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[1].as_u64().unwrap())
+        .collect();
+    assert_eq!(landed.first(), Some(&1), "{landed:?}");
+    assert!(landed.contains(&2) && landed.contains(&4), "{landed:?}");
+    assert_eq!(landed.last(), Some(&1), "{landed:?}");
+    // The harness: on its legs and disarmed after the landing.
+    let end = truth_at(&rows, at("disarmed") - t0 + 0.5);
+    assert!(!end.armed && end.position_m[2] < 0.1, "{end:?}");
+}
