@@ -18,12 +18,19 @@ static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    /// The same count for this thread alone (the tests run in parallel).
+    static THREAD_ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    THREAD_ALLOCATIONS.with(|n| n.set(n.get() + 1));
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+            count_one();
         }
         unsafe { System.alloc(layout) }
     }
@@ -32,7 +39,7 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+            count_one();
         }
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -57,5 +64,71 @@ fn flight_loop_step_does_not_allocate() {
     sil.run_for(20.0);
     let n = ALLOCATIONS.load(Ordering::Relaxed);
     assert!(sil.fl.counters().control_periods > 300);
+    assert_eq!(n, 0, "allocations inside FlightLoop::step");
+}
+
+/// A ground station's whole flight (requests, intervals, arm, take-off with its formatted
+/// STATUSTEXT, reposition, a refused reposition, landing, touchdown and disarm) allocates
+/// nothing inside the step either.
+#[test]
+fn ground_station_commands_do_not_allocate() {
+    use mavlink::dialects::common::{MavCmd, MavMessage, COMMAND_LONG_DATA};
+    let cmd = |command: MavCmd, p: [f32; 7]| {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            command,
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            confirmation: 0,
+        })
+    };
+    let nan = f32::NAN;
+    let mut sc = seed_scenario();
+    sc.operator.silent = true;
+    let cfg = FirmwareConfig::default();
+    let controller = build_controller(&cfg).unwrap();
+    let mut sil = Sil::new(sc, cfg, controller);
+    sil.count_step_allocations = Some(Box::new(|on| COUNTING.with(|c| c.set(on))));
+    sil.run_for(1.0);
+    sil.send_gcs(cmd(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [148.0, 0., 0., 0., 0., 0., 0.],
+    ));
+    sil.send_gcs(cmd(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [245.0, 50_000.0, 0., 0., 0., 0., 0.],
+    ));
+    sil.send_gcs(cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan; 7]));
+    sil.send_gcs(cmd(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0., 0., 0., 0., 0., 0.],
+    ));
+    sil.run_for(1.0);
+    sil.send_gcs(cmd(
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        [0., 0., 0., nan, nan, nan, 1.1],
+    ));
+    sil.run_for(5.0);
+    sil.send_gcs(cmd(
+        MavCmd::MAV_CMD_DO_REPOSITION,
+        [-1.0, 0., 0., 30.0, 47.397742, 8.545594, 489.0],
+    ));
+    sil.send_gcs(cmd(
+        MavCmd::MAV_CMD_DO_REPOSITION,
+        [-1.0, 0., 0., nan, nan, nan, 600.0],
+    ));
+    sil.run_for(4.0);
+    sil.send_gcs(cmd(MavCmd::MAV_CMD_NAV_LAND, [nan; 7]));
+    sil.run_for(8.0);
+    let n = THREAD_ALLOCATIONS.with(|n| n.get());
+    assert!(!sil.samples.last().unwrap().armed, "landed and disarmed");
+    assert!(sil.texts.iter().any(|(_, t)| t == "takeoff to 1.10 m"));
+    assert!(sil.texts.iter().any(|(_, t)| t == "landed: disarming"));
     assert_eq!(n, 0, "allocations inside FlightLoop::step");
 }
