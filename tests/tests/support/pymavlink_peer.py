@@ -35,6 +35,7 @@ def main():
     named = {}
     position = None
     quat_norm_err = 0.0
+    non_finite = {}
     first = None
     last = None
     end = time.time() + seconds
@@ -50,6 +51,15 @@ def main():
         first = first or now
         last = now
         counts[kind] = counts.get(kind, 0) + 1
+        # Every float finite, but for ODOMETRY's covariances, whose first element is MAVLink's
+        # NaN marker for "unknown".
+        for field, value in msg.to_dict().items():
+            values = value if isinstance(value, list) else [value]
+            if kind == "ODOMETRY" and field in ("pose_covariance", "velocity_covariance"):
+                values = values[1:]
+            if any(isinstance(x, float) and not math.isfinite(x) for x in values):
+                key = f"{kind}.{field}"
+                non_finite[key] = non_finite.get(key, 0) + 1
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         senders.add(src)
         seq = msg.get_seq()
@@ -87,6 +97,7 @@ def main():
                 "named": named,
                 "position_ned": position,
                 "quat_norm_err": quat_norm_err,
+                "non_finite": non_finite,
                 "span_s": (last - first) if first else 0.0,
             }
         ),
