@@ -8,6 +8,7 @@
 //! - [`flight`]: the I/O-free [`flight::FlightLoop`].
 //! - [`mav`]: MAVLink framing, security checks, codec and transports.
 //! - [`flightlog`]: the postcard flight log and its reader.
+//! - [`params`]: the parameters ground stations read and set.
 //! - [`shell`]: the real-time shell that runs the loop against real links.
 pub use fahex_core as core;
 
@@ -17,6 +18,7 @@ pub mod flight;
 pub mod flightlog;
 pub mod mav;
 pub mod nmpc;
+pub mod params;
 pub mod predict;
 pub mod reference;
 pub mod shell;

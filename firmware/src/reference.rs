@@ -91,6 +91,12 @@ impl ReferenceManager {
         changed
     }
 
+    /// A new reference box (world, m): for the next requests.
+    pub fn set_limits(&mut self, min: [f64; 3], max: [f64; 3]) {
+        self.min = Vector3::from(min);
+        self.max = Vector3::from(max);
+    }
+
     /// Whether ground stations may set the reference.
     pub fn accepts_gcs(&self) -> bool {
         self.accept_gcs

@@ -19,7 +19,7 @@ use crate::config::{read_signing_key, ConfigError, FirmwareConfig};
 use crate::control::Controller;
 use crate::flight::{Clock, FlightLoop, Input, Outputs, ShellStatus};
 use crate::flightlog::{LogHeader, LogWriter, Record};
-use crate::mav::codec::{Codec, Decoded, LinkRole};
+use crate::mav::codec::{Codec, Decoded, LinkRole, ParamRequest};
 use crate::mav::endpoint::{self, Endpoint, Received, SourceFilter};
 use crate::mav::frame::{Drop, Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter};
 
@@ -117,12 +117,17 @@ pub enum ShellError {
     },
 }
 
+/// Parameter requests from the ground-station readers to the parameter server.
+const PARAM_CAPACITY: usize = 64;
+
+#[allow(clippy::too_many_arguments)]
 fn open_link(
     spec: &LinkSpec,
     start: Instant,
     codec: Codec,
     system_id: u8,
     inbound: &SyncSender<(Input, ())>,
+    params: Option<&SyncSender<ParamRequest>>,
     stop: &Arc<AtomicBool>,
 ) -> Result<Link, ShellError> {
     let ep = Endpoint::parse(spec.endpoint).map_err(|e| ShellError::Open {
@@ -142,6 +147,7 @@ fn open_link(
     let role = spec.role;
     let rc = counters.clone();
     let inbound = inbound.clone();
+    let params = params.cloned();
     let stop_r = stop.clone();
     let reader = std::thread::Builder::new()
         .name(format!("rx-{}", spec.name))
@@ -166,6 +172,14 @@ fn open_link(
                                 rc.count(Drop::QueueFull, 1);
                             }
                         }
+                        Decoded::Param(r) => match &params {
+                            Some(p) => {
+                                if let Err(TrySendError::Full(_)) = p.try_send(r) {
+                                    rc.count(Drop::QueueFull, 1);
+                                }
+                            }
+                            None => rc.count(Drop::Unexpected, 1),
+                        },
                         Decoded::Ignored => {}
                         Decoded::Unexpected => rc.count(Drop::Unexpected, 1),
                     }
@@ -220,6 +234,95 @@ fn open_link(
     })
 }
 
+/// PARAM_VALUE for parameter `index` of `cfg`.
+fn param_value(cfg: &FirmwareConfig, index: usize) -> Option<MavMessage> {
+    use mavlink::dialects::common::{MavParamType, PARAM_VALUE_DATA};
+    let p = crate::params::PARAMS.get(index)?;
+    Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+        param_value: crate::mav::codec::wire_f32((p.get)(cfg)),
+        param_count: crate::params::PARAMS.len() as u16,
+        param_index: index as u16,
+        param_id: p.name.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    }))
+}
+
+/// The parameter server (its own thread, so that validation may allocate): answers
+/// PARAM_REQUEST_LIST and PARAM_REQUEST_READ, and checks each PARAM_SET like the TOML file
+/// before the flight loop applies it. Every answer goes to all ground-station links; a refusal
+/// echoes the value in force and says why in a STATUSTEXT.
+fn serve_params(
+    mut cfg: FirmwareConfig,
+    requests: Receiver<ParamRequest>,
+    links: Vec<SyncSender<MavMessage>>,
+    inbound: SyncSender<(Input, ())>,
+    armed: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+) {
+    use crate::params::{index_of, set, SetError, PARAMS};
+    use mavlink::dialects::common::{MavSeverity, STATUSTEXT_DATA};
+    let send = |m: MavMessage| {
+        for l in &links {
+            let _ = l.send(m.clone());
+        }
+    };
+    let text = |t: &str| {
+        let t: String = t.chars().take(50).collect();
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: t.as_str().into(),
+            ..STATUSTEXT_DATA::default()
+        })
+    };
+    let name_of = |n: &[u8; 16]| {
+        let end = n.iter().position(|b| *b == 0).unwrap_or(16);
+        String::from_utf8_lossy(&n[..end]).into_owned()
+    };
+    while !stop.load(Ordering::Relaxed) {
+        let r = match requests.recv_timeout(endpoint::READ_TIMEOUT) {
+            Ok(r) => r,
+            Err(mpsc::RecvTimeoutError::Timeout) => continue,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        match r {
+            ParamRequest::List => {
+                for i in 0..PARAMS.len() {
+                    send(param_value(&cfg, i).expect("index in range"));
+                    // Paced, so that the telemetry queues keep room.
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+            }
+            ParamRequest::Read { index, name } => {
+                let i = if index >= 0 {
+                    Some(index as usize)
+                } else {
+                    index_of(&name_of(&name))
+                };
+                if let Some(m) = i.and_then(|i| param_value(&cfg, i)) {
+                    send(m);
+                }
+            }
+            ParamRequest::Set { name, value } => {
+                let name = name_of(&name);
+                let Some(i) = index_of(&name) else {
+                    send(text(&format!("param {name}: unknown")));
+                    continue;
+                };
+                match set(&mut cfg, i, f64::from(value), armed.load(Ordering::Relaxed)) {
+                    Ok(()) => {
+                        let tunables = crate::params::Tunables::of(&cfg);
+                        let _ = inbound.send((Input::Tune { index: i, tunables }, ()));
+                    }
+                    Err(SetError::Armed) => send(text(&format!("{name}: refused while armed"))),
+                    Err(SetError::Invalid(why)) => send(text(&format!("{name}: {why}"))),
+                    Err(SetError::Unknown) => {}
+                }
+                send(param_value(&cfg, i).expect("index in range"));
+            }
+        }
+    }
+}
+
 fn offer(link: &Link, m: MavMessage) {
     if link.tx.try_send(m).is_err() {
         link.counters.count_tx_dropped();
@@ -257,7 +360,19 @@ pub fn run<C: Controller>(
     // The link threads have their own flag: they keep running through the shutdown step.
     let links_stop = Arc::new(AtomicBool::new(false));
     let (in_tx, in_rx) = mpsc::sync_channel::<(Input, ())>(INBOUND_CAPACITY);
-    let open = |spec: LinkSpec| open_link(&spec, start, codec, m.system_id, &in_tx, &links_stop);
+    let (param_tx, param_rx) = mpsc::sync_channel::<ParamRequest>(PARAM_CAPACITY);
+    let open = |spec: LinkSpec| {
+        let params = (spec.role == LinkRole::Gcs).then_some(&param_tx);
+        open_link(
+            &spec,
+            start,
+            codec,
+            m.system_id,
+            &in_tx,
+            params,
+            &links_stop,
+        )
+    };
     let autopilot = open(LinkSpec {
         name: "autopilot",
         endpoint: &opts.autopilot,
@@ -294,6 +409,19 @@ pub fn run<C: Controller>(
             component_id: cfg.ground_station.component_id,
         })?);
     }
+    let armed = Arc::new(AtomicBool::new(false));
+    let param_thread = {
+        let cfg = cfg.clone();
+        let links = gcs.iter().map(|l| l.tx.clone()).collect();
+        let inbound = in_tx.clone();
+        let armed = armed.clone();
+        let stop = links_stop.clone();
+        std::thread::Builder::new()
+            .name("params".into())
+            .spawn(move || serve_params(cfg, param_rx, links, inbound, armed, stop))
+            .expect("spawn parameter thread")
+    };
+    drop(param_tx);
     drop(in_tx);
 
     // The log writer thread.
@@ -415,6 +543,10 @@ pub fn run<C: Controller>(
         };
         let periods_before = fl.counters().control_periods;
         fl.step(now, &inputs, &status, &clock, &mut out);
+        armed.store(
+            fl.mode() != fahex_core::failsafe::Mode::Disarmed,
+            Ordering::Relaxed,
+        );
         dispatch(&out, now, &mut log_dropped);
         let dt = t0.elapsed().as_secs_f64();
         timing.steps += 1;
@@ -486,6 +618,8 @@ pub fn run<C: Controller>(
         threads.extend(l.threads);
     }
     links_stop.store(true, Ordering::Relaxed);
+    // The parameter server holds senders of the ground-station writers: it ends first.
+    let _ = param_thread.join();
     for t in threads {
         let _ = t.join();
     }

@@ -213,6 +213,16 @@ impl Failsafe {
         self.mode
     }
 
+    /// The timeouts and actions in force.
+    pub fn config(&self) -> FailsafeConfig {
+        self.cfg
+    }
+
+    /// New timeouts and actions, from the next [`Failsafe::update`] on.
+    pub fn set_config(&mut self, cfg: FailsafeConfig) {
+        self.cfg = cfg;
+    }
+
     pub fn counters(&self) -> FailsafeCounters {
         self.counters
     }

@@ -234,7 +234,8 @@ fn nominal_inputs(t: f64) -> Vec<Input> {
 fn collect(codec: &Codec, role: LinkRole, t: f64, d: &Frame) -> Option<Input> {
     match codec.decode(role, t, &d.header, &d.message) {
         Decoded::Input(i) => Some(i),
-        Decoded::Ignored | Decoded::Unexpected => None,
+        // Parameter requests go to the parameter server, not the flight loop.
+        Decoded::Param(_) | Decoded::Ignored | Decoded::Unexpected => None,
     }
 }
 

@@ -103,8 +103,13 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
         steps,
         [
             "discovered",
+            "params_listed",
+            "param_read",
+            "param_set",
+            "param_refused",
             "takeoff_altitude_set",
             "arm_acknowledged",
+            "param_refused_armed",
             "takeoff_acknowledged",
             "at_takeoff_height",
             "hover_done",
@@ -123,6 +128,49 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
             .unwrap()
             .contains(&serde_json::json!(1)),
         "{report}"
+    );
+    let step = |name: &str| {
+        v["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap()
+            .clone()
+    };
+    // Parameters: every tunable one listed with its configured value, read, set, and the
+    // refused sets (a negative landing speed; a rate limit while armed) leave the value.
+    let floats = &step("params_listed")["floats"];
+    let cfg = fahex_firmware::config::FirmwareConfig::default();
+    for p in fahex_firmware::params::PARAMS {
+        let got = floats[p.name].as_f64().unwrap_or(f64::NAN);
+        assert!(
+            ((p.get)(&cfg) - got).abs() < 1e-6,
+            "{}: {got}\n{report}",
+            p.name
+        );
+    }
+    assert_eq!(
+        floats.as_object().unwrap().len(),
+        fahex_firmware::params::PARAMS.len(),
+        "{report}"
+    );
+    assert_eq!(step("param_read")["value"], 0.3f32 as f64, "{report}");
+    assert_eq!(step("param_set")["value"], 1.0, "{report}");
+    let refused = step("param_refused");
+    assert!(refused["error"].is_string(), "{report}");
+    assert_eq!(refused["value"], 0.3f32 as f64, "{report}");
+    let refused = step("param_refused_armed");
+    assert!(refused["error"].is_string(), "{report}");
+    assert_eq!(refused["value"], 6.0, "{report}");
+    let texts = v["texts"].to_string();
+    assert!(
+        texts.contains("GS_LAND_SPEED: must be positive and finite"),
+        "{texts}"
+    );
+    assert!(
+        texts.contains("LIM_MAX_RATE: refused while armed"),
+        "{texts}"
     );
     let at = |name: &str| {
         v["steps"]

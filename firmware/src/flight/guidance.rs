@@ -56,6 +56,11 @@ impl Guidance {
         }
     }
 
+    /// New take-off and landing settings (a parameter set), from the next step on.
+    pub fn set_config(&mut self, cfg: &GroundStationConfig) {
+        self.cfg = *cfg;
+    }
+
     pub fn phase(&self) -> Phase {
         self.phase
     }

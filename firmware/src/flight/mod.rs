@@ -691,6 +691,10 @@ impl<C: Controller> FlightLoop<C> {
                 });
                 false
             }
+            Input::Tune { index, tunables } => {
+                self.tune(index, &tunables, out);
+                false
+            }
             Input::Command {
                 from,
                 command,
@@ -705,6 +709,30 @@ impl<C: Controller> FlightLoop<C> {
                 false
             }
         }
+    }
+
+    /// Applies a validated parameter set; one that may not change in flight is refused while
+    /// armed (the parameter server checked before, this closes the race with an arming).
+    fn tune(&mut self, index: usize, t: &crate::params::Tunables, out: &mut Outputs) {
+        let Some(p) = crate::params::PARAMS.get(index) else {
+            return;
+        };
+        if p.disarmed_only && self.failsafe.mode() != Mode::Disarmed {
+            out.status_fmt(
+                Severity::Warning,
+                format_args!("{}: refused while armed", p.name),
+            );
+            return;
+        }
+        self.guidance.set_config(&t.ground_station);
+        self.reference
+            .set_limits(t.reference_min_m, t.reference_max_m);
+        self.p.shape.max_rate = t.max_rate_rad_s;
+        let mut f = self.failsafe.config();
+        f.fallback_max_s = t.fallback_max_s;
+        f.max_tilt_rad = t.max_tilt_rad;
+        f.tilt_time_s = t.tilt_time_s;
+        self.failsafe.set_config(f);
     }
 
     /// Carries out a ground-station command; a refusal says why in a STATUSTEXT.

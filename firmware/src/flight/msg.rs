@@ -47,6 +47,12 @@ pub enum Input {
     ArmDisarm { from: Peer, arm: bool },
     /// A command this firmware does not implement (answered as unsupported).
     UnsupportedCommand { from: Peer, command: u32 },
+    /// A parameter set, validated off the control thread: parameter `index`
+    /// ([`crate::params::PARAMS`]) changed, `tunables` all the values now in force.
+    Tune {
+        index: usize,
+        tunables: crate::params::Tunables,
+    },
     /// A ground station's command (COMMAND_LONG or COMMAND_INT) other than arm/disarm,
     /// `command` its MAV_CMD id for the COMMAND_ACK.
     Command {

@@ -94,10 +94,27 @@ fn integer(x: f32) -> Option<u32> {
     ((0.0..16_777_216.0).contains(&x) && x.fract() == 0.0).then_some(x as u32)
 }
 
+/// A parameter-protocol request (answered by the parameter server, not the flight loop).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamRequest {
+    List,
+    /// By index, or by name when the index is −1.
+    Read {
+        index: i16,
+        name: [u8; 16],
+    },
+    Set {
+        name: [u8; 16],
+        value: f32,
+    },
+}
+
 /// What a received message means to the loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Decoded {
     Input(Input),
+    /// For the parameter server.
+    Param(ParamRequest),
     /// Valid but not for us (other target, heartbeat of a ground station): ignored.
     Ignored,
     /// Not a message this link should carry (counted).
@@ -403,6 +420,30 @@ impl Codec {
                         request: ReferenceRequest::Attitude {
                             q: quat_from_ned_frd(f64x4(s.q)),
                         },
+                    })
+                }
+                MavMessage::PARAM_REQUEST_LIST(r) => {
+                    if !self.for_us(r.target_system, r.target_component) {
+                        return Decoded::Ignored;
+                    }
+                    Decoded::Param(ParamRequest::List)
+                }
+                MavMessage::PARAM_REQUEST_READ(r) => {
+                    if !self.for_us(r.target_system, r.target_component) {
+                        return Decoded::Ignored;
+                    }
+                    Decoded::Param(ParamRequest::Read {
+                        index: r.param_index,
+                        name: *r.param_id,
+                    })
+                }
+                MavMessage::PARAM_SET(r) => {
+                    if !self.for_us(r.target_system, r.target_component) {
+                        return Decoded::Ignored;
+                    }
+                    Decoded::Param(ParamRequest::Set {
+                        name: *r.param_id,
+                        value: r.param_value,
                     })
                 }
                 MavMessage::HEARTBEAT(_) => Decoded::Ignored,

@@ -14,6 +14,7 @@ import time
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
+from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import Telemetry
 
 
@@ -49,6 +50,7 @@ def main():
     )
     telemetry = Telemetry(system)
     action = Action(system)
+    param = Param(system)
 
     def on_position(p, _):
         with lock:
@@ -90,13 +92,34 @@ def main():
     try:
         # Let a second of telemetry arrive first (the estimator needs mocap).
         wait(lambda: len(positions) > 10, 10.0)
+        # Parameters: the list, a read, a set, and a set the firmware refuses.
+        listed = param.get_all_params()
+        step(
+            "params_listed",
+            floats={p.name: p.value for p in listed.float_params},
+            ints=len(listed.int_params),
+        )
+        step("param_read", value=param.get_param_float("GS_LAND_SPEED"))
+        param.set_param_float("MIS_TAKEOFF_ALT", 1.0)
+        step("param_set", value=param.get_param_float("MIS_TAKEOFF_ALT"))
         try:
-            action.set_takeoff_altitude(1.0)
-            step("takeoff_altitude_set")
+            param.set_param_float("GS_LAND_SPEED", -1.0)
+            refused = None
         except Exception as e:
-            out["errors"].append(f"set_takeoff_altitude: {type(e).__name__}: {e}")
+            refused = f"{type(e).__name__}: {e}"
+        step("param_refused", error=refused, value=param.get_param_float("GS_LAND_SPEED"))
+        # MAVSDK sends its own take-off altitude in NAV_TAKEOFF's param7.
+        action.set_takeoff_altitude(1.0)
+        step("takeoff_altitude_set")
         action.arm()
         step("arm_acknowledged")
+        # A limit that may not change in flight.
+        try:
+            param.set_param_float("LIM_MAX_RATE", 3.0)
+            refused = None
+        except Exception as e:
+            refused = f"{type(e).__name__}: {e}"
+        step("param_refused_armed", error=refused, value=param.get_param_float("LIM_MAX_RATE"))
         if not wait(lambda: armed and armed[-1][1], 5.0):
             out["errors"].append("never reported armed")
         action.takeoff()
