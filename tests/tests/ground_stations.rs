@@ -4,7 +4,8 @@
 //!
 //! - MAVSDK (pip `mavsdk` ≥ 4): discovers the autopilot, arms it, takes off to the configured
 //!   1 m, reads telemetry that matches the harness's true state, lands and sees the disarm.
-//! - pymavlink: every message type the firmware streams decodes, with no sequence gap.
+//! - MAVProxy (pip `mavproxy`), scripted on its command line: connects, fetches the
+//!   parameters, arms, takes off, lands and sees the disarm.
 //!
 //! Without the Python package a test is skipped, unless CI (`CI=true`) or its
 //! `FAHEX_REQUIRE_*` variable is set: then it fails.
@@ -53,6 +54,7 @@ fn fly_with_peer(
     let path = format!("{}/tests/support/{script}", env!("CARGO_MANIFEST_DIR"));
     let mut cmd = Command::new("python3");
     cmd.arg(&path)
+        .current_dir(&dir)
         .arg(port.to_string())
         .args(args)
         .stdin(Stdio::null())
@@ -235,4 +237,37 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
     // The harness: on its legs and disarmed after the landing.
     let end = truth_at(&rows, at("disarmed") - t0 + 0.5);
     assert!(!end.armed && end.position_m[2] < 0.1, "{end:?}");
+}
+
+#[test]
+fn mavproxy_connects_fetches_the_parameters_arms_takes_off_and_lands() {
+    if !have_python_module("MAVProxy", "mavproxy", "FAHEX_REQUIRE_MAVPROXY") {
+        return;
+    }
+    let _one = exclusive();
+    let n = fahex_firmware::params::PARAMS.len().to_string();
+    let (v, rows, t0) = fly_with_peer("mavproxy", "mavproxy_client.py", &[&n], 150.0);
+    let transcript = v["transcript"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_str().unwrap_or(""))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let steps = v["steps"].as_array().unwrap();
+    for s in steps {
+        assert_eq!(s["seen"], true, "{s}\n{transcript}");
+    }
+    assert_eq!(steps.len(), 9, "{transcript}");
+    // The harness flew: up near 1 m, and disarmed on its legs at the end.
+    let top = rows
+        .iter()
+        .map(|r| r.position_m[2])
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!((top - 1.0).abs() < 0.1, "highest {top} m");
+    let last = rows.last().unwrap();
+    assert!(
+        !last.armed && last.position_m[2] < 0.1,
+        "{last:?} (t0 {t0})"
+    );
 }
