@@ -356,7 +356,7 @@ fn commands_are_acknowledged_and_requests_answered() {
 }
 
 /// DO_REPOSITION in COMMAND_INT (global frame, as MAVSDK's goto sends it) flies to the world
-/// position the latitude and longitude name.
+/// position the latitude and longitude name, turned to the yaw of param4 (rad, NED).
 #[test]
 fn reposition_by_latitude_and_longitude() {
     let mut sil = sil();
@@ -380,7 +380,8 @@ fn reposition_by_latitude_and_longitude() {
         param1: -1.0,
         param2: 0.0,
         param3: 0.0,
-        param4: NAN,
+        // Yaw 0.5 rad clockwise from north (NED): world yaw −0.5 rad.
+        param4: 0.5,
         x: (lat * 1e7).round() as i32,
         y: (lon * 1e7).round() as i32,
         z: 488.0 + 1.2,
@@ -398,6 +399,9 @@ fn reposition_by_latitude_and_longitude() {
         "{p:?}"
     );
     assert!((p.z - 1.2).abs() < 0.02, "{p:?}");
+    let r = sil.samples.last().unwrap().r;
+    let yaw = r[(1, 0)].atan2(r[(0, 0)]);
+    assert!((yaw + 0.5).abs() < 0.01, "yaw {yaw}");
     // Outside the reference box: denied, with the reason.
     let t = sil.sim.now_s();
     sil.send_gcs(command(

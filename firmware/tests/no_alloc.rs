@@ -117,7 +117,7 @@ fn ground_station_commands_do_not_allocate() {
     sil.run_for(5.0);
     sil.send_gcs(cmd(
         MavCmd::MAV_CMD_DO_REPOSITION,
-        [-1.0, 0., 0., 30.0, 47.397742, 8.545594, 489.0],
+        [-1.0, 0., 0., 0.5, 47.397742, 8.545594, 489.0],
     ));
     sil.send_gcs(cmd(
         MavCmd::MAV_CMD_DO_REPOSITION,

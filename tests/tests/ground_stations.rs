@@ -115,6 +115,8 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
             "takeoff_acknowledged",
             "at_takeoff_height",
             "hover_done",
+            "goto_acknowledged",
+            "goto_done",
             "land_acknowledged",
             "disarmed"
         ],
@@ -183,26 +185,49 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
             .and_then(|s| s["at"].as_f64())
             .unwrap()
     };
-    // The hover: from 1 s after reaching the height to the landing command.
-    let (from, to) = (at("at_takeoff_height") + 1.0, at("land_acknowledged"));
+    // Telemetry against the truth at the time MAVSDK received it: in the hover (from 1 s after
+    // reaching the height to the reposition) and at the repositioned pose (from 4 s after the
+    // reposition to the landing command: yawed by 30 degrees).
+    let windows = [
+        (at("at_takeoff_height") + 1.0, at("goto_acknowledged")),
+        (at("goto_acknowledged") + 4.0, at("land_acknowledged")),
+    ];
+    let home = &step("goto_acknowledged")["home"];
+    let (lat0, lon0) = (home[0].as_f64().unwrap(), home[1].as_f64().unwrap());
+    // MAVSDK's home altitude is a float32.
+    assert!((home[2].as_f64().unwrap() - 488.0).abs() < 1e-4, "{report}");
+    let r = 6_378_137.0f64;
+    let inside = |t: f64| windows.iter().any(|(a, b)| t >= *a && t <= *b);
     let mut worst_alt = 0.0f64;
-    let mut worst_truth = 0.0f64;
+    let mut worst_pos = 0.0f64;
     let mut n = 0;
     for p in v["positions"].as_array().unwrap() {
-        let (t, rel) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
-        if t < from || t > to {
+        let t = p[0].as_f64().unwrap();
+        if !inside(t) {
             continue;
         }
         n += 1;
+        let (rel, lat, lon) = (
+            p[1].as_f64().unwrap(),
+            p[2].as_f64().unwrap(),
+            p[3].as_f64().unwrap(),
+        );
         let truth = truth_at(&rows, t - t0);
-        worst_alt = worst_alt.max((rel - 1.0).abs());
-        worst_truth = worst_truth.max((rel - truth.position_m[2]).abs());
+        // World x north, y west: from the latitude and longitude about home.
+        let x = (lat - lat0).to_radians() * r;
+        let y = -(lon - lon0).to_radians() * r * lat0.to_radians().cos();
+        if t < windows[0].1 {
+            worst_alt = worst_alt.max((rel - 1.0).abs());
+        }
+        for (got, want) in [x, y, rel].into_iter().zip(truth.position_m) {
+            worst_pos = worst_pos.max((got - want).abs());
+        }
     }
     let mut worst_att = 0.0f64;
     let mut m = 0;
     for a in v["attitudes"].as_array().unwrap() {
         let t = a[0].as_f64().unwrap();
-        if t < from || t > to {
+        if !inside(t) {
             continue;
         }
         m += 1;
@@ -216,14 +241,27 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
             worst_att = worst_att.max(e.abs());
         }
     }
+    let yawed = truth_at(&rows, at("land_acknowledged") - t0);
     eprintln!(
-        "hover: {n} positions, relative altitude within {worst_alt:.4} m of 1 m and \
-         {worst_truth:.4} m of the truth; {m} attitudes within {worst_att:.4} rad of the truth"
+        "{n} positions, relative altitude in the hover within {worst_alt:.4} m of 1 m, \
+         position within {worst_pos:.4} m of the truth; {m} attitudes within {worst_att:.4} rad \
+         of the truth; repositioned to {:?} m, yaw {:.4} rad",
+        yawed.position_m, yawed.rpy_rad[2]
     );
-    assert!(n >= 10 && m >= 10, "{n} {m}");
+    assert!(n >= 60 && m >= 60, "{n} {m}");
     assert!(worst_alt < 0.1, "{worst_alt}");
-    assert!(worst_truth < 0.02, "{worst_truth}");
+    assert!(worst_pos < 0.02, "{worst_pos}");
     assert!(worst_att < 0.01, "{worst_att}");
+    // The reposition reached its target: 0.3 m north, 0.2 m east (world y −0.2), 1.2 m up,
+    // yawed 30 degrees clockwise (world yaw −30 degrees).
+    let want = [0.3, -0.2, 1.2];
+    for (got, want) in yawed.position_m.iter().zip(want) {
+        assert!((got - want).abs() < 0.03, "{yawed:?}");
+    }
+    assert!(
+        (yawed.rpy_rad[2] + 30f64.to_radians()).abs() < 0.01,
+        "{yawed:?}"
+    );
     // Landed states as MAVSDK reads them: on the ground, in the air, landing, on the ground.
     let landed: Vec<u64> = v["landed"]
         .as_array()

@@ -242,8 +242,8 @@ impl Codec {
             MavCmd::MAV_CMD_DO_REPOSITION => match self.command_position(at) {
                 Some(pos) => Command::Reposition {
                     p: pos,
-                    // Yaw heading, degrees in NED (clockwise from north).
-                    yaw: given(p[3]).map(|d| -d.to_radians()),
+                    // Yaw heading, rad in NED (clockwise from north).
+                    yaw: given(p[3]).map(|y| -y),
                 },
                 None => Command::Malformed,
             },

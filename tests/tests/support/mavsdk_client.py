@@ -8,6 +8,7 @@ PORT: the loopback UDP port the firmware sends its ground-station link to (`udpo
 """
 
 import json
+import math
 import sys
 import threading
 import time
@@ -131,6 +132,16 @@ def main():
         # Hover: 3 s of telemetry to compare with the truth.
         time.sleep(3.0)
         step("hover_done")
+        # Fly 0.3 m north, 0.2 m east and up to 1.2 m, turning to 30 degrees (clockwise from
+        # north), given by latitude and longitude from the home position.
+        home = telemetry.home()
+        r = 6378137.0
+        lat = home.latitude_deg + math.degrees(0.3 / r)
+        lon = home.longitude_deg + math.degrees(0.2 / (r * math.cos(math.radians(home.latitude_deg))))
+        action.goto_location(lat, lon, home.absolute_altitude_m + 1.2, 30.0)
+        step("goto_acknowledged", home=[home.latitude_deg, home.longitude_deg, home.absolute_altitude_m])
+        time.sleep(6.0)
+        step("goto_done")
         action.land()
         step("land_acknowledged")
         if wait(lambda: armed and not armed[-1][1], 30.0):
