@@ -417,3 +417,45 @@ fn reposition_by_latitude_and_longitude() {
         .iter()
         .any(|s| s == "reposition refused: outside the reference limits"));
 }
+
+/// A parameter set, as the parameter server hands it to the loop: the take-off height set
+/// before arming is the one NAV_TAKEOFF climbs to, and a limit that may not change in flight is
+/// refused by the loop itself while armed.
+#[test]
+fn parameter_sets_reach_the_loop() {
+    use fahex_firmware::flight::Input;
+    use fahex_firmware::params::{index_of, set, Tunables};
+    let mut sil = sil();
+    let mut cfg = sil.cfg.clone();
+    sil.run_for(1.0);
+    let i = index_of("MIS_TAKEOFF_ALT").unwrap();
+    set(&mut cfg, i, 1.3, false).unwrap();
+    sil.inject.push(Input::Tune {
+        index: i,
+        tunables: Tunables::of(&cfg),
+    });
+    sil.send_gcs(command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ));
+    sil.run_for(1.0);
+    sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
+    sil.run_for(8.0);
+    let z = sil.samples.last().unwrap().p.z;
+    assert!((z - 1.3).abs() < 0.02, "{z}");
+    // The server checked while disarmed; the vehicle armed since: the loop refuses.
+    let t = sil.sim.now_s();
+    let i = index_of("LIM_MAX_RATE").unwrap();
+    set(&mut cfg, i, 0.5, false).unwrap();
+    sil.inject.push(Input::Tune {
+        index: i,
+        tunables: Tunables::of(&cfg),
+    });
+    sil.run_for(2.0);
+    assert!(texts(&sil, t)
+        .iter()
+        .any(|s| s == "LIM_MAX_RATE: refused while armed"));
+    // Still flying where it was (a 0.5 rad/s rate limit would have shown in a reposition).
+    let z = sil.samples.last().unwrap().p.z;
+    assert!((z - 1.3).abs() < 0.02, "{z}");
+}

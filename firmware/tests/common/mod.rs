@@ -60,6 +60,9 @@ pub struct Sil<C: Controller> {
     peer_gcs: Encoder,
     /// Messages that peer sends at the next step.
     pub peer_outbox: Vec<MavMessage>,
+    /// Inputs handed to the loop at the next step as they are (e.g. what the parameter
+    /// server sends).
+    pub inject: Vec<Input>,
     /// Every message the firmware sent to the ground stations, decoded, with its time (s).
     pub gcs_seen: Vec<(f64, MavMessage)>,
     fw_enc: Encoder,
@@ -121,6 +124,7 @@ impl<C: Controller> Sil<C> {
             sim_gcs: Encoder::new(op.system_id, op.component_id, None, 0),
             peer_gcs: Encoder::new(245, 190, None, 0),
             peer_outbox: Vec::new(),
+            inject: Vec::new(),
             gcs_seen: Vec::new(),
             fw_enc: Encoder::new(m.system_id, m.component_id, None, 0),
             fw_gcs_enc: Encoder::new(m.system_id, cfg.ground_station.component_id, None, 0),
@@ -198,6 +202,7 @@ impl<C: Controller> Sil<C> {
                     take(LinkRole::Gcs, d)
                 });
         }
+        self.inputs.append(&mut self.inject);
     }
 
     /// Queues a message from the second ground station (system 245, component 190).
