@@ -119,11 +119,7 @@ fn finite(xs: &[f64]) -> bool {
 }
 
 fn codec(cfg: &FirmwareConfig) -> Codec {
-    Codec {
-        system_id: cfg.mavlink.system_id,
-        component_id: cfg.mavlink.component_id,
-        low_level_component_id: cfg.mavlink.low_level_component_id,
-    }
+    Codec::from_config(cfg)
 }
 
 fn new_loop(cfg: &FirmwareConfig) -> FlightLoop<AnalyticController> {
@@ -238,7 +234,8 @@ fn nominal_inputs(t: f64) -> Vec<Input> {
 fn collect(codec: &Codec, role: LinkRole, t: f64, d: &Frame) -> Option<Input> {
     match codec.decode(role, t, &d.header, &d.message) {
         Decoded::Input(i) => Some(i),
-        Decoded::Ignored | Decoded::Unexpected => None,
+        // Parameter requests go to the parameter server, not the flight loop.
+        Decoded::Param(_) | Decoded::Ignored | Decoded::Unexpected => None,
     }
 }
 
