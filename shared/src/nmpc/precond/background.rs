@@ -7,7 +7,7 @@ use super::super::model::Rollout;
 use super::super::problem::Problem;
 use super::{block, LqPreconditioner, Sweep};
 
-/// A Newton model built over several solves ([`super::Settings::relinearize_spread`]): the
+/// A Newton model built over several solves ([`super::super::Settings::relinearize_spread`]): the
 /// trajectory of the solve that started it, and the backward sweep between stages. The gains
 /// are written into a preconditioner that is not in use until the build completes.
 #[derive(Debug, Clone, Copy)]
