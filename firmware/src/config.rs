@@ -749,6 +749,12 @@ impl FirmwareConfig {
             "controller.input_upper",
             "the vertical bounds must contain the hover input G/2",
         )?;
+        if let Err(e) = crate::nmpc::problem_of(c, self.vehicle.gravity_m_s2) {
+            return Err(ConfigError::new(
+                "controller",
+                format!("the NMPC problem cannot be built: {e}"),
+            ));
+        }
         check(
             c.max_iterations > 0,
             "controller.max_iterations",

@@ -91,6 +91,13 @@ pub trait Controller {
     /// Forgets warm-start data (called on arming and after a fallback).
     fn reset(&mut self) {}
 
+    /// Takes new weights and input bounds from the controller section (a ground station's
+    /// parameter set, applied while disarmed) and forgets the warm start. Controllers without
+    /// such settings keep what they have.
+    fn retune(&mut self, _c: &crate::config::ControllerConfig) -> Result<(), ControlError> {
+        Ok(())
+    }
+
     /// A short name for logs.
     fn name(&self) -> &'static str;
 }
@@ -105,6 +112,9 @@ impl<C: Controller + ?Sized> Controller for Box<C> {
     }
     fn reset(&mut self) {
         (**self).reset()
+    }
+    fn retune(&mut self, c: &crate::config::ControllerConfig) -> Result<(), ControlError> {
+        (**self).retune(c)
     }
     fn name(&self) -> &'static str {
         (**self).name()

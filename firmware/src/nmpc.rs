@@ -33,6 +33,23 @@ fn diag(d: &[f64; 6]) -> Matrix6<f64> {
     Matrix6::from_diagonal(&Vector6::from_row_slice(d))
 }
 
+/// The NMPC problem of the controller section: period, weights and input bounds, about the
+/// identity reference attitude, with gravity `gravity` (m/s²). `FirmwareConfig::validate`
+/// builds it too, so a configuration that validates always builds.
+pub fn problem_of(c: &ControllerConfig, gravity: f64) -> Result<Problem, NmpcError> {
+    Problem::new(
+        c.period_s,
+        gravity,
+        &diag(&c.q_pose),
+        &diag(&c.q_twist),
+        &diag(&c.q_input),
+    )?
+    .with_bounds(
+        &Vector6::from_row_slice(&c.input_lower),
+        &Vector6::from_row_slice(&c.input_upper),
+    )
+}
+
 impl<const N: usize, const M: usize, S: ModelStore<N>> NmpcController<N, M, S> {
     /// From the controller section and gravity (m/s²). A Newton solver needs the
     /// [`TimeVarying`] storage.
@@ -40,17 +57,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> NmpcController<N, M, S> {
         if c.solver != SolverKind::Lbfgs && !S::RELINEARIZES {
             return Err(NmpcError::NeedsNewtonWorkspace);
         }
-        let base = Problem::new(
-            c.period_s,
-            gravity,
-            &diag(&c.q_pose),
-            &diag(&c.q_twist),
-            &diag(&c.q_input),
-        )?
-        .with_bounds(
-            &Vector6::from_row_slice(&c.input_lower),
-            &Vector6::from_row_slice(&c.input_upper),
-        )?;
+        let base = problem_of(c, gravity)?;
         let settings = Settings {
             tolerance: c.tolerance,
             max_iterations: c.max_iterations,
@@ -144,6 +151,19 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcContro
     fn reset(&mut self) {
         self.workspace.reset();
         self.warm = false;
+    }
+
+    /// New weights and bounds (the period, the solver and the horizon stay): the problem is
+    /// rebuilt about the identity and re-aligned with the reference attitude at the next
+    /// solve; nothing is allocated.
+    fn retune(&mut self, c: &ControllerConfig) -> Result<(), ControlError> {
+        let base = problem_of(c, self.base.gravity()).map_err(|_| ControlError::InvalidState)?;
+        self.base = base;
+        self.problem = base;
+        self.r_ref = Matrix3::identity();
+        self.workspace.reset();
+        self.warm = false;
+        Ok(())
     }
 
     fn name(&self) -> &'static str {

@@ -14,8 +14,13 @@ pub struct ParamDef {
     pub name: &'static str,
     /// The configuration field it is (`section.key`, with `[i]` for an array element).
     pub field: &'static str,
-    /// Refused while armed: changes the failsafe or the command limits under the controller.
+    /// Its unit ("1": none).
+    pub unit: &'static str,
+    /// Refused while armed: changes the failsafe, the command limits, the controller or the
+    /// observers under the flight.
     pub disarmed_only: bool,
+    /// `±inf` is a value of it (an input bound that is off), so PARAM_SET may send one.
+    pub infinite_ok: bool,
     pub get: fn(&FirmwareConfig) -> f64,
     pub set: fn(&mut FirmwareConfig, f64),
 }
@@ -26,134 +31,108 @@ impl core::fmt::Debug for ParamDef {
     }
 }
 
-macro_rules! param {
-    ($name:literal, $field:literal, $disarmed:expr, $($path:tt)+) => {
-        ParamDef {
+/// The table below, one line per parameter: name, field, unit, `flight` or `disarmed`, `inf`
+/// where an infinity is allowed, and the field's path in [`FirmwareConfig`].
+macro_rules! params {
+    ($($name:literal $field:literal $unit:literal $when:ident $($inf:ident)? ($($path:tt)+);)*) => {
+        [$(ParamDef {
             name: $name,
             field: $field,
-            disarmed_only: $disarmed,
+            unit: $unit,
+            disarmed_only: params!(@when $when),
+            infinite_ok: params!(@inf $($inf)?),
             get: |c| c.$($path)+,
             set: |c, v| c.$($path)+ = v,
-        }
+        }),*]
     };
+    (@when flight) => { false };
+    (@when disarmed) => { true };
+    (@inf inf) => { true };
+    (@inf) => { false };
 }
 
-/// Every parameter, in PARAM_VALUE index order.
-pub const PARAMS: [ParamDef; 15] = [
-    param!(
-        "MIS_TAKEOFF_ALT",
-        "ground_station.takeoff_height_m",
-        false,
-        ground_station.takeoff_height_m
-    ),
-    param!(
-        "GS_LAND_SPEED",
-        "ground_station.land_speed_m_s",
-        false,
-        ground_station.land_speed_m_s
-    ),
-    param!(
-        "GS_TD_HEIGHT",
-        "ground_station.touchdown_height_m",
-        false,
-        ground_station.touchdown_height_m
-    ),
-    param!(
-        "GS_TD_SPEED",
-        "ground_station.touchdown_speed_m_s",
-        false,
-        ground_station.touchdown_speed_m_s
-    ),
-    param!(
-        "GS_TD_TIME",
-        "ground_station.touchdown_time_s",
-        false,
-        ground_station.touchdown_time_s
-    ),
-    param!(
-        "LIM_REF_MIN_X",
-        "limits.reference_min_m[0]",
-        false,
-        limits.reference_min_m[0]
-    ),
-    param!(
-        "LIM_REF_MIN_Y",
-        "limits.reference_min_m[1]",
-        false,
-        limits.reference_min_m[1]
-    ),
-    param!(
-        "LIM_REF_MIN_Z",
-        "limits.reference_min_m[2]",
-        false,
-        limits.reference_min_m[2]
-    ),
-    param!(
-        "LIM_REF_MAX_X",
-        "limits.reference_max_m[0]",
-        false,
-        limits.reference_max_m[0]
-    ),
-    param!(
-        "LIM_REF_MAX_Y",
-        "limits.reference_max_m[1]",
-        false,
-        limits.reference_max_m[1]
-    ),
-    param!(
-        "LIM_REF_MAX_Z",
-        "limits.reference_max_m[2]",
-        false,
-        limits.reference_max_m[2]
-    ),
-    param!(
-        "LIM_MAX_RATE",
-        "limits.max_rate_rad_s",
-        true,
-        limits.max_rate_rad_s
-    ),
-    param!(
-        "FS_FALLBACK_MAX",
-        "failsafe.fallback_max_s",
-        true,
-        failsafe.fallback_max_s
-    ),
-    param!(
-        "FS_MAX_TILT",
-        "failsafe.max_tilt_rad",
-        true,
-        failsafe.max_tilt_rad
-    ),
-    param!(
-        "FS_TILT_TIME",
-        "failsafe.tilt_time_s",
-        true,
-        failsafe.tilt_time_s
-    ),
-];
+/// Every parameter, in PARAM_VALUE index order (new ones are appended, so indices stay).
+#[rustfmt::skip]
+pub const PARAMS: [ParamDef; 55] = params! {
+    "MIS_TAKEOFF_ALT" "ground_station.takeoff_height_m" "m" flight (ground_station.takeoff_height_m);
+    "GS_LAND_SPEED" "ground_station.land_speed_m_s" "m/s" flight (ground_station.land_speed_m_s);
+    "GS_TD_HEIGHT" "ground_station.touchdown_height_m" "m" flight (ground_station.touchdown_height_m);
+    "GS_TD_SPEED" "ground_station.touchdown_speed_m_s" "m/s" flight (ground_station.touchdown_speed_m_s);
+    "GS_TD_TIME" "ground_station.touchdown_time_s" "s" flight (ground_station.touchdown_time_s);
+    "LIM_REF_MIN_X" "limits.reference_min_m[0]" "m" flight (limits.reference_min_m[0]);
+    "LIM_REF_MIN_Y" "limits.reference_min_m[1]" "m" flight (limits.reference_min_m[1]);
+    "LIM_REF_MIN_Z" "limits.reference_min_m[2]" "m" flight (limits.reference_min_m[2]);
+    "LIM_REF_MAX_X" "limits.reference_max_m[0]" "m" flight (limits.reference_max_m[0]);
+    "LIM_REF_MAX_Y" "limits.reference_max_m[1]" "m" flight (limits.reference_max_m[1]);
+    "LIM_REF_MAX_Z" "limits.reference_max_m[2]" "m" flight (limits.reference_max_m[2]);
+    "LIM_MAX_RATE" "limits.max_rate_rad_s" "rad/s" disarmed (limits.max_rate_rad_s);
+    "FS_FALLBACK_MAX" "failsafe.fallback_max_s" "s" disarmed (failsafe.fallback_max_s);
+    "FS_MAX_TILT" "failsafe.max_tilt_rad" "rad" disarmed (failsafe.max_tilt_rad);
+    "FS_TILT_TIME" "failsafe.tilt_time_s" "s" disarmed (failsafe.tilt_time_s);
+    "FS_MOCAP_TO" "failsafe.mocap_timeout_s" "s" disarmed (failsafe.mocap_timeout_s);
+    "FS_LL_TO" "failsafe.low_level_timeout_s" "s" disarmed (failsafe.low_level_timeout_s);
+    "FS_ARM_CONF_TO" "failsafe.arm_confirm_timeout_s" "s" disarmed (failsafe.arm_confirm_timeout_s);
+    "FS_RECOVER_T" "failsafe.recover_after_s" "s" disarmed (failsafe.recover_after_s);
+    "NMPC_QP_X" "controller.q_pose[0]" "1" disarmed (controller.q_pose[0]);
+    "NMPC_QP_Y" "controller.q_pose[1]" "1" disarmed (controller.q_pose[1]);
+    "NMPC_QP_Z" "controller.q_pose[2]" "1" disarmed (controller.q_pose[2]);
+    "NMPC_QP_RX" "controller.q_pose[3]" "1" disarmed (controller.q_pose[3]);
+    "NMPC_QP_RY" "controller.q_pose[4]" "1" disarmed (controller.q_pose[4]);
+    "NMPC_QP_RZ" "controller.q_pose[5]" "1" disarmed (controller.q_pose[5]);
+    "NMPC_QV_X" "controller.q_twist[0]" "1" disarmed (controller.q_twist[0]);
+    "NMPC_QV_Y" "controller.q_twist[1]" "1" disarmed (controller.q_twist[1]);
+    "NMPC_QV_Z" "controller.q_twist[2]" "1" disarmed (controller.q_twist[2]);
+    "NMPC_QV_RX" "controller.q_twist[3]" "1" disarmed (controller.q_twist[3]);
+    "NMPC_QV_RY" "controller.q_twist[4]" "1" disarmed (controller.q_twist[4]);
+    "NMPC_QV_RZ" "controller.q_twist[5]" "1" disarmed (controller.q_twist[5]);
+    "NMPC_QU_X" "controller.q_input[0]" "1" disarmed (controller.q_input[0]);
+    "NMPC_QU_Y" "controller.q_input[1]" "1" disarmed (controller.q_input[1]);
+    "NMPC_QU_Z" "controller.q_input[2]" "1" disarmed (controller.q_input[2]);
+    "NMPC_QU_RX" "controller.q_input[3]" "1" disarmed (controller.q_input[3]);
+    "NMPC_QU_RY" "controller.q_input[4]" "1" disarmed (controller.q_input[4]);
+    "NMPC_QU_RZ" "controller.q_input[5]" "1" disarmed (controller.q_input[5]);
+    "NMPC_ULO_X" "controller.input_lower[0]" "m/s²" disarmed inf (controller.input_lower[0]);
+    "NMPC_ULO_Y" "controller.input_lower[1]" "m/s²" disarmed inf (controller.input_lower[1]);
+    "NMPC_ULO_Z" "controller.input_lower[2]" "m/s²" disarmed inf (controller.input_lower[2]);
+    "NMPC_ULO_RX" "controller.input_lower[3]" "rad/s²" disarmed inf (controller.input_lower[3]);
+    "NMPC_ULO_RY" "controller.input_lower[4]" "rad/s²" disarmed inf (controller.input_lower[4]);
+    "NMPC_ULO_RZ" "controller.input_lower[5]" "rad/s²" disarmed inf (controller.input_lower[5]);
+    "NMPC_UHI_X" "controller.input_upper[0]" "m/s²" disarmed inf (controller.input_upper[0]);
+    "NMPC_UHI_Y" "controller.input_upper[1]" "m/s²" disarmed inf (controller.input_upper[1]);
+    "NMPC_UHI_Z" "controller.input_upper[2]" "m/s²" disarmed inf (controller.input_upper[2]);
+    "NMPC_UHI_RX" "controller.input_upper[3]" "rad/s²" disarmed inf (controller.input_upper[3]);
+    "NMPC_UHI_RY" "controller.input_upper[4]" "rad/s²" disarmed inf (controller.input_upper[4]);
+    "NMPC_UHI_RZ" "controller.input_upper[5]" "rad/s²" disarmed inf (controller.input_upper[5]);
+    "OBS_BW" "observer.bandwidth_rad_s" "rad/s" disarmed (observer.bandwidth_rad_s);
+    "OBS_MAX_ACC" "observer.max_accel_mps2" "m/s²" disarmed (observer.max_accel_mps2);
+    "OBS_IMU_TAU" "observer.imu_time_constant_s" "s" disarmed (observer.imu_time_constant_s);
+    "OBS_IMU_BIAS_BW" "observer.imu_bias_bandwidth_rad_s" "rad/s" disarmed (observer.imu_bias_bandwidth_rad_s);
+    "OBS_ANG_BW" "observer.angular_bandwidth_rad_s" "rad/s" disarmed (observer.angular_bandwidth_rad_s);
+    "OBS_MAX_ANG_ACC" "observer.max_angular_accel_rad_s2" "rad/s²" disarmed (observer.max_angular_accel_rad_s2);
+};
 
-/// The values the flight loop applies after a set: every parameter's field, by name.
+/// What the flight loop applies after a set: the values now in force of every section a
+/// parameter belongs to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Tunables {
     pub ground_station: crate::config::GroundStationConfig,
-    pub reference_min_m: [f64; 3],
-    pub reference_max_m: [f64; 3],
-    pub max_rate_rad_s: f64,
-    pub fallback_max_s: f64,
-    pub max_tilt_rad: f64,
-    pub tilt_time_s: f64,
+    pub limits: crate::config::LimitsConfig,
+    /// The core's failsafe settings (`FirmwareConfig::failsafe_config`).
+    pub failsafe: fahex_core::failsafe::FailsafeConfig,
+    pub arm_confirm_timeout_s: f64,
+    pub controller: crate::config::ControllerConfig,
+    pub observer: fahex_core::observer::ObserverConfig,
 }
 
 impl Tunables {
     pub fn of(cfg: &FirmwareConfig) -> Self {
         Self {
             ground_station: cfg.ground_station,
-            reference_min_m: cfg.limits.reference_min_m,
-            reference_max_m: cfg.limits.reference_max_m,
-            max_rate_rad_s: cfg.limits.max_rate_rad_s,
-            fallback_max_s: cfg.failsafe.fallback_max_s,
-            max_tilt_rad: cfg.failsafe.max_tilt_rad,
-            tilt_time_s: cfg.failsafe.tilt_time_s,
+            limits: cfg.limits,
+            failsafe: cfg.failsafe_config(),
+            arm_confirm_timeout_s: cfg.failsafe.arm_confirm_timeout_s,
+            controller: cfg.controller,
+            observer: cfg.observer,
         }
     }
 }
@@ -187,7 +166,7 @@ pub fn set(
     if p.disarmed_only && armed {
         return Err(SetError::Armed);
     }
-    if !value.is_finite() {
+    if value.is_nan() || (value.is_infinite() && !p.infinite_ok) {
         return Err(SetError::Invalid("must be finite".into()));
     }
     let mut next = cfg.clone();
@@ -261,5 +240,42 @@ mod tests {
         let i = index_of("MIS_TAKEOFF_ALT").unwrap();
         set(&mut c, i, 1.5, true).unwrap();
         assert_eq!(c.ground_station.takeoff_height_m, 1.5);
+    }
+
+    /// The controller's and the observers' parameters go through the same checks as the file:
+    /// a zero input weight, bounds that exclude the hover input, a negative bandwidth are
+    /// refused; an input bound may be switched off with an infinity, other fields may not.
+    #[test]
+    fn controller_and_observer_values_are_validated() {
+        let mut c = FirmwareConfig::default();
+        let before = c.clone();
+        let refused = |c: &mut FirmwareConfig, name: &str, v: f64| {
+            let i = index_of(name).unwrap();
+            match set(c, i, v, false) {
+                Err(SetError::Invalid(why)) => why,
+                r => panic!("{name} = {v}: {r:?}"),
+            }
+        };
+        assert!(refused(&mut c, "NMPC_QU_X", 0.0).contains("input weights must be positive"));
+        assert!(refused(&mut c, "NMPC_QP_RZ", -1.0).contains("non-negative"));
+        let why = refused(&mut c, "NMPC_UHI_Z", 1.0);
+        assert!(why.contains("hover input"), "{why}");
+        let why = refused(&mut c, "OBS_BW", -2.0);
+        assert!(why.contains("positive"), "{why}");
+        assert!(refused(&mut c, "FS_MOCAP_TO", f64::INFINITY).contains("finite"));
+        assert!(refused(&mut c, "NMPC_ULO_X", f64::NAN).contains("finite"));
+        assert_eq!(c, before);
+        let i = index_of("NMPC_ULO_X").unwrap();
+        set(&mut c, i, f64::NEG_INFINITY, false).unwrap();
+        assert_eq!(c.controller.input_lower[0], f64::NEG_INFINITY);
+        // Every one of them waits for the vehicle to be disarmed.
+        for p in PARAMS.iter() {
+            if ["controller.", "observer.", "failsafe."]
+                .iter()
+                .any(|s| p.field.starts_with(s))
+            {
+                assert!(p.disarmed_only, "{p:?}");
+            }
+        }
     }
 }

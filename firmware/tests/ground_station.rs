@@ -459,3 +459,100 @@ fn parameter_sets_reach_the_loop() {
     let z = sil.samples.last().unwrap().p.z;
     assert!((z - 1.3).abs() < 0.02, "{z}");
 }
+
+/// NMPC weights, observer gains and timeouts set as parameters before arming fly exactly as
+/// the same values in the configuration file do, and differently from the defaults: the loop
+/// applies them to the controller, the observers and the failsafe, not only to its copy.
+#[test]
+fn controller_and_observer_parameters_equal_the_configured_values() {
+    use fahex_firmware::flight::Input;
+    use fahex_firmware::params::{index_of, set, Tunables};
+    let changes = [
+        ("NMPC_QP_Z", 20.0),
+        ("NMPC_QV_Y", 3.0),
+        ("NMPC_UHI_X", 0.4),
+        ("OBS_BW", 2.0),
+        ("FS_MOCAP_TO", 0.3),
+    ];
+    let fly = |cfg: FirmwareConfig, tune: bool| {
+        let mut sc = seed_scenario();
+        sc.operator.silent = true;
+        let mut sil = Sil::new(sc, cfg.clone(), build_controller(&cfg).unwrap());
+        let mut tuned = cfg;
+        sil.run_for(1.0);
+        if tune {
+            for (name, v) in changes {
+                let i = index_of(name).unwrap();
+                set(&mut tuned, i, v, false).unwrap();
+                sil.inject.push(Input::Tune {
+                    index: i,
+                    tunables: Tunables::of(&tuned),
+                });
+            }
+        }
+        sil.run_for(0.5);
+        sil.send_gcs(command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ));
+        sil.run_for(1.0);
+        sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
+        sil.run_for(4.0);
+        let texts = texts(&sil, 0.0);
+        assert!(!texts.iter().any(|s| s.contains("not applied")), "{texts:?}");
+        sil.samples.iter().map(|s| s.p).collect::<Vec<_>>()
+    };
+    let mut configured = FirmwareConfig::default();
+    for (name, v) in changes {
+        let i = index_of(name).unwrap();
+        set(&mut configured, i, v, false).unwrap();
+    }
+    assert_eq!(configured.controller.q_pose[2], 20.0);
+    assert_eq!(configured.observer.bandwidth_rad_s, 2.0);
+    let by_param = fly(FirmwareConfig::default(), true);
+    let by_file = fly(configured, false);
+    let default = fly(FirmwareConfig::default(), false);
+    assert_eq!(by_param.len(), by_file.len());
+    let gap = |a: &[nalgebra::Vector3<f64>], b: &[nalgebra::Vector3<f64>]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).norm())
+            .fold(0.0, f64::max)
+    };
+    assert!(gap(&by_param, &by_file) < 1e-9, "{}", gap(&by_param, &by_file));
+    assert!(gap(&by_param, &default) > 1e-3, "{}", gap(&by_param, &default));
+}
+
+/// While armed, the controller's and the observers' parameters are refused by the loop, and
+/// the flight goes on as before.
+#[test]
+fn controller_parameters_are_refused_in_flight() {
+    use fahex_firmware::flight::Input;
+    use fahex_firmware::params::{index_of, set, Tunables};
+    let mut sil = sil();
+    let mut cfg = sil.cfg.clone();
+    sil.run_for(1.0);
+    sil.send_gcs(command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ));
+    sil.run_for(6.0);
+    let t = sil.sim.now_s();
+    for name in ["NMPC_QU_Z", "OBS_ANG_BW", "FS_LL_TO"] {
+        let i = index_of(name).unwrap();
+        let v = 0.5 * (fahex_firmware::params::PARAMS[i].get)(&cfg);
+        set(&mut cfg, i, v, false).unwrap();
+        sil.inject.push(Input::Tune {
+            index: i,
+            tunables: Tunables::of(&cfg),
+        });
+    }
+    sil.run_for(1.0);
+    let texts = texts(&sil, t);
+    for name in ["NMPC_QU_Z", "OBS_ANG_BW", "FS_LL_TO"] {
+        assert!(
+            texts.iter().any(|s| *s == format!("{name}: refused while armed")),
+            "{name}: {texts:?}"
+        );
+    }
+}

@@ -150,6 +150,11 @@ impl Estimator {
         &self.cfg
     }
 
+    /// New settings from the next sample on; the samples held so far are kept.
+    pub fn set_config(&mut self, cfg: EstimatorConfig) {
+        self.cfg = cfg;
+    }
+
     /// Counters of every sample rejected so far.
     pub fn rejected(&self) -> RejectCounters {
         self.rejected

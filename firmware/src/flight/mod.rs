@@ -726,13 +726,35 @@ impl<C: Controller> FlightLoop<C> {
         }
         self.guidance.set_config(&t.ground_station);
         self.reference
-            .set_limits(t.reference_min_m, t.reference_max_m);
-        self.p.shape.max_rate = t.max_rate_rad_s;
-        let mut f = self.failsafe.config();
-        f.fallback_max_s = t.fallback_max_s;
-        f.max_tilt_rad = t.max_tilt_rad;
-        f.tilt_time_s = t.tilt_time_s;
-        self.failsafe.set_config(f);
+            .set_limits(t.limits.reference_min_m, t.limits.reference_max_m);
+        self.p.shape.max_rate = t.limits.max_rate_rad_s;
+        self.failsafe.set_config(t.failsafe);
+        self.p.mocap_timeout_s = t.failsafe.mocap_timeout_s;
+        self.p.low_level_timeout_s = t.failsafe.low_level_timeout_s;
+        self.p.arm_confirm_s = t.arm_confirm_timeout_s;
+        let mut e = *self.estimator.config();
+        e.mocap_timeout_s = t.failsafe.mocap_timeout_s;
+        self.estimator.set_config(e);
+        // The observers' and the controller's own state is kept unless their section changed.
+        if p.field.starts_with("observer.") {
+            let applied = self
+                .observer
+                .set_config(t.observer)
+                .and_then(|()| self.rate_observer.set_config(t.observer));
+            self.imu_force.set_config(&t.observer);
+            if let Err(field) = applied {
+                out.status_fmt(
+                    Severity::Warning,
+                    format_args!("{}: not applied (observer.{field})", p.name),
+                );
+            }
+        }
+        if p.field.starts_with("controller.") && self.controller.retune(&t.controller).is_err() {
+            out.status_fmt(
+                Severity::Warning,
+                format_args!("{}: not applied (the NMPC refused it)", p.name),
+            );
+        }
     }
 
     /// Carries out a ground-station command; a refusal says why in a STATUSTEXT.

@@ -17,6 +17,8 @@ pub struct ForceObserver {
     frozen: bool,
     /// `ω` in use, rad/s.
     omega: f64,
+    /// Whether the accelerometer term carries the fast part ([`Self::set_imu_mode`]).
+    imu_mode: bool,
     /// Altitude of the ground (at arming), m; `None`: no ground rule.
     ground_z: Option<f64>,
     fault: bool,
@@ -39,6 +41,7 @@ impl ForceObserver {
             } else {
                 ObserverConfig::default().bandwidth_rad_s
             },
+            imu_mode: false,
             last_t: None,
             p: Vector3::zeros(),
             v: Vector3::zeros(),
@@ -51,6 +54,18 @@ impl ForceObserver {
 
     pub fn config(&self) -> &ObserverConfig {
         &self.cfg
+    }
+
+    /// New gains and limits from the next sample on, keeping the estimate, the accelerometer
+    /// mode and the counters. An invalid configuration is refused with the name of its first
+    /// bad field, and nothing changes.
+    pub fn set_config(&mut self, cfg: ObserverConfig) -> Result<(), &'static str> {
+        if let Some(field) = cfg.invalid_field() {
+            return Err(field);
+        }
+        self.cfg = cfg;
+        self.set_imu_mode(self.imu_mode);
+        Ok(())
     }
 
     /// Forgets everything (at arming): no sample, `d̂ = 0`, no fault, frozen; with
@@ -69,6 +84,7 @@ impl ForceObserver {
     /// Uses `ω` = `imu_bias_bandwidth_rad_s` (with the accelerometer term) or
     /// `bandwidth_rad_s` (without).
     pub fn set_imu_mode(&mut self, on: bool) {
+        self.imu_mode = on;
         self.omega = if on {
             self.cfg.imu_bias_bandwidth_rad_s
         } else {

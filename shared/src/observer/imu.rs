@@ -23,15 +23,23 @@ pub struct ImuForce {
 
 impl ImuForce {
     pub fn new(cfg: &ObserverConfig) -> Self {
-        Self {
-            tau_s: if cfg.imu_time_constant_s > 0.0 && cfg.imu_time_constant_s.is_finite() {
-                cfg.imu_time_constant_s
-            } else {
-                0.05
-            },
+        let mut f = Self {
+            tau_s: 0.05,
             last_t: None,
             value: Vector3::zeros(),
-        }
+        };
+        f.set_config(cfg);
+        f
+    }
+
+    /// Takes the low-pass time constant of `cfg` (0.05 s when it is not positive and finite),
+    /// keeping the filter state.
+    pub fn set_config(&mut self, cfg: &ObserverConfig) {
+        self.tau_s = if cfg.imu_time_constant_s > 0.0 && cfg.imu_time_constant_s.is_finite() {
+            cfg.imu_time_constant_s
+        } else {
+            0.05
+        };
     }
 
     /// Forgets the filter state.

@@ -67,6 +67,17 @@ impl RateObserver {
         }
     }
 
+    /// New gains and limits from the next sample on, keeping the estimate and the counters.
+    /// An invalid configuration is refused with the name of its first bad field, and nothing
+    /// changes.
+    pub fn set_config(&mut self, cfg: ObserverConfig) -> Result<(), &'static str> {
+        if let Some(field) = cfg.invalid_field() {
+            return Err(field);
+        }
+        self.cfg = cfg;
+        Ok(())
+    }
+
     /// Forgets everything (at arming, when the low level's integrator starts from zero too);
     /// frozen until released.
     pub fn reset(&mut self) {
