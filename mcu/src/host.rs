@@ -18,7 +18,7 @@ pub const FLASH_MAX_BYTES: u64 = 256 * 1024;
 pub const DIFF_MAX: f64 = 1e-9;
 /// Fewest control periods.
 pub const PERIODS_MIN: u64 = 100;
-/// Cycles per instruction assumed for the time estimates (see mcu/README.md).
+/// Cycles per instruction assumed for the time estimates (see docs/mcu.md).
 pub const CPI: f64 = 1.0;
 
 const HELP: &str = "\

@@ -1,4 +1,4 @@
-//! Chapter 3 reproduction targets (docs/design.md) and hover feasibility.
+//! Chapter 3 reproduction targets (docs/reproduction.md) and hover feasibility.
 
 use core::f64::consts::PI;
 
