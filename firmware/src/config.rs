@@ -473,6 +473,9 @@ pub struct LinksConfig {
     pub mocap: String,
     pub gcs: Vec<String>,
     pub log: Option<PathBuf>,
+    /// Where ground stations' parameter sets are kept across restarts
+    /// ([`crate::params::ParamStore`]); none: they last until the firmware stops.
+    pub param_file: Option<PathBuf>,
 }
 
 impl Default for LinksConfig {
@@ -482,6 +485,7 @@ impl Default for LinksConfig {
             mocap: "udpin:0.0.0.0:14551".into(),
             gcs: vec!["udpout:127.0.0.1:14550".into()],
             log: None,
+            param_file: None,
         }
     }
 }

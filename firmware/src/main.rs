@@ -11,6 +11,7 @@ use std::sync::Arc;
 use clap::Parser;
 use fahex_firmware::config::{fnv1a64, read_signing_key, FirmwareConfig};
 use fahex_firmware::nmpc::build_controller;
+use fahex_firmware::params::{ParamStore, PARAMS};
 use fahex_firmware::shell::{run, RunOptions};
 
 /// Flies a fully actuated hexarotor: mocap + gyro estimator at 100 Hz, Cayley NMPC at 20 Hz,
@@ -33,6 +34,17 @@ struct Cli {
     /// Flight log file (postcard records; `ground log` converts it).
     #[arg(long, value_name = "FILE")]
     log: Option<PathBuf>,
+    /// Keep ground stations' parameter sets in this file across restarts (TOML, `NAME = value`;
+    /// read at start on top of the configuration, rewritten after each accepted set).
+    #[arg(long, value_name = "FILE")]
+    param_file: Option<PathBuf>,
+    /// List the ground-station parameters (name, field, unit, when settable, default) and
+    /// exit.
+    #[arg(long)]
+    list_params: bool,
+    /// With --list-params: one JSON array instead of the table.
+    #[arg(long)]
+    json: bool,
     /// Stop after this many seconds (for tests and bench runs).
     #[arg(long, value_name = "SECONDS")]
     duration_s: Option<f64>,
@@ -58,6 +70,10 @@ fn main() -> ExitCode {
             }
         }
     }
+    if cli.list_params {
+        list_params(cli.json);
+        return ExitCode::SUCCESS;
+    }
     let (mut cfg, hash) = match &cli.config {
         Some(p) => match FirmwareConfig::load(p) {
             Ok(c) => c,
@@ -80,6 +96,19 @@ fn main() -> ExitCode {
     if cli.log.is_some() {
         cfg.links.log = cli.log;
     }
+    if cli.param_file.is_some() {
+        cfg.links.param_file = cli.param_file;
+    }
+    let params = match &cfg.links.param_file {
+        Some(p) => match ParamStore::open(p).and_then(|s| s.apply(&mut cfg).map(|()| s)) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => None,
+    };
     if let Err(e) = cfg.validate() {
         eprintln!("error: {e}");
         return ExitCode::from(2);
@@ -115,6 +144,7 @@ fn main() -> ExitCode {
         log: cfg.links.log.clone(),
         duration_s: cli.duration_s,
         config_hash: hash,
+        params,
     };
     // SIGTERM, SIGINT and SIGHUP end the run cleanly: the loop sees the flag within one step,
     // disarms by the normal path, flushes the log and returns.
@@ -152,4 +182,56 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// `--list-params`: every ground-station parameter with its default (a closed pipe, as with
+/// `| head`, ends the listing quietly).
+fn list_params(json: bool) {
+    use std::fmt::Write as _;
+    use std::io::Write as _;
+    let cfg = FirmwareConfig::default();
+    let when = |d: bool| if d { "disarmed" } else { "flight" };
+    let mut out = String::new();
+    if json {
+        let rows: Vec<_> = PARAMS
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let v = (p.get)(&cfg);
+                // JSON has no infinity: an unbounded default is the string "inf".
+                let default = if v.is_finite() {
+                    serde_json::json!(v)
+                } else {
+                    serde_json::json!(v.to_string())
+                };
+                serde_json::json!({
+                    "index": i,
+                    "name": p.name,
+                    "field": p.field,
+                    "unit": p.unit,
+                    "settable": when(p.disarmed_only),
+                    "default": default,
+                })
+            })
+            .collect();
+        let _ = writeln!(out, "{}", serde_json::Value::Array(rows));
+    } else {
+        let _ = writeln!(
+            out,
+            "{:<16} {:<40} {:<7} {:<9} default",
+            "name", "field", "unit", "settable"
+        );
+        for p in PARAMS.iter() {
+            let _ = writeln!(
+                out,
+                "{:<16} {:<40} {:<7} {:<9} {}",
+                p.name,
+                p.field,
+                p.unit,
+                when(p.disarmed_only),
+                (p.get)(&cfg)
+            );
+        }
+    }
+    let _ = std::io::stdout().write_all(out.as_bytes());
 }

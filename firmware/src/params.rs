@@ -182,6 +182,87 @@ pub fn set(
     Ok(())
 }
 
+/// Parameter values kept across restarts (`links.param_file`, `--param-file`): a TOML table of
+/// `NAME = value`, the values set by ground stations on top of the configuration file, read
+/// at start and rewritten after every accepted set (as PX4 saves its parameters). Delete the
+/// file to go back to the configuration file's values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamStore {
+    path: std::path::PathBuf,
+    values: std::collections::BTreeMap<String, f64>,
+}
+
+impl ParamStore {
+    /// The store at `path`; a file that does not exist yet is an empty store. An unreadable or
+    /// malformed file, or an unknown name, is an error naming the file.
+    pub fn open(path: &std::path::Path) -> Result<Self, crate::config::ConfigError> {
+        use crate::config::ConfigError;
+        let at = |mut e: ConfigError| {
+            e.file = Some(path.to_path_buf());
+            e
+        };
+        let values = match std::fs::read_to_string(path) {
+            Ok(text) => {
+                toml::from_str::<std::collections::BTreeMap<String, f64>>(&text).map_err(|e| {
+                    at(ConfigError::new(
+                        "",
+                        format!("not a table of NAME = number: {e}"),
+                    ))
+                })?
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Default::default(),
+            Err(e) => return Err(at(ConfigError::new("", format!("cannot read: {e}")))),
+        };
+        if let Some(name) = values.keys().find(|n| index_of(n).is_none()) {
+            return Err(at(ConfigError::new(name, "no such parameter")));
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            values,
+        })
+    }
+
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
+    }
+
+    /// The stored values, by name.
+    pub fn values(&self) -> impl Iterator<Item = (&str, f64)> {
+        self.values.iter().map(|(k, v)| (k.as_str(), *v))
+    }
+
+    /// Sets every stored value in `cfg` (disarmed), each checked as a PARAM_SET is; the first
+    /// one refused is an error naming the file and the parameter, and `cfg` is then unchanged.
+    pub fn apply(&self, cfg: &mut FirmwareConfig) -> Result<(), crate::config::ConfigError> {
+        let mut next = cfg.clone();
+        for (name, v) in self.values() {
+            let i = index_of(name).expect("names checked at open");
+            set(&mut next, i, v, false).map_err(|e| {
+                let why = match e {
+                    SetError::Invalid(why) => why,
+                    e => format!("{e:?}"),
+                };
+                let mut e = crate::config::ConfigError::new(name, why);
+                e.file = Some(self.path.clone());
+                e
+            })?;
+        }
+        *cfg = next;
+        Ok(())
+    }
+
+    /// Records `name = value` and rewrites the file (a temporary beside it, then renamed, so a
+    /// power cut leaves the old file or the new one).
+    pub fn record(&mut self, name: &str, value: f64) -> std::io::Result<()> {
+        self.values.insert(name.to_string(), value);
+        let text = toml::to_string(&self.values).map_err(std::io::Error::other)?;
+        let mut tmp = self.path.clone().into_os_string();
+        tmp.push(".tmp");
+        std::fs::write(&tmp, text)?;
+        std::fs::rename(&tmp, &self.path)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -276,6 +357,64 @@ mod tests {
             {
                 assert!(p.disarmed_only, "{p:?}");
             }
+        }
+    }
+
+    /// Stored values survive a restart: recorded, read back by a new store, applied as the
+    /// same sets; a value the configuration refuses or an unknown name stops the start with the
+    /// file and the parameter named.
+    #[test]
+    fn stored_values_are_read_back_and_checked() {
+        let dir = std::env::temp_dir().join(format!("fahex-params-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("params.toml");
+        let _ = std::fs::remove_file(&path);
+        let mut store = ParamStore::open(&path).unwrap();
+        assert_eq!(store.values().count(), 0);
+        store.record("NMPC_QP_Z", 12.5).unwrap();
+        store.record("NMPC_UHI_RZ", f64::INFINITY).unwrap();
+        store.record("GS_LAND_SPEED", 0.2).unwrap();
+        let back = ParamStore::open(&path).unwrap();
+        assert_eq!(back, store);
+        let mut c = FirmwareConfig::default();
+        back.apply(&mut c).unwrap();
+        assert_eq!(c.controller.q_pose[2], 12.5);
+        assert_eq!(c.controller.input_upper[5], f64::INFINITY);
+        assert_eq!(c.ground_station.land_speed_m_s, 0.2);
+        let mut expected = FirmwareConfig::default();
+        for (n, v) in [("NMPC_QP_Z", 12.5), ("GS_LAND_SPEED", 0.2)] {
+            set(&mut expected, index_of(n).unwrap(), v, false).unwrap();
+        }
+        assert_eq!(c, expected);
+
+        std::fs::write(&path, "GS_LAND_SPEED = -1.0\n").unwrap();
+        let mut c = FirmwareConfig::default();
+        let e = ParamStore::open(&path).unwrap().apply(&mut c).unwrap_err();
+        assert_eq!(e.field, "GS_LAND_SPEED");
+        assert_eq!(e.file.as_deref(), Some(path.as_path()));
+        assert_eq!(c, FirmwareConfig::default());
+        std::fs::write(&path, "NOPE = 1.0\n").unwrap();
+        assert_eq!(ParamStore::open(&path).unwrap_err().field, "NOPE");
+        std::fs::write(&path, "GS_LAND_SPEED = \"fast\"\n").unwrap();
+        assert!(ParamStore::open(&path).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// docs/ground-station.md lists every parameter (an axis family such as `NMPC_QP_X … _RZ`
+    /// by its first member).
+    #[test]
+    fn the_guide_lists_every_parameter() {
+        let doc = include_str!("../../docs/ground-station.md");
+        for p in PARAMS.iter() {
+            let family = ["_X", "_Y", "_Z", "_RX", "_RY", "_RZ"]
+                .iter()
+                .find_map(|a| p.name.strip_suffix(a))
+                .map(|f| format!("{f}_X"));
+            assert!(
+                doc.contains(&format!("| {} |", p.name))
+                    || family.is_some_and(|f| doc.contains(&format!("| {f}"))),
+                "{p:?}"
+            );
         }
     }
 }

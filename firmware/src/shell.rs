@@ -39,6 +39,9 @@ pub struct RunOptions {
     pub duration_s: Option<f64>,
     /// Hash of the configuration file (for the log header).
     pub config_hash: u64,
+    /// Where accepted parameter sets are saved (its values already applied to the
+    /// configuration `run` is given).
+    pub params: Option<crate::params::ParamStore>,
 }
 
 /// Timing of the control steps that ran the nominal controller.
@@ -253,6 +256,7 @@ fn param_value(cfg: &FirmwareConfig, index: usize) -> Option<MavMessage> {
 /// echoes the value in force and says why in a STATUSTEXT.
 fn serve_params(
     mut cfg: FirmwareConfig,
+    mut store: Option<crate::params::ParamStore>,
     requests: Receiver<ParamRequest>,
     links: Vec<SyncSender<MavMessage>>,
     inbound: SyncSender<(Input, ())>,
@@ -312,6 +316,11 @@ fn serve_params(
                     Ok(()) => {
                         let tunables = crate::params::Tunables::of(&cfg);
                         let _ = inbound.send((Input::Tune { index: i, tunables }, ()));
+                        if let Some(store) = store.as_mut() {
+                            if let Err(e) = store.record(&name, (PARAMS[i].get)(&cfg)) {
+                                send(text(&format!("{name}: not saved: {e}")));
+                            }
+                        }
                     }
                     Err(SetError::Armed) => send(text(&format!("{name}: refused while armed"))),
                     Err(SetError::Invalid(why)) => send(text(&format!("{name}: {why}"))),
@@ -412,13 +421,14 @@ pub fn run<C: Controller>(
     let armed = Arc::new(AtomicBool::new(false));
     let param_thread = {
         let cfg = cfg.clone();
+        let store = opts.params.clone();
         let links = gcs.iter().map(|l| l.tx.clone()).collect();
         let inbound = in_tx.clone();
         let armed = armed.clone();
         let stop = links_stop.clone();
         std::thread::Builder::new()
             .name("params".into())
-            .spawn(move || serve_params(cfg, param_rx, links, inbound, armed, stop))
+            .spawn(move || serve_params(cfg, store, param_rx, links, inbound, armed, stop))
             .expect("spawn parameter thread")
     };
     drop(param_tx);

@@ -135,3 +135,138 @@ fn short_run_over_loopback_exits_cleanly() {
     let rd = fahex_firmware::flightlog::LogReader::new(std::fs::File::open(&log).unwrap()).unwrap();
     assert_eq!(rd.header().horizon, 20);
 }
+
+/// A ground station on the real binary's UDP link: PARAM_SET of `name` and the PARAM_VALUE
+/// that answers it, or PARAM_REQUEST_READ alone (`set: None`); MAVLink 2 framing by
+/// rust-mavlink, as system 255.
+fn param_exchange(extra: &[&str], name: &str, set: Option<f32>) -> (Option<f32>, String) {
+    use mavlink::dialects::common::{
+        MavMessage, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
+    };
+    use std::time::{Duration, Instant};
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let free = || {
+        std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    };
+    let mut child = bin()
+        .args(["--autopilot", &format!("udpout:127.0.0.1:{}", free())])
+        .args(["--mocap", &format!("udpin:127.0.0.1:{}", free())])
+        .args([
+            "--gcs",
+            &format!("udpout:127.0.0.1:{}", sock.local_addr().unwrap().port()),
+        ])
+        .args(["--duration-s", "4.0"])
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let header = mavlink::MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    let mut id = [0u8; 16];
+    id[..name.len()].copy_from_slice(name.as_bytes());
+    let request = match set {
+        Some(v) => MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: v,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }),
+        None => MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+        }),
+    };
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg(&mut frame, header, &request).unwrap();
+    let mut buf = [0u8; 2048];
+    let mut firmware = None;
+    let mut value = None;
+    let start = Instant::now();
+    while value.is_none() && start.elapsed() < Duration::from_secs(3) {
+        let Ok((n, from)) = sock.recv_from(&mut buf) else {
+            if let Some(f) = firmware {
+                sock.send_to(&frame, f).unwrap();
+            }
+            continue;
+        };
+        if firmware.is_none() {
+            firmware = Some(from);
+            sock.send_to(&frame, from).unwrap();
+        }
+        let mut rd = mavlink::MavlinkReader::new(&buf[..n]);
+        while let Ok((_, m)) = rd.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
+            if let MavMessage::PARAM_VALUE(p) = m {
+                if p.param_id.to_str().unwrap_or("") == name {
+                    value = Some(p.param_value);
+                }
+            }
+        }
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (value, String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+/// `--param-file`: a ground station's set is saved, and the next start of the binary holds
+/// the saved value; a saved value the configuration refuses stops the start (status 2) naming
+/// the file and the parameter.
+#[test]
+fn parameter_sets_are_kept_across_restarts() {
+    let file = temp("kept.toml", "");
+    std::fs::remove_file(&file).unwrap();
+    let arg = file.to_str().unwrap();
+    let (v, _) = param_exchange(&["--param-file", arg], "NMPC_QP_Z", Some(12.0));
+    assert_eq!(v, Some(12.0));
+    let saved: toml::Table = toml::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    assert_eq!(saved["NMPC_QP_Z"].as_float(), Some(12.0));
+    let (v, _) = param_exchange(&["--param-file", arg], "NMPC_QP_Z", None);
+    assert_eq!(v, Some(12.0));
+    // Without the file: the configuration's value.
+    let (v, _) = param_exchange(&[], "NMPC_QP_Z", None);
+    assert_eq!(v, Some(5.0));
+
+    std::fs::write(&file, "NMPC_QU_X = 0.0\n").unwrap();
+    let out = bin()
+        .args(["--param-file", arg, "--check-config"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains(arg) && err.contains("NMPC_QU_X"), "{err}");
+}
+
+/// `--list-params --json`: every parameter once, with the default of its field.
+#[test]
+fn list_params_json_has_every_parameter_and_its_default() {
+    let out = bin().args(["--list-params", "--json"]).output().unwrap();
+    assert!(out.status.success());
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let cfg = fahex_firmware::config::FirmwareConfig::default();
+    assert_eq!(rows.len(), fahex_firmware::params::PARAMS.len());
+    for (row, p) in rows.iter().zip(fahex_firmware::params::PARAMS.iter()) {
+        assert_eq!(row["name"], p.name);
+        let want = (p.get)(&cfg);
+        let got = row["default"]
+            .as_f64()
+            .or_else(|| row["default"].as_str().and_then(|s| s.parse().ok()))
+            .unwrap();
+        assert_eq!(got, want, "{}", p.name);
+    }
+}

@@ -499,7 +499,10 @@ fn controller_and_observer_parameters_equal_the_configured_values() {
         sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
         sil.run_for(4.0);
         let texts = texts(&sil, 0.0);
-        assert!(!texts.iter().any(|s| s.contains("not applied")), "{texts:?}");
+        assert!(
+            !texts.iter().any(|s| s.contains("not applied")),
+            "{texts:?}"
+        );
         sil.samples.iter().map(|s| s.p).collect::<Vec<_>>()
     };
     let mut configured = FirmwareConfig::default();
@@ -519,8 +522,16 @@ fn controller_and_observer_parameters_equal_the_configured_values() {
             .map(|(x, y)| (x - y).norm())
             .fold(0.0, f64::max)
     };
-    assert!(gap(&by_param, &by_file) < 1e-9, "{}", gap(&by_param, &by_file));
-    assert!(gap(&by_param, &default) > 1e-3, "{}", gap(&by_param, &default));
+    assert!(
+        gap(&by_param, &by_file) < 1e-9,
+        "{}",
+        gap(&by_param, &by_file)
+    );
+    assert!(
+        gap(&by_param, &default) > 1e-3,
+        "{}",
+        gap(&by_param, &default)
+    );
 }
 
 /// While armed, the controller's and the observers' parameters are refused by the loop, and
@@ -551,7 +562,9 @@ fn controller_parameters_are_refused_in_flight() {
     let texts = texts(&sil, t);
     for name in ["NMPC_QU_Z", "OBS_ANG_BW", "FS_LL_TO"] {
         assert!(
-            texts.iter().any(|s| *s == format!("{name}: refused while armed")),
+            texts
+                .iter()
+                .any(|s| *s == format!("{name}: refused while armed")),
             "{name}: {texts:?}"
         );
     }

@@ -105,6 +105,7 @@ fn udp_links_security_and_arming() {
         log: Some(dir.join("flight.log")),
         duration_s: Some(4.0),
         config_hash: 7,
+        params: None,
     };
     let handle = start(cfg, opts);
     let t0 = Instant::now();
@@ -294,6 +295,7 @@ fn serial_link_over_a_pty_with_garbage_and_a_silent_reader() {
         log: None,
         duration_s: Some(2.0),
         config_hash: 0,
+        params: None,
     };
     let handle = start(cfg, opts);
     let t0 = Instant::now();

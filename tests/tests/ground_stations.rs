@@ -147,9 +147,13 @@ fn mavsdk_discovers_arms_takes_off_to_1_m_lands_and_sees_the_disarm() {
     let floats = &step("params_listed")["floats"];
     let cfg = fahex_firmware::config::FirmwareConfig::default();
     for p in fahex_firmware::params::PARAMS {
-        let got = floats[p.name].as_f64().unwrap_or(f64::NAN);
+        let got = floats[p.name]
+            .as_f64()
+            .or_else(|| floats[p.name].as_str().and_then(|s| s.parse().ok()))
+            .unwrap_or(f64::NAN);
+        let want = (p.get)(&cfg);
         assert!(
-            ((p.get)(&cfg) - got).abs() < 1e-6,
+            (want - got).abs() < 1e-6 || (want.is_infinite() && want == got),
             "{}: {got}\n{report}",
             p.name
         );

@@ -97,7 +97,9 @@ def main():
         listed = param.get_all_params()
         step(
             "params_listed",
-            floats={p.name: p.value for p in listed.float_params},
+            # JSON has no infinity: an unbounded input bound comes as the string "inf".
+            floats={p.name: p.value if math.isfinite(p.value) else str(p.value)
+                    for p in listed.float_params},
             ints=len(listed.int_params),
         )
         step("param_read", value=param.get_param_float("GS_LAND_SPEED"))
