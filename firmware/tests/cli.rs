@@ -154,7 +154,7 @@ fn param_exchange(extra: &[&str], name: &str, set: Option<f32>) -> (Option<f32>,
             .unwrap()
             .port()
     };
-    let mut child = bin()
+    let child = bin()
         .args(["--autopilot", &format!("udpout:127.0.0.1:{}", free())])
         .args(["--mocap", &format!("udpin:127.0.0.1:{}", free())])
         .args([

@@ -15,6 +15,12 @@ pub struct Peer {
 }
 
 /// One input, already checked for its link and converted to fahex frames.
+///
+/// `Tune` carries a copy of the tunable sections (about 600 bytes, the other variants under
+/// 100). Inputs move by value through a bounded queue, so that costs 600 bytes a slot (0.6 MB
+/// for the shell's 1024 slots) and keeps the parameter path free of the heap: a boxed copy
+/// would be freed on the flight loop's thread.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Input {
     /// A mocap pose received at `t_s`: attitude `(w, x, y, z)` body → world, position (m),

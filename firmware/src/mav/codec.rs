@@ -109,7 +109,8 @@ pub enum ParamRequest {
     },
 }
 
-/// What a received message means to the loop.
+/// What a received message means to the loop (an [`Input`] by value: see its note on size).
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Decoded {
     Input(Input),
