@@ -28,6 +28,7 @@ pub mod manipulability;
 pub mod model;
 pub mod nmpc;
 pub mod observer;
+pub mod trajectory;
 
 /// Re-exported linear-algebra types used across the public API.
 pub use nalgebra::{Matrix3, Matrix4, Matrix6, Vector3, Vector6};

@@ -1,0 +1,519 @@
+//! Tests of the trajectory against independent truth: the waypoints themselves, finite
+//! differences, closed forms of the rest-to-rest quintic, and an analytic figure-8.
+
+use core::f64::consts::PI;
+
+use nalgebra::{Matrix3, Vector3};
+use proptest::prelude::*;
+
+use super::*;
+use crate::lie::{rot_y, rot_z};
+
+fn wp(t: f64, p: [f64; 3], rpy: [f64; 3]) -> Waypoint {
+    Waypoint::new(t, p, rpy)
+}
+
+/// Rotation angle between two attitudes (rad).
+fn angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    log_so3(&(a.transpose() * b)).norm()
+}
+
+/// `10s³ − 15s⁴ + 6s⁵` and its first two derivatives in `s`.
+fn min_jerk(s: f64) -> [f64; 3] {
+    let s2 = s * s;
+    [
+        s2 * s * (10.0 - 15.0 * s + 6.0 * s2),
+        30.0 * s2 * (1.0 - 2.0 * s + s2),
+        60.0 * s * (1.0 - 3.0 * s + 2.0 * s2),
+    ]
+}
+
+#[test]
+fn refuses_bad_waypoints() {
+    let a = wp(0.0, [0.0; 3], [0.0; 3]);
+    let b = wp(1.0, [1.0, 0.0, 0.0], [0.0; 3]);
+    type T4 = Trajectory<4>;
+    assert_eq!(T4::new(&[]), Err(TrajectoryError::TooFew { given: 0 }));
+    assert_eq!(T4::new(&[a]), Err(TrajectoryError::TooFew { given: 1 }));
+    assert_eq!(
+        T4::new(&[a, b, b, b, b]),
+        Err(TrajectoryError::TooMany {
+            given: 5,
+            capacity: 4
+        })
+    );
+    assert_eq!(
+        T4::new(&[a, wp(0.0, [1.0; 3], [0.0; 3])]),
+        Err(TrajectoryError::NonIncreasingTime { index: 1 })
+    );
+    assert_eq!(
+        T4::new(&[a, b, wp(0.5, [1.0; 3], [0.0; 3])]),
+        Err(TrajectoryError::NonIncreasingTime { index: 2 })
+    );
+    for t in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        assert_eq!(
+            T4::new(&[a, wp(t, [0.0; 3], [0.0; 3])]),
+            Err(TrajectoryError::NonFiniteTime { index: 1 })
+        );
+    }
+    assert_eq!(
+        T4::new(&[
+            wp(-f64::MAX, [0.0; 3], [0.0; 3]),
+            wp(f64::MAX, [0.0; 3], [0.0; 3])
+        ]),
+        Err(TrajectoryError::NonIncreasingTime { index: 1 })
+    );
+    assert_eq!(
+        T4::new(&[wp(0.0, [0.0, f64::NAN, 0.0], [0.0; 3]), b]),
+        Err(TrajectoryError::NonFiniteValue { index: 0 })
+    );
+    assert_eq!(
+        T4::new(&[a, wp(1.0, [0.0; 3], [0.0, 0.0, f64::INFINITY])]),
+        Err(TrajectoryError::NonFiniteValue { index: 1 })
+    );
+    assert_eq!(
+        T4::new(&[a, wp(1.0, [0.0; 3], [0.0, 0.0, 3.1])]),
+        Err(TrajectoryError::AttitudeStepTooLarge { index: 0 })
+    );
+    // Yaw 3.1 reached in two steps is fine.
+    assert!(T4::new(&[
+        a,
+        wp(1.0, [0.0; 3], [0.0, 0.0, 1.6]),
+        wp(2.0, [0.0; 3], [0.0, 0.0, 3.1])
+    ])
+    .is_ok());
+    // A spacing so tight the system overflows is refused, not a panic.
+    assert_eq!(
+        T4::new(&[
+            a,
+            wp(1e-300, [1.0; 3], [0.0; 3]),
+            wp(1.0, [0.0; 3], [0.0; 3])
+        ]),
+        Err(TrajectoryError::Unsolvable)
+    );
+}
+
+#[test]
+fn two_waypoints_are_the_rest_to_rest_quintic() {
+    let (t0, tf) = (1.5, 4.0);
+    let p0 = Vector3::new(0.5, -1.0, 1.0);
+    let p1 = Vector3::new(2.0, 1.0, 1.5);
+    let yaw = 1.2;
+    let tr = Trajectory::<2>::new(&[
+        wp(t0, p0.into(), [0.0; 3]),
+        wp(tf, p1.into(), [0.0, 0.0, yaw]),
+    ])
+    .unwrap();
+    let h = tf - t0;
+    for k in 0..=50 {
+        let t = t0 + h * k as f64 / 50.0;
+        let [sg, dsg, ddsg] = min_jerk((t - t0) / h);
+        let s = tr.sample(t);
+        let d = p1 - p0;
+        assert!((s.pose.pos - (p0 + d * sg)).norm() < 1e-14, "t {t}");
+        assert!((s.velocity_m_s - d * (dsg / h)).norm() < 1e-13, "t {t}");
+        assert!(
+            (s.accel_m_s2 - d * (ddsg / (h * h))).norm() < 1e-13,
+            "t {t}"
+        );
+        assert!(angle(&s.pose.rot, &rot_z(yaw * sg)) < 1e-14, "t {t}");
+        assert!((s.omega_rad_s - Vector3::z() * (yaw * dsg / h)).norm() < 1e-13);
+        assert!((s.alpha_rad_s2 - Vector3::z() * (yaw * ddsg / (h * h))).norm() < 1e-13);
+    }
+}
+
+#[test]
+fn at_rest_outside_and_horizon_fills_every_stage() {
+    let tr = Trajectory::<8>::new(&[
+        wp(0.0, [0.0; 3], [0.0; 3]),
+        wp(1.0, [1.0, 0.5, 1.0], [0.1, 0.0, 0.3]),
+        wp(2.5, [2.0, 0.0, 1.0], [0.0, 0.2, 0.6]),
+    ])
+    .unwrap();
+    for (t, k) in [
+        (-1.0, 0),
+        (f64::NAN, 0),
+        (f64::NEG_INFINITY, 0),
+        (2.5, 2),
+        (9.0, 2),
+        (f64::INFINITY, 2),
+    ] {
+        let s = tr.sample(t);
+        assert_eq!(s.pose.pos, Vector3::from(tr.waypoints()[k].position_m));
+        assert_eq!(s.pose.rot, rot_of_rpy(&tr.waypoints()[k].rpy_rad));
+        assert_eq!(
+            s.velocity_m_s + s.accel_m_s2 + s.omega_rad_s + s.alpha_rad_s2,
+            Vector3::zeros()
+        );
+    }
+    let mut out = [tr.sample(0.0); 40];
+    tr.sample_horizon(-0.3, 0.075, &mut out);
+    for (k, s) in out.iter().enumerate() {
+        let t = -0.3 + k as f64 * 0.075;
+        assert_eq!(*s, tr.sample(t));
+        assert_eq!(s.t_s, t);
+    }
+    assert_eq!(tr.len(), 3);
+    assert!(!tr.is_empty());
+    assert_eq!(tr.duration_s(), 2.5);
+}
+
+/// The figure-8 `x = 0.5 sin(2πt/10)`, `y = 0.15 sin(4πt/10)`, `z = 1`, pitch
+/// `0.2 sin(2πt/4)`.
+fn figure8(t: f64) -> ([f64; 3], f64) {
+    (
+        [
+            0.5 * libm::sin(2.0 * PI * t / 10.0),
+            0.15 * libm::sin(4.0 * PI * t / 10.0),
+            1.0,
+        ],
+        0.2 * libm::sin(2.0 * PI * t / 4.0),
+    )
+}
+
+#[test]
+fn figure8_between_waypoints_follows_the_curve() {
+    let mut wps = [Waypoint::ORIGIN; 201];
+    for (k, w) in wps.iter_mut().enumerate() {
+        let t = 0.1 * k as f64;
+        let (p, pitch) = figure8(t);
+        *w = wp(t, p, [0.0, pitch, 0.0]);
+    }
+    let tr = Trajectory::<256>::new(&wps).unwrap();
+    let (mut ep, mut er, mut ev, mut ew) = (0.0_f64, 0.0_f64, 0.0_f64, 0.0_f64);
+    let mut t = 2.0 + 0.013;
+    while t < 18.0 {
+        let s = tr.sample(t);
+        let (p, pitch) = figure8(t);
+        ep = ep.max((s.pose.pos - Vector3::from(p)).norm());
+        er = er.max(angle(&s.pose.rot, &rot_y(pitch)));
+        let w = 2.0 * PI / 10.0;
+        let v = Vector3::new(
+            0.5 * w * libm::cos(w * t),
+            0.3 * w * libm::cos(2.0 * w * t),
+            0.0,
+        );
+        ev = ev.max((s.velocity_m_s - v).norm());
+        let wp_ = 2.0 * PI / 4.0;
+        let omega = Vector3::new(0.0, 0.2 * wp_ * libm::cos(wp_ * t), 0.0);
+        ew = ew.max((s.omega_rad_s - omega).norm());
+        t += 0.0371;
+    }
+    assert!(ep < 1e-3 && er < 1e-3, "position {ep} m, attitude {er} rad");
+    // Much tighter in fact; the rates too.
+    assert!(
+        ep < 1e-8 && er < 1e-8 && ev < 1e-6 && ew < 1e-6,
+        "{ep} {er} {ev} {ew}"
+    );
+}
+
+/// Rest to rest along z over `h` s with a peak acceleration of `peak` m/s²: the quintic's peak
+/// is `(10/√3) d/h²` at `s = (3 ∓ √3)/6`.
+fn vertical_step(h: f64, peak: f64) -> Trajectory<2> {
+    let d = peak * h * h * libm::sqrt(3.0) / 10.0;
+    Trajectory::new(&[
+        wp(0.0, [0.0, 0.0, 1.0], [0.0; 3]),
+        wp(h, [0.0, 0.0, 1.0 + d], [0.0; 3]),
+    ])
+    .unwrap()
+}
+
+#[test]
+fn check_names_time_axis_value_and_limit() {
+    let h = 2.0;
+    let tr = vertical_step(h, 3.0);
+    let limits = Limits {
+        max_speed_m_s: 5.0,
+        max_accel_m_s2: 2.0,
+        max_rate_rad_s: 1.0,
+        max_angular_accel_rad_s2: 1.0,
+    };
+    let Err(LimitError::Exceeded(v)) = tr.check(&limits) else {
+        panic!("not refused");
+    };
+    assert_eq!(
+        (v.quantity, v.axis, v.limit),
+        (Quantity::Acceleration, Axis::Z, 2.0)
+    );
+    assert!((v.value.abs() - 3.0).abs() < 1e-9, "{v:?}");
+    let s1 = (3.0 - libm::sqrt(3.0)) / 6.0;
+    let near = |t: f64| (t - h * s1).abs() < 1e-5 || (t - h * (1.0 - s1)).abs() < 1e-5;
+    assert!(near(v.t_s), "{v:?}");
+    assert!(v.value.signum() == if v.t_s < 1.0 { 1.0 } else { -1.0 });
+    // The message names them too.
+    let mut buf = [0u8; 128];
+    let mut w = Buf(&mut buf, 0);
+    core::fmt::write(&mut w, format_args!("{v}")).unwrap();
+    let msg = core::str::from_utf8(&w.0[..w.1]).unwrap();
+    assert!(
+        msg.starts_with("acceleration z reaches ") && msg.contains("limit 2 m/s²"),
+        "{msg}"
+    );
+    assert!(tr.check(&Limits::NONE).is_ok());
+    assert!(tr
+        .check(&Limits {
+            max_accel_m_s2: 3.0 + 1e-6,
+            ..limits
+        })
+        .is_ok());
+}
+
+/// A fixed buffer for formatting without `alloc`.
+struct Buf<'a>(&'a mut [u8], usize);
+
+impl core::fmt::Write for Buf<'_> {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        let b = s.as_bytes();
+        let end = self.1 + b.len();
+        if end > self.0.len() {
+            return Err(core::fmt::Error);
+        }
+        self.0[self.1..end].copy_from_slice(b);
+        self.1 = end;
+        Ok(())
+    }
+}
+
+#[test]
+fn time_scaling_meets_the_closed_form() {
+    let h = 2.0;
+    let tr = vertical_step(h, 3.0);
+    let limits = Limits {
+        max_accel_m_s2: 2.0,
+        ..Limits::NONE
+    };
+    let (scaled, k) = tr.time_scaled(&limits).unwrap();
+    assert!((k - libm::sqrt(1.5)).abs() < 1e-8, "k {k}");
+    assert!(scaled.check(&limits).is_ok());
+    assert!((scaled.duration_s() - k * h).abs() < 1e-12);
+    // Already feasible: unchanged.
+    let (same, k1) = tr.time_scaled(&Limits::NONE).unwrap();
+    assert_eq!((same, k1), (tr.clone(), 1.0));
+    // Velocity-limited: the quintic's peak speed is (15/8) d/h; half of it doubles the time.
+    let d = tr.waypoints()[1].position_m[2] - 1.0;
+    let vpk = 15.0 / 8.0 * d / h;
+    let (_, k) = tr
+        .time_scaled(&Limits {
+            max_speed_m_s: vpk / 2.0,
+            ..Limits::NONE
+        })
+        .unwrap();
+    assert!((k - 2.0).abs() < 1e-8, "k {k}");
+    // Rate-limited: yaw 1 rad in 1 s peaks at 15/8 rad/s.
+    let yaw = Trajectory::<2>::new(&[
+        wp(0.0, [0.0; 3], [0.0; 3]),
+        wp(1.0, [0.0; 3], [0.0, 0.0, 1.0]),
+    ])
+    .unwrap();
+    let (_, k) = yaw
+        .time_scaled(&Limits {
+            max_rate_rad_s: 15.0 / 8.0 / 3.0,
+            ..Limits::NONE
+        })
+        .unwrap();
+    assert!((k - 3.0).abs() < 1e-8, "k {k}");
+    let (_, k) = yaw
+        .time_scaled(&Limits {
+            max_angular_accel_rad_s2: 10.0 / libm::sqrt(3.0) / 4.0,
+            ..Limits::NONE
+        })
+        .unwrap();
+    assert!((k - 2.0).abs() < 1e-8, "k {k}");
+}
+
+#[test]
+fn bad_or_unreachable_limits_are_errors() {
+    let tr = vertical_step(1.0, 1.0);
+    let nan = Limits {
+        max_rate_rad_s: f64::NAN,
+        ..Limits::NONE
+    };
+    assert_eq!(
+        tr.check(&nan),
+        Err(LimitError::InvalidLimit(Quantity::Rate))
+    );
+    assert_eq!(
+        tr.time_scaled(&nan).unwrap_err(),
+        LimitError::InvalidLimit(Quantity::Rate)
+    );
+    let neg = Limits {
+        max_speed_m_s: -1.0,
+        ..Limits::NONE
+    };
+    assert_eq!(
+        tr.check(&neg),
+        Err(LimitError::InvalidLimit(Quantity::Velocity))
+    );
+    let zero = Limits {
+        max_accel_m_s2: 0.0,
+        ..Limits::NONE
+    };
+    assert!(matches!(tr.check(&zero), Err(LimitError::Exceeded(_))));
+    assert_eq!(
+        tr.time_scaled(&zero).unwrap_err(),
+        LimitError::Unreachable(Quantity::Acceleration)
+    );
+    // Zero limits on quantities that stay zero are met: the step has no rotation.
+    let still = Limits {
+        max_rate_rad_s: 0.0,
+        max_angular_accel_rad_s2: 0.0,
+        ..Limits::NONE
+    };
+    assert!(tr.check(&still).is_ok());
+    assert_eq!(tr.time_scaled(&still).unwrap().1, 1.0);
+}
+
+fn waypoints() -> impl Strategy<Value = ([Waypoint; 12], usize)> {
+    (
+        2..=12usize,
+        proptest::collection::vec(
+            (
+                0.2..2.0f64,
+                proptest::array::uniform3(-5.0..5.0f64),
+                proptest::array::uniform3(-0.8..0.8f64),
+            ),
+            12,
+        ),
+        -10.0..10.0f64,
+    )
+        .prop_map(|(n, raw, t0)| {
+            let mut out = [Waypoint::ORIGIN; 12];
+            let mut t = t0;
+            for (w, (dt, p, rpy)) in out.iter_mut().zip(raw) {
+                *w = wp(t, p, rpy);
+                t += dt;
+            }
+            (out, n)
+        })
+}
+
+/// Samples of segment `i` strictly inside it, at the fractions `fr`.
+fn inside(tr: &Trajectory<12>, i: usize, fr: f64) -> f64 {
+    let w = tr.waypoints();
+    w[i].t_s + fr * (w[i + 1].t_s - w[i].t_s)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn passes_through_every_waypoint((wps, n) in waypoints()) {
+        let tr = Trajectory::<12>::new(&wps[..n]).unwrap();
+        for w in &wps[..n] {
+            let s = tr.sample(w.t_s);
+            prop_assert!((s.pose.pos - Vector3::from(w.position_m)).norm() < 1e-12);
+            prop_assert!(angle(&s.pose.rot, &rot_of_rpy(&w.rpy_rad)) < 1e-12);
+            prop_assert!(crate::lie::is_rotation(&s.pose.rot, 1e-12));
+        }
+        let first = tr.sample(wps[0].t_s);
+        prop_assert_eq!(first.velocity_m_s + first.accel_m_s2 + first.omega_rad_s, Vector3::zeros());
+    }
+
+    #[test]
+    fn rates_are_finite_differences((wps, n) in waypoints(), i in 0..11usize, fr in 0.0..1.0f64) {
+        let tr = Trajectory::<12>::new(&wps[..n]).unwrap();
+        let i = i % (n - 1);
+        let t = inside(&tr, i, fr);
+        let d = 1e-5;
+        let (m, s, p) = (tr.sample(t - d), tr.sample(t), tr.sample(t + d));
+        let scale = 1.0 + s.velocity_m_s.norm() + s.accel_m_s2.norm();
+        let v_fd = (p.pose.pos - m.pose.pos) / (2.0 * d);
+        let a_fd = (p.velocity_m_s - m.velocity_m_s) / (2.0 * d);
+        prop_assert!((v_fd - s.velocity_m_s).norm() < 1e-6 * scale, "{} {}", v_fd, s.velocity_m_s);
+        prop_assert!((a_fd - s.accel_m_s2).norm() < 1e-6 * scale, "{} {}", a_fd, s.accel_m_s2);
+        let wscale = 1.0 + s.omega_rad_s.norm() + s.alpha_rad_s2.norm();
+        let w_fd = log_so3(&(m.pose.rot.transpose() * p.pose.rot)) / (2.0 * d);
+        let al_fd = (p.omega_rad_s - m.omega_rad_s) / (2.0 * d);
+        prop_assert!((w_fd - s.omega_rad_s).norm() < 1e-6 * wscale, "{} {}", w_fd, s.omega_rad_s);
+        prop_assert!((al_fd - s.alpha_rad_s2).norm() < 1e-6 * wscale, "{} {}", al_fd, s.alpha_rad_s2);
+        // The one-sided form log(Rᵀ(t) R(t+h))/h agrees to first order.
+        let w_fwd = log_so3(&(s.pose.rot.transpose() * p.pose.rot)) / d;
+        prop_assert!((w_fwd - s.omega_rad_s).norm() < 1e-4 * wscale);
+    }
+
+    #[test]
+    fn continuous_across_knots((wps, n) in waypoints()) {
+        let tr = Trajectory::<12>::new(&wps[..n]).unwrap();
+        for i in 1..n - 1 {
+            let l = tr.eval(i - 1, tr.seg_len(i - 1));
+            let r = tr.eval(i, 0.0);
+            let sc = 1e-9 * (1.0 + r.accel_m_s2.norm() + r.velocity_m_s.norm());
+            prop_assert!((l.pose.pos - r.pose.pos).norm() < sc);
+            prop_assert!((l.velocity_m_s - r.velocity_m_s).norm() < sc);
+            prop_assert!((l.accel_m_s2 - r.accel_m_s2).norm() < sc, "{} {}", l.accel_m_s2, r.accel_m_s2);
+            let sw = 1e-9 * (1.0 + r.alpha_rad_s2.norm() + r.omega_rad_s.norm());
+            prop_assert!(angle(&l.pose.rot, &r.pose.rot) < 1e-12);
+            prop_assert!((l.omega_rad_s - r.omega_rad_s).norm() < sw);
+            prop_assert!((l.alpha_rad_s2 - r.alpha_rad_s2).norm() < sw, "{} {}", l.alpha_rad_s2, r.alpha_rad_s2);
+            // Position is C⁴: jerk and snap agree on both sides. Acceleration is a cubic on
+            // each segment, so the one-sided four-point differences are exact (up to rounding).
+            let d = 0.01;
+            let hl = tr.seg_len(i - 1);
+            let al = |k: f64| tr.eval(i - 1, hl - k * d).accel_m_s2;
+            let ar = |k: f64| tr.eval(i, k * d).accel_m_s2;
+            let jl = (al(0.0) * 11.0 - al(1.0) * 18.0 + al(2.0) * 9.0 - al(3.0) * 2.0) / (6.0 * d);
+            let jr = (ar(0.0) * -11.0 + ar(1.0) * 18.0 - ar(2.0) * 9.0 + ar(3.0) * 2.0) / (6.0 * d);
+            let sl = (al(0.0) * 2.0 - al(1.0) * 5.0 + al(2.0) * 4.0 - al(3.0)) / (d * d);
+            let sr = (ar(0.0) * 2.0 - ar(1.0) * 5.0 + ar(2.0) * 4.0 - ar(3.0)) / (d * d);
+            let amax = (0..4).map(|k| al(k as f64).norm().max(ar(k as f64).norm())).fold(0.0, f64::max);
+            let tj = 1e-7 * (1.0 + jl.norm()) + 1e-12 * amax / d;
+            let ts = 1e-7 * (1.0 + sl.norm()) + 1e-12 * amax / (d * d);
+            prop_assert!((jl - jr).norm() < tj, "jerk {} {}", jl, jr);
+            prop_assert!((sl - sr).norm() < ts, "snap {} {}", sl, sr);
+        }
+    }
+
+    #[test]
+    fn time_stretch_scales_the_rates((wps, n) in waypoints(), k in 1.0..4.0f64, fr in 0.0..1.0f64) {
+        let tr = Trajectory::<12>::new(&wps[..n]).unwrap();
+        let t0 = wps[0].t_s;
+        let mut st = wps;
+        for w in st.iter_mut() {
+            w.t_s = t0 + k * (w.t_s - t0);
+        }
+        let sc = Trajectory::<12>::new(&st[..n]).unwrap();
+        let t = t0 + fr * tr.duration_s();
+        let (a, b) = (tr.sample(t), sc.sample(t0 + k * (t - t0)));
+        let tol = |x: &Vector3<f64>| 1e-9 * (1.0 + x.norm());
+        prop_assert!((a.pose.pos - b.pose.pos).norm() < tol(&a.pose.pos));
+        prop_assert!(angle(&a.pose.rot, &b.pose.rot) < 1e-9);
+        prop_assert!((a.velocity_m_s / k - b.velocity_m_s).norm() < tol(&a.velocity_m_s));
+        prop_assert!((a.accel_m_s2 / (k * k) - b.accel_m_s2).norm() < tol(&a.accel_m_s2));
+        prop_assert!((a.omega_rad_s / k - b.omega_rad_s).norm() < tol(&a.omega_rad_s));
+        prop_assert!((a.alpha_rad_s2 / (k * k) - b.alpha_rad_s2).norm() < tol(&a.alpha_rad_s2));
+    }
+
+    #[test]
+    fn check_agrees_with_dense_sampling((wps, n) in waypoints(), frac in 0.3..0.95f64) {
+        let tr = Trajectory::<12>::new(&wps[..n]).unwrap();
+        // Dense peaks of each quantity's components.
+        let mut pk = [0.0_f64; 4];
+        let steps = 20_000;
+        for j in 0..=steps {
+            let s = tr.sample(tr.start_s() + tr.duration_s() * j as f64 / steps as f64);
+            pk[0] = pk[0].max(s.velocity_m_s.amax());
+            pk[1] = pk[1].max(s.accel_m_s2.amax());
+            pk[2] = pk[2].max(s.omega_rad_s.amax());
+            pk[3] = pk[3].max(s.alpha_rad_s2.amax());
+        }
+        // The refined peak is at least the dense one, and barely more.
+        let below = Limits { max_speed_m_s: pk[0] * frac, ..Limits::NONE };
+        let Err(LimitError::Exceeded(v)) = tr.check(&below) else {
+            return Err(TestCaseError::fail("not refused"));
+        };
+        prop_assert_eq!(v.quantity, Quantity::Velocity);
+        prop_assert!(v.value.abs() >= pk[0] && v.value.abs() < pk[0] * (1.0 + 1e-4));
+        let s = tr.sample(v.t_s);
+        prop_assert!((s.velocity_m_s[v.axis as usize] - v.value).abs() < 1e-9 * (1.0 + pk[0]));
+        let lim = Limits {
+            max_speed_m_s: pk[0] * frac,
+            max_accel_m_s2: pk[1] * frac,
+            max_rate_rad_s: pk[2] * frac + 1e-12,
+            max_angular_accel_rad_s2: pk[3] * frac + 1e-12,
+        };
+        let (sc, k) = tr.time_scaled(&lim).unwrap();
+        prop_assert!(k > 1.0 && k < (1.0 + 1e-4) / frac);
+        prop_assert!(sc.check(&lim).is_ok());
+        prop_assert!((sc.duration_s() - k * tr.duration_s()).abs() < 1e-9 * sc.duration_s());
+    }
+}
