@@ -15,7 +15,8 @@
 //!   quintic are matched through the right Jacobian of exp to a body angular velocity and
 //!   acceleration chosen per waypoint, so `ω` and `α` are continuous: the attitude is C². The
 //!   per-waypoint rates are those of the same least-jerk spline run on the accumulated steps
-//!   `φ_0 + … + φ_{i−1}` (exact for rotations about a fixed axis), zero at both ends.
+//!   `φ_0 + … + φ_{i−1}` (exact for rotations about a fixed axis), zero at both ends, with the
+//!   steps corrected once for the non-commuting rotations of a tumbling body.
 //! - A [`Sample`] gives the pose, the velocity (m/s) and acceleration (m/s²) in the world
 //!   frame, and the angular velocity `ω` (rad/s) and acceleration `α` (rad/s²) in the body
 //!   frame: `Ṙ = R ω̂`, `α = ω̇`.
@@ -237,16 +238,30 @@ impl<const K: usize> Trajectory<K> {
             tr.rd_end[i + 1] = tr.rd_end[i] + phi;
         }
         let mut scratch = [Matrix2::zeros(); K];
-        if !spline::solve_knots(&t[..n], &tr.p[..n], &mut tr.v, &mut tr.a, &mut scratch)
-            || !spline::solve_knots(
+        if !spline::solve_knots(&t[..n], &tr.p[..n], &mut tr.v, &mut tr.a, &mut scratch) {
+            return Err(TrajectoryError::Unsolvable);
+        }
+        for pass in 0..2 {
+            if pass == 1 {
+                // The steps of a curve with body rate ω carry, beyond ∫ω dt, the commutator
+                // term `(h²/12) ω_i × ω_{i+1}` (second term of the Magnus expansion, rates
+                // linear over the segment); removing it with the first pass's rates makes the
+                // accumulated steps follow ∫ω dt to third order.
+                for i in 0..n - 1 {
+                    let h = t[i + 1] - t[i];
+                    let corr = tr.omega[i].cross(&tr.omega[i + 1]) * (h * h / 12.0);
+                    tr.rd_end[i + 1] = tr.rd_end[i] + tr.phi[i] - corr;
+                }
+            }
+            if !spline::solve_knots(
                 &t[..n],
                 &tr.rd_end[..n],
                 &mut tr.omega,
                 &mut tr.alpha,
                 &mut scratch,
-            )
-        {
-            return Err(TrajectoryError::Unsolvable);
+            ) {
+                return Err(TrajectoryError::Unsolvable);
+            }
         }
         for i in 0..n - 1 {
             let (rd, rdd) = attitude::tangent_rates(&tr.phi[i], &tr.omega[i + 1], &tr.alpha[i + 1]);

@@ -207,6 +207,50 @@ fn figure8_between_waypoints_follows_the_curve() {
     );
 }
 
+/// Roll, pitch, yaw of a tumbling attitude (yaw winds past a half turn) and their rates.
+fn tumble(t: f64) -> ([f64; 3], [f64; 3]) {
+    (
+        [
+            0.3 * libm::sin(0.8 * t),
+            0.25 * libm::cos(0.6 * t),
+            0.4 * t + 0.2 * libm::sin(t),
+        ],
+        [
+            0.24 * libm::cos(0.8 * t),
+            -0.15 * libm::sin(0.6 * t),
+            0.4 + 0.2 * libm::cos(t),
+        ],
+    )
+}
+
+#[test]
+fn tumbling_attitude_follows_the_euler_kinematics() {
+    let mut wps = [Waypoint::ORIGIN; 201];
+    for (k, w) in wps.iter_mut().enumerate() {
+        let t = 0.1 * k as f64;
+        *w = wp(t, [0.0, 0.0, 1.0], tumble(t).0);
+    }
+    let tr = Trajectory::<256>::new(&wps).unwrap();
+    let (mut er, mut ew) = (0.0_f64, 0.0_f64);
+    let mut t = 3.0 + 0.007;
+    while t < 17.0 {
+        let ([r, p, _], [rd, pd, yd]) = tumble(t);
+        let s = tr.sample(t);
+        er = er.max(angle(&s.pose.rot, &rot_of_rpy(&tumble(t).0)));
+        // Body rates of R_z(ψ) R_y(θ) R_x(φ).
+        let (sr, cr) = libm::sincos(r);
+        let (sp, cp) = libm::sincos(p);
+        let w = Vector3::new(
+            rd - yd * sp,
+            pd * cr + yd * sr * cp,
+            -pd * sr + yd * cr * cp,
+        );
+        ew = ew.max((s.omega_rad_s - w).norm());
+        t += 0.0413;
+    }
+    assert!(er < 1e-8 && ew < 1e-6, "attitude {er} rad, rate {ew} rad/s");
+}
+
 /// Rest to rest along z over `h` s with a peak acceleration of `peak` m/s²: the quintic's peak
 /// is `(10/√3) d/h²` at `s = (3 ∓ √3)/6`.
 fn vertical_step(h: f64, peak: f64) -> Trajectory<2> {
