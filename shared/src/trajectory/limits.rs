@@ -17,7 +17,7 @@ use core::fmt;
 use super::{Sample, Trajectory, Waypoint};
 
 /// Grid intervals per segment for the peak search.
-pub const GRID: usize = 32;
+const GRID: usize = 32;
 
 /// Golden-section iterations refining a peak (bracket shrinks by `0.618` each).
 const REFINE: usize = 48;

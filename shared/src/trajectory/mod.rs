@@ -3,9 +3,10 @@
 //!
 //! A [`Trajectory`] holds up to `K` [`Waypoint`]s (fixed capacity, no heap): a time (s), a
 //! position (m, world frame: z up, x north, y west) and an attitude as roll, pitch, yaw (rad,
-//! body → world, `R = R_z(yaw) R_y(pitch) R_x(roll)`, see [`rot_of_rpy`]; body frame x forward,
-//! y left, z up along the thrust). It passes through every waypoint exactly and is at rest at
-//! both ends; before the first waypoint it holds the first at rest, after the last the last.
+//! body → world, `R = R_z(yaw) R_y(pitch) R_x(roll)`, see [`rot_of_rpy`]; body frame x
+//! forward, y left, z along the thrust of an untilted rotor). It passes through every waypoint
+//! exactly and is at rest at both ends; before the first waypoint it holds the first at rest,
+//! after the last the last.
 //!
 //! - **Position** is the quintic spline of least integrated squared jerk through the waypoint
 //!   positions with zero velocity and acceleration at both ends (C⁴, see `spline.rs`).
