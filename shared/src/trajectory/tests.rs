@@ -7,7 +7,7 @@ use nalgebra::{Matrix3, Vector3};
 use proptest::prelude::*;
 
 use super::*;
-use crate::lie::{rot_y, rot_z};
+use crate::lie::{exp_so3, rot_y, rot_z};
 
 fn wp(t: f64, p: [f64; 3], rpy: [f64; 3]) -> Waypoint {
     Waypoint::new(t, p, rpy)
@@ -559,5 +559,48 @@ proptest! {
         prop_assert!(k > 1.0 && k < (1.0 + 1e-4) / frac);
         prop_assert!(sc.check(&lim).is_ok());
         prop_assert!((sc.duration_s() - k * tr.duration_s()).abs() < 1e-9 * sc.duration_s());
+    }
+
+    #[test]
+    fn large_attitude_steps_stay_smooth(
+        steps in proptest::collection::vec(
+            (proptest::array::uniform3(-1.0..1.0f64), 0.5..2.9f64, 0.3..1.5f64),
+            5,
+        ),
+        fr in 0.05..0.95f64,
+    ) {
+        // Attitudes a large turn apart about changing axes, given as roll, pitch, yaw.
+        let mut wps = [Waypoint::ORIGIN; 6];
+        let mut r = Matrix3::identity();
+        let mut t = 0.0;
+        for (w, (ax, th, dt)) in wps[1..].iter_mut().zip(&steps) {
+            let ax = Vector3::from(*ax);
+            prop_assume!(ax.norm() > 0.1);
+            r *= exp_so3(&(ax.normalize() * *th));
+            t += dt;
+            let (ro, pi, ya) = nalgebra::Rotation3::from_matrix_unchecked(r).euler_angles();
+            *w = wp(t, [0.0; 3], [ro, pi, ya]);
+        }
+        let tr = Trajectory::<6>::new(&wps).unwrap();
+        for w in &wps {
+            prop_assert!(angle(&tr.sample(w.t_s).pose.rot, &rot_of_rpy(&w.rpy_rad)) < 1e-12);
+        }
+        for i in 0..5 {
+            if i > 0 {
+                let (l, r) = (tr.eval(i - 1, tr.seg_len(i - 1)), tr.eval(i, 0.0));
+                let sw = 1e-9 * (1.0 + r.alpha_rad_s2.norm() + r.omega_rad_s.norm());
+                prop_assert!(angle(&l.pose.rot, &r.pose.rot) < 1e-12);
+                prop_assert!((l.omega_rad_s - r.omega_rad_s).norm() < sw);
+                prop_assert!((l.alpha_rad_s2 - r.alpha_rad_s2).norm() < sw);
+            }
+            let t = wps[i].t_s + fr * (wps[i + 1].t_s - wps[i].t_s);
+            let d = 1e-5;
+            let (m, s, p) = (tr.sample(t - d), tr.sample(t), tr.sample(t + d));
+            let sc = 1.0 + s.omega_rad_s.norm() + s.alpha_rad_s2.norm();
+            let w_fd = log_so3(&(m.pose.rot.transpose() * p.pose.rot)) / (2.0 * d);
+            prop_assert!((w_fd - s.omega_rad_s).norm() < 1e-6 * sc);
+            let al_fd = (p.omega_rad_s - m.omega_rad_s) / (2.0 * d);
+            prop_assert!((al_fd - s.alpha_rad_s2).norm() < 1e-6 * sc);
+        }
     }
 }
