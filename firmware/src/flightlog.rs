@@ -170,6 +170,13 @@ pub enum EventKind {
     ObserverFault {
         disturbance_mps2: [f64; 3],
     },
+    /// A rotor named by the rotor monitor ([`fahex_core::failure::RotorMonitor`]): number 1
+    /// to 6, its estimated efficiency (0 no thrust, 1 healthy), failed or degraded.
+    RotorFault {
+        rotor: u8,
+        efficiency: f64,
+        failed: bool,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

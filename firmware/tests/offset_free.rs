@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::{seed_scenario, Sil};
+use common::{mismatched, seed_scenario, Sil};
 use fahex_core::failsafe::Mode;
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::Controller;
@@ -132,17 +132,6 @@ fn seed_result(name: &str, sil: &Flight) -> SeedResult {
         steady,
         tilt,
     }
-}
-
-/// The plant of the first acceptance row: +10 % mass, ±5 % thrust coefficients, the centre
-/// of mass 1 cm off, a 0.3 N steady wind.
-fn mismatched() -> Scenario {
-    let mut sc = seed_scenario();
-    sc.vehicle.mass_kg *= 1.1;
-    sc.plant.thrust_error = [0.05, -0.05, 0.05, -0.05, 0.05, -0.05];
-    sc.plant.com_offset_m = [0.01, 0.0, 0.0];
-    sc.wind.constant_n = [0.3, 0.0, 0.0];
-    sc
 }
 
 #[test]

@@ -200,6 +200,15 @@ pub fn event_text(k: &EventKind) -> String {
             "force estimate beyond limit: ({:.2}, {:.2}, {:.2}) m/s²",
             d[0], d[1], d[2]
         ),
+        EventKind::RotorFault {
+            rotor,
+            efficiency,
+            failed,
+        } => format!(
+            "rotor {rotor} {}: {:.0} % thrust",
+            if failed { "failed" } else { "degraded" },
+            efficiency * 100.0
+        ),
     }
 }
 

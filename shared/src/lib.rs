@@ -11,7 +11,7 @@
 #![no_std]
 #![forbid(unsafe_code)]
 
-#[cfg(feature = "config")]
+#[cfg(any(test, feature = "config"))]
 extern crate std;
 
 pub mod alloc;

@@ -86,6 +86,12 @@ pub fn event_text(k: &EventKind) -> String {
         EventKind::FallbackUnavailable => "fallback unavailable".into(),
         EventKind::SecurityRejects { total } => format!("{total} frames rejected (security)"),
         EventKind::ObserverFault { .. } => "force estimate beyond limit".to_string(),
+        EventKind::RotorFault { rotor, failed, .. } => {
+            format!(
+                "rotor {rotor} {}",
+                if failed { "failed" } else { "degraded" }
+            )
+        }
     }
 }
 

@@ -10,6 +10,7 @@
 
 use fahex_core::estimator::{Estimate, Estimator, Rejected};
 use fahex_core::failsafe::{Cause, Event, Failsafe, Health, Mode, Request};
+use fahex_core::failure::{MonitorConfig, RotorMonitor};
 use fahex_core::lie::Se3;
 use fahex_core::observer::{ForceObserver, ImuForce, RateObserver, RotorEfficiency};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
@@ -106,6 +107,8 @@ pub struct FlightLoop<C: Controller> {
     imu_mode: bool,
     /// The rotors' thrust efficiencies that would explain the unmodelled wrench.
     rotor_eff: RotorEfficiency,
+    /// Names a rotor that lost thrust (from the same residual as `rotor_eff`).
+    rotor_monitor: RotorMonitor,
     use_imu: bool,
     failsafe: Failsafe,
     controller: C,
@@ -174,6 +177,8 @@ impl<C: Controller> FlightLoop<C> {
             rate_tau_s: cfg.controller.rate_time_constant_s,
             inertia: cfg.vehicle.inertia_kg_m2.matrix(),
         };
+        let alloc = fahex_core::alloc::Allocator::new(&cfg.structure()?)
+            .map_err(|e| ConfigError::new("structure", e.to_string()))?;
         let mut est_cfg = cfg.estimator_config();
         // The loop predicts over the latency itself (see `predicted_estimate`).
         est_cfg.mocap_latency_s = 0.0;
@@ -194,12 +199,18 @@ impl<C: Controller> FlightLoop<C> {
             rate_cmd: None,
             imu_force: ImuForce::new(&cfg.observer),
             imu_mode: false,
-            rotor_eff: {
-                let s = cfg.structure()?;
-                let alloc = fahex_core::alloc::Allocator::new(&s)
-                    .map_err(|e| ConfigError::new("structure", e.to_string()))?;
-                RotorEfficiency::new(&alloc, ROTOR_EFFICIENCY_TAU_S, 0.05 * cfg.vehicle.f_max_n)
-            },
+            rotor_eff: RotorEfficiency::new(
+                &alloc,
+                ROTOR_EFFICIENCY_TAU_S,
+                0.05 * cfg.vehicle.f_max_n,
+            ),
+            rotor_monitor: RotorMonitor::new(
+                &alloc,
+                MonitorConfig {
+                    min_thrust_n: 0.05 * cfg.vehicle.f_max_n,
+                    ..MonitorConfig::default()
+                },
+            ),
             use_imu: cfg.observer.imu_enabled && cfg.observer.enabled,
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
@@ -340,7 +351,7 @@ impl<C: Controller> FlightLoop<C> {
         }
 
         self.update_imu_mode(now_s);
-        self.estimate_rotor_efficiency(now_s);
+        self.estimate_rotor_efficiency(now_s, out);
 
         // Reference schedule.
         let since_arm = self.armed_at_s.map(|t| now_s - t);
@@ -925,6 +936,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.imu_mode = false;
                 self.observer.set_imu_mode(false);
                 self.rotor_eff.reset();
+                self.rotor_monitor.reset();
                 self.rate_cmd = None;
                 self.observer_last_tc = None;
                 self.observer_fault_reported = false;
@@ -1195,8 +1207,9 @@ impl<C: Controller> FlightLoop<C> {
     }
 
     /// The sensor bits of SYS_STATUS: mocap (vision position), the low-level link (its gyro,
-    /// rate loop and motors), the estimator (AHRS), the NMPC (position, altitude, attitude
-    /// control, enabled while armed) and the pre-arm check.
+    /// rate loop and motors; the motors unhealthy once the rotor monitor named one), the
+    /// estimator (AHRS), the NMPC (position, altitude, attitude control, enabled while armed)
+    /// and the pre-arm check.
     fn sensors(&self, now_s: f64, mode: Mode, estimate: Option<&Estimate>) -> Sensors {
         const VISION: u32 = 128;
         const GYRO: u32 = 1;
@@ -1233,6 +1246,14 @@ impl<C: Controller> FlightLoop<C> {
         }
         if mocap_ok && ll_ok && est_ok {
             health |= PREARM;
+        }
+        if self
+            .rotor_monitor
+            .health()
+            .iter()
+            .any(|h| *h != fahex_core::failure::RotorHealth::Healthy)
+        {
+            health &= !MOTORS;
         }
         let mut enabled = present;
         if mode == Mode::Disarmed {

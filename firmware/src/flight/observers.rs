@@ -8,8 +8,9 @@ use fahex_core::failsafe::Mode;
 use fahex_core::observer::{ForceObserver, ObserverStatus, RateObserver};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
-use super::{FlightLoop, GcsMsg, Outputs};
+use super::{FlightLoop, GcsMsg, Outputs, Severity};
 use crate::control::Controller;
+use crate::flightlog::{EventKind, EventRecord, Record};
 
 impl<C: Controller> FlightLoop<C> {
     /// The force observer.
@@ -30,8 +31,9 @@ impl<C: Controller> FlightLoop<C> {
     /// Feeds the rotor-efficiency estimate while airborne with a setpoint in force and fresh
     /// gyro rates: the commanded wrench (the body force sent, the torque the low level's rate
     /// loop asks for) against the unmodelled one (`[m Rᵀ d; 𝓘 d_α]`).
-    pub(super) fn estimate_rotor_efficiency(&mut self, now_s: f64) {
+    pub(super) fn estimate_rotor_efficiency(&mut self, now_s: f64, out: &mut Outputs) {
         if self.observer.status() != ObserverStatus::Tracking {
+            self.rotor_monitor.pause();
             return;
         }
         let (Some(sp_rate), Some(force), Some((t_w, w)), Some(r)) = (
@@ -57,6 +59,34 @@ impl<C: Controller> FlightLoop<C> {
         let dt = j * self.rate_observer.accel();
         let residual = Vector6::new(df.x, df.y, df.z, dt.x, dt.y, dt.z);
         let _ = self.rotor_eff.update(now_s, &commanded, &residual);
+        if let Some(f) = self.rotor_monitor.update(now_s, &commanded, &residual) {
+            let (severity, what) = if f.failed {
+                (Severity::Critical, "failed")
+            } else {
+                (Severity::Warning, "degraded")
+            };
+            out.status_fmt(
+                severity,
+                format_args!(
+                    "rotor {} {what}: {:.0} % thrust",
+                    f.rotor,
+                    f.efficiency * 100.0
+                ),
+            );
+            out.log(Record::Event(EventRecord {
+                t_s: now_s,
+                kind: EventKind::RotorFault {
+                    rotor: f.rotor as u8,
+                    efficiency: f.efficiency,
+                    failed: f.failed,
+                },
+            }));
+        }
+    }
+
+    /// What the rotor monitor thinks of each rotor, 1 to 6.
+    pub fn rotor_health(&self) -> [fahex_core::failure::RotorHealth; 6] {
+        self.rotor_monitor.health()
     }
 
     /// The control acceleration `accel` (net, as the controllers plan it) with the angular

@@ -104,6 +104,17 @@ pub fn seed_scenario() -> Scenario {
     s
 }
 
+/// The plant of the first acceptance row: +10 % mass, ±5 % thrust coefficients, the centre
+/// of mass 1 cm off, a 0.3 N steady wind.
+pub fn mismatched() -> Scenario {
+    let mut sc = seed_scenario();
+    sc.vehicle.mass_kg *= 1.1;
+    sc.plant.thrust_error = [0.05, -0.05, 0.05, -0.05, 0.05, -0.05];
+    sc.plant.com_offset_m = [0.01, 0.0, 0.0];
+    sc.wind.constant_n = [0.3, 0.0, 0.0];
+    sc
+}
+
 impl<C: Controller> Sil<C> {
     pub fn new(scenario: Scenario, cfg: FirmwareConfig, controller: C) -> Self {
         let sim = Sim::new(scenario).expect("scenario");

@@ -95,7 +95,10 @@ pub struct ObserverConfig {
     pub angular_feedforward: bool,
     /// The angular estimate's double pole ([`RateObserver`]), rad/s.
     pub angular_bandwidth_rad_s: f64,
-    /// Largest credible unmodelled angular acceleration, rad/s² (clamped beyond).
+    /// Largest credible unmodelled angular acceleration, rad/s² (clamped beyond). The default
+    /// 200 covers one rotor of the default vehicle lost at full thrust (3 N on a 0.11 m arm over
+    /// 0.0025 kg·m²: 132 rad/s²), so that a dead rotor's signature reaches the rotor monitor
+    /// ([`crate::failure::RotorMonitor`]) whole.
     pub max_angular_accel_rad_s2: f64,
 }
 
@@ -116,7 +119,7 @@ impl Default for ObserverConfig {
             imu_bias_bandwidth_rad_s: 2.0,
             angular_feedforward: true,
             angular_bandwidth_rad_s: 30.0,
-            max_angular_accel_rad_s2: 60.0,
+            max_angular_accel_rad_s2: 200.0,
         }
     }
 }

@@ -8,6 +8,13 @@
 //! vertex, found by enumerating the vertices (every choice of `k` active limits, `k` the null
 //! space's dimension). A remaining rotor whose entry vanishes across the whole null space must
 //! stop.
+//!
+//! In flight, [`RotorMonitor`] names a rotor that lost thrust from the observers' estimate of
+//! the unmodelled wrench.
+
+mod monitor;
+
+pub use monitor::{MonitorConfig, MonitorCounters, RotorFault, RotorHealth, RotorMonitor};
 
 use nalgebra::{Matrix3, SMatrix, SymmetricEigen, Vector3};
 
