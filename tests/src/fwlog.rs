@@ -89,7 +89,7 @@ pub fn event_text(k: &EventKind) -> String {
         EventKind::RotorFault { rotor, failed, .. } => {
             format!(
                 "rotor {rotor} {}",
-                if failed { "failed" } else { "degraded" }
+                if *failed { "failed" } else { "degraded" }
             )
         }
     }
