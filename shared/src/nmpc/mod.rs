@@ -39,6 +39,7 @@ mod model;
 mod precond;
 mod problem;
 mod solver;
+mod tracking;
 
 pub use convert::{command, pose_from_psi, state_from_pose, Command};
 pub use lbfgs::{Settings, SolveStatus, SPREAD_SOLVES};
@@ -46,6 +47,7 @@ pub use model::{model_step, Rollout, SensitivityScratch};
 pub use precond::{ModelStore, NewtonModels, ReferenceOnly, TimeVarying};
 pub use problem::{InputCost, Problem, State};
 pub use solver::{GradientMethod, NewtonWorkspace, ShiftFill, SolveReport, Workspace};
+pub use tracking::Tracking;
 
 use crate::lie::LieError;
 
@@ -73,6 +75,10 @@ pub enum NmpcError {
     /// The settings rebuild the model along the iterate ([`Settings::relinearize`]) but the
     /// workspace holds the reference model only: use a [`NewtonWorkspace`].
     NeedsNewtonWorkspace,
+    /// Tracking a moving reference ([`Workspace::solve_tracking`]) was asked for with settings
+    /// it does not support: the relinearised models ([`Settings::relinearize`]) are built for
+    /// the regulation problem only.
+    TrackingUnsupported,
 }
 
 impl core::fmt::Display for NmpcError {
@@ -91,6 +97,9 @@ impl core::fmt::Display for NmpcError {
             NmpcError::Geometry(e) => write!(f, "geometry: {e}"),
             NmpcError::NeedsNewtonWorkspace => {
                 f.write_str("relinearised settings need a Newton workspace")
+            }
+            NmpcError::TrackingUnsupported => {
+                f.write_str("tracking supports the reference preconditioner only")
             }
         }
     }
@@ -134,5 +143,16 @@ impl<'a, const N: usize, const M: usize, S: ModelStore<N>> Solver<'a, N, M, S> {
     ) -> Result<SolveReport, NmpcError> {
         self.workspace
             .solve(self.problem, state, &self.settings, Some(deadline))
+    }
+
+    /// Track the reference held in `tracking` from the error state `state` (see
+    /// [`Workspace::solve_tracking`]).
+    pub fn solve_tracking(
+        &mut self,
+        tracking: &mut Tracking<N>,
+        state: &State,
+    ) -> Result<SolveReport, NmpcError> {
+        self.workspace
+            .solve_tracking(self.problem, tracking, state, &self.settings, None)
     }
 }

@@ -61,7 +61,7 @@ pub struct Workspace<const N: usize, const M: usize, S: ModelStore<N> = Referenc
     pub(crate) warm: bool,
     /// The preconditioner's models: one set of gains, or (Newton) the gains in use and the
     /// one receiving the background build of [`Settings::relinearize_spread`].
-    models: S::Models,
+    pub(crate) models: S::Models,
     /// The fill of the last [`Self::shift`] (for the background build's look-ahead).
     fill: ShiftFill,
     /// Whether the solve in progress rebuilds the model in use itself (no usable background
@@ -231,7 +231,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
     /// Prepare a solve: the warm start and the preconditioner. Returns whether the Riccati
     /// preconditioner is used and the settings of the run (with a background-built model that
     /// is current, the run does not rebuild it).
-    fn start(&mut self, problem: &Problem, settings: &Settings) -> (bool, Settings) {
+    pub(crate) fn start(&mut self, problem: &Problem, settings: &Settings) -> (bool, Settings) {
         self.lbfgs.face_first = settings.relinearize && self.warm;
         let mut run = *settings;
         let mut realign = false;
