@@ -105,6 +105,31 @@ fn a_constant_reference_tracks_as_the_regulation_solve() {
     );
 }
 
+/// The same from a trajectory that stays put (two waypoints at one pose), sampled mid-way.
+#[test]
+fn a_trajectory_at_rest_tracks_as_the_regulation_solve() {
+    let wp = |t: f64| Waypoint::new(t, [0.3, -0.2, 1.1], [0.08, -0.1, 0.4]);
+    let traj = Trajectory::<2>::new(&[wp(0.0), wp(5.0)]).unwrap();
+    let g_ref = traj.sample(1.0).pose;
+    let problem = default_problem()
+        .with_reference_attitude(&g_ref.rot)
+        .unwrap();
+    let mut tracking = Tracking::<20>::new();
+    tracking.set_trajectory(&traj, 1.0, T).unwrap();
+    let x = State {
+        psi: Vector6::new(0.2, -0.1, 0.05, 0.03, 0.0, -0.04),
+        twist: Vector6::new(0.0, 0.1, 0.0, 0.05, 0.0, 0.0),
+    };
+    let mut reg = Workspace::<20, 6>::new();
+    let mut trk = Workspace::<20, 6>::new();
+    reg.solve(&problem, &x, &Settings::default(), None).unwrap();
+    trk.solve_tracking(&problem, &mut tracking, &x, &Settings::default(), None)
+        .unwrap();
+    let d = (reg.first_input() - trk.first_input()).amax();
+    println!("trajectory at rest: first inputs agree to {d:.1e}");
+    assert!(d < 1e-9);
+}
+
 #[test]
 fn the_feed_forward_holds_a_constant_acceleration_segment_exactly() {
     let problem = default_problem();

@@ -14,6 +14,10 @@
 //! with [`Settings::spread_bounded`] also on bounded ones, realigned with the horizon when the
 //! active set changes).
 //!
+//! [`Workspace::solve_tracking`] follows a moving reference instead ([`Tracking`]: the error
+//! dynamics about a reference pose per stage, with the reference's own input as feed-forward;
+//! reference preconditioner only, see `tracking.rs` and docs/trajectory.md).
+//!
 //! Roles (after OpEn): [`Problem`] holds the data, [`Workspace`] is allocated once per horizon
 //! `N` and L-BFGS memory `M` (no heap, reused across solves for the warm start), and
 //! [`Solver`] borrows both and returns a [`SolveReport`].

@@ -141,6 +141,30 @@ impl<const N: usize> Default for Tracking<N> {
 }
 
 impl<const N: usize> Tracking<N> {
+    /// No reference yet, built at compile time (for a `static` beside
+    /// [`Workspace::EMPTY`]); the same as [`Self::new`].
+    pub const EMPTY: Self = {
+        const Z6: Vector6<f64> = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        const Z3: Vector3<f64> = Vector3::new(0.0, 0.0, 0.0);
+        const I: Se3 = Se3 {
+            rot: nalgebra::Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+            pos: Z3,
+        };
+        Tracking {
+            set: false,
+            period: 0.0,
+            pose: [I; N],
+            pose_end: I,
+            twist: [Z6; N],
+            twist_end: Z6,
+            back: [Z6; N],
+            grav: [Z3; N],
+            ff: [Z6; N],
+            input_ref: [Z6; N],
+            mid: [Z6; N],
+        }
+    };
+
     /// No reference yet: a tracking solve refuses it ([`NmpcError::InvalidReference`]).
     pub fn new() -> Self {
         Self::default()

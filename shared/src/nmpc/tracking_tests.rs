@@ -166,3 +166,26 @@ fn bad_input_is_an_error_status() {
     assert!(r.cost.is_finite());
     assert!(ws.inputs().iter().all(|u| u.iter().all(|c| c.is_finite())));
 }
+
+#[test]
+fn the_compile_time_tracking_solves_as_a_new_one() {
+    const N: usize = 6;
+    let p = problem(false);
+    let x0 = State {
+        psi: Vector6::new(0.1, 0.0, -0.05, 0.0, 0.02, 0.0),
+        twist: Vector6::zeros(),
+    };
+    let mut reports = [None, None];
+    for (i, mut tr) in [Tracking::<N>::EMPTY, Tracking::<N>::new()]
+        .into_iter()
+        .enumerate()
+    {
+        tr.set_poses(p.period(), moving_pose).unwrap();
+        let mut ws = Workspace::<N, 4>::EMPTY;
+        let r = ws
+            .solve_tracking(&p, &mut tr, &x0, &Settings::default(), None)
+            .unwrap();
+        reports[i] = Some((r.cost.to_bits(), ws.first_input()));
+    }
+    assert_eq!(reports[0], reports[1]);
+}
