@@ -208,6 +208,8 @@ struct Loop {
     iterations: u64,
     /// Largest `|u⊙_ff|` of the first two (bounded) axes at stage 0 (tracking only).
     ff_max: f64,
+    /// Position and pitch errors at the end (m, rad).
+    last: (f64, f64),
 }
 
 /// 20 s of the figure-8 from t = 2 s, on the reference, with the model as the plant: tracking
@@ -215,10 +217,16 @@ struct Loop {
 /// the problem re-aligned with the reference attitude and the warm start dropped whenever that
 /// attitude changes).
 fn figure_8_loop(problem: &Problem, tracking_mode: bool) -> Loop {
-    figure_8_loop_with::<20>(problem, tracking_mode)
+    figure_8_loop_with::<20>(problem, tracking_mode, &Se3::identity(), 400)
 }
 
-fn figure_8_loop_with<const N: usize>(problem: &Problem, tracking_mode: bool) -> Loop {
+/// The loop from the reference pose displaced by `offset` (body frame), for `periods` periods.
+fn figure_8_loop_with<const N: usize>(
+    problem: &Problem,
+    tracking_mode: bool,
+    offset: &Se3,
+    periods: usize,
+) -> Loop {
     let traj = figure_8();
     let plant = default_problem();
     let settings = Settings::default();
@@ -229,7 +237,8 @@ fn figure_8_loop_with<const N: usize>(problem: &Problem, tracking_mode: bool) ->
     let v_body = s0.pose.rot.transpose() * s0.velocity_m_s;
     let w = s0.omega_rad_s;
     let twist0 = Vector6::new(v_body.x, v_body.y, v_body.z, w.x, w.y, w.z);
-    let mut x = state_from_pose(&s0.pose.rot, &s0.pose.pos, &twist0, T).unwrap();
+    let g0 = s0.pose.compose(offset);
+    let mut x = state_from_pose(&g0.rot, &g0.pos, &twist0, T).unwrap();
     let mut r_ref = Matrix3::identity();
     let mut reg_problem = *problem;
     let (mut se, mut sp, mut n) = (0.0, 0.0, 0.0);
@@ -238,7 +247,8 @@ fn figure_8_loop_with<const N: usize>(problem: &Problem, tracking_mode: bool) ->
     let mut iterations = 0u64;
     let mut warm = false;
     let mut ff_max = 0.0f64;
-    for i in 0..=400 {
+    let mut last = (0.0, 0.0);
+    for i in 0..=periods {
         let t = t0 + i as f64 * T;
         let s = traj.sample(t);
         let g = cay(&x.psi);
@@ -251,7 +261,8 @@ fn figure_8_loop_with<const N: usize>(problem: &Problem, tracking_mode: bool) ->
         pos_max = pos_max.max(dp);
         roll_max = roll_max.max(a.x.abs());
         yaw_max = yaw_max.max(a.z.abs());
-        if i == 400 {
+        if i == periods {
+            last = (dp, (a.y - a_ref.y).abs());
             break;
         }
         let e = s.pose.inverse().compose(&g);
@@ -298,6 +309,7 @@ fn figure_8_loop_with<const N: usize>(problem: &Problem, tracking_mode: bool) ->
         times,
         iterations,
         ff_max,
+        last,
     }
 }
 
@@ -366,6 +378,21 @@ fn with_the_default_bounds_the_figure_8_is_beyond_reach_and_tracking_still_wins(
     assert!(reg.pos_max > 3.0 * trk.pos_max);
 }
 
+/// Started 0.3 m and 0.15 rad off the figure-8, tracking joins it within a few seconds.
+#[test]
+fn tracking_joins_the_figure_8_from_off_the_reference() {
+    let offset = Se3::new(rot_z(0.15) * rot_y(-0.1), Vector3::new(0.1, 0.3, -0.2));
+    let l = figure_8_loop_with::<20>(&bounded(1.0), true, &offset, 160);
+    summary("tracking from off the reference, 8 s", &l);
+    println!(
+        "error after 8 s: {:.2} mm, pitch {:.1e} rad",
+        l.last.0 * 1e3,
+        l.last.1
+    );
+    assert!(l.pos_max > 0.3);
+    assert!(l.last.0 < 0.01 && l.last.1 < 0.01);
+}
+
 /// Solve times of the two loops (run with `--release --ignored --nocapture`; nothing is
 /// asserted about time).
 #[test]
@@ -376,10 +403,14 @@ fn bench_figure_8_loops() {
         summary("tracking N=20", &figure_8_loop(&problem, true));
         summary("regulation N=20", &figure_8_loop(&problem, false));
     }
-    summary("tracking N=40", &figure_8_loop_with::<40>(&problem, true));
+    let at = Se3::identity();
+    summary(
+        "tracking N=40",
+        &figure_8_loop_with::<40>(&problem, true, &at, 400),
+    );
     summary(
         "regulation N=40",
-        &figure_8_loop_with::<40>(&problem, false),
+        &figure_8_loop_with::<40>(&problem, false, &at, 400),
     );
 }
 
