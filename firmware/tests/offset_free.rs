@@ -348,6 +348,8 @@ fn a_rotor_stuck_at_full_thrust_disarms_soon_after_the_tilt_limit() {
         at_s: 10.0,
         efficiency: 1.0,
         stuck_full: true,
+        period_s: 0.0,
+        off_s: 0.0,
     }];
     let cfg = FirmwareConfig::default();
     let limit = cfg.failsafe.max_tilt_rad;
@@ -401,6 +403,8 @@ fn a_weak_rotor_is_named_by_its_estimated_efficiency() {
         at_s: 8.0,
         efficiency: 0.7,
         stuck_full: false,
+        period_s: 0.0,
+        off_s: 0.0,
     }];
     let controller = build_controller(&FirmwareConfig::default()).unwrap();
     let mut sil = Sil::new(sc, FirmwareConfig::default(), controller);

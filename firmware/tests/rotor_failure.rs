@@ -81,6 +81,8 @@ fn a_rotor_at_half_thrust_is_named_and_the_flight_goes_on() {
                 at_s: FAIL_AT_S,
                 efficiency: 0.5,
                 stuck_full: false,
+                period_s: 0.0,
+                off_s: 0.0,
             })),
             18.0,
         );
@@ -135,6 +137,8 @@ fn a_dead_rotor_is_named_within_a_quarter_second() {
                 at_s: FAIL_AT_S,
                 efficiency: 0.0,
                 stuck_full: false,
+                period_s: 0.0,
+                off_s: 0.0,
             })),
             FAIL_AT_S + 1.0,
         );
@@ -192,4 +196,36 @@ fn no_false_alarm_in_the_seed_flight_or_the_disturbed_scenario() {
         assert!(events.is_empty(), "{name}: {events:?}");
         assert_eq!(sil.fl.rotor_health(), [RotorHealth::Healthy; 6], "{name}");
     }
+}
+
+/// An intermittent rotor (rotor 2 at 50 % for 0.5 s of every 2 s from 10 s): named degraded,
+/// once, no other rotor named, and the flight goes on.
+#[test]
+fn an_intermittent_rotor_is_named_and_no_other() {
+    let sil = fly(
+        hover_scenario(Some(RotorFailure {
+            rotor: 2,
+            at_s: FAIL_AT_S,
+            efficiency: 0.5,
+            stuck_full: false,
+            period_s: 2.0,
+            off_s: 0.5,
+        })),
+        20.0,
+    );
+    let events = rotor_events(&sil);
+    let worst = sil
+        .samples
+        .iter()
+        .filter(|s| s.t >= FAIL_AT_S)
+        .map(|s| (s.p - HOVER).norm())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "rotor 2 at 50 % for 0.5 s every 2 s: events {events:.3?}, largest error {:.1} mm",
+        worst * 1e3
+    );
+    assert!(!events.is_empty());
+    assert!(events.iter().all(|e| e.1 == 2 && !e.3), "{events:?}");
+    assert!(events[0].0 - FAIL_AT_S < 0.5, "{events:?}");
+    assert!(sil.samples.last().unwrap().armed);
 }

@@ -92,6 +92,12 @@ pub struct RotorFailure {
     /// then ignored).
     #[serde(default)]
     pub stuck_full: bool,
+    /// An intermittent rotor: from `at_s` on it gives `efficiency` for the first `off_s` of
+    /// every `period_s` and full thrust the rest (0: the loss is permanent), s.
+    #[serde(default)]
+    pub period_s: f64,
+    #[serde(default)]
+    pub off_s: f64,
 }
 
 /// A payload picked up and (optionally) released in flight: a point mass rigidly attached to
@@ -262,6 +268,24 @@ impl Scenario {
         for (i, f) in self.rotor_failures.iter().enumerate() {
             if !(1..=6).contains(&f.rotor) {
                 return bad(format!("rotor_failures[{i}].rotor"), "must be 1 to 6");
+            }
+            if !(f.period_s.is_finite() && f.period_s >= 0.0) {
+                return bad(
+                    format!("rotor_failures[{i}].period_s"),
+                    "must be 0 or positive",
+                );
+            }
+            if f.period_s > 0.0 && !(f.off_s > 0.0 && f.off_s < f.period_s) {
+                return bad(
+                    format!("rotor_failures[{i}].off_s"),
+                    "must be inside (0, period_s) for an intermittent rotor",
+                );
+            }
+            if f.period_s > 0.0 && f.stuck_full {
+                return bad(
+                    format!("rotor_failures[{i}].stuck_full"),
+                    "an intermittent rotor loses thrust; it cannot be stuck at full",
+                );
             }
         }
         let pl = &self.plant;
@@ -522,6 +546,11 @@ mod tests {
                 "[lowlevel]\ncompanion_timeout_s = 0.0\n".into(),
                 "lowlevel.companion_timeout_s",
                 "positive",
+            ),
+            (
+                "[[rotor_failures]]\nrotor = 2\nat_s = 1.0\nperiod_s = 1.0\noff_s = 1.5\n".into(),
+                "rotor_failures[0].off_s",
+                "(0, period_s)",
             ),
             (
                 "[[rotor_failures]]\nrotor = 7\nat_s = 1.0\n".into(),

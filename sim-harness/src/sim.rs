@@ -210,6 +210,20 @@ impl Sim {
     pub fn step(&mut self) {
         let t = self.now_s();
         for (k, f) in self.scenario.rotor_failures.clone().iter().enumerate() {
+            if f.period_s > 0.0 {
+                // Intermittent: in its off share of each period, or healthy.
+                let off = t >= f.at_s && (t - f.at_s).rem_euclid(f.period_s) < f.off_s;
+                if off != self.failures_done[k] {
+                    self.failures_done[k] = off;
+                    let eta = if off { f.efficiency } else { 1.0 };
+                    self.plant.set_rotor_efficiency(f.rotor - 1, eta);
+                    self.event(
+                        "fault",
+                        serde_json::json!({"event": if off { "rotor_off" } else { "rotor_back" }, "rotor": f.rotor, "efficiency": eta}),
+                    );
+                }
+                continue;
+            }
             if !self.failures_done[k] && t >= f.at_s {
                 self.failures_done[k] = true;
                 if f.stuck_full {

@@ -352,6 +352,8 @@ fn a_failed_rotor_stops_producing_thrust_at_its_time() {
             at_s: 0.5,
             efficiency: 0.0,
             stuck_full: false,
+            period_s: 0.0,
+            off_s: 0.0,
         }];
     });
     arm_sim(&mut sim);
