@@ -433,6 +433,18 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         state: &State,
         out: super::lbfgs::LbfgsOutcome,
     ) -> SolveReport {
+        self.finish_with(out, |rollout, u| rollout.run(problem, state, u))
+    }
+
+    /// The end of every solve: the L-BFGS iterate is taken when it is finite (else the
+    /// projected warm start stays in `self.u` and the status is a numerical failure), and the
+    /// rollout is left at the returned inputs by `rerun` (the regulation or the tracking
+    /// rollout) unless the last evaluation was already there.
+    pub(crate) fn finish_with(
+        &mut self,
+        out: super::lbfgs::LbfgsOutcome,
+        rerun: impl FnOnce(&mut Rollout<N>, &[Vector6<f64>; N]) -> Option<f64>,
+    ) -> SolveReport {
         let finite = self.lbfgs.x.iter().all(|v| v.iter().all(|c| c.is_finite()));
         let mut status = out.status;
         let mut cost = out.cost;
@@ -446,7 +458,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         self.warm = true;
         // Leave the rollout consistent with the returned inputs.
         if !(accepted && out.cache_at_x) {
-            match self.rollout.run(problem, state, &self.u) {
+            match rerun(&mut self.rollout, &self.u) {
                 Some(c) => cost = c,
                 None => {
                     status = SolveStatus::NumericalFailure;

@@ -46,7 +46,7 @@
 
 use nalgebra::{Vector3, Vector6};
 
-use super::lbfgs::{LbfgsOutcome, Objective, Settings, SolveStatus};
+use super::lbfgs::{LbfgsOutcome, Objective, Settings};
 use super::model::{gravity_vjp_omega, Rollout};
 use super::precond::ModelStore;
 use super::problem::{rot_t_act, rot_t_act_vjp, InputCost, Problem, State};
@@ -481,8 +481,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         Ok(self.finish_tracking(problem, tracking, state, out))
     }
 
-    /// As the regulation solve's end: keep the iterate when finite, else the warm start, and
-    /// leave the rollout at the returned inputs.
+    /// As the regulation solve's end, the rollout re-run being the tracking one.
     fn finish_tracking(
         &mut self,
         problem: &Problem,
@@ -490,31 +489,6 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         state: &State,
         out: LbfgsOutcome,
     ) -> SolveReport {
-        let finite = self.lbfgs.x.iter().all(finite6);
-        let mut status = out.status;
-        let mut cost = out.cost;
-        let accepted = finite && cost.is_finite();
-        if accepted {
-            self.u = self.lbfgs.x;
-        } else {
-            status = SolveStatus::NumericalFailure;
-        }
-        self.warm = true;
-        if !(accepted && out.cache_at_x) {
-            match tracking.run(&mut self.rollout, problem, state, &self.u) {
-                Some(c) => cost = c,
-                None => {
-                    status = SolveStatus::NumericalFailure;
-                    cost = f64::INFINITY;
-                }
-            }
-        }
-        SolveReport {
-            status,
-            iterations: out.iterations,
-            evaluations: out.evaluations,
-            cost,
-            projected_gradient_norm: out.pg_norm,
-        }
+        self.finish_with(out, |rollout, u| tracking.run(rollout, problem, state, u))
     }
 }
