@@ -27,6 +27,15 @@
 //! spin = 1              # +1 or -1: counter torque +κf or -κf about the thrust axis
 //! f_max_n = 3.0         # optional per-rotor limits, default the vehicle's
 //! ```
+//! Trajectory file (docs/trajectory.md): timed waypoints, times in seconds on the clock of
+//! whoever flies it (the firmware: after arming), world positions (z up) and roll, pitch, yaw
+//! (body → world `R_z(yaw) R_y(pitch) R_x(roll)`):
+//! ```toml
+//! [[trajectory]]
+//! t_s = 8.0
+//! position_m = [0.0, 0.0, 0.8]
+//! rpy_rad = [0.0, 0.0, 0.0]   # optional, default level with zero yaw
+//! ```
 //! Unknown keys are rejected. Every error names the file and the field.
 
 use std::borrow::ToOwned;
@@ -37,6 +46,7 @@ use std::string::{String, ToString};
 use std::vec::Vec;
 
 use crate::model::{Field, ModelError, Rotor, Structure, Vehicle, GRAVITY_DEFAULT};
+use crate::trajectory::Waypoint;
 use nalgebra::{Matrix3, Vector3};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -410,6 +420,106 @@ pub fn structure_from_spec(spec: &str, vehicle: &Vehicle) -> Result<Structure, I
     }
 }
 
+/// One `[[trajectory]]` table of a trajectory file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WaypointFile {
+    /// Time, s.
+    pub t_s: f64,
+    /// World position (z up), m.
+    pub position_m: [f64; 3],
+    /// Roll, pitch, yaw, rad.
+    #[serde(default)]
+    pub rpy_rad: [f64; 3],
+}
+
+impl From<WaypointFile> for Waypoint {
+    fn from(w: WaypointFile) -> Self {
+        Waypoint::new(w.t_s, w.position_m, w.rpy_rad)
+    }
+}
+
+impl From<Waypoint> for WaypointFile {
+    fn from(w: Waypoint) -> Self {
+        WaypointFile {
+            t_s: w.t_s,
+            position_m: w.position_m,
+            rpy_rad: w.rpy_rad,
+        }
+    }
+}
+
+/// A trajectory file: its waypoints in time order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryFile {
+    pub trajectory: Vec<WaypointFile>,
+}
+
+/// Checks waypoints as a trajectory file's (`field` names the list in errors, e.g.
+/// `trajectory` or `reference.trajectory`): at least two, every value finite, times
+/// increasing. Whether they make a [`Trajectory`](crate::trajectory::Trajectory) of a given
+/// capacity and within limits is the flier's check.
+pub fn check_waypoints(
+    waypoints: &[WaypointFile],
+    origin: &str,
+    field: &str,
+) -> Result<(), InputError> {
+    if waypoints.len() < 2 {
+        return Err(InputError::field(
+            origin,
+            field,
+            format!("{} waypoints given, at least 2 needed", waypoints.len()),
+        ));
+    }
+    for (i, w) in waypoints.iter().enumerate() {
+        if !w.t_s.is_finite() || (i > 0 && w.t_s <= waypoints[i - 1].t_s) {
+            return Err(InputError::field(
+                origin,
+                format!("{field}[{i}].t_s"),
+                "must be finite and after the previous waypoint's",
+            ));
+        }
+        if !w.position_m.iter().all(|x| x.is_finite()) {
+            return Err(InputError::field(
+                origin,
+                format!("{field}[{i}].position_m"),
+                "must be finite",
+            ));
+        }
+        if !w.rpy_rad.iter().all(|x| x.is_finite()) {
+            return Err(InputError::field(
+                origin,
+                format!("{field}[{i}].rpy_rad"),
+                "must be finite",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Parses a trajectory file's text; `origin` names it in errors.
+pub fn parse_trajectory(src: &str, origin: &str) -> Result<Vec<Waypoint>, InputError> {
+    let table = parse_table(src, origin)?;
+    let file: TrajectoryFile = typed(&table, origin, |t| unknown_key(t, &["trajectory"], ""))?;
+    check_waypoints(&file.trajectory, origin, "trajectory")?;
+    Ok(file.trajectory.into_iter().map(Waypoint::from).collect())
+}
+
+/// Reads and parses a trajectory file.
+pub fn load_trajectory(path: &Path) -> Result<Vec<Waypoint>, InputError> {
+    let origin = path.display().to_string();
+    parse_trajectory(&read(path, &origin)?, &origin)
+}
+
+/// The TOML text of a trajectory file holding `waypoints` (what [`parse_trajectory`] reads).
+pub fn trajectory_to_toml(waypoints: &[Waypoint]) -> String {
+    let file = TrajectoryFile {
+        trajectory: waypoints.iter().copied().map(WaypointFile::from).collect(),
+    };
+    toml::to_string(&file).unwrap_or_default()
+}
+
 fn parse_pair(s: &str) -> Option<(f64, f64)> {
     let (a, b) = s.split_once(',')?;
     Some((a.trim().parse().ok()?, b.trim().parse().ok()?))
@@ -541,6 +651,54 @@ mod tests {
     fn err_field(r: Result<impl fmt::Debug, InputError>) -> (Option<String>, String) {
         let e = r.unwrap_err();
         (e.field.clone(), e.to_string())
+    }
+
+    #[test]
+    fn trajectory_file_round_trip_and_errors() {
+        let wps = [
+            Waypoint::new(0.0, [0.0, 0.0, 0.8], [0.0, 0.0, 0.0]),
+            Waypoint::new(1.5, [0.5, -0.25, 1.0], [0.1, -0.2, 0.3]),
+            Waypoint::new(3.0, [1.0, 0.0, 0.8], [0.0, 0.0, 1e-17]),
+        ];
+        let text = trajectory_to_toml(&wps);
+        assert_eq!(parse_trajectory(&text, "t.toml").unwrap(), wps);
+        let level = "[[trajectory]]\nt_s = 0\nposition_m = [0, 0, 1]\n\
+                     [[trajectory]]\nt_s = 2\nposition_m = [1, 0, 1]\n";
+        assert_eq!(
+            parse_trajectory(level, "t.toml").unwrap()[1].rpy_rad,
+            [0.0; 3]
+        );
+        let cases = [
+            (
+                "[[trajectory]]\nt_s = 0\nposition_m = [0, 0, 1]\n",
+                "trajectory",
+            ),
+            (
+                "[[trajectory]]\nt_s = 1\nposition_m = [0, 0, 1]\n\
+                 [[trajectory]]\nt_s = 1\nposition_m = [0, 0, 1]\n",
+                "trajectory[1].t_s",
+            ),
+            (
+                "[[trajectory]]\nt_s = 0\nposition_m = [0, 0, 1]\n\
+                 [[trajectory]]\nt_s = 1\nposition_m = [0, nan, 1]\n",
+                "trajectory[1].position_m",
+            ),
+            (
+                "[[trajectory]]\nt_s = 0\nposition_m = [0, 0, 1]\nrpy_rad = [inf, 0, 0]\n\
+                 [[trajectory]]\nt_s = 1\nposition_m = [0, 0, 1]\n",
+                "trajectory[0].rpy_rad",
+            ),
+        ];
+        for (src, field) in cases {
+            let (f, msg) = err_field(parse_trajectory(src, "t.toml"));
+            assert_eq!(f.as_deref(), Some(field), "{msg}");
+            assert!(msg.starts_with("t.toml: "), "{msg}");
+        }
+        let (_, msg) = err_field(parse_trajectory(
+            "[[trajectory]]\nt_s = 0\nspeed = 1\n",
+            "t.toml",
+        ));
+        assert!(msg.contains("speed"), "{msg}");
     }
 
     #[test]
