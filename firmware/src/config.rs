@@ -13,7 +13,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile};
+use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile, WaypointFile};
 use fahex_core::estimator::EstimatorConfig;
 use fahex_core::failsafe::{Action, FailsafeConfig};
 use fahex_core::model::{Structure, Vehicle};
@@ -338,6 +338,14 @@ pub struct LimitsConfig {
     /// Reference positions outside this box are rejected, m (world frame, z up).
     pub reference_min_m: [f64; 3],
     pub reference_max_m: [f64; 3],
+    /// Largest trajectory velocity per world axis, m/s (a trajectory that needs more is
+    /// refused, or stretched with `reference.trajectory_time_scaling`).
+    pub max_speed_m_s: f64,
+    /// Largest trajectory acceleration per world axis, m/s².
+    pub max_accel_m_s2: f64,
+    /// Largest trajectory angular acceleration per body axis, rad/s² (its angular velocity is
+    /// held to `max_rate_rad_s`).
+    pub max_angular_accel_rad_s2: f64,
 }
 
 impl Default for LimitsConfig {
@@ -346,6 +354,9 @@ impl Default for LimitsConfig {
             max_rate_rad_s: 6.0,
             reference_min_m: [-10.0, -10.0, 0.0],
             reference_max_m: [10.0, 10.0, 5.0],
+            max_speed_m_s: 2.0,
+            max_accel_m_s2: 2.0,
+            max_angular_accel_rad_s2: 20.0,
         }
     }
 }
@@ -377,6 +388,15 @@ pub struct ReferenceConfig {
     pub schedule_file: Option<PathBuf>,
     /// Whether ground stations may set the reference.
     pub accept_gcs: bool,
+    /// Timed waypoints of a six-degree-of-freedom trajectory, `t_s` in seconds after arming
+    /// (docs/trajectory.md). Flown once per arming, by the NMPC with feed-forward; a
+    /// ground-station reference, a landing or the fallback ends it.
+    pub trajectory: Vec<WaypointFile>,
+    /// A trajectory file (`[[trajectory]]` tables) instead of inline waypoints.
+    pub trajectory_file: Option<PathBuf>,
+    /// Stretch a trajectory's time (uniformly, from its first waypoint) until it meets the
+    /// limits, instead of refusing it.
+    pub trajectory_time_scaling: bool,
 }
 
 impl Default for ReferenceConfig {
@@ -387,6 +407,9 @@ impl Default for ReferenceConfig {
             schedule: Vec::new(),
             schedule_file: None,
             accept_gcs: true,
+            trajectory: Vec::new(),
+            trajectory_file: None,
+            trajectory_time_scaling: false,
         }
     }
 }
@@ -668,7 +691,25 @@ impl FirmwareConfig {
             })?;
             cfg.reference.schedule.extend(sf.schedule);
         }
+        if let Some(f) = cfg.reference.trajectory_file.clone() {
+            let field = "reference.trajectory_file";
+            if !cfg.reference.trajectory.is_empty() {
+                return Err(ConfigError::new(
+                    field,
+                    "give the trajectory inline (reference.trajectory) or in a file, not both",
+                ));
+            }
+            let path = match base_dir {
+                Some(b) if f.is_relative() => b.join(&f),
+                _ => f,
+            };
+            let wps = fahex_core::config::load_trajectory(&path)
+                .map_err(|e| ConfigError::new(field, e.to_string()))?;
+            cfg.reference.trajectory = wps.into_iter().map(WaypointFile::from).collect();
+            cfg.reference.trajectory_file = None;
+        }
         cfg.validate()?;
+        crate::reference::plan(&cfg)?;
         Ok(cfg)
     }
 
@@ -874,6 +915,28 @@ impl FirmwareConfig {
                 "must be finite",
             )?;
             prev = s.at_s;
+        }
+
+        positive(l.max_speed_m_s, "limits.max_speed_m_s")?;
+        positive(l.max_accel_m_s2, "limits.max_accel_m_s2")?;
+        positive(l.max_angular_accel_rad_s2, "limits.max_angular_accel_rad_s2")?;
+        if !r.trajectory.is_empty() {
+            fahex_core::config::check_waypoints(&r.trajectory, "", "reference.trajectory")
+                .map_err(|e| {
+                    ConfigError::new(e.field.as_deref().unwrap_or("reference.trajectory"), e.reason)
+                })?;
+            check(
+                r.trajectory[0].t_s >= 0.0,
+                "reference.trajectory[0].t_s",
+                "must not be before arming (t_s >= 0)",
+            )?;
+            for (i, w) in r.trajectory.iter().enumerate() {
+                check(
+                    self.position_allowed(&w.position_m),
+                    &format!("reference.trajectory[{i}].position_m"),
+                    "must be inside limits.reference_min_m..reference_max_m",
+                )?;
+            }
         }
 
         let m = &self.mavlink;

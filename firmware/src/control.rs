@@ -11,15 +11,20 @@ use fahex_core::analytic::OptimalPd;
 use fahex_core::lie::Se3;
 use nalgebra::{Vector3, Vector6};
 
+pub use crate::reference::Motion;
+
 /// What a controller is given each period.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ControlState {
+#[derive(Debug, Clone, Copy)]
+pub struct ControlState<'a> {
     /// Estimated world pose of the body (predicted over the mocap latency).
     pub pose: Se3,
     /// Estimated body twist `[v; ω]`, m/s and rad/s.
     pub twist: Vector6<f64>,
-    /// Reference world pose.
+    /// Reference world pose now.
     pub reference: Se3,
+    /// How the reference moves over the horizon (a controller that cannot use it regulates
+    /// to `reference`).
+    pub motion: Motion<'a>,
     /// Estimated unmodelled acceleration `d` acting on the vehicle, world frame, m/s²
     /// ([`fahex_core::observer`]): the controllers predict with `V̇ = u + [Rᵀ((0, 0, −G) + d); 0]`.
     pub disturbance: Vector3<f64>,
@@ -409,6 +414,7 @@ mod tests {
             twist: Vector6::zeros(),
             reference,
             disturbance: Vector3::zeros(),
+            motion: Motion::Still,
         };
         let out = c.compute(&st, &mut || false).unwrap();
         assert!((out.accel - Vector6::new(0.0, 0.0, 9.8, 0.0, 0.0, 0.0)).norm() < 1e-9);
@@ -427,6 +433,7 @@ mod tests {
             reference: Se3::new(r, reference.pos),
             twist: Vector6::zeros(),
             disturbance: Vector3::zeros(),
+            motion: Motion::Still,
         };
         let out = c.compute(&st, &mut || false).unwrap();
         let g = r.transpose() * Vector3::new(0.0, 0.0, 9.8);
@@ -457,6 +464,7 @@ mod tests {
             twist: Vector6::zeros(),
             reference,
             disturbance: d,
+            motion: Motion::Still,
         };
         let out = c.compute(&st, &mut || false).unwrap();
         let world = reference.rot * out.accel.fixed_rows::<3>(0).into_owned();
@@ -477,6 +485,7 @@ mod tests {
                     twist: Vector6::new(vb.x, vb.y, vb.z, 0.0, 0.0, 0.0),
                     reference,
                     disturbance: Vector3::zeros(),
+                    motion: Motion::Still,
                 };
                 let u = c.compute(&st, &mut || false).unwrap().accel;
                 let a = reference.rot * u.fixed_rows::<3>(0).into_owned()

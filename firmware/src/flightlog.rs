@@ -177,6 +177,45 @@ pub enum EventKind {
         efficiency: f64,
         failed: bool,
     },
+    /// The configured trajectory began: its waypoint count and duration (s, after any time
+    /// stretch).
+    TrajectoryStarted {
+        waypoints: u32,
+        duration_s: f64,
+    },
+    /// The trajectory reached its last waypoint; the reference holds it.
+    TrajectoryDone,
+    /// The trajectory ended before its last waypoint, or was not started.
+    TrajectoryStopped {
+        reason: TrajectoryStop,
+    },
+    /// A ground station's moving reference stopped coming; the reference holds the last one.
+    ReferenceStreamStopped,
+}
+
+/// Why a trajectory ended early, as logged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TrajectoryStop {
+    /// A ground-station reference or reposition took over.
+    GroundStation,
+    /// A take-off or landing moved the reference.
+    TakeoffOrLanding,
+    /// The fallback took over.
+    Fallback,
+    /// Its start came while the fallback was flying: not flown.
+    NotStarted,
+}
+
+impl TrajectoryStop {
+    /// A few words for messages.
+    pub fn text(self) -> &'static str {
+        match self {
+            TrajectoryStop::GroundStation => "a ground-station reference",
+            TrajectoryStop::TakeoffOrLanding => "a take-off or landing",
+            TrajectoryStop::Fallback => "the fallback",
+            TrajectoryStop::NotStarted => "the fallback flying at its start",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -1,10 +1,16 @@
 //! The Cayley-map NMPC of the core as a [`Controller`]: error pose relative to the reference,
 //! warm start by shifting the previous solution, solve with the deadline, first input `u⊙₀`
 //! mapped back to the physical acceleration by the inverse of (5.11), (5.12).
+//!
+//! A moving reference ([`Motion`]) is tracked: its poses at the horizon's stages set the
+//! core's [`Tracking`] reference and the solve is the tracking one (error dynamics about the
+//! moving reference, its model-inverse feed-forward; docs/trajectory.md). The problem keeps
+//! the reference attitude it had when tracking began (it shapes only the preconditioner).
+//! The Newton solvers do not track: with them a moving reference is regulated to pose by pose.
 
 use fahex_core::nmpc::{
     command, state_from_pose, ModelStore, NmpcError, Problem, ReferenceOnly, Settings, ShiftFill,
-    SolveStatus, TimeVarying, Workspace, SPREAD_SOLVES,
+    SolveReport, SolveStatus, TimeVarying, Tracking, Workspace, SPREAD_SOLVES,
 };
 use nalgebra::{Matrix3, Matrix6, Vector6};
 
@@ -25,6 +31,9 @@ pub struct NmpcController<const N: usize, const M: usize, S: ModelStore<N> = Ref
     r_ref: Matrix3<f64>,
     settings: Settings,
     workspace: Box<Workspace<N, M, S>>,
+    tracking: Box<Tracking<N>>,
+    /// The last solve was a tracking one (its warm start is not a regulation's).
+    tracking_mode: bool,
     warm: bool,
     period_s: f64,
 }
@@ -75,6 +84,8 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> NmpcController<N, M, S> {
             r_ref: Matrix3::identity(),
             settings,
             workspace: Box::new(Workspace::new()),
+            tracking: Box::new(Tracking::new()),
+            tracking_mode: false,
             warm: false,
             period_s: c.period_s,
         })
@@ -100,7 +111,13 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcContro
         self.problem
             .set_external_acceleration(&state.disturbance)
             .map_err(|_| ControlError::InvalidState)?;
-        if state.reference.rot != self.r_ref {
+        let track = state.motion.is_moving() && !self.settings.relinearize;
+        if track != self.tracking_mode {
+            self.tracking_mode = track;
+            self.workspace.reset();
+            self.warm = false;
+        }
+        if !track && state.reference.rot != self.r_ref {
             self.problem = self
                 .base
                 .with_reference_attitude(&state.reference.rot)
@@ -110,7 +127,24 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcContro
             self.workspace.reset();
             self.warm = false;
         }
-        let e = error_pose(state);
+        let stage0 = if track {
+            let t = self.period_s;
+            let motion = state.motion;
+            self.tracking
+                .set_poses(t, |k| {
+                    motion
+                        .pose_after(k as f64 * t)
+                        .unwrap_or(state.reference)
+                })
+                .map_err(|_| ControlError::InvalidState)?;
+            self.tracking.reference_pose(0).unwrap_or(state.reference)
+        } else {
+            state.reference
+        };
+        let e = error_pose(&ControlState {
+            reference: stage0,
+            ..*state
+        });
         let x0 =
             state_from_pose(&e.rot, &e.pos, &state.twist, self.period_s).map_err(
                 |err| match err {
@@ -121,10 +155,23 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcContro
         if self.warm {
             self.workspace.shift(&self.problem, ShiftFill::RepeatLast);
         }
-        let report = self
-            .workspace
-            .solve(&self.problem, &x0, &self.settings, Some(deadline))
-            .map_err(|_| ControlError::InvalidState)?;
+        let report: Result<SolveReport, NmpcError> = if track {
+            self.workspace.solve_tracking(
+                &self.problem,
+                &mut self.tracking,
+                &x0,
+                &self.settings,
+                Some(deadline),
+            )
+        } else {
+            self.workspace
+                .solve(&self.problem, &x0, &self.settings, Some(deadline))
+        };
+        let report = report.map_err(|_| {
+            self.workspace.reset();
+            self.warm = false;
+            ControlError::InvalidState
+        })?;
         self.warm = true;
         let outcome = match report.status {
             SolveStatus::Converged => SolveOutcome::Converged,
@@ -214,6 +261,7 @@ pub fn build_controller(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::Motion;
     use fahex_core::lie::{rot_z, Se3};
     use nalgebra::Vector3;
 
@@ -227,6 +275,7 @@ mod tests {
             twist: Vector6::zeros(),
             reference,
             disturbance: Vector3::zeros(),
+            motion: Motion::Still,
         };
         let out = c.compute(&st, &mut || false).unwrap();
         assert!(
@@ -240,6 +289,7 @@ mod tests {
             reference: Se3::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 0.8)),
             twist: Vector6::zeros(),
             disturbance: Vector3::zeros(),
+            motion: Motion::Still,
         };
         let out = c.compute(&st, &mut || false).unwrap();
         assert!(
@@ -297,6 +347,7 @@ mod tests {
                     twist,
                     reference,
                     disturbance: Vector3::zeros(),
+                    motion: Motion::Still,
                 };
                 let out = c.compute(&st, &mut || false).unwrap();
                 assert_eq!(
@@ -338,6 +389,7 @@ mod tests {
             reference: Se3::identity(),
             twist: Vector6::zeros(),
             disturbance: Vector3::zeros(),
+            motion: Motion::Still,
         };
         assert_eq!(c.compute(&st, &mut || false), Err(ControlError::Singular));
     }

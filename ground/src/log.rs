@@ -209,6 +209,15 @@ pub fn event_text(k: &EventKind) -> String {
             if failed { "failed" } else { "degraded" },
             efficiency * 100.0
         ),
+        EventKind::TrajectoryStarted {
+            waypoints,
+            duration_s,
+        } => format!("trajectory started: {waypoints} waypoints, {duration_s:.2} s"),
+        EventKind::TrajectoryDone => "trajectory done".into(),
+        EventKind::TrajectoryStopped { reason } => {
+            format!("trajectory stopped by {}", reason.text())
+        }
+        EventKind::ReferenceStreamStopped => "reference stream stopped: holding".into(),
     }
 }
 

@@ -92,6 +92,14 @@ pub fn event_text(k: &EventKind) -> String {
                 if *failed { "failed" } else { "degraded" }
             )
         }
+        EventKind::TrajectoryStarted { waypoints, .. } => {
+            format!("trajectory started ({waypoints} waypoints)")
+        }
+        EventKind::TrajectoryDone => "trajectory done".into(),
+        EventKind::TrajectoryStopped { reason } => {
+            format!("trajectory stopped by {}", reason.text())
+        }
+        EventKind::ReferenceStreamStopped => "reference stream stopped".into(),
     }
 }
 

@@ -18,13 +18,16 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 use crate::config::{ConfigError, FirmwareConfig};
 use crate::control::{
     gravity_compensation, shape_setpoint, AnalyticController, ControlOutput, ControlState,
-    Controller, Setpoint, ShapeLimits, SolveInfo,
+    Controller, Motion, Setpoint, ShapeLimits, SolveInfo,
 };
 use crate::flightlog::{
     CountersRecord, EventKind, EventRecord, ModeCode, PeriodRecord, Record, SolveRecord,
+    TrajectoryStop,
 };
 use crate::predict::Predictor;
-use crate::reference::{ReferenceManager, ReferenceReject, ReferenceRequest};
+use crate::reference::{
+    ReferenceEvent, ReferenceManager, ReferenceReject, ReferenceRequest, TrajectoryState,
+};
 
 mod guidance;
 mod mocap_clock;
@@ -151,6 +154,7 @@ impl<C: Controller> FlightLoop<C> {
     /// Builds the loop around the nominal `controller`.
     pub fn new(cfg: &FirmwareConfig, controller: C) -> Result<Self, ConfigError> {
         cfg.validate()?;
+        let planned = crate::reference::plan(cfg)?;
         let step_s = 1.0 / cfg.estimator.rate_hz;
         let fallback = AnalyticController::from_config(cfg, step_s)?;
         let p = Params {
@@ -215,7 +219,7 @@ impl<C: Controller> FlightLoop<C> {
             failsafe: Failsafe::new(cfg.failsafe_config()),
             controller,
             fallback,
-            reference: ReferenceManager::new(cfg),
+            reference: ReferenceManager::with_trajectory(cfg, planned),
             next_control_s: None,
             last_solver_ok: true,
             ll_last_s: None,
@@ -353,21 +357,16 @@ impl<C: Controller> FlightLoop<C> {
         self.update_imu_mode(now_s);
         self.estimate_rotor_efficiency(now_s, out);
 
-        // Reference schedule.
+        // Reference schedule, trajectory and stream.
         let since_arm = self.armed_at_s.map(|t| now_s - t);
-        if self.reference.update(since_arm) {
-            let p = self.reference.pose().pos;
-            out.log(Record::Event(EventRecord {
-                t_s: now_s,
-                kind: EventKind::ReferenceSet {
-                    position_m: [p.x, p.y, p.z],
-                },
-            }));
+        let nominal = self.failsafe.mode() == Mode::Nominal;
+        if let Some(ev) = self.reference.update(now_s, since_arm, nominal) {
+            self.report_reference(now_s, ev, out);
         }
 
         // Landing: the reference descends.
         if let Some(z) = self.guidance.land_reference_z(now_s) {
-            self.reference.set_height(z);
+            self.set_height(now_s, z, out);
         }
 
         // Estimate.
@@ -384,7 +383,7 @@ impl<C: Controller> FlightLoop<C> {
         // Flight phase: take-off done, touchdown.
         if let (Some(e), true) = (&estimate, self.failsafe.mode() != Mode::Disarmed) {
             let vz = (e.pose.rot * e.twist.fixed_rows::<3>(0)).z;
-            let ref_z = self.reference.pose().pos.z;
+            let ref_z = self.reference.pose_at(now_s).pos.z;
             match self.guidance.update(now_s, e.pose.pos.z, vz, ref_z) {
                 Progress::None => {}
                 Progress::TakeoffDone => {
@@ -419,7 +418,8 @@ impl<C: Controller> FlightLoop<C> {
                 let state = ControlState {
                     pose: e.pose,
                     twist: e.twist,
-                    reference: self.reference.pose(),
+                    reference: self.reference.pose_at(now_s),
+                    motion: self.reference.motion(now_s),
                     disturbance: self.disturbance(),
                 };
                 let t0 = clock.now_s();
@@ -652,8 +652,17 @@ impl<C: Controller> FlightLoop<C> {
             }
             Input::Reference { request, .. } => {
                 let before = self.reference.pose();
-                match self.reference.request(&request) {
-                    Ok(()) if self.reference.pose() != before => {
+                let was = self.reference.trajectory_state();
+                let result = self.reference.request(now_s, &request);
+                if was == TrajectoryState::Running
+                    && self.reference.trajectory_state() == TrajectoryState::Stopped
+                {
+                    self.report_trajectory_stop(now_s, TrajectoryStop::GroundStation, out);
+                }
+                match result {
+                    // A moving stream changes the pose with every message: it is not logged
+                    // message by message.
+                    Ok(()) if self.reference.pose() != before && !request.moves() => {
                         let p = self.reference.pose().pos;
                         out.log(Record::Event(EventRecord {
                             t_s: now_s,
@@ -792,7 +801,7 @@ impl<C: Controller> FlightLoop<C> {
                     );
                 }
                 let z = height_m.unwrap_or(self.guidance.takeoff_height_m());
-                let mut p = self.reference.pose().pos;
+                let mut p = self.reference.pose_at(now_s).pos;
                 p.z = z;
                 if !self.reference.allows([p.x, p.y, p.z]) {
                     out.status_fmt(
@@ -801,7 +810,7 @@ impl<C: Controller> FlightLoop<C> {
                     );
                     return AckResult::Denied;
                 }
-                self.reference.set_height(z);
+                self.set_height(now_s, z, out);
                 self.guidance.takeoff();
                 out.status_fmt(Severity::Info, format_args!("takeoff to {z:.2} m"));
                 AckResult::Accepted
@@ -814,7 +823,7 @@ impl<C: Controller> FlightLoop<C> {
                         "land refused: not armed",
                     );
                 }
-                self.guidance.land(now_s, self.reference.pose().pos.z);
+                self.guidance.land(now_s, self.reference.pose_at(now_s).pos.z);
                 out.status(Severity::Info, "landing");
                 AckResult::Accepted
             }
@@ -826,16 +835,28 @@ impl<C: Controller> FlightLoop<C> {
                         "reposition refused: not armed",
                     );
                 }
-                let now = self.reference.pose().pos;
+                let now = self.reference.pose_at(now_s).pos;
                 let target = [
                     p[0].unwrap_or(now.x),
                     p[1].unwrap_or(now.y),
                     p[2].unwrap_or(now.z),
                 ];
-                match self
-                    .reference
-                    .request(&ReferenceRequest::Position { p: target, yaw })
+                let was = self.reference.trajectory_state();
+                let result = self.reference.request(
+                    now_s,
+                    &ReferenceRequest::Position {
+                        p: target,
+                        yaw,
+                        velocity: None,
+                        accel: None,
+                    },
+                );
+                if was == TrajectoryState::Running
+                    && self.reference.trajectory_state() == TrajectoryState::Stopped
                 {
+                    self.report_trajectory_stop(now_s, TrajectoryStop::GroundStation, out);
+                }
+                match result {
                     Ok(()) => {
                         self.guidance.position();
                         out.log(Record::Event(EventRecord {
@@ -941,7 +962,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.observer_last_tc = None;
                 self.observer_fault_reported = false;
                 self.last_solver_ok = true;
-                self.reference.on_arm();
+                self.reference.on_arm(now_s);
                 self.guidance.on_arm(ground);
                 self.armed_at_s = Some(now_s);
                 self.ll_confirmed = self.ll_armed == Some(true);
@@ -953,6 +974,9 @@ impl<C: Controller> FlightLoop<C> {
             }
             (Mode::Nominal, Mode::Fallback(_)) => {
                 self.fallback.reset();
+                if self.reference.stop_trajectory(now_s) {
+                    self.report_trajectory_stop(now_s, TrajectoryStop::Fallback, out);
+                }
             }
             (_, Mode::Disarmed) => {
                 self.armed_at_s = None;
@@ -1040,6 +1064,73 @@ impl<C: Controller> FlightLoop<C> {
             .filter(|(g, v)| g.is_finite() && finite6(v))
     }
 
+    /// Moves the reference to height `z` (m) for a take-off or landing, ending a trajectory.
+    fn set_height(&mut self, now_s: f64, z: f64, out: &mut Outputs) {
+        let was = self.reference.trajectory_state();
+        self.reference.set_height(now_s, z);
+        if was == TrajectoryState::Running
+            && self.reference.trajectory_state() == TrajectoryState::Stopped
+        {
+            self.report_trajectory_stop(now_s, TrajectoryStop::TakeoffOrLanding, out);
+        }
+    }
+
+    /// Reports a trajectory that ended early.
+    fn report_trajectory_stop(&mut self, now_s: f64, reason: TrajectoryStop, out: &mut Outputs) {
+        out.status_fmt(
+            Severity::Warning,
+            format_args!("trajectory stopped by {}", reason.text()),
+        );
+        out.log(Record::Event(EventRecord {
+            t_s: now_s,
+            kind: EventKind::TrajectoryStopped { reason },
+        }));
+    }
+
+    /// Reports what the reference's update changed.
+    fn report_reference(&mut self, now_s: f64, ev: ReferenceEvent, out: &mut Outputs) {
+        let kind = match ev {
+            ReferenceEvent::ScheduleStep => {
+                let p = self.reference.pose().pos;
+                EventKind::ReferenceSet {
+                    position_m: [p.x, p.y, p.z],
+                }
+            }
+            ReferenceEvent::TrajectoryStarted => {
+                let (n, d) = self
+                    .reference
+                    .trajectory()
+                    .map_or((0, 0.0), |t| (t.len() as u32, t.duration_s()));
+                out.status_fmt(
+                    Severity::Info,
+                    format_args!("trajectory started: {n} waypoints, {d:.1} s"),
+                );
+                EventKind::TrajectoryStarted {
+                    waypoints: n,
+                    duration_s: d,
+                }
+            }
+            ReferenceEvent::TrajectoryDone => {
+                out.status(Severity::Info, "trajectory done");
+                EventKind::TrajectoryDone
+            }
+            ReferenceEvent::TrajectorySkipped => {
+                out.status(
+                    Severity::Warning,
+                    "trajectory not started: the fallback is flying",
+                );
+                EventKind::TrajectoryStopped {
+                    reason: TrajectoryStop::NotStarted,
+                }
+            }
+            ReferenceEvent::StreamStopped => {
+                out.status(Severity::Warning, "reference stream stopped: holding");
+                EventKind::ReferenceStreamStopped
+            }
+        };
+        out.log(Record::Event(EventRecord { t_s: now_s, kind }));
+    }
+
     /// The fallback flies every step. With a usable estimate it regulates to the reference
     /// (after a mocap loss too, from the first fresh pose on, while the failsafe waits to
     /// return to the NMPC). Right after a mocap loss it regulates on the dead-reckoned pose
@@ -1055,7 +1146,7 @@ impl<C: Controller> FlightLoop<C> {
         nominal: Option<(SolveInfo, f64)>,
         out: &mut Outputs,
     ) {
-        let reference = self.reference.pose();
+        let reference = self.reference.pose_at(now_s);
         let known = match estimate {
             Some(e) => Some((e.pose, e.twist)),
             None if cause == Cause::MocapLost => self.dead_reckoned(now_s),
@@ -1067,6 +1158,7 @@ impl<C: Controller> FlightLoop<C> {
                     pose,
                     twist,
                     reference,
+                    motion: Motion::Still,
                     disturbance: self.disturbance(),
                 },
                 false,
@@ -1089,6 +1181,7 @@ impl<C: Controller> FlightLoop<C> {
                         pose,
                         twist: Vector6::new(0.0, 0.0, 0.0, omega.x, omega.y, omega.z),
                         reference: Se3::new(reference.rot, reference.pos),
+                        motion: Motion::Still,
                         disturbance: self.disturbance(),
                     },
                     true,
@@ -1160,7 +1253,7 @@ impl<C: Controller> FlightLoop<C> {
         sp: &Setpoint,
         solve: Option<SolveRecord>,
     ) -> PeriodRecord {
-        let r = self.reference.pose();
+        let r = self.reference.pose_at(now_s);
         PeriodRecord {
             t_s: now_s,
             mode: ModeCode::from(mode),

@@ -395,15 +395,34 @@ impl Codec {
                         return Decoded::Unexpected;
                     }
                     let p = ned_to_world(&Vector3::new(s.x.into(), s.y.into(), s.z.into()));
-                    let yaw = (!s
-                        .type_mask
-                        .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE))
-                    .then_some(-f64::from(s.yaw));
+                    let m = s.type_mask;
+                    let yaw = (!m.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE))
+                        .then_some(-f64::from(s.yaw));
+                    // Velocity and acceleration feed-forward when all three components are
+                    // meant; an acceleration that is a force (FORCE_SET) is not one.
+                    let vel_ignored = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE;
+                    let acc_ignored = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET;
+                    let velocity = (!m.intersects(vel_ignored)).then(|| {
+                        let v = ned_to_world(&Vector3::new(s.vx.into(), s.vy.into(), s.vz.into()));
+                        [v.x, v.y, v.z]
+                    });
+                    let accel = (!m.intersects(acc_ignored)).then(|| {
+                        let a =
+                            ned_to_world(&Vector3::new(s.afx.into(), s.afy.into(), s.afz.into()));
+                        [a.x, a.y, a.z]
+                    });
                     Decoded::Input(Input::Reference {
                         from: peer,
                         request: ReferenceRequest::Position {
                             p: [p.x, p.y, p.z],
                             yaw,
+                            velocity,
+                            accel,
                         },
                     })
                 }
@@ -416,10 +435,24 @@ impl Codec {
                     {
                         return Decoded::Unexpected;
                     }
+                    // Body rates (FRD) as feed-forward when all three are meant.
+                    let rates_ignored =
+                        AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE;
+                    let omega = (!s.type_mask.intersects(rates_ignored)).then(|| {
+                        let w = frd_to_body(&Vector3::new(
+                            s.body_roll_rate.into(),
+                            s.body_pitch_rate.into(),
+                            s.body_yaw_rate.into(),
+                        ));
+                        [w.x, w.y, w.z]
+                    });
                     Decoded::Input(Input::Reference {
                         from: peer,
                         request: ReferenceRequest::Attitude {
                             q: quat_from_ned_frd(f64x4(s.q)),
+                            omega,
                         },
                     })
                 }
@@ -920,14 +953,113 @@ mod tests {
         });
         match c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &sp) {
             Decoded::Input(Input::Reference {
-                request: ReferenceRequest::Position { p, yaw },
+                request:
+                    ReferenceRequest::Position {
+                        p,
+                        yaw,
+                        velocity,
+                        accel,
+                    },
                 ..
             }) => {
                 assert!((p[0] - 0.5).abs() < 1e-7 && (p[1] + 1.0).abs() < 1e-7);
                 assert!((p[2] - 0.8).abs() < 1e-7);
                 assert!((yaw.unwrap() + 0.25).abs() < 1e-7);
+                // Nothing ignored: zero velocity and acceleration are meant.
+                assert_eq!(velocity.map(|v| v.map(f64::abs)), Some([0.0; 3]));
+                assert_eq!(accel.map(|a| a.map(f64::abs)), Some([0.0; 3]));
             }
             other => panic!("{other:?}"),
+        }
+        // Feed-forward in NED becomes world (z up); a force is not an acceleration, and an
+        // ignored velocity component drops the velocity.
+        let ff = |mask: PositionTargetTypemask| {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                z: -0.8,
+                vx: 0.3,
+                vy: -0.2,
+                vz: 0.1,
+                afx: 1.0,
+                afy: 0.5,
+                afz: -0.25,
+                target_system: 1,
+                target_component: 191,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                type_mask: mask,
+                ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+            })
+        };
+        let yaw_rate = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+        for (mask, want_v, want_a) in [
+            (yaw_rate, Some([0.3, 0.2, -0.1]), Some([1.0, -0.5, 0.25])),
+            (
+                yaw_rate | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET,
+                Some([0.3, 0.2, -0.1]),
+                None,
+            ),
+            (
+                yaw_rate | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+                None,
+                Some([1.0, -0.5, 0.25]),
+            ),
+        ] {
+            match c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &ff(mask)) {
+                Decoded::Input(Input::Reference {
+                    request:
+                        ReferenceRequest::Position {
+                            velocity, accel, ..
+                        },
+                    ..
+                }) => {
+                    let close = |a: Option<[f64; 3]>, b: Option<[f64; 3]>| match (a, b) {
+                        (Some(a), Some(b)) => (0..3).all(|i| (a[i] - b[i]).abs() < 1e-6),
+                        (None, None) => true,
+                        _ => false,
+                    };
+                    assert!(close(velocity, want_v), "{mask:?}: {velocity:?}");
+                    assert!(close(accel, want_a), "{mask:?}: {accel:?}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        // Body rates in FRD become body FLU; ignored rates are no feed-forward.
+        let att = |mask: AttitudeTargetTypemask| {
+            MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                q: [1.0, 0.0, 0.0, 0.0],
+                body_roll_rate: 0.1,
+                body_pitch_rate: 0.2,
+                body_yaw_rate: 0.3,
+                target_system: 1,
+                target_component: 191,
+                type_mask: mask,
+                ..SET_ATTITUDE_TARGET_DATA::default()
+            })
+        };
+        let thrust = AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE;
+        for (mask, want) in [
+            (thrust, Some([0.1, -0.2, -0.3])),
+            (
+                thrust | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+                None,
+            ),
+        ] {
+            match c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &att(mask)) {
+                Decoded::Input(Input::Reference {
+                    request: ReferenceRequest::Attitude { q, omega },
+                    ..
+                }) => {
+                    let q0 = quat_from_ned_frd([1.0, 0.0, 0.0, 0.0]);
+                    assert!((0..4).all(|i| (q[i] - q0[i]).abs() < 1e-9), "{q:?}");
+                    match (omega, want) {
+                        (Some(w), Some(e)) => {
+                            assert!((0..3).all(|i| (w[i] - e[i]).abs() < 1e-6), "{w:?}")
+                        }
+                        (None, None) => {}
+                        other => panic!("{other:?}"),
+                    }
+                }
+                other => panic!("{other:?}"),
+            }
         }
         let ack = c.encode_gcs(&GcsMsg::Ack {
             to: Peer {
