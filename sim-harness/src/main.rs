@@ -192,10 +192,54 @@ fn print_summary(s: &fahex_sim::sim::Summary) {
         "rotor saturation {:.2} s, failsafe events {}, setpoints accepted {} rejected {}, mocap dropouts {}",
         s.saturation_time_s, s.failsafe_events, s.setpoints_accepted, s.setpoints_rejected, s.mocap_dropouts
     );
+    if let Some(t) = &s.tracking {
+        print!("{}", tracking_text(t));
+    }
     for (name, l) in &s.links {
         println!(
             "link {name}: in {} frames, out {} frames, garbage {} B, crc errors {}, unknown {}, parse errors {}, sequence gaps {}, send drops {}",
             l.frames_in, l.frames_out, l.garbage_bytes, l.crc_errors, l.unknown_messages, l.parse_errors, l.sequence_gaps, l.tx_dropped
         );
     }
+}
+
+/// The tracking block of the text summary.
+fn tracking_text(t: &fahex_sim::metrics::TrackingMetrics) -> String {
+    let v3 = |a: [f64; 3], d: usize| format!("[{:.d$} {:.d$} {:.d$}]", a[0], a[1], a[2]);
+    let mut s = format!(
+        "trajectory ({} waypoints, {}): ",
+        t.waypoints,
+        if t.streamed {
+            "streamed"
+        } else {
+            "flown by the firmware"
+        }
+    );
+    let Some(ack) = t.arm_ack_s else {
+        s.push_str("never armed (no arm acknowledgement), not scored\n");
+        return s;
+    };
+    s.push_str(&format!(
+        "arm ack {ack:.3} s, span {:.2}..{:.2} s, {} samples, armed {:.0} %\n",
+        t.start_s,
+        t.end_s,
+        t.samples,
+        100.0 * t.armed_fraction
+    ));
+    s.push_str(&format!(
+        "  position rms {:.4} m (x y z {} m), worst {:.4} m; lag {:.3} s, rms at lag {:.4} m\n",
+        t.position_rms_m,
+        v3(t.position_rms_xyz_m, 4),
+        t.position_worst_m,
+        t.lag_s,
+        t.position_rms_at_lag_m
+    ));
+    s.push_str(&format!(
+        "  attitude rms {:.4} rad (roll pitch yaw {} rad), worst {:.4} rad ({} rad)\n",
+        t.attitude_rms_rad,
+        v3(t.attitude_rms_rpy_rad, 4),
+        t.attitude_worst_rad,
+        v3(t.attitude_worst_rpy_rad, 4)
+    ));
+    s
 }

@@ -1,5 +1,6 @@
 //! PNG plots of a run, drawn from its state log: pose, twist, rotor thrusts and the command
-//! stream (the low-level setpoints), each against the simulated time.
+//! stream (the low-level setpoints), each against the simulated time; with a trajectory, its
+//! tracking over the trajectory's span (`tracking.png`, `tracking_3d.png`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Once;
@@ -248,6 +249,209 @@ pub fn write_all(csv: &str, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     for (file, title, panels) in figs.iter() {
         let path = dir.join(file);
         figure(&table, &path, title, panels).map_err(|e| PlotError {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        out.push(path);
+    }
+    Ok(out)
+}
+
+/// The rows of `table` with `t_s` in `[t0, t1]`: time, flown and reference columns.
+fn span_columns<'a>(
+    table: &'a Table,
+    t0: f64,
+    t1: f64,
+    names: &[&str],
+) -> Result<Vec<Vec<f64>>, Box<dyn std::error::Error>> {
+    let t = table.column("t_s").ok_or("log without t_s")?;
+    let keep: Vec<usize> = (0..t.len()).filter(|&i| t[i] >= t0 && t[i] <= t1).collect();
+    let mut out = vec![keep.iter().map(|&i| t[i]).collect::<Vec<f64>>()];
+    for n in names {
+        let c = table.column(n).ok_or_else(|| format!("log without {n}"))?;
+        out.push(keep.iter().map(|&i| c[i]).collect());
+    }
+    Ok(out)
+}
+
+fn finite_pairs(a: &[f64], b: &[f64]) -> Vec<(f64, f64)> {
+    a.iter()
+        .zip(b)
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .map(|(x, y)| (*x, *y))
+        .collect()
+}
+
+const FLOWN: [&str; 6] = ["x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad"];
+const REFERENCE: [&str; 6] = [
+    "ref_x_m",
+    "ref_y_m",
+    "ref_z_m",
+    "ref_roll_rad",
+    "ref_pitch_rad",
+    "ref_yaw_rad",
+];
+
+/// Six panels (x, y, z, roll, pitch, yaw) over `[t0, t1]`, reference dashed, flown solid.
+fn tracking_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
+    fonts();
+    let names: Vec<&str> = FLOWN.iter().chain(REFERENCE.iter()).copied().collect();
+    let cols = span_columns(table, t0, t1, &names)?;
+    let t = &cols[0];
+    let root = BitMapBackend::new(path, (1400, 1100)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        "Trajectory tracking (world z-up): reference dashed, flown solid",
+        (FONT, 26),
+    )?;
+    let areas = root.split_evenly((3, 2));
+    let titles = ["x", "y", "z", "roll", "pitch", "yaw"];
+    for k in 0..6 {
+        // Positions in the left column, angles in the right.
+        let area = &areas[(k % 3) * 2 + k / 3];
+        let (flown, reference) = (&cols[1 + k], &cols[7 + k]);
+        let (y0, y1) = range(flown.iter().chain(reference.iter()).copied());
+        let unit = if k < 3 { "m" } else { "rad" };
+        let (a, b) = range(t.iter().copied());
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{} [{unit}]", titles[k]), (FONT, 20))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(64)
+            .build_cartesian_2d(a..b, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(unit)
+            .label_style((FONT, 14))
+            .draw()?;
+        let color = COLORS[k % 3];
+        chart
+            .draw_series(DashedLineSeries::new(
+                finite_pairs(t, reference),
+                8,
+                5,
+                BLACK.stroke_width(2),
+            ))?
+            .label("reference")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        chart
+            .draw_series(LineSeries::new(
+                finite_pairs(t, flown),
+                color.stroke_width(2),
+            ))?
+            .label("flown")
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// The reference and flown paths over `[t0, t1]` in a 3-D view.
+fn tracking_3d_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
+    fonts();
+    let cols = span_columns(
+        table,
+        t0,
+        t1,
+        &["x_m", "y_m", "z_m", "ref_x_m", "ref_y_m", "ref_z_m"],
+    )?;
+    let pts = |o: usize| -> Vec<(f64, f64, f64)> {
+        (0..cols[0].len())
+            .map(|i| (cols[o][i], cols[o + 1][i], cols[o + 2][i]))
+            .filter(|p| p.0.is_finite() && p.1.is_finite() && p.2.is_finite())
+            .collect()
+    };
+    let (flown, reference) = (pts(1), pts(4));
+    let all = || flown.iter().chain(reference.iter());
+    // Equal scales on x and y (the horizontal plane), z on its own.
+    let (x0, x1) = range(all().map(|p| p.0));
+    let (y0, y1) = range(all().map(|p| p.1));
+    let half = 0.5 * (x1 - x0).max(y1 - y0);
+    let (xc, yc) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let (z0, z1) = range(all().map(|p| p.2));
+    let (z0, z1) = if z1 - z0 < 0.2 {
+        let zc = 0.5 * (z0 + z1);
+        (zc - 0.1, zc + 0.1)
+    } else {
+        (z0, z1)
+    };
+    let root = BitMapBackend::new(path, (1200, 1000)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "Trajectory (world z-up, m): reference black, flown blue",
+            (FONT, 24),
+        )
+        .margin(20)
+        .build_cartesian_3d(xc - half..xc + half, z0..z1, yc - half..yc + half)?;
+    chart.with_projection(|mut p| {
+        p.pitch = 0.5;
+        p.yaw = 0.6;
+        p.scale = 0.85;
+        p.into_matrix()
+    });
+    chart
+        .configure_axes()
+        .label_style((FONT, 14))
+        .max_light_lines(3)
+        .draw()?;
+    // Plotters' 3-D axes are (x, y up, z): the world (x, y, z) goes in as (x, z, y).
+    chart
+        .draw_series(LineSeries::new(
+            reference.iter().map(|p| (p.0, p.2, p.1)),
+            BLACK.stroke_width(2),
+        ))?
+        .label("reference")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    let blue = COLORS[0];
+    chart
+        .draw_series(LineSeries::new(
+            flown.iter().map(|p| (p.0, p.2, p.1)),
+            blue.stroke_width(2),
+        ))?
+        .label("flown")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT, 16))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// Writes `tracking.png` and `tracking_3d.png` into `dir` from the state log `csv` over the
+/// trajectory's span `[start_s, end_s]` (flight time); returns the paths written.
+pub fn write_tracking(
+    csv: &str,
+    dir: &Path,
+    start_s: f64,
+    end_s: f64,
+) -> Result<Vec<PathBuf>, PlotError> {
+    let table = Table::parse(csv).ok_or_else(|| PlotError {
+        path: dir.display().to_string(),
+        message: "empty state log".into(),
+    })?;
+    let mut out = Vec::new();
+    type Draw = fn(&Table, &Path, f64, f64) -> Res;
+    let figs: [(&str, Draw); 2] = [
+        ("tracking.png", tracking_figure),
+        ("tracking_3d.png", tracking_3d_figure),
+    ];
+    for (file, draw) in figs {
+        let path = dir.join(file);
+        draw(&table, &path, start_s, end_s).map_err(|e| PlotError {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;

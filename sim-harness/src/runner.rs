@@ -32,7 +32,8 @@ pub struct RunOptions {
     pub as_fast_as_possible: bool,
     /// Where to write `state.csv`, `events.jsonl` and `summary.json`.
     pub out_dir: Option<PathBuf>,
-    /// Also draw `pose.png`, `twist.png`, `thrusts.png` and `commands.png` there.
+    /// Also draw `pose.png`, `twist.png`, `thrusts.png` and `commands.png` there (with a
+    /// trajectory also `tracking.png` and `tracking_3d.png`).
     pub plots: bool,
     /// Set from another thread to end the run early (the summary is still produced).
     pub stop: Option<Arc<AtomicBool>>,
@@ -248,10 +249,14 @@ pub fn run(
         sm.flush().map_err(werr)?;
         if opts.plots {
             let csv = std::fs::read_to_string(dir.join("state.csv")).map_err(werr)?;
-            crate::plots::write_all(&csv, dir).map_err(|e| RunError::Output {
+            let perr = |e: crate::plots::PlotError| RunError::Output {
                 path: e.path.clone(),
                 source: std::io::Error::other(e.message),
-            })?;
+            };
+            crate::plots::write_all(&csv, dir).map_err(perr)?;
+            if let Some(tr) = summary.tracking.as_ref().filter(|t| t.samples > 0) {
+                crate::plots::write_tracking(&csv, dir, tr.start_s, tr.end_s).map_err(perr)?;
+            }
         }
     }
     Ok(summary)

@@ -209,20 +209,32 @@ impl Default for Scenario {
 impl Scenario {
     /// Parses TOML text; `origin` names the source in error messages, which are one line and
     /// name the key where one can be named.
+    ///
+    /// A relative `operator.trajectory_file` is taken from the working directory here; see
+    /// [`Scenario::load`].
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, InputError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| {
-            table_error(text, origin).unwrap_or_else(|| toml_error(text, origin, &e))
-        })?;
+        let s = Self::parse(text, origin)?;
         s.validate(origin)?;
         Ok(s)
     }
 
-    /// Reads a scenario file.
+    fn parse(text: &str, origin: &str) -> Result<Self, InputError> {
+        toml::from_str(text)
+            .map_err(|e| table_error(text, origin).unwrap_or_else(|| toml_error(text, origin, &e)))
+    }
+
+    /// Reads a scenario file. A relative `operator.trajectory_file` is relative to the
+    /// scenario file's folder (the loaded scenario holds it joined to that folder).
     pub fn load(path: &Path) -> Result<Self, InputError> {
         let origin = path.display().to_string();
         let text = std::fs::read_to_string(path)
             .map_err(|e| InputError::whole(&origin, format!("cannot read: {e}")))?;
-        Self::from_toml(&text, &origin)
+        let mut s = Self::parse(&text, &origin)?;
+        if let Some(dir) = path.parent() {
+            s.operator.resolve_paths(dir);
+        }
+        s.validate(&origin)?;
+        Ok(s)
     }
 
     /// The airframe of the `[vehicle]` and `[structure]` tables.
@@ -351,6 +363,7 @@ impl Scenario {
                 return bad(format!("operator.reference[{i}]"), "must be finite");
             }
         }
+        self.operator.build_trajectory(origin)?;
         self.airframe(origin).map(|_| ())
     }
 
@@ -443,14 +456,16 @@ impl Disturbances {
 
 #[cfg(test)]
 mod tests {
-    /// Every scenario shipped in `scenarios/` loads and validates, and builds a simulation.
+    /// Every scenario shipped in `scenarios/` loads and validates, and builds a simulation
+    /// (the trajectory files beside them, `*-trajectory.toml`, are not scenarios).
     #[test]
     fn the_shipped_scenarios_load() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
         let mut n = 0;
         for entry in std::fs::read_dir(&dir).unwrap() {
             let path = entry.unwrap().path();
-            if path.extension().is_some_and(|e| e == "toml") {
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            if name.ends_with(".toml") && !name.ends_with("-trajectory.toml") {
                 let sc = Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"));
                 crate::sim::Sim::new(sc).unwrap();
                 n += 1;
@@ -708,6 +723,91 @@ mod tests {
 #[cfg(test)]
 mod shipped {
     use super::*;
+
+    /// The figure-eight trajectory file is its header's formula, waypoint by waypoint, and the
+    /// scenario finds it beside itself.
+    #[test]
+    fn the_figure8_trajectory_is_its_formula() {
+        use std::f64::consts::PI;
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        let wps =
+            fahex_core::config::load_trajectory(&dir.join("figure8-trajectory.toml")).unwrap();
+        assert_eq!(wps.len(), 241);
+        for (k, w) in wps.iter().enumerate() {
+            let tau = k as f64 * 0.1;
+            let want = [
+                8.0 + tau,
+                0.5 * (2.0 * PI * tau / 10.0).sin(),
+                0.15 * (4.0 * PI * tau / 10.0).sin(),
+                0.8,
+                0.0,
+                0.2 * (2.0 * PI * tau / 4.0).sin(),
+                0.0,
+            ];
+            let got = [
+                w.t_s,
+                w.position_m[0],
+                w.position_m[1],
+                w.position_m[2],
+                w.rpy_rad[0],
+                w.rpy_rad[1],
+                w.rpy_rad[2],
+            ];
+            for (g, e) in got.iter().zip(want) {
+                assert!((g - e).abs() < 1e-9, "waypoint {k}: {got:?} vs {want:?}");
+            }
+        }
+        let sc = Scenario::load(&dir.join("figure8.toml")).unwrap();
+        assert_eq!(sc.duration_s, 36.0);
+        assert_eq!(sc.operator.reference_hz, 20.0);
+        assert!(sc.operator.trajectory_stream);
+        assert_eq!(
+            sc.operator.trajectory_file.as_deref(),
+            Some(dir.join("figure8-trajectory.toml").as_path())
+        );
+        let tr = sc.operator.build_trajectory("x").unwrap().unwrap();
+        assert_eq!((tr.start_s(), tr.end_s(), tr.len()), (8.0, 32.0, 241));
+    }
+
+    #[test]
+    fn inline_trajectories_parse_and_bad_ones_name_the_field() {
+        let wp = "[[operator.trajectory]]\nt_s = 1.0\nposition_m = [0.0, 0.0, 0.8]\n\
+                  [[operator.trajectory]]\nt_s = 3.0\nposition_m = [1.0, 0.0, 0.8]\n\
+                  rpy_rad = [0.0, 0.1, 0.0]\n";
+        let s = Scenario::from_toml(wp, "sc.toml").unwrap();
+        assert_eq!(s.operator.trajectory.len(), 2);
+        assert!(s.operator.trajectory_stream);
+        let tr = s.operator.build_trajectory("x").unwrap().unwrap();
+        assert_eq!(tr.sample(3.0).pose.pos, Vector3::new(1.0, 0.0, 0.8));
+        // Round trip through TOML.
+        let text = toml::to_string_pretty(&s).unwrap();
+        assert_eq!(Scenario::from_toml(&text, "x").unwrap(), s);
+        let field = |text: &str| {
+            let e = Scenario::from_toml(text, "sc.toml").unwrap_err();
+            assert!(!e.to_string().contains('\n'), "{e}");
+            (e.field.unwrap_or_default(), e.reason)
+        };
+        let (f, r) = field(&format!("[operator]\ntrajectory_file = \"t.toml\"\n{wp}"));
+        assert_eq!(f, "operator.trajectory_file");
+        assert!(r.contains("not both"), "{r}");
+        let (f, r) = field(&wp.replace("t_s = 3.0", "t_s = 0.5"));
+        assert_eq!(
+            (f.as_str(), r.contains("after the previous")),
+            ("operator.trajectory[1].t_s", true),
+            "{r}"
+        );
+        let (f, _) = field(&wp.replace("[1.0, 0.0, 0.8]", "[1.0, nan, 0.8]"));
+        assert_eq!(f, "operator.trajectory[1].position_m");
+        let (f, r) = field(&wp.replace("[0.0, 0.1, 0.0]", "[0.0, 0.0, 3.1]"));
+        assert_eq!(f, "operator.trajectory");
+        assert!(r.contains("attitudes differ"), "{r}");
+        let (f, r) = field(&wp.replace("[1.0, 0.0, 0.8]", "[1.0, 0.0, 1e6]"));
+        assert_eq!(f, "operator.trajectory");
+        assert!(r.contains("waypoint 1"), "{r}");
+        let (f, r) = field("[operator]\ntrajectory_file = \"/nonexistent/t.toml\"\n");
+        assert_eq!(f, "operator.trajectory_file");
+        assert!(r.contains("cannot read"), "{r}");
+    }
 
     #[test]
     fn shipped_scenarios_parse_and_the_seed_file_is_the_default() {

@@ -14,7 +14,7 @@ use serde::Serialize;
 use crate::geom::{from_rpy, rpy};
 use crate::lowlevel::LowLevel;
 use crate::mavio::{LinkStats, Msg};
-use crate::metrics::{self, FlightMetrics, Sample};
+use crate::metrics::{self, FlightMetrics, Sample, TrackingMetrics};
 use crate::mocap::{Mocap, MocapSample};
 use crate::operator::Operator;
 use crate::plant::{ContactEvent, ExternalLoads, Plant, RigidState};
@@ -45,6 +45,9 @@ pub struct Event {
 pub struct Summary {
     pub sim_time_s: f64,
     pub metrics: FlightMetrics,
+    /// How the scenario's trajectory was tracked (only with a trajectory).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<TrackingMetrics>,
     /// Time with at least one rotor command clipped to `[0, f_max]` while armed, s.
     pub saturation_time_s: f64,
     pub failsafe_events: usize,
@@ -110,7 +113,8 @@ impl Sim {
         let plant = Plant::new(af.clone(), scenario.plant, state);
         let lowlevel = LowLevel::new(scenario.lowlevel, af, scenario.seed.wrapping_add(1));
         let mocap = Mocap::new(scenario.mocap.clone(), scenario.seed.wrapping_add(2));
-        let operator = Operator::new(scenario.operator.clone());
+        let trajectory = scenario.operator.build_trajectory("scenario")?;
+        let operator = Operator::with_trajectory(scenario.operator.clone(), trajectory);
         let disturbances = Disturbances::new(&scenario);
         let dt_us = (scenario.plant.dt_s * 1e6).round() as u64;
         let sample_us = ((1e6 / scenario.log_hz.max(1.0)).round() as u64).max(dt_us);
@@ -332,10 +336,10 @@ impl Sim {
         let c = self.lowlevel.output();
         let sp = self.lowlevel.setpoint();
         let t = self.now_us as f64 * 1e-6;
-        let (rp, re) = match self.operator.reference_at(t) {
-            Some(r) => (r.position_m, r.rpy_rad),
-            None => ([f64::NAN; 3], [f64::NAN; 3]),
-        };
+        let (rp, re) = self
+            .operator
+            .reference_pose_at(self.now_us)
+            .unwrap_or(([f64::NAN; 3], [f64::NAN; 3]));
         let mut row = format!(
             "{t:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
             s.p.x, s.p.y, s.p.z, e.x, e.y, e.z, v.x, v.y, v.z, s.w.x, s.w.y, s.w.z
@@ -374,11 +378,20 @@ impl Sim {
             start,
             self.now_s(),
         );
+        let tracking = self.operator.trajectory().map(|tr| {
+            metrics::tracking(
+                &self.samples,
+                tr,
+                self.operator.arm_ack_us().map(|t| t as f64 * 1e-6),
+                self.scenario.operator.trajectory_stream,
+            )
+        });
         let s = self.plant.state();
         let e = rpy(&s.r);
         Summary {
             sim_time_s: self.now_s(),
             metrics: m,
+            tracking,
             saturation_time_s: self.saturation_us as f64 * 1e-6,
             failsafe_events: self
                 .events

@@ -107,6 +107,9 @@ pub fn render(o: &FlightOutcome) -> String {
         if s.armed_at_end { "yes" } else { "no" },
         s.touchdowns
     );
+    if let Some(t) = &s.tracking {
+        tracking_lines(&mut r, t);
+    }
     let fs = failsafe_lines(o);
     let _ = writeln!(
         r,
@@ -223,6 +226,14 @@ pub fn render(o: &FlightOutcome) -> String {
             "the firmware's body force and rate setpoints",
         ),
         (
+            "tracking.png",
+            "trajectory: x, y, z, roll, pitch, yaw against the reference",
+        ),
+        (
+            "tracking_3d.png",
+            "trajectory: reference and flown path in 3-D",
+        ),
+        (
             crate::flight::FIRMWARE_LOG,
             "the firmware's flight log (fahex_firmware::flightlog records)",
         ),
@@ -234,6 +245,50 @@ pub fn render(o: &FlightOutcome) -> String {
         }
     }
     r
+}
+
+/// The trajectory-tracking block of the report.
+fn tracking_lines(r: &mut String, t: &crate::summary::TrackingMetrics) {
+    let v3 = |a: [f64; 3]| format!("[{:.4} {:.4} {:.4}]", a[0], a[1], a[2]);
+    let how = if t.streamed {
+        "streamed by the operator"
+    } else {
+        "flown from the firmware's configuration"
+    };
+    let Some(ack) = t.arm_ack_s else {
+        let _ = writeln!(
+            r,
+            "trajectory  {} waypoints, {how}: never armed (no arm acknowledgement), not scored",
+            t.waypoints
+        );
+        return;
+    };
+    let _ = writeln!(
+        r,
+        "trajectory  {} waypoints, {how}; arm ack at {ack:.3} s, span {:.2}..{:.2} s, {} samples, armed {:.0} %",
+        t.waypoints,
+        t.start_s,
+        t.end_s,
+        t.samples,
+        100.0 * t.armed_fraction
+    );
+    let _ = writeln!(
+        r,
+        "            position rms {:.4} m (x y z {} m), worst {:.4} m; lag {:.3} s, rms at that lag {:.4} m",
+        t.position_rms_m,
+        v3(t.position_rms_xyz_m),
+        t.position_worst_m,
+        t.lag_s,
+        t.position_rms_at_lag_m
+    );
+    let _ = writeln!(
+        r,
+        "            attitude rms {:.4} rad (roll pitch yaw {} rad), worst {:.4} rad ({} rad)",
+        t.attitude_rms_rad,
+        v3(t.attitude_rms_rpy_rad),
+        t.attitude_worst_rad,
+        v3(t.attitude_worst_rpy_rad)
+    );
 }
 
 /// The machine-readable report.

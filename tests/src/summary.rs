@@ -56,6 +56,52 @@ pub struct FlightMetrics {
     pub armed_time_s: f64,
 }
 
+/// How the scenario's trajectory was tracked (the harness's `tracking` object): over the
+/// trajectory's span on the clock of the arm acknowledgement. Numbers the harness could not
+/// compute (never armed, no samples) read as NaN.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackingMetrics {
+    /// The operator streamed the trajectory (false: the firmware flew its own).
+    pub streamed: bool,
+    pub waypoints: usize,
+    /// Flight time of the arm acknowledgement, s.
+    pub arm_ack_s: Option<f64>,
+    /// The span in flight time, s.
+    #[serde(deserialize_with = "num")]
+    pub start_s: f64,
+    #[serde(deserialize_with = "num")]
+    pub end_s: f64,
+    pub samples: usize,
+    #[serde(deserialize_with = "num")]
+    pub armed_fraction: f64,
+    #[serde(deserialize_with = "num")]
+    pub position_rms_m: f64,
+    #[serde(deserialize_with = "num")]
+    pub position_worst_m: f64,
+    #[serde(deserialize_with = "num3")]
+    pub position_rms_xyz_m: [f64; 3],
+    /// Roll, pitch, yaw of `R_refᵀ R`, rad.
+    #[serde(deserialize_with = "num3")]
+    pub attitude_rms_rpy_rad: [f64; 3],
+    #[serde(deserialize_with = "num3")]
+    pub attitude_worst_rpy_rad: [f64; 3],
+    /// Geodesic attitude error, rad.
+    #[serde(deserialize_with = "num")]
+    pub attitude_rms_rad: f64,
+    #[serde(deserialize_with = "num")]
+    pub attitude_worst_rad: f64,
+    /// The delay in [0, 0.5] s that best aligns the flown path with the reference, s.
+    #[serde(deserialize_with = "num")]
+    pub lag_s: f64,
+    #[serde(deserialize_with = "num")]
+    pub position_rms_at_lag_m: f64,
+}
+
+/// Three numbers, any of which may be `null`.
+fn num3<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+    Ok(<[Option<f64>; 3]>::deserialize(d)?.map(|x| x.unwrap_or(f64::NAN)))
+}
+
 /// The harness's counters of one link: its own type, read back from its JSON.
 pub use fahex_sim::mavio::LinkStats;
 
@@ -65,6 +111,9 @@ pub struct HarnessSummary {
     #[serde(deserialize_with = "num")]
     pub sim_time_s: f64,
     pub metrics: FlightMetrics,
+    /// With a trajectory: how it was tracked (absent in older summaries and without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<TrackingMetrics>,
     #[serde(deserialize_with = "num")]
     pub saturation_time_s: f64,
     pub failsafe_events: usize,
@@ -200,6 +249,26 @@ mod tests {
         v["metrics"]["rms_position_error_m"] = serde_json::Value::Null;
         s = serde_json::from_value(v).unwrap();
         assert!(s.metrics.rms_position_error_m.is_nan());
+        assert!(s.tracking.is_none());
+    }
+
+    #[test]
+    fn the_tracking_block_is_read_back_with_nulls() {
+        let sc = fahex_sim::scenario::Scenario::from_toml(
+            "duration_s = 0.5\n\
+             [[operator.trajectory]]\nt_s = 1.0\nposition_m = [0.0, 0.0, 0.8]\n\
+             [[operator.trajectory]]\nt_s = 2.0\nposition_m = [0.5, 0.0, 0.8]\n",
+            "x",
+        )
+        .unwrap();
+        let mut sim = fahex_sim::sim::Sim::new(sc).unwrap();
+        sim.run_until(500_000);
+        let v = serde_json::to_value(sim.summary(BTreeMap::new())).unwrap();
+        let s: HarnessSummary = serde_json::from_value(v).unwrap();
+        // Never armed in half a second: counted, not scored.
+        let t = s.tracking.unwrap();
+        assert_eq!((t.waypoints, t.samples, t.arm_ack_s), (2, 0, None));
+        assert!(t.streamed && t.position_rms_m.is_nan() && t.position_rms_xyz_m[1].is_nan());
     }
 
     #[test]
