@@ -258,8 +258,8 @@ pub fn write_all(csv: &str, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
 }
 
 /// The rows of `table` with `t_s` in `[t0, t1]`: time, flown and reference columns.
-fn span_columns<'a>(
-    table: &'a Table,
+fn span_columns(
+    table: &Table,
     t0: f64,
     t1: f64,
     names: &[&str],
@@ -412,6 +412,13 @@ fn tracking_3d_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
         ))?
         .label("reference")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    // Axis names at the far ends of the two horizontal axes.
+    let label = (FONT, 20).into_font().color(&BLACK);
+    chart.draw_series([
+        Text::new("x [m]", (xc + 1.1 * half, z0, yc - half), label.clone()),
+        Text::new("y [m]", (xc - half, z0, yc + 1.1 * half), label.clone()),
+        Text::new("z [m]", (xc - half, z1, yc - half), label),
+    ])?;
     let blue = COLORS[0];
     chart
         .draw_series(LineSeries::new(
