@@ -399,10 +399,14 @@ fn tracking_3d_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
         p.scale = 0.85;
         p.into_matrix()
     });
+    // Tick labels name their axis: plotters' (x, y up, z) carry the world's (x, z, y).
     chart
         .configure_axes()
         .label_style((FONT, 14))
         .max_light_lines(3)
+        .x_formatter(&|v| format!("x {v:.1}"))
+        .y_formatter(&|v| format!("z {v:.2}"))
+        .z_formatter(&|v| format!("y {v:.1}"))
         .draw()?;
     // Plotters' 3-D axes are (x, y up, z): the world (x, y, z) goes in as (x, z, y).
     chart
@@ -412,13 +416,6 @@ fn tracking_3d_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
         ))?
         .label("reference")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-    // Axis names at the far ends of the two horizontal axes.
-    let label = (FONT, 20).into_font().color(&BLACK);
-    chart.draw_series([
-        Text::new("x [m]", (xc + 1.1 * half, z0, yc - half), label.clone()),
-        Text::new("y [m]", (xc - half, z0, yc + 1.1 * half), label.clone()),
-        Text::new("z [m]", (xc - half, z1, yc - half), label),
-    ])?;
     let blue = COLORS[0];
     chart
         .draw_series(LineSeries::new(
