@@ -919,11 +919,17 @@ impl FirmwareConfig {
 
         positive(l.max_speed_m_s, "limits.max_speed_m_s")?;
         positive(l.max_accel_m_s2, "limits.max_accel_m_s2")?;
-        positive(l.max_angular_accel_rad_s2, "limits.max_angular_accel_rad_s2")?;
+        positive(
+            l.max_angular_accel_rad_s2,
+            "limits.max_angular_accel_rad_s2",
+        )?;
         if !r.trajectory.is_empty() {
             fahex_core::config::check_waypoints(&r.trajectory, "", "reference.trajectory")
                 .map_err(|e| {
-                    ConfigError::new(e.field.as_deref().unwrap_or("reference.trajectory"), e.reason)
+                    ConfigError::new(
+                        e.field.as_deref().unwrap_or("reference.trajectory"),
+                        e.reason,
+                    )
                 })?;
             check(
                 r.trajectory[0].t_s >= 0.0,

@@ -132,9 +132,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcContro
             let motion = state.motion;
             self.tracking
                 .set_poses(t, |k| {
-                    motion
-                        .pose_after(k as f64 * t)
-                        .unwrap_or(state.reference)
+                    motion.pose_after(k as f64 * t).unwrap_or(state.reference)
                 })
                 .map_err(|_| ControlError::InvalidState)?;
             self.tracking.reference_pose(0).unwrap_or(state.reference)

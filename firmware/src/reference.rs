@@ -827,7 +827,11 @@ mod tests {
         c.reference.trajectory_time_scaling = true;
         let p = plan(&c).unwrap().unwrap();
         let peak = 10.0 / 3f64.sqrt() / (1.4 * 1.4);
-        assert!((p.stretch - (peak / 2.0).sqrt()).abs() < 1e-3, "{}", p.stretch);
+        assert!(
+            (p.stretch - (peak / 2.0).sqrt()).abs() < 1e-3,
+            "{}",
+            p.stretch
+        );
         assert!(p.trajectory.check(&trajectory_limits(&c)).is_ok());
         assert_eq!(p.trajectory.start_s(), 1.0);
 

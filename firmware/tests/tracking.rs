@@ -19,8 +19,8 @@ use fahex_firmware::control::Controller;
 use fahex_firmware::flightlog::{EventKind, ModeCode, Record};
 use fahex_firmware::nmpc::build_controller;
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask,
-    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::{Matrix3, UnitQuaternion};
 
@@ -215,7 +215,10 @@ fn fly_configured(pitch: f64) -> Errors {
     let e = errors(&sil, &traj, armed_s);
     report(&format!("configured figure-8, pitch ±{pitch} rad"), &e);
     let (d, at) = lag(&sil, &traj, armed_s);
-    println!("  best-fitting lag {d:.3} s, position RMS there {:.1} mm", at * 1e3);
+    println!(
+        "  best-fitting lag {d:.3} s, position RMS there {:.1} mm",
+        at * 1e3
+    );
     let started: Vec<f64> = sil
         .log
         .iter()
@@ -284,8 +287,14 @@ fn a_configured_figure_8_while_pitching_keeps_the_attitude_and_beats_set_points(
     assert!(e.rpy_max[0] <= 0.03 && e.rpy_max[2] <= 0.03, "{e:?}");
     assert!(e.pos_rms <= 0.07 && e.pos_max <= 0.12, "{e:?}");
     let set_points = fly_streamed(0.2, false);
-    assert!(set_points.pos_rms > 5.0 * e.pos_rms, "{set_points:?} vs {e:?}");
-    assert!(set_points.rpy_rms[1] > 5.0 * e.rpy_rms[1], "{set_points:?} vs {e:?}");
+    assert!(
+        set_points.pos_rms > 5.0 * e.pos_rms,
+        "{set_points:?} vs {e:?}"
+    );
+    assert!(
+        set_points.rpy_rms[1] > 5.0 * e.rpy_rms[1],
+        "{set_points:?} vs {e:?}"
+    );
 }
 
 /// Level, the figure-8 streamed with its feed-forward meets the acceptance bounds; as pose
@@ -295,7 +304,10 @@ fn a_streamed_level_figure_8_with_feed_forward_is_tracked_within_the_bounds() {
     let e = fly_streamed(0.0, true);
     assert_accepted(&e);
     let set_points = fly_streamed(0.0, false);
-    assert!(set_points.pos_rms > 5.0 * e.pos_rms, "{set_points:?} vs {e:?}");
+    assert!(
+        set_points.pos_rms > 5.0 * e.pos_rms,
+        "{set_points:?} vs {e:?}"
+    );
 }
 
 /// Pitching, the streamed figure keeps its feed-forward's advantage over set-points (the
@@ -305,7 +317,10 @@ fn a_streamed_level_figure_8_with_feed_forward_is_tracked_within_the_bounds() {
 fn a_streamed_figure_8_while_pitching_beats_set_points() {
     let e = fly_streamed(0.2, true);
     let set_points = fly_streamed(0.2, false);
-    assert!(set_points.pos_rms > 3.0 * e.pos_rms, "{set_points:?} vs {e:?}");
+    assert!(
+        set_points.pos_rms > 3.0 * e.pos_rms,
+        "{set_points:?} vs {e:?}"
+    );
     assert!(e.rpy_rms[1] < 0.05, "{e:?}");
 }
 
@@ -386,4 +401,3 @@ fn stream(sil: &mut Flight, traj: &Trajectory<512>, feed_forward: bool) {
         sil.run_for(0.01);
     }
 }
-

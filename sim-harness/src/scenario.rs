@@ -733,15 +733,28 @@ mod shipped {
         let wps =
             fahex_core::config::load_trajectory(&dir.join("figure8-trajectory.toml")).unwrap();
         assert_eq!(wps.len(), 241);
+        // The phase: its rate a quintic smoothstep from 0 to 1 over the first 2 s and back
+        // over the last 2 s of the 24 s.
+        let ramp = |x: f64| 2.0 * (x.powi(6) - 3.0 * x.powi(5) + 2.5 * x.powi(4));
+        let phase = |tau: f64| {
+            if tau <= 2.0 {
+                ramp(tau / 2.0)
+            } else if tau >= 22.0 {
+                22.0 - ramp((24.0 - tau) / 2.0)
+            } else {
+                tau - ramp(1.0)
+            }
+        };
         for (k, w) in wps.iter().enumerate() {
             let tau = k as f64 * 0.1;
+            let phi = phase(tau);
             let want = [
                 8.0 + tau,
-                0.5 * (2.0 * PI * tau / 10.0).sin(),
-                0.15 * (4.0 * PI * tau / 10.0).sin(),
+                0.5 * (2.0 * PI * phi / 10.0).sin(),
+                0.15 * (4.0 * PI * phi / 10.0).sin(),
                 0.8,
                 0.0,
-                0.2 * (2.0 * PI * tau / 4.0).sin(),
+                0.2 * (2.0 * PI * phi / 4.0).sin(),
                 0.0,
             ];
             let got = [

@@ -823,7 +823,8 @@ impl<C: Controller> FlightLoop<C> {
                         "land refused: not armed",
                     );
                 }
-                self.guidance.land(now_s, self.reference.pose_at(now_s).pos.z);
+                self.guidance
+                    .land(now_s, self.reference.pose_at(now_s).pos.z);
                 out.status(Severity::Info, "landing");
                 AckResult::Accepted
             }

@@ -396,8 +396,9 @@ impl Codec {
                     }
                     let p = ned_to_world(&Vector3::new(s.x.into(), s.y.into(), s.z.into()));
                     let m = s.type_mask;
-                    let yaw = (!m.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE))
-                        .then_some(-f64::from(s.yaw));
+                    let yaw = (!m
+                        .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE))
+                    .then_some(-f64::from(s.yaw));
                     // Velocity and acceleration feed-forward when all three components are
                     // meant; an acceleration that is a force (FORCE_SET) is not one.
                     let vel_ignored = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
