@@ -346,6 +346,9 @@ pub struct LimitsConfig {
     /// Largest trajectory angular acceleration per body axis, rad/s² (its angular velocity is
     /// held to `max_rate_rad_s`).
     pub max_angular_accel_rad_s2: f64,
+    /// Share of `f_max` a trajectory must leave free at both ends of every rotor's thrust range
+    /// (for the controller to correct errors with).
+    pub trajectory_thrust_margin: f64,
 }
 
 impl Default for LimitsConfig {
@@ -357,6 +360,7 @@ impl Default for LimitsConfig {
             max_speed_m_s: 2.0,
             max_accel_m_s2: 2.0,
             max_angular_accel_rad_s2: 20.0,
+            trajectory_thrust_margin: 0.05,
         }
     }
 }

@@ -113,6 +113,14 @@ fn main() -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }
+    let planned = match fahex_firmware::reference::plan(&cfg) {
+        Ok(p) => p,
+        Err(mut e) => {
+            e.file = e.file.or_else(|| cli.config.clone());
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     if let Some(d) = cli.duration_s {
         if !(d > 0.0 && d.is_finite()) {
             eprintln!("error: --duration-s must be positive");
@@ -135,6 +143,24 @@ fn main() -> ExitCode {
     };
     if cli.check_config {
         println!("configuration ok");
+        if let Some(p) = &planned {
+            let (t, e) = (&p.trajectory, &p.thrusts);
+            println!(
+                "trajectory: {} waypoints from {:.2} s to {:.2} s after arming (time stretched \
+                 x{:.3}); rotor thrust {:.3} N (rotor {}, t = {:.2} s) to {:.3} N (rotor {}, \
+                 t = {:.2} s)",
+                t.len(),
+                t.start_s(),
+                t.end_s(),
+                p.stretch,
+                e.min_n,
+                e.min_rotor,
+                e.min_t_s,
+                e.max_n,
+                e.max_rotor,
+                e.max_t_s
+            );
+        }
         return ExitCode::SUCCESS;
     }
     let opts = RunOptions {

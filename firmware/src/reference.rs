@@ -31,6 +31,8 @@ pub struct Planned {
     pub trajectory: Box<FlightTrajectory>,
     /// The time stretch applied to meet the limits (1: none).
     pub stretch: f64,
+    /// The rotor thrusts it needs.
+    pub thrusts: ThrustEnvelope,
 }
 
 /// The limits a trajectory is checked against (velocity and acceleration per world axis,
@@ -95,10 +97,88 @@ pub fn plan(cfg: &FirmwareConfig) -> Result<Option<Planned>, ConfigError> {
             ));
         }
     }
+    let thrusts = rotor_envelope(cfg, &trajectory)?;
     Ok(Some(Planned {
         trajectory,
         stretch,
+        thrusts,
     }))
+}
+
+/// The smallest and largest rotor thrust a trajectory needs (N), with the rotor (1 to 6) and
+/// time (s) of each.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThrustEnvelope {
+    pub min_n: f64,
+    pub min_rotor: usize,
+    pub min_t_s: f64,
+    pub max_n: f64,
+    pub max_rotor: usize,
+    pub max_t_s: f64,
+}
+
+/// Checks that the rotors can fly `traj` with `limits.trajectory_thrust_margin` of `f_max`
+/// left at both ends of every rotor's range: every 10 ms, the wrench the trajectory needs in
+/// the body frame, `[m Rᵀ(a + (0, 0, G)); 𝓘α + ω × 𝓘ω]` (2.4), is allocated exactly
+/// (`B⁻¹`, (3.12)). The margin is what the controller has left to correct errors; a pose the
+/// rotors can hold only at their limits (a tilt near the edge of the vehicle's envelope) is
+/// refused with the rotor, its thrust and the time.
+pub fn rotor_envelope(
+    cfg: &FirmwareConfig,
+    traj: &FlightTrajectory,
+) -> Result<ThrustEnvelope, ConfigError> {
+    let field = "reference.trajectory";
+    let s = cfg.structure()?;
+    let b_inv = fahex_core::alloc::allocation_matrix(&s)
+        .try_inverse()
+        .ok_or_else(|| ConfigError::new("structure", "the allocation matrix is singular"))?;
+    let margin = cfg.limits.trajectory_thrust_margin * cfg.vehicle.f_max_n;
+    let (t0, t1) = (traj.start_s(), traj.end_s());
+    let steps = ((t1 - t0) / BOX_CHECK_STEP_S).ceil() as usize;
+    let mut env = ThrustEnvelope {
+        min_n: f64::INFINITY,
+        min_rotor: 0,
+        min_t_s: t0,
+        max_n: f64::NEG_INFINITY,
+        max_rotor: 0,
+        max_t_s: t0,
+    };
+    for k in 0..=steps {
+        let t = (t0 + k as f64 * BOX_CHECK_STEP_S).min(t1);
+        let sm = traj.sample(t);
+        let r = sm.pose.rot;
+        let force = r.transpose() * (sm.accel_m_s2 + Vector3::new(0.0, 0.0, s.gravity)) * s.mass;
+        let w = sm.omega_rad_s;
+        let torque = s.inertia * sm.alpha_rad_s2 + w.cross(&(s.inertia * w));
+        let f =
+            b_inv * nalgebra::Vector6::new(force.x, force.y, force.z, torque.x, torque.y, torque.z);
+        for (i, fi) in f.iter().enumerate() {
+            if *fi < env.min_n {
+                (env.min_n, env.min_rotor, env.min_t_s) = (*fi, i + 1, t);
+            }
+            if *fi > env.max_n {
+                (env.max_n, env.max_rotor, env.max_t_s) = (*fi, i + 1, t);
+            }
+        }
+    }
+    let (lo, hi) = (s.f_min[0] + margin, s.f_max[0] - margin);
+    let beyond = |what: &str, n: f64, rotor: usize, t: f64| {
+        ConfigError::new(
+            field,
+            format!(
+                "the rotors cannot fly it: rotor {rotor} needs {n:.3} N at t = {t:.2} s, {what} \
+                 {lo:.3}..{hi:.3} N (f_min..f_max less limits.trajectory_thrust_margin of \
+                 f_max, kept for control)"
+            ),
+        )
+    };
+    if !(env.min_n >= lo) {
+        return Err(beyond("below", env.min_n, env.min_rotor, env.min_t_s));
+    }
+    if !(env.max_n <= hi) {
+        return Err(beyond("above", env.max_n, env.max_rotor, env.max_t_s));
+    }
+    Ok(env)
 }
 
 /// A reference asked for by a ground station (world frame, z up).
@@ -733,7 +813,7 @@ mod tests {
         let mut c = cfg();
         c.reference.trajectory = vec![
             wp(2.0, [0.0, 0.0, 0.8], [0.0; 3]),
-            wp(4.0, [0.5, 0.2, 1.0], [0.0, 0.2, 0.3]),
+            wp(4.0, [0.5, 0.2, 1.0], [0.0, 0.1, 0.3]),
             wp(6.0, [1.0, 0.0, 0.8], [0.0; 3]),
         ];
         c
@@ -855,6 +935,43 @@ mod tests {
             .collect();
         let e = plan(&c).unwrap_err();
         assert!(e.reason.contains("room for 512"), "{e}");
+    }
+
+    #[test]
+    fn the_rotors_must_leave_a_margin_along_the_trajectory() {
+        // At rest and level: every rotor carries mG / (6 cos γ) (sideward tilt γ = 0.4234).
+        let mut c = cfg();
+        c.reference.trajectory = vec![
+            wp(1.0, [0.0, 0.0, 1.0], [0.0; 3]),
+            wp(3.0, [0.0, 0.0, 1.0], [0.0; 3]),
+        ];
+        let env = plan(&c).unwrap().unwrap().thrusts;
+        let hover = 0.63 * 9.8 / (6.0 * 0.4234f64.cos());
+        assert!(
+            (env.min_n - hover).abs() < 1e-9 && (env.max_n - hover).abs() < 1e-9,
+            "{env:?}"
+        );
+        // Pitched 0.2 rad at rest: two rotors near the bottom of their range, still inside.
+        let pitched = |p: f64| {
+            vec![
+                wp(1.0, [0.0, 0.0, 1.0], [0.0, p, 0.0]),
+                wp(3.0, [0.0, 0.0, 1.0], [0.0, p, 0.0]),
+            ]
+        };
+        c.reference.trajectory = pitched(0.2);
+        let env = plan(&c).unwrap().unwrap().thrusts;
+        assert!(env.min_n > 0.15 && env.min_n < 0.3, "{env:?}");
+        // Pitched 0.25 rad the lightest rotors would need 0.02 N, less than the margin's 0.15 N.
+        c.reference.trajectory = pitched(0.25);
+        let e = plan(&c).unwrap_err();
+        assert!(
+            e.reason.contains("the rotors cannot fly it: rotor")
+                && e.reason.contains("below 0.150..2.850 N"),
+            "{e}"
+        );
+        // Without a margin it is flyable.
+        c.limits.trajectory_thrust_margin = 0.0;
+        assert!(plan(&c).is_ok());
     }
 
     #[test]

@@ -270,3 +270,64 @@ fn list_params_json_has_every_parameter_and_its_default() {
         assert_eq!(got, want, "{}", p.name);
     }
 }
+
+/// A trajectory that needs 3 m/s² is refused with the reason; time-scaled on request it is
+/// accepted, stretched by √(3/2).
+#[test]
+fn a_trajectory_beyond_the_limits_is_refused_or_time_scaled() {
+    // One metre in 1.2 s from rest to rest: peak acceleration 10/√3 / 1.2² ≈ 4.0 m/s².
+    let base = "[[reference.trajectory]]\nt_s = 1.0\nposition_m = [0, 0, 1]\n\
+                [[reference.trajectory]]\nt_s = 2.2\nposition_m = [1, 0, 1]\n";
+    let p = temp("fast.toml", base);
+    let out = bin()
+        .arg("--config")
+        .arg(&p)
+        .arg("--check-config")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("fast.toml")
+            && err.contains("reference.trajectory")
+            && err.contains("acceleration x reaches")
+            && err.contains("limit 2 m/s²"),
+        "{err}"
+    );
+    let p = temp(
+        "scaled.toml",
+        &format!("[reference]\ntrajectory_time_scaling = true\n{base}"),
+    );
+    let out = bin()
+        .arg("--config")
+        .arg(&p)
+        .arg("--check-config")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let peak = 10.0 / 3f64.sqrt() / (1.2 * 1.2);
+    let want = format!("time stretched x{:.3}", (peak / 2.0).sqrt());
+    assert!(
+        text.contains("trajectory: 2 waypoints") && text.contains(&want),
+        "{text}\n{want}"
+    );
+}
+
+/// The shipped figure-8 configuration checks, and reports the thrust its lightest rotor needs.
+#[test]
+fn the_shipped_figure_8_configuration_checks() {
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/figure8.toml");
+    let out = bin()
+        .arg("--config")
+        .arg(shipped)
+        .arg("--check-config")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("trajectory: 241 waypoints from 8.00 s to 32.00 s"),
+        "{text}"
+    );
+}

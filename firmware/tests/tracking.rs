@@ -78,7 +78,7 @@ fn trajectory(pitch: f64) -> Box<Trajectory<512>> {
 }
 
 /// The configuration the figure-8 is flown with: the defaults, except the horizontal input
-/// bounds. Holding a pitch of 0.2 rad needs a body-x acceleration of G sin 0.2 ≈ 1.95 m/s², a
+/// bounds and the rotor margin of the trajectory check. Holding a pitch of 0.2 rad needs a body-x acceleration of G sin 0.2 ≈ 1.95 m/s², a
 /// Cayley input of about 0.97; the defaults (±0.5) leave room for about half of that.
 fn config() -> FirmwareConfig {
     let mut cfg = FirmwareConfig::default();
@@ -86,6 +86,9 @@ fn config() -> FirmwareConfig {
     cfg.controller.input_lower[1] = -1.5;
     cfg.controller.input_upper[0] = 1.5;
     cfg.controller.input_upper[1] = 1.5;
+    // Pitching ±0.2 rad, the lightest rotor comes down to 0.121 N (4 % of f_max): below the
+    // default 5 % margin the trajectory check keeps.
+    cfg.limits.trajectory_thrust_margin = 0.03;
     cfg
 }
 

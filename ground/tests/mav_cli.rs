@@ -407,9 +407,17 @@ fn goto_sends_a_reference_the_firmware_reads_back_as_the_world_position() {
     for d in &frames {
         match codec.decode(LinkRole::Gcs, 0.0, &d.header, &d.message) {
             Read::Input(Input::Reference {
-                request: ReferenceRequest::Position { p, yaw },
+                request:
+                    ReferenceRequest::Position {
+                        p,
+                        yaw,
+                        velocity,
+                        accel,
+                    },
                 ..
             }) => {
+                // A position set-point: no feed-forward is meant.
+                assert_eq!((velocity, accel), (None, None));
                 for (got, want) in p.iter().zip([1.5, -2.0, 0.8]) {
                     assert!((got - want).abs() < 1e-6, "{p:?}");
                 }
