@@ -234,13 +234,15 @@ pub enum Motion<'a> {
         trajectory: &'a FlightTrajectory,
         t_s: f64,
     },
-    /// A streamed reference: `pose` now, moving on with constant world velocity (m/s) and
-    /// acceleration (m/s²) and constant body rates (rad/s), its position kept in the box.
+    /// A streamed reference: `pose` now, moving on with constant world acceleration (m/s²)
+    /// from the world velocity `velocity` (m/s), and constant body angular acceleration `alpha`
+    /// (rad/s²) from the body rates `omega` (rad/s), its position kept in the box.
     Extrapolated {
         pose: Se3,
         velocity: Vector3<f64>,
         accel: Vector3<f64>,
         omega: Vector3<f64>,
+        alpha: Vector3<f64>,
         min: Vector3<f64>,
         max: Vector3<f64>,
     },
@@ -262,26 +264,43 @@ impl Motion<'_> {
                 velocity,
                 accel,
                 omega,
+                alpha,
                 min,
                 max,
-            } => Some(extrapolate(pose, velocity, accel, omega, tau_s, min, max)),
+            } => Some(extrapolate(
+                pose,
+                &(*velocity, *accel),
+                &(*omega, *alpha),
+                tau_s,
+                min,
+                max,
+            )),
         }
     }
 }
 
+/// `pose` carried `tau` s on with (velocity, acceleration) in the world frame and (rate,
+/// angular acceleration) in the body frame, both constant-acceleration; the attitude turns by
+/// `exp((ω τ + α τ²/2)^)` (exact for a rotation about a fixed axis).
 fn extrapolate(
     pose: &Se3,
-    velocity: &Vector3<f64>,
-    accel: &Vector3<f64>,
-    omega: &Vector3<f64>,
+    (velocity, accel): &(Vector3<f64>, Vector3<f64>),
+    (omega, alpha): &(Vector3<f64>, Vector3<f64>),
     tau: f64,
     min: &Vector3<f64>,
     max: &Vector3<f64>,
 ) -> Se3 {
     let p = pose.pos + velocity * tau + accel * (0.5 * tau * tau);
     let p = Vector3::from_fn(|i, _| p[i].clamp(min[i], max[i]));
-    Se3::new(pose.rot * exp_so3(&(omega * tau)), p)
+    // The angular acceleration is a difference of two streamed rates: it is trusted for
+    // ALPHA_HORIZON_S, the rate held after that.
+    let ta = tau.min(ALPHA_HORIZON_S);
+    let turn = omega * tau + alpha * (ta * (tau - 0.5 * ta));
+    Se3::new(pose.rot * exp_so3(&turn), p)
 }
+
+/// How far ahead a streamed reference's angular acceleration is extrapolated, s.
+pub const ALPHA_HORIZON_S: f64 = 0.25;
 
 /// Where the configured trajectory is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -319,6 +338,11 @@ struct Stream {
     accel: Vector3<f64>,
     attitude_at_s: f64,
     omega: Vector3<f64>,
+    /// Body angular acceleration, rad/s²: the difference of the last two streamed body rates
+    /// over their spacing (a stream has no field for it).
+    alpha: Vector3<f64>,
+    /// When the last body rates came, s (none: the next ones give no angular acceleration).
+    rates_at_s: Option<f64>,
 }
 
 impl Stream {
@@ -328,12 +352,15 @@ impl Stream {
         accel: Vector3::new(0.0, 0.0, 0.0),
         attitude_at_s: 0.0,
         omega: Vector3::new(0.0, 0.0, 0.0),
+        alpha: Vector3::new(0.0, 0.0, 0.0),
+        rates_at_s: None,
     };
 
     fn moving(&self) -> bool {
         self.velocity != Vector3::zeros()
             || self.accel != Vector3::zeros()
             || self.omega != Vector3::zeros()
+            || self.alpha != Vector3::zeros()
     }
 }
 
@@ -437,11 +464,13 @@ impl ReferenceManager {
         let pos = self.pose.pos + s.velocity * dp + s.accel * (0.5 * dp * dp);
         let pos = Vector3::from_fn(|i, _| pos[i].clamp(self.min[i], self.max[i]));
         let velocity = s.velocity + s.accel * dp;
+        let rot = self.pose.rot * exp_so3(&(s.omega * dr + s.alpha * (0.5 * dr * dr)));
         Motion::Extrapolated {
-            pose: Se3::new(self.pose.rot * exp_so3(&(s.omega * dr)), pos),
+            pose: Se3::new(rot, pos),
             velocity,
             accel: s.accel,
-            omega: s.omega,
+            omega: s.omega + s.alpha * dr,
+            alpha: s.alpha,
             min: self.min,
             max: self.max,
         }
@@ -602,10 +631,23 @@ impl ReferenceManager {
                 }
                 self.take_over(now_s);
                 let here = self.pose_at(now_s);
-                let rot = yaw.map(|y| with_yaw(&here.rot, y)).unwrap_or(here.rot);
-                self.pose = Se3::new(rot, v);
-                // The attitude was carried to now: its rates restart from here.
-                self.stream.attitude_at_s = now_s;
+                let turning = self.stream.omega != Vector3::zeros()
+                    || self.stream.alpha != Vector3::zeros();
+                if turning {
+                    // The attitude stays on its own clock (its rates and their change carry it
+                    // on); a yaw turns it about world z, which adds to its yaw exactly.
+                    let rot = match yaw {
+                        Some(y) => {
+                            rot_z(y - here.rot[(1, 0)].atan2(here.rot[(0, 0)])) * self.pose.rot
+                        }
+                        None => self.pose.rot,
+                    };
+                    self.pose = Se3::new(rot, v);
+                } else {
+                    let rot = yaw.map(|y| with_yaw(&here.rot, y)).unwrap_or(here.rot);
+                    self.pose = Se3::new(rot, v);
+                    self.stream.attitude_at_s = now_s;
+                }
                 self.stream.position_at_s = now_s;
                 self.stream.velocity = velocity.map(Vector3::from).unwrap_or_default();
                 self.stream.accel = accel.map(Vector3::from).unwrap_or_default();
@@ -628,7 +670,16 @@ impl ReferenceManager {
                 self.stream.velocity += self.stream.accel * (now_s - self.stream.position_at_s);
                 self.stream.position_at_s = now_s;
                 self.stream.attitude_at_s = now_s;
-                self.stream.omega = omega.map(Vector3::from).unwrap_or_default();
+                let new = omega.map(Vector3::from);
+                self.stream.alpha = match (new, self.stream.rates_at_s) {
+                    // Two body rates in a row, close enough to be one manoeuvre.
+                    (Some(w), Some(t)) if now_s - t > 1e-3 && now_s - t <= STREAM_TIMEOUT_S => {
+                        (w - self.stream.omega) / (now_s - t)
+                    }
+                    _ => Vector3::zeros(),
+                };
+                self.stream.rates_at_s = new.map(|_| now_s);
+                self.stream.omega = new.unwrap_or_default();
             }
         }
         Ok(())
@@ -1014,16 +1065,50 @@ mod tests {
         // The extrapolation stays in the box.
         let far = m.pose_after(1000.0).unwrap().pos;
         assert!(r.allows([far.x, far.y, far.z]), "{far}");
+        // A second body rate 0.05 s later (about the same axis, where the turn has a closed
+        // form): the difference is the angular acceleration, and the attitude is carried on
+        // with it.
+        let w2 = [0.0, 0.45, -0.3];
+        r.request(
+            1.05,
+            &ReferenceRequest::Attitude {
+                q: [q.w, q.i, q.j, q.k],
+                omega: Some(w2),
+            },
+        )
+        .unwrap();
+        let alpha = (Vector3::from(w2) - Vector3::from(w)) / 0.05;
+        let m2 = r.motion(1.15);
+        let got = m2.pose_after(0.2).unwrap();
+        let t = 0.3;
+        let want = r0 * exp_so3(&(Vector3::from(w2) * t + alpha * (0.5 * t * t)));
+        assert!(rot_err(&got.rot, &want) < 1e-12, "{}", rot_err(&got.rot, &want));
+        // A yaw in a position target turns the streamed attitude about world z and keeps it
+        // moving.
+        r.request(
+            1.15,
+            &ReferenceRequest::Position {
+                p: [0.0, 0.0, 1.0],
+                yaw: Some(0.7),
+                velocity: Some(v),
+                accel: Some(a),
+            },
+        )
+        .unwrap();
+        let here = r.pose_at(1.15).rot;
+        assert!((here[(1, 0)].atan2(here[(0, 0)]) - 0.7).abs() < 1e-12);
+        assert!(r.motion(1.15).is_moving());
         // A fresh message keeps the stream going.
         assert_eq!(r.update(1.2, Some(1.2), true), None);
         // Silence beyond the timeout: the last streamed pose, at rest.
+        let last = r.pose();
         assert_eq!(
-            r.update(1.0 + STREAM_TIMEOUT_S + 0.01, Some(1.31), true),
+            r.update(1.15 + STREAM_TIMEOUT_S + 0.01, Some(1.46), true),
             Some(ReferenceEvent::StreamStopped)
         );
-        assert!(!r.motion(1.4).is_moving());
+        assert!(!r.motion(1.5).is_moving());
+        assert_eq!(r.pose(), last);
         assert_eq!(r.pose().pos, Vector3::new(0.0, 0.0, 1.0));
-        assert!(rot_err(&r.pose().rot, &r0) < 1e-12);
         // A take-off or landing height stops a stream as well.
         r.request(
             2.0,

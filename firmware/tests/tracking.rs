@@ -77,8 +77,9 @@ fn trajectory(pitch: f64) -> Box<Trajectory<512>> {
     Box::new(Trajectory::new(&wps).unwrap())
 }
 
-/// The configuration the figure-8 is flown with: the defaults, except the horizontal input
-/// bounds and the rotor margin of the trajectory check. Holding a pitch of 0.2 rad needs a body-x acceleration of G sin 0.2 ≈ 1.95 m/s², a
+/// The configuration the figure-8 is flown with (firmware/deploy/figure8.toml): the defaults,
+/// except the horizontal input bounds, the pose weight and the rotor margin of the trajectory
+/// check. Holding a pitch of 0.2 rad needs a body-x acceleration of G sin 0.2 ≈ 1.95 m/s², a
 /// Cayley input of about 0.97; the defaults (±0.5) leave room for about half of that.
 fn config() -> FirmwareConfig {
     let mut cfg = FirmwareConfig::default();
@@ -89,6 +90,10 @@ fn config() -> FirmwareConfig {
     // Pitching ±0.2 rad, the lightest rotor comes down to 0.121 N (4 % of f_max): below the
     // default 5 % margin the trajectory check keeps.
     cfg.limits.trajectory_thrust_margin = 0.03;
+    // Tracking weights: the pose weight ten times the seed's regulation weight (5), which
+    // trades too much pose error for input while the body-frame force swings with the pitch
+    // (54 mm RMS at 5, 18 mm at 50; 8..15 times all meet the bounds, 20 times starts to ring).
+    cfg.controller.q_pose = [50.0; 6];
     cfg
 }
 
@@ -280,15 +285,12 @@ fn a_configured_level_figure_8_is_tracked_within_the_bounds() {
     assert_accepted(&fly_configured(0.0));
 }
 
-/// Pitching ±0.2 rad, the attitude meets its bounds; the position does not yet meet the 2 cm
-/// / 5 cm bounds (about 5 cm RMS: the vehicle's x follows the pitch, docs/trajectory.md), and
-/// the tracking is several times closer than the same figure as pose set-points.
+/// Pitching ±0.2 rad, the figure-8 from the configuration meets the acceptance bounds, and is
+/// many times closer than the same figure as pose set-points.
 #[test]
-fn a_configured_figure_8_while_pitching_keeps_the_attitude_and_beats_set_points() {
+fn a_configured_figure_8_while_pitching_is_tracked_within_the_bounds() {
     let e = fly_configured(0.2);
-    assert!(e.rpy_rms[1] <= 0.02, "{e:?}");
-    assert!(e.rpy_max[0] <= 0.03 && e.rpy_max[2] <= 0.03, "{e:?}");
-    assert!(e.pos_rms <= 0.07 && e.pos_max <= 0.12, "{e:?}");
+    assert_accepted(&e);
     let set_points = fly_streamed(0.2, false);
     assert!(
         set_points.pos_rms > 5.0 * e.pos_rms,
@@ -313,9 +315,10 @@ fn a_streamed_level_figure_8_with_feed_forward_is_tracked_within_the_bounds() {
     );
 }
 
-/// Pitching, the streamed figure keeps its feed-forward's advantage over set-points (the
-/// stream carries no angular acceleration: the horizon extrapolates the pitch at a constant
-/// rate).
+/// Pitching, the streamed figure keeps its feed-forward's advantage over set-points. It does
+/// not meet the bounds: the stream carries no angular acceleration (the firmware takes it
+/// from successive body rates), and at the first pitch peak, where the lightest rotor is near
+/// the bottom of its range, the vehicle leads the reference and dips (about 20 cm, once).
 #[test]
 fn a_streamed_figure_8_while_pitching_beats_set_points() {
     let e = fly_streamed(0.2, true);
