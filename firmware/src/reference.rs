@@ -631,8 +631,8 @@ impl ReferenceManager {
                 }
                 self.take_over(now_s);
                 let here = self.pose_at(now_s);
-                let turning = self.stream.omega != Vector3::zeros()
-                    || self.stream.alpha != Vector3::zeros();
+                let turning =
+                    self.stream.omega != Vector3::zeros() || self.stream.alpha != Vector3::zeros();
                 if turning {
                     // The attitude stays on its own clock (its rates and their change carry it
                     // on); a yaw turns it about world z, which adds to its yaw exactly.
@@ -1082,7 +1082,11 @@ mod tests {
         let got = m2.pose_after(0.2).unwrap();
         let t = 0.3;
         let want = r0 * exp_so3(&(Vector3::from(w2) * t + alpha * (0.5 * t * t)));
-        assert!(rot_err(&got.rot, &want) < 1e-12, "{}", rot_err(&got.rot, &want));
+        assert!(
+            rot_err(&got.rot, &want) < 1e-12,
+            "{}",
+            rot_err(&got.rot, &want)
+        );
         // A yaw in a position target turns the streamed attitude about world z and keeps it
         // moving.
         r.request(

@@ -1,5 +1,6 @@
 //! MAVLink bench tools: watch a link (`ground mav monitor`), arm or disarm a vehicle
-//! (`ground mav arm`) and send it a position reference (`ground mav goto`).
+//! (`ground mav arm`), send it a position reference (`ground mav goto`) or stream it a
+//! trajectory file with its feed-forward (`ground mav trajectory`).
 //!
 //! The transports and the framing are the firmware's own (`fahex_firmware::mav`): the same
 //! connection strings, the same CRC, signature and sender checks and the same drop counters,
@@ -47,6 +48,40 @@ pub enum MavCommand {
     /// Send a position reference (SET_POSITION_TARGET_LOCAL_NED) given in the world frame
     /// (x north, y west, z up, m; yaw about z up, rad).
     Goto(GotoArgs),
+    /// Stream a trajectory file (`[[trajectory]]` tables, docs/trajectory.md) to a flying
+    /// vehicle: from its first waypoint on, in real time, SET_POSITION_TARGET_LOCAL_NED with
+    /// velocity and acceleration and SET_ATTITUDE_TARGET with body rates at `--rate`, then the
+    /// last pose at rest for `--hold` s.
+    Trajectory(TrajectoryArgs),
+}
+
+/// `ground mav trajectory`.
+#[derive(Args, Debug)]
+pub struct TrajectoryArgs {
+    #[command(flatten)]
+    pub link: LinkArgs,
+    #[command(flatten)]
+    pub target: TargetArgs,
+    /// The trajectory file.
+    pub file: PathBuf,
+    /// Stream rate, Hz.
+    #[arg(long, default_value_t = 20.0)]
+    pub rate: f64,
+    /// How long to keep sending the last pose at rest after the last waypoint, s.
+    #[arg(long, default_value_t = 1.0)]
+    pub hold: f64,
+    /// Stretch the trajectory's time by this factor (> 1 is slower).
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Check the file and print what would be streamed, without opening the link.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// No progress lines on standard error.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Print the result as one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// The link and our identity on it.
@@ -151,6 +186,7 @@ pub fn run(args: &MavArgs, out: &mut dyn Write) -> Result<(), CliError> {
         MavCommand::Monitor(a) => monitor(a, out),
         MavCommand::Arm(a) => arm(a, out),
         MavCommand::Goto(a) => goto(a, out),
+        MavCommand::Trajectory(a) => trajectory(a, out),
     }
 }
 
@@ -622,6 +658,156 @@ fn goto(a: &GotoArgs, out: &mut dyn Write) -> Result<(), CliError> {
             a.y,
             a.z,
             a.yaw.map_or(String::new(), |y| format!(", yaw {y} rad"))
+        )?;
+    }
+    Ok(())
+}
+
+/// The most waypoints `ground mav trajectory` streams (as the firmware's configured ones).
+pub const TRAJECTORY_CAPACITY: usize = 512;
+
+/// The two messages that stream one trajectory sample (world frame, z up; body x forward,
+/// z up): SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration and yaw in NED
+/// (yaw rate ignored), and SET_ATTITUDE_TARGET with the attitude (NED → FRD) and the body rates
+/// in FRD (thrust ignored). `time_ms` is our clock.
+pub fn trajectory_messages(
+    target: &TargetArgs,
+    s: &fahex_core::trajectory::Sample,
+    time_ms: u32,
+) -> [MavMessage; 2] {
+    use fahex_core::frames::{body_to_frd, quat_to_ned_frd};
+    use mavlink::dialects::common::{AttitudeTargetTypemask, SET_ATTITUDE_TARGET_DATA};
+    let p = world_to_ned(&s.pose.pos);
+    let v = world_to_ned(&s.velocity_m_s);
+    let a = world_to_ned(&s.accel_m_s2);
+    let r = &s.pose.rot;
+    // Yaw about z up (R = R_z(yaw) R_y(pitch) R_x(roll)) is minus the yaw about NED's z down.
+    let yaw = -r[(1, 0)].atan2(r[(0, 0)]);
+    let q = nalgebra::UnitQuaternion::from_matrix(r);
+    let q = quat_to_ned_frd([q.w, q.i, q.j, q.k]);
+    let w = body_to_frd(&s.omega_rad_s);
+    [
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: time_ms,
+            target_system: target.target_system,
+            target_component: target.target_component,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+            x: p.x as f32,
+            y: p.y as f32,
+            z: p.z as f32,
+            vx: v.x as f32,
+            vy: v.y as f32,
+            vz: v.z as f32,
+            afx: a.x as f32,
+            afy: a.y as f32,
+            afz: a.z as f32,
+            yaw: yaw as f32,
+            ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+        }),
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            time_boot_ms: time_ms,
+            target_system: target.target_system,
+            target_component: target.target_component,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE,
+            q: q.map(|c| c as f32),
+            body_roll_rate: w.x as f32,
+            body_pitch_rate: w.y as f32,
+            body_yaw_rate: w.z as f32,
+            ..SET_ATTITUDE_TARGET_DATA::default()
+        }),
+    ]
+}
+
+fn trajectory(a: &TrajectoryArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    use fahex_core::trajectory::{Trajectory, Waypoint};
+    let rate = positive("--rate", a.rate)?;
+    let scale = positive("--time-scale", a.time_scale)?;
+    if !(a.hold >= 0.0 && a.hold.is_finite()) {
+        return Err(CliError::Invalid(
+            "--hold must be non-negative and finite".into(),
+        ));
+    }
+    let wps = fahex_core::config::load_trajectory(&a.file)?;
+    let t0 = wps[0].t_s;
+    let scaled: Vec<Waypoint> = wps
+        .iter()
+        .map(|w| Waypoint::new(t0 + (w.t_s - t0) * scale, w.position_m, w.rpy_rad))
+        .collect();
+    let traj = Box::new(
+        Trajectory::<TRAJECTORY_CAPACITY>::new(&scaled)
+            .map_err(|e| CliError::Invalid(format!("{}: {e}", a.file.display())))?,
+    );
+    let duration = traj.duration_s();
+    let period = 1.0 / rate;
+    let total = duration + a.hold;
+    let mut sent = 0u64;
+    if !a.dry_run {
+        let mut link = Link::open(&a.link)?;
+        let start = Instant::now();
+        let mut next_progress = 1.0;
+        // One sample at time zero and one every period up to the end of the hold.
+        let count = (total * rate + 1e-9).floor() as u64 + 1;
+        for k in 0..count {
+            let due = k as f64 * period;
+            let wait = due - start.elapsed().as_secs_f64();
+            if wait > 0.0 {
+                std::thread::sleep(Duration::from_secs_f64(wait));
+            }
+            let el = start.elapsed().as_secs_f64();
+            let sample = traj.sample(t0 + el);
+            for m in trajectory_messages(&a.target, &sample, (el * 1e3) as u32) {
+                link.send(&m)?;
+                sent += 1;
+            }
+            // Keep the receive side drained (a udpin peer learns our address from it).
+            link.poll(&mut |_| {})?;
+            if !a.quiet && el >= next_progress {
+                next_progress += 1.0;
+                let p = sample.pose.pos;
+                eprintln!(
+                    "t {el:6.1} / {total:.1} s  reference ({:.3}, {:.3}, {:.3}) m",
+                    p.x, p.y, p.z
+                );
+            }
+        }
+    }
+    let first = traj.sample(t0).pose.pos;
+    let last = traj.sample(traj.end_s()).pose.pos;
+    if a.json {
+        let j = serde_json::json!({
+            "file": a.file.display().to_string(),
+            "waypoints": traj.len(),
+            "duration_s": duration,
+            "time_scale": scale,
+            "rate_hz": rate,
+            "hold_s": a.hold,
+            "messages_sent": sent,
+            "dry_run": a.dry_run,
+            "first_position_m": [first.x, first.y, first.z],
+            "last_position_m": [last.x, last.y, last.z],
+        });
+        writeln!(out, "{j}")?;
+    } else {
+        writeln!(
+            out,
+            "{} {} waypoints over {:.2} s at {} Hz to {}:{} ({} messages), then held {:.1} s at \
+             ({:.3}, {:.3}, {:.3}) m",
+            if a.dry_run {
+                "would stream"
+            } else {
+                "streamed"
+            },
+            traj.len(),
+            duration,
+            rate,
+            a.target.target_system,
+            a.target.target_component,
+            sent,
+            a.hold,
+            last.x,
+            last.y,
+            last.z
         )?;
     }
     Ok(())

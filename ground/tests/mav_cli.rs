@@ -487,3 +487,138 @@ for i in range(12):
     assert_eq!(count(s, "SYS_STATUS"), 5);
     assert_eq!(s["lost"], 1);
 }
+
+/// `ground mav trajectory` streams a trajectory file in real time; what the firmware's own
+/// decoder reads back is the trajectory at each message's time (position, velocity and
+/// acceleration in the world frame, attitude and body rates), then the last pose at rest.
+#[test]
+fn trajectory_streams_the_file_with_its_feed_forward() {
+    use fahex_core::trajectory::{Trajectory, Waypoint};
+    let dir = std::env::temp_dir().join(format!("fahex-mav-traj-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let wps = [
+        Waypoint::new(5.0, [0.0, 0.0, 0.8], [0.0, 0.0, 0.0]),
+        Waypoint::new(6.0, [0.4, -0.2, 1.0], [0.05, 0.15, 0.3]),
+        Waypoint::new(7.0, [0.8, 0.0, 0.8], [0.0, 0.0, 0.6]),
+    ];
+    let file = dir.join("t.toml");
+    std::fs::write(&file, fahex_core::config::trajectory_to_toml(&wps)).unwrap();
+    let truth = Trajectory::<4>::new(&wps).unwrap();
+
+    let sock = free_udp();
+    let port = sock.local_addr().unwrap().port();
+    let ep = format!("udpout:127.0.0.1:{port}");
+    let out = spawn(&[
+        "mav",
+        "trajectory",
+        &ep,
+        file.to_str().unwrap(),
+        "--target-component",
+        "191",
+        "--rate",
+        "20",
+        "--hold",
+        "0.3",
+        "--quiet",
+        "--json",
+    ])
+    .output();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j = json(&out);
+    assert_eq!(j["waypoints"], 3);
+    let sent = j["messages_sent"].as_u64().unwrap();
+    // (2 s + 0.3 s) at 20 Hz, two messages each, the first at time zero.
+    assert_eq!(sent, 2 * 47, "{j}");
+
+    let check = FrameCheck::new(SenderFilter::Any, None, 0);
+    let counters = RxCounters::default();
+    let mut parser = FrameParser::new();
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    while let Ok((n, _)) = sock.recv_from(&mut buf) {
+        parser.push_datagram(&buf[..n], &check, &counters, &mut |d| frames.push(d));
+    }
+    assert_eq!(frames.len() as u64, sent);
+    let codec = Codec::from_config(&fahex_firmware::config::FirmwareConfig::default());
+    let close = |a: [f64; 3], b: nalgebra::Vector3<f64>, tol: f64| {
+        (0..3).all(|i| (a[i] - b[i]).abs() < tol)
+    };
+    let (mut positions, mut attitudes) = (0, 0);
+    for d in &frames {
+        let ms = match &d.message {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => m.time_boot_ms,
+            MavMessage::SET_ATTITUDE_TARGET(m) => m.time_boot_ms,
+            other => panic!("unexpected {other:?}"),
+        };
+        let s = truth.sample(5.0 + f64::from(ms) * 1e-3);
+        match codec.decode(LinkRole::Gcs, 0.0, &d.header, &d.message) {
+            Read::Input(Input::Reference {
+                request:
+                    ReferenceRequest::Position {
+                        p,
+                        yaw,
+                        velocity,
+                        accel,
+                    },
+                ..
+            }) => {
+                positions += 1;
+                // The sample was taken within a millisecond of the stamp (the stamp truncates).
+                assert!(
+                    close(p, s.pose.pos, 1e-3),
+                    "{ms} ms: {p:?} vs {}",
+                    s.pose.pos
+                );
+                assert!(close(velocity.unwrap(), s.velocity_m_s, 5e-3), "{ms} ms");
+                assert!(close(accel.unwrap(), s.accel_m_s2, 2e-2), "{ms} ms");
+                let want_yaw = s.pose.rot[(1, 0)].atan2(s.pose.rot[(0, 0)]);
+                assert!((yaw.unwrap() - want_yaw).abs() < 2e-3, "{ms} ms");
+            }
+            Read::Input(Input::Reference {
+                request: ReferenceRequest::Attitude { q, omega },
+                ..
+            }) => {
+                attitudes += 1;
+                let got = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    q[0], q[1], q[2], q[3],
+                ));
+                let want = nalgebra::UnitQuaternion::from_matrix(&s.pose.rot);
+                assert!(got.angle_to(&want) < 2e-3, "{ms} ms");
+                assert!(close(omega.unwrap(), s.omega_rad_s, 5e-3), "{ms} ms");
+            }
+            other => panic!("not a reference: {other:?}"),
+        }
+    }
+    assert_eq!((positions, attitudes), (47, 47));
+
+    // A bad file is an input error naming the waypoint and field; a dry run opens no link.
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "[[trajectory]]\nt_s = 1\nposition_m = [0, 0, 1]\n[[trajectory]]\nt_s = 0.5\nposition_m = [0, 0, 1]\n",
+    )
+    .unwrap();
+    let out = spawn(&["mav", "trajectory", &ep, bad.to_str().unwrap()]).output();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("trajectory[1].t_s"), "{err}");
+    let out = spawn(&[
+        "mav",
+        "trajectory",
+        "udpout:127.0.0.1:1",
+        file.to_str().unwrap(),
+        "--dry-run",
+    ])
+    .output();
+    assert!(out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stdout).starts_with("would stream 3 waypoints over 2.00 s"),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

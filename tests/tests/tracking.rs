@@ -25,7 +25,11 @@ fn fly(name: &str, scenario: &str, config: &str) -> (TrackingMetrics, usize) {
     spec.firmware_config = Some(repo(config));
     spec.plots = false;
     let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
-    let t = o.summary.tracking.clone().expect("the harness's tracking metrics");
+    let t = o
+        .summary
+        .tracking
+        .clone()
+        .expect("the harness's tracking metrics");
     eprintln!(
         "{name}: position RMS {:.1} mm, worst {:.1} mm; roll/pitch/yaw RMS {:.4}/{:.4}/{:.4} rad, \
          worst {:.4}/{:.4}/{:.4} rad; lag {:.3} s",
