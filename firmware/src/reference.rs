@@ -172,10 +172,10 @@ pub fn rotor_envelope(
             ),
         )
     };
-    if !(env.min_n >= lo) {
+    if env.min_n.is_nan() || env.min_n < lo {
         return Err(beyond("below", env.min_n, env.min_rotor, env.min_t_s));
     }
-    if !(env.max_n <= hi) {
+    if env.max_n.is_nan() || env.max_n > hi {
         return Err(beyond("above", env.max_n, env.max_rotor, env.max_t_s));
     }
     Ok(env)
@@ -224,8 +224,10 @@ pub enum ReferenceReject {
     OutOfBounds,
 }
 
-/// How the reference moves over the controller's horizon.
+/// How the reference moves over the controller's horizon. Built on the stack once per
+/// control period (a few hundred bytes; boxing the large variant would allocate in the loop).
 #[derive(Debug, Clone, Copy)]
+#[allow(clippy::large_enum_variant)]
 pub enum Motion<'a> {
     /// Held still.
     Still,
