@@ -67,6 +67,38 @@ fn flight_loop_step_does_not_allocate() {
     assert_eq!(n, 0, "allocations inside FlightLoop::step");
 }
 
+/// A configured trajectory (the NMPC's tracking solve, the trajectory's sampling over the
+/// horizon, its start and end events) allocates nothing inside the step.
+#[test]
+fn tracking_a_trajectory_does_not_allocate() {
+    let mut cfg = FirmwareConfig::default();
+    cfg.reference.trajectory = (0..=60)
+        .map(|i| {
+            let t = i as f64 * 0.1;
+            let s = (std::f64::consts::PI * t / 6.0).sin().powi(2);
+            fahex_core::config::WaypointFile {
+                t_s: 8.0 + t,
+                position_m: [0.3 * s, -0.2 * s, 0.8],
+                rpy_rad: [0.0, 0.08 * s, 0.2 * s],
+            }
+        })
+        .collect();
+    let controller = build_controller(&cfg).unwrap();
+    let mut sil = Sil::new(seed_scenario(), cfg, controller);
+    // The operator only arms (a ground-station reference would end the trajectory).
+    sil.sim.operator.config.reference.clear();
+    sil.count_step_allocations = Some(Box::new(|on| COUNTING.with(|c| c.set(on))));
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    sil.run_for(18.0);
+    let n = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    assert!(
+        sil.texts.iter().any(|(_, t)| t == "trajectory done"),
+        "{:?}",
+        sil.texts
+    );
+    assert_eq!(n, 0, "allocations inside FlightLoop::step while tracking");
+}
+
 /// A ground station's whole flight (requests, intervals, arm, take-off with its formatted
 /// STATUSTEXT, reposition, a refused reposition, landing, touchdown and disarm) allocates
 /// nothing inside the step either.
