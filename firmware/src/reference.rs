@@ -377,6 +377,8 @@ pub struct ReferenceManager {
     accept_gcs: bool,
     min: Vector3<f64>,
     max: Vector3<f64>,
+    /// The bounds a streamed feed-forward is held to, per component (the trajectory limits).
+    motion_limits: Limits,
     trajectory: Option<Box<FlightTrajectory>>,
     trajectory_state: TrajectoryState,
     stream: Stream,
@@ -392,6 +394,13 @@ fn pose_of(p: &[f64; 3], yaw: f64) -> Se3 {
 fn with_yaw(r: &Matrix3<f64>, yaw: f64) -> Matrix3<f64> {
     let now = r[(1, 0)].atan2(r[(0, 0)]);
     rot_z(yaw - now) * r
+}
+
+/// `v` with each component held to `±limit`: a streamed feed-forward is bounded as a
+/// configured trajectory is (a rate or acceleration beyond them would only be clipped by the
+/// controller's bounds later, after carrying the extrapolated reference far off).
+fn bounded(v: Vector3<f64>, limit: f64) -> Vector3<f64> {
+    v.map(|x| x.clamp(-limit, limit))
 }
 
 fn finite3(v: &[f64; 3]) -> bool {
@@ -416,6 +425,7 @@ impl ReferenceManager {
             accept_gcs: r.accept_gcs,
             min: Vector3::from(cfg.limits.reference_min_m),
             max: Vector3::from(cfg.limits.reference_max_m),
+            motion_limits: trajectory_limits(cfg),
             trajectory: None,
             trajectory_state: TrajectoryState::None,
             stream: Stream::STILL,
@@ -564,10 +574,17 @@ impl ReferenceManager {
         changed.then_some(ReferenceEvent::ScheduleStep)
     }
 
-    /// A new reference box (world, m): for the next requests.
-    pub fn set_limits(&mut self, min: [f64; 3], max: [f64; 3]) {
-        self.min = Vector3::from(min);
-        self.max = Vector3::from(max);
+    /// New limits (a parameter set): the reference box (world, m) and the bounds of a
+    /// streamed feed-forward, for the next requests.
+    pub fn set_limits(&mut self, l: &crate::config::LimitsConfig) {
+        self.min = Vector3::from(l.reference_min_m);
+        self.max = Vector3::from(l.reference_max_m);
+        self.motion_limits = Limits {
+            max_speed_m_s: l.max_speed_m_s,
+            max_accel_m_s2: l.max_accel_m_s2,
+            max_rate_rad_s: l.max_rate_rad_s,
+            max_angular_accel_rad_s2: l.max_angular_accel_rad_s2,
+        };
     }
 
     /// Whether ground stations may set the reference.
@@ -650,9 +667,16 @@ impl ReferenceManager {
                     self.pose = Se3::new(rot, v);
                     self.stream.attitude_at_s = now_s;
                 }
+                let ml = self.motion_limits;
                 self.stream.position_at_s = now_s;
-                self.stream.velocity = velocity.map(Vector3::from).unwrap_or_default();
-                self.stream.accel = accel.map(Vector3::from).unwrap_or_default();
+                self.stream.velocity = bounded(
+                    velocity.map(Vector3::from).unwrap_or_default(),
+                    ml.max_speed_m_s,
+                );
+                self.stream.accel = bounded(
+                    accel.map(Vector3::from).unwrap_or_default(),
+                    ml.max_accel_m_s2,
+                );
             }
             ReferenceRequest::Attitude { q, omega } => {
                 let qq = Quaternion::new(q[0], q[1], q[2], q[3]);
@@ -672,11 +696,15 @@ impl ReferenceManager {
                 self.stream.velocity += self.stream.accel * (now_s - self.stream.position_at_s);
                 self.stream.position_at_s = now_s;
                 self.stream.attitude_at_s = now_s;
-                let new = omega.map(Vector3::from);
+                let ml = self.motion_limits;
+                let new = omega.map(|w| bounded(Vector3::from(w), ml.max_rate_rad_s));
                 self.stream.alpha = match (new, self.stream.rates_at_s) {
                     // Two body rates in a row, close enough to be one manoeuvre.
                     (Some(w), Some(t)) if now_s - t > 1e-3 && now_s - t <= STREAM_TIMEOUT_S => {
-                        (w - self.stream.omega) / (now_s - t)
+                        bounded(
+                            (w - self.stream.omega) / (now_s - t),
+                            ml.max_angular_accel_rad_s2,
+                        )
                     }
                     _ => Vector3::zeros(),
                 };
@@ -1063,6 +1091,51 @@ mod tests {
             let want_r = r0 * exp_so3(&(Vector3::from(w) * t));
             assert!((got.pos - want_p).norm() < 1e-12, "{tau}");
             assert!(rot_err(&got.rot, &want_r) < 1e-12, "{tau}");
+        }
+        // Feed-forward beyond the limits is held to them (2 m/s, 2 m/s², 6 rad/s, 20 rad/s²).
+        let mut b = ReferenceManager::new(&cfg());
+        b.on_arm(0.0);
+        b.request(
+            1.0,
+            &ReferenceRequest::Position {
+                p: [0.0, 0.0, 1.0],
+                yaw: None,
+                velocity: Some([5.0, -0.5, 0.0]),
+                accel: Some([0.0, -9.0, 1.0]),
+            },
+        )
+        .unwrap();
+        for (t, w) in [(1.0, [0.0, 0.0, 0.0]), (1.05, [0.0, 50.0, 3.0])] {
+            b.request(
+                t,
+                &ReferenceRequest::Attitude {
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    omega: Some(w),
+                },
+            )
+            .unwrap();
+        }
+        match b.motion(1.05) {
+            Motion::Extrapolated {
+                velocity,
+                accel,
+                omega,
+                alpha,
+                ..
+            } => {
+                // (2, −0.5, 0) carried 0.05 s on by the bounded acceleration.
+                assert!(
+                    (velocity - Vector3::new(2.0, -0.6, 0.05)).norm() < 1e-12,
+                    "{velocity}"
+                );
+                assert!(
+                    (accel - Vector3::new(0.0, -2.0, 1.0)).norm() < 1e-12,
+                    "{accel}"
+                );
+                assert_eq!(omega, Vector3::new(0.0, 6.0, 3.0));
+                assert_eq!(alpha, Vector3::new(0.0, 20.0, 20.0));
+            }
+            other => panic!("{other:?}"),
         }
         // The extrapolation stays in the box.
         let far = m.pose_after(1000.0).unwrap().pos;

@@ -745,8 +745,7 @@ impl<C: Controller> FlightLoop<C> {
             return;
         }
         self.guidance.set_config(&t.ground_station);
-        self.reference
-            .set_limits(t.limits.reference_min_m, t.limits.reference_max_m);
+        self.reference.set_limits(&t.limits);
         self.p.shape.max_rate = t.limits.max_rate_rad_s;
         self.failsafe.set_config(t.failsafe);
         self.p.mocap_timeout_s = t.failsafe.mocap_timeout_s;
