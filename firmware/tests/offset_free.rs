@@ -2,7 +2,8 @@
 //! differ from the firmware's model (mass, thrust coefficients, centre of mass, wind, a
 //! payload, a weak rotor), with the seed's 0.15 s mocap latency and mocap noise. Each flight is
 //! also flown with the estimators off (`observer.enabled = false`,
-//! `observer.angular_feedforward = false`: the firmware as it was without them) for the
+//! `observer.angular_feedforward = false`, `observer.velocity_estimate = false`: the firmware
+//! as it was without them) for the
 //! comparison. The numbers are printed (`cargo test -p fahex-firmware --test offset_free --
 //! --nocapture`; `FAHEX_SIL_TRACE=DT` adds the true state every DT seconds).
 
@@ -48,6 +49,7 @@ fn without_estimators() -> FirmwareConfig {
     let mut cfg = FirmwareConfig::default();
     cfg.observer.enabled = false;
     cfg.observer.angular_feedforward = false;
+    cfg.observer.velocity_estimate = false;
     cfg
 }
 
@@ -222,7 +224,8 @@ fn disturbed_scenario_holds_through_the_gust_and_the_weak_rotor() {
     assert!(rotor <= 0.6, "error after the rotor {rotor}");
     assert!(after <= 0.1, "{after} m off after the rotor");
     assert!(tilt <= 0.35, "peak tilt {tilt}");
-    // Measured 31 / 21 / 33 mm: the turbulence keeps the vehicle wandering by a few cm.
+    // Measured 28 / 21 / 29 mm: the sensor noise (gyro, accelerometer, mocap attitude) keeps
+    // the vehicle wandering by a few cm (docs/offset-free.md).
     for (i, e) in steady.iter().enumerate() {
         assert!(*e <= 0.05, "reference {i}: {e} m off");
     }
@@ -257,10 +260,8 @@ fn the_nominal_seed_flight_is_not_worse() {
     let with = seed_result("nominal", &sil);
     let sil_off = fly(seed_scenario(), without_estimators(), 40.0);
     let without = seed_result("nominal, estimators off", &sil_off);
-    // Take-off and the 1 m step within 10 %; the 2 m step, where the angular feed-forward
-    // makes the tilting manoeuvre follow the NMPC's plan instead of the low level's integrator
-    // helping it along, within 15 % (measured 13 %).
-    for (i, bound) in [1.1, 1.1, 1.15].into_iter().enumerate() {
+    // Every settling time within 10 % of the firmware without the estimators.
+    for (i, bound) in [1.1, 1.1, 1.1].into_iter().enumerate() {
         let (a, b) = (with.settle[i].unwrap(), without.settle[i].unwrap());
         assert!(a <= b * bound + 0.05, "reference {i}: {a} s vs {b} s");
     }

@@ -125,10 +125,32 @@ fn seed_experiment_settles_each_y_step() {
         let s = s.unwrap_or_else(|| panic!("{name} never settles within 5 cm"));
         assert!(s < 6.0, "{name} settles in {s} s");
     }
-    // A 2 m step under ±1 m/s² needs at least 2√2 ≈ 2.83 s.
+    // No faster than physics allows: the true y acceleration (second differences of the
+    // sampled position over 50 ms) bounds the time to cover the 1.95 m from rest into the
+    // 5 cm band from below, `√(2·1.95/a_max)`. The ±1 m/s² bound is on the body-frame command;
+    // tilting into the step adds `G·sin(tilt)` to what the vehicle reaches.
+    let ys: Vec<(f64, f64)> = sil
+        .samples
+        .iter()
+        .filter(|s| s.t >= 25.0 && s.t < 40.0)
+        .map(|s| (s.t, s.p.y))
+        .collect();
+    let a_max = ys
+        .windows(11)
+        .map(|w| {
+            let (t0, y0) = w[0];
+            let (t1, y1) = w[5];
+            let (t2, y2) = w[10];
+            let (h1, h2) = (t1 - t0, t2 - t1);
+            ((y2 - y1) / h2 - (y1 - y0) / h1).abs() / (0.5 * (h1 + h2))
+        })
+        .fold(0.0, f64::max);
+    let fastest = (2.0 * 1.95 / a_max).sqrt();
+    eprintln!("2 m step: largest y acceleration {a_max:.2} m/s^2, so at least {fastest:.2} s");
+    assert!(a_max <= 1.0 + 9.81 * tilt2.sin() + 0.2, "{a_max} m/s^2");
     assert!(
-        s2.unwrap() > 2.8,
-        "faster than the acceleration bound allows"
+        s2.unwrap() >= fastest,
+        "faster than the acceleration allows"
     );
     assert!(max_h <= 1.1, "commanded horizontal acceleration {max_h}");
     // The bound is active during the big step (not a lock-up: the step settled above).

@@ -530,7 +530,7 @@ impl<C: Controller> FlightLoop<C> {
     }
 
     /// The estimate at `now_s`: the newest mocap sample (with the estimator's differenced,
-    /// filtered twist) carried from its capture time to now, by replaying the gyro rates and
+    /// filtered twist, its velocity replaced by the force observer's while airborne) carried from its capture time to now, by replaying the gyro rates and
     /// commanded forces when enabled ([`crate::predict`]), else by the constant-twist model.
     fn predicted_estimate(
         &self,
@@ -544,6 +544,9 @@ impl<C: Controller> FlightLoop<C> {
             if now_s - t <= self.p.rates_timeout_s {
                 at_rx.twist.fixed_rows_mut::<3>(3).copy_from(&w);
             }
+        }
+        if let Some(v) = self.observed_velocity(&at_rx.pose.rot) {
+            at_rx.twist.fixed_rows_mut::<3>(0).copy_from(&v);
         }
         let t_c = now_s - age - self.p.latency_s;
         let replay = if self.p.replay {

@@ -129,6 +129,16 @@ impl<C: Controller> FlightLoop<C> {
         }
     }
 
+    /// The body velocity (m/s, body frame of `rot`) the controllers use in place of the
+    /// differenced one: the force observer's, while it tracks an airborne vehicle and
+    /// `observer.velocity_estimate` is on ([`fahex_core::observer::ObserverConfig`]).
+    pub(super) fn observed_velocity(&self, rot: &nalgebra::Matrix3<f64>) -> Option<Vector3<f64>> {
+        let on = self.observer.config().velocity_estimate
+            && self.observer.status() == ObserverStatus::Tracking;
+        let v = rot.transpose() * self.observer.velocity();
+        (on && v.iter().all(|x| x.is_finite())).then_some(v)
+    }
+
     /// The attitude now: the low level's while fresh, else the last estimate's.
     pub(super) fn attitude_now(&self) -> Option<nalgebra::Matrix3<f64>> {
         match (self.ll_attitude, self.last_estimate) {

@@ -16,7 +16,8 @@
 //! tests of the firmware) do not. A rotor below
 //! [`MonitorConfig::failed_below`] is failed, otherwise degraded with its estimated efficiency.
 //! Each rotor is reported once per state (healthy → degraded → failed); a degraded rotor that
-//! weakens further to failed is reported again. Nothing allocates; non-finite or out-of-order
+//! weakens further to failed is reported again (while it stays the most negative entry, without
+//! the isolation test: it was isolated when named). Nothing allocates; non-finite or out-of-order
 //! samples are refused and counted.
 
 use nalgebra::{Matrix6, Vector6};
@@ -164,6 +165,12 @@ impl RotorMonitor {
         let eta = (1.0 + self.df[k] / self.f[k]).clamp(0.0, 1.0);
         if eta >= self.cfg.degraded_below {
             return None;
+        }
+        // A rotor already named degraded needs no isolation to be judged failed: which rotor it
+        // is was settled then; what the controller does next (pushing the others to save the
+        // attitude) spreads the residual over them and would hide the rest of its loss.
+        if matches!(self.health[k], RotorHealth::Degraded { .. }) {
+            return Some((k, eta));
         }
         let mut others = 0.0;
         for i in 0..6 {
@@ -377,5 +384,32 @@ mod tests {
         assert_eq!(m.update(0.5, &w, &Vector6::zeros()), None);
         let c = m.counters();
         assert_eq!((c.non_finite, c.out_of_order), (2, 1));
+    }
+
+    /// A rotor named degraded is judged failed on its own efficiency once its loss deepens,
+    /// even when the residual has spread over the others by then (the controller pushing them);
+    /// the same spread residual names no rotor that was not isolated first.
+    #[test]
+    fn a_degraded_rotor_that_dies_is_failed_without_isolation() {
+        let a = alloc();
+        let w = hover();
+        let f = a.inverse() * w;
+        // Rotor 2 (index 1) at 10 % of its thrust, and each other rotor's share 0.3 of that
+        // loss: ‖others‖ = 0.3·√5 ≈ 0.67 of |Δf₂|, past the 0.5 isolation.
+        let mut df = Vector6::from_element(-0.3 * (0.9 * f[1]));
+        df[1] = -0.9 * f[1];
+        let spread = a.matrix() * df;
+        let mut m = RotorMonitor::new(&a, MonitorConfig::default());
+        assert!(run(&mut m, 0.0, 1.0, &w, &spread).is_empty());
+        assert_eq!(m.health(), [RotorHealth::Healthy; 6]);
+
+        let mut m = RotorMonitor::new(&a, MonitorConfig::default());
+        let first = run(&mut m, 0.0, 1.0, &w, &residual_of_loss(&a, &w, 1, 0.5));
+        assert_eq!(first.len(), 1);
+        assert!(!first[0].failed && first[0].rotor == 2, "{first:?}");
+        let then = run(&mut m, 1.0, 2.0, &w, &spread);
+        assert_eq!(then.len(), 1, "{then:?}");
+        assert!(then[0].failed && then[0].rotor == 2, "{then:?}");
+        assert!((then[0].efficiency - 0.1).abs() < 0.02, "{then:?}");
     }
 }

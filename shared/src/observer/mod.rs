@@ -100,6 +100,14 @@ pub struct ObserverConfig {
     /// 0.0025 kg·m²: 132 rad/s²), so that a dead rotor's signature reaches the rotor monitor
     /// ([`crate::failure::RotorMonitor`]) whole.
     pub max_angular_accel_rad_s2: f64,
+    /// Whether the controllers take the translational velocity from this observer (the
+    /// model-based estimate at the capture time, [`ForceObserver::velocity`]) while it is
+    /// airborne and tracking, instead of the estimator's differenced and low-passed mocap poses.
+    /// Differencing 2 mm of position noise at 100 Hz gives about 0.1 m/s of velocity noise,
+    /// which the latency prediction turns into about 15 mm of position noise; the observer's
+    /// velocity is filtered at its bandwidth and carries the accelerometer's or the command's
+    /// information instead.
+    pub velocity_estimate: bool,
 }
 
 impl Default for ObserverConfig {
@@ -116,10 +124,11 @@ impl Default for ObserverConfig {
             takeoff_ramp_mps3: 2.0,
             imu_enabled: true,
             imu_time_constant_s: 0.05,
-            imu_bias_bandwidth_rad_s: 2.0,
+            imu_bias_bandwidth_rad_s: 4.0,
             angular_feedforward: true,
             angular_bandwidth_rad_s: 30.0,
             max_angular_accel_rad_s2: 200.0,
+            velocity_estimate: true,
         }
     }
 }
