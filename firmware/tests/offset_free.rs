@@ -142,14 +142,13 @@ fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
     let r = seed_result("mismatched vehicle", &sil);
     assert_eq!(sil.fl.mode(), Mode::Nominal, "texts: {:?}", sil.texts);
     assert!(failsafe_events(&sil).is_empty());
-    // The take-off carries the lift-off transient of the offset centre of mass (about 6.4 s
-    // measured); the steps settle well inside 6 s.
-    for (i, limit) in [8.0, 6.0, 6.0].into_iter().enumerate() {
+    // Every reference settles within 6 s, the take-off included (5.2 s measured).
+    for (i, limit) in [6.0, 6.0, 6.0].into_iter().enumerate() {
         let s = r.settle[i].unwrap_or_else(|| panic!("reference {i} never settles"));
         assert!(s <= limit, "reference {i}: settles in {s} s");
         assert!(r.steady[i] <= 0.01, "reference {i}: {} m off", r.steady[i]);
     }
-    assert!(r.tilt <= 0.5, "peak tilt {}", r.tilt);
+    assert!(r.tilt <= 0.3, "peak tilt {}", r.tilt);
 
     // Without the estimators the same vehicle does not hold the references.
     let blind = fly(mismatched(), without_estimators(), 40.0);

@@ -80,7 +80,9 @@ pub struct ObserverConfig {
     /// while it does not rise although commanded to, the vertical estimate ramps down (a
     /// heavier vehicle than the model lifts), and the angular estimate is held.
     pub resting_height_m: f64,
-    /// The rate of that ramp, m/s³.
+    /// The rate of that ramp, m/s³. The vehicle is seen to lift only a mocap latency and the
+    /// rotors' spin-up after it does, so the ramp overshoots by about its rate times that
+    /// (0.2 s): a slower ramp lifts a heavier vehicle more gently.
     pub takeoff_ramp_mps3: f64,
     /// Whether the accelerometer ([`ImuForce`]) carries the fast part of the estimate when the
     /// low level streams it.
@@ -121,7 +123,7 @@ impl Default for ObserverConfig {
             max_gap_s: 0.5,
             liftoff_height_m: 0.05,
             resting_height_m: 0.01,
-            takeoff_ramp_mps3: 2.0,
+            takeoff_ramp_mps3: 1.5,
             imu_enabled: true,
             imu_time_constant_s: 0.05,
             imu_bias_bandwidth_rad_s: 4.0,

@@ -1,0 +1,155 @@
+//! A vehicle that is not its model, flown by the real binaries in real time with the seed's
+//! 0.15 s mocap latency and mocap noise: the offset-free estimators hold it on its references
+//! (docs/offset-free.md), and a rotor that loses half its thrust is named to the ground station
+//! and in the flight log while the flight goes on (docs/rotor-failure.md). The in-process SIL
+//! tests of the firmware crate (`firmware/tests/offset_free.rs`, `rotor_failure.rs`) cover the
+//! same cases with the full seed experiment and exact timing; these show that the shipped
+//! binaries, over their real links, do the same.
+
+mod common;
+
+use common::{binaries, exclusive, reference, short_scenario, test_dir};
+use fahex_e2e::flight::{write_scenario, Flight, FlightOutcome, FlightSpec};
+use fahex_e2e::summary::{read_state, StateRow};
+use fahex_sim::scenario::{RotorFailure, Scenario};
+
+fn fly(name: &str, sc: &Scenario) -> (FlightOutcome, Vec<StateRow>) {
+    let bins = binaries();
+    let dir = test_dir(name);
+    let scenario = write_scenario(&dir, &format!("{name}.toml"), sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("out"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let rows = read_state(&o.out_dir.join("state.csv")).unwrap();
+    (o, rows)
+}
+
+/// Distance of the mean position over `[from, to)` from `target`, m.
+fn offset(rows: &[StateRow], from: f64, to: f64, target: [f64; 3]) -> f64 {
+    let window: Vec<_> = rows
+        .iter()
+        .filter(|r| r.t_s >= from && r.t_s < to)
+        .collect();
+    assert!(window.len() > 50, "{} rows in [{from}, {to})", window.len());
+    let mut mean = [0.0; 3];
+    for r in &window {
+        for (m, p) in mean.iter_mut().zip(r.position_m) {
+            *m += p / window.len() as f64;
+        }
+    }
+    common::distance(mean, target)
+}
+
+/// +10 % mass, ±5 % thrust coefficients, the centre of mass 1 cm off, a 0.3 N steady wind:
+/// the first acceptance row of offset-free flight, on a hover and a 1 m step.
+#[test]
+fn a_mismatched_vehicle_holds_its_references() {
+    let _one = exclusive();
+    let hover = [0.0, 0.0, 0.8];
+    let step = [0.0, -1.0, 0.8];
+    let mut sc = short_scenario(
+        22.0,
+        1.0,
+        vec![reference(0.0, hover), reference(12.0, step)],
+    );
+    sc.vehicle.mass_kg *= 1.1;
+    sc.plant.thrust_error = [0.05, -0.05, 0.05, -0.05, 0.05, -0.05];
+    sc.plant.com_offset_m = [0.01, 0.0, 0.0];
+    sc.wind.constant_n = [0.3, 0.0, 0.0];
+    sc.mocap.position_noise_m = 1e-3;
+    sc.mocap.attitude_noise_rad = 2e-3;
+    let (o, rows) = fly("mismatched", &sc);
+    let report = fahex_e2e::report::render(&o);
+    let s = &o.summary;
+    assert_eq!(s.failsafe_events, 0, "{report}");
+    assert!(s.armed_at_end, "{report}");
+    let fw = o.firmware.as_ref().expect("firmware log");
+    assert_eq!(fw.fallback_periods, 0, "{report}");
+
+    // Steady state: the mean over the last second of each reference.
+    let e1 = offset(&rows, 11.0, 12.0, hover);
+    let e2 = offset(&rows, 21.0, 22.0, step);
+    // The step settles (5 cm) within 6 s.
+    let settled = rows
+        .iter()
+        .filter(|r| r.t_s >= 12.0)
+        .rfind(|r| common::distance(r.position_m, step) > 0.05)
+        .map_or(0.0, |r| r.t_s - 12.0);
+    let tilt = s.metrics.peak_tilt_rad;
+    eprintln!(
+        "mismatched vehicle (real binaries): steady-state error {:.1} / {:.1} mm, 1 m step \
+         settles in {settled:.2} s, peak tilt {tilt:.3} rad",
+        e1 * 1e3,
+        e2 * 1e3
+    );
+    assert!(e1 <= 0.01, "hover: {e1} m off\n{report}");
+    assert!(e2 <= 0.01, "step: {e2} m off\n{report}");
+    assert!(settled <= 6.0, "step settles in {settled} s\n{report}");
+    // The largest tilt is the lift-off of the offset centre of mass (0.23 rad in process).
+    assert!(tilt <= 0.3, "peak tilt {tilt}\n{report}");
+}
+
+/// Rotor 3 at half thrust from 8 s in a hover at 1 m: named to the ground station as degraded
+/// with about its efficiency, logged, and the vehicle keeps flying on its reference.
+#[test]
+fn a_weak_rotor_is_named_and_the_hover_goes_on() {
+    let _one = exclusive();
+    let hover = [0.0, 0.0, 1.0];
+    let fail_at = 8.0;
+    let mut sc = short_scenario(16.0, 1.0, vec![reference(0.0, hover)]);
+    sc.mocap.position_noise_m = 1e-3;
+    sc.mocap.attitude_noise_rad = 2e-3;
+    sc.rotor_failures = vec![RotorFailure {
+        rotor: 3,
+        at_s: fail_at,
+        efficiency: 0.5,
+        stuck_full: false,
+        period_s: 0.0,
+        off_s: 0.0,
+    }];
+    let (o, rows) = fly("weak_rotor", &sc);
+    let report = fahex_e2e::report::render(&o);
+    let s = &o.summary;
+    assert!(s.armed_at_end, "{report}");
+    assert_eq!(s.touchdowns, 0, "{report}");
+
+    // The ground station's STATUSTEXT names rotor 3 and nothing else.
+    let texts: Vec<&String> = o
+        .telemetry
+        .texts
+        .iter()
+        .map(|(_, t)| t)
+        .filter(|t| t.starts_with("rotor "))
+        .collect();
+    eprintln!("rotor texts at the ground station: {texts:?}");
+    assert_eq!(texts.len(), 1, "{texts:?}\n{report}");
+    let pct: f64 = texts[0]
+        .strip_prefix("rotor 3 degraded: ")
+        .and_then(|t| t.strip_suffix(" % thrust"))
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("{:?}", texts[0]));
+    assert!((40.0..=60.0).contains(&pct), "{pct} %");
+
+    // The flight log has the event, after the failure (firmware clock = flight clock − the
+    // offset; the harness's clock starts a little after the flight's).
+    let fw = o.firmware.as_ref().expect("firmware log");
+    let logged: Vec<_> = fw
+        .events
+        .iter()
+        .filter(|e| e.text.starts_with("rotor "))
+        .collect();
+    assert_eq!(logged.len(), 1, "{logged:?}");
+    assert!(logged[0].text.starts_with("rotor 3 degraded"), "{logged:?}");
+    let at = logged[0].t_s + o.firmware_offset_s;
+    assert!(at > fail_at && at < fail_at + 2.0, "logged at {at} s");
+
+    // Still on its reference at the end.
+    let end = offset(&rows, 15.0, 16.0, hover);
+    eprintln!(
+        "weak rotor (real binaries): logged at {at:.2} s (failure at {fail_at} s), {:.1} mm off \
+         at the end",
+        end * 1e3
+    );
+    assert!(end <= 0.02, "{end} m off at the end\n{report}");
+}
