@@ -1110,35 +1110,13 @@ impl FirmwareConfig {
     }
 }
 
-/// Reads a MAVLink 2 signing key: exactly 32 raw bytes, or 64 hexadecimal digits (with
-/// optional surrounding whitespace).
+/// Reads a MAVLink 2 signing key (see [`fahex_link::key`]).
 pub fn read_signing_key(path: &Path) -> Result<[u8; 32], ConfigError> {
-    let field = "security.signing_key_file";
-    let bytes = std::fs::read(path)
-        .map_err(|e| ConfigError::new(field, format!("cannot read {}: {e}", path.display())))?;
-    parse_signing_key(&bytes)
-        .map_err(|r| ConfigError::new(field, format!("{}: {r}", path.display())))
+    fahex_link::key::read_signing_key(path)
+        .map_err(|e| ConfigError::new("security.signing_key_file", e.to_string()))
 }
 
-/// Parses a signing key from file contents (see [`read_signing_key`]).
-pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], &'static str> {
-    let mut key = [0u8; 32];
-    if bytes.len() == 32 {
-        key.copy_from_slice(bytes);
-        return Ok(key);
-    }
-    let text = std::str::from_utf8(bytes)
-        .map_err(|_| "key must be 32 raw bytes or 64 hex digits")?
-        .trim();
-    if text.len() != 64 {
-        return Err("key must be 32 raw bytes or 64 hex digits");
-    }
-    for (i, k) in key.iter_mut().enumerate() {
-        *k = u8::from_str_radix(&text[2 * i..2 * i + 2], 16)
-            .map_err(|_| "key must be 32 raw bytes or 64 hex digits")?;
-    }
-    Ok(key)
-}
+pub use fahex_link::key::parse_signing_key;
 
 #[cfg(test)]
 mod tests {

@@ -1,5 +1,9 @@
 //! fahex ground tools (library part): everything the `ground` binary does, callable from
 //! tests. One module per subcommand; shared input handling in [`config`].
+//!
+//! `ground mav` speaks MAVLink through the `fahex-link` crate (the firmware's framing and
+//! transports); `fahex-firmware` is a dependency only for the flight-log reader of
+//! `ground log`.
 
 pub mod analyze;
 pub mod bench;

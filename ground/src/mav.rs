@@ -2,7 +2,7 @@
 //! (`ground mav arm`), send it a position reference (`ground mav goto`) or stream it a
 //! trajectory file with its feed-forward (`ground mav trajectory`).
 //!
-//! The transports and the framing are the firmware's own (`fahex_firmware::mav`): the same
+//! The transports and the framing are the firmware's own (the `fahex-link` crate): the same
 //! connection strings, the same CRC, signature and sender checks and the same drop counters,
 //! so what the monitor reports about a link is what the firmware would see on it.
 
@@ -14,11 +14,11 @@ use std::time::{Duration, Instant};
 use clap::{Args, Subcommand};
 use fahex_core::frames::world_to_ned;
 use fahex_core::Vector3;
-use fahex_firmware::config::read_signing_key;
-use fahex_firmware::mav::endpoint::{self, Endpoint, Received, RxHalf, TxHalf};
-use fahex_firmware::mav::frame::{
+use fahex_link::endpoint::{self, Endpoint, Received, RxHalf, TxHalf};
+use fahex_link::frame::{
     Decoded, Encoder, FrameCheck, FrameParser, RxCounters, RxSnapshot, SenderFilter,
 };
+use fahex_link::key::read_signing_key;
 use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
     PositionTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
@@ -207,7 +207,9 @@ impl Link {
     pub fn open(args: &LinkArgs) -> Result<Self, CliError> {
         let ep = Endpoint::parse(&args.endpoint).map_err(|e| CliError::Invalid(e.to_string()))?;
         let key = match &args.signing_key {
-            Some(p) => Some(read_signing_key(p).map_err(|e| CliError::Invalid(e.to_string()))?),
+            Some(p) => Some(read_signing_key(p).map_err(|e| {
+                CliError::Invalid(format!("field `security.signing_key_file`: {e}"))
+            })?),
             None => None,
         };
         let (rx, tx) = endpoint::open(&ep)

@@ -9,10 +9,8 @@ use std::time::{Duration, Instant};
 
 use fahex_firmware::flight::Input;
 use fahex_firmware::mav::codec::{Codec, Decoded as Read, LinkRole};
-use fahex_firmware::mav::frame::{
-    Decoded, Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter,
-};
 use fahex_firmware::reference::ReferenceRequest;
+use fahex_link::frame::{Decoded, Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter};
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState, MavType,
     ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, HEARTBEAT_DATA, STATUSTEXT_DATA,

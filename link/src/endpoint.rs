@@ -2,8 +2,8 @@
 //!
 //! `udpin:ADDR:PORT` (bind, reply to the last sender), `udpout:HOST:PORT` (send to it, accept
 //! replies), `udpbcast:ADDR:PORT` (broadcast), `tcpin:ADDR:PORT` (accept one client at a
-//! time), `tcpout:HOST:PORT`, `serial:PATH:BAUD` (8N1). The firmware owns its sockets so that
-//! it can check each datagram's source address and never block its control loop.
+//! time), `tcpout:HOST:PORT`, `serial:PATH:BAUD` (8N1). The link owns its sockets so that the
+//! firmware can check each datagram's source address and never block its control loop.
 
 use std::io::{self, Read, Write};
 use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream, ToSocketAddrs, UdpSocket};
