@@ -12,17 +12,14 @@ use std::f64::consts::PI;
 
 use common::{seed_scenario, Sil};
 use fahex_core::config::WaypointFile;
-use fahex_core::frames::{body_to_frd, quat_to_ned_frd, world_to_ned};
 use fahex_core::trajectory::{Trajectory, Waypoint};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::Controller;
+use fahex_firmware::flight::Peer;
 use fahex_firmware::flightlog::{EventKind, ModeCode, Record};
+use fahex_firmware::mav::codec::setpoint_messages;
 use fahex_firmware::nmpc::build_controller;
-use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
-    SET_POSITION_TARGET_LOCAL_NED_DATA,
-};
-use nalgebra::{Matrix3, UnitQuaternion};
+use nalgebra::Matrix3;
 
 type Flight = Sil<Box<dyn Controller + Send>>;
 
@@ -345,64 +342,13 @@ fn stream(sil: &mut Flight, traj: &Trajectory<512>, feed_forward: bool) {
         if let (Some(a), true) = (armed_s, now >= next) {
             next = now + 0.05 - 1e-9;
             let s = traj.sample(now - a);
-            let p = world_to_ned(&s.pose.pos);
-            let v = world_to_ned(&s.velocity_m_s);
-            let acc = world_to_ned(&s.accel_m_s2);
-            let q = UnitQuaternion::from_matrix(&s.pose.rot);
-            let q = quat_to_ned_frd([q.w, q.i, q.j, q.k]);
-            let w = body_to_frd(&s.omega_rad_s);
-            // Yaw about world z (up) is minus the yaw about NED's down axis.
-            let yaw = -s.pose.rot[(1, 0)].atan2(s.pose.rot[(0, 0)]);
-            let ignore_ff = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
-                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE;
-            sil.send_gcs(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
-                SET_POSITION_TARGET_LOCAL_NED_DATA {
-                    time_boot_ms: (now * 1e3) as u32,
-                    x: p.x as f32,
-                    y: p.y as f32,
-                    z: p.z as f32,
-                    vx: v.x as f32,
-                    vy: v.y as f32,
-                    vz: v.z as f32,
-                    afx: acc.x as f32,
-                    afy: acc.y as f32,
-                    afz: acc.z as f32,
-                    yaw: yaw as f32,
-                    type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-                        | if feed_forward {
-                            PositionTargetTypemask::empty()
-                        } else {
-                            ignore_ff
-                        },
-                    target_system: 1,
-                    target_component: 1,
-                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-                    ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
-                },
-            ));
-            let rates_ignored = if feed_forward {
-                AttitudeTargetTypemask::empty()
-            } else {
-                AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                    | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                    | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+            let to = Peer {
+                system_id: 1,
+                component_id: 1,
             };
-            sil.send_gcs(MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
-                time_boot_ms: (now * 1e3) as u32,
-                q: q.map(|c| c as f32),
-                body_roll_rate: w.x as f32,
-                body_pitch_rate: w.y as f32,
-                body_yaw_rate: w.z as f32,
-                type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-                    | rates_ignored,
-                target_system: 1,
-                target_component: 1,
-                ..SET_ATTITUDE_TARGET_DATA::default()
-            }));
+            for m in setpoint_messages(&s, to, (now * 1e3) as u32, feed_forward) {
+                sil.send_gcs(m);
+            }
         }
         sil.run_for(0.01);
     }

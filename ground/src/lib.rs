@@ -3,7 +3,8 @@
 //!
 //! `ground mav` speaks MAVLink through the `fahex-link` crate (the firmware's framing and
 //! transports); `fahex-firmware` is a dependency only for the flight-log reader of
-//! `ground log`.
+//! `ground log` and the setpoint encoder of `ground mav trajectory` (beside the decoder it
+//! is checked against).
 
 pub mod analyze;
 pub mod bench;

@@ -14,6 +14,8 @@ use std::time::{Duration, Instant};
 use clap::{Args, Subcommand};
 use fahex_core::frames::world_to_ned;
 use fahex_core::Vector3;
+use fahex_firmware::flight::Peer;
+use fahex_firmware::mav::codec::setpoint_messages;
 use fahex_link::endpoint::{self, Endpoint, Received, RxHalf, TxHalf};
 use fahex_link::frame::{
     Decoded, Encoder, FrameCheck, FrameParser, RxCounters, RxSnapshot, SenderFilter,
@@ -668,59 +670,6 @@ fn goto(a: &GotoArgs, out: &mut dyn Write) -> Result<(), CliError> {
 /// The most waypoints `ground mav trajectory` streams (as the firmware's configured ones).
 pub const TRAJECTORY_CAPACITY: usize = 512;
 
-/// The two messages that stream one trajectory sample (world frame, z up; body x forward,
-/// z up): SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration and yaw in NED
-/// (yaw rate ignored), and SET_ATTITUDE_TARGET with the attitude (NED → FRD) and the body rates
-/// in FRD (thrust ignored). `time_ms` is our clock.
-pub fn trajectory_messages(
-    target: &TargetArgs,
-    s: &fahex_core::trajectory::Sample,
-    time_ms: u32,
-) -> [MavMessage; 2] {
-    use fahex_core::frames::{body_to_frd, quat_to_ned_frd};
-    use mavlink::dialects::common::{AttitudeTargetTypemask, SET_ATTITUDE_TARGET_DATA};
-    let p = world_to_ned(&s.pose.pos);
-    let v = world_to_ned(&s.velocity_m_s);
-    let a = world_to_ned(&s.accel_m_s2);
-    let r = &s.pose.rot;
-    // Yaw about z up (R = R_z(yaw) R_y(pitch) R_x(roll)) is minus the yaw about NED's z down.
-    let yaw = -r[(1, 0)].atan2(r[(0, 0)]);
-    let q = nalgebra::UnitQuaternion::from_matrix(r);
-    let q = quat_to_ned_frd([q.w, q.i, q.j, q.k]);
-    let w = body_to_frd(&s.omega_rad_s);
-    [
-        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-            time_boot_ms: time_ms,
-            target_system: target.target_system,
-            target_component: target.target_component,
-            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-            x: p.x as f32,
-            y: p.y as f32,
-            z: p.z as f32,
-            vx: v.x as f32,
-            vy: v.y as f32,
-            vz: v.z as f32,
-            afx: a.x as f32,
-            afy: a.y as f32,
-            afz: a.z as f32,
-            yaw: yaw as f32,
-            ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
-        }),
-        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
-            time_boot_ms: time_ms,
-            target_system: target.target_system,
-            target_component: target.target_component,
-            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE,
-            q: q.map(|c| c as f32),
-            body_roll_rate: w.x as f32,
-            body_pitch_rate: w.y as f32,
-            body_yaw_rate: w.z as f32,
-            ..SET_ATTITUDE_TARGET_DATA::default()
-        }),
-    ]
-}
-
 fn trajectory(a: &TrajectoryArgs, out: &mut dyn Write) -> Result<(), CliError> {
     use fahex_core::trajectory::{Trajectory, Waypoint};
     let rate = positive("--rate", a.rate)?;
@@ -758,7 +707,11 @@ fn trajectory(a: &TrajectoryArgs, out: &mut dyn Write) -> Result<(), CliError> {
             }
             let el = start.elapsed().as_secs_f64();
             let sample = traj.sample(t0 + el);
-            for m in trajectory_messages(&a.target, &sample, (el * 1e3) as u32) {
+            let to = Peer {
+                system_id: a.target.target_system,
+                component_id: a.target.target_component,
+            };
+            for m in setpoint_messages(&sample, to, (el * 1e3) as u32, true) {
                 link.send(&m)?;
                 sent += 1;
             }

@@ -1,0 +1,137 @@
+//! Conversion between MAVLink messages and the flight loop's typed inputs and outputs. This is
+//! the only place where NED/FRD appear (docs/design.md, "Conventions"): positions `p_ned = (x, −y, −z)`,
+//! body vectors `(x, −y, −z)`, quaternions `(w, x, −y, −z)`, yaw `ψ_ned = −ψ`.
+//!
+//! Ground-station input (commands, references, parameters) is read in `gcs`, the motion
+//! capture's and the low-level controller's in `lowlevel` (with what goes to it), and the
+//! telemetry for the ground stations is written in `telemetry`.
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::MavHeader;
+use nalgebra::Vector3;
+
+use super::geodetic::LabOrigin;
+use crate::flight::{Input, Peer};
+
+mod gcs;
+mod lowlevel;
+mod telemetry;
+#[cfg(test)]
+mod tests;
+
+pub use gcs::setpoint_messages;
+
+/// `x` as the `float` of a MAVLink field: rounded to nearest, and a finite value beyond the
+/// range of `f32` saturated to `±f32::MAX` instead of becoming an infinity (a plain `as` cast
+/// turns e.g. a cost of 1e40 into `inf`, which ground stations cannot plot or compare).
+pub fn wire_f32(x: f64) -> f32 {
+    if x.is_finite() {
+        x.clamp(-f64::from(f32::MAX), f64::from(f32::MAX)) as f32
+    } else {
+        x as f32
+    }
+}
+
+/// Which link a message arrived on (decides how it is read).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkRole {
+    Autopilot,
+    Mocap,
+    Gcs,
+}
+
+/// Identities used to address and check messages, and the lab's place on the globe.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Codec {
+    pub system_id: u8,
+    /// The companion's component on the low-level link.
+    pub component_id: u8,
+    pub low_level_component_id: u8,
+    /// The vehicle's component on the ground-station links.
+    pub gcs_component_id: u8,
+    pub origin: LabOrigin,
+}
+
+/// A parameter-protocol request (answered by the parameter server, not the flight loop).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamRequest {
+    List,
+    /// By index, or by name when the index is −1.
+    Read {
+        index: i16,
+        name: [u8; 16],
+    },
+    Set {
+        name: [u8; 16],
+        value: f32,
+    },
+}
+
+/// What a received message means to the loop (an [`Input`] by value: see its note on size).
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Decoded {
+    Input(Input),
+    /// For the parameter server.
+    Param(ParamRequest),
+    /// Valid but not for us (other target, heartbeat of a ground station): ignored.
+    Ignored,
+    /// Not a message this link should carry (counted).
+    Unexpected,
+}
+
+fn ms(t_s: f64) -> u32 {
+    if t_s.is_finite() && t_s > 0.0 {
+        (t_s * 1e3) as u64 as u32
+    } else {
+        0
+    }
+}
+
+fn v3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+fn f64x4(q: [f32; 4]) -> [f64; 4] {
+    [q[0].into(), q[1].into(), q[2].into(), q[3].into()]
+}
+
+impl Codec {
+    /// The identities and the lab origin of a configuration.
+    pub fn from_config(cfg: &crate::config::FirmwareConfig) -> Self {
+        let g = &cfg.ground_station;
+        Self {
+            system_id: cfg.mavlink.system_id,
+            component_id: cfg.mavlink.component_id,
+            low_level_component_id: cfg.mavlink.low_level_component_id,
+            gcs_component_id: g.component_id,
+            origin: LabOrigin {
+                lat_deg: g.origin_lat_deg,
+                lon_deg: g.origin_lon_deg,
+                alt_m: g.origin_alt_m,
+            },
+        }
+    }
+
+    fn for_us(&self, target_system: u8, target_component: u8) -> bool {
+        target_system == self.system_id
+            && (target_component == self.gcs_component_id
+                || target_component == self.component_id
+                || target_component == 0)
+    }
+
+    /// Reads a message received at `t_s` on a link with the given role.
+    pub fn decode(&self, role: LinkRole, t_s: f64, h: &MavHeader, m: &MavMessage) -> Decoded {
+        match role {
+            LinkRole::Mocap => lowlevel::decode_mocap(t_s, m),
+            LinkRole::Autopilot => lowlevel::decode_autopilot(t_s, m),
+            LinkRole::Gcs => self.decode_gcs(
+                Peer {
+                    system_id: u8::try_from(h.system_id).unwrap_or(u8::MAX),
+                    component_id: h.component_id,
+                },
+                m,
+            ),
+        }
+    }
+}

@@ -1,0 +1,348 @@
+use super::*;
+use crate::control::Setpoint;
+use crate::flight::{AckResult, GcsMsg, LowLevelMsg};
+use crate::reference::ReferenceRequest;
+use fahex_core::frames::quat_from_ned_frd;
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavCmd, MavFrame, MavResult, MavType, PositionTargetTypemask,
+    ATT_POS_MOCAP_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use nalgebra::{Quaternion, UnitQuaternion};
+
+fn codec() -> Codec {
+    Codec {
+        system_id: 1,
+        component_id: 191,
+        low_level_component_id: 1,
+        gcs_component_id: 1,
+        origin: LabOrigin {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        },
+    }
+}
+
+fn gcs_header() -> MavHeader {
+    MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    }
+}
+
+/// Values beyond the range of `f32` reach the wire as `±f32::MAX`, not as infinities;
+/// values inside it are the nearest `f32`, as with a cast.
+#[test]
+fn wire_floats_saturate_instead_of_overflowing() {
+    assert_eq!(wire_f32(1e40), f32::MAX);
+    assert_eq!(wire_f32(-1e300), -f32::MAX);
+    assert_eq!(wire_f32(f64::from(f32::MAX)), f32::MAX);
+    for x in [0.0, -0.0, 1.0 / 3.0, -2.5e-39, 3.4e38, 123_456.789] {
+        assert_eq!(wire_f32(x).to_bits(), (x as f32).to_bits(), "{x}");
+    }
+    let m = codec().encode_gcs(&GcsMsg::Position {
+        t_s: 1.0,
+        p: [1e300, 2.0, -1e39],
+        v: [0.0, -1e50, 0.0],
+    });
+    let MavMessage::LOCAL_POSITION_NED(d) = m else {
+        panic!("{m:?}")
+    };
+    // NED: (x, −y, −z).
+    assert_eq!((d.x, d.y, d.z), (f32::MAX, -2.0, f32::MAX));
+    assert_eq!((d.vx, d.vy, d.vz), (0.0, f32::MAX, 0.0));
+}
+
+#[test]
+fn mocap_is_converted_from_ned() {
+    // Body yawed by +0.3 rad about world z-up at (1, 2, 3): in NED, yaw −0.3 at (1, −2, −3).
+    let (s, c) = (0.15f32.sin(), 0.15f32.cos());
+    let m = MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
+        q: [c, 0.0, 0.0, -s],
+        x: 1.0,
+        y: -2.0,
+        z: -3.0,
+        ..ATT_POS_MOCAP_DATA::default()
+    });
+    match codec().decode(LinkRole::Mocap, 0.5, &gcs_header(), &m) {
+        Decoded::Input(Input::Mocap { t_s, q, p, .. }) => {
+            assert_eq!(t_s, 0.5);
+            assert_eq!(p, [1.0, 2.0, 3.0]);
+            assert!((q[3] - f64::from(s)).abs() < 1e-7 && (q[0] - f64::from(c)).abs() < 1e-7);
+        }
+        other => panic!("{other:?}"),
+    }
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+    assert_eq!(
+        codec().decode(LinkRole::Mocap, 0.5, &gcs_header(), &hb),
+        Decoded::Ignored
+    );
+    let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA::default());
+    assert_eq!(
+        codec().decode(LinkRole::Mocap, 0.5, &gcs_header(), &cmd),
+        Decoded::Unexpected
+    );
+}
+
+#[test]
+fn setpoint_follows_the_interface_table() {
+    let sp = Setpoint {
+        rate: Vector3::new(0.1, 0.2, 0.3),
+        force: Vector3::new(1.8, -3.6, 9.0),
+        saturated: false,
+    };
+    match codec().encode_low_level(&LowLevelMsg::Setpoint(sp), 3.0, 1.0) {
+        MavMessage::SET_ATTITUDE_TARGET(s) => {
+            assert_eq!(
+                [s.body_roll_rate, s.body_pitch_rate, s.body_yaw_rate],
+                [0.1, -0.2, -0.3]
+            );
+            let want = [0.1f32, 0.2, -0.5];
+            for (got, want) in s.thrust_body.iter().zip(want) {
+                assert!((got - want).abs() < 1e-6);
+            }
+            assert_eq!((s.target_system, s.target_component), (1, 1));
+            assert!(s
+                .type_mask
+                .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE));
+            assert!(s
+                .type_mask
+                .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET));
+            assert_eq!(s.time_boot_ms, 1000);
+        }
+        other => panic!("{other:?}"),
+    }
+    match codec().encode_low_level(&LowLevelMsg::Heartbeat { active: false }, 3.0, 0.0) {
+        MavMessage::HEARTBEAT(h) => assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn gcs_commands_and_references() {
+    let c = codec();
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 1,
+        target_component: 191,
+        ..COMMAND_LONG_DATA::default()
+    });
+    assert_eq!(
+        c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &arm),
+        Decoded::Input(Input::ArmDisarm {
+            from: Peer {
+                system_id: 255,
+                component_id: 190
+            },
+            arm: true
+        })
+    );
+    // Addressed to another vehicle: ignored.
+    let other = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: 2,
+        ..COMMAND_LONG_DATA::default()
+    });
+    assert_eq!(
+        c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &other),
+        Decoded::Ignored
+    );
+    let sp = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        x: 0.5,
+        y: 1.0,
+        z: -0.8,
+        yaw: 0.25,
+        target_system: 1,
+        target_component: 191,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        type_mask: PositionTargetTypemask::empty(),
+        ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+    });
+    match c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &sp) {
+        Decoded::Input(Input::Reference {
+            request:
+                ReferenceRequest::Position {
+                    p,
+                    yaw,
+                    velocity,
+                    accel,
+                },
+            ..
+        }) => {
+            assert!((p[0] - 0.5).abs() < 1e-7 && (p[1] + 1.0).abs() < 1e-7);
+            assert!((p[2] - 0.8).abs() < 1e-7);
+            assert!((yaw.unwrap() + 0.25).abs() < 1e-7);
+            // Nothing ignored: zero velocity and acceleration are meant.
+            assert_eq!(velocity.map(|v| v.map(f64::abs)), Some([0.0; 3]));
+            assert_eq!(accel.map(|a| a.map(f64::abs)), Some([0.0; 3]));
+        }
+        other => panic!("{other:?}"),
+    }
+    // Feed-forward in NED becomes world (z up); a force is not an acceleration, and an
+    // ignored velocity component drops the velocity.
+    let ff = |mask: PositionTargetTypemask| {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            z: -0.8,
+            vx: 0.3,
+            vy: -0.2,
+            vz: 0.1,
+            afx: 1.0,
+            afy: 0.5,
+            afz: -0.25,
+            target_system: 1,
+            target_component: 191,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            type_mask: mask,
+            ..SET_POSITION_TARGET_LOCAL_NED_DATA::default()
+        })
+    };
+    let yaw_rate = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+    for (mask, want_v, want_a) in [
+        (yaw_rate, Some([0.3, 0.2, -0.1]), Some([1.0, -0.5, 0.25])),
+        (
+            yaw_rate | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET,
+            Some([0.3, 0.2, -0.1]),
+            None,
+        ),
+        (
+            yaw_rate | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+            None,
+            Some([1.0, -0.5, 0.25]),
+        ),
+    ] {
+        match c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &ff(mask)) {
+            Decoded::Input(Input::Reference {
+                request:
+                    ReferenceRequest::Position {
+                        velocity, accel, ..
+                    },
+                ..
+            }) => {
+                let close = |a: Option<[f64; 3]>, b: Option<[f64; 3]>| match (a, b) {
+                    (Some(a), Some(b)) => (0..3).all(|i| (a[i] - b[i]).abs() < 1e-6),
+                    (None, None) => true,
+                    _ => false,
+                };
+                assert!(close(velocity, want_v), "{mask:?}: {velocity:?}");
+                assert!(close(accel, want_a), "{mask:?}: {accel:?}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    // Body rates in FRD become body FLU; ignored rates are no feed-forward.
+    let att = |mask: AttitudeTargetTypemask| {
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            q: [1.0, 0.0, 0.0, 0.0],
+            body_roll_rate: 0.1,
+            body_pitch_rate: 0.2,
+            body_yaw_rate: 0.3,
+            target_system: 1,
+            target_component: 191,
+            type_mask: mask,
+            ..SET_ATTITUDE_TARGET_DATA::default()
+        })
+    };
+    let thrust = AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE;
+    for (mask, want) in [
+        (thrust, Some([0.1, -0.2, -0.3])),
+        (
+            thrust | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+            None,
+        ),
+    ] {
+        match c.decode(LinkRole::Gcs, 0.0, &gcs_header(), &att(mask)) {
+            Decoded::Input(Input::Reference {
+                request: ReferenceRequest::Attitude { q, omega },
+                ..
+            }) => {
+                let q0 = quat_from_ned_frd([1.0, 0.0, 0.0, 0.0]);
+                assert!((0..4).all(|i| (q[i] - q0[i]).abs() < 1e-9), "{q:?}");
+                match (omega, want) {
+                    (Some(w), Some(e)) => {
+                        assert!((0..3).all(|i| (w[i] - e[i]).abs() < 1e-6), "{w:?}")
+                    }
+                    (None, None) => {}
+                    other => panic!("{other:?}"),
+                }
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    let ack = c.encode_gcs(&GcsMsg::Ack {
+        to: Peer {
+            system_id: 255,
+            component_id: 190,
+        },
+        command: crate::flight::CMD_ARM_DISARM,
+        result: AckResult::Accepted,
+    });
+    match ack {
+        MavMessage::COMMAND_ACK(a) => {
+            assert_eq!(a.command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+            assert_eq!(a.result, MavResult::MAV_RESULT_ACCEPTED);
+            assert_eq!((a.target_system, a.target_component), (255, 190));
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+proptest::proptest! {
+    /// A trajectory sample streamed with [`setpoint_messages`] decodes to the same position,
+    /// yaw, attitude and (with feed-forward) velocity, acceleration and body rates.
+    #[test]
+    fn setpoint_messages_decode_to_their_sample(
+        pos in proptest::array::uniform3(-50.0f64..50.0),
+        vel in proptest::array::uniform3(-5.0f64..5.0),
+        acc in proptest::array::uniform3(-10.0f64..10.0),
+        omega in proptest::array::uniform3(-3.0f64..3.0),
+        rpy in (-1.0f64..1.0, -1.0f64..1.0, -3.1f64..3.1),
+        feed_forward: bool,
+    ) {
+        use fahex_core::lie::Se3;
+        use fahex_core::trajectory::Sample;
+        use nalgebra::Rotation3;
+        let rot = Rotation3::from_euler_angles(rpy.0, rpy.1, rpy.2).into_inner();
+        let s = Sample {
+            t_s: 1.0,
+            pose: Se3::new(rot, v3(pos)),
+            velocity_m_s: v3(vel),
+            accel_m_s2: v3(acc),
+            omega_rad_s: v3(omega),
+            alpha_rad_s2: Vector3::zeros(),
+        };
+        let to = Peer { system_id: 1, component_id: 1 };
+        let close = |a: [f64; 3], b: [f64; 3]| (0..3).all(|i| (a[i] - b[i]).abs() < 1e-4);
+        let [position, attitude] = setpoint_messages(&s, to, 1000, feed_forward);
+        let c = codec();
+        let Decoded::Input(Input::Reference {
+            request: ReferenceRequest::Position { p, yaw, velocity, accel },
+            ..
+        }) = c.decode(LinkRole::Gcs, 1.0, &gcs_header(), &position)
+        else {
+            panic!("not a position reference");
+        };
+        proptest::prop_assert!(close(p, pos), "{p:?} {pos:?}");
+        proptest::prop_assert!((yaw.unwrap() - rpy.2).abs() < 1e-5);
+        proptest::prop_assert_eq!(velocity.is_some(), feed_forward);
+        proptest::prop_assert_eq!(accel.is_some(), feed_forward);
+        if feed_forward {
+            proptest::prop_assert!(close(velocity.unwrap(), vel));
+            proptest::prop_assert!(close(accel.unwrap(), acc));
+        }
+        let Decoded::Input(Input::Reference {
+            request: ReferenceRequest::Attitude { q, omega: w },
+            ..
+        }) = c.decode(LinkRole::Gcs, 1.0, &gcs_header(), &attitude)
+        else {
+            panic!("not an attitude reference");
+        };
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+        proptest::prop_assert!((q.to_rotation_matrix().into_inner() - rot).amax() < 1e-5);
+        proptest::prop_assert_eq!(w.is_some(), feed_forward);
+        if feed_forward {
+            proptest::prop_assert!(close(w.unwrap(), omega));
+        }
+    }
+}
