@@ -411,17 +411,7 @@ impl FrameParser {
                 component_id: raw.component_id(),
                 sequence: raw.sequence(),
             };
-            if !check.senders.allows(&header) {
-                return Err(Drop::WrongSender);
-            }
-            let message = MavMessage::parse(MavlinkVersion::V2, id, raw.payload())
-                .map_err(|_| Drop::Parse)?;
-            Ok(Decoded {
-                header,
-                message,
-                version: MavlinkVersion::V2,
-                signed,
-            })
+            accept(check, header, MavlinkVersion::V2, id, raw.payload(), signed)
         } else {
             let mut raw = MAVLinkV1MessageRaw::new();
             raw.as_mut_slice()[..len].copy_from_slice(bytes);
@@ -440,19 +430,30 @@ impl FrameParser {
                 component_id: raw.component_id(),
                 sequence: raw.sequence(),
             };
-            if !check.senders.allows(&header) {
-                return Err(Drop::WrongSender);
-            }
-            let message = MavMessage::parse(MavlinkVersion::V1, id, raw.payload())
-                .map_err(|_| Drop::Parse)?;
-            Ok(Decoded {
-                header,
-                message,
-                version: MavlinkVersion::V1,
-                signed: false,
-            })
+            accept(check, header, MavlinkVersion::V1, id, raw.payload(), false)
         }
     }
+}
+
+/// The last checks of a frame of either version: the sender, then the payload.
+fn accept(
+    check: &FrameCheck,
+    header: MavHeader,
+    version: MavlinkVersion,
+    id: u32,
+    payload: &[u8],
+    signed: bool,
+) -> Result<Decoded, Drop> {
+    if !check.senders.allows(&header) {
+        return Err(Drop::WrongSender);
+    }
+    let message = MavMessage::parse(version, id, payload).map_err(|_| Drop::Parse)?;
+    Ok(Decoded {
+        header,
+        message,
+        version,
+        signed,
+    })
 }
 
 /// Encodes outgoing MAVLink 2 frames with a sequence counter, signed when a key is set.
