@@ -1,0 +1,162 @@
+//! Loading: the TOML text and the files it names, with errors naming the field.
+
+use std::path::Path;
+
+use fahex_core::config::WaypointFile;
+use serde::Deserialize;
+
+use super::{ConfigError, FirmwareConfig, ScheduleEntry};
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScheduleFile {
+    schedule: Vec<ScheduleEntry>,
+}
+
+/// 64-bit FNV-1a hash (identifies the configuration in the flight log).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// Finds the dotted `table.key` at byte `offset` of a TOML text (for error messages).
+fn field_at(text: &str, offset: usize) -> String {
+    let upto = &text[..offset.min(text.len())];
+    let line_start = upto.rfind('\n').map(|i| i + 1).unwrap_or(0);
+    let line_end = text[line_start..]
+        .find('\n')
+        .map(|i| line_start + i)
+        .unwrap_or(text.len());
+    let line = text[line_start..line_end].trim();
+    let mut table = String::new();
+    for l in text[..line_start].lines().rev() {
+        let l = l.trim();
+        if l.starts_with('[') {
+            table = l.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            break;
+        }
+    }
+    if line.starts_with('[') {
+        return line
+            .trim_matches(|c| c == '[' || c == ']')
+            .trim()
+            .to_string();
+    }
+    let key = line.split('=').next().unwrap_or("").trim().to_string();
+    match (table.is_empty(), key.is_empty()) {
+        (_, true) => table,
+        (true, false) => key,
+        (false, false) => format!("{table}.{key}"),
+    }
+}
+
+fn toml_error(text: &str, e: toml::de::Error) -> ConfigError {
+    let msg = e.message().trim().to_string();
+    // Unknown fields: serde names them in the message; take the name from there.
+    let field = match e.span() {
+        Some(span) => field_at(text, span.start),
+        None => String::new(),
+    };
+    ConfigError::new(&field, msg)
+}
+
+impl FirmwareConfig {
+    /// Parses and validates a configuration text. Relative `schedule_file` paths are taken
+    /// relative to `base_dir`.
+    pub fn from_toml_str(text: &str, base_dir: Option<&Path>) -> Result<Self, ConfigError> {
+        let mut cfg: FirmwareConfig = toml::from_str(text).map_err(|e| toml_error(text, e))?;
+        if let Some(f) = cfg.reference.schedule_file.clone() {
+            let path = match base_dir {
+                Some(b) if f.is_relative() => b.join(&f),
+                _ => f,
+            };
+            let s = std::fs::read_to_string(&path).map_err(|e| {
+                ConfigError::new(
+                    "reference.schedule_file",
+                    format!("cannot read {}: {e}", path.display()),
+                )
+            })?;
+            let sf: ScheduleFile = toml::from_str(&s).map_err(|e| {
+                let inner = toml_error(&s, e);
+                ConfigError::new(
+                    "reference.schedule_file",
+                    format!("{}: {} {}", path.display(), inner.field, inner.reason),
+                )
+            })?;
+            cfg.reference.schedule.extend(sf.schedule);
+        }
+        if let Some(f) = cfg.reference.trajectory_file.clone() {
+            let field = "reference.trajectory_file";
+            if !cfg.reference.trajectory.is_empty() {
+                return Err(ConfigError::new(
+                    field,
+                    "give the trajectory inline (reference.trajectory) or in a file, not both",
+                ));
+            }
+            let path = match base_dir {
+                Some(b) if f.is_relative() => b.join(&f),
+                _ => f,
+            };
+            let wps = fahex_core::config::load_trajectory(&path)
+                .map_err(|e| ConfigError::new(field, e.to_string()))?;
+            cfg.reference.trajectory = wps.into_iter().map(WaypointFile::from).collect();
+            cfg.reference.trajectory_file = None;
+        }
+        cfg.validate()?;
+        crate::reference::plan(&cfg)?;
+        Ok(cfg)
+    }
+
+    /// Reads, parses and validates a configuration file; errors carry the file name.
+    pub fn load(path: &Path) -> Result<(Self, u64), ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            field: String::new(),
+            reason: format!("cannot read the configuration: {e}"),
+            file: Some(path.to_path_buf()),
+        })?;
+        let mut cfg = Self::from_toml_str(&text, path.parent()).map_err(|mut e| {
+            e.file = Some(path.to_path_buf());
+            e
+        })?;
+        if let (Some(k), Some(base)) = (&cfg.security.signing_key_file, path.parent()) {
+            if k.is_relative() {
+                cfg.security.signing_key_file = Some(base.join(k));
+            }
+        }
+        Ok((cfg, fnv1a64(text.as_bytes())))
+    }
+}
+
+/// Reads a MAVLink 2 signing key: exactly 32 raw bytes, or 64 hexadecimal digits (with
+/// optional surrounding whitespace).
+pub fn read_signing_key(path: &Path) -> Result<[u8; 32], ConfigError> {
+    let field = "security.signing_key_file";
+    let bytes = std::fs::read(path)
+        .map_err(|e| ConfigError::new(field, format!("cannot read {}: {e}", path.display())))?;
+    parse_signing_key(&bytes)
+        .map_err(|r| ConfigError::new(field, format!("{}: {r}", path.display())))
+}
+
+/// Parses a signing key from file contents (see [`read_signing_key`]).
+pub fn parse_signing_key(bytes: &[u8]) -> Result<[u8; 32], &'static str> {
+    let mut key = [0u8; 32];
+    if bytes.len() == 32 {
+        key.copy_from_slice(bytes);
+        return Ok(key);
+    }
+    let text = std::str::from_utf8(bytes)
+        .map_err(|_| "key must be 32 raw bytes or 64 hex digits")?
+        .trim();
+    if text.len() != 64 {
+        return Err("key must be 32 raw bytes or 64 hex digits");
+    }
+    for (i, k) in key.iter_mut().enumerate() {
+        *k = u8::from_str_radix(&text[2 * i..2 * i + 2], 16)
+            .map_err(|_| "key must be 32 raw bytes or 64 hex digits")?;
+    }
+    Ok(key)
+}

@@ -1,0 +1,647 @@
+//! The firmware configuration file (TOML).
+//!
+//! `[vehicle]` and `[structure]` describe the airframe (Table 3.2 constants and the rotor
+//! layout); the other sections are the firmware's own: controller weights, horizon and input
+//! limits, estimator tuning, failsafe timeouts and actions, the fallback controller, the
+//! reference, MAVLink identities, links and security. Every field has a default, the seed's
+//! experiment (Section 5.2): Table 3.2, SCTR γ = 0.4234 rad, N = 20, T = 0.05 s, Q_p = 5I,
+//! Q_v = Q_u = I, horizontal Cayley input in [−0.5, 0.5]. Units are in the field names.
+//!
+//! Errors name the field (`controller.period_s: must be positive`), both for TOML/type
+//! errors and for values that fail validation.
+
+use std::fmt;
+use std::path::PathBuf;
+
+use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile, WaypointFile};
+use fahex_core::estimator::EstimatorConfig;
+use fahex_core::failsafe::{Action, FailsafeConfig};
+use fahex_core::model::{Structure, Vehicle};
+use fahex_core::observer::ObserverConfig;
+use serde::{Deserialize, Serialize};
+
+mod load;
+#[cfg(test)]
+mod tests;
+mod validate;
+
+pub use load::{fnv1a64, parse_signing_key, read_signing_key};
+
+/// Horizons the firmware is compiled for (the NMPC workspace is sized at compile time).
+pub const SUPPORTED_HORIZONS: [usize; 4] = [10, 20, 30, 40];
+
+/// A configuration error naming the offending field (`section.key`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// Dotted path of the field, e.g. `controller.period_s` (empty if unknown).
+    pub field: String,
+    /// What is wrong with it.
+    pub reason: String,
+    /// The file, if the configuration came from one.
+    pub file: Option<PathBuf>,
+}
+
+impl ConfigError {
+    pub fn new(field: &str, reason: impl Into<String>) -> Self {
+        Self {
+            field: field.to_string(),
+            reason: reason.into(),
+            file: None,
+        }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(p) = &self.file {
+            write!(f, "{}: ", p.display())?;
+        }
+        if self.field.is_empty() {
+            write!(f, "{}", self.reason)
+        } else {
+            write!(f, "field `{}`: {}", self.field, self.reason)
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Table 3.2 as a vehicle table (the firmware's default `[vehicle]`).
+fn default_vehicle() -> VehicleFile {
+    VehicleFile {
+        mass_kg: 0.63,
+        inertia_kg_m2: InertiaFile::Diagonal([2.5e-3, 2.5e-3, 4.6e-3]),
+        arm_m: 0.11,
+        kappa_m: 0.016,
+        f_max_n: 3.0,
+        f_min_n: 0.0,
+        gravity_m_s2: 9.8,
+    }
+}
+
+/// The experimental vehicle of Section 3.4.2 (SCTR, sideward tilt γ = 0.4234 rad): the
+/// firmware's default `[structure]`.
+fn default_structure() -> StructureFile {
+    StructureFile {
+        class: Some("sctr".into()),
+        beta: Some(0.0),
+        gamma: Some(0.4234),
+        rotors: None,
+    }
+}
+
+/// A shared-schema error (`origin` is the section) as a configuration error.
+fn input_error(section: &str, e: InputError) -> ConfigError {
+    match e.field {
+        Some(f) => ConfigError::new(&format!("{section}.{f}"), e.reason),
+        None => ConfigError::new(section, e.reason),
+    }
+}
+
+/// Which law flies the vehicle in nominal mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// The Cayley-map NMPC of chapter 5.
+    Nmpc,
+    /// The analytic optimal PD law of chapter 4 (also the fallback).
+    Analytic,
+}
+
+/// How the NMPC solves each period (all three reach the same optimum to the tolerance; they
+/// differ in the work per period: `ground bench nmpc --config`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverKind {
+    /// Projected L-BFGS preconditioned by the Riccati recursion of the problem linearised at
+    /// the reference: the lowest mean work, a worst period up to tens of times the median on
+    /// bounded transients.
+    Lbfgs,
+    /// The preconditioner relinearised at every solve's warm start (exact stage Hessians,
+    /// active inputs removed): a few iterations in every period, the worst period at most about
+    /// 3× the median, at a higher median.
+    Newton,
+    /// As `newton`, with each rebuild spread over three solves in the background where no
+    /// input has a movable bound (with bounds it rebuilds at every solve).
+    NewtonSpread,
+}
+
+/// The nominal controller (Section 5.2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    /// Prediction horizon N (one of [`SUPPORTED_HORIZONS`]).
+    pub horizon: usize,
+    /// Control period T, s.
+    pub period_s: f64,
+    /// Diagonal of the pose weight Q_p `[ξ; η]`.
+    pub q_pose: [f64; 6],
+    /// Diagonal of the twist weight Q_v.
+    pub q_twist: [f64; 6],
+    /// Diagonal of the input weight Q_u.
+    pub q_input: [f64; 6],
+    /// Lower bounds of the Cayley input u⊙ (`-inf` for none).
+    pub input_lower: [f64; 6],
+    /// Upper bounds of the Cayley input u⊙ (`inf` for none).
+    pub input_upper: [f64; 6],
+    /// The NMPC's solver configuration.
+    pub solver: SolverKind,
+    /// Iteration cap of one solve.
+    pub max_iterations: u32,
+    /// Projected-gradient tolerance of one solve.
+    pub tolerance: f64,
+    /// Share of the period a solve may use before it is stopped (deadline), in (0, 1].
+    pub deadline_fraction: f64,
+    /// Time constant of the low-level controller's rate loop, s (0: ideal). The commanded rate
+    /// `ω + u_rot·T` is led so that a first-order rate loop reaches the planned rate at the end
+    /// of the period: `ω + u_rot·T/(1 − e^(−T/τ))`.
+    pub rate_time_constant_s: f64,
+    /// Integral gain of the low level's rate loop, 1/s² (0: a P loop), and the bound of its
+    /// integrator, rad: the angular observer replays that integrator
+    /// ([`fahex_core::observer::RateObserver`]). The defaults are the SIL stand-in's.
+    pub rate_integral_gain_s2: f64,
+    pub rate_integral_limit_rad: f64,
+}
+
+impl ControllerConfig {
+    /// The time over which `u_rot` is integrated into the commanded rate, s.
+    pub fn rate_hold_s(&self) -> f64 {
+        let tau = self.rate_time_constant_s;
+        if tau > 0.0 {
+            self.period_s / (1.0 - (-self.period_s / tau).exp())
+        } else {
+            self.period_s
+        }
+    }
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        let inf = f64::INFINITY;
+        Self {
+            kind: ControllerKind::Nmpc,
+            horizon: 20,
+            period_s: 0.05,
+            q_pose: [5.0; 6],
+            q_twist: [1.0; 6],
+            q_input: [1.0; 6],
+            input_lower: [-0.5, -0.5, -inf, -inf, -inf, -inf],
+            input_upper: [0.5, 0.5, inf, inf, inf, inf],
+            solver: SolverKind::Lbfgs,
+            max_iterations: 100,
+            tolerance: 1e-6,
+            deadline_fraction: 0.8,
+            rate_time_constant_s: 0.05,
+            rate_integral_gain_s2: 40.0,
+            rate_integral_limit_rad: 2.0,
+        }
+    }
+}
+
+/// Estimator tuning (sections 3.4.1, 3.4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorSection {
+    /// Rate of the estimator and of the fallback controller, Hz.
+    pub rate_hz: f64,
+    pub twist_time_constant_s: f64,
+    pub mocap_latency_s: f64,
+    pub rates_timeout_s: f64,
+    pub max_sample_gap_s: f64,
+    pub quat_norm_tol: f64,
+    pub max_position_m: f64,
+    pub max_speed_m_s: f64,
+    pub max_rate_rad_s: f64,
+    /// Predict over the latency by replaying the gyro rates and commanded forces since the
+    /// capture (false: the core's constant-twist extrapolation).
+    pub replay_prediction: bool,
+}
+
+impl Default for EstimatorSection {
+    fn default() -> Self {
+        let e = EstimatorConfig::default();
+        Self {
+            rate_hz: 100.0,
+            twist_time_constant_s: e.twist_time_constant_s,
+            mocap_latency_s: e.mocap_latency_s,
+            rates_timeout_s: e.rates_timeout_s,
+            max_sample_gap_s: e.max_sample_gap_s,
+            quat_norm_tol: e.quat_norm_tol,
+            max_position_m: e.max_position_m,
+            max_speed_m_s: e.max_speed_m_s,
+            max_rate_rad_s: e.max_rate_rad_s,
+            replay_prediction: true,
+        }
+    }
+}
+
+/// Failsafe action names in the file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionName {
+    Fallback,
+    Disarm,
+}
+
+impl From<ActionName> for Action {
+    fn from(a: ActionName) -> Self {
+        match a {
+            ActionName::Fallback => Action::Fallback,
+            ActionName::Disarm => Action::Disarm,
+        }
+    }
+}
+
+/// Failsafe timeouts and actions (docs/design.md, "Safety behaviour").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafeSection {
+    pub mocap_timeout_s: f64,
+    /// Silence of the low-level link (no valid frame) that counts as lost, s.
+    pub low_level_timeout_s: f64,
+    pub on_mocap_lost: ActionName,
+    pub on_invalid_input: ActionName,
+    pub on_solver_failure: ActionName,
+    /// Longest time in fallback before disarming, s.
+    pub fallback_max_s: f64,
+    /// Healthy time needed to return from fallback to the nominal controller, s (0: never).
+    pub recover_after_s: f64,
+    /// Time the low-level may take to report armed after the arm command, s.
+    pub arm_confirm_timeout_s: f64,
+    /// Tilt (body z from world z) beyond which the vehicle is flipping or has crashed, rad.
+    pub max_tilt_rad: f64,
+    /// A tilt beyond `max_tilt_rad` for this long stops the motors, s.
+    pub tilt_time_s: f64,
+    /// What an estimated external force beyond `observer.max_accel_mps2` does.
+    pub on_disturbance_fault: ActionName,
+}
+
+impl Default for FailsafeSection {
+    fn default() -> Self {
+        let f = FailsafeConfig::default();
+        Self {
+            mocap_timeout_s: f.mocap_timeout_s,
+            low_level_timeout_s: f.low_level_timeout_s,
+            on_mocap_lost: ActionName::Fallback,
+            on_invalid_input: ActionName::Fallback,
+            on_solver_failure: ActionName::Fallback,
+            fallback_max_s: f.fallback_max_s,
+            recover_after_s: 0.5,
+            arm_confirm_timeout_s: 1.0,
+            max_tilt_rad: f.max_tilt_rad,
+            tilt_time_s: f.tilt_time_s,
+            on_disturbance_fault: ActionName::Fallback,
+        }
+    }
+}
+
+/// The analytic fallback (Theorem 4.1 in the hexarotor form (4.14), `M = μ(ΓΓᵀ)⁻¹`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FallbackConfig {
+    /// Ratio μ of the input weight.
+    pub mu: f64,
+    /// Diagonal of `(ΓΓᵀ)^½` at the special point (docs/design.md gives diag(2.0, 2.0, 2.667,
+    /// 60.35, 60.35, 36.77) for the Table 3.2 optimum); none: computed from the structure,
+    /// which must then decouple at its special point (SCTR, PCTR).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma_sqrt_diag: Option<[f64; 6]>,
+    /// Without a pose (mocap lost) the fallback levels the body and descends with this
+    /// acceleration below hover, m/s².
+    pub descent_accel_mps2: f64,
+    /// For this long after the mocap timeout the fallback flies on the last pose dead-reckoned
+    /// with the gyro rates and the commanded forces (holding position and altitude through a
+    /// short gap) before it descends blind, s (0: descend at once). The dead reckoning needs
+    /// `estimator.replay_prediction` and ends anyway when latency + timeout + hold exceed the
+    /// predictor's 1 s replay.
+    pub mocap_hold_s: f64,
+    /// Integral action on the position error, `k_i` in 1/s³ (0: none): the fallback holds
+    /// position on a vehicle that differs from its model even without the force estimate.
+    pub integral_gain: f64,
+    /// Bound of the integral term per world axis, m/s².
+    pub integral_limit_mps2: f64,
+}
+
+impl Default for FallbackConfig {
+    fn default() -> Self {
+        Self {
+            mu: 1.0,
+            gamma_sqrt_diag: None,
+            descent_accel_mps2: 1.0,
+            mocap_hold_s: 0.3,
+            integral_gain: 1.0,
+            integral_limit_mps2: 2.0,
+        }
+    }
+}
+
+/// Command limits sent to the low-level controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// Largest commanded body rate per axis, rad/s.
+    pub max_rate_rad_s: f64,
+    /// Reference positions outside this box are rejected, m (world frame, z up).
+    pub reference_min_m: [f64; 3],
+    pub reference_max_m: [f64; 3],
+    /// Largest trajectory velocity per world axis, m/s (a trajectory that needs more is
+    /// refused, or stretched with `reference.trajectory_time_scaling`).
+    pub max_speed_m_s: f64,
+    /// Largest trajectory acceleration per world axis, m/s².
+    pub max_accel_m_s2: f64,
+    /// Largest trajectory angular acceleration per body axis, rad/s² (its angular velocity is
+    /// held to `max_rate_rad_s`).
+    pub max_angular_accel_rad_s2: f64,
+    /// Share of `f_max` a trajectory must leave free at both ends of every rotor's thrust range
+    /// (for the controller to correct errors with).
+    pub trajectory_thrust_margin: f64,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self {
+            max_rate_rad_s: 6.0,
+            reference_min_m: [-10.0, -10.0, 0.0],
+            reference_max_m: [10.0, 10.0, 5.0],
+            max_speed_m_s: 2.0,
+            max_accel_m_s2: 2.0,
+            max_angular_accel_rad_s2: 20.0,
+            trajectory_thrust_margin: 0.05,
+        }
+    }
+}
+
+/// A timed reference step (time from arming).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleEntry {
+    /// Time after arming, s.
+    pub at_s: f64,
+    /// World position, m.
+    pub position_m: [f64; 3],
+    /// Yaw about world z, rad.
+    #[serde(default)]
+    pub yaw_rad: f64,
+}
+
+/// The pose reference.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReferenceConfig {
+    /// Initial reference position (world, z up), m.
+    pub position_m: [f64; 3],
+    /// Initial reference yaw, rad.
+    pub yaw_rad: f64,
+    /// Timed steps after arming (sorted by `at_s`).
+    pub schedule: Vec<ScheduleEntry>,
+    /// A TOML file with more `[[schedule]]` entries (appended to `schedule`).
+    pub schedule_file: Option<PathBuf>,
+    /// Whether ground stations may set the reference.
+    pub accept_gcs: bool,
+    /// Timed waypoints of a six-degree-of-freedom trajectory, `t_s` in seconds after arming
+    /// (docs/trajectory.md). Flown once per arming, by the NMPC with feed-forward; a
+    /// ground-station reference, a landing or the fallback ends it.
+    pub trajectory: Vec<WaypointFile>,
+    /// A trajectory file (`[[trajectory]]` tables) instead of inline waypoints.
+    pub trajectory_file: Option<PathBuf>,
+    /// Stretch a trajectory's time (uniformly, from its first waypoint) until it meets the
+    /// limits, instead of refusing it.
+    pub trajectory_time_scaling: bool,
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        Self {
+            position_m: [0.0, 0.0, 0.8],
+            yaw_rad: 0.0,
+            schedule: Vec::new(),
+            schedule_file: None,
+            accept_gcs: true,
+            trajectory: Vec::new(),
+            trajectory_file: None,
+            trajectory_time_scaling: false,
+        }
+    }
+}
+
+/// MAVLink identities and rates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MavlinkConfig {
+    /// System id of the vehicle (shared by the companion and the low-level controller).
+    pub system_id: u8,
+    /// Component id of the companion (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// Component id of the low-level controller (1 = autopilot).
+    pub low_level_component_id: u8,
+    /// Heartbeat rate on every link, Hz (at least 2).
+    pub heartbeat_hz: f64,
+    /// Telemetry (attitude, position, solver values) rate to the ground stations, Hz.
+    pub telemetry_hz: f64,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            component_id: 191,
+            low_level_component_id: 1,
+            heartbeat_hz: 2.0,
+            telemetry_hz: 20.0,
+        }
+    }
+}
+
+/// What the firmware presents to ground stations (QGroundControl, MAVSDK, MAVProxy): its
+/// identity, the lab's place on the globe, and the take-off and landing manoeuvres
+/// (docs/ground-station.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundStationConfig {
+    /// Component id of the vehicle on the ground-station links (1 = MAV_COMP_ID_AUTOPILOT1);
+    /// the low-level link keeps `mavlink.component_id`.
+    pub component_id: u8,
+    /// Geodetic place of the world origin (x north, y west, z up), WGS-84 degrees and metres
+    /// above mean sea level: HOME_POSITION, GPS_GLOBAL_ORIGIN and GLOBAL_POSITION_INT.
+    pub origin_lat_deg: f64,
+    pub origin_lon_deg: f64,
+    pub origin_alt_m: f64,
+    /// Height (world z) NAV_TAKEOFF climbs to when it names none, m.
+    pub takeoff_height_m: f64,
+    /// Descent speed of NAV_LAND, m/s.
+    pub land_speed_m_s: f64,
+    /// Touchdown: within this height above the arming height, m, ...
+    pub touchdown_height_m: f64,
+    /// ... and slower than `touchdown_speed_m_s` for `touchdown_time_s`, then disarm.
+    pub touchdown_speed_m_s: f64,
+    pub touchdown_time_s: f64,
+    /// Rate of SYS_STATUS and EXTENDED_SYS_STATE, Hz (HOME_POSITION and GPS_GLOBAL_ORIGIN at a
+    /// quarter of it); the pose messages go at `mavlink.telemetry_hz`.
+    pub status_hz: f64,
+}
+
+impl Default for GroundStationConfig {
+    fn default() -> Self {
+        Self {
+            component_id: 1,
+            // A placeholder lab (the PX4 simulation's default home): set the real one.
+            origin_lat_deg: 47.397742,
+            origin_lon_deg: 8.545594,
+            origin_alt_m: 488.0,
+            takeoff_height_m: 1.0,
+            land_speed_m_s: 0.3,
+            touchdown_height_m: 0.05,
+            touchdown_speed_m_s: 0.1,
+            touchdown_time_s: 0.5,
+            status_hz: 2.0,
+        }
+    }
+}
+
+/// Endpoints (rust-mavlink connection strings); command-line options override them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinksConfig {
+    pub autopilot: String,
+    pub mocap: String,
+    pub gcs: Vec<String>,
+    pub log: Option<PathBuf>,
+    /// Where ground stations' parameter sets are kept across restarts
+    /// ([`crate::params::ParamStore`]); none: they last until the firmware stops.
+    pub param_file: Option<PathBuf>,
+}
+
+impl Default for LinksConfig {
+    fn default() -> Self {
+        Self {
+            autopilot: "serial:/dev/ttyACM0:921600".into(),
+            mocap: "udpin:0.0.0.0:14551".into(),
+            gcs: vec!["udpout:127.0.0.1:14550".into()],
+            log: None,
+            param_file: None,
+        }
+    }
+}
+
+/// Who may talk to the vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SecurityConfig {
+    /// Accept mocap datagrams only from this address (`IP` or `IP:PORT`); none: any.
+    pub mocap_source: Option<String>,
+    /// MAVLink system ids whose commands and references are accepted (default: 255,
+    /// QGroundControl and MAVProxy, and 245, MAVSDK); list only your own to restrict.
+    pub gcs_system_ids: Vec<u8>,
+    /// File holding the 32-byte MAVLink 2 signing key (raw, or 64 hex digits); none: no
+    /// signing on the ground-station link.
+    pub signing_key_file: Option<PathBuf>,
+    /// Link id put in outgoing signatures.
+    pub signing_link_id: u8,
+}
+
+impl Default for SecurityConfig {
+    fn default() -> Self {
+        Self {
+            mocap_source: None,
+            gcs_system_ids: vec![255, 245],
+            signing_key_file: None,
+            signing_link_id: 0,
+        }
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FirmwareConfig {
+    /// Vehicle constants in the shared vehicle-file schema (`fahex_core::config`); when the
+    /// table is given, its required keys must all be there. Default: Table 3.2.
+    #[serde(default = "default_vehicle")]
+    pub vehicle: VehicleFile,
+    /// Rotor layout in the shared structure-file schema. Default: SCTR β = 0, γ = 0.4234.
+    #[serde(default = "default_structure")]
+    pub structure: StructureFile,
+    pub controller: ControllerConfig,
+    pub estimator: EstimatorSection,
+    /// The force observer of offset-free flight ([`fahex_core::observer`]).
+    pub observer: ObserverConfig,
+    pub failsafe: FailsafeSection,
+    pub fallback: FallbackConfig,
+    pub limits: LimitsConfig,
+    pub reference: ReferenceConfig,
+    pub mavlink: MavlinkConfig,
+    pub ground_station: GroundStationConfig,
+    pub links: LinksConfig,
+    pub security: SecurityConfig,
+}
+
+impl Default for FirmwareConfig {
+    fn default() -> Self {
+        Self {
+            vehicle: default_vehicle(),
+            structure: default_structure(),
+            controller: ControllerConfig::default(),
+            estimator: EstimatorSection::default(),
+            observer: ObserverConfig::default(),
+            failsafe: FailsafeSection::default(),
+            fallback: FallbackConfig::default(),
+            limits: LimitsConfig::default(),
+            reference: ReferenceConfig::default(),
+            mavlink: MavlinkConfig::default(),
+            ground_station: GroundStationConfig::default(),
+            links: LinksConfig::default(),
+            security: SecurityConfig::default(),
+        }
+    }
+}
+
+impl FirmwareConfig {
+    /// The core's vehicle; errors name the `[vehicle]` key.
+    pub fn vehicle(&self) -> Result<Vehicle, ConfigError> {
+        self.vehicle
+            .to_vehicle("vehicle")
+            .map_err(|e| input_error("vehicle", e))
+    }
+
+    /// The core's structure; errors name the `[structure]` (or `[vehicle]`) key.
+    pub fn structure(&self) -> Result<Structure, ConfigError> {
+        let v = self.vehicle()?;
+        self.structure
+            .to_structure(&v, "structure")
+            .map_err(|e| input_error("structure", e))
+    }
+
+    /// The estimator settings of the core.
+    pub fn estimator_config(&self) -> EstimatorConfig {
+        let e = &self.estimator;
+        EstimatorConfig {
+            twist_time_constant_s: e.twist_time_constant_s,
+            mocap_latency_s: e.mocap_latency_s,
+            mocap_timeout_s: self.failsafe.mocap_timeout_s,
+            rates_timeout_s: e.rates_timeout_s,
+            max_sample_gap_s: e.max_sample_gap_s,
+            quat_norm_tol: e.quat_norm_tol,
+            max_position_m: e.max_position_m,
+            max_speed_m_s: e.max_speed_m_s,
+            max_rate_rad_s: e.max_rate_rad_s,
+        }
+    }
+
+    /// The failsafe settings of the core (the recovery time converted to estimator periods).
+    pub fn failsafe_config(&self) -> FailsafeConfig {
+        let f = &self.failsafe;
+        FailsafeConfig {
+            mocap_timeout_s: f.mocap_timeout_s,
+            low_level_timeout_s: f.low_level_timeout_s,
+            on_mocap_lost: f.on_mocap_lost.into(),
+            on_invalid_input: f.on_invalid_input.into(),
+            on_solver_failure: f.on_solver_failure.into(),
+            fallback_max_s: f.fallback_max_s,
+            recover_after_periods: (f.recover_after_s * self.estimator.rate_hz).ceil() as u32,
+            max_tilt_rad: f.max_tilt_rad,
+            tilt_time_s: f.tilt_time_s,
+            on_disturbance_fault: f.on_disturbance_fault.into(),
+        }
+    }
+}
