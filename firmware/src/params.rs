@@ -119,7 +119,6 @@ pub struct Tunables {
     pub limits: crate::config::LimitsConfig,
     /// The core's failsafe settings (`FirmwareConfig::failsafe_config`).
     pub failsafe: fahex_core::failsafe::FailsafeConfig,
-    pub arm_confirm_timeout_s: f64,
     pub controller: crate::config::ControllerConfig,
     pub observer: fahex_core::observer::ObserverConfig,
 }
@@ -130,7 +129,6 @@ impl Tunables {
             ground_station: cfg.ground_station,
             limits: cfg.limits,
             failsafe: cfg.failsafe_config(),
-            arm_confirm_timeout_s: cfg.failsafe.arm_confirm_timeout_s,
             controller: cfg.controller,
             observer: cfg.observer,
         }

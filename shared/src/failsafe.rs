@@ -5,6 +5,11 @@
 //! machine is evaluated once per control period with a plain [`Health`] snapshot and returns
 //! the [`Mode`] that period must run plus, at every transition, an [`Event`] to report as
 //! STATUSTEXT. It owns no clock and does no I/O.
+//!
+//! It also keeps the low-level controller's arming in line with the mode
+//! ([`Failsafe::low_level`]): the arm or disarm command is repeated until the low level reports
+//! it, an arming it does not confirm in time is disarmed, and so is a low level that stopped
+//! its rotors by itself.
 
 /// What the flight loop runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,6 +71,12 @@ pub struct FailsafeConfig {
     /// How long the tilt may stay beyond `max_tilt_rad` before the motors stop, s.
     pub tilt_time_s: f64,
     pub on_disturbance_fault: Action,
+    /// How long the low-level controller has to report armed after an arming before the
+    /// vehicle is disarmed, s (default 1).
+    pub arm_confirm_timeout_s: f64,
+    /// Spacing of the repeated arm (or disarm) command until the low-level controller reports
+    /// it, s (default 0.2).
+    pub arm_resend_s: f64,
 }
 
 impl Default for FailsafeConfig {
@@ -81,6 +92,8 @@ impl Default for FailsafeConfig {
             max_tilt_rad: 1.0,
             tilt_time_s: 0.2,
             on_disturbance_fault: Action::Fallback,
+            arm_confirm_timeout_s: 1.0,
+            arm_resend_s: 0.2,
         }
     }
 }
@@ -171,6 +184,31 @@ impl Event {
     }
 }
 
+/// What [`Failsafe::low_level`] asks the flight loop to do or report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LowLevelAction {
+    /// Send the arm (`true`) or disarm (`false`) command again: the low level has not taken it.
+    Resend(bool),
+    /// The low level stopped its rotors by itself (its own failsafe); a disarm is queued.
+    DisarmedItself,
+    /// The low level did not report armed within `arm_confirm_timeout_s`; a disarm is queued.
+    NotArmed,
+}
+
+/// The low-level controller's arming, as the failsafe keeps it in line with the mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LowLevelArming {
+    /// Its last reported state (`None`: no report yet).
+    reported: Option<bool>,
+    /// Whether it has reported armed since this arming.
+    confirmed: bool,
+    /// When the arming it must confirm began, s (`None`: none to confirm any more).
+    arming_since_s: Option<f64>,
+    /// When the arm and the disarm command were last sent, s.
+    arm_sent_s: f64,
+    disarm_sent_s: f64,
+}
+
 /// Counters for telemetry.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FailsafeCounters {
@@ -192,6 +230,7 @@ pub struct Failsafe {
     tilted_since_s: Option<f64>,
     /// Since when the tilt has been back within its limit, s.
     level_since_s: Option<f64>,
+    low_level: LowLevelArming,
     counters: FailsafeCounters,
 }
 
@@ -205,6 +244,13 @@ impl Failsafe {
             pending: None,
             tilted_since_s: None,
             level_since_s: None,
+            low_level: LowLevelArming {
+                reported: None,
+                confirmed: false,
+                arming_since_s: None,
+                arm_sent_s: f64::NEG_INFINITY,
+                disarm_sent_s: f64::NEG_INFINITY,
+            },
             counters: FailsafeCounters::default(),
         }
     }
@@ -230,6 +276,51 @@ impl Failsafe {
     /// Queues an arm or disarm request for the next [`Failsafe::update`].
     pub fn request(&mut self, r: Request) {
         self.pending = Some(r);
+    }
+
+    /// The low-level controller reported its arming state (`true`: armed).
+    pub fn on_low_level_armed(&mut self, armed: bool) {
+        self.low_level.reported = Some(armed);
+    }
+
+    /// Keeps the low-level controller's arming in line with the mode at `now_s` (s), after
+    /// [`Failsafe::update`]: while disarmed, the disarm command is repeated every
+    /// `arm_resend_s` while it reports armed; while armed, the arm command is repeated until it
+    /// reports armed, and a disarm is queued (for the next update) when it does not within
+    /// `arm_confirm_timeout_s` of the arming or when it reports disarmed after that.
+    pub fn low_level(&mut self, now_s: f64) -> Option<LowLevelAction> {
+        let ll = &mut self.low_level;
+        if self.mode == Mode::Disarmed {
+            if ll.reported == Some(true) && now_s - ll.disarm_sent_s >= self.cfg.arm_resend_s {
+                ll.disarm_sent_s = now_s;
+                return Some(LowLevelAction::Resend(false));
+            }
+            return None;
+        }
+        match ll.reported {
+            Some(true) => {
+                ll.confirmed = true;
+                None
+            }
+            _ if ll.confirmed => {
+                ll.confirmed = false;
+                self.pending = Some(Request::Disarm);
+                Some(LowLevelAction::DisarmedItself)
+            }
+            _ => {
+                let since = ll.arming_since_s.map_or(0.0, |t| now_s - t);
+                if since > self.cfg.arm_confirm_timeout_s {
+                    ll.arming_since_s = None;
+                    self.pending = Some(Request::Disarm);
+                    Some(LowLevelAction::NotArmed)
+                } else if now_s - ll.arm_sent_s >= self.cfg.arm_resend_s {
+                    ll.arm_sent_s = now_s;
+                    Some(LowLevelAction::Resend(true))
+                } else {
+                    None
+                }
+            }
+        }
     }
 
     fn first_fault(&self, h: &Health) -> Option<(Cause, Action)> {
@@ -271,6 +362,20 @@ impl Failsafe {
             }
             Mode::Disarmed if cause.is_some() && cause != Some(Cause::Commanded) => {
                 self.counters.failsafe_disarms = self.counters.failsafe_disarms.saturating_add(1);
+            }
+            _ => {}
+        }
+        match (from, to) {
+            (Mode::Disarmed, Mode::Nominal) => {
+                // The arm command goes out with this event.
+                let ll = &mut self.low_level;
+                ll.confirmed = ll.reported == Some(true);
+                ll.arming_since_s = Some(now_s);
+                ll.arm_sent_s = now_s;
+            }
+            (_, Mode::Disarmed) => {
+                self.low_level.arming_since_s = None;
+                self.low_level.disarm_sent_s = now_s;
             }
             _ => {}
         }
@@ -595,6 +700,74 @@ mod tests {
         assert_eq!(m, Mode::Disarmed);
         assert_eq!(e.unwrap().text(), "disarmed");
         assert_eq!(f.counters().failsafe_disarms, 0);
+    }
+
+    #[test]
+    fn the_low_level_arm_is_resent_until_confirmed_and_timed_out() {
+        let cfg = FailsafeConfig::default();
+        let mut f = armed();
+        // The arm command went out with the arming at 0: resent every arm_resend_s.
+        assert_eq!(f.low_level(0.0), None);
+        assert_eq!(f.low_level(0.1), None);
+        assert_eq!(f.low_level(0.2), Some(LowLevelAction::Resend(true)));
+        assert_eq!(f.low_level(0.3), None);
+        assert_eq!(f.low_level(0.4), Some(LowLevelAction::Resend(true)));
+        // Never confirmed: past arm_confirm_timeout_s a disarm is queued, once.
+        assert_eq!(
+            f.low_level(cfg.arm_confirm_timeout_s + 0.01),
+            Some(LowLevelAction::NotArmed)
+        );
+        let (m, e) = f.update(&healthy(1.02));
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().cause, Some(Cause::Commanded));
+        assert_eq!(f.counters().failsafe_disarms, 0);
+        // Disarmed and reporting disarmed: nothing to send.
+        f.on_low_level_armed(false);
+        assert_eq!(f.low_level(2.0), None);
+    }
+
+    #[test]
+    fn a_low_level_that_disarms_itself_disarms_the_vehicle() {
+        let mut f = Failsafe::new(FailsafeConfig::default());
+        f.on_low_level_armed(true);
+        f.request(Request::Arm);
+        assert_eq!(f.update(&healthy(0.0)).0, Mode::Nominal);
+        // Armed when the arming came: confirmed, nothing to resend or time out.
+        assert_eq!(f.low_level(0.5), None);
+        assert_eq!(f.low_level(5.0), None);
+        f.on_low_level_armed(false);
+        assert_eq!(f.low_level(5.01), Some(LowLevelAction::DisarmedItself));
+        // The disarm follows at the next update, commanded.
+        let (m, e) = f.update(&healthy(5.02));
+        assert_eq!(m, Mode::Disarmed);
+        assert_eq!(e.unwrap().cause, Some(Cause::Commanded));
+    }
+
+    #[test]
+    fn a_low_level_still_armed_after_a_disarm_is_told_again() {
+        let mut f = armed();
+        f.on_low_level_armed(true);
+        assert_eq!(f.low_level(0.05), None);
+        f.request(Request::Disarm);
+        assert_eq!(f.update(&healthy(1.0)).0, Mode::Disarmed);
+        // The disarm command went out with the event at 1.0.
+        assert_eq!(f.low_level(1.1), None);
+        assert_eq!(f.low_level(1.25), Some(LowLevelAction::Resend(false)));
+        assert_eq!(f.low_level(1.35), None);
+        f.on_low_level_armed(false);
+        assert_eq!(f.low_level(1.5), None);
+        // A configured spacing is used.
+        let mut g = Failsafe::new(FailsafeConfig {
+            arm_resend_s: 0.5,
+            arm_confirm_timeout_s: 2.0,
+            ..FailsafeConfig::default()
+        });
+        g.request(Request::Arm);
+        g.update(&healthy(0.0));
+        assert_eq!(g.low_level(0.4), None);
+        assert_eq!(g.low_level(0.5), Some(LowLevelAction::Resend(true)));
+        assert_eq!(g.low_level(1.5), Some(LowLevelAction::Resend(true)));
+        assert_eq!(g.low_level(2.01), Some(LowLevelAction::NotArmed));
     }
 
     proptest! {

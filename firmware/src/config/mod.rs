@@ -642,6 +642,8 @@ impl FirmwareConfig {
             max_tilt_rad: f.max_tilt_rad,
             tilt_time_s: f.tilt_time_s,
             on_disturbance_fault: f.on_disturbance_fault.into(),
+            arm_confirm_timeout_s: f.arm_confirm_timeout_s,
+            arm_resend_s: FailsafeConfig::default().arm_resend_s,
         }
     }
 }

@@ -79,7 +79,7 @@ impl<C: Controller> FlightLoop<C> {
             }
             Input::LowLevelHeartbeat { t_s, armed } => {
                 self.ll_seen(t_s);
-                self.ll_armed = Some(armed);
+                self.failsafe.on_low_level_armed(armed);
                 false
             }
             Input::LowLevelAlive { t_s } => {
@@ -192,7 +192,6 @@ impl<C: Controller> FlightLoop<C> {
         self.failsafe.set_config(t.failsafe);
         self.p.mocap_timeout_s = t.failsafe.mocap_timeout_s;
         self.p.low_level_timeout_s = t.failsafe.low_level_timeout_s;
-        self.p.arm_confirm_s = t.arm_confirm_timeout_s;
         let mut e = *self.estimator.config();
         e.mocap_timeout_s = t.failsafe.mocap_timeout_s;
         self.estimator.set_config(e);

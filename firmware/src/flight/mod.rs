@@ -71,7 +71,6 @@ struct Params {
     shape: ShapeLimits,
     heartbeat_s: f64,
     telemetry_s: f64,
-    arm_confirm_s: f64,
     descent_accel: f64,
     latency_s: f64,
     rates_timeout_s: f64,
@@ -87,7 +86,6 @@ struct Params {
     inertia: nalgebra::Matrix3<f64>,
 }
 
-const ARM_RESEND_S: f64 = 0.2;
 /// Time constant of the rotor-efficiency estimate, s.
 const ROTOR_EFFICIENCY_TAU_S: f64 = 0.5;
 
@@ -126,12 +124,8 @@ pub struct FlightLoop<C: Controller> {
     next_control_s: Option<f64>,
     last_solver_ok: bool,
     ll_last_s: Option<f64>,
-    ll_armed: Option<bool>,
-    ll_confirmed: bool,
     ll_attitude: Option<(f64, UnitQuaternion<f64>)>,
     ll_rates: Option<(f64, Vector3<f64>)>,
-    arm_cmd_s: f64,
-    disarm_cmd_s: f64,
     armed_at_s: Option<f64>,
     pending_ack: Option<(Peer, bool)>,
     next_heartbeat_s: f64,
@@ -174,7 +168,6 @@ impl<C: Controller> FlightLoop<C> {
             },
             heartbeat_s: 1.0 / cfg.mavlink.heartbeat_hz,
             telemetry_s: 1.0 / cfg.mavlink.telemetry_hz,
-            arm_confirm_s: cfg.failsafe.arm_confirm_timeout_s,
             descent_accel: cfg.fallback.descent_accel_mps2,
             latency_s: cfg.estimator.mocap_latency_s,
             rates_timeout_s: cfg.estimator.rates_timeout_s,
@@ -229,12 +222,8 @@ impl<C: Controller> FlightLoop<C> {
             next_control_s: None,
             last_solver_ok: true,
             ll_last_s: None,
-            ll_armed: None,
-            ll_confirmed: false,
             ll_attitude: None,
             ll_rates: None,
-            arm_cmd_s: f64::NEG_INFINITY,
-            disarm_cmd_s: f64::NEG_INFINITY,
             armed_at_s: None,
             pending_ack: None,
             next_heartbeat_s: f64::NEG_INFINITY,
@@ -498,7 +487,7 @@ impl<C: Controller> FlightLoop<C> {
                 result,
             });
         }
-        self.manage_low_level(now_s, mode, out);
+        self.manage_low_level(now_s, out);
 
         // Command.
         match mode {

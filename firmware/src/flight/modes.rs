@@ -1,9 +1,9 @@
 //! What a change of the failsafe's mode does, and the low-level controller's arming kept in
 //! line with the mode.
 
-use fahex_core::failsafe::{Cause, Event, Mode, Request};
+use fahex_core::failsafe::{Cause, Event, LowLevelAction, Mode};
 
-use super::{FlightLoop, LowLevelMsg, Outputs, Severity, ARM_RESEND_S};
+use super::{FlightLoop, LowLevelMsg, Outputs, Severity};
 use crate::control::Controller;
 use crate::flightlog::{EventKind, EventRecord, Record, TrajectoryStop};
 
@@ -50,8 +50,6 @@ impl<C: Controller> FlightLoop<C> {
                 self.reference.on_arm(now_s);
                 self.guidance.on_arm(ground);
                 self.armed_at_s = Some(now_s);
-                self.ll_confirmed = self.ll_armed == Some(true);
-                self.arm_cmd_s = now_s;
                 out.ll(LowLevelMsg::Arm(true));
             }
             (Mode::Fallback(_), Mode::Nominal) => {
@@ -68,48 +66,34 @@ impl<C: Controller> FlightLoop<C> {
                 self.rate_cmd = None;
                 self.predictor.clear_commands();
                 self.last_solver_ok = true;
-                self.disarm_cmd_s = now_s;
                 out.ll(LowLevelMsg::Arm(false));
             }
             _ => {}
         }
     }
 
-    /// Keeps the low-level controller's arming state in line with the mode.
-    pub(super) fn manage_low_level(&mut self, now_s: f64, mode: Mode, out: &mut Outputs) {
-        if mode == Mode::Disarmed {
-            if self.ll_armed == Some(true) && now_s - self.disarm_cmd_s >= ARM_RESEND_S {
-                self.disarm_cmd_s = now_s;
-                out.ll(LowLevelMsg::Arm(false));
-            }
-            return;
-        }
-        match self.ll_armed {
-            Some(true) => self.ll_confirmed = true,
-            _ if self.ll_confirmed => {
-                // The low-level stopped the rotors by itself (its own failsafe).
-                self.failsafe.request(Request::Disarm);
+    /// Carries out what the failsafe asks to keep the low-level controller's arming in line
+    /// with the mode (resent arm and disarm commands), and reports a low level that disarmed
+    /// by itself or did not arm (the failsafe disarms at its next update).
+    pub(super) fn manage_low_level(&mut self, now_s: f64, out: &mut Outputs) {
+        match self.failsafe.low_level(now_s) {
+            None => {}
+            Some(LowLevelAction::Resend(arm)) => out.ll(LowLevelMsg::Arm(arm)),
+            Some(LowLevelAction::DisarmedItself) => {
                 out.status(Severity::Critical, "low-level disarmed itself: disarming");
                 out.log(Record::Event(EventRecord {
                     t_s: now_s,
                     kind: EventKind::LowLevelDisarmed,
                 }));
-                self.ll_confirmed = false;
             }
-            _ => {
-                let since = now_s - self.armed_at_s.unwrap_or(now_s);
-                if since > self.p.arm_confirm_s {
-                    self.failsafe.request(Request::Disarm);
-                    out.status(Severity::Critical, "low-level did not arm: disarming");
-                    out.log(Record::Event(EventRecord {
-                        t_s: now_s,
-                        kind: EventKind::LowLevelNotArmed,
-                    }));
-                    self.armed_at_s = Some(f64::INFINITY);
-                } else if now_s - self.arm_cmd_s >= ARM_RESEND_S {
-                    self.arm_cmd_s = now_s;
-                    out.ll(LowLevelMsg::Arm(true));
-                }
+            Some(LowLevelAction::NotArmed) => {
+                out.status(Severity::Critical, "low-level did not arm: disarming");
+                out.log(Record::Event(EventRecord {
+                    t_s: now_s,
+                    kind: EventKind::LowLevelNotArmed,
+                }));
+                // The reference's clock stops until the disarm.
+                self.armed_at_s = Some(f64::INFINITY);
             }
         }
     }
