@@ -101,23 +101,10 @@ pub enum ControllerKind {
     Analytic,
 }
 
-/// How the NMPC solves each period (all three reach the same optimum to the tolerance; they
-/// differ in the work per period: `ground bench nmpc --config`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SolverKind {
-    /// Projected L-BFGS preconditioned by the Riccati recursion of the problem linearised at
-    /// the reference: the lowest mean work, a worst period up to tens of times the median on
-    /// bounded transients.
-    Lbfgs,
-    /// The preconditioner relinearised at every solve's warm start (exact stage Hessians,
-    /// active inputs removed): a few iterations in every period, the worst period at most about
-    /// 3× the median, at a higher median.
-    Newton,
-    /// As `newton`, with each rebuild spread over three solves in the background where no
-    /// input has a movable bound (with bounds it rebuilds at every solve).
-    NewtonSpread,
-}
+/// How the NMPC solves each period: the core's solver preset, by name in the configuration
+/// (`flight`, the default, `newton` or `newton-spread`; `lbfgs` is read as `flight`).
+/// `seed-faithful` is the ground's reference method and is not flown.
+pub use fahex_core::nmpc::Preset as SolverKind;
 
 /// The nominal controller (Section 5.2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -181,7 +168,7 @@ impl Default for ControllerConfig {
             q_input: [1.0; 6],
             input_lower: [-0.5, -0.5, -inf, -inf, -inf, -inf],
             input_upper: [0.5, 0.5, inf, inf, inf, inf],
-            solver: SolverKind::Lbfgs,
+            solver: SolverKind::Flight,
             max_iterations: 100,
             tolerance: 1e-6,
             deadline_fraction: 0.8,
@@ -1221,7 +1208,7 @@ mod tests {
     #[test]
     fn solver_names_parse() {
         for (name, kind) in [
-            ("lbfgs", SolverKind::Lbfgs),
+            ("flight", SolverKind::Flight),
             ("newton", SolverKind::Newton),
             ("newton-spread", SolverKind::NewtonSpread),
         ] {
@@ -1233,6 +1220,10 @@ mod tests {
                 .unwrap()
                 .contains(&format!("solver = \"{name}\"")));
         }
+        // The former name of the flight preset still reads, and is written back as `flight`.
+        let c = FirmwareConfig::from_toml_str("[controller]\nsolver = \"lbfgs\"\n", None).unwrap();
+        assert_eq!(c.controller.solver, SolverKind::Flight);
+        assert!(toml::to_string(&c).unwrap().contains("solver = \"flight\""));
     }
 
     #[test]

@@ -9,8 +9,8 @@
 //! The Newton solvers do not track: with them a moving reference is regulated to pose by pose.
 
 use fahex_core::nmpc::{
-    command, state_from_pose, ModelStore, NmpcError, Problem, ReferenceOnly, Settings, ShiftFill,
-    SolveReport, SolveStatus, TimeVarying, Tracking, Workspace, SPREAD_SOLVES,
+    command, state_from_pose, GradientMethod, ModelStore, NmpcError, Problem, ReferenceOnly,
+    Settings, ShiftFill, SolveReport, SolveStatus, TimeVarying, Tracking, Workspace,
 };
 use nalgebra::{Matrix3, Matrix6, Vector6};
 
@@ -61,22 +61,20 @@ pub fn problem_of(c: &ControllerConfig, gravity: f64) -> Result<Problem, NmpcErr
 
 impl<const N: usize, const M: usize, S: ModelStore<N>> NmpcController<N, M, S> {
     /// From the controller section and gravity (m/s²). A Newton solver needs the
-    /// [`TimeVarying`] storage.
+    /// [`TimeVarying`] storage; the seed-faithful preset (forward-sensitivity gradient) is not
+    /// flown ([`NmpcError::InvalidSettings`]).
     pub fn new(c: &ControllerConfig, gravity: f64) -> Result<Self, NmpcError> {
-        if c.solver != SolverKind::Lbfgs && !S::RELINEARIZES {
+        if c.solver.relinearizes() && !S::RELINEARIZES {
             return Err(NmpcError::NeedsNewtonWorkspace);
+        }
+        if c.solver.gradient() != GradientMethod::Adjoint {
+            return Err(NmpcError::InvalidSettings);
         }
         let base = problem_of(c, gravity)?;
         let settings = Settings {
             tolerance: c.tolerance,
             max_iterations: c.max_iterations,
-            relinearize: c.solver != SolverKind::Lbfgs,
-            relinearize_spread: if c.solver == SolverKind::NewtonSpread {
-                SPREAD_SOLVES
-            } else {
-                1
-            },
-            ..Settings::default()
+            ..c.solver.settings()
         };
         Ok(Self {
             base,
@@ -226,11 +224,17 @@ pub fn build_controller(
     let g = cfg.vehicle.gravity_m_s2;
     let err =
         |e: NmpcError| ConfigError::new("controller", format!("the NMPC cannot be built: {e}"));
+    if c.kind == ControllerKind::Nmpc && c.solver == SolverKind::SeedFaithful {
+        return Err(ConfigError::new(
+            "controller.solver",
+            "seed-faithful is the ground's reference method; fly flight, newton or newton-spread",
+        ));
+    }
     // The flight solver's workspace holds the reference model only; the Newton solvers' also
     // the relinearised ones.
     macro_rules! nmpc {
         ($n:literal) => {
-            if c.solver == SolverKind::Lbfgs {
+            if !c.solver.relinearizes() {
                 Box::new(NmpcController::<$n, LBFGS_MEMORY>::new(c, g).map_err(err)?)
             } else {
                 Box::new(
@@ -316,9 +320,9 @@ mod tests {
 
     fn same_accelerations(bounded: bool) {
         let reference = Se3::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 0.8));
-        let mut runs = [(SolverKind::Lbfgs, [Vector6::zeros(); 20], 0u32); 3];
+        let mut runs = [(SolverKind::Flight, [Vector6::zeros(); 20], 0u32); 3];
         for (i, solver) in [
-            SolverKind::Lbfgs,
+            SolverKind::Flight,
             SolverKind::Newton,
             SolverKind::NewtonSpread,
         ]
@@ -402,5 +406,10 @@ mod tests {
         let mut cfg = FirmwareConfig::default();
         cfg.controller.kind = ControllerKind::Analytic;
         assert_eq!(build_controller(&cfg).unwrap().name(), "analytic");
+        // The ground's reference preset is refused by the field that names it.
+        let mut cfg = FirmwareConfig::default();
+        cfg.controller.solver = SolverKind::SeedFaithful;
+        let e = build_controller(&cfg).err().unwrap();
+        assert_eq!(e.field, "controller.solver", "{e}");
     }
 }

@@ -2,7 +2,8 @@
 //! the cost and the two gradients. Run: `cargo bench -p fahex-ground --bench nmpc_table`
 //! (`-- --periods K` shortens every run, `-- --newton` times the Newton configuration; `ground bench nmpc` prints the same table).
 
-use fahex_ground::bench::{gradient_micro_bench, run_table, write_table, Config};
+use fahex_ground::bench::{gradient_micro_bench, run_table, write_table};
+use fahex_ground::nmpc::Preset;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -17,9 +18,9 @@ fn main() {
         5,
         fahex_ground::bench::RETIME,
         if args.iter().any(|a| a == "--newton") {
-            Config::Newton
+            Preset::Newton
         } else {
-            Config::Flight
+            Preset::Flight
         },
         &mut std::io::stderr(),
     ) {

@@ -5,16 +5,21 @@
 //! Usage: `nmpc_callgrind [PERIODS]` (default 200); prints the periods, the mean iterations
 //! and the input cost.
 
-use fahex_ground::bench::{Config, TableSetting};
-use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, Scenario};
+use fahex_ground::bench::TableSetting;
+use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, LoopOptions, Preset, Scenario};
 
 fn main() {
-    // `FAHEX_NMPC_CONFIG=newton` (or `newton-spread`) counts that configuration instead of the
+    // `FAHEX_NMPC_CONFIG=newton` (or another preset's name) counts that preset instead of the
     // flight one.
-    let config = match std::env::var("FAHEX_NMPC_CONFIG").as_deref() {
-        Ok("newton") => Config::Newton,
-        Ok("newton-spread") => Config::NewtonSpread,
-        _ => Config::Flight,
+    let config = match std::env::var("FAHEX_NMPC_CONFIG") {
+        Ok(name) => match name.parse::<Preset>() {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("error: FAHEX_NMPC_CONFIG={name:?}: {e}");
+                std::process::exit(2);
+            }
+        },
+        Err(_) => Preset::Flight,
     };
     let periods: usize = std::env::args()
         .nth(1)
@@ -74,7 +79,7 @@ fn main() {
                 .map_err(|e| fahex_ground::CliError::Invalid(e.to_string()))?,
             None => p,
         };
-        run_closed_loop_n(setting.n, &p, x0, periods, &config.options(1))
+        run_closed_loop_n(setting.n, &p, x0, periods, &LoopOptions::of(config, 1))
     });
     match run {
         Ok(res) => {

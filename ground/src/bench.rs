@@ -17,10 +17,9 @@ use fahex_core::nmpc::{NewtonWorkspace, Rollout, SensitivityScratch, Workspace};
 use fahex_core::Vector6;
 use serde_json::{json, Value};
 
-pub use crate::nmpc::SolverConfig as Config;
 use crate::nmpc::{
     json_num, ms_text, run_closed_loop_n, scenario_duration_s, scenario_problem, LoopOptions,
-    LoopResult, Scenario, SolveTimes, MEMORY,
+    LoopResult, Preset, Scenario, SolveTimes, MEMORY,
 };
 use crate::CliError;
 
@@ -62,10 +61,10 @@ pub struct NmpcBenchArgs {
     /// flight columns instead of the flight configuration (as `--config newton`).
     #[arg(long, conflicts_with = "config")]
     pub newton: bool,
-    /// The configuration timed in the flight columns (the other columns are always the
-    /// seed-faithful one).
-    #[arg(long, value_enum, value_name = "CONFIG", default_value = "flight")]
-    pub config: Config,
+    /// The preset timed in the flight columns: flight, newton or newton-spread (the other
+    /// columns are always the seed-faithful one).
+    #[arg(long, value_parser = crate::nmpc::preset_parser(), value_name = "CONFIG", default_value = "flight")]
+    pub config: Preset,
 }
 
 /// One setting of Table 5.1 with the seed's Raspberry Pi 3B+ times.
@@ -218,7 +217,7 @@ pub const RETIME: usize = 10;
 /// slowest periods timed again after the run.
 pub fn run_config(
     setting: &TableSetting,
-    config: Config,
+    config: Preset,
     periods: Option<usize>,
     repeats: usize,
     retime: usize,
@@ -232,20 +231,20 @@ pub fn run_config(
     let (p, x0) = scenario_problem(setting.scenario, setting.t)?;
     let opts = LoopOptions {
         retime,
-        ..config.options(repeats)
+        ..LoopOptions::of(config, repeats)
     };
     let res = run_closed_loop_n(setting.n, &p, x0, steps, &opts)?;
     Ok(RunStats::of(&res))
 }
 
 /// Run every setting of Table 5.1, both configurations (`flight`, normally
-/// [`Config::Flight`], against the seed-faithful one), writing one progress line per run to
+/// [`Preset::Flight`], against the seed-faithful one), writing one progress line per run to
 /// `progress`.
 pub fn run_table(
     periods: Option<usize>,
     repeats: usize,
     retime: usize,
-    flight: Config,
+    flight: Preset,
     progress: &mut dyn Write,
 ) -> Result<Vec<TableRow>, CliError> {
     let flight_config = flight;
@@ -266,7 +265,7 @@ pub fn run_table(
             started.elapsed().as_secs_f64()
         )?;
         let started = Instant::now();
-        let baseline = run_config(setting, Config::SeedFaithful, periods, repeats, retime)?;
+        let baseline = run_config(setting, Preset::SeedFaithful, periods, repeats, retime)?;
         writeln!(
             progress,
             "{name}: seed-faithful configuration, {:.1} s",
@@ -479,7 +478,7 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
     if a.repeats == 0 {
         return Err(CliError::Invalid("--repeats: at least 1".into()));
     }
-    let flight = if a.newton { Config::Newton } else { a.config };
+    let flight = if a.newton { Preset::Newton } else { a.config };
     let rows = run_table(
         a.periods,
         a.repeats,
@@ -494,17 +493,17 @@ fn nmpc(a: &NmpcBenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
         writeln!(out, "{v}")?;
     } else {
         match flight {
-            Config::Newton => writeln!(
+            Preset::Newton => writeln!(
                 out,
                 "flight columns: the Newton configuration (preconditioner relinearised at each warm start)"
             )?,
-            Config::NewtonSpread => writeln!(
+            Preset::NewtonSpread => writeln!(
                 out,
                 "flight columns: the Newton configuration with each rebuild spread over {} solves \
                  where no input has a movable bound (5B), rebuilt at each solve where one has (5A)",
                 fahex_core::nmpc::SPREAD_SOLVES
             )?,
-            Config::Flight | Config::SeedFaithful => {}
+            Preset::Flight | Preset::SeedFaithful => {}
         }
         write_table(&rows, out)?;
     }

@@ -4,12 +4,14 @@
 use std::io::Write;
 use std::time::Instant;
 
+use clap::builder::TypedValueParser;
 use clap::{Args, Subcommand, ValueEnum};
 use fahex_core::lie::{exp_so3, log_so3, rot_x, rot_z};
+pub use fahex_core::nmpc::Preset;
 use fahex_core::nmpc::{
-    command, model_step, pose_from_psi, state_from_pose, ModelStore, NewtonWorkspace, NmpcError,
-    Problem, ReferenceOnly, SensitivityScratch, Settings, ShiftFill, SolveReport, SolveStatus,
-    State, TimeVarying, Workspace, SPREAD_SOLVES,
+    command, model_step, pose_from_psi, state_from_pose, GradientMethod, ModelStore,
+    NewtonWorkspace, NmpcError, Problem, ReferenceOnly, SensitivityScratch, Settings, ShiftFill,
+    SolveReport, SolveStatus, State, TimeVarying, Workspace,
 };
 use fahex_core::{Matrix3, Matrix6, Vector3, Vector6};
 use serde_json::{json, Value};
@@ -131,10 +133,10 @@ pub struct ClosedLoopArgs {
     /// Iteration cap of each period's solve (a solver stopped early, as with a deadline).
     #[arg(long, default_value_t = 2000)]
     pub max_iter: u32,
-    /// Solver configuration: the flight one, or the seed's method (forward-sensitivity
-    /// gradient, no preconditioner).
-    #[arg(long, value_enum, default_value = "flight")]
-    pub solver: SolverConfig,
+    /// Solver preset: flight, seed-faithful (the seed's method: forward-sensitivity gradient,
+    /// no preconditioner), newton or newton-spread.
+    #[arg(long, value_parser = preset_parser(), default_value = "flight")]
+    pub solver: Preset,
     /// Timed solves per period from the same warm start; the fastest is kept (as in
     /// `ground bench nmpc`).
     #[arg(long, value_name = "R", default_value_t = 1)]
@@ -388,71 +390,15 @@ fn solve_n<const N: usize>(
     Ok((report, ws.inputs().to_vec(), predicted, seconds))
 }
 
-/// The solver configurations of the closed loops and the benchmark.
-#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SolverConfig {
-    /// Adjoint gradient, Riccati-preconditioned projected L-BFGS (what the firmware flies).
-    #[value(name = "flight")]
-    Flight,
-    /// The seed's method: forward-sensitivity gradient (5.16), projected L-BFGS with a scaled
-    /// diagonal initial Hessian.
-    #[value(name = "seed-faithful")]
-    SeedFaithful,
-    /// The flight configuration with the preconditioner relinearised at each solve's warm
-    /// start (exact stage Hessians, active inputs removed): fewer iterations and a bounded
-    /// worst case, at a higher median.
-    #[value(name = "newton")]
-    Newton,
-    /// The Newton configuration with each rebuild spread over three solves in the background
-    /// (`Settings::relinearize_spread`) where the free set cannot change (no input has a
-    /// movable bound): the model lags the warm start by 3 to 5 periods, and no period after the
-    /// first pays a whole rebuild. Problems with movable bounds rebuild at every solve, as the
-    /// Newton configuration does, for a worst period at most 3× the median.
-    #[value(name = "newton-spread")]
-    NewtonSpread,
-}
-
-impl SolverConfig {
-    /// The closed-loop options of this configuration with `repeats` timed solves per period.
-    /// Both use the default stopping rule (projected gradient ≤ 1e-6) with an iteration cap of
-    /// 2000, so that they solve to the same quality.
-    pub fn options(self, repeats: usize) -> LoopOptions {
-        let settings = Settings {
-            max_iterations: 2000,
-            ..Settings::default()
-        };
-        let (settings, forward_sensitivity) = match self {
-            SolverConfig::Flight => (settings, false),
-            SolverConfig::SeedFaithful => (
-                Settings {
-                    lq_preconditioner: false,
-                    ..settings
-                },
-                true,
-            ),
-            SolverConfig::Newton => (
-                Settings {
-                    relinearize: true,
-                    ..settings
-                },
-                false,
-            ),
-            SolverConfig::NewtonSpread => (
-                Settings {
-                    relinearize: true,
-                    relinearize_spread: SPREAD_SOLVES,
-                    ..settings
-                },
-                false,
-            ),
-        };
-        LoopOptions {
-            settings,
-            forward_sensitivity,
-            repeats,
-            retime: 0,
-        }
-    }
+/// The `--solver` / `--config` option: a [`Preset`] by its name (`lbfgs` is read as `flight`).
+pub fn preset_parser() -> impl clap::builder::TypedValueParser<Value = Preset> {
+    let names: Vec<clap::builder::PossibleValue> = Preset::ALL
+        .iter()
+        .map(|p| clap::builder::PossibleValue::new(p.name()))
+        .chain([clap::builder::PossibleValue::new("lbfgs").hide(true)])
+        .collect();
+    clap::builder::PossibleValuesParser::new(names)
+        .map(|s: String| s.parse::<Preset>().unwrap_or_default())
 }
 
 /// How a closed loop solves each control period.
@@ -473,6 +419,23 @@ pub struct LoopOptions {
     /// while a period that is slow by its own work stays slow. The replay must reproduce each
     /// re-timed period's solve (iterations, status, cost), or the run is an error.
     pub retime: usize,
+}
+
+impl LoopOptions {
+    /// The closed-loop options of `preset` with `repeats` timed solves per period and an
+    /// iteration cap of 2000 (the default stopping rule, projected gradient ≤ 1e-6), so that
+    /// every preset solves to the same quality.
+    pub fn of(preset: Preset, repeats: usize) -> LoopOptions {
+        LoopOptions {
+            settings: Settings {
+                max_iterations: 2000,
+                ..preset.settings()
+            },
+            forward_sensitivity: preset.gradient() == GradientMethod::ForwardSensitivity,
+            repeats,
+            retime: 0,
+        }
+    }
 }
 
 impl Default for LoopOptions {
@@ -876,7 +839,7 @@ fn closed_loop(a: &ClosedLoopArgs, out: &mut dyn Write) -> Result<(), CliError> 
     if a.repeats == 0 {
         return Err(CliError::Invalid("--repeats: must be at least 1".into()));
     }
-    let mut opts = a.solver.options(a.repeats);
+    let mut opts = LoopOptions::of(a.solver, a.repeats);
     opts.settings.max_iterations = a.max_iter;
     opts.retime = a.retime;
     let res = run_closed_loop_n(a.n, &p, x0, steps, &opts)?;

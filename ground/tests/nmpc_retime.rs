@@ -1,23 +1,22 @@
 //! The benchmark's second timing of the slowest periods replays the run exactly: the periods
 //! it re-times come out of the replay with the same solve, and only their times can change.
 
-use fahex_ground::bench::Config;
-use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, LoopOptions, Scenario};
+use fahex_ground::nmpc::{run_closed_loop_n, scenario_problem, LoopOptions, Preset, Scenario};
 
 #[test]
 fn retiming_the_slowest_periods_changes_nothing_but_their_times() {
     for (scenario, n, t, config) in [
-        (Scenario::A, 20, 0.05, Config::Newton),
-        (Scenario::A, 10, 0.1, Config::Flight),
+        (Scenario::A, 20, 0.05, Preset::Newton),
+        (Scenario::A, 10, 0.1, Preset::Flight),
         // Unbounded: the model is built in the background, which the replay must reproduce.
-        (Scenario::B, 20, 0.05, Config::NewtonSpread),
-        (Scenario::B, 10, 0.1, Config::SeedFaithful),
+        (Scenario::B, 20, 0.05, Preset::NewtonSpread),
+        (Scenario::B, 10, 0.1, Preset::SeedFaithful),
     ] {
         let (p, x0) = scenario_problem(scenario, t).unwrap();
-        let once = run_closed_loop_n(n, &p, x0, 60, &config.options(2)).unwrap();
+        let once = run_closed_loop_n(n, &p, x0, 60, &LoopOptions::of(config, 2)).unwrap();
         let opts = LoopOptions {
             retime: 8,
-            ..config.options(2)
+            ..LoopOptions::of(config, 2)
         };
         let again = run_closed_loop_n(n, &p, x0, 60, &opts).unwrap();
         assert_eq!(once.periods.len(), again.periods.len());

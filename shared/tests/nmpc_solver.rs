@@ -272,7 +272,7 @@ proptest! {
             max_iterations: 500,
             relinearize: true,
             relinearize_spread: if spread { 4 } else { 1 },
-            spread_bounded: true,
+            spread_bounded: spread,
             ..Settings::default()
         };
         let r0 = rot_z(ang[0]) * rot_y(ang[1]) * rot_x(ang[2]);

@@ -13,6 +13,7 @@
 use nalgebra::Vector6;
 
 use super::precond::{LqPreconditioner, ModelStore};
+use super::settings::Settings;
 
 /// Relative cost change below which a failed line search is taken as having reached the
 /// rounding floor of the cost (the iterate is then reported converged).
@@ -49,76 +50,6 @@ pub enum SolveStatus {
     /// No finite decrease could be found (or the warm start was not evaluable); the returned
     /// inputs are the best finite iterate or the (projected) warm start.
     NumericalFailure,
-}
-
-/// Solver settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Settings {
-    /// Stop when `‖x − P(x − ∇J)‖_∞` is at most this.
-    pub tolerance: f64,
-    /// Iteration cap.
-    pub max_iterations: u32,
-    /// Armijo constant of the sufficient-decrease test.
-    pub armijo: f64,
-    /// Maximum backtracking steps per line search.
-    pub max_backtracks: u32,
-    /// Keep the curvature pairs from the previous solve, shifted by one stage with the warm
-    /// start, instead of starting from a scaled identity.
-    pub reuse_pairs: bool,
-    /// Use the Riccati preconditioner of the problem linearised at the reference as the initial
-    /// inverse Hessian (else a diagonal estimate).
-    pub lq_preconditioner: bool,
-    /// With [`Self::lq_preconditioner`]: at the first iteration of a solve, rebuild the Riccati
-    /// preconditioner along the warm start with the exact stage Hessians (a Newton model
-    /// reduced to the free inputs; Gauss–Newton where that is not positive definite, the
-    /// reference linearisation where neither is usable). A rebuild per solve that iterates:
-    /// iterations drop to 1–3 in the transient of 5B (quadratic convergence) at the price of
-    /// the rebuild (about 0.4 M instructions at N = 20). The model follows the free set: inputs
-    /// that turn active are removed exactly (Schur-complement update), one that leaves its
-    /// bound triggers one more rebuild, and warm-started solves release inputs only once the
-    /// free ones are nearly optimal. Off by default.
-    pub relinearize: bool,
-    /// With [`Self::relinearize`]: the number of solves one rebuild is spread over (0 and 1:
-    /// a rebuild at the start of every solve). With `k > 1` the model is built in the
-    /// background, `⌈N/k⌉` stages at the end of each solve, along the solution of the solve
-    /// that started the build (looked ahead to the horizon of the solve that completes it), and
-    /// replaces the model in use when complete, every `k` solves: it lags the warm start by up
-    /// to `2k − 1` periods. No solve after the first pays a whole rebuild: a cold start or a new
-    /// problem rebuilds at the start of the solve and builds along its solution at its end.
-    /// Problems on which an input can move onto or off a bound
-    /// ([`Problem::has_movable_bounds`](super::Problem::has_movable_bounds)) rebuild at every
-    /// solve instead, unless [`Self::spread_bounded`]: there the lagging model costs extra
-    /// iterations whenever the active set moves, so the spread build lowers the mean but not the
-    /// worst period, and the work per period varies 3–7× instead of at most 3×.
-    pub relinearize_spread: u32,
-    /// With [`Self::relinearize_spread`] `k > 1`: spread the build on problems with movable
-    /// bounds as well. When the free set differs from the model's (bounds turning active or
-    /// inactive), the model's stages are moved along with the horizon and its Riccati recursion
-    /// is run again for the free set (once per solve); an input that leaves its bound later in
-    /// the solve gets its diagonal scaling instead of a second rebuild. Off by default.
-    pub spread_bounded: bool,
-}
-
-/// The solves a rebuild is spread over in the spread Newton configuration
-/// ([`Settings::relinearize_spread`]) of `ground` and the firmware. On Simulation 5B four gave a
-/// lower mean at N = 20, T = 50 ms (205k instructions per period against 229k) but a worst
-/// period 3.04× the median at N = 40 against 2.96× (`scripts/callgrind-nmpc.sh`).
-pub const SPREAD_SOLVES: u32 = 3;
-
-impl Default for Settings {
-    fn default() -> Self {
-        Settings {
-            tolerance: 1e-6,
-            max_iterations: 200,
-            armijo: 1e-4,
-            max_backtracks: 30,
-            reuse_pairs: false,
-            lq_preconditioner: true,
-            relinearize: false,
-            relinearize_spread: 1,
-            spread_bounded: false,
-        }
-    }
 }
 
 /// With [`LbfgsMemory::face_first`]: variables at a bound whose gradient points into the box

@@ -42,14 +42,16 @@ mod lbfgs;
 mod model;
 mod precond;
 mod problem;
+mod settings;
 mod solver;
 mod tracking;
 
 pub use convert::{command, pose_from_psi, state_from_pose, Command};
-pub use lbfgs::{Settings, SolveStatus, SPREAD_SOLVES};
+pub use lbfgs::SolveStatus;
 pub use model::{model_step, Rollout, SensitivityScratch};
 pub use precond::{ModelStore, NewtonModels, ReferenceOnly, TimeVarying};
 pub use problem::{InputCost, Problem, State};
+pub use settings::{Preset, Settings, UnknownPreset, SPREAD_SOLVES};
 pub use solver::{GradientMethod, NewtonWorkspace, ShiftFill, SolveReport, Workspace};
 pub use tracking::Tracking;
 
@@ -83,6 +85,8 @@ pub enum NmpcError {
     /// it does not support: the relinearised models ([`Settings::relinearize`]) are built for
     /// the regulation problem only.
     TrackingUnsupported,
+    /// The settings combine flags that mean nothing together ([`Settings::check`]).
+    InvalidSettings,
 }
 
 impl core::fmt::Display for NmpcError {
@@ -104,6 +108,9 @@ impl core::fmt::Display for NmpcError {
             }
             NmpcError::TrackingUnsupported => {
                 f.write_str("tracking supports the reference preconditioner only")
+            }
+            NmpcError::InvalidSettings => {
+                f.write_str("the solver settings combine meaningless flags")
             }
         }
     }

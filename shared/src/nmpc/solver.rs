@@ -3,10 +3,11 @@
 
 use nalgebra::Vector6;
 
-use super::lbfgs::{LbfgsMemory, Objective, Settings, SolveStatus};
+use super::lbfgs::{LbfgsMemory, Objective, SolveStatus};
 use super::model::{Rollout, SensitivityScratch};
 use super::precond::{BuildProgress, LqPreconditioner, ModelStore, ReferenceOnly};
 use super::problem::{Problem, ProblemKey, State};
+use super::settings::Settings;
 use super::NmpcError;
 
 /// How the warm start fills the last stage after shifting the previous solution by one period.
@@ -353,6 +354,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
+        settings.check()?;
         if settings.relinearize && settings.lq_preconditioner && !S::RELINEARIZES {
             return Err(NmpcError::NeedsNewtonWorkspace);
         }
@@ -396,6 +398,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
+        settings.check()?;
         if settings.relinearize && settings.lq_preconditioner && !S::RELINEARIZES {
             return Err(NmpcError::NeedsNewtonWorkspace);
         }

@@ -46,10 +46,11 @@
 
 use nalgebra::{Vector3, Vector6};
 
-use super::lbfgs::{LbfgsOutcome, Objective, Settings};
+use super::lbfgs::{LbfgsOutcome, Objective};
 use super::model::{gravity_vjp_omega, Rollout};
 use super::precond::ModelStore;
 use super::problem::{rot_t_act, rot_t_act_vjp, InputCost, Problem, State};
+use super::settings::Settings;
 use super::solver::{SolveReport, Workspace};
 use super::NmpcError;
 use crate::lie::step::{cay_step, cay_step_vjp};
@@ -447,6 +448,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         if settings.relinearize {
             return Err(NmpcError::TrackingUnsupported);
         }
+        settings.check()?;
         tracking.prepare(problem)?;
         let cold = !self.warm;
         let (use_lq, run) = self.start(problem, settings);
