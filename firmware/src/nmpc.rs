@@ -10,7 +10,7 @@
 
 use fahex_core::nmpc::{
     command, state_from_pose, GradientMethod, ModelStore, NmpcError, Problem, ReferenceOnly,
-    Settings, ShiftFill, SolveReport, SolveStatus, TimeVarying, Tracking, Workspace,
+    Settings, ShiftFill, SolveReport, SolveStatus, Solver, TimeVarying, Tracking, Workspace,
 };
 use nalgebra::{Matrix3, Matrix6, Vector6};
 
@@ -151,17 +151,12 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Controller for NmpcContro
         if self.warm {
             self.workspace.shift(&self.problem, ShiftFill::RepeatLast);
         }
+        let mut solver =
+            Solver::new(&self.problem, &mut *self.workspace).with_settings(self.settings);
         let report: Result<SolveReport, NmpcError> = if track {
-            self.workspace.solve_tracking(
-                &self.problem,
-                &mut self.tracking,
-                &x0,
-                &self.settings,
-                Some(deadline),
-            )
+            solver.solve_tracking_with_deadline(&mut self.tracking, &x0, deadline)
         } else {
-            self.workspace
-                .solve(&self.problem, &x0, &self.settings, Some(deadline))
+            solver.solve_with_deadline(&x0, deadline)
         };
         let report = report.map_err(|_| {
             self.workspace.reset();

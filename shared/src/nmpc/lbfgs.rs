@@ -4,16 +4,13 @@
 //! Each iteration: the active set is the bounds that hold with the gradient pushing outward
 //! (and fixed axes); the quasi-Newton direction comes from the two-loop recursion restricted
 //! to the free variables (pairs whose restricted curvature is not positive are skipped), on top
-//! of an initial inverse Hessian that is either the Riccati preconditioner (masked to the free
-//! variables) or a scaled diagonal estimate; the step is a projected backtracking (Armijo)
-//! search along the projection arc `P(x + αd)`, its first trial limited so that no bounded
-//! variable moves by more than its box width; curvature pairs with `sᵀy ≤ ε‖s‖‖y‖` are not
-//! stored.
+//! of an initial inverse Hessian that is either the caller's [`Preconditioner`] (masked to the
+//! free variables, kept up to date by the caller) or a scaled diagonal estimate; the step is a
+//! projected backtracking (Armijo) search along the projection arc `P(x + αd)`, its first
+//! trial limited so that no bounded variable moves by more than its box width; curvature pairs
+//! with `sᵀy ≤ ε‖s‖‖y‖` are not stored. It knows nothing of the NMPC problem.
 
 use nalgebra::Vector6;
-
-use super::precond::{LqPreconditioner, ModelStore};
-use super::settings::Settings;
 
 /// Relative cost change below which a failed line search is taken as having reached the
 /// rounding floor of the cost (the iterate is then reported converged).
@@ -25,15 +22,46 @@ pub(crate) trait Objective<const N: usize> {
     fn cost(&mut self, x: &[Vector6<f64>; N]) -> Option<f64>;
     /// Gradient at the point of the last successful `cost` call; `false` on non-finite values.
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool;
-    /// Rebuild `lq` linearised at the current iterate (the last costed point) for the free
-    /// mask `free`; `false` when not supported or not usable.
-    fn relinearize<S: ModelStore<N>>(
+}
+
+/// An initial inverse Hessian `H₀` of the two-loop recursion that the caller keeps up to date
+/// for the objective `O` (it may rebuild itself at the iterate the objective last costed).
+pub(crate) trait Preconditioner<const N: usize, O> {
+    /// Before the direction of iteration `iteration` (from 0): follow the iterate and the free
+    /// mask `free` (1: free, 0: active or fixed); `scratch` is free for use. `false` when `H₀`
+    /// is no longer usable: the run goes on with the scaled diagonal.
+    fn update(
         &mut self,
-        _lq: &mut LqPreconditioner<N, S>,
-        _free: &[Vector6<f64>; N],
-    ) -> bool {
-        false
-    }
+        obj: &mut O,
+        free: &[Vector6<f64>; N],
+        iteration: u32,
+        scratch: &mut [Vector6<f64>; N],
+    ) -> bool;
+    /// `x ← free ⊙ H₀ (free ⊙ x)`; `scratch` is free for use.
+    fn apply(
+        &self,
+        free: &[Vector6<f64>; N],
+        x: &mut [Vector6<f64>; N],
+        scratch: &mut [Vector6<f64>; N],
+    );
+}
+
+/// The settings of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct RunSettings {
+    /// Stop when `‖x − P(x − ∇J)‖_∞` is at most this.
+    pub tolerance: f64,
+    /// Iteration cap.
+    pub max_iterations: u32,
+    /// Armijo constant of the sufficient-decrease test.
+    pub armijo: f64,
+    /// Maximum backtracking steps per line search.
+    pub max_backtracks: u32,
+    /// Keep the stored curvature pairs (else cleared at the start).
+    pub reuse_pairs: bool,
+    /// Release variables from their bounds only once the current face is nearly optimal
+    /// ([`FACE_FIRST_RATIO`]).
+    pub face_first: bool,
 }
 
 /// Why the iteration stopped.
@@ -52,7 +80,7 @@ pub enum SolveStatus {
     NumericalFailure,
 }
 
-/// With [`LbfgsMemory::face_first`]: variables at a bound whose gradient points into the box
+/// With [`RunSettings::face_first`]: variables at a bound whose gradient points into the box
 /// are released once the projected gradient on the free variables is at most this fraction of
 /// theirs.
 const FACE_FIRST_RATIO: f64 = 0.1;
@@ -90,13 +118,8 @@ pub struct LbfgsMemory<const N: usize, const M: usize> {
     pair_dots: [(f64, f64, f64); M],
     /// Whether no variable was active at the last [`Self::update_free`] (the mask is all ones).
     all_free: bool,
-    /// Release variables from their bounds only once the current face is nearly optimal
-    /// ([`FACE_FIRST_RATIO`]); set for warm-started solves with the Newton model.
-    pub(crate) face_first: bool,
-    /// With a relinearised model that this run does not rebuild (a background build): when the
-    /// free set no longer matches the model's, move its stages along with the horizon and
-    /// recompute its gains for the free set (once per run).
-    pub(crate) realign: bool,
+    /// [`RunSettings::face_first`] of the run in progress.
+    face_first: bool,
     /// Index of the oldest pair and number of stored pairs.
     head: usize,
     len: usize,
@@ -122,7 +145,6 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
             pair_dots: [(0.0, 0.0, 0.0); M],
             all_free: false,
             face_first: false,
-            realign: false,
             head: 0,
             len: 0,
         }
@@ -147,7 +169,6 @@ impl<const N: usize, const M: usize> Default for LbfgsMemory<N, M> {
             pair_dots: [(0.0, 0.0, 0.0); M],
             all_free: false,
             face_first: false,
-            realign: false,
             head: 0,
             len: 0,
         }
@@ -326,9 +347,9 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     }
 
     /// `d = −H g` on the free variables by the two-loop recursion over the pairs restricted
-    /// to the free variables. The initial inverse Hessian is the LQ preconditioner when given
+    /// to the free variables. The initial inverse Hessian is the preconditioner when given
     /// (unscaled: it carries the model's curvature), else `γD` ([`Self::precond`]).
-    fn direction<S: ModelStore<N>>(&mut self, lq: Option<&LqPreconditioner<N, S>>) {
+    fn direction<O, P: Preconditioner<N, O>>(&mut self, lq: Option<&P>) {
         // `d` holds q, then r; negated at the end. With nothing active the mask is all ones
         // and is not applied.
         let masked = !self.all_free;
@@ -429,17 +450,18 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
     }
 
     /// Minimise `obj` over the box `[lo, hi]` from `self.x` (projected first).
-    pub(crate) fn run<O: Objective<N>, S: ModelStore<N>>(
+    pub(crate) fn run<O: Objective<N>, P: Preconditioner<N, O>>(
         &mut self,
         obj: &mut O,
         lo: &Vector6<f64>,
         hi: &Vector6<f64>,
-        settings: &Settings,
-        mut lq: Option<&mut LqPreconditioner<N, S>>,
+        settings: &RunSettings,
+        mut lq: Option<&mut P>,
         deadline: &mut Option<&mut dyn FnMut() -> bool>,
     ) -> LbfgsOutcome {
         let mut evaluations = 0u32;
         let mut cache_at_x = true;
+        self.face_first = settings.face_first;
         for xk in self.x.iter_mut() {
             *xk = clamp6(xk, lo, hi);
         }
@@ -470,10 +492,6 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
         let mut iterations = 0u32;
         // Consecutive accepted steps whose cost change was at the rounding level.
         let mut flat_steps = 0u32;
-        // Relinearisations of the preconditioner in this run.
-        let mut rebuilds = 0u32;
-        // Whether the model was realigned with the horizon in this run.
-        let mut realigned = false;
         loop {
             let pg = projected_gradient_norm(&self.x, &self.g, lo, hi);
             macro_rules! done {
@@ -504,41 +522,18 @@ impl<const N: usize, const M: usize> LbfgsMemory<N, M> {
                 // test above, which failed only through fixed axes; report convergence.
                 return done!(SolveStatus::Converged);
             }
-            // The Newton model is built at the first iteration, and once more when an input it
-            // removed (active then) has become free, which its gains only scale diagonally.
-            let rebuild = settings.relinearize
-                && (iterations == 0
-                    || (rebuilds < 2
-                        && lq.as_deref().is_some_and(|l| l.excludes_free(&self.free))));
-            if rebuild {
-                rebuilds += 1;
-                if let Some(l) = lq.as_deref_mut() {
-                    if !obj.relinearize(l, &self.free) {
-                        // Neither model is usable here: no preconditioner rather than stale
-                        // gains.
-                        lq = None;
-                    }
-                }
-            }
-            if self.realign && !realigned {
-                if let Some(l) = lq.as_deref_mut() {
-                    if l.mask_differs(&self.free) {
-                        realigned = true;
-                        if !l.realign(&self.free) {
-                            lq = None;
-                        }
-                    }
-                }
-            }
             if let Some(l) = lq.as_deref_mut() {
-                // A relinearised model follows the free set (`xt` is scratch here).
-                l.prepare(&self.free, &mut self.xt);
+                // The preconditioner follows the iterate and the free set (`xt` is scratch
+                // here); when it cannot, no preconditioner rather than stale gains.
+                if !l.update(obj, &self.free, iterations, &mut self.xt) {
+                    lq = None;
+                }
             }
-            self.direction(lq.as_deref());
+            self.direction::<O, P>(lq.as_deref());
             let mut slope = dot(&self.g, &self.d);
             if slope.is_nan() || slope >= 0.0 {
                 self.clear_pairs();
-                self.direction(lq.as_deref());
+                self.direction::<O, P>(lq.as_deref());
                 slope = dot(&self.g, &self.d);
                 if slope.is_nan() || slope >= 0.0 {
                     return done!(SolveStatus::NumericalFailure);

@@ -139,6 +139,12 @@ impl<'a, const N: usize, const M: usize, S: ModelStore<N>> Solver<'a, N, M, S> {
         self
     }
 
+    /// The settings of `preset` ([`Preset::settings`]; its gradient is chosen by calling
+    /// [`Self::solve`] or [`Self::solve_reference`]).
+    pub fn with_preset(self, preset: Preset) -> Self {
+        self.with_settings(preset.settings())
+    }
+
     /// Solve from `state` (see [`Workspace::solve`]).
     pub fn solve(&mut self, state: &State) -> Result<SolveReport, NmpcError> {
         self.workspace
@@ -156,6 +162,17 @@ impl<'a, const N: usize, const M: usize, S: ModelStore<N>> Solver<'a, N, M, S> {
             .solve(self.problem, state, &self.settings, Some(deadline))
     }
 
+    /// As [`Self::solve`] with the seed's forward-sensitivity gradient in `scratch` (see
+    /// [`Workspace::solve_reference`]).
+    pub fn solve_reference(
+        &mut self,
+        state: &State,
+        scratch: &mut SensitivityScratch<N>,
+    ) -> Result<SolveReport, NmpcError> {
+        self.workspace
+            .solve_reference(self.problem, state, &self.settings, scratch, None)
+    }
+
     /// Track the reference held in `tracking` from the error state `state` (see
     /// [`Workspace::solve_tracking`]).
     pub fn solve_tracking(
@@ -165,5 +182,21 @@ impl<'a, const N: usize, const M: usize, S: ModelStore<N>> Solver<'a, N, M, S> {
     ) -> Result<SolveReport, NmpcError> {
         self.workspace
             .solve_tracking(self.problem, tracking, state, &self.settings, None)
+    }
+
+    /// As [`Self::solve_tracking`], calling `deadline` once per iteration.
+    pub fn solve_tracking_with_deadline(
+        &mut self,
+        tracking: &mut Tracking<N>,
+        state: &State,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> Result<SolveReport, NmpcError> {
+        self.workspace.solve_tracking(
+            self.problem,
+            tracking,
+            state,
+            &self.settings,
+            Some(deadline),
+        )
     }
 }

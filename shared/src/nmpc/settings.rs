@@ -3,6 +3,7 @@
 use core::fmt;
 use core::str::FromStr;
 
+use super::lbfgs::RunSettings;
 use super::solver::GradientMethod;
 use super::NmpcError;
 
@@ -77,6 +78,18 @@ impl Default for Settings {
 }
 
 impl Settings {
+    /// The L-BFGS settings of a run, staying on a face first when `face_first`.
+    pub(crate) fn lbfgs(&self, face_first: bool) -> RunSettings {
+        RunSettings {
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            armijo: self.armijo,
+            max_backtracks: self.max_backtracks,
+            reuse_pairs: self.reuse_pairs,
+            face_first,
+        }
+    }
+
     /// Refuse the flag combinations that mean nothing ([`NmpcError::InvalidSettings`]):
     /// relinearisation without the Riccati preconditioner, a spread of 0, a spread over more
     /// than one solve without relinearisation, and [`Self::spread_bounded`] without a spread.

@@ -5,7 +5,9 @@ use nalgebra::Vector6;
 
 use super::lbfgs::{LbfgsMemory, Objective, SolveStatus};
 use super::model::{Rollout, SensitivityScratch};
-use super::precond::{BuildProgress, LqPreconditioner, ModelStore, ReferenceOnly};
+use super::precond::{
+    BuildProgress, Linearization, LqPreconditioner, ModelSchedule, ModelStore, ReferenceOnly,
+};
 use super::problem::{Problem, ProblemKey, State};
 use super::settings::Settings;
 use super::NmpcError;
@@ -108,59 +110,93 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Default for Workspace<N, 
     }
 }
 
-struct AdjointObjective<'a, const N: usize> {
+/// How the gradient of the regulation cost is computed at the last rollout.
+pub(crate) trait GradientSweep<const N: usize> {
+    /// `grad ← ∂J/∂u` at `u` (the last rollout's inputs); `false` on non-finite values.
+    fn gradient(
+        &mut self,
+        p: &Problem,
+        rollout: &Rollout<N>,
+        u: &[Vector6<f64>; N],
+        grad: &mut [Vector6<f64>; N],
+    ) -> bool;
+}
+
+/// The O(N) adjoint sweep ([`Rollout::adjoint_gradient`]).
+pub(crate) struct Adjoint;
+
+impl<const N: usize> GradientSweep<N> for Adjoint {
+    #[inline(always)]
+    fn gradient(
+        &mut self,
+        p: &Problem,
+        rollout: &Rollout<N>,
+        u: &[Vector6<f64>; N],
+        grad: &mut [Vector6<f64>; N],
+    ) -> bool {
+        rollout.adjoint_gradient(p, u, grad)
+    }
+}
+
+/// The seed's forward-sensitivity recursion (5.16) in its scratch.
+impl<const N: usize> GradientSweep<N> for SensitivityScratch<N> {
+    #[inline(always)]
+    fn gradient(
+        &mut self,
+        p: &Problem,
+        rollout: &Rollout<N>,
+        u: &[Vector6<f64>; N],
+        grad: &mut [Vector6<f64>; N],
+    ) -> bool {
+        SensitivityScratch::gradient(self, p, rollout, u, grad)
+    }
+}
+
+/// The regulation cost (5.9) from `x0` and its gradient by `G`.
+struct Regulation<'a, const N: usize, G: GradientSweep<N>> {
     p: &'a Problem,
     x0: &'a State,
     rollout: &'a mut Rollout<N>,
+    gradient: &'a mut G,
 }
 
-impl<const N: usize> Objective<N> for AdjointObjective<'_, N> {
+impl<const N: usize, G: GradientSweep<N>> Objective<N> for Regulation<'_, N, G> {
     fn cost(&mut self, x: &[Vector6<f64>; N]) -> Option<f64> {
         self.rollout.run(self.p, self.x0, x)
     }
     fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool {
-        self.rollout.adjoint_gradient(self.p, x, g)
-    }
-    fn relinearize<S: ModelStore<N>>(
-        &mut self,
-        lq: &mut LqPreconditioner<N, S>,
-        free: &[Vector6<f64>; N],
-    ) -> bool {
-        relinearize(self.p, self.rollout, lq, free)
+        self.gradient.gradient(self.p, self.rollout, x, g)
     }
 }
 
-struct SensitivityObjective<'a, const N: usize> {
-    p: &'a Problem,
-    x0: &'a State,
-    rollout: &'a mut Rollout<N>,
-    scratch: &'a mut SensitivityScratch<N>,
-}
-
-impl<const N: usize> Objective<N> for SensitivityObjective<'_, N> {
-    fn cost(&mut self, x: &[Vector6<f64>; N]) -> Option<f64> {
-        self.rollout.run(self.p, self.x0, x)
-    }
-    fn gradient(&mut self, x: &[Vector6<f64>; N], g: &mut [Vector6<f64>; N]) -> bool {
-        self.scratch.gradient(self.p, self.rollout, x, g)
-    }
-    fn relinearize<S: ModelStore<N>>(
-        &mut self,
-        lq: &mut LqPreconditioner<N, S>,
-        free: &[Vector6<f64>; N],
-    ) -> bool {
-        relinearize(self.p, self.rollout, lq, free)
+impl<const N: usize, G: GradientSweep<N>> Linearization<N> for Regulation<'_, N, G> {
+    fn linearization(&self) -> Option<(&Problem, &Rollout<N>)> {
+        Some((self.p, self.rollout))
     }
 }
 
-/// The Newton model along `rollout`, else Gauss–Newton, else the reference gains.
-fn relinearize<const N: usize, S: ModelStore<N>>(
-    p: &Problem,
-    rollout: &Rollout<N>,
-    lq: &mut LqPreconditioner<N, S>,
-    free: &[Vector6<f64>; N],
-) -> bool {
-    lq.rebuild_at(p, rollout, free, true) || lq.rebuild_at(p, rollout, free, false) || lq.ensure(p)
+/// How a solve's L-BFGS run goes ([`Workspace::start`]).
+pub(crate) struct RunPlan {
+    /// Whether the Riccati preconditioner is used.
+    pub(crate) use_lq: bool,
+    /// The settings of the run (with a background-built model that is current, the run does
+    /// not rebuild it).
+    pub(crate) settings: Settings,
+    /// Whether the run realigns a background-built model when the free set has moved.
+    pub(crate) realign: bool,
+    /// Whether the run stays on a face first (warm-started solves with the Newton model).
+    pub(crate) face_first: bool,
+}
+
+impl RunPlan {
+    /// The preconditioner of the run: the gains `lq` when used.
+    pub(crate) fn model<'a, const N: usize, S: ModelStore<N>>(
+        &self,
+        lq: &'a mut LqPreconditioner<N, S>,
+    ) -> Option<ModelSchedule<'a, N, S>> {
+        self.use_lq
+            .then(|| ModelSchedule::new(lq, self.settings.relinearize, self.realign))
+    }
 }
 
 impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
@@ -229,11 +265,9 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         S::spread(&self.models).map_or(0, |m| m.background_failures)
     }
 
-    /// Prepare a solve: the warm start and the preconditioner. Returns whether the Riccati
-    /// preconditioner is used and the settings of the run (with a background-built model that
-    /// is current, the run does not rebuild it).
-    pub(crate) fn start(&mut self, problem: &Problem, settings: &Settings) -> (bool, Settings) {
-        self.lbfgs.face_first = settings.relinearize && self.warm;
+    /// Prepare a solve: the warm start and the preconditioner, and the plan of the run.
+    pub(crate) fn start(&mut self, problem: &Problem, settings: &Settings) -> RunPlan {
+        let face_first = settings.relinearize && self.warm;
         let mut run = *settings;
         let mut realign = false;
         if let Some(m) = spread(settings, problem).and(S::spread_mut(&mut self.models)) {
@@ -247,7 +281,6 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
                 self.model_rebuilt = true;
             }
         }
-        self.lbfgs.realign = realign;
         if !self.warm {
             let r = problem.project(&problem.input_ref);
             self.u = [r; N];
@@ -265,7 +298,12 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         // reference ones there), so the reference gains are not needed up front.
         let use_lq = settings.lq_preconditioner
             && (settings.relinearize || S::active_mut(&mut self.models).ensure(problem));
-        (use_lq, run)
+        RunPlan {
+            use_lq,
+            settings: run,
+            realign,
+            face_first,
+        }
     }
 
     /// With [`Settings::relinearize_spread`] `k > 1`: the next `⌈N/k⌉` stages of the background
@@ -343,7 +381,8 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
 
     /// Solve the NMPC problem from `state` with the adjoint gradient, starting from the inputs
     /// held in the workspace (call [`Self::shift`] first for the usual warm start). A non-finite
-    /// state is an error; otherwise a report, whose inputs are finite whatever happened.
+    /// state or meaningless settings ([`Settings::check`]) are errors; otherwise a report, whose
+    /// inputs are finite whatever happened.
     pub fn solve(
         &mut self,
         problem: &Problem,
@@ -351,38 +390,7 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         settings: &Settings,
         deadline: Option<&mut dyn FnMut() -> bool>,
     ) -> Result<SolveReport, NmpcError> {
-        if !state.is_finite() {
-            return Err(NmpcError::NonFiniteState);
-        }
-        settings.check()?;
-        if settings.relinearize && settings.lq_preconditioner && !S::RELINEARIZES {
-            return Err(NmpcError::NeedsNewtonWorkspace);
-        }
-        let (use_lq, run) = self.start(problem, settings);
-        let lq = if use_lq {
-            Some(S::active_mut(&mut self.models))
-        } else {
-            None
-        };
-        let mut deadline = deadline;
-        let out = {
-            let mut obj = AdjointObjective {
-                p: problem,
-                x0: state,
-                rollout: &mut self.rollout,
-            };
-            self.lbfgs.run(
-                &mut obj,
-                &problem.lower,
-                &problem.upper,
-                &run,
-                lq,
-                &mut deadline,
-            )
-        };
-        let report = self.finish(problem, state, out);
-        self.advance_background(problem, settings, &report);
-        Ok(report)
+        self.solve_with(problem, state, settings, &mut Adjoint, deadline)
     }
 
     /// As [`Self::solve`] with the seed's forward-sensitivity gradient (5.16), using `scratch`
@@ -395,6 +403,18 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         scratch: &mut SensitivityScratch<N>,
         deadline: Option<&mut dyn FnMut() -> bool>,
     ) -> Result<SolveReport, NmpcError> {
+        self.solve_with(problem, state, settings, scratch, deadline)
+    }
+
+    /// The regulation solve, its gradient by `gradient`.
+    fn solve_with<G: GradientSweep<N>>(
+        &mut self,
+        problem: &Problem,
+        state: &State,
+        settings: &Settings,
+        gradient: &mut G,
+        deadline: Option<&mut dyn FnMut() -> bool>,
+    ) -> Result<SolveReport, NmpcError> {
         if !state.is_finite() {
             return Err(NmpcError::NonFiniteState);
         }
@@ -402,26 +422,22 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         if settings.relinearize && settings.lq_preconditioner && !S::RELINEARIZES {
             return Err(NmpcError::NeedsNewtonWorkspace);
         }
-        let (use_lq, run) = self.start(problem, settings);
-        let lq = if use_lq {
-            Some(S::active_mut(&mut self.models))
-        } else {
-            None
-        };
+        let plan = self.start(problem, settings);
+        let mut model = plan.model(S::active_mut(&mut self.models));
         let mut deadline = deadline;
         let out = {
-            let mut obj = SensitivityObjective {
+            let mut obj = Regulation {
                 p: problem,
                 x0: state,
                 rollout: &mut self.rollout,
-                scratch,
+                gradient,
             };
             self.lbfgs.run(
                 &mut obj,
                 &problem.lower,
                 &problem.upper,
-                &run,
-                lq,
+                &plan.settings.lbfgs(plan.face_first),
+                model.as_mut(),
                 &mut deadline,
             )
         };

@@ -48,7 +48,7 @@ use nalgebra::{Vector3, Vector6};
 
 use super::lbfgs::{LbfgsOutcome, Objective};
 use super::model::{gravity_vjp_omega, Rollout};
-use super::precond::ModelStore;
+use super::precond::{Linearization, ModelStore};
 use super::problem::{rot_t_act, rot_t_act_vjp, InputCost, Problem, State};
 use super::settings::Settings;
 use super::solver::{SolveReport, Workspace};
@@ -422,6 +422,13 @@ impl<const N: usize> Objective<N> for TrackingObjective<'_, N> {
     }
 }
 
+/// The tracking problem keeps the reference gains: no model to rebuild.
+impl<const N: usize> Linearization<N> for TrackingObjective<'_, N> {
+    fn linearization(&self) -> Option<(&Problem, &Rollout<N>)> {
+        None
+    }
+}
+
 impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
     /// Solve the tracking problem (module documentation) from the error state `state` (the
     /// pose relative to `tracking`'s stage-0 reference and the vehicle's Cayley twist), with
@@ -451,18 +458,14 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
         settings.check()?;
         tracking.prepare(problem)?;
         let cold = !self.warm;
-        let (use_lq, run) = self.start(problem, settings);
+        let plan = self.start(problem, settings);
         if cold {
             for (uk, ff) in self.u.iter_mut().zip(tracking.ff.iter()) {
                 *uk = problem.project(ff);
             }
             self.lbfgs.x = self.u;
         }
-        let lq = if use_lq {
-            Some(S::active_mut(&mut self.models))
-        } else {
-            None
-        };
+        let mut model = plan.model(S::active_mut(&mut self.models));
         let mut deadline = deadline;
         let out = {
             let mut obj = TrackingObjective {
@@ -475,8 +478,8 @@ impl<const N: usize, const M: usize, S: ModelStore<N>> Workspace<N, M, S> {
                 &mut obj,
                 &problem.lower,
                 &problem.upper,
-                &run,
-                lq,
+                &plan.settings.lbfgs(plan.face_first),
+                model.as_mut(),
                 &mut deadline,
             )
         };
