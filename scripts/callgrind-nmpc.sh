@@ -6,8 +6,9 @@
 # mean, median and maximum are over the periods after it.
 #
 # Usage: scripts/callgrind-nmpc.sh [PERIODS]   (default 200; the seed's run is 600 = 30 s)
-# FAHEX_NMPC_CONFIG=newton (or newton-spread) counts that configuration (relinearised
-# preconditioner, rebuilt at each solve or, without movable bounds, spread over three solves).
+# FAHEX_NMPC_CONFIG=newton (or another preset's name: newton-spread, seed-faithful) counts that
+# preset (relinearised preconditioner, rebuilt at each solve or, without movable bounds, spread
+# over three solves).
 # FAHEX_NMPC_SETTING=5a,40,0.1 counts another setting of Table 5.1 (scenario, N, T in s).
 # FAHEX_NMPC_PARTS=FILE also writes every period's count to FILE, one "PERIOD INSTRUCTIONS"
 # line per period (from 1, the cold start), to find and profile single periods.

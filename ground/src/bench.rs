@@ -442,15 +442,21 @@ pub fn gradient_micro_bench<const N: usize>() -> Result<[f64; 3], CliError> {
     let mut g = [Vector6::zeros(); N];
     let reps = 20_000 / N;
     let time = |f: &mut dyn FnMut()| -> f64 {
-        let mut best = f64::INFINITY;
-        for _ in 0..7 {
-            let t0 = Instant::now();
-            for _ in 0..reps {
-                f();
-            }
-            best = best.min(t0.elapsed().as_secs_f64() * 1e6 / reps as f64);
+        let batch = fastest(
+            7,
+            f,
+            |_| {},
+            |f| {
+                for _ in 0..reps {
+                    f();
+                }
+                Ok::<(), core::convert::Infallible>(())
+            },
+        );
+        match batch {
+            Ok(((), s)) => s * 1e6 / reps as f64,
+            Err(never) => match never {},
         }
-        best
     };
     let cost_us = time(&mut || {
         black_box(ro.run(&p, black_box(&x0), black_box(&u)));
@@ -465,6 +471,27 @@ pub fn gradient_micro_bench<const N: usize>() -> Result<[f64; 3], CliError> {
         black_box(sc.gradient(&p, &ro, black_box(&u), &mut g));
     });
     Ok([cost_us, adjoint_us, forward_us])
+}
+
+/// The fastest of `repeats` (at least one) timed calls of `timed` on `state`, in seconds, with
+/// the last call's value; `prepare` runs untimed before every call after the first (to restore
+/// a warm start, say). The per-period timing of the closed loops and the micro-benchmark.
+pub fn fastest<S: ?Sized, T, E>(
+    repeats: usize,
+    state: &mut S,
+    mut prepare: impl FnMut(&mut S),
+    mut timed: impl FnMut(&mut S) -> Result<T, E>,
+) -> Result<(T, f64), E> {
+    let t0 = Instant::now();
+    let mut value = timed(state)?;
+    let mut best = t0.elapsed().as_secs_f64();
+    for _ in 1..repeats {
+        prepare(state);
+        let t0 = Instant::now();
+        value = timed(state)?;
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    Ok((value, best))
 }
 
 /// Run `ground bench …`, writing the result to `out` and progress to stderr.
