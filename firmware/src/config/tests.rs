@@ -77,7 +77,7 @@ fn the_shipped_file_states_the_offset_free_defaults() {
 #[test]
 fn solver_names_parse() {
     for (name, kind) in [
-        ("lbfgs", SolverKind::Lbfgs),
+        ("flight", SolverKind::Flight),
         ("newton", SolverKind::Newton),
         ("newton-spread", SolverKind::NewtonSpread),
     ] {
@@ -89,6 +89,10 @@ fn solver_names_parse() {
             .unwrap()
             .contains(&format!("solver = \"{name}\"")));
     }
+    // The former name of the flight preset still reads, and is written back as `flight`.
+    let c = FirmwareConfig::from_toml_str("[controller]\nsolver = \"lbfgs\"\n", None).unwrap();
+    assert_eq!(c.controller.solver, SolverKind::Flight);
+    assert!(toml::to_string(&c).unwrap().contains("solver = \"flight\""));
 }
 
 #[test]
