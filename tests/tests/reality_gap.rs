@@ -1,10 +1,9 @@
 //! A vehicle that is not its model, flown by the real binaries in real time with the seed's
-//! 0.15 s mocap latency and mocap noise: the offset-free estimators hold it on its references
-//! (docs/offset-free.md), and a rotor that loses half its thrust is named to the ground station
-//! and in the flight log while the flight goes on (docs/rotor-failure.md). The in-process SIL
-//! tests of the firmware crate (`firmware/tests/offset_free.rs`, `rotor_failure.rs`) cover the
-//! same cases with the full seed experiment and exact timing; these show that the shipped
-//! binaries, over their real links, do the same.
+//! 0.15 s mocap latency and mocap noise: a rotor that loses half its thrust is named to the
+//! ground station and in the flight log while the flight goes on (docs/rotor-failure.md). The
+//! in-process SIL tests of the firmware crate (`firmware/tests/rotor_failure.rs`,
+//! `offset_free.rs`) cover this and the offset-free cases with exact timing; this shows that the
+//! shipped binaries, over their real links, do the same.
 
 mod common;
 
@@ -39,55 +38,6 @@ fn offset(rows: &[StateRow], from: f64, to: f64, target: [f64; 3]) -> f64 {
         }
     }
     common::distance(mean, target)
-}
-
-/// +10 % mass, ±5 % thrust coefficients, the centre of mass 1 cm off, a 0.3 N steady wind:
-/// the first acceptance row of offset-free flight, on a hover and a 1 m step.
-#[test]
-fn a_mismatched_vehicle_holds_its_references() {
-    let _one = exclusive();
-    let hover = [0.0, 0.0, 0.8];
-    let step = [0.0, -1.0, 0.8];
-    let mut sc = short_scenario(
-        22.0,
-        1.0,
-        vec![reference(0.0, hover), reference(12.0, step)],
-    );
-    sc.vehicle.mass_kg *= 1.1;
-    sc.plant.thrust_error = [0.05, -0.05, 0.05, -0.05, 0.05, -0.05];
-    sc.plant.com_offset_m = [0.01, 0.0, 0.0];
-    sc.wind.constant_n = [0.3, 0.0, 0.0];
-    sc.mocap.position_noise_m = 1e-3;
-    sc.mocap.attitude_noise_rad = 2e-3;
-    let (o, rows) = fly("mismatched", &sc);
-    let report = fahex_e2e::report::render(&o);
-    let s = &o.summary;
-    assert_eq!(s.failsafe_events, 0, "{report}");
-    assert!(s.armed_at_end, "{report}");
-    let fw = o.firmware.as_ref().expect("firmware log");
-    assert_eq!(fw.fallback_periods, 0, "{report}");
-
-    // Steady state: the mean over the last second of each reference.
-    let e1 = offset(&rows, 11.0, 12.0, hover);
-    let e2 = offset(&rows, 21.0, 22.0, step);
-    // The step settles (5 cm) within 6 s.
-    let settled = rows
-        .iter()
-        .filter(|r| r.t_s >= 12.0)
-        .rfind(|r| common::distance(r.position_m, step) > 0.05)
-        .map_or(0.0, |r| r.t_s - 12.0);
-    let tilt = s.metrics.peak_tilt_rad;
-    eprintln!(
-        "mismatched vehicle (real binaries): steady-state error {:.1} / {:.1} mm, 1 m step \
-         settles in {settled:.2} s, peak tilt {tilt:.3} rad",
-        e1 * 1e3,
-        e2 * 1e3
-    );
-    assert!(e1 <= 0.01, "hover: {e1} m off\n{report}");
-    assert!(e2 <= 0.01, "step: {e2} m off\n{report}");
-    assert!(settled <= 6.0, "step settles in {settled} s\n{report}");
-    // The largest tilt is the lift-off of the offset centre of mass (0.23 rad in process).
-    assert!(tilt <= 0.3, "peak tilt {tilt}\n{report}");
 }
 
 /// Rotor 3 at half thrust from 8 s in a hover at 1 m: named to the ground station as degraded

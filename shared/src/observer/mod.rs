@@ -130,7 +130,7 @@ impl Default for ObserverConfig {
             angular_feedforward: true,
             angular_bandwidth_rad_s: 30.0,
             max_angular_accel_rad_s2: 200.0,
-            velocity_estimate: true,
+            velocity_estimate: false,
         }
     }
 }
