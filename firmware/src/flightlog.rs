@@ -191,6 +191,17 @@ pub enum EventKind {
     },
     /// A ground station's moving reference stopped coming; the reference holds the last one.
     ReferenceStreamStopped,
+    /// PX4 (the low level) is armed in OFFBOARD: the companion flies.
+    Px4Offboard,
+    /// PX4 left OFFBOARD for this custom main mode while armed, and flies by itself.
+    Px4LeftOffboard {
+        main_mode: u8,
+    },
+    /// PX4 refused the arming (`arm`) or the switch to OFFBOARD, with this MAV_RESULT.
+    Px4Refused {
+        arm: bool,
+        result: u8,
+    },
 }
 
 /// Why a trajectory ended early, as logged.

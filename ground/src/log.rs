@@ -193,6 +193,14 @@ pub fn event_text(k: &EventKind) -> String {
         EventKind::LowLevelNotArmed => "low-level did not arm".into(),
         EventKind::LowLevelDisarmed => "low-level disarmed itself".into(),
         EventKind::FallbackUnavailable => "fallback unavailable".into(),
+        EventKind::Px4Offboard => "PX4 armed in OFFBOARD".into(),
+        EventKind::Px4LeftOffboard { main_mode } => {
+            format!("PX4 left OFFBOARD for main mode {main_mode}")
+        }
+        EventKind::Px4Refused { arm, result } => format!(
+            "PX4 refused {} (MAV_RESULT {result})",
+            if arm { "to arm" } else { "OFFBOARD" }
+        ),
         EventKind::SecurityRejects { total } => format!("{total} frames rejected for security"),
         EventKind::ObserverFault {
             disturbance_mps2: d,

@@ -211,6 +211,7 @@ fn nominal_inputs(t: f64) -> Vec<Input> {
         Input::LowLevelHeartbeat {
             t_s: t,
             armed: t > 0.1,
+            custom_mode: 0,
         },
         Input::LowLevelAttitude {
             t_s: t,

@@ -426,6 +426,54 @@ pub struct MavlinkConfig {
     pub heartbeat_hz: f64,
     /// Telemetry (attitude, position, solver values) rate to the ground stations, Hz.
     pub telemetry_hz: f64,
+    /// What the low-level controller understands (docs/px4.md): `"fahex"` (the default) for
+    /// body-rate setpoints to a rate loop that arms on command, `"px4"` for an upstream PX4
+    /// flown in OFFBOARD mode (attitude + 3-D thrust setpoints, mocap forwarded as ODOMETRY).
+    pub low_level_protocol: LowLevelProtocol,
+}
+
+/// The low-level controller's protocol ([`MavlinkConfig::low_level_protocol`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LowLevelProtocol {
+    /// SET_ATTITUDE_TARGET as body rates + `thrust_body`, arming by COMPONENT_ARM_DISARM.
+    #[default]
+    Fahex,
+    /// PX4's OFFBOARD protocol.
+    Px4,
+}
+
+/// Settings of the PX4 protocol (used when `mavlink.low_level_protocol = "px4"`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Px4Config {
+    /// PX4's attitude gains `MC_ROLL_P`, `MC_PITCH_P`, `MC_YAW_P`, 1/s (body x, y, z): the
+    /// attitude setpoint leads the estimate by `ω_cmd / gain` per axis, so that PX4's
+    /// attitude loop asks its rate loop for the commanded body rate.
+    pub attitude_gain_per_s: [f64; 3],
+    /// Rate of the mocap poses forwarded to PX4 as ODOMETRY, Hz (PX4 fuses 30 to 50 Hz well).
+    pub odometry_hz: f64,
+    /// Standard deviation of the forwarded position, m, and attitude, rad (ODOMETRY's pose
+    /// covariance).
+    pub position_std_m: f64,
+    pub attitude_std_rad: f64,
+    /// Setpoints stream at least this long before OFFBOARD is requested, s (PX4 wants 1 s).
+    pub proof_of_life_s: f64,
+    /// A request PX4 has not carried out (mode switch, arming) is sent again after this, s.
+    pub resend_s: f64,
+}
+
+impl Default for Px4Config {
+    fn default() -> Self {
+        Self {
+            attitude_gain_per_s: [6.5, 6.5, 2.8],
+            odometry_hz: 50.0,
+            position_std_m: 0.005,
+            attitude_std_rad: 0.01,
+            proof_of_life_s: 1.0,
+            resend_s: 0.25,
+        }
+    }
 }
 
 impl Default for MavlinkConfig {
@@ -436,6 +484,7 @@ impl Default for MavlinkConfig {
             low_level_component_id: 1,
             heartbeat_hz: 2.0,
             telemetry_hz: 20.0,
+            low_level_protocol: LowLevelProtocol::Fahex,
         }
     }
 }
@@ -558,6 +607,8 @@ pub struct FirmwareConfig {
     pub limits: LimitsConfig,
     pub reference: ReferenceConfig,
     pub mavlink: MavlinkConfig,
+    /// The PX4 protocol's settings.
+    pub px4: Px4Config,
     pub ground_station: GroundStationConfig,
     pub links: LinksConfig,
     pub security: SecurityConfig,
@@ -576,6 +627,7 @@ impl Default for FirmwareConfig {
             limits: LimitsConfig::default(),
             reference: ReferenceConfig::default(),
             mavlink: MavlinkConfig::default(),
+            px4: Px4Config::default(),
             ground_station: GroundStationConfig::default(),
             links: LinksConfig::default(),
             security: SecurityConfig::default(),

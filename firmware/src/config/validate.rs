@@ -254,6 +254,24 @@ impl FirmwareConfig {
         )?;
         positive(m.telemetry_hz, "mavlink.telemetry_hz")?;
 
+        let x = &self.px4;
+        for (i, k) in x.attitude_gain_per_s.iter().enumerate() {
+            positive(*k, &format!("px4.attitude_gain_per_s[{i}]"))?;
+        }
+        check(
+            x.odometry_hz >= 30.0 && x.odometry_hz <= self.estimator.rate_hz,
+            "px4.odometry_hz",
+            "must be 30 Hz (what PX4 needs) up to estimator.rate_hz",
+        )?;
+        positive(x.position_std_m, "px4.position_std_m")?;
+        positive(x.attitude_std_rad, "px4.attitude_std_rad")?;
+        check(
+            x.proof_of_life_s >= 1.0 && x.proof_of_life_s.is_finite(),
+            "px4.proof_of_life_s",
+            "must be at least 1 s (PX4 enters OFFBOARD after 1 s of setpoints)",
+        )?;
+        positive(x.resend_s, "px4.resend_s")?;
+
         let g = &self.ground_station;
         check(
             g.component_id > 0,

@@ -35,6 +35,7 @@ impl<C: Controller> FlightLoop<C> {
                 let r = self.estimator.on_mocap(t, q, p);
                 if r.is_ok() {
                     self.observe(t - self.p.latency_s, q, p);
+                    self.forward_pose(t - self.p.latency_s, q, p, out);
                 }
                 bad(r)
             }
@@ -77,9 +78,23 @@ impl<C: Controller> FlightLoop<C> {
                 }
                 false
             }
-            Input::LowLevelHeartbeat { t_s, armed } => {
+            Input::LowLevelHeartbeat {
+                t_s,
+                armed,
+                custom_mode,
+            } => {
                 self.ll_seen(t_s);
-                self.failsafe.on_low_level_armed(armed);
+                self.on_low_level_heartbeat(now_s, armed, custom_mode, out);
+                false
+            }
+            Input::LowLevelAck {
+                t_s,
+                command,
+                accepted,
+                result,
+            } => {
+                self.ll_seen(t_s);
+                self.on_low_level_ack(now_s, command, accepted, result, out);
                 false
             }
             Input::LowLevelAlive { t_s } => {
@@ -215,6 +230,32 @@ impl<C: Controller> FlightLoop<C> {
                 format_args!("{}: not applied (the NMPC refused it)", p.name),
             );
         }
+    }
+
+    /// With PX4 as the low level, forwards an accepted mocap pose captured at `tc` (s) to
+    /// its estimator, at `px4.odometry_hz`.
+    fn forward_pose(&mut self, tc: f64, q: [f64; 4], p: [f64; 3], out: &mut Outputs) {
+        let Some(px4) = self.p.px4 else { return };
+        // Half a mocap period of slack keeps 100 Hz poses at an even 50 Hz.
+        let period = 1.0 / px4.odometry_hz - 0.5 * self.p.step_s;
+        if !(tc - self.last_odometry_s >= period || tc < self.last_odometry_s) {
+            return;
+        }
+        self.last_odometry_s = tc;
+        let (v_body, omega) = match &self.last_estimate {
+            Some(e) => (
+                [e.twist[0], e.twist[1], e.twist[2]],
+                [e.twist[3], e.twist[4], e.twist[5]],
+            ),
+            None => ([0.0; 3], [0.0; 3]),
+        };
+        out.ll(super::LowLevelMsg::Odometry {
+            t_s: tc,
+            q,
+            p,
+            v_body,
+            omega,
+        });
     }
 
     pub(super) fn ll_seen(&mut self, t_s: f64) {

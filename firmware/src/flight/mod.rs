@@ -38,12 +38,14 @@ mod mocap_clock;
 mod modes;
 mod msg;
 mod observers;
+pub mod offboard;
 mod outputs;
 pub mod streams;
 
 pub use guidance::{Guidance, Phase, Progress};
 pub use mocap_clock::MocapClock;
 pub use msg::*;
+use offboard::{Offboard, OffboardConfig};
 use streams::Streams;
 
 /// Counters of the loop itself.
@@ -84,6 +86,8 @@ struct Params {
     rate_tau_s: f64,
     /// The model's inertia, kg·m² (body frame).
     inertia: nalgebra::Matrix3<f64>,
+    /// The PX4 protocol's settings when the low level is PX4.
+    px4: Option<crate::config::Px4Config>,
 }
 
 /// Time constant of the rotor-efficiency estimate, s.
@@ -139,6 +143,10 @@ pub struct FlightLoop<C: Controller> {
     guidance: Guidance,
     /// The ground-station telemetry streams.
     streams: Streams,
+    /// PX4's OFFBOARD and arming sequence (PX4 protocol only).
+    offboard: Option<Offboard>,
+    /// Capture time of the last pose forwarded to PX4, s.
+    last_odometry_s: f64,
 }
 
 fn quat_array(r: &nalgebra::Matrix3<f64>) -> [f64; 4] {
@@ -179,6 +187,8 @@ impl<C: Controller> FlightLoop<C> {
             gravity: cfg.vehicle.gravity_m_s2,
             rate_tau_s: cfg.controller.rate_time_constant_s,
             inertia: cfg.vehicle.inertia_kg_m2.matrix(),
+            px4: (cfg.mavlink.low_level_protocol == crate::config::LowLevelProtocol::Px4)
+                .then_some(cfg.px4),
         };
         let alloc = fahex_core::alloc::Allocator::new(&cfg.structure()?)
             .map_err(|e| ConfigError::new("structure", e.to_string()))?;
@@ -186,7 +196,6 @@ impl<C: Controller> FlightLoop<C> {
         // The loop predicts over the latency itself (see `predicted_estimate`).
         est_cfg.mocap_latency_s = 0.0;
         Ok(Self {
-            p,
             estimator: Estimator::new(est_cfg),
             mocap_clock: MocapClock::default(),
             predictor: Predictor::new(cfg.vehicle.gravity_m_s2),
@@ -238,6 +247,14 @@ impl<C: Controller> FlightLoop<C> {
                 1.0 / cfg.mavlink.telemetry_hz,
                 1.0 / cfg.ground_station.status_hz,
             ),
+            offboard: p.px4.map(|x| {
+                Offboard::new(OffboardConfig {
+                    proof_of_life_s: x.proof_of_life_s,
+                    resend_s: x.resend_s,
+                })
+            }),
+            last_odometry_s: f64::NEG_INFINITY,
+            p,
         })
     }
 
@@ -488,6 +505,7 @@ impl<C: Controller> FlightLoop<C> {
             });
         }
         self.manage_low_level(now_s, out);
+        self.offboard_tick(now_s, out);
 
         // Command.
         match mode {
@@ -517,7 +535,11 @@ impl<C: Controller> FlightLoop<C> {
                 let nominal = solved.map(|(o, _, dt)| (o.info, dt));
                 self.run_fallback(now_s, mode, cause, estimate.as_ref(), nominal, out);
             }
-            Mode::Disarmed => {}
+            Mode::Disarmed => {
+                if control_due {
+                    self.proof_of_life(now_s, out);
+                }
+            }
         }
 
         self.periodic(now_s, mode, estimate.as_ref(), shell, out);

@@ -40,8 +40,22 @@ pub enum Input {
     /// The low-level controller's accelerometer: specific force (body, m/s²; reads `+G` up
     /// at rest).
     LowLevelImu { t_s: f64, specific_force: [f64; 3] },
-    /// The low-level controller's heartbeat.
-    LowLevelHeartbeat { t_s: f64, armed: bool },
+    /// The low-level controller's heartbeat: its arming and its `custom_mode` (PX4: main
+    /// mode in bits 16–23).
+    LowLevelHeartbeat {
+        t_s: f64,
+        armed: bool,
+        custom_mode: u32,
+    },
+    /// The low-level controller's answer to one of our commands.
+    LowLevelAck {
+        t_s: f64,
+        command: LowLevelCommand,
+        /// MAV_RESULT_ACCEPTED.
+        accepted: bool,
+        /// The MAV_RESULT value.
+        result: u8,
+    },
     /// Any other valid frame from the low-level controller (proves the link).
     LowLevelAlive { t_s: f64 },
     /// A ground station's reference.
@@ -126,6 +140,28 @@ pub struct Sensors {
     pub health: u32,
 }
 
+/// A command the companion sends the low-level controller (what a COMMAND_ACK answers).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LowLevelCommand {
+    /// MAV_CMD_COMPONENT_ARM_DISARM.
+    ArmDisarm,
+    /// MAV_CMD_DO_SET_MODE (PX4: to OFFBOARD).
+    SetMode,
+    /// Anything else.
+    Other,
+}
+
+/// A setpoint for PX4's attitude controller ([`LowLevelMsg::Attitude`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeSetpoint {
+    /// The body rate and force it stands for (what the rate protocol would send).
+    pub setpoint: Setpoint,
+    /// Attitude target `(w, x, y, z)`, body → world (z up).
+    pub q: [f64; 4],
+    /// Yaw-rate feed-forward about world z, rad/s.
+    pub yaw_rate: f64,
+}
+
 /// A message for the low-level controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LowLevelMsg {
@@ -134,8 +170,21 @@ pub enum LowLevelMsg {
     },
     /// Body rate and body force (body frame).
     Setpoint(Setpoint),
+    /// PX4 protocol: attitude target, yaw-rate feed-forward and body force.
+    Attitude(AttitudeSetpoint),
     /// Arm (`true`) or disarm.
     Arm(bool),
+    /// PX4 protocol: switch to OFFBOARD mode (DO_SET_MODE, custom main mode 6).
+    RequestOffboard,
+    /// PX4 protocol: a mocap pose for PX4's estimator, captured at `t_s` (s, this clock),
+    /// with the estimate's body velocity (m/s) and rate (rad/s). World/body frames (z up).
+    Odometry {
+        t_s: f64,
+        q: [f64; 4],
+        p: [f64; 3],
+        v_body: [f64; 3],
+        omega: [f64; 3],
+    },
 }
 
 /// STATUSTEXT severity.
@@ -285,6 +334,7 @@ impl Outputs {
     pub fn setpoint(&self) -> Option<Setpoint> {
         self.low_level.iter().find_map(|m| match m {
             LowLevelMsg::Setpoint(s) => Some(*s),
+            LowLevelMsg::Attitude(a) => Some(a.setpoint),
             _ => None,
         })
     }

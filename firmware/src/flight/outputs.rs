@@ -3,12 +3,12 @@
 
 use fahex_core::estimator::Estimate;
 use fahex_core::failsafe::{Cause, Mode};
-use nalgebra::Vector6;
+use nalgebra::{UnitQuaternion, Vector3, Vector6};
 
 use super::streams::{self, Stream};
 use super::{
-    quat_array, FlightLoop, GcsMsg, LowLevelMsg, Outputs, Sensors, Severity, ShellStatus,
-    COUNTERS_S, SECURITY_REPORT_S,
+    quat_array, AttitudeSetpoint, FlightLoop, GcsMsg, LowLevelMsg, Outputs, Sensors, Severity,
+    ShellStatus, COUNTERS_S, SECURITY_REPORT_S,
 };
 use crate::control::{Controller, Setpoint, SolveInfo};
 use crate::flightlog::{EventKind, EventRecord, ModeCode, PeriodRecord, Record, SolveRecord};
@@ -22,7 +22,56 @@ impl<C: Controller> FlightLoop<C> {
         self.rate_cmd = Some(sp.rate);
         self.predictor
             .on_command(now_s, sp.force / self.p.shape.mass);
-        out.ll(LowLevelMsg::Setpoint(sp));
+        match self.p.px4 {
+            None => out.ll(LowLevelMsg::Setpoint(sp)),
+            Some(px4) => self.send_attitude(now_s, sp, &px4.attitude_gain_per_s, out),
+        }
+    }
+
+    /// PX4 protocol: the setpoint as an attitude target for PX4's attitude loop. The target
+    /// leads the estimated attitude by `ω_cmd,i / k_i` about body x and y, so that PX4's
+    /// proportional loop (gain `k_i`) asks its rate loop for the commanded roll and pitch
+    /// rates; yaw goes as PX4's yaw-rate feed-forward (world z). Without an attitude (neither
+    /// the estimate nor PX4's), nothing is sent.
+    fn send_attitude(&mut self, now_s: f64, sp: Setpoint, gain: &[f64; 3], out: &mut Outputs) {
+        let attitude = match (&self.last_estimate, &self.ll_attitude) {
+            (Some(e), _) => UnitQuaternion::from_matrix(&e.pose.rot),
+            (None, Some((_, q))) => *q,
+            (None, None) => {
+                self.counters.blocked_non_finite =
+                    self.counters.blocked_non_finite.saturating_add(1);
+                return;
+            }
+        };
+        let lead = Vector3::new(sp.rate.x / gain[0], sp.rate.y / gain[1], 0.0);
+        let q = attitude * UnitQuaternion::from_scaled_axis(lead);
+        let yaw_rate = (attitude * sp.rate).z;
+        let a = AttitudeSetpoint {
+            setpoint: sp,
+            q: [q.w, q.i, q.j, q.k],
+            yaw_rate,
+        };
+        if !(a.q.iter().all(|x| x.is_finite()) && yaw_rate.is_finite()) {
+            self.counters.blocked_non_finite = self.counters.blocked_non_finite.saturating_add(1);
+            return;
+        }
+        if let Some(o) = self.offboard.as_mut() {
+            o.on_setpoint(now_s);
+        }
+        out.ll(LowLevelMsg::Attitude(a));
+    }
+
+    /// PX4 protocol, disarmed: the proof-of-life stream PX4 needs before OFFBOARD, a zero
+    /// thrust at the present attitude every control period.
+    pub(super) fn proof_of_life(&mut self, now_s: f64, out: &mut Outputs) {
+        if let Some(px4) = self.p.px4 {
+            let idle = Setpoint {
+                rate: Vector3::zeros(),
+                force: Vector3::zeros(),
+                saturated: false,
+            };
+            self.send_attitude(now_s, idle, &px4.attitude_gain_per_s, out);
+        }
     }
 
     pub(super) fn period_record(

@@ -47,6 +47,7 @@ fn healthy_inputs(t: f64, ll_armed: bool) -> [Input; 2] {
         Input::LowLevelHeartbeat {
             t_s: t,
             armed: ll_armed,
+            custom_mode: 0,
         },
     ]
 }
@@ -123,6 +124,7 @@ fn arming_needs_a_pose_and_a_link_and_is_acknowledged() {
     let hb = Input::LowLevelHeartbeat {
         t_s: 0.01,
         armed: false,
+        custom_mode: 0,
     };
     f.step(
         0.01,

@@ -2,15 +2,18 @@
 //! low-level controller.
 
 use fahex_core::failsafe::Mode;
-use fahex_core::frames::{body_to_frd, frd_to_body, ned_to_world, quat_from_ned_frd};
+use fahex_core::frames::{
+    body_to_frd, frd_to_body, ned_to_world, quat_from_ned_frd, quat_to_ned_frd, world_to_ned,
+};
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag,
-    MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavEstimatorType,
+    MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType, COMMAND_LONG_DATA,
+    HEARTBEAT_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
 };
 use nalgebra::Vector3;
 
-use super::{f64x4, ms, wire_f32, Codec, Decoded};
-use crate::flight::{Input, LowLevelMsg};
+use super::{f64x4, ms, v3, wire_f32, Codec, Decoded};
+use crate::flight::{offboard::PX4_MAIN_MODE_OFFBOARD, Input, LowLevelCommand, LowLevelMsg};
 
 /// A message on the motion-capture link.
 pub(super) fn decode_mocap(t_s: f64, m: &MavMessage) -> Decoded {
@@ -37,6 +40,17 @@ pub(super) fn decode_autopilot(t_s: f64, m: &MavMessage) -> Decoded {
             armed: d
                 .base_mode
                 .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            custom_mode: d.custom_mode,
+        }),
+        MavMessage::COMMAND_ACK(d) => Decoded::Input(Input::LowLevelAck {
+            t_s,
+            command: match d.command {
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => LowLevelCommand::ArmDisarm,
+                MavCmd::MAV_CMD_DO_SET_MODE => LowLevelCommand::SetMode,
+                _ => LowLevelCommand::Other,
+            },
+            accepted: d.result == MavResult::MAV_RESULT_ACCEPTED,
+            result: d.result as u8,
         }),
         MavMessage::ATTITUDE_QUATERNION(d) => {
             let w = frd_to_body(&Vector3::new(
@@ -115,6 +129,43 @@ impl Codec {
                     thrust_body: [wire_f32(thrust.x), wire_f32(thrust.y), wire_f32(thrust.z)],
                 })
             }
+            LowLevelMsg::Attitude(a) => {
+                let thrust = body_to_frd(&a.setpoint.thrust_normalized(f_max));
+                let q = quat_to_ned_frd(a.q);
+                MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                    time_boot_ms: ms(t_s),
+                    q: q.map(wire_f32),
+                    body_roll_rate: 0.0,
+                    body_pitch_rate: 0.0,
+                    // PX4 reads it as the yaw-rate feed-forward about NED's down axis.
+                    body_yaw_rate: wire_f32(-a.yaw_rate),
+                    thrust: 0.0,
+                    target_system: self.system_id,
+                    target_component: self.low_level_component_id,
+                    type_mask:
+                        AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+                            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET,
+                    thrust_body: [wire_f32(thrust.x), wire_f32(thrust.y), wire_f32(thrust.z)],
+                })
+            }
+            LowLevelMsg::RequestOffboard => MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                // Base mode: custom mode enabled; custom main mode OFFBOARD.
+                param1: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                param2: f32::from(PX4_MAIN_MODE_OFFBOARD),
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                target_system: self.system_id,
+                target_component: self.low_level_component_id,
+                ..COMMAND_LONG_DATA::default()
+            }),
+            LowLevelMsg::Odometry {
+                t_s,
+                q,
+                p,
+                v_body,
+                omega,
+            } => self.odometry(*t_s, *q, *p, *v_body, *omega),
             LowLevelMsg::Arm(arm) => MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: if *arm { 1.0 } else { 0.0 },
                 command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
@@ -123,5 +174,63 @@ impl Codec {
                 ..COMMAND_LONG_DATA::default()
             }),
         }
+    }
+}
+
+impl Codec {
+    /// ODOMETRY for PX4's estimator: pose in the lab's NED frame (lab x taken as north), body
+    /// velocity and rates in FRD, the configured pose variances on the covariance diagonal.
+    fn odometry(
+        &self,
+        t_s: f64,
+        q: [f64; 4],
+        p: [f64; 3],
+        v_body: [f64; 3],
+        omega: [f64; 3],
+    ) -> MavMessage {
+        let p = world_to_ned(&v3(p));
+        let v = body_to_frd(&v3(v_body));
+        let w = body_to_frd(&v3(omega));
+        // Upper-right triangles of 6×6 matrices, row-major: the diagonal is at 0, 6, 11, 15,
+        // 18, 20.
+        const DIAGONAL: [usize; 6] = [0, 6, 11, 15, 18, 20];
+        let var_p = wire_f32(self.odometry_std[0].powi(2));
+        let var_a = wire_f32(self.odometry_std[1].powi(2));
+        let mut pose_covariance = [0.0; 21];
+        let mut velocity_covariance = [0.0; 21];
+        for (k, i) in DIAGONAL.into_iter().enumerate() {
+            pose_covariance[i] = if k < 3 { var_p } else { var_a };
+            // The velocity is the loop's estimate, not a measurement: one unit of variance
+            // marks it as weak (PX4 fuses it only with EKF2_EV_CTRL bit 2 set).
+            velocity_covariance[i] = 1.0;
+        }
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: us(t_s),
+            x: wire_f32(p.x),
+            y: wire_f32(p.y),
+            z: wire_f32(p.z),
+            q: quat_to_ned_frd(q).map(wire_f32),
+            vx: wire_f32(v.x),
+            vy: wire_f32(v.y),
+            vz: wire_f32(v.z),
+            rollspeed: wire_f32(w.x),
+            pitchspeed: wire_f32(w.y),
+            yawspeed: wire_f32(w.z),
+            pose_covariance,
+            velocity_covariance,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            reset_counter: 0,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
+            quality: 100,
+        })
+    }
+}
+
+fn us(t_s: f64) -> u64 {
+    if t_s.is_finite() && t_s > 0.0 {
+        (t_s * 1e6) as u64
+    } else {
+        0
     }
 }

@@ -50,6 +50,8 @@ pub struct Codec {
     /// The vehicle's component on the ground-station links.
     pub gcs_component_id: u8,
     pub origin: LabOrigin,
+    /// Standard deviations of the ODOMETRY forwarded to PX4: position (m), attitude (rad).
+    pub odometry_std: [f64; 2],
 }
 
 /// A parameter-protocol request (answered by the parameter server, not the flight loop).
@@ -110,6 +112,7 @@ impl Codec {
                 lon_deg: g.origin_lon_deg,
                 alt_m: g.origin_alt_m,
             },
+            odometry_std: [cfg.px4.position_std_m, cfg.px4.attitude_std_rad],
         }
     }
 

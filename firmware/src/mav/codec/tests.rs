@@ -21,6 +21,7 @@ fn codec() -> Codec {
             lon_deg: 8.545594,
             alt_m: 488.0,
         },
+        odometry_std: [0.005, 0.01],
     }
 }
 
@@ -118,6 +119,119 @@ fn setpoint_follows_the_interface_table() {
         MavMessage::HEARTBEAT(h) => assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER),
         other => panic!("{other:?}"),
     }
+}
+
+/// PX4's receiver takes the attitude branch (attitude not ignored) and the three thrust_body
+/// components only with bit 32 set; the attitude and thrust are those of the setpoint, in
+/// NED/FRD, and the yaw rate is PX4's feed-forward about NED's down axis.
+#[test]
+fn px4_attitude_setpoint_is_quaternion_and_3d_thrust() {
+    use crate::flight::AttitudeSetpoint;
+    // Body yawed +0.4 rad about world z-up and rolled 0.1 rad.
+    let r = UnitQuaternion::from_euler_angles(0.1, 0.0, 0.4);
+    let a = AttitudeSetpoint {
+        setpoint: Setpoint {
+            rate: Vector3::new(0.0, 0.0, 0.2),
+            force: Vector3::new(1.8, -3.6, 9.0),
+            saturated: false,
+        },
+        q: [r.w, r.i, r.j, r.k],
+        yaw_rate: 0.2,
+    };
+    let MavMessage::SET_ATTITUDE_TARGET(s) =
+        codec().encode_low_level(&LowLevelMsg::Attitude(a), 3.0, 2.0)
+    else {
+        panic!()
+    };
+    let t = AttitudeTargetTypemask::from_bits_truncate(s.type_mask.bits());
+    assert!(!t.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE));
+    assert!(t.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET));
+    assert!(!t.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE));
+    assert_eq!(s.type_mask.bits() & 32, 32);
+    // Back from NED/FRD: the same attitude.
+    let q = quat_from_ned_frd(s.q.map(f64::from));
+    let back = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+    assert!(back.angle_to(&r) < 1e-6);
+    // FRD thrust: (x, −y, −z) / (6·3 N).
+    for (got, want) in s.thrust_body.iter().zip([0.1f32, 0.2, -0.5]) {
+        assert!((got - want).abs() < 1e-6);
+    }
+    assert!((s.body_yaw_rate + 0.2).abs() < 1e-7);
+    assert_eq!((s.target_system, s.target_component), (1, 1));
+}
+
+#[test]
+fn px4_mode_switch_odometry_and_acks() {
+    let c = codec();
+    let MavMessage::COMMAND_LONG(m) = c.encode_low_level(&LowLevelMsg::RequestOffboard, 3.0, 0.0)
+    else {
+        panic!()
+    };
+    assert_eq!(m.command, MavCmd::MAV_CMD_DO_SET_MODE);
+    assert_eq!((m.param1, m.param2, m.param3), (1.0, 6.0, 0.0));
+    // A pose at (1, 2, 3) m yawed +0.3 rad, captured at 2.5 s.
+    let r = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3);
+    let odom = LowLevelMsg::Odometry {
+        t_s: 2.5,
+        q: [r.w, r.i, r.j, r.k],
+        p: [1.0, 2.0, 3.0],
+        v_body: [0.5, 0.0, -0.25],
+        omega: [0.0, 0.0, 0.1],
+    };
+    let MavMessage::ODOMETRY(o) = c.encode_low_level(&odom, 3.0, 2.6) else {
+        panic!()
+    };
+    assert_eq!(o.time_usec, 2_500_000);
+    assert_eq!((o.x, o.y, o.z), (1.0, -2.0, -3.0));
+    assert_eq!((o.vx, o.vy, o.vz), (0.5, 0.0, 0.25));
+    assert!((o.yawspeed + 0.1).abs() < 1e-7);
+    assert_eq!(o.frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
+    assert_eq!(o.child_frame_id, MavFrame::MAV_FRAME_BODY_FRD);
+    let q = quat_from_ned_frd(o.q.map(f64::from));
+    let back = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+    assert!(back.angle_to(&r) < 1e-6);
+    // Variances on the diagonal of the upper-right triangle, nothing else.
+    for (i, v) in o.pose_covariance.iter().enumerate() {
+        let want = match i {
+            0 | 6 | 11 => 2.5e-5,
+            15 | 18 | 20 => 1e-4,
+            _ => 0.0,
+        };
+        assert!((f64::from(*v) - want).abs() < 1e-9, "[{i}] = {v}");
+    }
+    assert!(o.velocity_covariance.iter().all(|v| v.is_finite()));
+    // A PX4 heartbeat's custom mode and its acks reach the loop.
+    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 6 << 16,
+        base_mode: mavlink::dialects::common::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        ..HEARTBEAT_DATA::default()
+    });
+    let got = c.decode(LinkRole::Autopilot, 1.0, &gcs_header(), &hb);
+    assert!(
+        matches!(
+            got,
+            Decoded::Input(Input::LowLevelHeartbeat {
+                custom_mode: 393216,
+                armed: false,
+                ..
+            })
+        ),
+        "{got:?}"
+    );
+    let ack = MavMessage::COMMAND_ACK(mavlink::dialects::common::COMMAND_ACK_DATA {
+        command: MavCmd::MAV_CMD_DO_SET_MODE,
+        result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        ..Default::default()
+    });
+    assert_eq!(
+        c.decode(LinkRole::Autopilot, 1.0, &gcs_header(), &ack),
+        Decoded::Input(Input::LowLevelAck {
+            t_s: 1.0,
+            command: crate::flight::LowLevelCommand::SetMode,
+            accepted: false,
+            result: 1,
+        })
+    );
 }
 
 #[test]
