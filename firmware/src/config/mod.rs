@@ -254,7 +254,8 @@ pub struct FailsafeSection {
     pub fallback_max_s: f64,
     /// Healthy time needed to return from fallback to the nominal controller, s (0: never).
     pub recover_after_s: f64,
-    /// Time the low-level may take to report armed after the arm command, s.
+    /// Time the low-level may take to report armed after the arm command, s (with PX4 at least
+    /// `px4.proof_of_life_s` + 2 s).
     pub arm_confirm_timeout_s: f64,
     /// Tilt (body z from world z) beyond which the vehicle is flipping or has crashed, rad.
     pub max_tilt_rad: f64,
@@ -667,6 +668,18 @@ impl FirmwareConfig {
         }
     }
 
+    /// The time the low level may take to confirm an arming, s: with PX4 at least the proof of
+    /// life plus 2 s, since PX4 arms only after OFFBOARD and reports both in 1 Hz heartbeats.
+    pub fn arm_confirm_timeout_s(&self) -> f64 {
+        match self.mavlink.low_level_protocol {
+            LowLevelProtocol::Fahex => self.failsafe.arm_confirm_timeout_s,
+            LowLevelProtocol::Px4 => self
+                .failsafe
+                .arm_confirm_timeout_s
+                .max(self.px4.proof_of_life_s + 2.0),
+        }
+    }
+
     /// The failsafe settings of the core (the recovery time converted to estimator periods).
     pub fn failsafe_config(&self) -> FailsafeConfig {
         let f = &self.failsafe;
@@ -681,7 +694,7 @@ impl FirmwareConfig {
             max_tilt_rad: f.max_tilt_rad,
             tilt_time_s: f.tilt_time_s,
             on_disturbance_fault: f.on_disturbance_fault.into(),
-            arm_confirm_timeout_s: f.arm_confirm_timeout_s,
+            arm_confirm_timeout_s: self.arm_confirm_timeout_s(),
             arm_resend_s: FailsafeConfig::default().arm_resend_s,
         }
     }

@@ -273,3 +273,242 @@ fn security_rejections_are_reported_once_per_interval() {
         .collect();
     assert!(named.contains(&("rej_gcs", 3.0)) && named.contains(&("rej_mocap", 2.0)));
 }
+
+/// A stand-in for PX4's commander, by its rules: DO_SET_MODE to OFFBOARD is accepted only
+/// after 1 s of setpoints at 2 Hz or more (refused otherwise), arming only in OFFBOARD; the
+/// mode and arming go out in 1 Hz heartbeats and in the acks, its attitude at 50 Hz (the
+/// `Onboard` MAVLink mode's stream).
+struct Px4Commander {
+    armed: bool,
+    main_mode: u8,
+    stream_since_s: Option<f64>,
+    last_setpoint_s: f64,
+    refuse_arm: bool,
+    /// Each message the loop sent, with its time.
+    sent: Vec<(f64, LowLevelMsg)>,
+    mode_requests_refused: u32,
+}
+
+impl Px4Commander {
+    fn new() -> Self {
+        Self {
+            armed: false,
+            main_mode: 3, // POSCTL
+            stream_since_s: None,
+            last_setpoint_s: f64::NEG_INFINITY,
+            refuse_arm: false,
+            sent: Vec::new(),
+            mode_requests_refused: 0,
+        }
+    }
+
+    fn heartbeat(&self, t_s: f64) -> Input {
+        Input::LowLevelHeartbeat {
+            t_s,
+            armed: self.armed,
+            custom_mode: u32::from(self.main_mode) << 16,
+        }
+    }
+
+    /// Takes what the loop sent at `t_s` and returns PX4's answers for the next step.
+    fn receive(&mut self, t_s: f64, out: &Outputs) -> Vec<Input> {
+        let mut replies = Vec::new();
+        for m in &out.low_level {
+            self.sent.push((t_s, *m));
+            match m {
+                LowLevelMsg::Attitude(_) => {
+                    if t_s - self.last_setpoint_s > 0.5 {
+                        self.stream_since_s = Some(t_s);
+                    }
+                    self.last_setpoint_s = t_s;
+                }
+                LowLevelMsg::RequestOffboard => {
+                    let ok = self.stream_since_s.is_some_and(|s| t_s - s >= 1.0);
+                    if ok {
+                        self.main_mode = 6;
+                    } else {
+                        self.mode_requests_refused += 1;
+                    }
+                    replies.push(Input::LowLevelAck {
+                        t_s,
+                        command: LowLevelCommand::SetMode,
+                        accepted: ok,
+                        result: if ok { 0 } else { 1 },
+                    });
+                }
+                LowLevelMsg::Arm(arm) => {
+                    let ok = !*arm || (self.main_mode == 6 && !self.refuse_arm);
+                    if ok {
+                        self.armed = *arm;
+                    }
+                    replies.push(Input::LowLevelAck {
+                        t_s,
+                        command: LowLevelCommand::ArmDisarm,
+                        accepted: ok,
+                        result: if ok { 0 } else { 4 },
+                    });
+                }
+                _ => {}
+            }
+        }
+        replies
+    }
+}
+
+fn px4_loop() -> FlightLoop<AnalyticController> {
+    let mut cfg = FirmwareConfig::default();
+    cfg.mavlink.low_level_protocol = crate::config::LowLevelProtocol::Px4;
+    FlightLoop::new(
+        &cfg,
+        AnalyticController::from_config(&cfg, cfg.controller.period_s).unwrap(),
+    )
+    .unwrap()
+}
+
+/// Runs the loop at 100 Hz from `t0` for `n` steps against `px4`, with a mocap pose every
+/// step, PX4's heartbeat every second and `extra` at the first step; returns the status texts.
+fn fly_px4(
+    f: &mut FlightLoop<AnalyticController>,
+    px4: &mut Px4Commander,
+    t0: f64,
+    n: usize,
+    mut extra: Vec<Input>,
+) -> Vec<String> {
+    let sh = ShellStatus::default();
+    let mut out = Outputs::default();
+    let mut replies = Vec::new();
+    let mut said = Vec::new();
+    for k in 0..n {
+        let t = t0 + k as f64 * 0.01;
+        let mut ins: Vec<Input> = std::mem::take(&mut replies);
+        ins.push(Input::Mocap {
+            t_s: t,
+            capture_s: None,
+            q: [1.0, 0.0, 0.0, 0.0],
+            p: [0.0, 0.0, 0.05],
+        });
+        // PX4's onboard stream: attitude at 50 Hz, heartbeats at 1 Hz.
+        if k % 2 == 0 {
+            ins.push(Input::LowLevelAttitude {
+                t_s: t,
+                q: [1.0, 0.0, 0.0, 0.0],
+                omega: [0.0; 3],
+            });
+        }
+        if (t * 100.0).round() as i64 % 100 == 0 {
+            ins.push(px4.heartbeat(t));
+        }
+        ins.append(&mut extra);
+        f.step(t, &ins, &sh, &FrozenClock(t), &mut out);
+        said.extend(texts(&out));
+        replies = px4.receive(t, &out);
+    }
+    said
+}
+
+/// With PX4 as the low level, an arming asked for right after start-up waits for a second of
+/// setpoints before it asks for OFFBOARD (PX4 never has to refuse it), arms after the switch
+/// was accepted, and holds through PX4's slow heartbeats; mocap goes to PX4 as ODOMETRY at
+/// the configured rate the whole time.
+#[test]
+fn px4_is_switched_to_offboard_after_proof_of_life_then_armed() {
+    let mut f = px4_loop();
+    let mut px4 = Px4Commander::new();
+    let arm = Input::ArmDisarm {
+        from: GCS,
+        arm: true,
+    };
+    fly_px4(&mut f, &mut px4, 0.0, 20, vec![]);
+    let said = fly_px4(&mut f, &mut px4, 0.2, 400, vec![arm]);
+    assert_eq!(px4.mode_requests_refused, 0);
+    assert!(
+        said.contains(&"PX4 armed in OFFBOARD".to_string()),
+        "{said:?}"
+    );
+    // Still armed 3 s on (the pose held still reads as a large disturbance, hence perhaps
+    // the fallback; what matters here is that the slow heartbeats do not time the arming out).
+    assert!(
+        matches!(f.mode(), Mode::Nominal | Mode::Fallback(_)),
+        "{:?}",
+        f.mode()
+    );
+    assert!(px4.armed && px4.main_mode == 6);
+    let first = |pred: &dyn Fn(&LowLevelMsg) -> bool| {
+        px4.sent.iter().find(|(_, m)| pred(m)).map(|(t, _)| *t)
+    };
+    let setpoints = first(&|m| matches!(m, LowLevelMsg::Attitude(_))).unwrap();
+    let mode = first(&|m| matches!(m, LowLevelMsg::RequestOffboard)).unwrap();
+    let armed = first(&|m| matches!(m, LowLevelMsg::Arm(true))).unwrap();
+    assert!(mode - setpoints >= 1.0 - 1e-9, "{setpoints} {mode}");
+    assert!(armed > mode);
+    // Setpoints at 2 Hz or more throughout, never a body-rate setpoint, and no disarm.
+    let times: Vec<f64> = px4
+        .sent
+        .iter()
+        .filter(|(_, m)| matches!(m, LowLevelMsg::Attitude(_)))
+        .map(|(t, _)| *t)
+        .collect();
+    assert!(times.windows(2).all(|w| w[1] - w[0] <= 0.5 + 1e-9));
+    assert!(!px4
+        .sent
+        .iter()
+        .any(|(_, m)| matches!(m, LowLevelMsg::Setpoint(_) | LowLevelMsg::Arm(false))));
+    // ODOMETRY at the configured rate (50 Hz) within one period.
+    let odometry = px4
+        .sent
+        .iter()
+        .filter(|(_, m)| matches!(m, LowLevelMsg::Odometry { .. }))
+        .count() as f64;
+    let span = 4.19;
+    assert!((odometry - 50.0 * span).abs() <= 2.0, "{odometry}");
+}
+
+/// PX4 leaving OFFBOARD while armed (a pilot's switch, its own failsafe) hands the vehicle to
+/// PX4: the loop disarms itself and reports it, and sends PX4 neither a disarm nor a new
+/// OFFBOARD request.
+#[test]
+fn px4_leaving_offboard_hands_the_vehicle_to_px4() {
+    let mut f = px4_loop();
+    let mut px4 = Px4Commander::new();
+    let arm = Input::ArmDisarm {
+        from: GCS,
+        arm: true,
+    };
+    fly_px4(&mut f, &mut px4, 0.0, 150, vec![]);
+    fly_px4(&mut f, &mut px4, 1.5, 200, vec![arm]);
+    assert_eq!(f.mode(), Mode::Nominal);
+    let before = px4.sent.len();
+    px4.main_mode = 2; // ALTCTL
+    let said = fly_px4(&mut f, &mut px4, 3.5, 300, vec![]);
+    assert!(
+        said.contains(&"PX4 left OFFBOARD (mode 2): PX4 flies".to_string()),
+        "{said:?}"
+    );
+    assert_eq!(f.mode(), Mode::Disarmed);
+    assert!(px4.armed, "PX4 still flies");
+    assert!(!px4.sent[before..]
+        .iter()
+        .any(|(_, m)| matches!(m, LowLevelMsg::Arm(_) | LowLevelMsg::RequestOffboard)));
+}
+
+/// A refused arming is reported once, and the loop gives the arming up (disarmed) once the
+/// confirmation time has passed, without retrying for ever.
+#[test]
+fn px4_refusing_to_arm_is_reported_and_the_arming_given_up() {
+    let mut f = px4_loop();
+    let mut px4 = Px4Commander::new();
+    px4.refuse_arm = true;
+    let arm = Input::ArmDisarm {
+        from: GCS,
+        arm: true,
+    };
+    fly_px4(&mut f, &mut px4, 0.0, 150, vec![]);
+    let said = fly_px4(&mut f, &mut px4, 1.5, 500, vec![arm]);
+    let refusals = said
+        .iter()
+        .filter(|s| s.as_str() == "PX4 refused to arm (result 4)")
+        .count();
+    assert_eq!(refusals, 1, "{said:?}");
+    assert_eq!(f.mode(), Mode::Disarmed);
+    assert!(!px4.armed);
+}
