@@ -12,9 +12,19 @@
 //! turns clockwise and gets a negative KM. CA_ROTORn_CT is set to the rotor's thrust limit
 //! f_max (N), i.e. the thrust at full output for PX4's `Thrust = CT·u²` with `u ∈ [0, 1]`.
 //!
-//! Two formats: `params` (QGroundControl's tab-separated parameter file, one
-//! `VEHICLE COMPONENT NAME VALUE TYPE` line per parameter, type 6 = INT32, 9 = REAL32) and
-//! `script` (`param set-default NAME VALUE` lines for an airframe file).
+//! Unless `--geometry-only` is given, the parameters a PX4 needs to fly under the fahex
+//! companion follow the geometry (docs/px4.md): the pseudo-inverse allocation (CA_METHOD = 0,
+//! as PX4's omnicopter airframes), no roll/pitch failure detection (FD_FAIL_R/P = 0: the
+//! vehicle tilts on purpose), external vision as the only position, height and yaw source
+//! (EKF2_EV_CTRL = 11, EKF2_HGT_REF = 3, EKF2_EV_DELAY), the offboard-loss timeout
+//! (COM_OF_LOSS_T) and the onboard MAVLink instance on a serial port (MAV_n_CONFIG,
+//! MAV_n_MODE = Onboard, SER_*_BAUD).
+//!
+//! Three formats: `params` (QGroundControl's tab-separated parameter file, one
+//! `VEHICLE COMPONENT NAME VALUE TYPE` line per parameter, type 6 = INT32, 9 = REAL32),
+//! `script` (`param set-default NAME VALUE` lines) and `airframe` (a complete PX4 airframe
+//! file for `ROMFS/px4fmu_common/init.d/airframes/`, the lines of `script` after PX4's
+//! multicopter defaults).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -48,6 +58,79 @@ pub enum Px4Format {
     Params,
     /// `param set-default` lines for a PX4 airframe script.
     Script,
+    /// A PX4 airframe file (header, multicopter defaults, then the parameters).
+    Airframe,
+}
+
+/// A PX4 serial port for the companion's MAVLink link, as MAV_n_CONFIG names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Px4Serial {
+    Telem1,
+    Telem2,
+    Telem3,
+}
+
+impl Px4Serial {
+    /// The MAV_n_CONFIG value and the baud-rate parameter of the port.
+    fn config(self) -> (i32, &'static str) {
+        match self {
+            Px4Serial::Telem1 => (101, "SER_TEL1_BAUD"),
+            Px4Serial::Telem2 => (102, "SER_TEL2_BAUD"),
+            Px4Serial::Telem3 => (103, "SER_TEL3_BAUD"),
+        }
+    }
+}
+
+/// What PX4 needs to fly under the fahex companion, besides the geometry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Px4Deployment {
+    /// Mocap-to-PX4 delay for EKF2_EV_DELAY, ms (capture to arrival: the mocap latency plus
+    /// the companion's forwarding).
+    pub ev_delay_ms: f64,
+    /// Time without setpoints before PX4 leaves OFFBOARD (COM_OF_LOSS_T), s.
+    pub offboard_loss_s: f64,
+    /// The MAVLink instance of the companion link (MAV_0_*, MAV_1_* or MAV_2_*).
+    pub mav_instance: u8,
+    /// Its serial port and baud rate.
+    pub serial: Px4Serial,
+    pub baud: i32,
+}
+
+impl Default for Px4Deployment {
+    fn default() -> Self {
+        Self {
+            ev_delay_ms: 10.0,
+            offboard_loss_s: 0.5,
+            mav_instance: 1,
+            serial: Px4Serial::Telem2,
+            baud: 921_600,
+        }
+    }
+}
+
+impl Px4Deployment {
+    /// The parameters, in a fixed order.
+    pub fn parameters(&self) -> Vec<(String, ParamValue)> {
+        let (config, baud_param) = self.serial.config();
+        let n = self.mav_instance;
+        vec![
+            ("CA_METHOD".into(), ParamValue::Int(0)),
+            ("FD_FAIL_R".into(), ParamValue::Int(0)),
+            ("FD_FAIL_P".into(), ParamValue::Int(0)),
+            // Bits: horizontal position, vertical position, yaw (no vision velocity).
+            ("EKF2_EV_CTRL".into(), ParamValue::Int(11)),
+            ("EKF2_HGT_REF".into(), ParamValue::Int(3)),
+            ("EKF2_EV_DELAY".into(), ParamValue::Real(self.ev_delay_ms)),
+            (
+                "COM_OF_LOSS_T".into(),
+                ParamValue::Real(self.offboard_loss_s),
+            ),
+            (format!("MAV_{n}_CONFIG"), ParamValue::Int(config)),
+            // 2 = Onboard: the attitude, IMU and heartbeat streams the companion reads.
+            (format!("MAV_{n}_MODE"), ParamValue::Int(2)),
+            (baud_param.into(), ParamValue::Int(self.baud)),
+        ]
+    }
 }
 
 /// Arguments of `ground export px4`.
@@ -69,6 +152,25 @@ pub struct Px4Args {
     /// MAVLink component id written in the `params` format.
     #[arg(long, default_value_t = 1)]
     pub compid: u8,
+    /// Only the control allocator's geometry, not the parameters for flight under the
+    /// companion (allocation method, failure detector, EKF2 vision fusion, offboard link).
+    #[arg(long)]
+    pub geometry_only: bool,
+    /// EKF2_EV_DELAY: mocap capture to its arrival at PX4, ms.
+    #[arg(long, value_name = "MS", default_value_t = 10.0)]
+    pub ev_delay_ms: f64,
+    /// COM_OF_LOSS_T: time without setpoints before PX4 leaves OFFBOARD, s.
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    pub offboard_loss_s: f64,
+    /// The MAVLink instance of the companion link (MAV_N_CONFIG, MAV_N_MODE).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=2))]
+    pub mav_instance: u8,
+    /// The serial port of the companion link.
+    #[arg(long, value_enum, default_value = "telem2")]
+    pub serial: Px4Serial,
+    /// Its baud rate.
+    #[arg(long, default_value_t = 921_600)]
+    pub baud: i32,
     /// Write to this file instead of standard output.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -134,9 +236,19 @@ pub fn px4_parameters(s: &Structure) -> Vec<(String, ParamValue)> {
     p
 }
 
-/// The parameters as text in `format`.
-pub fn px4_text(s: &Structure, format: Px4Format, sysid: u8, compid: u8, origin: &str) -> String {
-    let params = px4_parameters(s);
+/// The parameters (the geometry, then `deployment`'s) as text in `format`.
+pub fn px4_text(
+    s: &Structure,
+    deployment: Option<&Px4Deployment>,
+    format: Px4Format,
+    sysid: u8,
+    compid: u8,
+    origin: &str,
+) -> String {
+    let mut params = px4_parameters(s);
+    if let Some(d) = deployment {
+        params.extend(d.parameters());
+    }
     let mut t = String::new();
     match format {
         Px4Format::Params => {
@@ -153,7 +265,21 @@ pub fn px4_text(s: &Structure, format: Px4Format, sysid: u8, compid: u8, origin:
                 );
             }
         }
-        Px4Format::Script => {
+        Px4Format::Script | Px4Format::Airframe => {
+            if format == Px4Format::Airframe {
+                t += "#!/bin/sh\n";
+                t += "#\n";
+                t += "# @name fahex fully actuated hexarotor\n";
+                t += "#\n";
+                t += "# @type Hexarotor\n";
+                t += "# @class Copter\n";
+                t += "#\n";
+                t += "# @maintainer fahex\n";
+                t += "#\n";
+                t += "\n";
+                t += ". ${R}etc/init.d/rc.mc_defaults\n";
+                t += "\n";
+            }
             t += &format!("# fahex hexarotor geometry from {origin} (control allocator, FRD)\n");
             for (name, v) in &params {
                 t += &format!("param set-default {name} {}\n", v.text());
@@ -169,7 +295,27 @@ pub fn run(args: &ExportArgs, out: &mut dyn Write) -> Result<(), CliError> {
         ExportTarget::Px4(a) => {
             let vehicle = vehicle_from_spec(&a.vehicle)?;
             let s = structure_from_spec(&a.structure, &vehicle)?;
-            let text = px4_text(&s, a.format, a.sysid, a.compid, &a.structure);
+            if !(a.ev_delay_ms.is_finite() && (0.0..=300.0).contains(&a.ev_delay_ms)) {
+                return Err(CliError::Invalid(format!(
+                    "--ev-delay-ms {} is outside [0, 300] (EKF2_EV_DELAY's range)",
+                    a.ev_delay_ms
+                )));
+            }
+            if !(a.offboard_loss_s.is_finite() && (0.0..=60.0).contains(&a.offboard_loss_s)) {
+                return Err(CliError::Invalid(format!(
+                    "--offboard-loss-s {} is outside [0, 60] (COM_OF_LOSS_T's range)",
+                    a.offboard_loss_s
+                )));
+            }
+            let deployment = Px4Deployment {
+                ev_delay_ms: a.ev_delay_ms,
+                offboard_loss_s: a.offboard_loss_s,
+                mav_instance: a.mav_instance,
+                serial: a.serial,
+                baud: a.baud,
+            };
+            let d = (!a.geometry_only).then_some(&deployment);
+            let text = px4_text(&s, d, a.format, a.sysid, a.compid, &a.structure);
             match &a.out {
                 Some(path) => std::fs::write(path, text)?,
                 None => out.write_all(text.as_bytes())?,
@@ -216,7 +362,7 @@ mod tests {
             )
             .unwrap(),
         ] {
-            let text = px4_text(&s, Px4Format::Params, 1, 1, "test");
+            let text = px4_text(&s, None, Px4Format::Params, 1, 1, "test");
             let p = parse(&text);
             assert_eq!(p["CA_ROTOR_COUNT"], (6.0, 6));
             // PX4's column per unit CT: [moment; thrust] = [p × a − KM a; a] (FRD).
@@ -256,7 +402,7 @@ mod tests {
     fn untilted_rotor_points_up_and_spin_sets_the_sign_of_km() {
         let v = Vehicle::table_3_2();
         let s = Structure::sctr(&v, 0.0, 0.0).unwrap();
-        let p = parse(&px4_text(&s, Px4Format::Params, 1, 1, "t"));
+        let p = parse(&px4_text(&s, None, Px4Format::Params, 1, 1, "t"));
         // Rotor 0 sits on +x (forward), thrust up = −z in FRD, ς = +1 → clockwise → KM < 0.
         assert_eq!(p["CA_ROTOR0_PX"].0, 0.11);
         assert_eq!(p["CA_ROTOR0_AZ"].0, -1.0);
@@ -270,10 +416,60 @@ mod tests {
     fn script_format_lists_the_same_parameters() {
         let v = Vehicle::table_3_2();
         let s = Structure::pctr(&v, 0.18, 0.056).unwrap();
-        let script = px4_text(&s, Px4Format::Script, 1, 1, "t");
+        let script = px4_text(&s, None, Px4Format::Script, 1, 1, "t");
         let lines: Vec<&str> = script.lines().filter(|l| !l.starts_with('#')).collect();
         assert_eq!(lines.len(), 2 + 6 * 8);
         assert!(lines.iter().all(|l| l.starts_with("param set-default CA_")));
         assert!(lines.contains(&"param set-default CA_ROTOR_COUNT 6"));
+    }
+
+    /// The flight parameters follow the geometry, with PX4's types, in the `params` file and
+    /// in the airframe, which loads the multicopter defaults first.
+    #[test]
+    fn deployment_parameters_follow_the_geometry() {
+        let v = Vehicle::table_3_2();
+        let s = Structure::sctr(&v, 0.2, -0.45).unwrap();
+        let d = Px4Deployment {
+            ev_delay_ms: 12.5,
+            mav_instance: 2,
+            serial: Px4Serial::Telem1,
+            ..Px4Deployment::default()
+        };
+        let p = parse(&px4_text(&s, Some(&d), Px4Format::Params, 1, 1, "t"));
+        assert_eq!(p.len(), 2 + 6 * 8 + 10);
+        for (name, want) in [
+            ("CA_METHOD", (0.0, 6)),
+            ("FD_FAIL_R", (0.0, 6)),
+            ("FD_FAIL_P", (0.0, 6)),
+            ("EKF2_EV_CTRL", (11.0, 6)),
+            ("EKF2_HGT_REF", (3.0, 6)),
+            ("EKF2_EV_DELAY", (12.5, 9)),
+            ("COM_OF_LOSS_T", (0.5, 9)),
+            ("MAV_2_CONFIG", (101.0, 6)),
+            ("MAV_2_MODE", (2.0, 6)),
+            ("SER_TEL1_BAUD", (921600.0, 6)),
+        ] {
+            assert_eq!(p[name], want, "{name}");
+        }
+        let airframe = px4_text(&s, Some(&d), Px4Format::Airframe, 1, 1, "t");
+        let lines: Vec<&str> = airframe.lines().collect();
+        assert_eq!(lines[0], "#!/bin/sh");
+        assert!(lines.contains(&"# @type Hexarotor"));
+        let defaults = lines
+            .iter()
+            .position(|l| *l == ". ${R}etc/init.d/rc.mc_defaults")
+            .unwrap();
+        let first = lines
+            .iter()
+            .position(|l| l.starts_with("param set-default"))
+            .unwrap();
+        assert!(defaults < first);
+        let sets: Vec<&str> = lines[first..]
+            .iter()
+            .copied()
+            .filter(|l| !l.starts_with('#'))
+            .collect();
+        assert_eq!(sets.len(), p.len());
+        assert!(sets.contains(&"param set-default EKF2_EV_DELAY 12.5"));
     }
 }

@@ -87,6 +87,15 @@ fn optimize_then_analyze_export_and_plot_the_result() {
         params.lines().filter(|l| l.contains("CA_ROTOR5_")).count(),
         8
     );
+    // With the parameters for flight under the companion, unless only the geometry is asked.
+    assert!(params.contains("\tEKF2_EV_CTRL\t11\t6\n"), "{params}");
+    let geometry = ok(&ground(&[
+        "export",
+        "px4",
+        s.to_str().unwrap(),
+        "--geometry-only",
+    ]));
+    assert!(!geometry.contains("EKF2_"), "{geometry}");
 
     // All four figures from the output directory.
     let listed = ok(&ground(&["plot", "all", d, "--samples", "3"]));
@@ -203,6 +212,14 @@ fn bad_options_name_the_option() {
             "--start",
         ),
         (vec!["optimize", "--beta-range", "0.5,0.1"], "LO < HI"),
+        (
+            vec!["export", "px4", "kaufman", "--ev-delay-ms", "500"],
+            "--ev-delay-ms",
+        ),
+        (
+            vec!["export", "px4", "kaufman", "--mav-instance", "3"],
+            "--mav-instance",
+        ),
     ] {
         let out = ground(&args);
         assert!(!out.status.success(), "{args:?}");
