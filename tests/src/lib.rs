@@ -2,6 +2,7 @@
 //! two processes, the low-level link on a pseudo-terminal serial pair and motion capture and the
 //! ground station over UDP on the loopback interface.
 //!
+//! - [`bench`] opens a pseudo-terminal serial pair and frames MAVLink for scripted peers.
 //! - [`bins`] finds (and, under cargo, builds) the two binaries.
 //! - [`procs`] owns child processes: they are killed when their guard drops, so a failing test
 //!   leaves nothing running.
@@ -14,6 +15,7 @@
 //!
 //! The `sil-flight` binary (the README's main command) is a thin shell over [`flight`].
 
+pub mod bench;
 pub mod bins;
 pub mod flight;
 pub mod fuzzing;

@@ -9,11 +9,11 @@ mod common;
 use std::fs::File;
 use std::io::{Read, Write};
 use std::net::UdpSocket;
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{binaries, exclusive, test_dir};
+use fahex_e2e::bench::{open_pty, Sender};
 use fahex_e2e::ports::free_udp_port;
 use fahex_e2e::procs::{ChildGuard, Collector};
 use fahex_firmware::config::FirmwareConfig;
@@ -24,69 +24,6 @@ use mavlink::dialects::common::{
     HEARTBEAT_DATA,
 };
 use mavlink::MavHeader;
-
-/// A pseudo-terminal pair in raw mode: (master, slave, slave path). The slave stays open for
-/// the test's lifetime so that the master never sees a hang-up while the firmware opens it.
-fn open_pty() -> (File, OwnedFd, String) {
-    let mut master: libc::c_int = -1;
-    let mut slave: libc::c_int = -1;
-    let mut name = [0 as libc::c_char; 128];
-    // SAFETY: a zeroed termios is a valid value to fill; cfmakeraw only writes to it.
-    let mut tio: libc::termios = unsafe { std::mem::zeroed() };
-    unsafe { libc::cfmakeraw(&mut tio) };
-    // SAFETY: every pointer is valid for the call; `name` holds more than the kernel's longest
-    // pts path; the window size may be null.
-    let r = unsafe {
-        libc::openpty(
-            &mut master,
-            &mut slave,
-            name.as_mut_ptr(),
-            &tio,
-            std::ptr::null(),
-        )
-    };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: openpty returned two new descriptors that nothing else owns.
-    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-    // SAFETY: fcntl on a descriptor we own.
-    unsafe {
-        let fl = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
-        assert!(fl >= 0);
-        assert_eq!(
-            libc::fcntl(master.as_raw_fd(), libc::F_SETFL, fl | libc::O_NONBLOCK),
-            0
-        );
-    }
-    // SAFETY: openpty wrote a NUL-terminated path into `name`.
-    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
-        .to_string_lossy()
-        .into_owned();
-    (File::from(master), slave, path)
-}
-
-/// One MAVLink 2 frame from `(system, component)` with a running sequence number.
-struct Sender {
-    header: MavHeader,
-}
-
-impl Sender {
-    fn new(system_id: u32, component_id: u8) -> Self {
-        Self {
-            header: MavHeader {
-                system_id,
-                component_id,
-                sequence: 0,
-            },
-        }
-    }
-
-    fn frame(&mut self, m: &MavMessage) -> Vec<u8> {
-        let mut v = Vec::new();
-        mavlink::write_v2_msg(&mut v, self.header, m).expect("writing to memory");
-        self.header.sequence = self.header.sequence.wrapping_add(1);
-        v
-    }
-}
 
 fn px4_heartbeat(armed: bool) -> MavMessage {
     let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;

@@ -1,7 +1,7 @@
 //! What a change of the failsafe's mode does, and the low-level controller's arming kept in
 //! line with the mode.
 
-use fahex_core::failsafe::{Cause, Event, LowLevelAction, Mode};
+use fahex_core::failsafe::{Cause, Event, LowLevelAction, Mode, Request};
 
 use super::offboard::{Px4Notice, Px4Request};
 use super::{FlightLoop, LowLevelCommand, LowLevelMsg, Outputs, Severity};
@@ -173,12 +173,18 @@ impl<C: Controller> FlightLoop<C> {
             Px4Notice::Disarmed => out.status(Severity::Critical, "PX4 disarmed"),
             Px4Notice::ModeRejected { result } => out.status_fmt(
                 Severity::Critical,
-                format_args!("PX4 refused OFFBOARD (result {result})"),
+                format_args!("PX4 refused OFFBOARD (result {result}): arming given up"),
             ),
             Px4Notice::ArmRejected { result } => out.status_fmt(
                 Severity::Critical,
-                format_args!("PX4 refused to arm (result {result})"),
+                format_args!("PX4 refused to arm (result {result}): arming given up"),
             ),
+        }
+        if matches!(
+            n,
+            Px4Notice::ModeRejected { .. } | Px4Notice::ArmRejected { .. }
+        ) {
+            self.failsafe.request(Request::Disarm);
         }
         let kind = match n {
             Px4Notice::InControl => EventKind::Px4Offboard,

@@ -144,7 +144,9 @@ impl Offboard {
                 // The arming may go out at once.
                 self.arm_sent_s = f64::NEG_INFINITY;
             } else if self.want_armed && !self.mode_rejection_reported {
+                // Given up: PX4 said why (its own STATUSTEXT); asking again is fighting it.
                 self.mode_rejection_reported = true;
+                self.want_armed = false;
                 return Some(Px4Notice::ModeRejected { result });
             }
         } else if accepted {
@@ -155,6 +157,7 @@ impl Offboard {
             }
         } else if self.want_armed && !self.arm_rejection_reported {
             self.arm_rejection_reported = true;
+            self.want_armed = false;
             return Some(Px4Notice::ArmRejected { result });
         }
         if self.want_armed && self.armed_for_us() && !self.in_control {
@@ -182,8 +185,9 @@ impl Offboard {
     }
 
     /// The flight loop arms (`true`) or disarms at `now_s`. An arming is carried out by
-    /// [`Offboard::tick`]; a disarm goes to PX4 only while PX4 is in OFFBOARD (or has not
-    /// said which mode it is in): in any other mode PX4 flies by itself and is left alone.
+    /// [`Offboard::tick`] and given up at PX4's first refusal (of the mode or of the arming);
+    /// a disarm goes to PX4 only while PX4 may be armed in OFFBOARD (or has not said): in any
+    /// other mode PX4 flies by itself and is left alone.
     pub fn arm(&mut self, now_s: f64, arm: bool) -> Option<Px4Request> {
         if arm {
             if !self.want_armed {
@@ -197,7 +201,8 @@ impl Offboard {
         }
         self.want_armed = false;
         self.in_control = false;
-        (self.offboard != Some(false)).then_some(Px4Request::Arm(false))
+        (self.offboard != Some(false) && self.armed != Some(false))
+            .then_some(Px4Request::Arm(false))
     }
 
     /// The next step of an arming at `now_s`: OFFBOARD once the stream has proved itself,
@@ -330,12 +335,12 @@ mod tests {
         o.arm(1.5, true);
         o.on_heartbeat(true, OFFBOARD);
         assert_eq!(o.on_heartbeat(false, OFFBOARD), Some(Px4Notice::Disarmed));
-        // Still in OFFBOARD: the loop's disarm goes out (harmless, keeps both in line).
-        assert_eq!(o.arm(2.0, false), Some(Px4Request::Arm(false)));
+        // PX4 is disarmed already: the loop's disarm has nothing to send.
+        assert_eq!(o.arm(2.0, false), None);
     }
 
     #[test]
-    fn a_rejected_arm_is_reported_once_and_retried() {
+    fn a_rejected_arm_is_reported_once_and_given_up() {
         let mut o = seq();
         for k in 0..=30 {
             o.on_setpoint(k as f64 * 0.05);
@@ -349,8 +354,13 @@ mod tests {
             Some(Px4Notice::ArmRejected { result: 2 })
         );
         assert_eq!(o.on_ack(false, false, 2), None);
-        assert_eq!(o.tick(1.75), Some(Px4Request::Arm(true)));
+        assert_eq!(o.tick(1.75), None, "no retry");
         assert!(!o.armed_for_us());
+        // The loop disarms in turn: PX4 is not armed, nothing to send. The next arming of a
+        // ground station starts over (PX4 is in OFFBOARD already: the arm goes out at once).
+        o.on_heartbeat(false, OFFBOARD);
+        assert_eq!(o.arm(2.0, false), None);
+        assert_eq!(o.arm(3.0, true), Some(Px4Request::Arm(true)));
         // A rejected mode switch is reported in the same way.
         let mut o = seq();
         for k in 0..=30 {
@@ -361,6 +371,7 @@ mod tests {
             o.on_ack(true, false, 1),
             Some(Px4Notice::ModeRejected { result: 1 })
         );
+        assert_eq!(o.tick(2.0), None, "no retry");
     }
 
     #[test]

@@ -491,8 +491,8 @@ fn px4_leaving_offboard_hands_the_vehicle_to_px4() {
         .any(|(_, m)| matches!(m, LowLevelMsg::Arm(_) | LowLevelMsg::RequestOffboard)));
 }
 
-/// A refused arming is reported once, and the loop gives the arming up (disarmed) once the
-/// confirmation time has passed, without retrying for ever.
+/// A refused arming is reported once and given up at once: the loop disarms and does not
+/// ask PX4 again.
 #[test]
 fn px4_refusing_to_arm_is_reported_and_the_arming_given_up() {
     let mut f = px4_loop();
@@ -503,12 +503,20 @@ fn px4_refusing_to_arm_is_reported_and_the_arming_given_up() {
         arm: true,
     };
     fly_px4(&mut f, &mut px4, 0.0, 150, vec![]);
-    let said = fly_px4(&mut f, &mut px4, 1.5, 500, vec![arm]);
+    let said = fly_px4(&mut f, &mut px4, 1.5, 20, vec![arm]);
     let refusals = said
         .iter()
-        .filter(|s| s.as_str() == "PX4 refused to arm (result 4)")
+        .filter(|s| s.as_str() == "PX4 refused to arm (result 4): arming given up")
         .count();
     assert_eq!(refusals, 1, "{said:?}");
+    // Given up at once (well before the confirmation time), and never asked again.
     assert_eq!(f.mode(), Mode::Disarmed);
+    fly_px4(&mut f, &mut px4, 1.7, 300, vec![]);
+    let arms = px4
+        .sent
+        .iter()
+        .filter(|(_, m)| matches!(m, LowLevelMsg::Arm(_)))
+        .count();
+    assert_eq!(arms, 1);
     assert!(!px4.armed);
 }
