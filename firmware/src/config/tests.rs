@@ -34,6 +34,8 @@ fn type_errors_name_the_field() {
     assert_eq!(e.field, "controller.q_pose", "{e}");
     let e = err("[failsafe]\non_mocap_lost = \"panic\"\n");
     assert_eq!(e.field, "failsafe.on_mocap_lost", "{e}");
+    let e = err("[mavlink]\nlow_level_protocol = \"ardupilot\"\n");
+    assert!(e.to_string().contains("low_level_protocol"), "{e}");
     let e = err("[controller]\nsolver = \"newton_spread\"\n");
     assert_eq!(e.field, "controller.solver", "{e}");
 }
@@ -136,6 +138,9 @@ fn invalid_values_name_the_field() {
         ("[fallback]\nmocap_hold_s = 2.0\n", "fallback.mocap_hold_s"),
         ("[reference]\nposition_m = [0, 0, 50]\n", "reference.position_m"),
         ("[mavlink]\nheartbeat_hz = 1.0\n", "mavlink.heartbeat_hz"),
+        ("[px4]\nodometry_hz = 10.0\n", "px4.odometry_hz"),
+        ("[px4]\nproof_of_life_s = 0.5\n", "px4.proof_of_life_s"),
+        ("[px4]\nattitude_gain_per_s = [6.5, 0.0, 2.8]\n", "px4.attitude_gain_per_s[1]"),
         ("[links]\nmocap = \"carrier-pigeon:1\"\n", "links.mocap"),
         ("[security]\nmocap_source = \"not an address\"\n", "security.mocap_source"),
         ("[security]\ngcs_system_ids = []\n", "security.gcs_system_ids"),
