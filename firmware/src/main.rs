@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use clap::Parser;
-use fahex_firmware::config::{fnv1a64, read_signing_key, FirmwareConfig};
+use fahex_firmware::config::{fnv1a64, read_signing_key, FirmwareConfig, LowLevelProtocol};
 use fahex_firmware::nmpc::build_controller;
 use fahex_firmware::params::{ParamStore, PARAMS};
 use fahex_firmware::shell::{run, RunOptions};
@@ -25,6 +25,10 @@ struct Cli {
     /// Low-level controller endpoint, e.g. serial:/dev/ttyACM0:921600 or udpout:HOST:PORT.
     #[arg(long, value_name = "ENDPOINT")]
     autopilot: Option<String>,
+    /// The low-level controller's protocol, overriding `mavlink.low_level_protocol`: `fahex`
+    /// (body rates and force) or `px4` (an upstream PX4 in OFFBOARD mode, docs/px4.md).
+    #[arg(long, value_name = "PROTOCOL", value_parser = ["fahex", "px4"])]
+    low_level_protocol: Option<String>,
     /// Motion-capture endpoint, e.g. udpin:0.0.0.0:14551.
     #[arg(long, value_name = "ENDPOINT")]
     mocap: Option<String>,
@@ -86,6 +90,11 @@ fn main() -> ExitCode {
     };
     if let Some(a) = cli.autopilot {
         cfg.links.autopilot = a;
+    }
+    match cli.low_level_protocol.as_deref() {
+        Some("px4") => cfg.mavlink.low_level_protocol = LowLevelProtocol::Px4,
+        Some(_) => cfg.mavlink.low_level_protocol = LowLevelProtocol::Fahex,
+        None => {}
     }
     if let Some(m) = cli.mocap {
         cfg.links.mocap = m;

@@ -15,22 +15,46 @@
 //! heartbeats at 2 Hz while disarmed can arm and then has one timeout to send its first
 //! setpoint. Disarmed, silence changes nothing (the rotors are already off).
 //!
+//! With `protocol = "px4"` it keeps PX4's offboard rules instead (docs/px4.md): the
+//! heartbeat's custom mode carries PX4's main mode (POSCTL at boot), MAV_CMD_DO_SET_MODE to
+//! OFFBOARD is accepted only after a second of setpoints with no gap over 0.5 s, arming only in
+//! OFFBOARD, and SET_ATTITUDE_TARGET must be an attitude with THRUST_BODY_SET: PX4's
+//! proportional attitude law (`px4_attitude_gain`, as MC_ROLL_P / MC_PITCH_P / MC_YAW_P) with
+//! the yaw-rate feed-forward about world z turns it into the body-rate setpoint of the same
+//! rate loop. The same silence timeout stops the rotors and leaves OFFBOARD. ODOMETRY is
+//! counted, not used (the stand-in's attitude is the true one).
+//!
 //! No I/O: messages in, messages out, time given as microseconds of a (virtual) clock.
 
-use fahex_core::frames::{body_to_frd, frd_to_body};
+use fahex_core::frames::{body_to_frd, frd_to_body, quat_from_ned_frd};
 use mavlink::dialects::common::{
-    HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavModeFlag, MavResult, MavSeverity, MavState,
-    MavType, ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, HEARTBEAT_DATA, HIGHRES_IMU_DATA,
-    STATUSTEXT_DATA,
+    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavModeFlag, MavResult,
+    MavSeverity, MavState, MavType, ATTITUDE_QUATERNION_DATA, COMMAND_ACK_DATA, HEARTBEAT_DATA,
+    HIGHRES_IMU_DATA, STATUSTEXT_DATA,
 };
 use mavlink::MavHeader;
-use nalgebra::{Vector3, Vector6};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
 use crate::mavio::{attitude_quaternion, Msg};
 use crate::plant::RigidState;
 use crate::rng::Rng;
+
+/// The companion protocol the low level speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    /// Body rates and body force, arming on command (the firmware's default).
+    #[default]
+    Fahex,
+    /// PX4's OFFBOARD rules and attitude setpoints (docs/px4.md).
+    Px4,
+}
+
+/// PX4's custom main modes used here (`px4_custom_mode.h`).
+const PX4_POSCTL: u8 = 3;
+const PX4_OFFBOARD: u8 = 6;
 
 /// Low-level controller settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -66,6 +90,10 @@ pub struct LowLevelConfig {
     pub gyro_noise_rad_s: f64,
     /// Accelerometer noise standard deviation, m/s².
     pub accel_noise_mps2: f64,
+    /// The companion protocol.
+    pub protocol: Protocol,
+    /// PX4 protocol: attitude gains per body axis (MC_ROLL_P, MC_PITCH_P, MC_YAW_P), 1/s.
+    pub px4_attitude_gain: [f64; 3],
 }
 
 impl Default for LowLevelConfig {
@@ -84,6 +112,8 @@ impl Default for LowLevelConfig {
             max_rate_rad_s: 20.0,
             gyro_noise_rad_s: 0.0,
             accel_noise_mps2: 0.0,
+            protocol: Protocol::Fahex,
+            px4_attitude_gain: [6.5, 6.5, 2.8],
         }
     }
 }
@@ -128,8 +158,11 @@ pub enum LowLevelEvent {
 pub struct Setpoint {
     /// Body force, N.
     pub force: Vector3<f64>,
-    /// Body angular velocity, rad/s.
+    /// Body angular velocity, rad/s (PX4 protocol: the attitude law's latest output).
     pub rate: Vector3<f64>,
+    /// PX4 protocol: the attitude target (body → world) and the yaw-rate feed-forward about
+    /// world z (z up), rad/s.
+    pub attitude: Option<(UnitQuaternion<f64>, f64)>,
 }
 
 /// The low-level controller.
@@ -160,6 +193,13 @@ pub struct LowLevel {
     /// Setpoints accepted / rejected so far.
     pub setpoints_accepted: u64,
     pub setpoints_rejected: u64,
+    /// PX4 protocol: the main mode, the start of the unbroken setpoint stream and its latest
+    /// setpoint (µs), the ODOMETRY messages received and the attitude the law acts on.
+    main_mode: u8,
+    stream_since_us: Option<u64>,
+    last_stream_us: Option<u64>,
+    pub odometry_received: u64,
+    attitude: Matrix3<f64>,
 }
 
 fn period_us(hz: f64) -> u64 {
@@ -201,6 +241,36 @@ impl LowLevel {
             events: Vec::new(),
             setpoints_accepted: 0,
             setpoints_rejected: 0,
+            main_mode: PX4_POSCTL,
+            stream_since_us: None,
+            last_stream_us: None,
+            odometry_received: 0,
+            attitude: Matrix3::identity(),
+        }
+    }
+
+    fn px4(&self) -> bool {
+        self.config.protocol == Protocol::Px4
+    }
+
+    /// PX4 protocol: the main mode of the heartbeat's custom mode.
+    pub fn main_mode(&self) -> u8 {
+        self.main_mode
+    }
+
+    /// The attitude the PX4 protocol's attitude law acts on (body → world), before each
+    /// [`LowLevel::step`]: the stand-in's estimate is the true attitude.
+    pub fn observe_attitude(&mut self, r: &Matrix3<f64>) {
+        self.attitude = *r;
+    }
+
+    /// Whether the setpoint stream has run a second with no gap over 0.5 s at `now_us`.
+    fn stream_proven(&self, now_us: u64) -> bool {
+        match (self.stream_since_us, self.last_stream_us) {
+            (Some(since), Some(last)) => {
+                now_us.saturating_sub(since) >= 1_000_000 && now_us.saturating_sub(last) <= 500_000
+            }
+            _ => false,
         }
     }
 
@@ -228,6 +298,9 @@ impl LowLevel {
 
     fn disarm(&mut self) {
         self.armed = false;
+        if self.main_mode == PX4_OFFBOARD {
+            self.main_mode = PX4_POSCTL;
+        }
         self.output = [0.0; 6];
         self.integral = Vector3::zeros();
         self.got_setpoint = false;
@@ -250,7 +323,13 @@ impl LowLevel {
                 if c.target_component != 0 && c.target_component != self.config.component_id {
                     return;
                 }
-                let result = if c.param1 == 1.0 {
+                let result = if c.param1 == 1.0 && self.px4() && self.main_mode != PX4_OFFBOARD {
+                    out.push(status(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Arming denied: switch to OFFBOARD first",
+                    ));
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                } else if c.param1 == 1.0 {
                     if !self.armed {
                         self.armed = true;
                         self.integral = Vector3::zeros();
@@ -290,13 +369,33 @@ impl LowLevel {
                 let addressed = (c.target_system == 0 || c.target_system == self.config.system_id)
                     && (c.target_component == 0 || c.target_component == self.config.component_id);
                 if addressed {
+                    let result = if self.px4() && c.command == MavCmd::MAV_CMD_DO_SET_MODE {
+                        if c.param1 == 1.0
+                            && c.param2 == f32::from(PX4_OFFBOARD)
+                            && self.stream_proven(now_us)
+                        {
+                            self.main_mode = PX4_OFFBOARD;
+                            self.next_heartbeat_us = now_us;
+                            MavResult::MAV_RESULT_ACCEPTED
+                        } else {
+                            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                        }
+                    } else {
+                        MavResult::MAV_RESULT_UNSUPPORTED
+                    };
                     out.push(Msg::COMMAND_ACK(COMMAND_ACK_DATA {
                         command: c.command,
-                        result: MavResult::MAV_RESULT_UNSUPPORTED,
+                        result,
                         target_system: header.system_id as u8,
                         target_component: header.component_id,
                         ..COMMAND_ACK_DATA::default()
                     }));
+                }
+            }
+            Msg::ODOMETRY(o) => {
+                let finite = [o.x, o.y, o.z].iter().chain(&o.q).all(|x| x.is_finite());
+                if self.px4() && finite {
+                    self.odometry_received += 1;
                 }
             }
             Msg::SET_ATTITUDE_TARGET(s) => {
@@ -313,21 +412,55 @@ impl LowLevel {
                 let tb = s.thrust_body.map(f64::from);
                 let force =
                     frd_to_body(&Vector3::new(tb[0], tb[1], tb[2])) * (6.0 * self.airframe.f_max);
-                let ok = rate.iter().chain(tb.iter()).all(|x| x.is_finite())
+                let mut ok = rate.iter().chain(tb.iter()).all(|x| x.is_finite())
                     && rate.amax() <= self.config.max_rate_rad_s
                     && tb.iter().all(|x| x.abs() <= 1.0 + 1e-6);
+                // PX4 protocol: an attitude (a unit quaternion, not ignored) with 3-D thrust.
+                let mut attitude = None;
+                if self.px4() {
+                    let m = s.type_mask;
+                    let q = s.q.map(f64::from);
+                    let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+                    ok &= m
+                        .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET)
+                        && !m.contains(
+                            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                        )
+                        && (norm - 1.0).abs() < 1e-3;
+                    if ok {
+                        let q = quat_from_ned_frd(q);
+                        let q = UnitQuaternion::from_quaternion(Quaternion::new(
+                            q[0], q[1], q[2], q[3],
+                        ));
+                        // FRD/NED yaw rate (about down) → about world z (up).
+                        attitude = Some((q, -f64::from(s.body_yaw_rate)));
+                    }
+                }
                 if !ok {
                     self.setpoints_rejected += 1;
                     self.events.push((now_us, LowLevelEvent::SetpointRejected));
                     return;
                 }
                 self.setpoints_accepted += 1;
+                if self.px4() {
+                    let gap = self
+                        .last_stream_us
+                        .is_none_or(|l| now_us.saturating_sub(l) > 500_000);
+                    if gap {
+                        self.stream_since_us = Some(now_us);
+                    }
+                    self.last_stream_us = Some(now_us);
+                }
                 if self.armed {
                     if !self.got_setpoint {
                         self.events.push((now_us, LowLevelEvent::FirstSetpoint));
                     }
                     self.got_setpoint = true;
-                    self.setpoint = Setpoint { force, rate };
+                    self.setpoint = Setpoint {
+                        force,
+                        rate,
+                        attitude,
+                    };
                     self.last_setpoint_us = now_us;
                 }
             }
@@ -397,6 +530,19 @@ impl LowLevel {
             self.prev_rate = Some(*gyro);
             return true;
         }
+        if let Some((q_sp, yaw_rate)) = self.setpoint.attitude {
+            // PX4's attitude law: the rate setpoint is the gain times the attitude error (the
+            // vector part of 2·q_e, q_e = q⁻¹ q_sp, shortest way) plus the yaw-rate
+            // feed-forward about world z, seen in the body frame.
+            let q = UnitQuaternion::from_matrix(&self.attitude);
+            let qe = q.inverse() * q_sp;
+            let sign = if qe.w < 0.0 { -1.0 } else { 1.0 };
+            let e = qe.imag() * (2.0 * sign);
+            let k = self.config.px4_attitude_gain;
+            let z_body = self.attitude.transpose() * Vector3::z();
+            self.setpoint.rate =
+                Vector3::new(k[0] * e.x, k[1] * e.y, k[2] * e.z) + z_body * yaw_rate;
+        }
         let c = &self.config;
         let e = self.setpoint.rate - gyro;
         let lim = c.integral_limit_rad;
@@ -434,10 +580,18 @@ impl LowLevel {
             if self.armed {
                 mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
             }
+            let (custom_mode, autopilot) = if self.px4() {
+                (
+                    u32::from(self.main_mode) << 16,
+                    MavAutopilot::MAV_AUTOPILOT_PX4,
+                )
+            } else {
+                (0, MavAutopilot::MAV_AUTOPILOT_GENERIC)
+            };
             out.push(Msg::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: 0,
+                custom_mode,
                 mavtype: MavType::MAV_TYPE_HEXAROTOR,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+                autopilot,
                 base_mode: mode,
                 system_status: if self.armed {
                     MavState::MAV_STATE_ACTIVE
@@ -631,5 +785,151 @@ mod tests {
             assert!(out.iter().any(|m| matches!(m, Msg::STATUSTEXT(t)
                 if t.text.to_str().unwrap_or("").trim_end_matches('\0') == reason.text())));
         }
+    }
+
+    fn px4() -> LowLevel {
+        let af = Airframe::experimental(&Vehicle::table_3_2()).unwrap();
+        let cfg = LowLevelConfig {
+            protocol: Protocol::Px4,
+            ..LowLevelConfig::default()
+        };
+        LowLevel::new(cfg, af, 1)
+    }
+
+    /// A PX4-protocol setpoint: attitude `q` (body → world, wxyz), yaw rate about world z.
+    fn attitude_setpoint(q: &UnitQuaternion<f64>, yaw_rate: f64) -> Msg {
+        let q = fahex_core::frames::quat_to_ned_frd([q.w, q.i, q.j, q.k]);
+        Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            target_system: 1,
+            q: q.map(|x| x as f32),
+            body_yaw_rate: -yaw_rate as f32,
+            thrust_body: [0.0, 0.0, -0.3],
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET,
+            ..SET_ATTITUDE_TARGET_DATA::default()
+        })
+    }
+
+    fn ack(out: &[Msg], command: MavCmd) -> Option<MavResult> {
+        out.iter().rev().find_map(|m| match m {
+            Msg::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            _ => None,
+        })
+    }
+
+    /// PX4's rules: OFFBOARD only after a second of setpoints, arming only in OFFBOARD, the
+    /// main mode in the heartbeat; a silent companion leaves OFFBOARD and stops the rotors.
+    #[test]
+    fn px4_protocol_keeps_the_offboard_rules() {
+        let mut c = px4();
+        let mut out = Vec::new();
+        let set_mode = Msg::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            param1: 1.0,
+            param2: 6.0,
+            target_system: 1,
+            ..COMMAND_LONG_DATA::default()
+        });
+        let arm = command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 1);
+        let sp = attitude_setpoint(&UnitQuaternion::identity(), 0.0);
+        c.handle(0, &header(), &arm, &mut out);
+        assert_eq!(
+            ack(&out, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
+            Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+        );
+        assert!(!c.armed());
+        // 0.9 s of setpoints at 20 Hz: not yet.
+        for k in 0..=18u64 {
+            c.handle(k * 50_000, &header(), &sp, &mut out);
+        }
+        c.handle(900_000, &header(), &set_mode, &mut out);
+        assert_eq!(
+            ack(&out, MavCmd::MAV_CMD_DO_SET_MODE),
+            Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+        );
+        for k in 19..=20u64 {
+            c.handle(k * 50_000, &header(), &sp, &mut out);
+        }
+        c.handle(1_000_000, &header(), &set_mode, &mut out);
+        assert_eq!(
+            ack(&out, MavCmd::MAV_CMD_DO_SET_MODE),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        assert_eq!(c.main_mode(), PX4_OFFBOARD);
+        c.handle(1_000_000, &header(), &arm, &mut out);
+        assert!(c.armed());
+        out.clear();
+        c.telemetry(
+            1_000_000,
+            &RigidState::at_rest(Matrix3::identity(), Vector3::zeros()),
+            &Vector3::zeros(),
+            &mut out,
+        );
+        assert!(out.iter().any(|m| matches!(m, Msg::HEARTBEAT(h)
+            if h.custom_mode == 6 << 16
+                && h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED))));
+        // A body-rate setpoint (attitude ignored) is not one PX4 takes with 3-D thrust.
+        let rates = Msg::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            target_system: 1,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET,
+            ..SET_ATTITUDE_TARGET_DATA::default()
+        });
+        let rejected = c.setpoints_rejected;
+        c.handle(1_010_000, &header(), &rates, &mut out);
+        assert_eq!(c.setpoints_rejected, rejected + 1);
+        // Silence: out of OFFBOARD, rotors off.
+        let mut t = 1_010_000;
+        while c.armed() && t < 2_000_000 {
+            t += 500;
+            c.step(t, &Vector3::zeros(), &mut out);
+        }
+        assert!(!c.armed() && c.main_mode() == PX4_POSCTL);
+    }
+
+    /// PX4's attitude law against its closed form: for an attitude target R·exp(e) the rate
+    /// setpoint is k ⊙ 2 sin(|e|/2) ê plus the yaw-rate feed-forward R^T e_z r.
+    #[test]
+    fn px4_attitude_law_is_the_gain_times_the_error_plus_the_yaw_feed_forward() {
+        let mut c = px4();
+        let mut out = Vec::new();
+        let r = UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3);
+        let e = Vector3::new(0.03, -0.02, 0.01);
+        let q_sp = r * UnitQuaternion::from_scaled_axis(e);
+        let yaw_rate = 0.4;
+        for k in 0..=20u64 {
+            c.handle(
+                k * 50_000,
+                &header(),
+                &attitude_setpoint(&q_sp, yaw_rate),
+                &mut out,
+            );
+        }
+        let set_mode = Msg::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            param1: 1.0,
+            param2: 6.0,
+            ..COMMAND_LONG_DATA::default()
+        });
+        c.handle(1_000_000, &header(), &set_mode, &mut out);
+        let arm = command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 1);
+        c.handle(1_000_000, &header(), &arm, &mut out);
+        c.handle(
+            1_000_000,
+            &header(),
+            &attitude_setpoint(&q_sp, yaw_rate),
+            &mut out,
+        );
+        let rm = *r.to_rotation_matrix().matrix();
+        c.observe_attitude(&rm);
+        c.step(1_000_500, &Vector3::zeros(), &mut out);
+        let k = LowLevelConfig::default().px4_attitude_gain;
+        let scale = 2.0 * (e.norm() / 2.0).sin() / e.norm();
+        let want = Vector3::new(k[0] * e.x, k[1] * e.y, k[2] * e.z) * scale
+            + rm.transpose() * Vector3::z() * yaw_rate;
+        let got = c.setpoint().rate;
+        assert!((got - want).norm() < 1e-5, "{got} vs {want}");
     }
 }

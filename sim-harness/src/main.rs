@@ -39,6 +39,10 @@ enum Command {
         /// Simulated duration, s (overrides the scenario).
         #[arg(long)]
         duration: Option<f64>,
+        /// The low level's companion protocol (overrides the scenario's `lowlevel.protocol`):
+        /// `fahex` or `px4` (PX4's OFFBOARD rules and attitude setpoints).
+        #[arg(long, value_enum)]
+        low_level_protocol: Option<fahex_sim::lowlevel::Protocol>,
         /// Do not pace with the wall clock.
         #[arg(long)]
         as_fast_as_possible: bool,
@@ -73,6 +77,7 @@ fn main() -> ExitCode {
             mocap,
             gcs,
             duration,
+            low_level_protocol,
             as_fast_as_possible,
             out,
             no_plots,
@@ -89,6 +94,10 @@ fn main() -> ExitCode {
                 },
                 None => Scenario::default(),
             };
+            let mut sc = sc;
+            if let Some(p) = low_level_protocol {
+                sc.lowlevel.protocol = p;
+            }
             let mut opts = RunOptions {
                 autopilot,
                 mocap,

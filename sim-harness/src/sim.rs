@@ -53,6 +53,8 @@ pub struct Summary {
     pub failsafe_events: usize,
     pub setpoints_accepted: u64,
     pub setpoints_rejected: u64,
+    /// PX4 protocol: ODOMETRY messages the low level received (0 otherwise).
+    pub odometry_received: u64,
     pub mocap_captured: u64,
     /// Mocap samples suppressed by dropout windows.
     pub mocap_dropouts: u64,
@@ -275,6 +277,7 @@ impl Sim {
 
         let dt = self.dt_us as f64 * 1e-6;
         let (force_world, wrench_body) = self.disturbances.at(t, dt);
+        self.lowlevel.observe_attitude(&state.r);
         self.lowlevel.step(self.now_us, &state.w, &mut msgs);
         self.outbox.autopilot.append(&mut msgs);
         if self.lowlevel.armed() && self.lowlevel.saturated() {
@@ -400,6 +403,7 @@ impl Sim {
                 .count(),
             setpoints_accepted: self.lowlevel.setpoints_accepted,
             setpoints_rejected: self.lowlevel.setpoints_rejected,
+            odometry_received: self.lowlevel.odometry_received,
             mocap_captured: self.mocap.captured,
             mocap_dropouts: self.mocap.dropped,
             touchdowns: self.touchdowns,

@@ -47,6 +47,9 @@ pub struct FlightSpec {
     pub extra_gcs: Vec<String>,
     /// Copy the children's stderr to ours as it arrives.
     pub echo_stderr: bool,
+    /// The low-level protocol of both (`--low-level-protocol` of the firmware and the
+    /// harness): `"fahex"` or `"px4"`; `None`: each one's own configuration.
+    pub low_level_protocol: Option<String>,
     /// A program (and its arguments) that runs the firmware binary, e.g.
     /// `["qemu-aarch64", "-L", "/usr/aarch64-linux-gnu"]` for an aarch64 build; empty: run it
     /// directly.
@@ -64,6 +67,7 @@ impl FlightSpec {
             plots: true,
             extra_gcs: Vec::new(),
             echo_stderr: false,
+            low_level_protocol: None,
             firmware_runner: Vec::new(),
         }
     }
@@ -188,6 +192,9 @@ impl Flight {
             .arg("--out")
             .arg(&out_dir)
             .args(["--json", "--stop-on-stdin-eof"]);
+        if let Some(p) = &spec.low_level_protocol {
+            cmd.arg("--low-level-protocol").arg(p);
+        }
         if !spec.plots {
             cmd.arg("--no-plots");
         }
@@ -246,6 +253,9 @@ impl Flight {
         };
         if let Some(c) = &spec.firmware_config {
             cmd.arg("--config").arg(c);
+        }
+        if let Some(p) = &spec.low_level_protocol {
+            cmd.arg("--low-level-protocol").arg(p);
         }
         cmd.arg("--autopilot")
             .arg(format!("serial:{pty_path}:{SERIAL_BAUD}"))

@@ -119,6 +119,9 @@ pub struct HarnessSummary {
     pub failsafe_events: usize,
     pub setpoints_accepted: u64,
     pub setpoints_rejected: u64,
+    /// PX4 protocol: ODOMETRY the harness's low level received (absent in older summaries).
+    #[serde(default)]
+    pub odometry_received: u64,
     pub mocap_captured: u64,
     pub mocap_dropouts: u64,
     pub touchdowns: usize,

@@ -21,6 +21,68 @@ fn one_y_step_settles_and_telemetry_reaches_a_ground_station_socket() {
     one_y_step_flight("one_y_step", None, Vec::new());
 }
 
+/// The same one-step flight through PX4's protocol (`--low-level-protocol px4` on both: the
+/// firmware's OFFBOARD sequence, attitude + 3-D thrust setpoints and ODOMETRY; the harness's
+/// stand-in keeping PX4's rules and attitude law) against the default protocol: it settles to
+/// 5 cm within 1.5 times the default's settling time, 1 cm steady-state error, no failsafe,
+/// mocap forwarded at 30 Hz or more while armed.
+#[test]
+fn one_y_step_through_the_px4_protocol_flies_like_the_default() {
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("px4_protocol");
+    let target = [0.0, -1.0, 0.8];
+    let sc = short_scenario(
+        13.0,
+        1.0,
+        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(4.0, target)],
+    );
+    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
+    let fly = |protocol: &str| {
+        let mut spec = FlightSpec::new(dir.join(protocol));
+        spec.scenario = Some(scenario.clone());
+        spec.plots = false;
+        spec.low_level_protocol = Some(protocol.to_string());
+        Flight::start(&bins, &spec).unwrap().finish().unwrap()
+    };
+    let settling = |o: &fahex_e2e::flight::FlightOutcome| {
+        let step = o
+            .summary
+            .metrics
+            .steps
+            .iter()
+            .find(|st| st.target_m == target)
+            .expect("the y step in the metrics");
+        (step.settling_time_s, step.steady_state_error_m)
+    };
+    let fahex = fly("fahex");
+    let px4 = fly("px4");
+    let report = fahex_e2e::report::render(&px4);
+    let (t_px4, sse) = settling(&px4);
+    let (t_fahex, _) = settling(&fahex);
+    let (t_px4, t_fahex) = (t_px4.expect(&report), t_fahex.expect("default settles"));
+    eprintln!("settling: px4 protocol {t_px4:.2} s, default {t_fahex:.2} s; sse {sse:.4} m");
+    assert!(t_px4 <= 1.5 * t_fahex, "{t_px4} vs {t_fahex}\n{report}");
+    assert!(sse <= 0.01, "{report}");
+    let s = &px4.summary;
+    assert!(s.armed_at_end && s.touchdowns == 0, "{report}");
+    assert_eq!(s.failsafe_events, 0, "{report}");
+    assert_eq!(s.setpoints_rejected, 0, "{report}");
+    let armed = s.metrics.armed_time_s;
+    assert!(
+        s.odometry_received as f64 >= 30.0 * armed,
+        "{} ODOMETRY in {armed:.1} s armed\n{report}",
+        s.odometry_received
+    );
+    assert!(
+        px4.firmware_status.is_some_and(|x| x.success()),
+        "{}",
+        px4.firmware_stderr
+    );
+    // The default protocol sends no ODOMETRY.
+    assert_eq!(fahex.summary.odometry_received, 0);
+}
+
 #[test]
 fn pymavlink_decodes_everything_the_firmware_sends() {
     if !common::have_pymavlink() {

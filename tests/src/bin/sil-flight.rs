@@ -30,6 +30,11 @@ struct Cli {
     /// Firmware configuration file (default: the firmware's built-in seed configuration).
     #[arg(long, value_name = "FILE")]
     firmware_config: Option<PathBuf>,
+    /// The low-level protocol of the firmware and the harness's low-level stand-in: `fahex`
+    /// (body rates, the default) or `px4` (PX4's OFFBOARD rules and attitude setpoints,
+    /// docs/px4.md).
+    #[arg(long, value_name = "PROTOCOL", value_parser = ["fahex", "px4"])]
+    low_level_protocol: Option<String>,
     /// Firmware binary to fly (default: the one beside this program), e.g. an aarch64 build.
     #[arg(long, value_name = "PATH")]
     firmware: Option<PathBuf>,
@@ -136,6 +141,7 @@ fn fly(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
         plots: !cli.no_plots,
         extra_gcs: cli.gcs.clone(),
         echo_stderr: cli.verbose,
+        low_level_protocol: cli.low_level_protocol.clone(),
         firmware_runner: cli
             .firmware_runner
             .as_deref()
