@@ -151,7 +151,7 @@ pub struct IntegralAction {
     /// `k_i`, 1/s³ (m/s² of acceleration per m·s of accumulated error).
     pub gain: f64,
     /// Bound of the integral term per world axis, m/s².
-    pub limit_mps2: f64,
+    pub limit_m_s2: f64,
     /// Time between two [`Controller::compute`] calls, s.
     pub dt_s: f64,
 }
@@ -186,7 +186,7 @@ impl AnalyticController {
 
     /// With integral action (`None` when a value is not finite and positive).
     pub fn with_integral(mut self, i: IntegralAction) -> Option<Self> {
-        let ok = [i.gain, i.limit_mps2, i.dt_s]
+        let ok = [i.gain, i.limit_m_s2, i.dt_s]
             .iter()
             .all(|x| x.is_finite() && *x > 0.0);
         ok.then(|| {
@@ -211,7 +211,7 @@ impl AnalyticController {
         }
         law.with_integral(IntegralAction {
             gain: f.integral_gain,
-            limit_mps2: f.integral_limit_mps2,
+            limit_m_s2: f.integral_limit_m_s2,
             dt_s,
         })
         .ok_or_else(|| {
@@ -242,7 +242,7 @@ impl AnalyticController {
         for k in 0..3 {
             let next = self.term[k] - i.gain * e_world[k] * i.dt_s;
             // Conditional integration: never past the bound.
-            self.term[k] = next.clamp(-i.limit_mps2, i.limit_mps2);
+            self.term[k] = next.clamp(-i.limit_m_s2, i.limit_m_s2);
         }
     }
 }
@@ -501,7 +501,7 @@ mod tests {
         let with_i = c
             .with_integral(IntegralAction {
                 gain: 4.0,
-                limit_mps2: 2.0,
+                limit_m_s2: 2.0,
                 dt_s: 0.01,
             })
             .unwrap();
@@ -513,7 +513,7 @@ mod tests {
         let weak = c
             .with_integral(IntegralAction {
                 gain: 4.0,
-                limit_mps2: 0.3,
+                limit_m_s2: 0.3,
                 dt_s: 0.01,
             })
             .unwrap();
@@ -526,7 +526,7 @@ mod tests {
         assert!(c
             .with_integral(IntegralAction {
                 gain: f64::NAN,
-                limit_mps2: 1.0,
+                limit_m_s2: 1.0,
                 dt_s: 0.01
             })
             .is_none());

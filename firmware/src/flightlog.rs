@@ -136,7 +136,7 @@ pub struct PeriodRecord {
     pub solve: Option<SolveRecord>,
     /// The force observer's estimate of the unmodelled acceleration, world frame, m/s² (the
     /// external force over the model's mass).
-    pub disturbance_mps2: [f64; 3],
+    pub disturbance_m_s2: [f64; 3],
     /// The rate observer's estimate of the angular acceleration the low level does not absorb,
     /// body frame, rad/s² (the unmodelled torque over the model's inertia).
     pub angular_disturbance_rad_s2: [f64; 3],
@@ -168,7 +168,7 @@ pub enum EventKind {
     },
     /// The force observer's estimate went beyond its limit (m/s², world frame, clamped).
     ObserverFault {
-        disturbance_mps2: [f64; 3],
+        disturbance_m_s2: [f64; 3],
     },
     /// A rotor named by the rotor monitor ([`fahex_core::failure::RotorMonitor`]): number 1
     /// to 6, its estimated efficiency (0 no thrust, 1 healthy), failed or degraded.
@@ -488,7 +488,7 @@ mod tests {
                 cost: 1.5,
                 solve_time_s: 1e-4,
             }),
-            disturbance_mps2: [0.1, -0.2, -0.9],
+            disturbance_m_s2: [0.1, -0.2, -0.9],
             angular_disturbance_rad_s2: [2.0, -1.0, 0.5],
             rotor_efficiency: [1.0, 0.9, 1.0, 1.0, 0.7, 1.0],
         })

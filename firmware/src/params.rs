@@ -104,7 +104,7 @@ pub const PARAMS: [ParamDef; 55] = params! {
     "NMPC_UHI_RY" "controller.input_upper[4]" "rad/s²" disarmed inf (controller.input_upper[4]);
     "NMPC_UHI_RZ" "controller.input_upper[5]" "rad/s²" disarmed inf (controller.input_upper[5]);
     "OBS_BW" "observer.bandwidth_rad_s" "rad/s" disarmed (observer.bandwidth_rad_s);
-    "OBS_MAX_ACC" "observer.max_accel_mps2" "m/s²" disarmed (observer.max_accel_mps2);
+    "OBS_MAX_ACC" "observer.max_accel_m_s2" "m/s²" disarmed (observer.max_accel_m_s2);
     "OBS_IMU_TAU" "observer.imu_time_constant_s" "s" disarmed (observer.imu_time_constant_s);
     "OBS_IMU_BIAS_BW" "observer.imu_bias_bandwidth_rad_s" "rad/s" disarmed (observer.imu_bias_bandwidth_rad_s);
     "OBS_ANG_BW" "observer.angular_bandwidth_rad_s" "rad/s" disarmed (observer.angular_bandwidth_rad_s);

@@ -64,7 +64,7 @@ fn period(k: usize) -> PeriodRecord {
             cost: 10.0 + v(k, 50),
             solve_time_s: 1e-4 * (1.0 + (k % 17) as f64),
         }),
-        disturbance_mps2: std::array::from_fn(|j| 0.5 * v(k, 60 + j)),
+        disturbance_m_s2: std::array::from_fn(|j| 0.5 * v(k, 60 + j)),
         angular_disturbance_rad_s2: std::array::from_fn(|j| 3.0 * v(k, 70 + j)),
         rotor_efficiency: std::array::from_fn(|j| 1.0 + 0.1 * v(k, 80 + j)),
     }
@@ -166,7 +166,7 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         (&["qw", "qx", "qy", "qz"], &p.attitude),
         (
             &[
-                "vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps",
+                "vx_m_s", "vy_m_s", "vz_m_s", "wx_rad_s", "wy_rad_s", "wz_rad_s",
             ],
             &p.twist,
         ),
@@ -175,17 +175,17 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         (&["ref_qw", "ref_qx", "ref_qy", "ref_qz"], &p.ref_attitude),
         (
             &[
-                "u_tr_x_mps2",
-                "u_tr_y_mps2",
-                "u_tr_z_mps2",
-                "u_rot_x_radps2",
-                "u_rot_y_radps2",
-                "u_rot_z_radps2",
+                "u_tr_x_m_s2",
+                "u_tr_y_m_s2",
+                "u_tr_z_m_s2",
+                "u_rot_x_rad_s2",
+                "u_rot_y_rad_s2",
+                "u_rot_z_rad_s2",
             ],
             &p.accel,
         ),
         (
-            &["rate_cmd_x_radps", "rate_cmd_y_radps", "rate_cmd_z_radps"],
+            &["rate_cmd_x_rad_s", "rate_cmd_y_rad_s", "rate_cmd_z_rad_s"],
             &p.rate_cmd,
         ),
         (
@@ -193,14 +193,14 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
             &p.force_cmd_n,
         ),
         (
-            &["ext_accel_x_mps2", "ext_accel_y_mps2", "ext_accel_z_mps2"],
-            &p.disturbance_mps2,
+            &["ext_accel_x_m_s2", "ext_accel_y_m_s2", "ext_accel_z_m_s2"],
+            &p.disturbance_m_s2,
         ),
         (
             &[
-                "ext_ang_accel_x_radps2",
-                "ext_ang_accel_y_radps2",
-                "ext_ang_accel_z_radps2",
+                "ext_ang_accel_x_rad_s2",
+                "ext_ang_accel_y_rad_s2",
+                "ext_ang_accel_z_rad_s2",
             ],
             &p.angular_disturbance_rad_s2,
         ),

@@ -640,6 +640,28 @@ fn locate_structure(t: &toml::Table) -> Option<(String, String)> {
     None
 }
 
+/// A setting that was renamed: its old dotted key and the new one.
+pub type RenamedKey = (&'static str, &'static str);
+
+/// The first renamed key `text` (a TOML document) still uses, as `(old, new)`: a file written
+/// for an older release gets an error that names the new key instead of "unknown field". A
+/// text that does not parse is left to the caller's own parse error.
+pub fn renamed_key(text: &str, renamed: &[RenamedKey]) -> Option<RenamedKey> {
+    let table: toml::Table = toml::from_str(text).ok()?;
+    renamed.iter().copied().find(|(old, _)| {
+        let mut parts = old.split('.').peekable();
+        let mut t = &table;
+        while let Some(k) = parts.next() {
+            match t.get(k) {
+                Some(toml::Value::Table(inner)) if parts.peek().is_some() => t = inner,
+                Some(_) => return parts.peek().is_none(),
+                None => return false,
+            }
+        }
+        false
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -865,5 +887,31 @@ mod tests {
         assert!(e
             .to_string()
             .starts_with("/nonexistent/v.toml: cannot read"));
+    }
+
+    #[test]
+    fn renamed_keys_are_found_by_their_dotted_path() {
+        const RENAMED: &[RenamedKey] = &[
+            (
+                "fallback.integral_limit_mps2",
+                "fallback.integral_limit_m_s2",
+            ),
+            ("top_mps", "top_m_s"),
+        ];
+        let old = "[fallback]\nintegral_limit_mps2 = 2.0\n";
+        assert_eq!(renamed_key(old, RENAMED), Some(RENAMED[0]));
+        assert_eq!(renamed_key("top_mps = 1\n", RENAMED), Some(RENAMED[1]));
+        // The new key, the old name in another table, a value where a table was, text that
+        // does not parse: none.
+        for text in [
+            "[fallback]\nintegral_limit_m_s2 = 2.0\n",
+            "[observer]\nintegral_limit_mps2 = 2.0\n",
+            "fallback = 1\n",
+            "not toml [",
+        ] {
+            assert_eq!(renamed_key(text, RENAMED), None, "{text}");
+        }
+        // A table under the old name is the old key too.
+        assert_eq!(renamed_key("[top_mps]\ny = 1\n", RENAMED), Some(RENAMED[1]));
     }
 }

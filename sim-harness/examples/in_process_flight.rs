@@ -30,7 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         kp: 4.0,
         kd: 3.0,
         k_att: 2.5,
-        max_accel_mps2: 2.0,
+        max_accel_m_s2: 2.0,
     };
     let mut armed = false;
     while sim.now_us() < end_us {

@@ -89,7 +89,7 @@ pub struct LowLevelConfig {
     /// Gyro noise standard deviation, rad/s.
     pub gyro_noise_rad_s: f64,
     /// Accelerometer noise standard deviation, m/s².
-    pub accel_noise_mps2: f64,
+    pub accel_noise_m_s2: f64,
     /// The companion protocol.
     pub protocol: Protocol,
     /// PX4 protocol: attitude gains per body axis (MC_ROLL_P, MC_PITCH_P, MC_YAW_P), 1/s.
@@ -111,7 +111,7 @@ impl Default for LowLevelConfig {
             heartbeat_hz: 2.0,
             max_rate_rad_s: 20.0,
             gyro_noise_rad_s: 0.0,
-            accel_noise_mps2: 0.0,
+            accel_noise_m_s2: 0.0,
             protocol: Protocol::Fahex,
             px4_attitude_gain: [6.5, 6.5, 2.8],
         }
@@ -604,7 +604,7 @@ impl LowLevel {
         if now_us >= self.next_telemetry_us {
             let p = period_us(self.config.telemetry_hz);
             self.next_telemetry_us = (now_us / p + 1) * p;
-            let an = self.config.accel_noise_mps2;
+            let an = self.config.accel_noise_m_s2;
             // The rate loop's latest gyro sample (the same sensor), or a fresh one before the
             // first control step.
             let gn = self.config.gyro_noise_rad_s;

@@ -114,7 +114,7 @@ pub enum ContactEvent {
     /// The vehicle left the floor.
     Liftoff,
     /// The vehicle hit the floor with this downward speed, m/s.
-    Touchdown { speed_mps: f64 },
+    Touchdown { speed_m_s: f64 },
 }
 
 /// Newton-Euler (3.2) in the body frame with the loads of one step held constant:
@@ -474,7 +474,7 @@ impl Plant {
                 self.landed = true;
                 self.specific_force =
                     s1.r.transpose() * Vector3::new(0.0, 0.0, self.airframe.gravity);
-                event = Some(ContactEvent::Touchdown { speed_mps: -vz });
+                event = Some(ContactEvent::Touchdown { speed_m_s: -vz });
             }
         }
         if self.config.floor && !self.landed {
@@ -784,10 +784,10 @@ mod tests {
         // Motors off: it falls back, touches down once and stays at z = 0.
         let mut touchdowns = 0;
         for _ in 0..3000 {
-            if let Some(ContactEvent::Touchdown { speed_mps }) =
+            if let Some(ContactEvent::Touchdown { speed_m_s }) =
                 p.step(&[0.0; 6], &ExternalLoads::default())
             {
-                assert!(speed_mps > 0.5);
+                assert!(speed_m_s > 0.5);
                 touchdowns += 1;
             }
             assert!(p.state().p.z >= 0.0);

@@ -185,7 +185,7 @@ pub fn write_all(csv: &str, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
                 Panel {
                     title: "linear velocity (world)",
                     unit: "m/s",
-                    series: vec![("vx", "vx_mps"), ("vy", "vy_mps"), ("vz", "vz_mps")],
+                    series: vec![("vx", "vx_m_s"), ("vy", "vy_m_s"), ("vz", "vz_m_s")],
                 },
                 Panel {
                     title: "angular velocity (body)",

@@ -20,6 +20,12 @@ use crate::operator::OperatorConfig;
 use crate::plant::PlantConfig;
 use crate::rng::Rng;
 
+/// Scenario keys renamed since the first release (consistent unit suffixes).
+pub const RENAMED_KEYS: &[fahex_core::config::RenamedKey] = &[
+    ("lowlevel.accel_noise_mps2", "lowlevel.accel_noise_m_s2"),
+    ("initial.velocity_mps", "initial.velocity_m_s"),
+];
+
 /// Initial state of the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -29,7 +35,7 @@ pub struct InitialState {
     /// Attitude as `[roll, pitch, yaw]` (`R = R_z R_y R_x`), rad.
     pub rpy_rad: [f64; 3],
     /// World-frame velocity, m/s.
-    pub velocity_mps: [f64; 3],
+    pub velocity_m_s: [f64; 3],
     /// Body angular velocity, rad/s.
     pub rate_rad_s: [f64; 3],
 }
@@ -39,7 +45,7 @@ impl Default for InitialState {
         Self {
             position_m: [0.0; 3],
             rpy_rad: [0.0; 3],
-            velocity_mps: [0.0; 3],
+            velocity_m_s: [0.0; 3],
             rate_rad_s: [0.0; 3],
         }
     }
@@ -219,6 +225,13 @@ impl Scenario {
     }
 
     fn parse(text: &str, origin: &str) -> Result<Self, InputError> {
+        if let Some((old, new)) = fahex_core::config::renamed_key(text, RENAMED_KEYS) {
+            return Err(InputError::field(
+                origin,
+                old,
+                format!("renamed: write `{new}`"),
+            ));
+        }
         toml::from_str(text)
             .map_err(|e| table_error(text, origin).unwrap_or_else(|| toml_error(text, origin, &e)))
     }
@@ -475,6 +488,27 @@ mod tests {
     }
 
     use super::*;
+
+    /// Keys renamed for consistent unit suffixes are refused with the new name, and every
+    /// new name is a key the scenario schema knows.
+    #[test]
+    fn renamed_keys_are_refused_naming_the_new_key() {
+        for (old, new) in RENAMED_KEYS {
+            let (table, key) = old.split_once('.').unwrap();
+            let e = Scenario::from_toml(&format!("[{table}]\n{key} = [0.0, 0.0, 0.0]\n"), "x")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(old) && e.contains(new), "{e}");
+            let (table, key) = new.split_once('.').unwrap();
+            let value = if key.contains("velocity") {
+                "[0.1, 0.0, 0.0]"
+            } else {
+                "0.01"
+            };
+            Scenario::from_toml(&format!("[{table}]\n{key} = {value}\n"), "x")
+                .unwrap_or_else(|e| panic!("{new}: {e}"));
+        }
+    }
 
     #[test]
     fn default_reproduces_the_seed_experiment() {

@@ -59,7 +59,7 @@ pub struct Summary {
     /// Mocap samples suppressed by dropout windows.
     pub mocap_dropouts: u64,
     pub touchdowns: usize,
-    pub max_touchdown_speed_mps: f64,
+    pub max_touchdown_speed_m_s: f64,
     pub armed_at_end: bool,
     pub final_position_m: [f64; 3],
     pub final_rpy_rad: [f64; 3],
@@ -94,7 +94,7 @@ pub struct Sim {
 }
 
 const LOG_HEADER: &str =
-    "t_s,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad,vx_mps,vy_mps,vz_mps,wx_rad_s,wy_rad_s,wz_rad_s,\
+    "t_s,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad,vx_m_s,vy_m_s,vz_m_s,wx_rad_s,wy_rad_s,wz_rad_s,\
 f1_n,f2_n,f3_n,f4_n,f5_n,f6_n,cmd1_n,cmd2_n,cmd3_n,cmd4_n,cmd5_n,cmd6_n,\
 sp_fx_n,sp_fy_n,sp_fz_n,sp_wx_rad_s,sp_wy_rad_s,sp_wz_rad_s,armed,landed,saturated,\
 ref_x_m,ref_y_m,ref_z_m,ref_roll_rad,ref_pitch_rad,ref_yaw_rad";
@@ -109,7 +109,7 @@ impl Sim {
         let state = RigidState {
             r,
             p: Vector3::from(i.position_m),
-            v: r.transpose() * Vector3::from(i.velocity_mps),
+            v: r.transpose() * Vector3::from(i.velocity_m_s),
             w: Vector3::from(i.rate_rad_s),
         };
         let plant = Plant::new(af.clone(), scenario.plant, state);
@@ -296,12 +296,12 @@ impl Sim {
             Some(ContactEvent::Liftoff) => {
                 self.event("plant", serde_json::json!({"event": "liftoff"}))
             }
-            Some(ContactEvent::Touchdown { speed_mps }) => {
+            Some(ContactEvent::Touchdown { speed_m_s }) => {
                 self.touchdowns += 1;
-                self.max_touchdown_speed = self.max_touchdown_speed.max(speed_mps);
+                self.max_touchdown_speed = self.max_touchdown_speed.max(speed_m_s);
                 self.event(
                     "plant",
-                    serde_json::json!({"event": "touchdown", "speed_mps": speed_mps}),
+                    serde_json::json!({"event": "touchdown", "speed_m_s": speed_m_s}),
                 );
             }
             None => {}
@@ -407,7 +407,7 @@ impl Sim {
             mocap_captured: self.mocap.captured,
             mocap_dropouts: self.mocap.dropped,
             touchdowns: self.touchdowns,
-            max_touchdown_speed_mps: self.max_touchdown_speed,
+            max_touchdown_speed_m_s: self.max_touchdown_speed,
             armed_at_end: self.lowlevel.armed(),
             final_position_m: [s.p.x, s.p.y, s.p.z],
             final_rpy_rad: [e.x, e.y, e.z],

@@ -68,7 +68,7 @@ pub fn setpoint(force: Vector3<f64>, rate: Vector3<f64>, f_max: f64) -> Msg {
 }
 
 /// A PD law on the true state towards a level pose: world acceleration
-/// `a = kp (p_ref − p) − kd ṗ` (each axis clamped to `max_accel_mps2`) plus gravity as the body
+/// `a = kp (p_ref − p) − kd ṗ` (each axis clamped to `max_accel_m_s2`) plus gravity as the body
 /// force, and the body rate `ω = −k_att vee(R − Rᵀ)/2` towards `R = I`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PdCompanion {
@@ -79,13 +79,13 @@ pub struct PdCompanion {
     /// Attitude gain, 1/s.
     pub k_att: f64,
     /// Bound on each axis of the commanded acceleration, m/s².
-    pub max_accel_mps2: f64,
+    pub max_accel_m_s2: f64,
 }
 
 impl PdCompanion {
     /// The SET_ATTITUDE_TARGET for `state` of `airframe` and the reference position `p_ref` (m).
     pub fn command(&self, state: &RigidState, airframe: &Airframe, p_ref: &Vector3<f64>) -> Msg {
-        let lim = self.max_accel_mps2;
+        let lim = self.max_accel_m_s2;
         let a = ((p_ref - state.p) * self.kp - state.world_velocity() * self.kd)
             .map(|x| x.clamp(-lim, lim));
         let f_world = (a + Vector3::new(0.0, 0.0, airframe.gravity)) * airframe.mass;
@@ -108,7 +108,7 @@ mod tests {
             kp: 4.0,
             kd: 3.0,
             k_att: 5.0,
-            max_accel_mps2: 2.0,
+            max_accel_m_s2: 2.0,
         };
         let p = Vector3::new(0.3, -0.2, 1.0);
         let w = Vector3::new(0.1, -0.05, 0.2);

@@ -38,7 +38,7 @@ const PD: PdCompanion = PdCompanion {
     kp: 4.0,
     kd: 3.0,
     k_att: 5.0,
-    max_accel_mps2: f64::INFINITY,
+    max_accel_m_s2: f64::INFINITY,
 };
 
 fn step_for(sim: &mut Sim, seconds: f64) {

@@ -126,7 +126,7 @@ pub struct HarnessSummary {
     pub mocap_dropouts: u64,
     pub touchdowns: usize,
     #[serde(deserialize_with = "num")]
-    pub max_touchdown_speed_mps: f64,
+    pub max_touchdown_speed_m_s: f64,
     pub armed_at_end: bool,
     pub final_position_m: [f64; 3],
     pub final_rpy_rad: [f64; 3],

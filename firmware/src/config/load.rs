@@ -64,10 +64,23 @@ fn toml_error(text: &str, e: toml::de::Error) -> ConfigError {
     ConfigError::new(&field, msg)
 }
 
+/// Settings renamed since the first release (consistent unit suffixes: `_m_s`, `_m_s2`).
+pub const RENAMED_KEYS: &[fahex_core::config::RenamedKey] = &[
+    ("observer.max_accel_mps2", "observer.max_accel_m_s2"),
+    ("fallback.descent_accel_mps2", "fallback.descent_accel_m_s2"),
+    (
+        "fallback.integral_limit_mps2",
+        "fallback.integral_limit_m_s2",
+    ),
+];
+
 impl FirmwareConfig {
     /// Parses and validates a configuration text. Relative `schedule_file` paths are taken
     /// relative to `base_dir`.
     pub fn from_toml_str(text: &str, base_dir: Option<&Path>) -> Result<Self, ConfigError> {
+        if let Some((old, new)) = fahex_core::config::renamed_key(text, RENAMED_KEYS) {
+            return Err(ConfigError::new(old, format!("renamed: write `{new}`")));
+        }
         let mut cfg: FirmwareConfig = toml::from_str(text).map_err(|e| toml_error(text, e))?;
         if let Some(f) = cfg.reference.schedule_file.clone() {
             let path = match base_dir {

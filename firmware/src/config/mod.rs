@@ -25,7 +25,7 @@ mod load;
 mod tests;
 mod validate;
 
-pub use load::{fnv1a64, parse_signing_key, read_signing_key};
+pub use load::{fnv1a64, parse_signing_key, read_signing_key, RENAMED_KEYS};
 
 /// Horizons the firmware is compiled for (the NMPC workspace is sized at compile time).
 pub const SUPPORTED_HORIZONS: [usize; 4] = [10, 20, 30, 40];
@@ -261,7 +261,7 @@ pub struct FailsafeSection {
     pub max_tilt_rad: f64,
     /// A tilt beyond `max_tilt_rad` for this long stops the motors, s.
     pub tilt_time_s: f64,
-    /// What an estimated external force beyond `observer.max_accel_mps2` does.
+    /// What an estimated external force beyond `observer.max_accel_m_s2` does.
     pub on_disturbance_fault: ActionName,
 }
 
@@ -297,7 +297,7 @@ pub struct FallbackConfig {
     pub gamma_sqrt_diag: Option<[f64; 6]>,
     /// Without a pose (mocap lost) the fallback levels the body and descends with this
     /// acceleration below hover, m/s².
-    pub descent_accel_mps2: f64,
+    pub descent_accel_m_s2: f64,
     /// For this long after the mocap timeout the fallback flies on the last pose dead-reckoned
     /// with the gyro rates and the commanded forces (holding position and altitude through a
     /// short gap) before it descends blind, s (0: descend at once). The dead reckoning needs
@@ -308,7 +308,7 @@ pub struct FallbackConfig {
     /// position on a vehicle that differs from its model even without the force estimate.
     pub integral_gain: f64,
     /// Bound of the integral term per world axis, m/s².
-    pub integral_limit_mps2: f64,
+    pub integral_limit_m_s2: f64,
 }
 
 impl Default for FallbackConfig {
@@ -316,10 +316,10 @@ impl Default for FallbackConfig {
         Self {
             mu: 1.0,
             gamma_sqrt_diag: None,
-            descent_accel_mps2: 1.0,
+            descent_accel_m_s2: 1.0,
             mocap_hold_s: 0.3,
             integral_gain: 1.0,
-            integral_limit_mps2: 2.0,
+            integral_limit_m_s2: 2.0,
         }
     }
 }

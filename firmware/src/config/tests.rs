@@ -56,8 +56,8 @@ fn the_shipped_file_states_the_offset_free_defaults() {
     );
     assert_eq!(cfg.fallback.integral_gain, d.fallback.integral_gain);
     assert_eq!(
-        cfg.fallback.integral_limit_mps2,
-        d.fallback.integral_limit_mps2
+        cfg.fallback.integral_limit_m_s2,
+        d.fallback.integral_limit_m_s2
     );
     assert_eq!(
         cfg.controller.rate_integral_gain_s2,
@@ -95,6 +95,21 @@ fn solver_names_parse() {
     let c = FirmwareConfig::from_toml_str("[controller]\nsolver = \"lbfgs\"\n", None).unwrap();
     assert_eq!(c.controller.solver, SolverKind::Flight);
     assert!(toml::to_string(&c).unwrap().contains("solver = \"flight\""));
+}
+
+/// Keys renamed for consistent unit suffixes are refused with the new name, and every new
+/// name is a key of the schema.
+#[test]
+fn renamed_keys_are_refused_naming_the_new_key() {
+    for (old, new) in RENAMED_KEYS {
+        let (table, key) = old.split_once('.').unwrap();
+        let e = err(&format!("[{table}]\n{key} = 1.0\n"));
+        assert_eq!(e.field, *old);
+        assert!(e.to_string().contains(new), "{e}");
+        let (table, key) = new.split_once('.').unwrap();
+        FirmwareConfig::from_toml_str(&format!("[{table}]\n{key} = 1.0\n"), None)
+            .unwrap_or_else(|e| panic!("{new}: {e}"));
+    }
 }
 
 #[test]

@@ -149,15 +149,15 @@ impl FirmwareConfig {
         }
         non_negative(self.fallback.integral_gain, "fallback.integral_gain")?;
         positive(
-            self.fallback.integral_limit_mps2,
-            "fallback.integral_limit_mps2",
+            self.fallback.integral_limit_m_s2,
+            "fallback.integral_limit_m_s2",
         )?;
 
         positive(self.fallback.mu, "fallback.mu")?;
         check(
-            self.fallback.descent_accel_mps2 >= 0.0
-                && self.fallback.descent_accel_mps2 < self.vehicle.gravity_m_s2,
-            "fallback.descent_accel_mps2",
+            self.fallback.descent_accel_m_s2 >= 0.0
+                && self.fallback.descent_accel_m_s2 < self.vehicle.gravity_m_s2,
+            "fallback.descent_accel_m_s2",
             "must be in [0, gravity)",
         )?;
         check(

@@ -176,7 +176,7 @@ impl<C: Controller> FlightLoop<C> {
             },
             heartbeat_s: 1.0 / cfg.mavlink.heartbeat_hz,
             telemetry_s: 1.0 / cfg.mavlink.telemetry_hz,
-            descent_accel: cfg.fallback.descent_accel_mps2,
+            descent_accel: cfg.fallback.descent_accel_m_s2,
             latency_s: cfg.estimator.mocap_latency_s,
             rates_timeout_s: cfg.estimator.rates_timeout_s,
             replay: cfg.estimator.replay_prediction,
@@ -361,7 +361,7 @@ impl<C: Controller> FlightLoop<C> {
             out.log(Record::Event(EventRecord {
                 t_s: now_s,
                 kind: EventKind::ObserverFault {
-                    disturbance_mps2: self.observer.accel().into(),
+                    disturbance_m_s2: self.observer.accel().into(),
                 },
             }));
         }

@@ -109,7 +109,7 @@ impl<C: Controller> FlightLoop<C> {
 
     /// The external acceleration the controllers are given now (world, m/s²): the observer's
     /// estimate plus, while airborne with a fresh accelerometer, the accelerometer's term
-    /// ([`ImuForce`]), bounded by `observer.max_accel_mps2`; zero after the observer's fault.
+    /// ([`ImuForce`]), bounded by `observer.max_accel_m_s2`; zero after the observer's fault.
     pub fn disturbance(&self) -> Vector3<f64> {
         if self.observer.fault() {
             return Vector3::zeros();
@@ -120,7 +120,7 @@ impl<C: Controller> FlightLoop<C> {
                 d += r * self.imu_force.value();
             }
         }
-        let lim = self.observer.config().max_accel_mps2;
+        let lim = self.observer.config().max_accel_m_s2;
         let n = d.norm();
         if n > lim {
             d * (lim / n)

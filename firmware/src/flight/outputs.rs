@@ -100,7 +100,7 @@ impl<C: Controller> FlightLoop<C> {
             force_cmd_n: [sp.force.x, sp.force.y, sp.force.z],
             saturated: sp.saturated,
             solve,
-            disturbance_mps2: self.disturbance().into(),
+            disturbance_m_s2: self.disturbance().into(),
             angular_disturbance_rad_s2: self.rate_observer.accel().into(),
             rotor_efficiency: self.rotor_eff.efficiency(),
         }

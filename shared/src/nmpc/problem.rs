@@ -163,13 +163,13 @@ pub struct Problem {
 }
 
 impl Problem {
-    /// The problem (5.9): period `period_s` (s), gravitational acceleration `gravity_mps2`
+    /// The problem (5.9): period `period_s` (s), gravitational acceleration `gravity_m_s2`
     /// (m/s², 0 for a spacecraft), weights `Q_p`, `Q_v`, `Q_u` (symmetric positive
     /// semidefinite), input cost measured from the hover input `u_term⊙ = (0, 0, G/2, 0, 0, 0)`,
     /// unbounded inputs, reference attitude `I`.
     pub fn new(
         period_s: f64,
-        gravity_mps2: f64,
+        gravity_m_s2: f64,
         q_pose: &Matrix6<f64>,
         q_twist: &Matrix6<f64>,
         q_input: &Matrix6<f64>,
@@ -177,12 +177,12 @@ impl Problem {
         if !(period_s > 0.0 && period_s.is_finite()) {
             return Err(NmpcError::InvalidPeriod);
         }
-        if !gravity_mps2.is_finite() {
+        if !gravity_m_s2.is_finite() {
             return Err(NmpcError::InvalidGravity);
         }
         let mut p = Problem {
             period: period_s,
-            gravity: gravity_mps2,
+            gravity: gravity_m_s2,
             q_pose: Weight::new(q_pose)?,
             q_twist: Weight::new(q_twist)?,
             q_input: Weight::new(q_input)?,
@@ -202,12 +202,12 @@ impl Problem {
     /// weight `m` (e.g. `μ(ΓΓᵀ)⁻¹`) on the raw Cayley input (no hover offset).
     pub fn energy(
         period_s: f64,
-        gravity_mps2: f64,
+        gravity_m_s2: f64,
         q_pose: &Matrix6<f64>,
         q_twist: &Matrix6<f64>,
         m: &Matrix6<f64>,
     ) -> Result<Self, NmpcError> {
-        let mut p = Self::new(period_s, gravity_mps2, q_pose, q_twist, m)?;
+        let mut p = Self::new(period_s, gravity_m_s2, q_pose, q_twist, m)?;
         p.input_cost = InputCost::Raw;
         p.update_gravity();
         Ok(p)

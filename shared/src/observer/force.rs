@@ -120,7 +120,7 @@ impl ForceObserver {
         }
     }
 
-    /// `d̂`: the unmodelled acceleration, world frame, m/s², never beyond `max_accel_mps2`
+    /// `d̂`: the unmodelled acceleration, world frame, m/s², never beyond `max_accel_m_s2`
     /// (zero when the observer is disabled).
     pub fn accel(&self) -> Vector3<f64> {
         if self.cfg.enabled {
@@ -143,7 +143,7 @@ impl ForceObserver {
         }
     }
 
-    /// Whether an estimate beyond `max_accel_mps2` was seen since the last reset (never when
+    /// Whether an estimate beyond `max_accel_m_s2` was seen since the last reset (never when
     /// disabled).
     pub fn fault(&self) -> bool {
         self.fault
@@ -231,10 +231,10 @@ impl ForceObserver {
         self.p = p;
         self.v = v;
         let n = d.norm();
-        if n > self.cfg.max_accel_mps2 {
+        if n > self.cfg.max_accel_m_s2 {
             self.fault |= self.cfg.enabled;
             self.counters.beyond_limit = self.counters.beyond_limit.saturating_add(1);
-            self.d = d * (self.cfg.max_accel_mps2 / n);
+            self.d = d * (self.cfg.max_accel_m_s2 / n);
         } else {
             self.d = d;
         }

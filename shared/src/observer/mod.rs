@@ -30,7 +30,7 @@
 //! legs (above [`ObserverConfig::resting_height_m`]) the horizontal estimate already follows the
 //! samples, since a wind that no friction holds any more blows the climbing vehicle away.
 //!
-//! An estimate beyond [`ObserverConfig::max_accel_mps2`] is not a disturbance but a fault (a
+//! An estimate beyond [`ObserverConfig::max_accel_m_s2`] is not a disturbance but a fault (a
 //! failed rotor, a collision, a wrong model): the estimate is clamped to that bound and
 //! [`ForceObserver::fault`] is raised until the next reset. Non-finite or out-of-order inputs
 //! are rejected and counted and leave the state unchanged.
@@ -70,7 +70,7 @@ pub struct ObserverConfig {
     /// `ω`: the estimation error's triple pole, rad/s. The bandwidth of `d̂`.
     pub bandwidth_rad_s: f64,
     /// Largest credible `|d̂|`, m/s²; beyond it the estimate is a fault.
-    pub max_accel_mps2: f64,
+    pub max_accel_m_s2: f64,
     /// Gap between samples beyond which the position restarts from the sample, s.
     pub max_gap_s: f64,
     /// Below this height above the ground altitude (the altitude at arming) the vehicle is
@@ -119,7 +119,7 @@ impl Default for ObserverConfig {
         Self {
             enabled: true,
             bandwidth_rad_s: 4.0,
-            max_accel_mps2: 4.9,
+            max_accel_m_s2: 4.9,
             max_gap_s: 0.5,
             liftoff_height_m: 0.05,
             resting_height_m: 0.01,
@@ -142,8 +142,8 @@ impl ObserverConfig {
         let positive = |x: f64| x.is_finite() && x > 0.0;
         if !positive(self.bandwidth_rad_s) {
             Some("bandwidth_rad_s")
-        } else if !positive(self.max_accel_mps2) {
-            Some("max_accel_mps2")
+        } else if !positive(self.max_accel_m_s2) {
+            Some("max_accel_m_s2")
         } else if !positive(self.max_gap_s) {
             Some("max_gap_s")
         } else if !(self.liftoff_height_m.is_finite() && self.liftoff_height_m >= 0.0) {
@@ -218,7 +218,7 @@ pub struct ObserverCounters {
     pub out_of_order: u32,
     /// Samples after a gap longer than `max_gap_s`.
     pub restarts: u32,
-    /// Samples whose unclamped estimate exceeded `max_accel_mps2`.
+    /// Samples whose unclamped estimate exceeded `max_accel_m_s2`.
     pub beyond_limit: u32,
 }
 

@@ -84,7 +84,7 @@ proptest! {
             let _ = obs.update(t, &Vector3::from(p), &Vector3::from(a));
             let d = obs.accel();
             prop_assert!(d.iter().all(|x| x.is_finite()));
-            prop_assert!(d.norm() <= cfg.max_accel_mps2 * (1.0 + 1e-12));
+            prop_assert!(d.norm() <= cfg.max_accel_m_s2 * (1.0 + 1e-12));
         }
     }
 }
@@ -214,7 +214,7 @@ fn a_force_beyond_the_limit_is_a_fault_and_clamped() {
             .unwrap();
     }
     assert!(obs.fault());
-    assert!((obs.accel().norm() - cfg.max_accel_mps2).abs() < 1e-9);
+    assert!((obs.accel().norm() - cfg.max_accel_m_s2).abs() < 1e-9);
     assert!(obs.counters().beyond_limit > 0);
 }
 
