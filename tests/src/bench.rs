@@ -1,11 +1,18 @@
-//! A serial bench: a raw pseudo-terminal pair for the firmware's `serial:` endpoint, and
-//! MAVLink 2 framing for the scripted peers on its other end.
+//! A serial bench: a raw pseudo-terminal pair for the firmware's `serial:` endpoint, MAVLink 2
+//! framing for the scripted peers on its other end, and the firmware started on it.
 
+use std::ffi::OsStr;
 use std::fs::File;
+use std::io;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::path::Path;
+use std::process::{Command, Stdio};
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
+
+use crate::ports::free_udp_port;
+use crate::procs::{ChildGuard, Collector};
 
 /// A pseudo-terminal pair in raw mode: (master, slave, slave path). The slave stays open for
 /// the test's lifetime so that the master never sees a hang-up while the firmware opens it.
@@ -68,4 +75,56 @@ impl Sender {
         self.header.sequence = self.header.sequence.wrapping_add(1);
         v
     }
+}
+
+/// The firmware binary started on a serial bench.
+pub struct BenchFirmware {
+    pub process: ChildGuard,
+    /// Its standard error, collected as it comes.
+    pub stderr: Collector,
+    /// The loopback UDP ports it listens on for mocap and for a ground station.
+    pub mocap_port: u16,
+    pub gcs_port: u16,
+}
+
+/// Starts `firmware` with its low-level link on the serial device `pty` at 921600 baud,
+/// motion capture and a ground station on free loopback UDP ports (`udpin`), its flight log
+/// `firmware.log` in `dir`, running `run_s` seconds; `extra` are more arguments (e.g.
+/// `--config FILE`).
+pub fn start_firmware(
+    firmware: &Path,
+    pty: &str,
+    dir: &Path,
+    run_s: f64,
+    extra: &[&OsStr],
+) -> io::Result<BenchFirmware> {
+    let mocap_port = free_udp_port()?;
+    let gcs_port = free_udp_port()?;
+    let mut cmd = Command::new(firmware);
+    cmd.args(extra)
+        .arg("--autopilot")
+        .arg(format!("serial:{pty}:921600"))
+        .arg("--mocap")
+        .arg(format!("udpin:127.0.0.1:{mocap_port}"))
+        .arg("--gcs")
+        .arg(format!("udpin:127.0.0.1:{gcs_port}"))
+        .arg("--log")
+        .arg(dir.join("firmware.log"))
+        .arg("--duration-s")
+        .arg(run_s.to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    let mut process = ChildGuard::spawn("fahex-firmware", &mut cmd)?;
+    let err = process
+        .child_mut()
+        .stderr
+        .take()
+        .ok_or_else(|| io::Error::other("no stderr"))?;
+    Ok(BenchFirmware {
+        process,
+        stderr: Collector::start(err, None),
+        mocap_port,
+        gcs_port,
+    })
 }

@@ -8,16 +8,14 @@
 
 mod common;
 
+use std::ffi::OsStr;
 use std::fs::File;
 use std::io::{Read, Write};
 use std::net::UdpSocket;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{binaries, exclusive, test_dir};
-use fahex_e2e::bench::{open_pty, Sender};
-use fahex_e2e::ports::free_udp_port;
-use fahex_e2e::procs::{ChildGuard, Collector};
+use fahex_e2e::bench::{open_pty, start_firmware, Sender};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_sim::mavio::Decoder;
 use mavlink::dialects::common::{
@@ -166,26 +164,16 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
     const RUN_S: f64 = 15.0;
 
     let (mut master, _slave, pty) = open_pty();
-    let mocap_port = free_udp_port().unwrap();
-    let gcs_port = free_udp_port().unwrap();
-    let mut cmd = Command::new(&bins.firmware);
-    cmd.arg("--config")
-        .arg(&cfg_path)
-        .arg("--autopilot")
-        .arg(format!("serial:{pty}:921600"))
-        .arg("--mocap")
-        .arg(format!("udpin:127.0.0.1:{mocap_port}"))
-        .arg("--gcs")
-        .arg(format!("udpin:127.0.0.1:{gcs_port}"))
-        .arg("--log")
-        .arg(dir.join("firmware.log"))
-        .arg("--duration-s")
-        .arg((RUN_S + 1.0).to_string())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    let mut fw = ChildGuard::spawn("fahex-firmware", &mut cmd).unwrap();
-    let mut fw_stderr = Collector::start(fw.child_mut().stderr.take().unwrap(), None);
+    let bench = start_firmware(
+        &bins.firmware,
+        &pty,
+        &dir,
+        RUN_S + 1.0,
+        &[OsStr::new("--config"), cfg_path.as_os_str()],
+    )
+    .unwrap();
+    let (mocap_port, gcs_port) = (bench.mocap_port, bench.gcs_port);
+    let (mut fw, mut fw_stderr) = (bench.process, bench.stderr);
     let start = Instant::now();
     let now = || start.elapsed().as_secs_f64();
 
