@@ -67,6 +67,7 @@ fn toml_error(text: &str, e: toml::de::Error) -> ConfigError {
 /// Settings renamed since the first release (consistent unit suffixes: `_m_s`, `_m_s2`).
 pub const RENAMED_KEYS: &[fahex_core::config::RenamedKey] = &[
     ("observer.max_accel_mps2", "observer.max_accel_m_s2"),
+    ("observer.takeoff_ramp_mps3", "observer.takeoff_ramp_m_s3"),
     ("fallback.descent_accel_mps2", "fallback.descent_accel_m_s2"),
     (
         "fallback.integral_limit_mps2",

@@ -202,7 +202,7 @@ impl ForceObserver {
             // less than hover thrust is not pushed up, nor sideways by friction (held).
             let resting = self.resting(p_m.z);
             let dz = if r.z < -RAMP_MARGIN_M && resting {
-                self.d.z - self.cfg.takeoff_ramp_mps3 * h
+                self.d.z - self.cfg.takeoff_ramp_m_s3 * h
             } else {
                 self.d.z
             };

@@ -26,7 +26,7 @@
 //! at `−ω`. On the ground after arming (below the lift-off height), the floor's reaction is not
 //! a disturbance: the estimate is held, except that a vehicle resting on its legs that does not
 //! lift although its command says it should is heavier than its model, and the vertical
-//! estimate ramps down ([`ObserverConfig::takeoff_ramp_mps3`]) until it does; and that off its
+//! estimate ramps down ([`ObserverConfig::takeoff_ramp_m_s3`]) until it does; and that off its
 //! legs (above [`ObserverConfig::resting_height_m`]) the horizontal estimate already follows the
 //! samples, since a wind that no friction holds any more blows the climbing vehicle away.
 //!
@@ -83,7 +83,7 @@ pub struct ObserverConfig {
     /// The rate of that ramp, m/s³. The vehicle is seen to lift only a mocap latency and the
     /// rotors' spin-up after it does, so the ramp overshoots by about its rate times that
     /// (0.2 s): a slower ramp lifts a heavier vehicle more gently.
-    pub takeoff_ramp_mps3: f64,
+    pub takeoff_ramp_m_s3: f64,
     /// Whether the accelerometer ([`ImuForce`]) carries the fast part of the estimate when the
     /// low level streams it.
     pub imu_enabled: bool,
@@ -123,7 +123,7 @@ impl Default for ObserverConfig {
             max_gap_s: 0.5,
             liftoff_height_m: 0.05,
             resting_height_m: 0.01,
-            takeoff_ramp_mps3: 1.5,
+            takeoff_ramp_m_s3: 1.5,
             imu_enabled: true,
             imu_time_constant_s: 0.05,
             imu_bias_bandwidth_rad_s: 4.0,
@@ -153,8 +153,8 @@ impl ObserverConfig {
             && self.resting_height_m <= self.liftoff_height_m)
         {
             Some("resting_height_m")
-        } else if !positive(self.takeoff_ramp_mps3) {
-            Some("takeoff_ramp_mps3")
+        } else if !positive(self.takeoff_ramp_m_s3) {
+            Some("takeoff_ramp_m_s3")
         } else if !positive(self.imu_time_constant_s) {
             Some("imu_time_constant_s")
         } else if !positive(self.imu_bias_bandwidth_rad_s) {
