@@ -136,6 +136,36 @@ impl Airframe {
         }
     }
 
+    /// The body force, N, that PX4's normalised `thrust_body` of 1 stands for: PX4's
+    /// pseudo-inverse allocation scales the thrust part of the pseudo-inverse effectiveness
+    /// (rotor output u in [0, 1], thrust f_max·u) by the mean norm of its non-zero rows. The
+    /// effectiveness here is built from this airframe's wrench of each rotor at full output.
+    pub fn px4_thrust_scale_n(&self) -> f64 {
+        let mut b = nalgebra::Matrix6::zeros();
+        for i in 0..6 {
+            let mut u = [0.0; 6];
+            u[i] = self.rotor_f_max(i);
+            b.set_column(i, &self.wrench(&u));
+        }
+        let Ok(pinv) = b.pseudo_inverse(1e-9) else {
+            return 6.0 * self.f_max;
+        };
+        let mut sum = 0.0;
+        let mut n = 0.0;
+        for i in 0..6 {
+            let row = pinv.fixed_view::<1, 3>(i, 0).norm();
+            if row > f64::EPSILON {
+                sum += row;
+                n += 1.0;
+            }
+        }
+        if sum > 0.0 {
+            n / sum
+        } else {
+            6.0 * self.f_max
+        }
+    }
+
     /// Body wrench holding the vehicle still at attitude `r` against gravity.
     pub fn hover_wrench(&self, r: &Matrix3<f64>) -> Vector6<f64> {
         let f = r.transpose() * Vector3::new(0.0, 0.0, self.mass * self.gravity);

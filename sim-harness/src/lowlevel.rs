@@ -200,6 +200,7 @@ pub struct LowLevel {
     last_stream_us: Option<u64>,
     pub odometry_received: u64,
     attitude: Matrix3<f64>,
+    px4_thrust_scale_n: f64,
 }
 
 fn period_us(hz: f64) -> u64 {
@@ -220,6 +221,7 @@ fn status(severity: MavSeverity, text: &str) -> Msg {
 
 impl LowLevel {
     pub fn new(config: LowLevelConfig, airframe: Airframe, seed: u64) -> Self {
+        let px4_thrust_scale_n = airframe.px4_thrust_scale_n();
         Self {
             config,
             airframe,
@@ -246,6 +248,7 @@ impl LowLevel {
             last_stream_us: None,
             odometry_received: 0,
             attitude: Matrix3::identity(),
+            px4_thrust_scale_n,
         }
     }
 
@@ -410,11 +413,22 @@ impl LowLevel {
                     f64::from(s.body_yaw_rate),
                 ));
                 let tb = s.thrust_body.map(f64::from);
-                let force =
-                    frd_to_body(&Vector3::new(tb[0], tb[1], tb[2])) * (6.0 * self.airframe.f_max);
+                // The normalisation of the protocol: 6 f_max, or PX4's allocation's.
+                let scale = if self.px4() {
+                    self.px4_thrust_scale_n
+                } else {
+                    6.0 * self.airframe.f_max
+                };
+                let force = frd_to_body(&Vector3::new(tb[0], tb[1], tb[2])) * scale;
+                // PX4 takes thrust_body as it comes (its scale can put a hover above 1).
+                let tb_max = if self.px4() {
+                    f64::from(f32::MAX)
+                } else {
+                    1.0 + 1e-6
+                };
                 let mut ok = rate.iter().chain(tb.iter()).all(|x| x.is_finite())
                     && rate.amax() <= self.config.max_rate_rad_s
-                    && tb.iter().all(|x| x.abs() <= 1.0 + 1e-6);
+                    && tb.iter().all(|x| x.abs() <= tb_max);
                 // PX4 protocol: an attitude (a unit quaternion, not ignored) with 3-D thrust.
                 let mut attitude = None;
                 if self.px4() {

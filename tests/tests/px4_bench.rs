@@ -154,6 +154,8 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         cfg.mavlink.low_level_component_id,
     );
     let odometry_hz = cfg.px4.odometry_hz;
+    let thrust_scale =
+        fahex_firmware::mav::codec::px4_thrust_scale_n(&cfg.structure().unwrap()).unwrap();
 
     // The timeline, s: the operator arms; a pilot switches PX4 to POSCTL (PX4 flies on); PX4
     // lands and disarms; the operator arms again and PX4 refuses (a failed pre-flight check).
@@ -328,7 +330,8 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
     );
 
     // Every setpoint is usable by PX4 as attitude + 3-D thrust: quaternion branch (attitude
-    // not ignored), thrust_body flagged, unit quaternion, everything finite and in range.
+    // not ignored), thrust_body flagged, unit quaternion, everything finite, the force within
+    // the rotors' reach.
     assert!(seen.setpoints.len() > 100, "{report}");
     for (t, d) in &seen.setpoints {
         assert_eq!((d.target_system, d.target_component), (sys, ll_comp));
@@ -342,7 +345,15 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         assert!(values.clone().all(|x| x.is_finite()), "{d:?}");
         let qn = d.q.iter().map(|x| x * x).sum::<f32>().sqrt();
         assert!((qn - 1.0).abs() < 1e-3, "|q| = {qn} at {t:.3} s");
-        assert!(d.thrust_body.iter().all(|x| x.abs() <= 1.0), "{d:?}");
+        // In newtons (PX4's scale for the structure), no more than all six rotors give.
+        let force = d
+            .thrust_body
+            .iter()
+            .map(|x| f64::from(*x).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            * thrust_scale;
+        assert!(force <= 6.0 * cfg.vehicle.f_max_n, "{force} N: {d:?}");
     }
 
     // The OFFBOARD sequence: a second of setpoints at ≥ 2 Hz, then DO_SET_MODE, which PX4
@@ -437,4 +448,25 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         status.is_some_and(|x| x.success()),
         "the firmware did not end cleanly: {status:?}\n{report}"
     );
+}
+
+/// The firmware's normalisation of PX4's `thrust_body` (from its allocation matrix) and the
+/// harness's stand-in's (from its own airframe's rotor wrenches) agree on fully actuated
+/// structures of every class (the harness flies only those).
+#[test]
+fn firmware_and_harness_agree_on_px4s_thrust_scale() {
+    use fahex_core::model::{Structure, Vehicle};
+    let v = Vehicle::table_3_2();
+    for s in [
+        Structure::sctr(&v, 0.0, 0.4234).unwrap(),
+        Structure::sctr(&v, 0.0, 0.8148).unwrap(),
+        Structure::pctr(&v, 0.45, 0.14).unwrap(),
+        Structure::okuma(&v).unwrap(),
+    ] {
+        let fw = fahex_firmware::mav::codec::px4_thrust_scale_n(&s).unwrap();
+        let sim = fahex_sim::airframe::Airframe::new(&v, s.clone())
+            .unwrap()
+            .px4_thrust_scale_n();
+        assert!((fw - sim).abs() < 1e-9 * fw, "{fw} vs {sim}");
+    }
 }

@@ -462,6 +462,9 @@ pub struct Px4Config {
     pub proof_of_life_s: f64,
     /// A request PX4 has not carried out (mode switch, arming) is sent again after this, s.
     pub resend_s: f64,
+    /// The body force a normalised `thrust_body` of 1 stands for, N; 0: PX4's pseudo-inverse
+    /// allocation's for the configured structure (docs/px4.md).
+    pub thrust_scale_n: f64,
 }
 
 impl Default for Px4Config {
@@ -473,6 +476,7 @@ impl Default for Px4Config {
             attitude_std_rad: 0.01,
             proof_of_life_s: 1.0,
             resend_s: 0.25,
+            thrust_scale_n: 0.0,
         }
     }
 }

@@ -154,6 +154,7 @@ fn invalid_values_name_the_field() {
         ("[reference]\nposition_m = [0, 0, 50]\n", "reference.position_m"),
         ("[mavlink]\nheartbeat_hz = 1.0\n", "mavlink.heartbeat_hz"),
         ("[px4]\nodometry_hz = 10.0\n", "px4.odometry_hz"),
+        ("[px4]\nthrust_scale_n = -1.0\n", "px4.thrust_scale_n"),
         ("[px4]\nproof_of_life_s = 0.5\n", "px4.proof_of_life_s"),
         ("[px4]\nattitude_gain_per_s = [6.5, 0.0, 2.8]\n", "px4.attitude_gain_per_s[1]"),
         ("[links]\nmocap = \"carrier-pigeon:1\"\n", "links.mocap"),

@@ -271,6 +271,11 @@ impl FirmwareConfig {
             "must be at least 1 s (PX4 enters OFFBOARD after 1 s of setpoints)",
         )?;
         positive(x.resend_s, "px4.resend_s")?;
+        check(
+            x.thrust_scale_n >= 0.0 && x.thrust_scale_n.is_finite(),
+            "px4.thrust_scale_n",
+            "must be 0 (PX4's allocation for the structure) or a force in N",
+        )?;
 
         let g = &self.ground_station;
         check(

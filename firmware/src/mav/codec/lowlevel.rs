@@ -103,7 +103,8 @@ impl Codec {
         })
     }
 
-    /// The message for the low-level controller; `f_max` (N) normalises the force.
+    /// The message for the low-level controller; `f_max` (N) normalises the force of the
+    /// default protocol (by 6 f_max), [`Codec::px4_thrust_scale_n`] that of PX4's.
     pub fn encode_low_level(&self, m: &LowLevelMsg, f_max: f64, t_s: f64) -> MavMessage {
         match m {
             LowLevelMsg::Heartbeat { active } => self.heartbeat(if *active {
@@ -130,7 +131,7 @@ impl Codec {
                 })
             }
             LowLevelMsg::Attitude(a) => {
-                let thrust = body_to_frd(&a.setpoint.thrust_normalized(f_max));
+                let thrust = body_to_frd(&(a.setpoint.force / self.px4_thrust_scale_n));
                 let q = quat_to_ned_frd(a.q);
                 MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
                     time_boot_ms: ms(t_s),

@@ -52,6 +52,32 @@ pub struct Codec {
     pub origin: LabOrigin,
     /// Standard deviations of the ODOMETRY forwarded to PX4: position (m), attitude (rad).
     pub odometry_std: [f64; 2],
+    /// The body force that PX4's normalised `thrust_body` of 1 stands for, N
+    /// ([`px4_thrust_scale_n`]).
+    pub px4_thrust_scale_n: f64,
+}
+
+/// The force, N, that a normalised `thrust_body` component of 1 produces through PX4's
+/// pseudo-inverse control allocation for structure `s` (rotor CT = f_max, as `ground export
+/// px4` writes it): PX4 divides the thrust columns of the pseudo-inverse of the effectiveness
+/// matrix by the mean norm of their non-zero rows, the same factor on all three axes, so one
+/// unit is `1 / mean_i(‖B⁺[i, force]‖ / f_max_i)` with B our allocation matrix. An untilted
+/// hexarotor gives 6 f_max. `None` when the decomposition fails.
+pub fn px4_thrust_scale_n(s: &fahex_core::model::Structure) -> Option<f64> {
+    let inv = fahex_core::alloc::allocation_matrix(s)
+        .pseudo_inverse(1e-9)
+        .ok()?;
+    let mut sum = 0.0;
+    let mut n = 0;
+    for i in 0..6 {
+        let row = inv.fixed_view::<1, 3>(i, 0).norm() / s.f_max[i];
+        if row > f64::EPSILON {
+            sum += row;
+            n += 1;
+        }
+    }
+    let scale = (n > 0).then(|| f64::from(n) / sum)?;
+    scale.is_finite().then_some(scale)
 }
 
 /// A parameter-protocol request (answered by the parameter server, not the flight loop).
@@ -113,6 +139,14 @@ impl Codec {
                 alt_m: g.origin_alt_m,
             },
             odometry_std: [cfg.px4.position_std_m, cfg.px4.attitude_std_rad],
+            px4_thrust_scale_n: if cfg.px4.thrust_scale_n > 0.0 {
+                cfg.px4.thrust_scale_n
+            } else {
+                cfg.structure()
+                    .ok()
+                    .and_then(|s| px4_thrust_scale_n(&s))
+                    .unwrap_or(6.0 * cfg.vehicle.f_max_n)
+            },
         }
     }
 

@@ -22,6 +22,7 @@ fn codec() -> Codec {
             alt_m: 488.0,
         },
         odometry_std: [0.005, 0.01],
+        px4_thrust_scale_n: 18.0,
     }
 }
 
@@ -152,7 +153,7 @@ fn px4_attitude_setpoint_is_quaternion_and_3d_thrust() {
     let q = quat_from_ned_frd(s.q.map(f64::from));
     let back = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
     assert!(back.angle_to(&r) < 1e-6);
-    // FRD thrust: (x, −y, −z) / (6·3 N).
+    // FRD thrust: (x, −y, −z) / PX4's scale (18 N here).
     for (got, want) in s.thrust_body.iter().zip([0.1f32, 0.2, -0.5]) {
         assert!((got - want).abs() < 1e-6);
     }
@@ -459,4 +460,28 @@ proptest::proptest! {
             proptest::prop_assert!(close(w.unwrap(), omega));
         }
     }
+}
+
+/// PX4's thrust normalisation: 6 f_max for an untilted hexarotor (each rotor takes a sixth of
+/// a vertical force, no lateral share), less for tilted rotors, whose lateral forces cost
+/// rotor differences; independent of a yaw rotation of the whole layout.
+#[test]
+fn px4_thrust_scale_of_untilted_and_tilted_structures() {
+    use fahex_core::model::{Structure, Vehicle};
+    let v = Vehicle::table_3_2();
+    let flat = Structure::sctr(&v, 0.0, 0.0).unwrap();
+    let s = super::px4_thrust_scale_n(&flat).unwrap();
+    assert!((s - 6.0 * v.f_max).abs() < 1e-9, "{s}");
+    let tilted = Structure::sctr(&v, 0.0, 0.4234).unwrap();
+    let t = super::px4_thrust_scale_n(&tilted).unwrap();
+    assert!(t < s && t > 0.0, "{t}");
+    eprintln!("PX4 thrust scale: untilted {s:.3} N, default structure {t:.3} N");
+    let mut turned = tilted.clone();
+    let rz = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 0.7);
+    for r in turned.rotors.iter_mut() {
+        r.pos = rz * r.pos;
+        r.rot = rz.matrix() * r.rot;
+    }
+    let u = super::px4_thrust_scale_n(&turned).unwrap();
+    assert!((u - t).abs() < 1e-9 * t, "{u} vs {t}");
 }
