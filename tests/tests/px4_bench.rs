@@ -464,7 +464,7 @@ fn firmware_and_harness_agree_on_px4s_thrust_scale() {
         Structure::okuma(&v).unwrap(),
     ] {
         let fw = fahex_firmware::mav::codec::px4_thrust_scale_n(&s).unwrap();
-        let sim = fahex_sim::airframe::Airframe::new(&v, s.clone())
+        let sim = fahex_sim::airframe::Airframe::new(&v, s)
             .unwrap()
             .px4_thrust_scale_n();
         assert!((fw - sim).abs() < 1e-9 * fw, "{fw} vs {sim}");

@@ -476,7 +476,7 @@ fn px4_thrust_scale_of_untilted_and_tilted_structures() {
     let t = super::px4_thrust_scale_n(&tilted).unwrap();
     assert!(t < s && t > 0.0, "{t}");
     eprintln!("PX4 thrust scale: untilted {s:.3} N, default structure {t:.3} N");
-    let mut turned = tilted.clone();
+    let mut turned = tilted;
     let rz = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 0.7);
     for r in turned.rotors.iter_mut() {
         r.pos = rz * r.pos;
