@@ -170,6 +170,17 @@ fn main() -> ExitCode {
                 e.max_t_s
             );
         }
+        if cfg.mavlink.low_level_protocol == LowLevelProtocol::Px4 {
+            let scale = fahex_firmware::mav::codec::Codec::from_config(&cfg).px4_thrust_scale_n;
+            println!(
+                "PX4 protocol: thrust_body 1 = {scale:.3} N ({})",
+                if cfg.px4.thrust_scale_n > 0.0 {
+                    "px4.thrust_scale_n"
+                } else {
+                    "PX4's allocation for the structure"
+                }
+            );
+        }
         return ExitCode::SUCCESS;
     }
     let opts = RunOptions {

@@ -90,6 +90,18 @@ fn default_config_prints_and_checks() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // With PX4's protocol it states the thrust scale it sends (the default structure's).
+    let out = bin()
+        .arg("--config")
+        .arg(&p)
+        .args(["--low-level-protocol", "px4", "--check-config"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        said.contains("PX4 protocol: thrust_body 1 = 3.607 N"),
+        "{said}"
+    );
     let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/vehicle.toml");
     let text = std::fs::read_to_string(shipped)
         .unwrap()

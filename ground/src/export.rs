@@ -250,11 +250,17 @@ pub fn px4_text(
         params.extend(d.parameters());
     }
     let mut t = String::new();
+    let scale = fahex_firmware::mav::codec::px4_thrust_scale_n(s)
+        .map_or_else(|| "unknown".to_string(), |x| format!("{x:.3} N"));
+    let scale_line = format!(
+        "# PX4's allocation with these rotors: thrust_body 1 = {scale} (the firmware's PX4 protocol)\n"
+    );
     match format {
         Px4Format::Params => {
             t += &format!("# Onboard parameters for Vehicle {sysid}\n");
             t += "#\n";
             t += &format!("# fahex hexarotor geometry from {origin} (control allocator, FRD)\n");
+            t += &scale_line;
             t += "#\n";
             t += "# Vehicle-Id Component-Id Name Value Type\n";
             for (name, v) in &params {
@@ -281,6 +287,7 @@ pub fn px4_text(
                 t += "\n";
             }
             t += &format!("# fahex hexarotor geometry from {origin} (control allocator, FRD)\n");
+            t += &scale_line;
             for (name, v) in &params {
                 t += &format!("param set-default {name} {}\n", v.text());
             }
@@ -471,5 +478,11 @@ mod tests {
             .collect();
         assert_eq!(sets.len(), p.len());
         assert!(sets.contains(&"param set-default EKF2_EV_DELAY 12.5"));
+        // The thrust scale the firmware sends with, for the structure.
+        let scale = fahex_firmware::mav::codec::px4_thrust_scale_n(&s).unwrap();
+        assert!(
+            airframe.contains(&format!("thrust_body 1 = {scale:.3} N")),
+            "{airframe}"
+        );
     }
 }
