@@ -173,7 +173,10 @@ fn main() -> ExitCode {
         if cfg.mavlink.low_level_protocol == LowLevelProtocol::Px4 {
             let scale = fahex_firmware::mav::codec::Codec::from_config(&cfg).px4_thrust_scale_n;
             println!(
-                "PX4 protocol: thrust_body 1 = {scale:.3} N ({})",
+                "PX4 protocol: thrust_body 1 = {:.3} / {:.3} / {:.3} N on body x / y / z ({})",
+                scale[0],
+                scale[1],
+                scale[2],
                 if cfg.px4.thrust_scale_n > 0.0 {
                     "px4.thrust_scale_n"
                 } else {

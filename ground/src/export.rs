@@ -250,8 +250,15 @@ pub fn px4_text(
         params.extend(d.parameters());
     }
     let mut t = String::new();
-    let scale = fahex_firmware::mav::codec::px4_thrust_scale_n(s)
-        .map_or_else(|| "unknown".to_string(), |x| format!("{x:.3} N"));
+    let scale = fahex_firmware::mav::codec::px4_thrust_scale_n(s).map_or_else(
+        || "unknown".to_string(),
+        |x| {
+            format!(
+                "{:.3} / {:.3} / {:.3} N on body x / y / z",
+                x[0], x[1], x[2]
+            )
+        },
+    );
     let scale_line = format!(
         "# PX4's allocation with these rotors: thrust_body 1 = {scale} (the firmware's PX4 protocol)\n"
     );
@@ -481,7 +488,10 @@ mod tests {
         // The thrust scale the firmware sends with, for the structure.
         let scale = fahex_firmware::mav::codec::px4_thrust_scale_n(&s).unwrap();
         assert!(
-            airframe.contains(&format!("thrust_body 1 = {scale:.3} N")),
+            airframe.contains(&format!(
+                "thrust_body 1 = {:.3} / {:.3} / {:.3} N on body x / y / z",
+                scale[0], scale[1], scale[2]
+            )),
             "{airframe}"
         );
     }

@@ -136,11 +136,13 @@ impl Airframe {
         }
     }
 
-    /// The body force, N, that PX4's normalised `thrust_body` of 1 stands for: PX4's
-    /// pseudo-inverse allocation scales the thrust part of the pseudo-inverse effectiveness
-    /// (rotor output u in [0, 1], thrust f_max·u) by the mean norm of its non-zero rows. The
+    /// The body force, N, that PX4's normalised `thrust_body` of 1 stands for on each body
+    /// axis (x, y, z): PX4's pseudo-inverse allocation divides each thrust column of the
+    /// pseudo-inverse effectiveness (rotor output u in [0, 1], thrust f_max·u) by the mean
+    /// magnitude of its non-zero entries; an axis no rotor serves takes the z scale. The
     /// effectiveness here is built from this airframe's wrench of each rotor at full output.
-    pub fn px4_thrust_scale_n(&self) -> f64 {
+    pub fn px4_thrust_scale_n(&self) -> [f64; 3] {
+        let fallback = [6.0 * self.f_max; 3];
         let mut b = nalgebra::Matrix6::zeros();
         for i in 0..6 {
             let mut u = [0.0; 6];
@@ -148,22 +150,18 @@ impl Airframe {
             b.set_column(i, &self.wrench(&u));
         }
         let Ok(pinv) = b.pseudo_inverse(1e-9) else {
-            return 6.0 * self.f_max;
+            return fallback;
         };
-        let mut sum = 0.0;
-        let mut n = 0.0;
-        for i in 0..6 {
-            let row = pinv.fixed_view::<1, 3>(i, 0).norm();
-            if row > f64::EPSILON {
-                sum += row;
-                n += 1.0;
-            }
-        }
-        if sum > 0.0 {
-            n / sum
-        } else {
-            6.0 * self.f_max
-        }
+        let column = |j: usize| {
+            let col = pinv.column(j);
+            let entries = col.iter().map(|x| x.abs()).filter(|&m| m > 1.2e-7);
+            let (n, sum) = entries.fold((0.0, 0.0), |(n, s), m| (n + 1.0, s + m));
+            (n > 0.0).then(|| n / sum)
+        };
+        let Some(z) = column(2) else {
+            return fallback;
+        };
+        [column(0).unwrap_or(z), column(1).unwrap_or(z), z]
     }
 
     /// Body wrench holding the vehicle still at attitude `r` against gravity.

@@ -24,6 +24,7 @@ pub mod mocap;
 pub mod operator;
 pub mod plant;
 pub mod plots;
+pub mod px4sim;
 pub mod rng;
 pub mod runner;
 pub mod scenario;

@@ -231,6 +231,15 @@ impl Link {
         ))
     }
 
+    /// Whether a peer is there: a `tcpin` link has accepted its client (checked by
+    /// [`Link::poll`]); every other kind counts as connected.
+    pub fn connected(&self) -> bool {
+        match &self.io {
+            Io::TcpIn { stream, .. } => stream.is_some(),
+            _ => true,
+        }
+    }
+
     /// Counters of this link (receive side from the decoder, send side from the queue).
     pub fn stats(&self) -> LinkStats {
         let mut s = self.decoder.stats;

@@ -200,7 +200,7 @@ pub struct LowLevel {
     last_stream_us: Option<u64>,
     pub odometry_received: u64,
     attitude: Matrix3<f64>,
-    px4_thrust_scale_n: f64,
+    px4_thrust_scale_n: [f64; 3],
 }
 
 fn period_us(hz: f64) -> u64 {
@@ -415,11 +415,11 @@ impl LowLevel {
                 let tb = s.thrust_body.map(f64::from);
                 // The normalisation of the protocol: 6 f_max, or PX4's allocation's.
                 let scale = if self.px4() {
-                    self.px4_thrust_scale_n
+                    Vector3::from(self.px4_thrust_scale_n)
                 } else {
-                    6.0 * self.airframe.f_max
+                    Vector3::repeat(6.0 * self.airframe.f_max)
                 };
-                let force = frd_to_body(&Vector3::new(tb[0], tb[1], tb[2])) * scale;
+                let force = frd_to_body(&Vector3::new(tb[0], tb[1], tb[2])).component_mul(&scale);
                 // PX4 takes thrust_body as it comes (its scale can put a hover above 1).
                 let tb_max = if self.px4() {
                     f64::from(f32::MAX)

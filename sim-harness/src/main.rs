@@ -27,9 +27,19 @@ enum Command {
     Run {
         /// Scenario TOML; omitted: the built-in default.
         scenario: Option<PathBuf>,
-        /// Low-level link (udpin:HOST:PORT, udpout:HOST:PORT, tcpin:, tcpout:, serial:PATH:BAUD, pty).
-        #[arg(long)]
-        autopilot: Endpoint,
+        /// Low-level link to the companion, served by the harness's low-level stand-in
+        /// (udpin:HOST:PORT, udpout:HOST:PORT, tcpin:, tcpout:, serial:PATH:BAUD, pty).
+        #[arg(
+            long,
+            required_unless_present = "px4_sitl",
+            conflicts_with = "px4_sitl"
+        )]
+        autopilot: Option<Endpoint>,
+        /// PX4 SITL is the low level instead of the stand-in: the harness serves PX4's
+        /// simulator interface here (PX4 connects to tcpin:127.0.0.1:4560 + its instance) and
+        /// steps in lockstep with it; the companion talks to PX4 itself (docs/px4.md).
+        #[arg(long, value_name = "ENDPOINT")]
+        px4_sitl: Option<Endpoint>,
         /// Motion-capture link (ATT_POS_MOCAP out).
         #[arg(long)]
         mocap: Endpoint,
@@ -74,6 +84,7 @@ fn main() -> ExitCode {
         Command::Run {
             scenario,
             autopilot,
+            px4_sitl,
             mocap,
             gcs,
             duration,
@@ -98,8 +109,14 @@ fn main() -> ExitCode {
             if let Some(p) = low_level_protocol {
                 sc.lowlevel.protocol = p;
             }
+            let px4 = px4_sitl.is_some();
+            let Some(autopilot) = px4_sitl.or(autopilot) else {
+                eprintln!("sim-harness: --autopilot or --px4-sitl is required");
+                return ExitCode::from(2);
+            };
             let mut opts = RunOptions {
                 autopilot,
+                px4_sitl: px4,
                 mocap,
                 gcs,
                 duration_s: duration,

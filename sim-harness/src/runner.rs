@@ -20,8 +20,12 @@ use crate::sim::{Sim, Summary};
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
-    /// Link to the companion's low-level port.
+    /// Link to the companion's low-level port; with `px4_sitl`, PX4 SITL's simulator link
+    /// instead (e.g. `tcpin:127.0.0.1:4560`, where PX4 connects).
     pub autopilot: Endpoint,
+    /// PX4 SITL is the low level: the plant takes its motor outputs, the clock steps in
+    /// lockstep with it ([`crate::px4sim`]) and the companion talks to PX4, not to the harness.
+    pub px4_sitl: bool,
     /// Link on which ATT_POS_MOCAP goes out.
     pub mocap: Endpoint,
     /// Ground-station link to the companion, if any.
@@ -63,11 +67,39 @@ pub enum RunError {
         endpoint: String,
         source: std::io::Error,
     },
+    #[error("PX4 SITL did not connect to {endpoint} within {timeout_s} s")]
+    Px4NotConnected { endpoint: String, timeout_s: f64 },
     #[error("cannot write {path}: {source}")]
     Output {
         path: String,
         source: std::io::Error,
     },
+}
+
+/// PX4's clock at the harness's t = 0, µs (PX4 takes time 0 as "not started").
+const PX4_CLOCK_OFFSET_US: u64 = 4000;
+/// How long the clock waits for PX4's answer to one step (wall clock).
+const PX4_ANSWER_TIMEOUT: Duration = Duration::from_millis(250);
+/// How long PX4 SITL may take to connect to the simulator port (wall clock), s.
+const PX4_CONNECT_TIMEOUT_S: f64 = 60.0;
+
+/// Waits until PX4 SITL has connected to `link` (a `tcpin` endpoint).
+fn wait_for_px4(link: &mut Link, ep: &Endpoint, stop: Option<&AtomicBool>) -> Result<(), RunError> {
+    let t0 = Instant::now();
+    while !link.connected() {
+        if stop.is_some_and(|s| s.load(Ordering::Relaxed))
+            || t0.elapsed().as_secs_f64() > PX4_CONNECT_TIMEOUT_S
+        {
+            return Err(RunError::Px4NotConnected {
+                endpoint: ep.to_string(),
+                timeout_s: PX4_CONNECT_TIMEOUT_S,
+            });
+        }
+        // Nothing arrives before the first HIL_SENSOR; reading only accepts the client.
+        let _ = link.poll();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
 }
 
 fn open(
@@ -147,9 +179,14 @@ pub fn run(
     let mut enc_mc = Encoder::new(mc.system_id, mc.component_id);
     let mut enc_gcs = Encoder::new(op.system_id, op.component_id);
 
+    if opts.px4_sitl {
+        sim.attach_px4(PX4_CLOCK_OFFSET_US)?;
+        wait_for_px4(&mut autopilot, &opts.autopilot, opts.stop.as_deref())?;
+    }
     let mut rx_garbage: std::collections::VecDeque<Vec<u8>> = std::collections::VecDeque::new();
     notify(&Notice::Started { real_time });
     let start = Instant::now();
+    let mut px4_wait: Option<Instant> = None;
     loop {
         if opts
             .stop
@@ -159,8 +196,24 @@ pub fn run(
             break;
         }
         for (h, m) in autopilot.poll() {
-            sim.handle_autopilot(&h, &m);
+            if opts.px4_sitl {
+                sim.handle_px4(&m);
+            } else {
+                sim.handle_autopilot(&h, &m);
+            }
         }
+        // Lockstep: the clock stands while PX4 computes its answer, up to a timeout.
+        if sim.waiting_for_px4() {
+            let since = *px4_wait.get_or_insert_with(Instant::now);
+            if since.elapsed() < PX4_ANSWER_TIMEOUT {
+                std::thread::sleep(Duration::from_micros(50));
+                continue;
+            }
+            if let Some(px) = sim.px4() {
+                px.skip();
+            }
+        }
+        px4_wait = None;
         // Garbage "received" from the companion goes in between frames, ahead of what
         // arrives next; garbage toward it goes out after this round's frames.
         let mut to_companion = Vec::new();

@@ -18,6 +18,7 @@ use crate::metrics::{self, FlightMetrics, Sample, TrackingMetrics};
 use crate::mocap::{Mocap, MocapSample};
 use crate::operator::Operator;
 use crate::plant::{ContactEvent, ExternalLoads, Plant, RigidState};
+use crate::px4sim::{Px4Sim, Px4SimStats};
 use crate::scenario::{Disturbances, Scenario};
 
 /// Messages waiting to be sent, per link.
@@ -55,6 +56,9 @@ pub struct Summary {
     pub setpoints_rejected: u64,
     /// PX4 protocol: ODOMETRY messages the low level received (0 otherwise).
     pub odometry_received: u64,
+    /// With PX4 SITL as the low level: the simulator link's lockstep counters.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub px4_sim: Option<Px4SimStats>,
     pub mocap_captured: u64,
     /// Mocap samples suppressed by dropout windows.
     pub mocap_dropouts: u64,
@@ -91,6 +95,8 @@ pub struct Sim {
     mocap_buf: Vec<MocapSample>,
     /// The payload being carried (mass, body-frame position).
     payload: Option<(f64, Vector3<f64>)>,
+    /// PX4 SITL as the low level (instead of the stand-in), when attached.
+    px4: Option<Px4Sim>,
 }
 
 const LOG_HEADER: &str =
@@ -142,6 +148,7 @@ impl Sim {
             log: None,
             mocap_buf: Vec::new(),
             payload: None,
+            px4: None,
         })
     }
 
@@ -175,6 +182,49 @@ impl Sim {
             source,
             detail,
         });
+    }
+
+    /// Makes PX4 SITL the low level: the stand-in is set aside, the plant takes PX4's motor
+    /// outputs, and the low-level link carries PX4's simulator interface ([`crate::px4sim`]);
+    /// PX4's clock reads `offset_us` at t = 0.
+    pub fn attach_px4(&mut self, offset_us: u64) -> Result<(), InputError> {
+        let af = self.scenario.airframe("scenario")?;
+        let f_max = std::array::from_fn(|i| af.rotor_f_max(i));
+        let ll = &self.scenario.lowlevel;
+        self.px4 = Some(Px4Sim::new(
+            f_max,
+            offset_us,
+            af.gravity,
+            ll.gyro_noise_rad_s,
+            ll.accel_noise_m_s2,
+            self.scenario.seed.wrapping_add(4),
+        ));
+        Ok(())
+    }
+
+    /// The PX4 simulator interface, when attached.
+    pub fn px4(&mut self) -> Option<&mut Px4Sim> {
+        self.px4.as_mut()
+    }
+
+    /// Whether the clock waits for PX4's answer to its last step.
+    pub fn waiting_for_px4(&self) -> bool {
+        self.px4.as_ref().is_some_and(Px4Sim::waiting)
+    }
+
+    /// Whether the low level (the stand-in or PX4) has the rotors armed.
+    pub fn low_level_armed(&self) -> bool {
+        match &self.px4 {
+            Some(px) => px.armed(),
+            None => self.lowlevel.armed(),
+        }
+    }
+
+    /// A message from PX4 on the simulator link.
+    pub fn handle_px4(&mut self, msg: &Msg) {
+        if let Some(px) = self.px4.as_mut() {
+            px.handle(msg);
+        }
     }
 
     /// A message from the companion on the low-level link.
@@ -212,8 +262,19 @@ impl Sim {
         self.log_events("operator", events);
     }
 
-    /// Advances the world by one plant step.
+    /// Advances the world by one plant step; with PX4 attached, a due PX4 step goes out first
+    /// and the clock then stands still until PX4 has answered it.
     pub fn step(&mut self) {
+        if let Some(px) = self.px4.as_mut() {
+            if px.due(self.now_us) {
+                let state = *self.plant.state();
+                let sf = self.plant.specific_force();
+                px.step(self.now_us, &state, &sf, &mut self.outbox.autopilot);
+            }
+            if px.waiting() {
+                return;
+            }
+        }
         let t = self.now_s();
         for (k, f) in self.scenario.rotor_failures.clone().iter().enumerate() {
             if f.period_s > 0.0 {
@@ -267,8 +328,10 @@ impl Sim {
         let state = *self.plant.state();
         let sf = self.plant.specific_force();
         let mut msgs = Vec::new();
-        self.lowlevel.telemetry(self.now_us, &state, &sf, &mut msgs);
-        self.outbox.autopilot.append(&mut msgs);
+        if self.px4.is_none() {
+            self.lowlevel.telemetry(self.now_us, &state, &sf, &mut msgs);
+            self.outbox.autopilot.append(&mut msgs);
+        }
         self.mocap.step(self.now_us, &state, &mut self.mocap_buf);
         for s in self.mocap_buf.drain(..) {
             self.outbox.mocap.push(s.message(&self.mocap.config));
@@ -277,13 +340,18 @@ impl Sim {
 
         let dt = self.dt_us as f64 * 1e-6;
         let (force_world, wrench_body) = self.disturbances.at(t, dt);
-        self.lowlevel.observe_attitude(&state.r);
-        self.lowlevel.step(self.now_us, &state.w, &mut msgs);
-        self.outbox.autopilot.append(&mut msgs);
-        if self.lowlevel.armed() && self.lowlevel.saturated() {
-            self.saturation_us += self.dt_us;
-        }
-        let cmd = self.lowlevel.output();
+        let cmd = match &self.px4 {
+            Some(px) => px.command(),
+            None => {
+                self.lowlevel.observe_attitude(&state.r);
+                self.lowlevel.step(self.now_us, &state.w, &mut msgs);
+                self.outbox.autopilot.append(&mut msgs);
+                if self.lowlevel.armed() && self.lowlevel.saturated() {
+                    self.saturation_us += self.dt_us;
+                }
+                self.lowlevel.output()
+            }
+        };
         let ev = self.plant.step(
             &cmd,
             &ExternalLoads {
@@ -315,15 +383,18 @@ impl Sim {
         }
     }
 
-    /// Steps until the clock reaches `t_us`.
+    /// Steps until the clock reaches `t_us`, or until it waits for PX4.
     pub fn run_until(&mut self, t_us: u64) {
         while self.now_us + self.dt_us <= t_us {
             self.step();
+            if self.waiting_for_px4() {
+                break;
+            }
         }
     }
 
     fn record(&mut self, s: &RigidState) {
-        let armed = self.lowlevel.armed();
+        let armed = self.low_level_armed();
         self.samples.push(Sample {
             t: self.now_s(),
             p: s.p,
@@ -336,7 +407,10 @@ impl Sim {
         let e = rpy(&s.r);
         let v = s.world_velocity();
         let f = self.plant.thrusts();
-        let c = self.lowlevel.output();
+        let c = match &self.px4 {
+            Some(px) => px.command(),
+            None => self.lowlevel.output(),
+        };
         let sp = self.lowlevel.setpoint();
         let t = self.now_us as f64 * 1e-6;
         let (rp, re) = self
@@ -404,11 +478,12 @@ impl Sim {
             setpoints_accepted: self.lowlevel.setpoints_accepted,
             setpoints_rejected: self.lowlevel.setpoints_rejected,
             odometry_received: self.lowlevel.odometry_received,
+            px4_sim: self.px4.as_ref().map(|p| p.stats),
             mocap_captured: self.mocap.captured,
             mocap_dropouts: self.mocap.dropped,
             touchdowns: self.touchdowns,
             max_touchdown_speed_m_s: self.max_touchdown_speed,
-            armed_at_end: self.lowlevel.armed(),
+            armed_at_end: self.low_level_armed(),
             final_position_m: [s.p.x, s.p.y, s.p.z],
             final_rpy_rad: [e.x, e.y, e.z],
             links,

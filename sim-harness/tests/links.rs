@@ -269,6 +269,7 @@ fn udp_links_carry_mocap_with_the_scenario_latency_and_dropouts_and_the_operator
     let stop = Arc::new(AtomicBool::new(false));
     let opts = RunOptions {
         autopilot: Endpoint::UdpOut(sink.local_addr().unwrap().to_string()),
+        px4_sitl: false,
         mocap: Endpoint::UdpOut(sink.local_addr().unwrap().to_string()),
         gcs: Some(Endpoint::UdpOut(gcs.local_addr().unwrap().to_string())),
         duration_s: None,

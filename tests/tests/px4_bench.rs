@@ -467,6 +467,8 @@ fn firmware_and_harness_agree_on_px4s_thrust_scale() {
         let sim = fahex_sim::airframe::Airframe::new(&v, s)
             .unwrap()
             .px4_thrust_scale_n();
-        assert!((fw - sim).abs() < 1e-9 * fw, "{fw} vs {sim}");
+        for j in 0..3 {
+            assert!((fw[j] - sim[j]).abs() < 1e-9 * fw[j], "{fw:?} vs {sim:?}");
+        }
     }
 }

@@ -462,8 +462,8 @@ pub struct Px4Config {
     pub proof_of_life_s: f64,
     /// A request PX4 has not carried out (mode switch, arming) is sent again after this, s.
     pub resend_s: f64,
-    /// The body force a normalised `thrust_body` of 1 stands for, N; 0: PX4's pseudo-inverse
-    /// allocation's for the configured structure (docs/px4.md).
+    /// The body force a normalised `thrust_body` of 1 stands for on every axis, N; 0: PX4's
+    /// pseudo-inverse allocation's for the configured structure, per axis (docs/px4.md).
     pub thrust_scale_n: f64,
 }
 

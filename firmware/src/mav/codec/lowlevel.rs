@@ -131,7 +131,8 @@ impl Codec {
                 })
             }
             LowLevelMsg::Attitude(a) => {
-                let thrust = body_to_frd(&(a.setpoint.force / self.px4_thrust_scale_n));
+                let scale = Vector3::from(self.px4_thrust_scale_n);
+                let thrust = body_to_frd(&a.setpoint.force.component_div(&scale));
                 let q = quat_to_ned_frd(a.q);
                 MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
                     time_boot_ms: ms(t_s),

@@ -52,32 +52,37 @@ pub struct Codec {
     pub origin: LabOrigin,
     /// Standard deviations of the ODOMETRY forwarded to PX4: position (m), attitude (rad).
     pub odometry_std: [f64; 2],
-    /// The body force that PX4's normalised `thrust_body` of 1 stands for, N
-    /// ([`px4_thrust_scale_n`]).
-    pub px4_thrust_scale_n: f64,
+    /// The body force that PX4's normalised `thrust_body` of 1 stands for on each body axis
+    /// (x, y, z), N ([`px4_thrust_scale_n`]).
+    pub px4_thrust_scale_n: [f64; 3],
 }
 
-/// The force, N, that a normalised `thrust_body` component of 1 produces through PX4's
-/// pseudo-inverse control allocation for structure `s` (rotor CT = f_max, as `ground export
-/// px4` writes it): PX4 divides the thrust columns of the pseudo-inverse of the effectiveness
-/// matrix by the mean norm of their non-zero rows, the same factor on all three axes, so one
-/// unit is `1 / mean_i(‖B⁺[i, force]‖ / f_max_i)` with B our allocation matrix. An untilted
-/// hexarotor gives 6 f_max. `None` when the decomposition fails.
-pub fn px4_thrust_scale_n(s: &fahex_core::model::Structure) -> Option<f64> {
+/// The force, N, that a normalised `thrust_body` component of 1 produces on each body axis
+/// (x, y, z) through PX4's pseudo-inverse control allocation for structure `s` (rotor CT =
+/// f_max, as `ground export px4` writes it). PX4 divides each thrust column of the
+/// pseudo-inverse of its effectiveness matrix by the mean magnitude of its non-zero entries
+/// (`ControlAllocationPseudoInverse::updateControlAllocationMatrixScale`, PX4 main), so one
+/// unit on axis j is `1 / mean_i |B⁺[i, j] / f_max_i|` with B our allocation matrix (rotor
+/// outputs u_i = f_i / f_max_i). An axis no rotor serves takes the z scale, as in PX4. An
+/// untilted hexarotor gives 6 f_max on z. `None` when the decomposition fails.
+pub fn px4_thrust_scale_n(s: &fahex_core::model::Structure) -> Option<[f64; 3]> {
     let inv = fahex_core::alloc::allocation_matrix(s)
         .pseudo_inverse(1e-9)
         .ok()?;
-    let mut sum = 0.0;
-    let mut n = 0;
-    for i in 0..6 {
-        let row = inv.fixed_view::<1, 3>(i, 0).norm() / s.f_max[i];
-        if row > f64::EPSILON {
-            sum += row;
-            n += 1;
+    let axis = |j: usize| {
+        let (mut sum, mut n) = (0.0, 0u32);
+        for i in 0..6 {
+            let m = (inv[(i, j)] / s.f_max[i]).abs();
+            if m > f64::from(f32::EPSILON) {
+                sum += m;
+                n += 1;
+            }
         }
-    }
-    let scale = (n > 0).then(|| f64::from(n) / sum)?;
-    scale.is_finite().then_some(scale)
+        (n > 0).then(|| f64::from(n) / sum)
+    };
+    let z = axis(2)?;
+    let scale = [axis(0).unwrap_or(z), axis(1).unwrap_or(z), z];
+    scale.iter().all(|x| x.is_finite()).then_some(scale)
 }
 
 /// A parameter-protocol request (answered by the parameter server, not the flight loop).
@@ -140,12 +145,12 @@ impl Codec {
             },
             odometry_std: [cfg.px4.position_std_m, cfg.px4.attitude_std_rad],
             px4_thrust_scale_n: if cfg.px4.thrust_scale_n > 0.0 {
-                cfg.px4.thrust_scale_n
+                [cfg.px4.thrust_scale_n; 3]
             } else {
                 cfg.structure()
                     .ok()
                     .and_then(|s| px4_thrust_scale_n(&s))
-                    .unwrap_or(6.0 * cfg.vehicle.f_max_n)
+                    .unwrap_or([6.0 * cfg.vehicle.f_max_n; 3])
             },
         }
     }

@@ -22,7 +22,7 @@ fn codec() -> Codec {
             alt_m: 488.0,
         },
         odometry_std: [0.005, 0.01],
-        px4_thrust_scale_n: 18.0,
+        px4_thrust_scale_n: [18.0; 3],
     }
 }
 
@@ -462,20 +462,28 @@ proptest::proptest! {
     }
 }
 
-/// PX4's thrust normalisation: 6 f_max for an untilted hexarotor (each rotor takes a sixth of
-/// a vertical force, no lateral share), less for tilted rotors, whose lateral forces cost
-/// rotor differences; independent of a yaw rotation of the whole layout.
+/// PX4's thrust normalisation, per axis: 6 f_max on z for an untilted hexarotor (each rotor
+/// takes a sixth of a vertical force; no rotor serves x or y, which take the z scale), and
+/// 6 f_max cos γ on z for rotors tilted by γ (each takes a sixth of the vertical force through
+/// the cosine); the z scale does not change under a yaw rotation of the whole layout.
 #[test]
 fn px4_thrust_scale_of_untilted_and_tilted_structures() {
     use fahex_core::model::{Structure, Vehicle};
     let v = Vehicle::table_3_2();
     let flat = Structure::sctr(&v, 0.0, 0.0).unwrap();
     let s = super::px4_thrust_scale_n(&flat).unwrap();
-    assert!((s - 6.0 * v.f_max).abs() < 1e-9, "{s}");
-    let tilted = Structure::sctr(&v, 0.0, 0.4234).unwrap();
+    for x in s {
+        assert!((x - 6.0 * v.f_max).abs() < 1e-9, "{s:?}");
+    }
+    let gamma: f64 = 0.4234;
+    let tilted = Structure::sctr(&v, 0.0, gamma).unwrap();
     let t = super::px4_thrust_scale_n(&tilted).unwrap();
-    assert!(t < s && t > 0.0, "{t}");
-    eprintln!("PX4 thrust scale: untilted {s:.3} N, default structure {t:.3} N");
+    assert!((t[2] - 6.0 * v.f_max * gamma.cos()).abs() < 1e-9, "{t:?}");
+    assert!(
+        t[0] > 0.0 && t[1] > 0.0 && t[0] < t[2] && t[1] < t[2],
+        "{t:?}"
+    );
+    eprintln!("PX4 thrust scale: untilted {s:.3?} N, default structure {t:.3?} N");
     let mut turned = tilted;
     let rz = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 0.7);
     for r in turned.rotors.iter_mut() {
@@ -483,5 +491,5 @@ fn px4_thrust_scale_of_untilted_and_tilted_structures() {
         r.rot = rz.matrix() * r.rot;
     }
     let u = super::px4_thrust_scale_n(&turned).unwrap();
-    assert!((u - t).abs() < 1e-9 * t, "{u} vs {t}");
+    assert!((u[2] - t[2]).abs() < 1e-9 * t[2], "{u:?} vs {t:?}");
 }
