@@ -20,6 +20,7 @@ use crate::bins::Binaries;
 use crate::fwlog::{read_timeline, FirmwareLog, Timeline};
 use crate::ports::free_udp_port;
 use crate::procs::{lines_of, ChildGuard, Collector};
+use crate::px4::{Px4Sitl, ONBOARD_REMOTE_PORT, SIMULATOR_PORT};
 use crate::summary::{read_events, read_summary, Event, HarnessSummary};
 use crate::telemetry::{GcsMonitor, Telemetry};
 
@@ -29,6 +30,10 @@ pub const SERIAL_BAUD: u32 = 921_600;
 pub const FIRMWARE_EXTRA_S: f64 = 1.0;
 /// File name of the firmware's flight log in the output folder.
 pub const FIRMWARE_LOG: &str = "firmware.log";
+/// With PX4 SITL: its working folder, console and ULog in the output folder.
+pub const PX4_WORK: &str = "px4";
+pub const PX4_CONSOLE: &str = "px4-console.txt";
+pub const PX4_ULOG: &str = "px4.ulg";
 
 /// What to fly.
 #[derive(Debug, Clone)]
@@ -54,6 +59,9 @@ pub struct FlightSpec {
     /// `["qemu-aarch64", "-L", "/usr/aarch64-linux-gnu"]` for an aarch64 build; empty: run it
     /// directly.
     pub firmware_runner: Vec<String>,
+    /// PX4 SITL as the low level (the harness its simulator, the firmware on PX4's onboard
+    /// UDP port, the PX4 protocol); `None`: the harness's stand-in on a pseudo-terminal.
+    pub px4_sitl: Option<Px4Sitl>,
 }
 
 impl FlightSpec {
@@ -69,6 +77,7 @@ impl FlightSpec {
             echo_stderr: false,
             low_level_protocol: None,
             firmware_runner: Vec::new(),
+            px4_sitl: None,
         }
     }
 }
@@ -84,6 +93,8 @@ pub enum FlightError {
     HarnessStart(String),
     #[error("the harness ended without a summary ({status}): {stderr}")]
     HarnessFailed { status: String, stderr: String },
+    #[error("PX4 SITL: {0}")]
+    Px4(#[from] crate::px4::Px4Error),
     #[error("the firmware did not start: {0}")]
     FirmwareStart(String),
     #[error("cannot read the outputs in {dir}: {reason}")]
@@ -106,6 +117,8 @@ pub struct FlightOutcome {
     pub firmware_report: Option<String>,
     /// What the flight's own ground-station socket received.
     pub telemetry: Telemetry,
+    /// With PX4 SITL: PX4's ULog of the flight (copied into the output folder).
+    pub px4_ulog: Option<PathBuf>,
     /// Firmware clock = flight time − this offset, s (the firmware started this much later).
     pub firmware_offset_s: f64,
     pub harness_status: Option<ExitStatus>,
@@ -125,6 +138,7 @@ pub struct FlightOutcome {
 pub struct Flight {
     // Fields drop in declaration order: the firmware goes first.
     firmware: ChildGuard,
+    px4: Option<ChildGuard>,
     harness: ChildGuard,
     harness_stdin: Option<ChildStdin>,
     harness_lines: Receiver<String>,
@@ -182,8 +196,27 @@ impl Flight {
         if let Some(s) = &spec.scenario {
             cmd.arg(s);
         }
-        cmd.args(["--autopilot", "pty"])
-            .arg("--mocap")
+        let px4_work = out_dir.join(PX4_WORK);
+        if let Some(px4) = &spec.px4_sitl {
+            let cfg = match &spec.firmware_config {
+                Some(p) => fahex_firmware::config::FirmwareConfig::load(p)
+                    .map(|(c, _)| c)
+                    .map_err(|e| FlightError::FirmwareStart(e.to_string()))?,
+                None => fahex_firmware::config::FirmwareConfig::default(),
+            };
+            let latency_ms = match &spec.scenario {
+                Some(p) => Scenario::load(p).map(|s| s.mocap.latency_s),
+                None => Ok(Scenario::default().mocap.latency_s),
+            }
+            .map_err(|e| FlightError::Scenario(e.to_string()))?
+                * 1e3;
+            px4.prepare(&px4_work, &cfg, latency_ms)?;
+            cmd.arg("--px4-sitl")
+                .arg(format!("tcpin:127.0.0.1:{SIMULATOR_PORT}"));
+        } else {
+            cmd.args(["--autopilot", "pty"]);
+        }
+        cmd.arg("--mocap")
             .arg(format!("udpout:127.0.0.1:{mocap_port}"))
             .arg("--gcs")
             .arg(format!("udpout:127.0.0.1:{gcs_port}"))
@@ -216,9 +249,12 @@ impl Flight {
         let harness_stderr = Collector::start(stderr, spec.echo_stderr.then_some("sim-harness: "));
         let harness_lines = lines_of(stdout);
 
-        // The pty line, then `started` (the clock's zero).
+        // The pty line (or, with PX4, the simulator port: PX4 starts then), then `started`
+        // (the clock's zero; with PX4 once PX4 has connected).
         let mut pty_path = None;
-        let deadline = Instant::now() + Duration::from_secs(20);
+        let mut px4_child = None;
+        let deadline =
+            Instant::now() + Duration::from_secs(if spec.px4_sitl.is_some() { 90 } else { 20 });
         let (started_at, started_at_unix_s) = loop {
             let left = deadline.saturating_duration_since(Instant::now());
             let line = match harness_lines.recv_timeout(left) {
@@ -226,15 +262,30 @@ impl Flight {
                 Err(_) => {
                     let _ = harness.kill();
                     let mut stderr = harness_stderr;
-                    return Err(FlightError::HarnessStart(
-                        stderr.finish(Duration::from_secs(1)),
-                    ));
+                    let mut why = stderr.finish(Duration::from_secs(1));
+                    if spec.px4_sitl.is_some() {
+                        let console =
+                            std::fs::read_to_string(out_dir.join(PX4_CONSOLE)).unwrap_or_default();
+                        let tail: Vec<&str> = console.lines().rev().take(8).collect();
+                        why += &format!(
+                            "\nPX4's console ({}), last lines:\n{}",
+                            out_dir.join(PX4_CONSOLE).display(),
+                            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                        );
+                    }
+                    return Err(FlightError::HarnessStart(why));
                 }
             };
             let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_default();
             match v["event"].as_str() {
                 Some("pty") if v["link"] == "autopilot" => {
                     pty_path = v["path"].as_str().map(str::to_string);
+                }
+                Some("bound") if v["link"] == "autopilot" => {
+                    if let Some(px4) = &spec.px4_sitl {
+                        px4_child = Some(px4.spawn(&px4_work, &out_dir.join(PX4_CONSOLE))?);
+                        pty_path = Some(format!("udpin:127.0.0.1:{ONBOARD_REMOTE_PORT}"));
+                    }
                 }
                 Some("started") => break (Instant::now(), unix_now_s()),
                 _ => {}
@@ -254,11 +305,17 @@ impl Flight {
         if let Some(c) = &spec.firmware_config {
             cmd.arg("--config").arg(c);
         }
-        if let Some(p) = &spec.low_level_protocol {
-            cmd.arg("--low-level-protocol").arg(p);
-        }
+        let autopilot = if spec.px4_sitl.is_some() {
+            cmd.args(["--low-level-protocol", "px4"]);
+            pty_path.clone()
+        } else {
+            if let Some(p) = &spec.low_level_protocol {
+                cmd.arg("--low-level-protocol").arg(p);
+            }
+            format!("serial:{pty_path}:{SERIAL_BAUD}")
+        };
         cmd.arg("--autopilot")
-            .arg(format!("serial:{pty_path}:{SERIAL_BAUD}"))
+            .arg(autopilot)
             .arg("--mocap")
             .arg(format!("udpin:127.0.0.1:{mocap_port}"))
             .arg("--gcs")
@@ -293,6 +350,7 @@ impl Flight {
             Collector::start(stderr, spec.echo_stderr.then_some("fahex-firmware: "));
         Ok(Self {
             firmware,
+            px4: px4_child,
             harness,
             harness_stdin,
             harness_lines,
@@ -430,6 +488,17 @@ impl Flight {
                 }
             }
         };
+        // PX4 last: SIGTERM shuts it down (its ULog closed), SIGKILL after a grace period.
+        let mut px4_ulog = None;
+        if let Some(mut px4) = self.px4.take() {
+            px4.stop(Duration::from_secs(5))?;
+            let work = self.out_dir.join(PX4_WORK);
+            if let Some(log) = crate::px4::ulogs(&work).pop() {
+                let dest = self.out_dir.join(PX4_ULOG);
+                std::fs::copy(&log, &dest)?;
+                px4_ulog = Some(dest);
+            }
+        }
         let firmware_stderr = self.firmware_stderr.finish(Duration::from_secs(2));
         let harness_stderr = self.harness_stderr.finish(Duration::from_secs(2));
         if !got_summary {
@@ -473,6 +542,7 @@ impl Flight {
             firmware,
             firmware_report,
             telemetry: self.monitor.snapshot(),
+            px4_ulog,
             firmware_offset_s: offset,
             harness_status,
             firmware_status,

@@ -22,6 +22,7 @@ pub mod fuzzing;
 pub mod fwlog;
 pub mod ports;
 pub mod procs;
+pub mod px4;
 pub mod report;
 pub mod summary;
 pub mod telemetry;

@@ -54,13 +54,21 @@ pub fn render(o: &FlightOutcome) -> String {
     let s = &o.summary;
     let m = &s.metrics;
     let mut r = String::new();
-    let _ = writeln!(
-        r,
-        "flight: {:.1} s simulated in real time; firmware on {} at {} baud, mocap and GCS over UDP on 127.0.0.1",
-        s.sim_time_s,
-        o.pty_path,
-        crate::flight::SERIAL_BAUD
-    );
+    if o.px4_ulog.is_some() || o.pty_path.starts_with("udp") {
+        let _ = writeln!(
+            r,
+            "flight: {:.1} s simulated in real time with PX4 SITL as the low level (the harness its simulator, in lockstep); firmware on PX4's onboard link {}, mocap and GCS over UDP on 127.0.0.1",
+            s.sim_time_s, o.pty_path
+        );
+    } else {
+        let _ = writeln!(
+            r,
+            "flight: {:.1} s simulated in real time; firmware on {} at {} baud, mocap and GCS over UDP on 127.0.0.1",
+            s.sim_time_s,
+            o.pty_path,
+            crate::flight::SERIAL_BAUD
+        );
+    }
     let _ = writeln!(r, "firmware: {}", o.firmware_program);
     let _ = writeln!(r);
     let _ = writeln!(
@@ -238,6 +246,11 @@ pub fn render(o: &FlightOutcome) -> String {
             "the firmware's flight log (fahex_firmware::flightlog records)",
         ),
         ("firmware-stderr.txt", "the firmware's messages"),
+        (
+            crate::flight::PX4_ULOG,
+            "PX4's ULog (pyulog, PX4 Flight Review)",
+        ),
+        (crate::flight::PX4_CONSOLE, "PX4's console"),
     ];
     for (f, what) in files {
         if o.out_dir.join(f).exists() {
@@ -296,6 +309,7 @@ pub fn to_json(o: &FlightOutcome) -> serde_json::Value {
     json!({
         "out_dir": o.out_dir.display().to_string(),
         "pty": o.pty_path,
+        "px4_ulog": o.px4_ulog.as_ref().map(|p| p.display().to_string()),
         "firmware_program": o.firmware_program,
         "harness": o.summary,
         "firmware": o.firmware,

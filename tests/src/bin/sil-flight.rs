@@ -35,6 +35,13 @@ struct Cli {
     /// docs/px4.md).
     #[arg(long, value_name = "PROTOCOL", value_parser = ["fahex", "px4"])]
     low_level_protocol: Option<String>,
+    /// The low-level controller: `standin` (the harness's own, on a pseudo-terminal) or `px4`
+    /// (a real PX4 SITL, headless, with the harness as its simulator and the firmware on its
+    /// onboard UDP port; the build named by FAHEX_PX4_SITL, or ../shared/px4-sitl/ unpacked
+    /// into target/px4-sitl/; PX4's ULog is written beside the other outputs).
+    #[arg(long, value_name = "KIND", value_parser = ["standin", "px4"], default_value = "standin",
+          conflicts_with = "low_level_protocol")]
+    low_level: String,
     /// Firmware binary to fly (default: the one beside this program), e.g. an aarch64 build.
     #[arg(long, value_name = "PATH")]
     firmware: Option<PathBuf>,
@@ -125,6 +132,14 @@ fn fly(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
     if !cli.no_build && build_siblings_under_cargo()? {
         say("sil-flight: firmware and harness binaries are up to date".into());
     }
+    // PX4 SITL is found (or unpacked) before anything starts.
+    let px4_sitl = match cli.low_level.as_str() {
+        "px4" => Some(fahex_e2e::px4::Px4Sitl::locate()?),
+        _ => None,
+    };
+    if let Some(p) = &px4_sitl {
+        say(format!("sil-flight: PX4 SITL from {}", p.dir.display()));
+    }
     let mut bins = Binaries::next_to_self()?;
     if let Some(f) = &cli.firmware {
         bins.firmware = f.clone();
@@ -142,6 +157,7 @@ fn fly(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
         extra_gcs: cli.gcs.clone(),
         echo_stderr: cli.verbose,
         low_level_protocol: cli.low_level_protocol.clone(),
+        px4_sitl,
         firmware_runner: cli
             .firmware_runner
             .as_deref()
