@@ -22,7 +22,7 @@ use mavlink::dialects::common::{
     HIL_STATE_QUATERNION_DATA,
 };
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::mavio::Msg;
 use crate::plant::RigidState;
@@ -40,7 +40,7 @@ const P0_PA: f64 = 101_325.0;
 const T0_C: f64 = 15.0;
 
 /// Counters of the simulator link, reported in the summary.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Px4SimStats {
     /// HIL_SENSOR messages sent (lockstep steps).
     pub steps: u64,

@@ -122,6 +122,9 @@ pub struct HarnessSummary {
     /// PX4 protocol: ODOMETRY the harness's low level received (absent in older summaries).
     #[serde(default)]
     pub odometry_received: u64,
+    /// With PX4 SITL as the low level: the lockstep counters of the simulator link.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub px4_sim: Option<fahex_sim::px4sim::Px4SimStats>,
     pub mocap_captured: u64,
     pub mocap_dropouts: u64,
     pub touchdowns: usize,

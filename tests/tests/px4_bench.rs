@@ -349,10 +349,10 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         let force = d
             .thrust_body
             .iter()
-            .map(|x| f64::from(*x).powi(2))
+            .zip(thrust_scale)
+            .map(|(x, s)| (f64::from(*x) * s).powi(2))
             .sum::<f64>()
-            .sqrt()
-            * thrust_scale;
+            .sqrt();
         assert!(force <= 6.0 * cfg.vehicle.f_max_n, "{force} N: {d:?}");
     }
 

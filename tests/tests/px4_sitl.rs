@@ -1,0 +1,98 @@
+//! A real PX4 as the low level: PX4 SITL (headless, lockstep) with the harness as its
+//! simulator, the firmware on PX4's onboard UDP link with the PX4 protocol, the seed
+//! experiment shortened to one y step. Skips without a PX4 SITL build (`FAHEX_PX4_SITL`, or
+//! `shared/px4-sitl/` beside the checkout) unless `FAHEX_REQUIRE_PX4_SITL` is set; PX4's ULog
+//! is then read back with pyulog.
+
+mod common;
+
+use common::{binaries, exclusive, have_python_module, reference, short_scenario, test_dir};
+use fahex_e2e::flight::{write_scenario, Flight, FlightSpec};
+use fahex_e2e::px4::Px4Sitl;
+
+#[test]
+fn one_y_step_with_px4_sitl_as_the_low_level() {
+    let px4 = match Px4Sitl::locate() {
+        Ok(p) => p,
+        Err(e) => {
+            assert!(
+                std::env::var_os("FAHEX_REQUIRE_PX4_SITL").is_none(),
+                "PX4 SITL is required (FAHEX_REQUIRE_PX4_SITL is set): {e}"
+            );
+            eprintln!("skipped: {e}");
+            return;
+        }
+    };
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("px4_sitl");
+    let target = [0.0, -1.0, 0.8];
+    // Armed at 3 s: PX4 accepts arming once its estimator has aligned and fuses the mocap.
+    let sc = short_scenario(
+        17.0,
+        3.0,
+        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(7.0, target)],
+    );
+    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("flight"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.px4_sitl = Some(px4);
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let report = fahex_e2e::report::render(&o);
+    let s = &o.summary;
+    let step = s
+        .metrics
+        .steps
+        .iter()
+        .find(|st| st.target_m == target)
+        .expect("the y step in the metrics");
+    eprintln!(
+        "PX4 SITL: y step settled in {:?} s, sse {:.4} m, peak tilt {:.3} rad, lockstep {:?}",
+        step.settling_time_s, step.steady_state_error_m, s.metrics.peak_tilt_rad, s.px4_sim
+    );
+    // The step settles to 5 cm with 1 cm steady-state error, level and without a failsafe.
+    assert!(step.settling_time_s.is_some(), "{report}");
+    assert!(step.steady_state_error_m <= 0.01, "{report}");
+    assert!(s.metrics.peak_tilt_rad < 0.3, "{report}");
+    assert!(s.armed_at_end && s.touchdowns == 0, "{report}");
+    assert_eq!(s.failsafe_events, 0, "{report}");
+    // Lockstep: PX4 answered (nearly) every step, and no output was non-finite.
+    let lockstep = s.px4_sim.expect("the simulator counters");
+    assert!(
+        lockstep.answers * 100 >= lockstep.steps * 98,
+        "{lockstep:?}"
+    );
+    assert!(lockstep.missed * 100 <= lockstep.steps, "{lockstep:?}");
+    assert_eq!(lockstep.non_finite, 0);
+
+    // PX4's own log says it flew armed in OFFBOARD, fusing the forwarded mocap.
+    let ulog = o.px4_ulog.clone().expect("PX4's ULog");
+    if !have_python_module("pyulog", "pyulog", "FAHEX_REQUIRE_PX4_SITL") {
+        return;
+    }
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/support/ulog_check.py");
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .arg(&ulog)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("PX4's ULog: {v}");
+    let armed_s = s.metrics.armed_time_s;
+    assert!(
+        v["offboard_armed_s"].as_f64().unwrap() > armed_s - 1.0,
+        "{v} vs armed {armed_s} s"
+    );
+    // The logger keeps vehicle_visual_odometry at about 30 Hz of the 50 Hz forwarded.
+    assert!(v["odometry_hz"].as_f64().unwrap() >= 20.0, "{v}");
+    // Hovering takes about m g / (6 f_max cos γ) of PX4's normalised collective (up = −z).
+    let hover = 0.63 * 9.81 / (18.0 * 0.4234f64.cos());
+    let tz = v["thrust_z"].as_f64().unwrap();
+    assert!((tz + hover).abs() < 0.1 * hover, "{tz} vs −{hover}");
+}
