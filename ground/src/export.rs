@@ -94,6 +94,9 @@ pub struct Px4Deployment {
     /// Its serial port and baud rate.
     pub serial: Px4Serial,
     pub baud: i32,
+    /// PX4's attitude gains MC_ROLL_P, MC_PITCH_P, MC_YAW_P, 1/s: the firmware's
+    /// `px4.attitude_gain_per_s`, which it inverts to turn its body rates into attitudes.
+    pub attitude_gain_per_s: [f64; 3],
 }
 
 impl Default for Px4Deployment {
@@ -104,9 +107,16 @@ impl Default for Px4Deployment {
             mav_instance: 1,
             serial: Px4Serial::Telem2,
             baud: 921_600,
+            attitude_gain_per_s: ATTITUDE_GAIN_PER_S,
         }
     }
 }
+
+/// The attitude gains fahex sets in PX4 (and its firmware assumes by default), 1/s: with the
+/// default vehicle's rate loop at PX4's default rate gains (about 47 rad/s of roll bandwidth
+/// for its 2.5e-3 kg·m²), an attitude loop of 12 /s lets PX4 follow the NMPC's body rates; at
+/// PX4's defaults (6.5, 6.5, 2.8) the steps of the seed experiment settle up to twice as slowly.
+pub const ATTITUDE_GAIN_PER_S: [f64; 3] = [12.0, 12.0, 4.0];
 
 impl Px4Deployment {
     /// The parameters, in a fixed order.
@@ -124,6 +134,18 @@ impl Px4Deployment {
             (
                 "COM_OF_LOSS_T".into(),
                 ParamValue::Real(self.offboard_loss_s),
+            ),
+            (
+                "MC_ROLL_P".into(),
+                ParamValue::Real(self.attitude_gain_per_s[0]),
+            ),
+            (
+                "MC_PITCH_P".into(),
+                ParamValue::Real(self.attitude_gain_per_s[1]),
+            ),
+            (
+                "MC_YAW_P".into(),
+                ParamValue::Real(self.attitude_gain_per_s[2]),
             ),
             (format!("MAV_{n}_CONFIG"), ParamValue::Int(config)),
             // 2 = Onboard: the attitude, IMU and heartbeat streams the companion reads.
@@ -171,6 +193,10 @@ pub struct Px4Args {
     /// Its baud rate.
     #[arg(long, default_value_t = 921_600)]
     pub baud: i32,
+    /// MC_ROLL_P, MC_PITCH_P, MC_YAW_P (1/s), as the firmware's `px4.attitude_gain_per_s`.
+    #[arg(long, value_name = "ROLL,PITCH,YAW", value_delimiter = ',', num_args = 3,
+          default_values_t = ATTITUDE_GAIN_PER_S)]
+    pub attitude_gain: Vec<f64>,
     /// Write to this file instead of standard output.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -321,12 +347,22 @@ pub fn run(args: &ExportArgs, out: &mut dyn Write) -> Result<(), CliError> {
                     a.offboard_loss_s
                 )));
             }
+            let gain = match a.attitude_gain[..] {
+                [r, p, y] if [r, p, y].iter().all(|k| k.is_finite() && *k > 0.0) => [r, p, y],
+                _ => {
+                    return Err(CliError::Invalid(format!(
+                        "--attitude-gain {:?}: three positive gains (roll, pitch, yaw) expected",
+                        a.attitude_gain
+                    )))
+                }
+            };
             let deployment = Px4Deployment {
                 ev_delay_ms: a.ev_delay_ms,
                 offboard_loss_s: a.offboard_loss_s,
                 mav_instance: a.mav_instance,
                 serial: a.serial,
                 baud: a.baud,
+                attitude_gain_per_s: gain,
             };
             let d = (!a.geometry_only).then_some(&deployment);
             let text = px4_text(&s, d, a.format, a.sysid, a.compid, &a.structure);
@@ -450,7 +486,7 @@ mod tests {
             ..Px4Deployment::default()
         };
         let p = parse(&px4_text(&s, Some(&d), Px4Format::Params, 1, 1, "t"));
-        assert_eq!(p.len(), 2 + 6 * 8 + 10);
+        assert_eq!(p.len(), 2 + 6 * 8 + 13);
         for (name, want) in [
             ("CA_METHOD", (0.0, 6)),
             ("FD_FAIL_R", (0.0, 6)),
@@ -458,6 +494,8 @@ mod tests {
             ("EKF2_EV_CTRL", (11.0, 6)),
             ("EKF2_HGT_REF", (3.0, 6)),
             ("EKF2_EV_DELAY", (12.5, 9)),
+            ("MC_ROLL_P", (12.0, 9)),
+            ("MC_YAW_P", (4.0, 9)),
             ("COM_OF_LOSS_T", (0.5, 9)),
             ("MAV_2_CONFIG", (101.0, 6)),
             ("MAV_2_MODE", (2.0, 6)),

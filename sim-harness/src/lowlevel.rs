@@ -113,7 +113,7 @@ impl Default for LowLevelConfig {
             gyro_noise_rad_s: 0.0,
             accel_noise_m_s2: 0.0,
             protocol: Protocol::Fahex,
-            px4_attitude_gain: [6.5, 6.5, 2.8],
+            px4_attitude_gain: [12.0, 12.0, 4.0],
         }
     }
 }

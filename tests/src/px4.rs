@@ -176,6 +176,7 @@ pub fn airframe(cfg: &FirmwareConfig, ev_delay_ms: f64) -> Result<String, Px4Err
         .map_err(|e| Px4Error::Config(e.to_string()))?;
     let deployment = Px4Deployment {
         ev_delay_ms,
+        attitude_gain_per_s: cfg.px4.attitude_gain_per_s,
         ..Px4Deployment::default()
     };
     let mut text = px4_text(
@@ -239,6 +240,9 @@ mod tests {
         assert!(a.starts_with("#!/bin/sh"));
         assert!(a.contains("param set-default CA_ROTOR_COUNT 6"));
         assert!(a.contains("param set-default EKF2_EV_DELAY 150"));
+        // PX4's attitude gains are the ones the firmware inverts.
+        assert!(a.contains("param set-default MC_ROLL_P 12\n"), "{a}");
+        assert!(a.contains("param set-default MC_YAW_P 4\n"), "{a}");
         for (n, v) in SITL_PARAMETERS {
             assert!(a.contains(&format!("param set-default {n} {v}\n")), "{n}");
         }

@@ -470,7 +470,7 @@ pub struct Px4Config {
 impl Default for Px4Config {
     fn default() -> Self {
         Self {
-            attitude_gain_per_s: [6.5, 6.5, 2.8],
+            attitude_gain_per_s: [12.0, 12.0, 4.0],
             odometry_hz: 50.0,
             position_std_m: 0.005,
             attitude_std_rad: 0.01,
