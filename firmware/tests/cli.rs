@@ -90,7 +90,8 @@ fn default_config_prints_and_checks() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // With PX4's protocol it states the thrust scale it sends (the default structure's).
+    // With PX4's protocol it states the thrust scale it sends (the default structure's, per
+    // axis; on z 6 f_max cos γ = 18 cos 0.4234 = 16.411 N).
     let out = bin()
         .arg("--config")
         .arg(&p)
@@ -99,7 +100,7 @@ fn default_config_prints_and_checks() {
         .unwrap();
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(
-        said.contains("PX4 protocol: thrust_body 1 = 3.607 N"),
+        said.contains("PX4 protocol: thrust_body 1 = 4.270 / 5.547 / 16.411 N on body x / y / z"),
         "{said}"
     );
     let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/vehicle.toml");

@@ -10,18 +10,25 @@ use common::{binaries, exclusive, have_python_module, reference, short_scenario,
 use fahex_e2e::flight::{write_scenario, Flight, FlightSpec};
 use fahex_e2e::px4::Px4Sitl;
 
-#[test]
-fn one_y_step_with_px4_sitl_as_the_low_level() {
-    let px4 = match Px4Sitl::locate() {
-        Ok(p) => p,
+/// The PX4 SITL build, or `None` (the test skips) when there is none and none is required.
+fn px4_sitl() -> Option<Px4Sitl> {
+    match Px4Sitl::locate() {
+        Ok(p) => Some(p),
         Err(e) => {
             assert!(
                 std::env::var_os("FAHEX_REQUIRE_PX4_SITL").is_none(),
                 "PX4 SITL is required (FAHEX_REQUIRE_PX4_SITL is set): {e}"
             );
             eprintln!("skipped: {e}");
-            return;
+            None
         }
+    }
+}
+
+#[test]
+fn one_y_step_with_px4_sitl_as_the_low_level() {
+    let Some(px4) = px4_sitl() else {
+        return;
     };
     let _one = exclusive();
     let bins = binaries();
@@ -95,4 +102,46 @@ fn one_y_step_with_px4_sitl_as_the_low_level() {
     let hover = 0.63 * 9.81 / (18.0 * 0.4234f64.cos());
     let tz = v["thrust_z"].as_f64().unwrap();
     assert!((tz + hover).abs() < 0.1 * hover, "{tz} vs −{hover}");
+}
+
+/// The operator's disarm in flight, accepted by the firmware, stops PX4's motors: the firmware
+/// sends PX4's forced disarm, which PX4 carries out in the air (a plain one it refuses).
+#[test]
+fn a_disarm_in_flight_stops_px4s_motors() {
+    let Some(px4) = px4_sitl() else {
+        return;
+    };
+    let _one = exclusive();
+    let bins = binaries();
+    let dir = test_dir("px4_sitl_disarm");
+    let mut sc = short_scenario(11.0, 3.0, vec![reference(0.0, [0.0, 0.0, 0.8])]);
+    sc.operator.disarm_at_s = Some(8.0);
+    let scenario = write_scenario(&dir, "disarm.toml", &sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("flight"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.px4_sitl = Some(px4);
+    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let report = fahex_e2e::report::render(&o);
+    let s = &o.summary;
+    // Airborne at the disarm, on the floor afterwards with PX4 disarmed.
+    assert!(s.metrics.armed_time_s > 4.0, "{report}");
+    assert!(!s.armed_at_end, "{report}");
+    assert_eq!(s.touchdowns, 1, "{report}");
+    let landed = o
+        .events
+        .iter()
+        .find(|e| e.name() == "touchdown")
+        .map(|e| e.t_s)
+        .expect("a touchdown");
+    assert!(
+        (8.0..9.5).contains(&landed),
+        "touchdown at {landed} s\n{report}"
+    );
+    let console = std::fs::read_to_string(o.out_dir.join(fahex_e2e::flight::PX4_CONSOLE)).unwrap();
+    assert!(
+        console.contains("Disarmed by external command"),
+        "{console}"
+    );
+    assert!(!console.contains("Disarming denied"), "{console}");
 }

@@ -82,6 +82,9 @@ pub(super) fn decode_autopilot(t_s: f64, m: &MavMessage) -> Decoded {
     }
 }
 
+/// MAV_CMD_COMPONENT_ARM_DISARM's param2 that makes PX4 disarm even in flight.
+pub const PX4_FORCE_DISARM: f32 = 21196.0;
+
 impl Codec {
     fn heartbeat(&self, mode: Mode) -> MavMessage {
         let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
@@ -168,8 +171,13 @@ impl Codec {
                 v_body,
                 omega,
             } => self.odometry(*t_s, *q, *p, *v_body, *omega),
+            // The firmware's disarm is final (its failsafe rules, a crash, or the operator's
+            // disarm accepted by its rules), so it carries PX4's force code: PX4 refuses a plain
+            // disarm in the air ("Disarming denied: not landed"). The default stand-in ignores
+            // param2.
             LowLevelMsg::Arm(arm) => MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                 param1: if *arm { 1.0 } else { 0.0 },
+                param2: if *arm { 0.0 } else { PX4_FORCE_DISARM },
                 command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 target_system: self.system_id,
                 target_component: self.low_level_component_id,

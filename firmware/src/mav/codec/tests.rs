@@ -403,6 +403,23 @@ fn gcs_commands_and_references() {
     }
 }
 
+/// Arming is plain; a disarm carries PX4's force code (21196 in param2), which PX4 needs to
+/// disarm in the air.
+#[test]
+fn a_disarm_is_forced_and_an_arm_is_plain() {
+    let c = codec();
+    for (arm, p1, p2) in [(true, 1.0, 0.0), (false, 0.0, 21196.0)] {
+        match c.encode_low_level(&LowLevelMsg::Arm(arm), 3.0, 1.0) {
+            MavMessage::COMMAND_LONG(m) => {
+                assert_eq!(m.command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+                assert_eq!((m.param1, m.param2), (p1, p2));
+                assert_eq!((m.target_system, m.target_component), (1, 1));
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
 proptest::proptest! {
     /// A trajectory sample streamed with [`setpoint_messages`] decodes to the same position,
     /// yaw, attitude and (with feed-forward) velocity, acceleration and body rates.
