@@ -185,6 +185,10 @@ impl Flight {
     /// Starts the harness, waits for its pseudo-terminal and clock, then starts the firmware.
     pub fn start(bins: &Binaries, spec: &FlightSpec) -> Result<Self, FlightError> {
         let duration_s = scenario_duration(spec)?;
+        // Another PX4 instance 0 would take the simulator port and fly this flight.
+        if spec.px4_sitl.is_some() && crate::px4::instance_running(0) {
+            return Err(crate::px4::Px4Error::AlreadyRunning(0).into());
+        }
         std::fs::create_dir_all(&spec.out_dir)?;
         let out_dir = spec.out_dir.canonicalize()?;
         let mocap_port = free_udp_port()?;
@@ -252,17 +256,33 @@ impl Flight {
         // The pty line (or, with PX4, the simulator port: PX4 starts then), then `started`
         // (the clock's zero; with PX4 once PX4 has connected).
         let mut pty_path = None;
-        let mut px4_child = None;
+        let mut px4_child: Option<ChildGuard> = None;
         let deadline =
             Instant::now() + Duration::from_secs(if spec.px4_sitl.is_some() { 90 } else { 20 });
         let (started_at, started_at_unix_s) = loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let line = match harness_lines.recv_timeout(left) {
+            // PX4 ending during start-up (e.g. another instance 0 is running) fails at once.
+            let px4_ended = match px4_child.as_mut() {
+                Some(p) => p.try_status()?,
+                None => None,
+            };
+            let got = match px4_ended {
+                Some(status) => Err(format!("PX4 ended during start-up ({status})")),
+                None => match harness_lines.recv_timeout(left.min(Duration::from_millis(200))) {
+                    Ok(l) => Ok(l),
+                    Err(RecvTimeoutError::Timeout) if !left.is_zero() => continue,
+                    Err(_) => Err(String::new()),
+                },
+            };
+            let line = match got {
                 Ok(l) => l,
-                Err(_) => {
+                Err(mut why) => {
                     let _ = harness.kill();
                     let mut stderr = harness_stderr;
-                    let mut why = stderr.finish(Duration::from_secs(1));
+                    if !why.is_empty() {
+                        why.push('\n');
+                    }
+                    why += &stderr.finish(Duration::from_secs(1));
                     if spec.px4_sitl.is_some() {
                         let console =
                             std::fs::read_to_string(out_dir.join(PX4_CONSOLE)).unwrap_or_default();

@@ -59,6 +59,11 @@ pub enum Px4Error {
     NotABuild(String),
     #[error("unpacking PX4 SITL failed: {0}")]
     Unpack(String),
+    #[error(
+        "a PX4 SITL instance {0} is already running on this machine (it holds /tmp/px4_lock-{0}): \
+         stop it first (e.g. `pkill -x px4`), or it would take this flight's simulator port"
+    )]
+    AlreadyRunning(u32),
     #[error("the firmware configuration: {0}")]
     Config(String),
     #[error("{0}")]
@@ -166,6 +171,17 @@ impl Px4Sitl {
             .stderr(err);
         Ok(ChildGuard::spawn("px4", &mut cmd)?)
     }
+}
+
+/// Whether PX4 SITL instance `n` is running on this machine: a running PX4 holds a record lock
+/// on `/tmp/px4_lock-n` (and a second one started then exits at once).
+pub fn instance_running(n: u32) -> bool {
+    use std::os::fd::AsRawFd;
+    let Ok(f) = std::fs::File::open(format!("/tmp/px4_lock-{n}")) else {
+        return false;
+    };
+    // SAFETY: lockf(3) on a descriptor this function owns; F_TEST only asks, it takes no lock.
+    unsafe { libc::lockf(f.as_raw_fd(), libc::F_TEST, 0) != 0 }
 }
 
 /// The airframe file for `cfg`'s structure and vehicle: `ground export px4 --format airframe`

@@ -107,3 +107,58 @@ fn a_bad_scenario_is_reported_before_anything_starts() {
     assert!(err.contains("no_such_key"), "{err}");
     assert!(!dir.join("out").exists(), "outputs were started");
 }
+
+/// `--low-level px4` without a PX4 SITL build fails before anything starts, naming where a
+/// build is looked for; a folder that is not a build is named as such.
+#[test]
+fn a_missing_px4_sitl_is_reported_before_anything_starts() {
+    let dir = test_dir("launcher_no_px4");
+    let not_a_build = dir.join("empty");
+    std::fs::create_dir_all(&not_a_build).unwrap();
+    let out = Command::new(LAUNCHER)
+        .args(["--low-level", "px4", "--no-build", "--out"])
+        .arg(dir.join("out"))
+        .env("FAHEX_PX4_SITL", &not_a_build)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("FAHEX_PX4_SITL") && err.contains("has no bin/px4 and etc/"),
+        "{err}"
+    );
+    assert!(!dir.join("out").exists(), "outputs were started");
+}
+
+/// With a PX4 instance 0 already running (here: this process holding its lock, as a running
+/// PX4 does), `--low-level px4` refuses before anything starts instead of flying with it.
+#[test]
+fn a_running_px4_instance_is_reported_before_anything_starts() {
+    use std::os::fd::AsRawFd;
+    if !fahex_e2e::px4::Px4Sitl::available() {
+        eprintln!("skipped: no PX4 SITL build");
+        return;
+    }
+    let dir = test_dir("launcher_px4_running");
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open("/tmp/px4_lock-0")
+        .unwrap();
+    // SAFETY: lockf(3) on a descriptor this test owns; the lock ends when it is closed.
+    if unsafe { libc::lockf(lock.as_raw_fd(), libc::F_TLOCK, 0) } != 0 {
+        eprintln!("skipped: a PX4 instance 0 is running on this machine");
+        return;
+    }
+    let out = Command::new(LAUNCHER)
+        .args(["--low-level", "px4", "--no-build", "--out"])
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    drop(lock);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("already running"), "{err}");
+    assert!(!dir.join("out").exists(), "outputs were started");
+}

@@ -1,38 +1,42 @@
 //! A real PX4 as the low level: PX4 SITL (headless, lockstep) with the harness as its
 //! simulator, the firmware on PX4's onboard UDP link with the PX4 protocol, the seed
 //! experiment shortened to one y step. Skips without a PX4 SITL build (`FAHEX_PX4_SITL`, or
-//! `shared/px4-sitl/` beside the checkout) unless `FAHEX_REQUIRE_PX4_SITL` is set; PX4's ULog
-//! is then read back with pyulog.
+//! `shared/px4-sitl/` beside the checkout) unless `FAHEX_REQUIRE_PX4_SITL` is set. PX4's ULog
+//! is read back with pyulog (`tests/support/ulog_check.py`).
 
 mod common;
 
 use common::{binaries, exclusive, have_python_module, reference, short_scenario, test_dir};
-use fahex_e2e::flight::{write_scenario, Flight, FlightSpec};
+use fahex_e2e::flight::{write_scenario, Flight, FlightOutcome, FlightSpec};
 use fahex_e2e::px4::Px4Sitl;
+use fahex_sim::scenario::Scenario;
 
-/// The PX4 SITL build, or `None` (the test skips) when there is none and none is required.
-fn px4_sitl() -> Option<Px4Sitl> {
-    match Px4Sitl::locate() {
-        Ok(p) => Some(p),
+/// Flies `sc` with PX4 SITL as the low level (outputs in the test folder `name`), or returns
+/// `None` (the test skips) when there is no PX4 SITL build and none is required.
+fn fly_with_px4(name: &str, sc: &Scenario) -> Option<FlightOutcome> {
+    let px4 = match Px4Sitl::locate() {
+        Ok(p) => p,
         Err(e) => {
             assert!(
                 std::env::var_os("FAHEX_REQUIRE_PX4_SITL").is_none(),
                 "PX4 SITL is required (FAHEX_REQUIRE_PX4_SITL is set): {e}"
             );
             eprintln!("skipped: {e}");
-            None
+            return None;
         }
-    }
+    };
+    let _one = exclusive();
+    let dir = test_dir(name);
+    let scenario = write_scenario(&dir, "scenario.toml", sc).unwrap();
+    let mut spec = FlightSpec::new(dir.join("flight"));
+    spec.scenario = Some(scenario);
+    spec.plots = false;
+    spec.px4_sitl = Some(px4);
+    Some(Flight::start(&binaries(), &spec).unwrap().finish().unwrap())
 }
 
 #[test]
 fn one_y_step_with_px4_sitl_as_the_low_level() {
-    let Some(px4) = px4_sitl() else {
-        return;
-    };
-    let _one = exclusive();
-    let bins = binaries();
-    let dir = test_dir("px4_sitl");
     let target = [0.0, -1.0, 0.8];
     // Armed at 3 s: PX4 accepts arming once its estimator has aligned and fuses the mocap.
     let sc = short_scenario(
@@ -40,12 +44,9 @@ fn one_y_step_with_px4_sitl_as_the_low_level() {
         3.0,
         vec![reference(0.0, [0.0, 0.0, 0.8]), reference(7.0, target)],
     );
-    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
-    let mut spec = FlightSpec::new(dir.join("flight"));
-    spec.scenario = Some(scenario);
-    spec.plots = false;
-    spec.px4_sitl = Some(px4);
-    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let Some(o) = fly_with_px4("px4_sitl", &sc) else {
+        return;
+    };
     let report = fahex_e2e::report::render(&o);
     let s = &o.summary;
     let step = s
@@ -96,8 +97,16 @@ fn one_y_step_with_px4_sitl_as_the_low_level() {
         v["offboard_armed_s"].as_f64().unwrap() > armed_s - 1.0,
         "{v} vs armed {armed_s} s"
     );
+    // The firmware's attitude setpoints at its 20 Hz control rate.
+    assert!(v["attitude_setpoint_hz"].as_f64().unwrap() >= 15.0, "{v}");
     // The logger keeps vehicle_visual_odometry at about 30 Hz of the 50 Hz forwarded.
     assert!(v["odometry_hz"].as_f64().unwrap() >= 20.0, "{v}");
+    // Fused: EKF2's local position stays with the simulator's truth (no GPS, no magnetometer:
+    // without the vision data it would drift by metres).
+    assert!(
+        v["max_position_estimate_error_m"].as_f64().unwrap() < 0.1,
+        "{v}"
+    );
     // Hovering takes about m g / (6 f_max cos γ) of PX4's normalised collective (up = −z).
     let hover = 0.63 * 9.81 / (18.0 * 0.4234f64.cos());
     let tz = v["thrust_z"].as_f64().unwrap();
@@ -108,20 +117,11 @@ fn one_y_step_with_px4_sitl_as_the_low_level() {
 /// sends PX4's forced disarm, which PX4 carries out in the air (a plain one it refuses).
 #[test]
 fn a_disarm_in_flight_stops_px4s_motors() {
-    let Some(px4) = px4_sitl() else {
-        return;
-    };
-    let _one = exclusive();
-    let bins = binaries();
-    let dir = test_dir("px4_sitl_disarm");
     let mut sc = short_scenario(11.0, 3.0, vec![reference(0.0, [0.0, 0.0, 0.8])]);
     sc.operator.disarm_at_s = Some(8.0);
-    let scenario = write_scenario(&dir, "disarm.toml", &sc).unwrap();
-    let mut spec = FlightSpec::new(dir.join("flight"));
-    spec.scenario = Some(scenario);
-    spec.plots = false;
-    spec.px4_sitl = Some(px4);
-    let o = Flight::start(&bins, &spec).unwrap().finish().unwrap();
+    let Some(o) = fly_with_px4("px4_sitl_disarm", &sc) else {
+        return;
+    };
     let report = fahex_e2e::report::render(&o);
     let s = &o.summary;
     // Airborne at the disarm, on the floor afterwards with PX4 disarmed.
