@@ -16,15 +16,15 @@
 //! Frames as in the rest of the harness: world z-up (x north, y west), body FLU; messages in
 //! NED/FRD. No I/O here: messages in through [`Px4Sim::handle`], out into a `Vec`.
 
-use fahex_core::frames::{body_to_frd, quat_to_ned_frd, world_to_ned};
+use fahex_core::frames::{body_to_frd, world_to_ned};
 use mavlink::dialects::common::{
     HilSensorUpdatedFlags, MavModeFlag, HIL_ACTUATOR_CONTROLS_DATA, HIL_SENSOR_DATA,
     HIL_STATE_QUATERNION_DATA,
 };
-use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::mavio::Msg;
+use crate::mavio::{attitude_quaternion, Msg};
 use crate::plant::RigidState;
 use crate::rng::Rng;
 
@@ -230,9 +230,6 @@ pub fn standard_atmosphere(h: f64, gravity: f64) -> (f64, f64) {
 
 /// HIL_STATE_QUATERNION (PX4's ground truth) of `s`.
 fn ground_truth(time_usec: u64, s: &RigidState, sf: &Vector3<f64>) -> Msg {
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(s.r));
-    let q = quat_to_ned_frd([q.w, q.i, q.j, q.k]);
-    let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
     let w = body_to_frd(&s.w);
     let p = world_to_ned(&s.p);
     let v = world_to_ned(&(s.r * s.v));
@@ -243,7 +240,7 @@ fn ground_truth(time_usec: u64, s: &RigidState, sf: &Vector3<f64>) -> Msg {
     let mg = |x: f64| (x / 9.806_65 * 1000.0).round().clamp(-32_767.0, 32_767.0) as i16;
     Msg::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
         time_usec,
-        attitude_quaternion: q.map(|x| (sign * x) as f32),
+        attitude_quaternion: attitude_quaternion(&s.r),
         rollspeed: w.x as f32,
         pitchspeed: w.y as f32,
         yawspeed: w.z as f32,
@@ -325,7 +322,9 @@ mod tests {
     fn yawed_ninety_degrees_left_the_field_points_to_the_right_of_the_nose() {
         // Yaw +90° about world z-up turns the nose west; north is then to the right (FRD +y).
         let mut s = resting();
-        s.r = *Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2).matrix();
+        s.r =
+            *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2)
+                .matrix();
         let mut px = Px4Sim::new([3.0; 6], 1, 9.81, 0.0, 0.0, 1);
         let mut out = Vec::new();
         px.step(0, &s, &Vector3::new(0.0, 0.0, 9.81), &mut out);
