@@ -223,10 +223,11 @@ fn disturbed_scenario_holds_through_the_gust_and_the_weak_rotor() {
     assert!(rotor <= 0.6, "error after the rotor {rotor}");
     assert!(after <= 0.1, "{after} m off after the rotor");
     assert!(tilt <= 0.35, "peak tilt {tilt}");
-    // Measured 28 / 21 / 29 mm: the sensor noise (gyro, accelerometer, mocap attitude) keeps
-    // the vehicle wandering by a few cm (docs/offset-free.md).
+    // Measured 18.6 / 17.3 / 13.2 mm with the scenario's 40 Hz gyro low-pass (31 / 22 / 36 mm
+    // on an unfiltered gyro): the sensor noise keeps the vehicle wandering by 1-2 cm
+    // (docs/offset-free.md).
     for (i, e) in steady.iter().enumerate() {
-        assert!(*e <= 0.05, "reference {i}: {e} m off");
+        assert!(*e <= 0.02, "reference {i}: {e} m off");
     }
     let blind = fly(load(), without_estimators(), 40.0);
     let (_, gust_blind, ..) = figures("disturbed.toml, estimators off", &blind);

@@ -41,6 +41,9 @@ use crate::mavio::{attitude_quaternion, Msg};
 use crate::plant::RigidState;
 use crate::rng::Rng;
 
+mod gyro_filter;
+use gyro_filter::GyroFilter;
+
 /// The companion protocol the low level speaks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -90,6 +93,10 @@ pub struct LowLevelConfig {
     pub gyro_noise_rad_s: f64,
     /// Accelerometer noise standard deviation, m/s².
     pub accel_noise_m_s2: f64,
+    /// Cut-off of the gyro low-pass, Hz (second-order Butterworth at `control_hz`, as PX4's
+    /// `IMU_GYRO_CUTOFF`); the rate loop and the ATTITUDE_QUATERNION / HIGHRES_IMU rates see
+    /// the filtered rate. 0 (the default, an ideal gyro path) filters nothing.
+    pub gyro_cutoff_hz: f64,
     /// The companion protocol.
     pub protocol: Protocol,
     /// PX4 protocol: attitude gains per body axis (MC_ROLL_P, MC_PITCH_P, MC_YAW_P), 1/s.
@@ -112,6 +119,7 @@ impl Default for LowLevelConfig {
             max_rate_rad_s: 20.0,
             gyro_noise_rad_s: 0.0,
             accel_noise_m_s2: 0.0,
+            gyro_cutoff_hz: 0.0,
             protocol: Protocol::Fahex,
             px4_attitude_gain: [12.0, 12.0, 4.0],
         }
@@ -183,6 +191,7 @@ pub struct LowLevel {
     next_control_us: u64,
     last_control_us: Option<u64>,
     last_gyro: Option<Vector3<f64>>,
+    gyro_filter: Option<GyroFilter>,
     next_telemetry_us: u64,
     next_heartbeat_us: u64,
     output: [f64; 6],
@@ -222,6 +231,7 @@ fn status(severity: MavSeverity, text: &str) -> Msg {
 impl LowLevel {
     pub fn new(config: LowLevelConfig, airframe: Airframe, seed: u64) -> Self {
         let px4_thrust_scale_n = airframe.px4_thrust_scale_n();
+        let gyro_filter = GyroFilter::new(config.gyro_cutoff_hz, config.control_hz);
         Self {
             config,
             airframe,
@@ -235,6 +245,7 @@ impl LowLevel {
             next_control_us: 0,
             last_control_us: None,
             last_gyro: None,
+            gyro_filter,
             next_telemetry_us: 0,
             next_heartbeat_us: 0,
             output: [0.0; 6],
@@ -528,7 +539,11 @@ impl LowLevel {
             return false;
         }
         let gn = self.config.gyro_noise_rad_s;
-        let sample = true_rate + Vector3::from_fn(|_, _| gn * self.rng.normal());
+        let raw = true_rate + Vector3::from_fn(|_, _| gn * self.rng.normal());
+        let sample = match &mut self.gyro_filter {
+            Some(f) => f.apply(&raw),
+            None => raw,
+        };
         self.last_gyro = Some(sample);
         let gyro = &sample;
         let period = period_us(self.config.control_hz);

@@ -287,6 +287,15 @@ impl Scenario {
                 return bad(key.into(), "must be positive");
             }
         }
+        if !(ll.gyro_cutoff_hz.is_finite()
+            && ll.gyro_cutoff_hz >= 0.0
+            && ll.gyro_cutoff_hz < 0.5 * ll.control_hz)
+        {
+            return bad(
+                "lowlevel.gyro_cutoff_hz".into(),
+                "must be 0 (no filter) or positive and below half of lowlevel.control_hz",
+            );
+        }
         if !(ll.companion_timeout_s.is_finite() && ll.companion_timeout_s > 0.0) {
             return bad("lowlevel.companion_timeout_s".into(), "must be positive");
         }
@@ -591,6 +600,11 @@ mod tests {
             ),
             ("duration_s = -1.0\n".into(), "duration_s", "positive"),
             ("[plant]\ndt_s = 0.01\n".into(), "plant.dt_s", "(0, 0.002]"),
+            (
+                "[lowlevel]\ngyro_cutoff_hz = 250.0\n".into(),
+                "lowlevel.gyro_cutoff_hz",
+                "below half",
+            ),
             (
                 "[lowlevel]\ncompanion_timeout_s = 0.0\n".into(),
                 "lowlevel.companion_timeout_s",
