@@ -8,7 +8,7 @@ use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-use mavlink::dialects::common::MavMessage;
+use mavlink::dialects::common::{MavMessage, ATTITUDE_QUATERNION_DATA, ATT_POS_MOCAP_DATA};
 use mavlink::MavHeader;
 
 use crate::ports::free_udp_port;
@@ -75,6 +75,27 @@ impl Sender {
         self.header.sequence = self.header.sequence.wrapping_add(1);
         v
     }
+}
+
+/// A flight controller's ATTITUDE_QUATERNION of a level vehicle at rest, at `t_s` after boot.
+pub fn level_attitude(t_s: f64) -> MavMessage {
+    MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+        time_boot_ms: (t_s * 1e3) as u32,
+        q1: 1.0,
+        ..ATTITUDE_QUATERNION_DATA::default()
+    })
+}
+
+/// A motion-capture sample of a level vehicle at `ned_m` (NED, m), captured at `t_s`.
+pub fn level_mocap(t_s: f64, ned_m: [f32; 3]) -> MavMessage {
+    MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
+        time_usec: (t_s * 1e6) as u64,
+        q: [1.0, 0.0, 0.0, 0.0],
+        x: ned_m[0],
+        y: ned_m[1],
+        z: ned_m[2],
+        ..ATT_POS_MOCAP_DATA::default()
+    })
 }
 
 /// The firmware binary started on a serial bench.

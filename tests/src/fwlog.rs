@@ -3,15 +3,13 @@
 
 use std::path::Path;
 
-use fahex_firmware::flightlog::{
-    CauseCode, CountersRecord, EventKind, LogError, LogReader, ModeCode, Record,
-};
+use fahex_firmware::flightlog::{CountersRecord, EventKind, LogError, LogReader, ModeCode, Record};
 use serde::Serialize;
 
 /// Order statistics of the solve times and iterations: the log reader's own.
 pub use fahex_firmware::flightlog::Stats;
 
-/// A logged event in words, at firmware time `t_s`.
+/// A logged event in the words of `ground log`, at firmware time `t_s`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LoggedEvent {
     pub t_s: f64,
@@ -38,77 +36,6 @@ pub struct FirmwareLog {
     pub counters: Option<CountersRecord>,
     /// Frames of the log that did not decode, or a final frame cut off mid-write.
     pub corrupt_frames: u64,
-}
-
-fn mode_text(m: &ModeCode) -> String {
-    match m {
-        ModeCode::Disarmed => "disarmed".into(),
-        ModeCode::Nominal => "NMPC".into(),
-        ModeCode::Fallback(c) => format!("fallback ({})", cause_text(c)),
-    }
-}
-
-fn cause_text(c: &CauseCode) -> &'static str {
-    match c {
-        CauseCode::MocapLost => "mocap lost",
-        CauseCode::InvalidInput => "invalid input",
-        CauseCode::SolverFailure => "solver failure",
-        CauseCode::LowLevelLost => "low-level lost",
-        CauseCode::FallbackExpired => "fallback expired",
-        CauseCode::Commanded => "commanded",
-        CauseCode::Flip => "tilt beyond limit",
-        CauseCode::DisturbanceLimit => "force beyond limits",
-    }
-}
-
-/// A one-line description of a logged event.
-pub fn event_text(k: &EventKind) -> String {
-    match k {
-        EventKind::ModeChange { from, to, cause } => {
-            let c = cause.as_ref().map(|c| format!(": {}", cause_text(c)));
-            format!(
-                "{} → {}{}",
-                mode_text(from),
-                mode_text(to),
-                c.unwrap_or_default()
-            )
-        }
-        EventKind::ArmRefused { cause } => match cause {
-            Some(c) => format!("arm refused: {}", cause_text(c)),
-            None => "arm refused".into(),
-        },
-        EventKind::ReferenceSet { position_m: p } => {
-            format!("reference ({:.2}, {:.2}, {:.2}) m", p[0], p[1], p[2])
-        }
-        EventKind::ReferenceRejected => "reference rejected".into(),
-        EventKind::LowLevelNotArmed => "low-level did not confirm arming".into(),
-        EventKind::LowLevelDisarmed => "low-level disarmed".into(),
-        EventKind::FallbackUnavailable => "fallback unavailable".into(),
-        EventKind::Px4Offboard => "PX4 armed in OFFBOARD".into(),
-        EventKind::Px4LeftOffboard { main_mode } => {
-            format!("PX4 left OFFBOARD for main mode {main_mode}")
-        }
-        EventKind::Px4Refused { arm, result } => format!(
-            "PX4 refused {} (MAV_RESULT {result})",
-            if *arm { "to arm" } else { "OFFBOARD" }
-        ),
-        EventKind::SecurityRejects { total } => format!("{total} frames rejected (security)"),
-        EventKind::ObserverFault { .. } => "force estimate beyond limit".to_string(),
-        EventKind::RotorFault { rotor, failed, .. } => {
-            format!(
-                "rotor {rotor} {}",
-                if *failed { "failed" } else { "degraded" }
-            )
-        }
-        EventKind::TrajectoryStarted { waypoints, .. } => {
-            format!("trajectory started ({waypoints} waypoints)")
-        }
-        EventKind::TrajectoryDone => "trajectory done".into(),
-        EventKind::TrajectoryStopped { reason } => {
-            format!("trajectory stopped by {}", reason.text())
-        }
-        EventKind::ReferenceStreamStopped => "reference stream stopped".into(),
-    }
 }
 
 /// A logged period and event stream, for tests that look at the timeline.
@@ -178,7 +105,7 @@ impl Timeline {
             }
             out.events.push(LoggedEvent {
                 t_s: e.t_s,
-                text: event_text(&e.kind),
+                text: fahex_ground::log::event_text(&e.kind),
             });
         }
         out.counters = self

@@ -12,13 +12,12 @@ use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
 use common::{binaries, exclusive, test_dir};
-use fahex_e2e::bench::{open_pty, start_firmware, Sender};
+use fahex_e2e::bench::{level_attitude, level_mocap, open_pty, start_firmware, Sender};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_sim::mavio::Decoder;
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState,
-    MavType, ATTITUDE_QUATERNION_DATA, ATT_POS_MOCAP_DATA, COMMAND_ACK_DATA, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA,
+    MavType, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
 };
 use mavlink::MavHeader;
 
@@ -136,24 +135,12 @@ fn the_firmware_on_a_serial_bench_keeps_its_rates_crcs_and_sequence_numbers() {
         }
         if t >= next_att {
             next_att += 0.008;
-            let att = MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: (t * 1e3) as u32,
-                q1: 1.0,
-                ..ATTITUDE_QUATERNION_DATA::default()
-            });
-            write(&mut master, &pixhawk.frame(&att));
+            write(&mut master, &pixhawk.frame(&level_attitude(t)));
         }
         // Motion capture at 100 Hz: hovering at the firmware's reference, 0.8 m up (NED z).
         if t >= next_mocap {
             next_mocap += 0.01;
-            let m = MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
-                time_usec: (t * 1e6) as u64,
-                q: [1.0, 0.0, 0.0, 0.0],
-                x: 0.0,
-                y: 0.0,
-                z: -0.8,
-                ..ATT_POS_MOCAP_DATA::default()
-            });
+            let m = level_mocap(t, [0.0, 0.0, -0.8]);
             let _ = mocap.send_to(&mocap_tx.frame(&m), ("127.0.0.1", mocap_port));
         }
         // The operator arms the vehicle (the firmware answers the ground station it heard).

@@ -15,13 +15,13 @@ use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
 use common::{binaries, exclusive, test_dir};
-use fahex_e2e::bench::{open_pty, start_firmware, Sender};
+use fahex_e2e::bench::{level_attitude, level_mocap, open_pty, start_firmware, Sender};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_sim::mavio::Decoder;
 use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult,
-    MavState, MavType, ATTITUDE_QUATERNION_DATA, ATT_POS_MOCAP_DATA, COMMAND_ACK_DATA,
-    COMMAND_LONG_DATA, HEARTBEAT_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
+    MavState, MavType, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, ODOMETRY_DATA,
+    SET_ATTITUDE_TARGET_DATA,
 };
 
 /// PX4's custom main modes (`px4_custom_mode.h`).
@@ -252,25 +252,13 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         }
         if t >= next_att {
             next_att += 0.02;
-            let att = MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: (t * 1e3) as u32,
-                q1: 1.0,
-                ..ATTITUDE_QUATERNION_DATA::default()
-            });
-            write(&mut master, &px4_tx.frame(&att));
+            write(&mut master, &px4_tx.frame(&level_attitude(t)));
         }
         // Motion capture at 100 Hz: the vehicle on its feet at (0.25, 0.5, 0.05) m (world,
         // z up), i.e. NED (0.25, −0.5, −0.05).
         if t >= next_mocap {
             next_mocap += 0.01;
-            let m = MavMessage::ATT_POS_MOCAP(ATT_POS_MOCAP_DATA {
-                time_usec: (t * 1e6) as u64,
-                q: [1.0, 0.0, 0.0, 0.0],
-                x: 0.25,
-                y: -0.5,
-                z: -0.05,
-                ..ATT_POS_MOCAP_DATA::default()
-            });
+            let m = level_mocap(t, [0.25, -0.5, -0.05]);
             let _ = mocap.send_to(&mocap_tx.frame(&m), ("127.0.0.1", mocap_port));
         }
         if t >= ARM_S && !armed_sent {
