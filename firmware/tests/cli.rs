@@ -30,6 +30,26 @@ fn bin() -> Command {
     }
 }
 
+/// `fahex-firmware --config PATH [EXTRA...] --check-config`.
+fn check_config(path: impl AsRef<std::ffi::OsStr>, extra: &[&str]) -> std::process::Output {
+    bin()
+        .arg("--config")
+        .arg(path)
+        .args(extra)
+        .arg("--check-config")
+        .output()
+        .unwrap()
+}
+
+/// Asserts a successful run, showing its stderr otherwise.
+fn assert_success(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn temp(name: &str, text: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("fahex-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -53,12 +73,7 @@ fn config_errors_name_the_field_and_exit_2() {
         ),
     ] {
         let p = temp("bad.toml", text);
-        let out = bin()
-            .arg("--config")
-            .arg(&p)
-            .arg("--check-config")
-            .output()
-            .unwrap();
+        let out = check_config(&p, &[]);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{text}: {err}");
         assert!(
@@ -79,25 +94,11 @@ fn default_config_prints_and_checks() {
     let out = bin().arg("--print-default-config").output().unwrap();
     assert!(out.status.success());
     let p = temp("default.toml", &String::from_utf8(out.stdout).unwrap());
-    let out = bin()
-        .arg("--config")
-        .arg(&p)
-        .arg("--check-config")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = check_config(&p, &[]);
+    assert_success(&out);
     // With PX4's protocol it states the thrust scale it sends (the default structure's, per
     // axis; on z 6 f_max cos γ = 18 cos 0.4234 = 16.411 N).
-    let out = bin()
-        .arg("--config")
-        .arg(&p)
-        .args(["--low-level-protocol", "px4", "--check-config"])
-        .output()
-        .unwrap();
+    let out = check_config(&p, &["--low-level-protocol", "px4"]);
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(
         said.contains("PX4 protocol: thrust_body 1 = 4.270 / 5.547 / 16.411 N on body x / y / z"),
@@ -109,17 +110,8 @@ fn default_config_prints_and_checks() {
         .replace("/etc/fahex/gcs.key", "gcs.key");
     let p = temp("vehicle.toml", &text);
     std::fs::write(p.with_file_name("gcs.key"), [7u8; 32]).unwrap();
-    let out = bin()
-        .arg("--config")
-        .arg(&p)
-        .arg("--check-config")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = check_config(&p, &[]);
+    assert_success(&out);
 }
 
 #[test]
@@ -229,11 +221,7 @@ fn param_exchange(extra: &[&str], name: &str, set: Option<f32>) -> (Option<f32>,
         }
     }
     let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     (value, String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
@@ -292,12 +280,7 @@ fn a_trajectory_beyond_the_limits_is_refused_or_time_scaled() {
     let base = "[[reference.trajectory]]\nt_s = 1.0\nposition_m = [0, 0, 1]\n\
                 [[reference.trajectory]]\nt_s = 2.2\nposition_m = [1, 0, 1]\n";
     let p = temp("fast.toml", base);
-    let out = bin()
-        .arg("--config")
-        .arg(&p)
-        .arg("--check-config")
-        .output()
-        .unwrap();
+    let out = check_config(&p, &[]);
     assert_eq!(out.status.code(), Some(2), "{out:?}");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -311,12 +294,7 @@ fn a_trajectory_beyond_the_limits_is_refused_or_time_scaled() {
         "scaled.toml",
         &format!("[reference]\ntrajectory_time_scaling = true\n{base}"),
     );
-    let out = bin()
-        .arg("--config")
-        .arg(&p)
-        .arg("--check-config")
-        .output()
-        .unwrap();
+    let out = check_config(&p, &[]);
     assert!(out.status.success(), "{out:?}");
     let text = String::from_utf8_lossy(&out.stdout);
     let peak = 10.0 / 3f64.sqrt() / (1.2 * 1.2);
@@ -331,12 +309,7 @@ fn a_trajectory_beyond_the_limits_is_refused_or_time_scaled() {
 #[test]
 fn the_shipped_figure_8_configuration_checks() {
     let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/figure8.toml");
-    let out = bin()
-        .arg("--config")
-        .arg(shipped)
-        .arg("--check-config")
-        .output()
-        .unwrap();
+    let out = check_config(shipped, &[]);
     assert!(out.status.success(), "{out:?}");
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
