@@ -103,3 +103,58 @@ fn a_weak_rotor_is_named_and_the_hover_goes_on() {
     );
     assert!(end <= 0.02, "{end} m off at the end\n{report}");
 }
+
+/// `sim-harness/scenarios/mismatched.toml` as shipped: the seed experiment flown by a vehicle
+/// 10 % heavier than the firmware's model, with ±5 % thrust coefficients, its centre of mass
+/// 1 cm off and a 0.3 N wind. Without the offset-free estimators this vehicle never leaves the
+/// floor (firmware/tests/offset_free.rs). The bounds are those of real-time flights with
+/// margin (three release-build runs: steady-state errors 5-14 mm, peak tilt 0.20-0.33 rad,
+/// take-off settled 5.9-6.3 s after arming at 2 s); the tighter acceptance figures of offset-free
+/// flight are met in process, not yet here (docs/offset-free.md, open points).
+#[test]
+fn the_mismatched_vehicle_flies_the_seed_experiment() {
+    let _one = exclusive();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../sim-harness/scenarios/mismatched.toml");
+    let mut sc = Scenario::load(&path).unwrap();
+    assert!((sc.vehicle.mass_kg / 0.63 - 1.1).abs() < 1e-9);
+    assert_eq!(sc.plant.com_offset_m, [0.01, 0.0, 0.0]);
+    sc.duration_s = 35.0;
+    let (o, _) = fly("mismatched", &sc);
+    let report = fahex_e2e::report::render(&o);
+    let s = &o.summary;
+    assert_eq!(s.failsafe_events, 0, "{report}");
+    assert!(s.armed_at_end, "{report}");
+    let fw = o.firmware.as_ref().expect("firmware log");
+    assert_eq!(fw.fallback_periods, 0, "{report}");
+    let m = &s.metrics;
+    assert_eq!(m.steps.len(), 3, "{report}");
+    for st in &m.steps {
+        assert!(
+            st.settling_time_s.is_some(),
+            "step {} never settles\n{report}",
+            st.index
+        );
+        assert!(
+            st.steady_state_error_m <= 0.025,
+            "step {}: {} m off\n{report}",
+            st.index,
+            st.steady_state_error_m
+        );
+    }
+    // The take-off reference holds from 0 s, arming at 2 s: measured 7.9-8.3 s from 0 s.
+    let takeoff = m.steps[0].settling_time_s.unwrap();
+    eprintln!(
+        "mismatched vehicle (real binaries): settles in {:.2} / {:.2} / {:.2} s, steady-state \
+         error {:.1} / {:.1} / {:.1} mm, peak tilt {:.3} rad",
+        takeoff,
+        m.steps[1].settling_time_s.unwrap(),
+        m.steps[2].settling_time_s.unwrap(),
+        m.steps[0].steady_state_error_m * 1e3,
+        m.steps[1].steady_state_error_m * 1e3,
+        m.steps[2].steady_state_error_m * 1e3,
+        m.peak_tilt_rad
+    );
+    assert!(takeoff <= 10.0, "take-off settles in {takeoff} s\n{report}");
+    assert!(m.peak_tilt_rad <= 0.45, "{report}");
+}
