@@ -3,16 +3,15 @@
 
 use fahex_core::failsafe::Mode;
 use fahex_core::frames::{
-    body_to_frd, frd_to_body, ned_to_world, quat_from_ned_frd, quat_to_ned_frd, world_to_ned,
+    body_to_frd, frd_to_body, ned_to_world, quat_from_ned_frd, quat_to_ned_frd,
 };
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavEstimatorType,
-    MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, HighresImuUpdatedFlags, MavAutopilot, MavCmd, MavMessage, MavModeFlag,
+    MavResult, MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_ATTITUDE_TARGET_DATA,
 };
 use nalgebra::Vector3;
 
-use super::{f64x4, ms, v3, wire_f32, Codec, Decoded};
+use super::{f64x4, ms, odometry_message, wire_f32, Codec, Decoded, OdometryQuality};
 use crate::flight::{offboard::PX4_MAIN_MODE_OFFBOARD, Input, LowLevelCommand, LowLevelMsg};
 
 /// A message on the motion-capture link.
@@ -198,9 +197,6 @@ impl Codec {
         v_body: [f64; 3],
         omega: [f64; 3],
     ) -> MavMessage {
-        let p = world_to_ned(&v3(p));
-        let v = body_to_frd(&v3(v_body));
-        let w = body_to_frd(&v3(omega));
         // Upper-right triangles of 6×6 matrices, row-major: the diagonal is at 0, 6, 11, 15,
         // 18, 20.
         const DIAGONAL: [usize; 6] = [0, 6, 11, 15, 18, 20];
@@ -214,33 +210,11 @@ impl Codec {
             // marks it as weak (PX4 fuses it only with EKF2_EV_CTRL bit 2 set).
             velocity_covariance[i] = 1.0;
         }
-        MavMessage::ODOMETRY(ODOMETRY_DATA {
-            time_usec: us(t_s),
-            x: wire_f32(p.x),
-            y: wire_f32(p.y),
-            z: wire_f32(p.z),
-            q: quat_to_ned_frd(q).map(wire_f32),
-            vx: wire_f32(v.x),
-            vy: wire_f32(v.y),
-            vz: wire_f32(v.z),
-            rollspeed: wire_f32(w.x),
-            pitchspeed: wire_f32(w.y),
-            yawspeed: wire_f32(w.z),
+        let quality = OdometryQuality {
             pose_covariance,
             velocity_covariance,
-            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-            reset_counter: 0,
-            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
             quality: 100,
-        })
-    }
-}
-
-fn us(t_s: f64) -> u64 {
-    if t_s.is_finite() && t_s > 0.0 {
-        (t_s * 1e6) as u64
-    } else {
-        0
+        };
+        odometry_message(t_s, p, q, v_body, omega, quality)
     }
 }

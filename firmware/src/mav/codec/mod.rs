@@ -125,6 +125,56 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
 }
 
+/// The covariances and quality of an ODOMETRY message (upper-right triangles of 6×6 matrices,
+/// row-major, as MAVLink defines them).
+struct OdometryQuality {
+    pose_covariance: [f32; 21],
+    velocity_covariance: [f32; 21],
+    quality: i8,
+}
+
+/// An ODOMETRY message of the vehicle at `t_s`: the world pose (`p`, m; `q` body → world,
+/// `[w, x, y, z]`) in the lab's NED frame (lab x taken as north), the body velocity and rates
+/// in FRD, from a vision estimator.
+fn odometry_message(
+    t_s: f64,
+    p: [f64; 3],
+    q: [f64; 4],
+    v_body: [f64; 3],
+    omega: [f64; 3],
+    quality: OdometryQuality,
+) -> MavMessage {
+    use fahex_core::frames::{body_to_frd, quat_to_ned_frd, world_to_ned};
+    use mavlink::dialects::common::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
+    let pn = world_to_ned(&v3(p));
+    let v = body_to_frd(&v3(v_body));
+    let w = body_to_frd(&v3(omega));
+    MavMessage::ODOMETRY(ODOMETRY_DATA {
+        time_usec: if t_s.is_finite() && t_s > 0.0 {
+            (t_s * 1e6) as u64
+        } else {
+            0
+        },
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        x: wire_f32(pn.x),
+        y: wire_f32(pn.y),
+        z: wire_f32(pn.z),
+        q: quat_to_ned_frd(q).map(wire_f32),
+        vx: wire_f32(v.x),
+        vy: wire_f32(v.y),
+        vz: wire_f32(v.z),
+        rollspeed: wire_f32(w.x),
+        pitchspeed: wire_f32(w.y),
+        yawspeed: wire_f32(w.z),
+        pose_covariance: quality.pose_covariance,
+        velocity_covariance: quality.velocity_covariance,
+        reset_counter: 0,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
+        quality: quality.quality,
+    })
+}
+
 fn f64x4(q: [f32; 4]) -> [f64; 4] {
     [q[0].into(), q[1].into(), q[2].into(), q[3].into()]
 }

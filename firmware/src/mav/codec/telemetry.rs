@@ -3,17 +3,16 @@
 use fahex_core::failsafe::Mode;
 use fahex_core::frames::{body_to_frd, quat_to_ned_frd, world_to_ned};
 use mavlink::dialects::common::{
-    MavAutopilot, MavCmd, MavEstimatorType, MavFrame, MavLandedState, MavMessage, MavModeFlag,
-    MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType,
-    MavVtolState, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA,
-    COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA, GPS_GLOBAL_ORIGIN_DATA,
-    HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, NAMED_VALUE_FLOAT_DATA,
-    ODOMETRY_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    MavAutopilot, MavCmd, MavLandedState, MavMessage, MavModeFlag, MavProtocolCapability,
+    MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType, MavVtolState, ATTITUDE_DATA,
+    ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA,
+    GLOBAL_POSITION_INT_DATA, GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, HOME_POSITION_DATA,
+    LOCAL_POSITION_NED_DATA, NAMED_VALUE_FLOAT_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use nalgebra::{Quaternion, UnitQuaternion};
 use num_traits::FromPrimitive;
 
-use super::{ms, v3, wire_f32, Codec};
+use super::{ms, odometry_message, v3, wire_f32, Codec, OdometryQuality};
 use crate::flight::{AckResult, CustomMode, GcsMsg, Landed, Severity};
 
 /// The firmware version as AUTOPILOT_VERSION's `flight_sw_version`: major, minor, patch bytes
@@ -116,38 +115,15 @@ impl Codec {
                 v_body,
                 omega,
             } => {
-                let pn = world_to_ned(&v3(*p));
-                let q = quat_to_ned_frd(*q);
-                let v = body_to_frd(&v3(*v_body));
-                let w = body_to_frd(&v3(*omega));
                 // Covariances unknown: MAVLink's marker is NaN in the first element.
                 let mut unknown = [0.0f32; 21];
                 unknown[0] = f32::NAN;
-                MavMessage::ODOMETRY(ODOMETRY_DATA {
-                    time_usec: (t_s.max(0.0) * 1e6) as u64,
-                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                    x: wire_f32(pn.x),
-                    y: wire_f32(pn.y),
-                    z: wire_f32(pn.z),
-                    q: [
-                        wire_f32(q[0]),
-                        wire_f32(q[1]),
-                        wire_f32(q[2]),
-                        wire_f32(q[3]),
-                    ],
-                    vx: wire_f32(v.x),
-                    vy: wire_f32(v.y),
-                    vz: wire_f32(v.z),
-                    rollspeed: wire_f32(w.x),
-                    pitchspeed: wire_f32(w.y),
-                    yawspeed: wire_f32(w.z),
+                let quality = OdometryQuality {
                     pose_covariance: unknown,
                     velocity_covariance: unknown,
-                    reset_counter: 0,
-                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
                     quality: 0,
-                })
+                };
+                odometry_message(*t_s, *p, *q, *v_body, *omega, quality)
             }
             GcsMsg::SysStatus { sensors, errors } => {
                 let bits = MavSysStatusSensor::from_bits_truncate;
