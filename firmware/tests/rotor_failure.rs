@@ -1,5 +1,6 @@
 //! Rotor failures in flight, in-process SIL with the seed's 0.15 s mocap latency and mocap
-//! noise: the rotor monitor names the rotor from the dynamics alone (no ESC telemetry), says so
+//! noise: the rotor monitor names the rotor from the dynamics alone (no ESC telemetry), or from
+//! its ESC's speed where the low level sends ESC telemetry, says so
 //! to the ground station and in the flight log, and stays silent when nothing failed (the seed
 //! flight; `disturbed.toml`'s wind, gust, turbulence, thrust-coefficient errors and battery
 //! sag). The numbers are printed (`cargo test -p fahex-firmware --test rotor_failure --
@@ -228,4 +229,61 @@ fn an_intermittent_rotor_is_named_and_no_other() {
     assert!(events.iter().all(|e| e.1 == 2 && !e.3), "{events:?}");
     assert!(events[0].0 - FAIL_AT_S < 0.5, "{events:?}");
     assert!(sil.samples.last().unwrap().armed);
+}
+
+/// With ESC telemetry (ESC_STATUS at 50 Hz, ESC_INFO once a second), each dead rotor is named
+/// failed from its ESC's speed within 0.1 s, before the dynamics would (0.17 s above), once:
+/// the dynamics' monitor then leaves that rotor alone.
+#[test]
+fn with_esc_telemetry_a_dead_rotor_is_named_from_its_speed() {
+    for rotor in 1..=6 {
+        let mut sc = hover_scenario(Some(RotorFailure {
+            rotor,
+            at_s: FAIL_AT_S,
+            efficiency: 0.0,
+            stuck_full: false,
+            period_s: 0.0,
+            off_s: 0.0,
+        }));
+        sc.lowlevel.esc_telemetry_hz = 50.0;
+        let sil = fly(sc, FAIL_AT_S + 1.0);
+        let events = rotor_events(&sil);
+        eprintln!("rotor {rotor} dead at {FAIL_AT_S} s, ESC telemetry: events {events:.3?}");
+        assert_eq!(events.len(), 1, "rotor {rotor}: {events:?}");
+        let (t, named, eta, failed) = events[0];
+        assert_eq!(named as usize, rotor);
+        assert!(failed && eta < 0.1, "{eta}");
+        assert!(
+            t > FAIL_AT_S && t - FAIL_AT_S <= 0.1,
+            "rotor {rotor}: {} s",
+            t - FAIL_AT_S
+        );
+        let prefix = format!("rotor {rotor} failed: ESC reports ");
+        assert!(
+            sil.texts.iter().any(|(_, s)| s.starts_with(&prefix)),
+            "{prefix}: {:?}",
+            sil.texts
+        );
+        assert!(matches!(
+            sil.fl.rotor_health()[rotor - 1],
+            RotorHealth::Failed { .. }
+        ));
+    }
+}
+
+/// ESC telemetry adds no false alarm: the seed flight and the mismatched vehicle, whose
+/// rotors' loads differ and whose thrust coefficients are ±5 % off (the ESCs see the speeds,
+/// which those errors do not change).
+#[test]
+fn esc_telemetry_adds_no_false_alarm() {
+    for (name, mut sc) in [
+        ("seed", seed_scenario()),
+        ("mismatched vehicle", mismatched()),
+    ] {
+        sc.lowlevel.esc_telemetry_hz = 50.0;
+        let sil = fly(sc, 40.0);
+        let events = rotor_events(&sil);
+        assert!(events.is_empty(), "{name}: {events:?}");
+        assert_eq!(sil.fl.rotor_health(), [RotorHealth::Healthy; 6], "{name}");
+    }
 }

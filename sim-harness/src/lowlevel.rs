@@ -41,7 +41,10 @@ use crate::mavio::{attitude_quaternion, Msg};
 use crate::plant::RigidState;
 use crate::rng::Rng;
 
+mod esc;
 mod gyro_filter;
+use esc::EscTelemetry;
+pub use esc::RPM_AT_F_MAX as ESC_RPM_AT_F_MAX;
 use gyro_filter::GyroFilter;
 
 /// The companion protocol the low level speaks.
@@ -97,6 +100,8 @@ pub struct LowLevelConfig {
     /// `IMU_GYRO_CUTOFF`); the rate loop and the ATTITUDE_QUATERNION / HIGHRES_IMU rates see
     /// the filtered rate. 0 (the default, an ideal gyro path) filters nothing.
     pub gyro_cutoff_hz: f64,
+    /// ESC_STATUS rate, Hz (ESC_INFO once a second with it); 0, the default, sends none.
+    pub esc_telemetry_hz: f64,
     /// The companion protocol.
     pub protocol: Protocol,
     /// PX4 protocol: attitude gains per body axis (MC_ROLL_P, MC_PITCH_P, MC_YAW_P), 1/s.
@@ -120,6 +125,7 @@ impl Default for LowLevelConfig {
             gyro_noise_rad_s: 0.0,
             accel_noise_m_s2: 0.0,
             gyro_cutoff_hz: 0.0,
+            esc_telemetry_hz: 0.0,
             protocol: Protocol::Fahex,
             px4_attitude_gain: [12.0, 12.0, 4.0],
         }
@@ -192,6 +198,7 @@ pub struct LowLevel {
     last_control_us: Option<u64>,
     last_gyro: Option<Vector3<f64>>,
     gyro_filter: Option<GyroFilter>,
+    esc: EscTelemetry,
     next_telemetry_us: u64,
     next_heartbeat_us: u64,
     output: [f64; 6],
@@ -232,6 +239,7 @@ impl LowLevel {
     pub fn new(config: LowLevelConfig, airframe: Airframe, seed: u64) -> Self {
         let px4_thrust_scale_n = airframe.px4_thrust_scale_n();
         let gyro_filter = GyroFilter::new(config.gyro_cutoff_hz, config.control_hz);
+        let esc = EscTelemetry::new(config.esc_telemetry_hz, airframe.structure.f_max);
         Self {
             config,
             airframe,
@@ -246,6 +254,7 @@ impl LowLevel {
             last_control_us: None,
             last_gyro: None,
             gyro_filter,
+            esc,
             next_telemetry_us: 0,
             next_heartbeat_us: 0,
             output: [0.0; 6],
@@ -593,6 +602,11 @@ impl LowLevel {
         true
     }
 
+    /// The thrust each rotor produces now, N (for the ESC telemetry's motor speeds).
+    pub fn observe_rotors(&mut self, thrusts: [f64; 6]) {
+        self.esc.observe(thrusts);
+    }
+
     /// Appends the telemetry that is due at `now_us` for the true `state` and accelerometer
     /// `specific_force` (body frame, m/s²).
     pub fn telemetry(
@@ -630,6 +644,7 @@ impl LowLevel {
                 mavlink_version: 3,
             }));
         }
+        self.esc.emit(now_us, out);
         if now_us >= self.next_telemetry_us {
             let p = period_us(self.config.telemetry_hz);
             self.next_telemetry_us = (now_us / p + 1) * p;

@@ -296,6 +296,12 @@ impl Scenario {
                 "must be 0 (no filter) or positive and below half of lowlevel.control_hz",
             );
         }
+        if !(ll.esc_telemetry_hz.is_finite() && ll.esc_telemetry_hz >= 0.0) {
+            return bad(
+                "lowlevel.esc_telemetry_hz".into(),
+                "must be 0 (none) or positive",
+            );
+        }
         if !(ll.companion_timeout_s.is_finite() && ll.companion_timeout_s > 0.0) {
             return bad("lowlevel.companion_timeout_s".into(), "must be positive");
         }

@@ -329,6 +329,7 @@ impl Sim {
         let sf = self.plant.specific_force();
         let mut msgs = Vec::new();
         if self.px4.is_none() {
+            self.lowlevel.observe_rotors(self.plant.thrusts());
             self.lowlevel.telemetry(self.now_us, &state, &sf, &mut msgs);
             self.outbox.autopilot.append(&mut msgs);
         }

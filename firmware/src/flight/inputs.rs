@@ -62,6 +62,29 @@ impl<C: Controller> FlightLoop<C> {
                 }
                 bad(self.estimator.on_rates(t_s, omega))
             }
+            Input::LowLevelEscStatus { t_s, first, rpm } => {
+                self.ll_seen(t_s);
+                if let Some(f) = self.esc_monitor.status(t_s, first, rpm) {
+                    self.report_esc_failure(now_s, f, out);
+                }
+                false
+            }
+            Input::LowLevelEscInfo {
+                t_s,
+                first,
+                count,
+                online,
+                failure_flags,
+            } => {
+                self.ll_seen(t_s);
+                // Judged only while armed: ESCs are often offline with the motors stopped.
+                if self.failsafe.mode() != Mode::Disarmed {
+                    if let Some(f) = self.esc_monitor.info(first, count, online, failure_flags) {
+                        self.report_esc_failure(now_s, f, out);
+                    }
+                }
+                false
+            }
             Input::LowLevelImu {
                 t_s,
                 specific_force,

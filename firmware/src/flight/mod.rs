@@ -15,7 +15,7 @@
 
 use fahex_core::estimator::{Estimate, Estimator};
 use fahex_core::failsafe::{Failsafe, Health, Mode, Request};
-use fahex_core::failure::{MonitorConfig, RotorMonitor};
+use fahex_core::failure::{EscConfig, EscMonitor, MonitorConfig, RotorMonitor};
 use fahex_core::lie::Se3;
 use fahex_core::observer::{ForceObserver, ImuForce, RateObserver, RotorEfficiency};
 use nalgebra::{UnitQuaternion, Vector3, Vector6};
@@ -120,6 +120,8 @@ pub struct FlightLoop<C: Controller> {
     rotor_eff: RotorEfficiency,
     /// Names a rotor that lost thrust (from the same residual as `rotor_eff`).
     rotor_monitor: RotorMonitor,
+    /// Stopped rotors from the ESCs' telemetry, where the low level forwards it.
+    esc_monitor: EscMonitor,
     use_imu: bool,
     failsafe: Failsafe,
     controller: C,
@@ -221,6 +223,13 @@ impl<C: Controller> FlightLoop<C> {
                 MonitorConfig {
                     min_thrust_n: 0.05 * cfg.vehicle.f_max_n,
                     ..MonitorConfig::default()
+                },
+            ),
+            esc_monitor: EscMonitor::new(
+                &alloc,
+                EscConfig {
+                    min_thrust_n: 0.05 * cfg.vehicle.f_max_n,
+                    ..EscConfig::default()
                 },
             ),
             use_imu: cfg.observer.imu_enabled && cfg.observer.enabled,

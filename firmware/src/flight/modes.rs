@@ -44,6 +44,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.observer.set_imu_mode(false);
                 self.rotor_eff.reset();
                 self.rotor_monitor.reset();
+                self.esc_monitor.reset();
                 self.rate_cmd = None;
                 self.observer_last_tc = None;
                 self.observer_fault_reported = false;

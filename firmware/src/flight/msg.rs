@@ -56,6 +56,18 @@ pub enum Input {
         /// The MAV_RESULT value.
         result: u8,
     },
+    /// The low level's ESC_STATUS: the motor speeds (rpm) of ESCs `first..first + 4` (ESC `i`
+    /// drives rotor `i + 1`).
+    LowLevelEscStatus { t_s: f64, first: u8, rpm: [i32; 4] },
+    /// The low level's ESC_INFO: the online bits (`online`, bit `j` for ESC `first + j`) and
+    /// failure flags (MAVLink ESC_FAILURE_FLAGS) of ESCs `first..first + 4`, of `count`.
+    LowLevelEscInfo {
+        t_s: f64,
+        first: u8,
+        count: u8,
+        online: u8,
+        failure_flags: [u16; 4],
+    },
     /// Any other valid frame from the low-level controller (proves the link).
     LowLevelAlive { t_s: f64 },
     /// A ground station's reference.

@@ -5,6 +5,7 @@
 
 use fahex_core::estimator::Estimate;
 use fahex_core::failsafe::Mode;
+use fahex_core::failure::{EscFailure, EscFault};
 use fahex_core::observer::{ForceObserver, ObserverStatus, RateObserver};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
@@ -34,6 +35,7 @@ impl<C: Controller> FlightLoop<C> {
     pub(super) fn estimate_rotor_efficiency(&mut self, now_s: f64, out: &mut Outputs) {
         if self.observer.status() != ObserverStatus::Tracking {
             self.rotor_monitor.pause();
+            self.esc_monitor.pause();
             return;
         }
         let (Some(sp_rate), Some(force), Some((t_w, w)), Some(r)) = (
@@ -55,6 +57,7 @@ impl<C: Controller> FlightLoop<C> {
         let m = self.p.shape.mass;
         let fc = force * m;
         let commanded = Vector6::new(fc.x, fc.y, fc.z, tau.x, tau.y, tau.z);
+        self.esc_monitor.command(now_s, &commanded);
         let df = r.transpose() * self.disturbance() * m;
         let dt = j * self.rate_observer.accel();
         let residual = Vector6::new(df.x, df.y, df.z, dt.x, dt.y, dt.z);
@@ -82,6 +85,40 @@ impl<C: Controller> FlightLoop<C> {
                 },
             }));
         }
+    }
+
+    /// The ESC telemetry's verdict on a rotor ([`EscMonitor`]): reported to the ground
+    /// stations and the flight log like a fault found from the dynamics, and given to the
+    /// rotor monitor, which then does not report that rotor again.
+    pub(super) fn report_esc_failure(&mut self, now_s: f64, f: EscFailure, out: &mut Outputs) {
+        let efficiency = match f.fault {
+            EscFault::Stopped { percent_speed } => (f64::from(percent_speed) / 100.0).powi(2),
+            EscFault::Offline | EscFault::Flags(_) => 0.0,
+        };
+        let rotor = f.rotor;
+        match f.fault {
+            EscFault::Stopped { percent_speed } => out.status_fmt(
+                Severity::Critical,
+                format_args!("rotor {rotor} failed: ESC reports {percent_speed} % of its speed"),
+            ),
+            EscFault::Offline => out.status_fmt(
+                Severity::Critical,
+                format_args!("rotor {rotor} failed: its ESC is offline"),
+            ),
+            EscFault::Flags(flags) => out.status_fmt(
+                Severity::Critical,
+                format_args!("rotor {rotor} failed: ESC failure flags 0x{flags:02x}"),
+            ),
+        }
+        self.rotor_monitor.set_failed(rotor, efficiency);
+        out.log(Record::Event(EventRecord {
+            t_s: now_s,
+            kind: EventKind::RotorFault {
+                rotor: rotor as u8,
+                efficiency,
+                failed: true,
+            },
+        }));
     }
 
     /// What the rotor monitor thinks of each rotor, 1 to 6.

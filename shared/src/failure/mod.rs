@@ -12,8 +12,10 @@
 //! In flight, [`RotorMonitor`] names a rotor that lost thrust from the observers' estimate of
 //! the unmodelled wrench.
 
+mod esc;
 mod monitor;
 
+pub use esc::{EscConfig, EscCounters, EscFailure, EscFault, EscMonitor, FAILING_FLAGS};
 pub use monitor::{MonitorConfig, MonitorCounters, RotorFault, RotorHealth, RotorMonitor};
 
 use nalgebra::{Matrix3, SMatrix, SymmetricEigen, Vector3};

@@ -138,6 +138,20 @@ impl RotorMonitor {
         self.candidate = None;
     }
 
+    /// Rotor `rotor` (1 to 6) is known to have failed from another source (its ESC): it is
+    /// not reported again.
+    pub fn set_failed(&mut self, rotor: usize, efficiency: f64) {
+        if let Some(h) = rotor.checked_sub(1).and_then(|k| self.health.get_mut(k)) {
+            *h = RotorHealth::Failed {
+                efficiency: if efficiency.is_finite() {
+                    efficiency.clamp(0.0, 1.0)
+                } else {
+                    0.0
+                },
+            };
+        }
+    }
+
     pub fn health(&self) -> [RotorHealth; 6] {
         self.health
     }

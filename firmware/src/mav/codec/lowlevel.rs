@@ -77,6 +77,18 @@ pub(super) fn decode_autopilot(t_s: f64, m: &MavMessage) -> Decoded {
                 Decoded::Input(Input::LowLevelAlive { t_s })
             }
         }
+        MavMessage::ESC_STATUS(d) => Decoded::Input(Input::LowLevelEscStatus {
+            t_s,
+            first: d.index,
+            rpm: d.rpm,
+        }),
+        MavMessage::ESC_INFO(d) => Decoded::Input(Input::LowLevelEscInfo {
+            t_s,
+            first: d.index,
+            count: d.count,
+            online: d.info,
+            failure_flags: d.failure_flags,
+        }),
         _ => Decoded::Input(Input::LowLevelAlive { t_s }),
     }
 }
