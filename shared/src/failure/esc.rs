@@ -247,7 +247,8 @@ impl EscMonitor {
             let since = *self.stopped_since[i].get_or_insert(t_s);
             if t_s - since >= self.cfg.confirm_s && found.is_none() {
                 self.failed[i] = true;
-                let percent_speed = (libm::sqrt(ratio.max(0.0)) * 100.0).round().min(100.0) as u8;
+                let percent_speed =
+                    libm::round(libm::sqrt(ratio.max(0.0)) * 100.0).min(100.0) as u8;
                 found = Some(EscFailure {
                     rotor: i + 1,
                     fault: EscFault::Stopped { percent_speed },
