@@ -4,9 +4,12 @@
 //! The ESCs report each motor's speed, whether the ESC is online, and failure flags. None of it
 //! needs a thrust model: rotor thrust grows with the square of the speed, so for rotors of one
 //! kind `ρ_i = rpm_i² / f_i` (`f_i` the commanded thrust, from the commanded wrench through the
-//! allocation) is the same for all healthy rotors, whatever the load. A rotor whose `ρ` falls
-//! below [`EscConfig::stopped_below`] of the median of the others has stopped turning under its
-//! command. With an ESC offline, or reporting a motor-stuck, generic, over-current or
+//! allocation) is the same for all healthy rotors, whatever the load, and `sqrt(ρ_i / ρ̄)`, with
+//! `ρ̄` the median of the other rotors', is the share of the speed its command needs that rotor
+//! `i` turns at. Below [`EscConfig::stopped_below`] (a tenth) it has stopped under its command.
+//! The threshold is low on purpose: a flight controller's simulated ESCs, or ESCs whose speed
+//! is not exactly quadratic in thrust, move the ratio of a rotor that is only lightly loaded,
+//! never to a tenth. With an ESC offline, or reporting a motor-stuck, generic, over-current or
 //! inconsistent-command failure, the rotor is failed as well. The ESCs cannot see a damaged
 //! propeller (the motor turns, the thrust is gone); that is left to the dynamics
 //! ([`super::RotorMonitor`]). ESC `i` (0-based, the motor order of the low level) is rotor `i + 1`.
@@ -24,8 +27,8 @@ pub const FAILING_FLAGS: u16 = 1 | 16 | 32 | 64;
 /// Thresholds of the [`EscMonitor`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EscConfig {
-    /// `ρ_i` over the median of the other rotors' below which the rotor has stopped (0.25: half
-    /// its expected speed).
+    /// Share of the speed its command needs (`sqrt(ρ_i / ρ̄)`) below which a rotor has stopped
+    /// (0.1).
     pub stopped_below: f64,
     /// How long a stopped rotor must stay stopped before it is reported, s (0.03).
     pub confirm_s: f64,
@@ -40,7 +43,7 @@ pub struct EscConfig {
 impl Default for EscConfig {
     fn default() -> Self {
         Self {
-            stopped_below: 0.25,
+            stopped_below: 0.1,
             confirm_s: 0.03,
             command_time_constant_s: 0.03,
             min_thrust_n: 0.1,
@@ -52,7 +55,7 @@ impl Default for EscConfig {
 /// Why the ESC telemetry says a rotor failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EscFault {
-    /// It turns at `ratio` (×100 %) of the speed its command needs: `sqrt(ρ_i / median ρ)`.
+    /// It turns at `percent_speed` % of the speed its command needs: `sqrt(ρ_i / ρ̄)`.
     Stopped { percent_speed: u8 },
     /// Its ESC went offline.
     Offline,
@@ -238,17 +241,16 @@ impl EscMonitor {
             let Some(reference) = median_of_others(&rho, i) else {
                 continue;
             };
-            // Both finite and the reference positive: the ratio is finite.
-            let ratio = rho[i] / reference;
-            if ratio >= self.cfg.stopped_below {
+            // Both finite and the reference positive: the share is finite.
+            let speed = libm::sqrt((rho[i] / reference).max(0.0));
+            if speed >= self.cfg.stopped_below {
                 self.stopped_since[i] = None;
                 continue;
             }
             let since = *self.stopped_since[i].get_or_insert(t_s);
             if t_s - since >= self.cfg.confirm_s && found.is_none() {
                 self.failed[i] = true;
-                let percent_speed =
-                    libm::round(libm::sqrt(ratio.max(0.0)) * 100.0).min(100.0) as u8;
+                let percent_speed = libm::round(speed * 100.0).min(100.0) as u8;
                 found = Some(EscFailure {
                     rotor: i + 1,
                     fault: EscFault::Stopped { percent_speed },
@@ -336,10 +338,10 @@ mod tests {
     }
 
     proptest! {
-        /// Any one rotor whose speed drops below half of what its command needs is named,
+        /// Any one rotor whose speed drops below a tenth of what its command needs is named,
         /// once, within the confirmation time and two samples; nothing before.
         #[test]
-        fn a_stopped_rotor_is_named(k in 0usize..6, speed in 0.0f64..0.45, tilt in -0.3f64..0.3) {
+        fn a_stopped_rotor_is_named(k in 0usize..6, speed in 0.0f64..0.09, tilt in -0.3f64..0.3) {
             let mut m = EscMonitor::new(&alloc(), EscConfig::default());
             // A hover with some torque and side force, so that the rotors' loads differ.
             let mut w = hover();
@@ -361,10 +363,12 @@ mod tests {
         }
 
         /// Loads that differ from rotor to rotor, with every rotor turning as its thrust needs,
-        /// are never a failure.
+        /// are never a failure; nor is a sick motor still turning at a fifth of its speed or
+        /// more (that is the dynamics' to judge).
         #[test]
         fn healthy_rotors_under_any_load_are_quiet(
-            fx in -1.0f64..1.0, fy in -1.0f64..1.0, tz in -0.05f64..0.05, scale in 0.8f64..1.3
+            fx in -1.0f64..1.0, fy in -1.0f64..1.0, tz in -0.05f64..0.05, scale in 0.8f64..1.3,
+            k in 0usize..6, slow in 0.2f64..1.0
         ) {
             let mut m = EscMonitor::new(&alloc(), EscConfig::default());
             let mut w = hover() * scale;
@@ -372,6 +376,7 @@ mod tests {
             w[1] = fy;
             w[5] = tz;
             prop_assert!(fly(&mut m, 0.0, 3.0, &w, None).is_empty());
+            prop_assert!(fly(&mut m, 3.0, 1.0, &w, Some((k, slow))).is_empty());
         }
 
         /// Garbage never panics nor fails a rotor on its own: non-finite times and commands are
