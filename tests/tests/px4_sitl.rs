@@ -65,6 +65,14 @@ fn one_y_step_with_px4_sitl_as_the_low_level() {
     assert!(s.metrics.peak_tilt_rad < 0.3, "{report}");
     assert!(s.armed_at_end && s.touchdowns == 0, "{report}");
     assert_eq!(s.failsafe_events, 0, "{report}");
+    // PX4's ESC telemetry (ESC_STATUS at 10 Hz on the Onboard link, speeds that follow its
+    // outputs) names no rotor, and neither do the dynamics.
+    let fw = o.firmware.as_ref().expect("firmware log");
+    assert!(
+        fw.events.iter().all(|e| !e.text.starts_with("rotor ")),
+        "{:?}",
+        fw.events
+    );
     // Lockstep: PX4 answered (nearly) every step, and no output was non-finite.
     let lockstep = s.px4_sim.expect("the simulator counters");
     assert!(
