@@ -5,6 +5,7 @@
 
 pub mod cayley;
 pub mod se3;
+pub mod sixvec;
 pub mod so3;
 pub mod step;
 pub mod twist;

@@ -8,6 +8,7 @@
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
+use super::sixvec::{join, split};
 use super::so3::hat3;
 use super::LieError;
 
@@ -24,16 +25,6 @@ pub type StepHessian = (Matrix6<f64>, Matrix6<f64>, Matrix6<f64>);
 
 /// `(ψ⊙_{k+1}, (∂ψ⊙_{k+1}/∂ψ⊙_k)ᵀλ, (∂ψ⊙_{k+1}/∂V⊙_k)ᵀλ)` from [`cay_step_vjp`].
 pub type StepVjp = (Vector6<f64>, Vector6<f64>, Vector6<f64>);
-
-#[inline]
-fn split(x: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    (x.fixed_rows::<3>(0).into(), x.fixed_rows::<3>(3).into())
-}
-
-#[inline]
-fn join(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector6<f64> {
-    Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z)
-}
 
 /// Whether every entry of the vectors is finite, by one sum: NaN or an infinity makes it
 /// non-finite (so does an overflowing sum of huge entries, which is as unusable).

@@ -18,6 +18,7 @@
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
+use super::sixvec::{finite as finite6, join, split};
 use super::LieError;
 
 /// Physical twists whose rotation over one period, `‖ωT‖`, is at least `π − HALF_TURN_MARGIN`
@@ -177,21 +178,6 @@ impl Coeffs {
             c6,
         }
     }
-}
-
-#[inline]
-fn split(x: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    (x.fixed_rows::<3>(0).into(), x.fixed_rows::<3>(3).into())
-}
-
-#[inline]
-fn join(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector6<f64> {
-    Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z)
-}
-
-#[inline]
-fn finite6(x: &Vector6<f64>) -> bool {
-    x.iter().all(|c| c.is_finite())
 }
 
 #[inline]

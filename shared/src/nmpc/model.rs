@@ -7,18 +7,9 @@ use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use super::problem::{rot_t_act_vjp, Problem, State};
 use super::NmpcError;
 use crate::lie::cay_so3_transpose_act;
+use crate::lie::sixvec::{angular as tail, linear as head};
 use crate::lie::step::{cay_step, cay_step_jacobians, cay_step_vjp};
 use crate::lie::twist::TwistMap;
-
-#[inline]
-fn head(x: &Vector6<f64>) -> Vector3<f64> {
-    Vector3::new(x[0], x[1], x[2])
-}
-
-#[inline]
-fn tail(x: &Vector6<f64>) -> Vector3<f64> {
-    Vector3::new(x[3], x[4], x[5])
-}
 
 /// One step of the model (5.7), (5.8): the state after holding the Cayley input `u` for one
 /// period, gravity included. This is also the plant of the closed-loop reproductions.

@@ -53,6 +53,7 @@ use super::problem::{rot_t_act, rot_t_act_vjp, InputCost, Problem, State};
 use super::settings::Settings;
 use super::solver::{SolveReport, Workspace};
 use super::NmpcError;
+use crate::lie::sixvec::{angular as tail, finite as finite6, linear as head, linear_only as lin6};
 use crate::lie::step::{cay_step, cay_step_vjp};
 use crate::lie::twist::TwistMap;
 use crate::lie::{cay, cay_inv, LieError, Se3};
@@ -61,25 +62,6 @@ use crate::trajectory::Trajectory;
 #[cfg(test)]
 #[path = "tracking_tests.rs"]
 mod tests;
-
-#[inline]
-fn head(x: &Vector6<f64>) -> Vector3<f64> {
-    Vector3::new(x[0], x[1], x[2])
-}
-
-#[inline]
-fn tail(x: &Vector6<f64>) -> Vector3<f64> {
-    Vector3::new(x[3], x[4], x[5])
-}
-
-#[inline]
-fn lin6(a: &Vector3<f64>) -> Vector6<f64> {
-    Vector6::new(a.x, a.y, a.z, 0.0, 0.0, 0.0)
-}
-
-fn finite6(x: &Vector6<f64>) -> bool {
-    x.iter().all(|c| c.is_finite())
-}
 
 /// A reference pose is usable when finite and its attitude a rotation (to 1e-6, as
 /// [`state_from_pose`](super::state_from_pose) asks of a measured one).
