@@ -84,6 +84,24 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 type Res = Result<(), Box<dyn std::error::Error>>;
 
+/// A legend entry's sample: a short line in `color`.
+fn legend_line(color: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+}
+
+/// The legend of a time-series chart, top right on a translucent white box.
+fn legend_box<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+) -> Res {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .draw()?;
+    Ok(())
+}
+
 fn figure(table: &Table, path: &Path, title: &str, panels: &[Panel]) -> Res {
     fonts();
     let t = table.column("t_s").ok_or("log without t_s")?;
@@ -128,16 +146,9 @@ fn figure(table: &Table, path: &Path, title: &str, panels: &[Panel]) -> Res {
             chart
                 .draw_series(LineSeries::new(pts, style))?
                 .label(*label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+                .legend(legend_line(color));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()?;
+        legend_box(&mut chart)?;
     }
     root.present()?;
     Ok(())
@@ -334,22 +345,15 @@ fn tracking_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
                 BLACK.stroke_width(2),
             ))?
             .label("reference")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+            .legend(legend_line(BLACK));
         chart
             .draw_series(LineSeries::new(
                 finite_pairs(t, flown),
                 color.stroke_width(2),
             ))?
             .label("flown")
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()?;
+            .legend(legend_line(color));
+        legend_box(&mut chart)?;
     }
     root.present()?;
     Ok(())
@@ -415,7 +419,7 @@ fn tracking_3d_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
             BLACK.stroke_width(2),
         ))?
         .label("reference")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        .legend(legend_line(BLACK));
     let blue = COLORS[0];
     chart
         .draw_series(LineSeries::new(
@@ -423,7 +427,7 @@ fn tracking_3d_figure(table: &Table, path: &Path, t0: f64, t1: f64) -> Res {
             blue.stroke_width(2),
         ))?
         .label("flown")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+        .legend(legend_line(blue));
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
