@@ -33,6 +33,18 @@ fn hover_scenario(failure: Option<RotorFailure>) -> Scenario {
     sc
 }
 
+/// Rotor `rotor` giving `efficiency` of its thrust from [`FAIL_AT_S`] on.
+fn loss(rotor: usize, efficiency: f64) -> RotorFailure {
+    RotorFailure {
+        rotor,
+        at_s: FAIL_AT_S,
+        efficiency,
+        stuck_full: false,
+        period_s: 0.0,
+        off_s: 0.0,
+    }
+}
+
 fn fly(sc: Scenario, seconds: f64) -> Flight {
     let cfg = FirmwareConfig::default();
     let controller = build_controller(&cfg).unwrap();
@@ -76,17 +88,7 @@ fn offset(sil: &Flight, from: f64, to: f64, target: Vector3<f64>) -> f64 {
 #[test]
 fn a_rotor_at_half_thrust_is_named_and_the_flight_goes_on() {
     for rotor in 1..=6 {
-        let sil = fly(
-            hover_scenario(Some(RotorFailure {
-                rotor,
-                at_s: FAIL_AT_S,
-                efficiency: 0.5,
-                stuck_full: false,
-                period_s: 0.0,
-                off_s: 0.0,
-            })),
-            18.0,
-        );
+        let sil = fly(hover_scenario(Some(loss(rotor, 0.5))), 18.0);
         let events = rotor_events(&sil);
         let steady = offset(&sil, 17.0, 18.0, HOVER);
         eprintln!(
@@ -132,17 +134,7 @@ fn a_rotor_at_half_thrust_is_named_and_the_flight_goes_on() {
 #[test]
 fn a_dead_rotor_is_named_within_a_quarter_second() {
     for rotor in 1..=6 {
-        let sil = fly(
-            hover_scenario(Some(RotorFailure {
-                rotor,
-                at_s: FAIL_AT_S,
-                efficiency: 0.0,
-                stuck_full: false,
-                period_s: 0.0,
-                off_s: 0.0,
-            })),
-            FAIL_AT_S + 1.0,
-        );
+        let sil = fly(hover_scenario(Some(loss(rotor, 0.0))), FAIL_AT_S + 1.0);
         let events = rotor_events(&sil);
         eprintln!("rotor {rotor} dead at {FAIL_AT_S} s: events {events:.3?}");
         let first_failed = events.iter().find(|e| e.3).copied();
@@ -237,14 +229,7 @@ fn an_intermittent_rotor_is_named_and_no_other() {
 #[test]
 fn with_esc_telemetry_a_dead_rotor_is_named_from_its_speed() {
     for rotor in 1..=6 {
-        let mut sc = hover_scenario(Some(RotorFailure {
-            rotor,
-            at_s: FAIL_AT_S,
-            efficiency: 0.0,
-            stuck_full: false,
-            period_s: 0.0,
-            off_s: 0.0,
-        }));
+        let mut sc = hover_scenario(Some(loss(rotor, 0.0)));
         sc.lowlevel.esc_telemetry_hz = 50.0;
         let sil = fly(sc, FAIL_AT_S + 1.0);
         let events = rotor_events(&sil);

@@ -282,19 +282,9 @@ fn median_of_others(rho: &[f64; 6], skip: usize) -> Option<f64> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::fixtures::{alloc, hover};
     use super::*;
-    use crate::model::{Structure, Vehicle};
     use proptest::prelude::*;
-
-    fn alloc() -> Allocator {
-        let v = Vehicle::table_3_2();
-        Allocator::new(&Structure::sctr(&v, 0.0, 0.4234).unwrap()).unwrap()
-    }
-
-    fn hover() -> Vector6<f64> {
-        let v = Vehicle::table_3_2();
-        Vector6::new(0.0, 0.0, v.mass * v.gravity, 0.0, 0.0, 0.0)
-    }
 
     /// The speeds of rotors producing thrusts `f`, rpm (20,000 rpm at 3 N, thrust ∝ speed²),
     /// with rotor `dead` (0-based) at `speed` of what it should turn at.

@@ -30,6 +30,25 @@ const RANK_TOLERANCE: f64 = 1e-10;
 /// Tolerance of the limits when checking a vertex, N.
 const LIMIT_TOLERANCE: f64 = 1e-9;
 
+/// The vehicle the monitors' tests fly: Table 3.2, SCTR γ = 0.4234.
+#[cfg(test)]
+mod fixtures {
+    use crate::alloc::Allocator;
+    use crate::model::{Structure, Vehicle};
+    use nalgebra::Vector6;
+
+    pub fn alloc() -> Allocator {
+        let v = Vehicle::table_3_2();
+        Allocator::new(&Structure::sctr(&v, 0.0, 0.4234).unwrap()).unwrap()
+    }
+
+    /// The hover wrench, body frame.
+    pub fn hover() -> Vector6<f64> {
+        let v = Vehicle::table_3_2();
+        Vector6::new(0.0, 0.0, v.mass * v.gravity, 0.0, 0.0, 0.0)
+    }
+}
+
 /// One rotor lost: what the other five can do.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RotorLoss {

@@ -261,21 +261,11 @@ impl RotorMonitor {
 
 #[cfg(test)]
 mod tests {
+    use super::super::fixtures::{alloc, hover};
     use super::*;
-    use crate::model::{Structure, Vehicle};
+    use crate::model::Vehicle;
     use nalgebra::Vector3;
     use proptest::prelude::*;
-
-    fn alloc() -> Allocator {
-        let v = Vehicle::table_3_2();
-        Allocator::new(&Structure::sctr(&v, 0.0, 0.4234).unwrap()).unwrap()
-    }
-
-    /// The hover wrench of the Table 3.2 vehicle, body frame.
-    fn hover() -> Vector6<f64> {
-        let v = Vehicle::table_3_2();
-        Vector6::new(0.0, 0.0, v.mass * v.gravity, 0.0, 0.0, 0.0)
-    }
 
     /// What the observers see when rotor `k` (0-based) gives `eta` of its thrust under `w`:
     /// `B (η − 1) f_k e_k`.
