@@ -76,14 +76,7 @@ impl<C: Controller> FlightLoop<C> {
                     f.efficiency * 100.0
                 ),
             );
-            out.log(Record::Event(EventRecord {
-                t_s: now_s,
-                kind: EventKind::RotorFault {
-                    rotor: f.rotor as u8,
-                    efficiency: f.efficiency,
-                    failed: f.failed,
-                },
-            }));
+            log_rotor_fault(out, now_s, f.rotor, f.efficiency, f.failed);
         }
     }
 
@@ -91,34 +84,34 @@ impl<C: Controller> FlightLoop<C> {
     /// stations and the flight log like a fault found from the dynamics, and given to the
     /// rotor monitor, which then does not report that rotor again.
     pub(super) fn report_esc_failure(&mut self, now_s: f64, f: EscFailure, out: &mut Outputs) {
-        let efficiency = match f.fault {
-            EscFault::Stopped { percent_speed } => (f64::from(percent_speed) / 100.0).powi(2),
-            EscFault::Offline | EscFault::Flags(_) => 0.0,
-        };
         let rotor = f.rotor;
-        match f.fault {
-            EscFault::Stopped { percent_speed } => out.status_fmt(
-                Severity::Critical,
-                format_args!("rotor {rotor} failed: ESC reports {percent_speed} % of its speed"),
-            ),
-            EscFault::Offline => out.status_fmt(
-                Severity::Critical,
-                format_args!("rotor {rotor} failed: its ESC is offline"),
-            ),
-            EscFault::Flags(flags) => out.status_fmt(
-                Severity::Critical,
-                format_args!("rotor {rotor} failed: ESC failure flags 0x{flags:02x}"),
-            ),
-        }
+        let efficiency = match f.fault {
+            EscFault::Stopped { percent_speed } => {
+                out.status_fmt(
+                    Severity::Critical,
+                    format_args!(
+                        "rotor {rotor} failed: ESC reports {percent_speed} % of its speed"
+                    ),
+                );
+                (f64::from(percent_speed) / 100.0).powi(2)
+            }
+            EscFault::Offline => {
+                out.status_fmt(
+                    Severity::Critical,
+                    format_args!("rotor {rotor} failed: its ESC is offline"),
+                );
+                0.0
+            }
+            EscFault::Flags(flags) => {
+                out.status_fmt(
+                    Severity::Critical,
+                    format_args!("rotor {rotor} failed: ESC failure flags 0x{flags:02x}"),
+                );
+                0.0
+            }
+        };
         self.rotor_monitor.set_failed(rotor, efficiency);
-        out.log(Record::Event(EventRecord {
-            t_s: now_s,
-            kind: EventKind::RotorFault {
-                rotor: rotor as u8,
-                efficiency,
-                failed: true,
-            },
-        }));
+        log_rotor_fault(out, now_s, rotor, efficiency, true);
     }
 
     /// What the rotor monitor thinks of each rotor, 1 to 6.
@@ -278,4 +271,16 @@ impl<C: Controller> FlightLoop<C> {
             }
         }
     }
+}
+
+/// A rotor's new state in the flight log (rotor 1 to 6).
+fn log_rotor_fault(out: &mut Outputs, t_s: f64, rotor: usize, efficiency: f64, failed: bool) {
+    out.log(Record::Event(EventRecord {
+        t_s,
+        kind: EventKind::RotorFault {
+            rotor: rotor as u8,
+            efficiency,
+            failed,
+        },
+    }));
 }
