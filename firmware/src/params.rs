@@ -31,13 +31,13 @@ impl core::fmt::Debug for ParamDef {
     }
 }
 
-/// The table below, one line per parameter: name, field, unit, `flight` or `disarmed`, `inf`
-/// where an infinity is allowed, and the field's path in [`FirmwareConfig`].
+/// The table below, one line per parameter: name, unit, `flight` or `disarmed`, `inf` where an
+/// infinity is allowed, and the field's path in [`FirmwareConfig`], which is also its TOML key.
 macro_rules! params {
-    ($($name:literal $field:literal $unit:literal $when:ident $($inf:ident)? ($($path:tt)+);)*) => {
+    ($($name:literal $unit:literal $when:ident $($inf:ident)? ($($path:tt)+);)*) => {
         [$(ParamDef {
             name: $name,
-            field: $field,
+            field: stringify!($($path)+),
             unit: $unit,
             disarmed_only: params!(@when $when),
             infinite_ok: params!(@inf $($inf)?),
@@ -54,61 +54,61 @@ macro_rules! params {
 /// Every parameter, in PARAM_VALUE index order (new ones are appended, so indices stay).
 #[rustfmt::skip]
 pub const PARAMS: [ParamDef; 55] = params! {
-    "MIS_TAKEOFF_ALT" "ground_station.takeoff_height_m" "m" flight (ground_station.takeoff_height_m);
-    "GS_LAND_SPEED" "ground_station.land_speed_m_s" "m/s" flight (ground_station.land_speed_m_s);
-    "GS_TD_HEIGHT" "ground_station.touchdown_height_m" "m" flight (ground_station.touchdown_height_m);
-    "GS_TD_SPEED" "ground_station.touchdown_speed_m_s" "m/s" flight (ground_station.touchdown_speed_m_s);
-    "GS_TD_TIME" "ground_station.touchdown_time_s" "s" flight (ground_station.touchdown_time_s);
-    "LIM_REF_MIN_X" "limits.reference_min_m[0]" "m" flight (limits.reference_min_m[0]);
-    "LIM_REF_MIN_Y" "limits.reference_min_m[1]" "m" flight (limits.reference_min_m[1]);
-    "LIM_REF_MIN_Z" "limits.reference_min_m[2]" "m" flight (limits.reference_min_m[2]);
-    "LIM_REF_MAX_X" "limits.reference_max_m[0]" "m" flight (limits.reference_max_m[0]);
-    "LIM_REF_MAX_Y" "limits.reference_max_m[1]" "m" flight (limits.reference_max_m[1]);
-    "LIM_REF_MAX_Z" "limits.reference_max_m[2]" "m" flight (limits.reference_max_m[2]);
-    "LIM_MAX_RATE" "limits.max_rate_rad_s" "rad/s" disarmed (limits.max_rate_rad_s);
-    "FS_FALLBACK_MAX" "failsafe.fallback_max_s" "s" disarmed (failsafe.fallback_max_s);
-    "FS_MAX_TILT" "failsafe.max_tilt_rad" "rad" disarmed (failsafe.max_tilt_rad);
-    "FS_TILT_TIME" "failsafe.tilt_time_s" "s" disarmed (failsafe.tilt_time_s);
-    "FS_MOCAP_TO" "failsafe.mocap_timeout_s" "s" disarmed (failsafe.mocap_timeout_s);
-    "FS_LL_TO" "failsafe.low_level_timeout_s" "s" disarmed (failsafe.low_level_timeout_s);
-    "FS_ARM_CONF_TO" "failsafe.arm_confirm_timeout_s" "s" disarmed (failsafe.arm_confirm_timeout_s);
-    "FS_RECOVER_T" "failsafe.recover_after_s" "s" disarmed (failsafe.recover_after_s);
-    "NMPC_QP_X" "controller.q_pose[0]" "1" disarmed (controller.q_pose[0]);
-    "NMPC_QP_Y" "controller.q_pose[1]" "1" disarmed (controller.q_pose[1]);
-    "NMPC_QP_Z" "controller.q_pose[2]" "1" disarmed (controller.q_pose[2]);
-    "NMPC_QP_RX" "controller.q_pose[3]" "1" disarmed (controller.q_pose[3]);
-    "NMPC_QP_RY" "controller.q_pose[4]" "1" disarmed (controller.q_pose[4]);
-    "NMPC_QP_RZ" "controller.q_pose[5]" "1" disarmed (controller.q_pose[5]);
-    "NMPC_QV_X" "controller.q_twist[0]" "1" disarmed (controller.q_twist[0]);
-    "NMPC_QV_Y" "controller.q_twist[1]" "1" disarmed (controller.q_twist[1]);
-    "NMPC_QV_Z" "controller.q_twist[2]" "1" disarmed (controller.q_twist[2]);
-    "NMPC_QV_RX" "controller.q_twist[3]" "1" disarmed (controller.q_twist[3]);
-    "NMPC_QV_RY" "controller.q_twist[4]" "1" disarmed (controller.q_twist[4]);
-    "NMPC_QV_RZ" "controller.q_twist[5]" "1" disarmed (controller.q_twist[5]);
-    "NMPC_QU_X" "controller.q_input[0]" "1" disarmed (controller.q_input[0]);
-    "NMPC_QU_Y" "controller.q_input[1]" "1" disarmed (controller.q_input[1]);
-    "NMPC_QU_Z" "controller.q_input[2]" "1" disarmed (controller.q_input[2]);
-    "NMPC_QU_RX" "controller.q_input[3]" "1" disarmed (controller.q_input[3]);
-    "NMPC_QU_RY" "controller.q_input[4]" "1" disarmed (controller.q_input[4]);
-    "NMPC_QU_RZ" "controller.q_input[5]" "1" disarmed (controller.q_input[5]);
-    "NMPC_ULO_X" "controller.input_lower[0]" "m/s²" disarmed inf (controller.input_lower[0]);
-    "NMPC_ULO_Y" "controller.input_lower[1]" "m/s²" disarmed inf (controller.input_lower[1]);
-    "NMPC_ULO_Z" "controller.input_lower[2]" "m/s²" disarmed inf (controller.input_lower[2]);
-    "NMPC_ULO_RX" "controller.input_lower[3]" "rad/s²" disarmed inf (controller.input_lower[3]);
-    "NMPC_ULO_RY" "controller.input_lower[4]" "rad/s²" disarmed inf (controller.input_lower[4]);
-    "NMPC_ULO_RZ" "controller.input_lower[5]" "rad/s²" disarmed inf (controller.input_lower[5]);
-    "NMPC_UHI_X" "controller.input_upper[0]" "m/s²" disarmed inf (controller.input_upper[0]);
-    "NMPC_UHI_Y" "controller.input_upper[1]" "m/s²" disarmed inf (controller.input_upper[1]);
-    "NMPC_UHI_Z" "controller.input_upper[2]" "m/s²" disarmed inf (controller.input_upper[2]);
-    "NMPC_UHI_RX" "controller.input_upper[3]" "rad/s²" disarmed inf (controller.input_upper[3]);
-    "NMPC_UHI_RY" "controller.input_upper[4]" "rad/s²" disarmed inf (controller.input_upper[4]);
-    "NMPC_UHI_RZ" "controller.input_upper[5]" "rad/s²" disarmed inf (controller.input_upper[5]);
-    "OBS_BW" "observer.bandwidth_rad_s" "rad/s" disarmed (observer.bandwidth_rad_s);
-    "OBS_MAX_ACC" "observer.max_accel_m_s2" "m/s²" disarmed (observer.max_accel_m_s2);
-    "OBS_IMU_TAU" "observer.imu_time_constant_s" "s" disarmed (observer.imu_time_constant_s);
-    "OBS_IMU_BIAS_BW" "observer.imu_bias_bandwidth_rad_s" "rad/s" disarmed (observer.imu_bias_bandwidth_rad_s);
-    "OBS_ANG_BW" "observer.angular_bandwidth_rad_s" "rad/s" disarmed (observer.angular_bandwidth_rad_s);
-    "OBS_MAX_ANG_ACC" "observer.max_angular_accel_rad_s2" "rad/s²" disarmed (observer.max_angular_accel_rad_s2);
+    "MIS_TAKEOFF_ALT" "m" flight (ground_station.takeoff_height_m);
+    "GS_LAND_SPEED" "m/s" flight (ground_station.land_speed_m_s);
+    "GS_TD_HEIGHT" "m" flight (ground_station.touchdown_height_m);
+    "GS_TD_SPEED" "m/s" flight (ground_station.touchdown_speed_m_s);
+    "GS_TD_TIME" "s" flight (ground_station.touchdown_time_s);
+    "LIM_REF_MIN_X" "m" flight (limits.reference_min_m[0]);
+    "LIM_REF_MIN_Y" "m" flight (limits.reference_min_m[1]);
+    "LIM_REF_MIN_Z" "m" flight (limits.reference_min_m[2]);
+    "LIM_REF_MAX_X" "m" flight (limits.reference_max_m[0]);
+    "LIM_REF_MAX_Y" "m" flight (limits.reference_max_m[1]);
+    "LIM_REF_MAX_Z" "m" flight (limits.reference_max_m[2]);
+    "LIM_MAX_RATE" "rad/s" disarmed (limits.max_rate_rad_s);
+    "FS_FALLBACK_MAX" "s" disarmed (failsafe.fallback_max_s);
+    "FS_MAX_TILT" "rad" disarmed (failsafe.max_tilt_rad);
+    "FS_TILT_TIME" "s" disarmed (failsafe.tilt_time_s);
+    "FS_MOCAP_TO" "s" disarmed (failsafe.mocap_timeout_s);
+    "FS_LL_TO" "s" disarmed (failsafe.low_level_timeout_s);
+    "FS_ARM_CONF_TO" "s" disarmed (failsafe.arm_confirm_timeout_s);
+    "FS_RECOVER_T" "s" disarmed (failsafe.recover_after_s);
+    "NMPC_QP_X" "1" disarmed (controller.q_pose[0]);
+    "NMPC_QP_Y" "1" disarmed (controller.q_pose[1]);
+    "NMPC_QP_Z" "1" disarmed (controller.q_pose[2]);
+    "NMPC_QP_RX" "1" disarmed (controller.q_pose[3]);
+    "NMPC_QP_RY" "1" disarmed (controller.q_pose[4]);
+    "NMPC_QP_RZ" "1" disarmed (controller.q_pose[5]);
+    "NMPC_QV_X" "1" disarmed (controller.q_twist[0]);
+    "NMPC_QV_Y" "1" disarmed (controller.q_twist[1]);
+    "NMPC_QV_Z" "1" disarmed (controller.q_twist[2]);
+    "NMPC_QV_RX" "1" disarmed (controller.q_twist[3]);
+    "NMPC_QV_RY" "1" disarmed (controller.q_twist[4]);
+    "NMPC_QV_RZ" "1" disarmed (controller.q_twist[5]);
+    "NMPC_QU_X" "1" disarmed (controller.q_input[0]);
+    "NMPC_QU_Y" "1" disarmed (controller.q_input[1]);
+    "NMPC_QU_Z" "1" disarmed (controller.q_input[2]);
+    "NMPC_QU_RX" "1" disarmed (controller.q_input[3]);
+    "NMPC_QU_RY" "1" disarmed (controller.q_input[4]);
+    "NMPC_QU_RZ" "1" disarmed (controller.q_input[5]);
+    "NMPC_ULO_X" "m/s²" disarmed inf (controller.input_lower[0]);
+    "NMPC_ULO_Y" "m/s²" disarmed inf (controller.input_lower[1]);
+    "NMPC_ULO_Z" "m/s²" disarmed inf (controller.input_lower[2]);
+    "NMPC_ULO_RX" "rad/s²" disarmed inf (controller.input_lower[3]);
+    "NMPC_ULO_RY" "rad/s²" disarmed inf (controller.input_lower[4]);
+    "NMPC_ULO_RZ" "rad/s²" disarmed inf (controller.input_lower[5]);
+    "NMPC_UHI_X" "m/s²" disarmed inf (controller.input_upper[0]);
+    "NMPC_UHI_Y" "m/s²" disarmed inf (controller.input_upper[1]);
+    "NMPC_UHI_Z" "m/s²" disarmed inf (controller.input_upper[2]);
+    "NMPC_UHI_RX" "rad/s²" disarmed inf (controller.input_upper[3]);
+    "NMPC_UHI_RY" "rad/s²" disarmed inf (controller.input_upper[4]);
+    "NMPC_UHI_RZ" "rad/s²" disarmed inf (controller.input_upper[5]);
+    "OBS_BW" "rad/s" disarmed (observer.bandwidth_rad_s);
+    "OBS_MAX_ACC" "m/s²" disarmed (observer.max_accel_m_s2);
+    "OBS_IMU_TAU" "s" disarmed (observer.imu_time_constant_s);
+    "OBS_IMU_BIAS_BW" "rad/s" disarmed (observer.imu_bias_bandwidth_rad_s);
+    "OBS_ANG_BW" "rad/s" disarmed (observer.angular_bandwidth_rad_s);
+    "OBS_MAX_ANG_ACC" "rad/s²" disarmed (observer.max_angular_accel_rad_s2);
 };
 
 /// What the flight loop applies after a set: the values now in force of every section a
@@ -288,7 +288,26 @@ mod tests {
             let text = toml::to_string(&c).unwrap();
             let back = FirmwareConfig::from_toml_str(&text, None).unwrap();
             assert_eq!((p.get)(&back), want, "{p:?}");
+            // `field` is the key of the TOML file: the value stands there.
+            let table: toml::Value = toml::from_str(&text).unwrap();
+            assert_eq!(toml_at(&table, p.field), Some(want), "{p:?}");
         }
+    }
+
+    /// The number at a `section.key` or `section.key[i]` path of a TOML document.
+    fn toml_at(doc: &toml::Value, path: &str) -> Option<f64> {
+        let mut v = doc;
+        for part in path.split('.') {
+            let (key, index) = match part.split_once('[') {
+                Some((k, i)) => (k, Some(i.trim_end_matches(']').parse::<usize>().ok()?)),
+                None => (part, None),
+            };
+            v = v.get(key)?;
+            if let Some(i) = index {
+                v = v.get(i)?;
+            }
+        }
+        v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
     }
 
     /// Invalid values are refused with the validation's field and leave the configuration as

@@ -189,17 +189,7 @@ impl TaskFile {
 
 /// Parses a task file; `origin` names it in errors.
 pub fn parse_task(src: &str, origin: &str) -> Result<Task, InputError> {
-    let file: TaskFile = toml::from_str(src).map_err(|e| {
-        let msg = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
-        match e.span() {
-            Some(span) => {
-                let before = &src[..span.start.min(src.len())];
-                let line = before.matches('\n').count() + 1;
-                InputError::whole(origin, format!("line {line}: {msg}"))
-            }
-            None => InputError::whole(origin, msg),
-        }
-    })?;
+    let file: TaskFile = fahex_core::config::from_toml(src, origin)?;
     if file.states.is_empty() {
         return Err(InputError::field(origin, "states", "no initial states"));
     }
@@ -315,7 +305,13 @@ mod tests {
     fn task_file_errors_name_the_field() {
         let e =
             parse_task("[[states]]\nposition_m = [0, 0, 1]\nspeed = 3\n", "t.toml").unwrap_err();
-        assert!(e.to_string().contains("speed"), "{e}");
+        assert_eq!(e.field.as_deref(), Some("states[0].speed"), "{e}");
+        let e = parse_task(
+            "[[states]]\nposition_m = [0, 0, 1]\n[[states]]\nposition_m = [0, \"up\", 1]\n",
+            "t.toml",
+        )
+        .unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("states[1].position_m[1]"), "{e}");
         let e = parse_task("states = []\n", "t.toml").unwrap_err();
         assert_eq!(e.field.as_deref(), Some("states"));
         let e = parse_task(

@@ -530,6 +530,28 @@ fn read(path: &Path, origin: &str) -> Result<String, InputError> {
         .map_err(|e| InputError::whole(origin, format!("cannot read: {e}")))
 }
 
+/// Deserializes a TOML text. An error names the field at the path serde was reading
+/// (`reference.schedule[2].at_s`, `controller.q_pose[4]`; an unknown key with the table it is
+/// in) and the line it is on; a syntax error gives the line and column.
+pub fn from_toml<T: DeserializeOwned>(src: &str, origin: &str) -> Result<T, InputError> {
+    serde_path_to_error::deserialize(toml::Deserializer::new(src)).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let msg = one_line(inner.message());
+        let at = inner.span().map(|s| line_col(src, s.start));
+        match (path.as_str(), at) {
+            ("." | "", Some((line, col))) => {
+                InputError::whole(origin, format!("line {line}, column {col}: {msg}"))
+            }
+            ("." | "", None) => InputError::whole(origin, msg),
+            (field, Some((line, _))) => {
+                InputError::field(origin, field, format!("{msg} (line {line})"))
+            }
+            (field, None) => InputError::field(origin, field, msg),
+        }
+    })
+}
+
 /// TOML syntax check; errors give line and column.
 fn parse_table(src: &str, origin: &str) -> Result<toml::Table, InputError> {
     src.parse::<toml::Table>().map_err(|e| {

@@ -232,8 +232,8 @@ impl Scenario {
                 format!("renamed: write `{new}`"),
             ));
         }
-        toml::from_str(text)
-            .map_err(|e| table_error(text, origin).unwrap_or_else(|| toml_error(text, origin, &e)))
+        fahex_core::config::from_toml(text, origin)
+            .map_err(|e| table_error(text, origin).unwrap_or(e))
     }
 
     /// Reads a scenario file. A relative `operator.trajectory_file` is relative to the
@@ -398,20 +398,6 @@ impl Scenario {
     /// The built-in default as TOML (a starting point for custom scenarios).
     pub fn default_toml() -> String {
         toml::to_string_pretty(&Scenario::default()).unwrap_or_default()
-    }
-}
-
-/// A TOML or schema error as one line with its position.
-fn toml_error(src: &str, origin: &str, e: &toml::de::Error) -> InputError {
-    let msg = e.message().split_whitespace().collect::<Vec<_>>().join(" ");
-    match e.span() {
-        Some(span) => {
-            let before = &src[..span.start.min(src.len())];
-            let line = before.matches('\n').count() + 1;
-            let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
-            InputError::whole(origin, format!("line {line}, column {col}: {msg}"))
-        }
-        None => InputError::whole(origin, msg),
     }
 }
 
@@ -694,15 +680,19 @@ mod tests {
         let af = okuma.airframe("sc.toml").unwrap();
         let d = (af.allocator.matrix() - fahex_core::alloc::allocation_matrix(&s)).norm();
         assert!(d < 1e-12, "{d}");
-        // Elsewhere: the position of the offending key.
+        // Elsewhere: the key by its path, on its line.
         let (f, msg) = error("seed = 1\ndurationn_s = 5.0\n");
-        assert_eq!(f, None);
+        assert_eq!(f.as_deref(), Some("durationn_s"), "{msg}");
         assert!(
-            msg.starts_with("sc.toml: line 2, column 1: unknown field"),
+            msg.contains("unknown field") && msg.ends_with("(line 2)"),
             "{msg}"
         );
-        let (_, msg) = error("[mocap]\nlatency_s = \"slow\"\n");
-        assert!(msg.starts_with("sc.toml: line 2, column 13: "), "{msg}");
+        let (f, msg) = error("[mocap]\nlatency_s = \"slow\"\n");
+        assert_eq!(f.as_deref(), Some("mocap.latency_s"), "{msg}");
+        assert!(msg.ends_with("(line 2)"), "{msg}");
+        let (f, msg) = error("[[rotor_failures]]\nrotor = 1\nat_s = 1.0\n[[rotor_failures]]\nrotor = \"two\"\nat_s = 2.0\n");
+        assert_eq!(f.as_deref(), Some("rotor_failures[1].rotor"), "{msg}");
+        // A syntax error: the line and column.
         let (_, msg) = error("duration_s 5\n");
         assert!(msg.starts_with("sc.toml: line 1, column"), "{msg}");
     }

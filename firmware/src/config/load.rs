@@ -23,45 +23,11 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
     h
 }
 
-/// Finds the dotted `table.key` at byte `offset` of a TOML text (for error messages).
-fn field_at(text: &str, offset: usize) -> String {
-    let upto = &text[..offset.min(text.len())];
-    let line_start = upto.rfind('\n').map(|i| i + 1).unwrap_or(0);
-    let line_end = text[line_start..]
-        .find('\n')
-        .map(|i| line_start + i)
-        .unwrap_or(text.len());
-    let line = text[line_start..line_end].trim();
-    let mut table = String::new();
-    for l in text[..line_start].lines().rev() {
-        let l = l.trim();
-        if l.starts_with('[') {
-            table = l.trim_matches(|c| c == '[' || c == ']').trim().to_string();
-            break;
-        }
-    }
-    if line.starts_with('[') {
-        return line
-            .trim_matches(|c| c == '[' || c == ']')
-            .trim()
-            .to_string();
-    }
-    let key = line.split('=').next().unwrap_or("").trim().to_string();
-    match (table.is_empty(), key.is_empty()) {
-        (_, true) => table,
-        (true, false) => key,
-        (false, false) => format!("{table}.{key}"),
-    }
-}
-
-fn toml_error(text: &str, e: toml::de::Error) -> ConfigError {
-    let msg = e.message().trim().to_string();
-    // Unknown fields: serde names them in the message; take the name from there.
-    let field = match e.span() {
-        Some(span) => field_at(text, span.start),
-        None => String::new(),
-    };
-    ConfigError::new(&field, msg)
+/// A TOML text deserialized, the error at the field serde was reading
+/// ([`fahex_core::config::from_toml`]).
+fn from_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, ConfigError> {
+    fahex_core::config::from_toml(text, "")
+        .map_err(|e| ConfigError::new(e.field.as_deref().unwrap_or(""), e.reason))
 }
 
 /// Settings renamed since the first release (consistent unit suffixes: `_m_s`, `_m_s2`).
@@ -82,7 +48,7 @@ impl FirmwareConfig {
         if let Some((old, new)) = fahex_core::config::renamed_key(text, RENAMED_KEYS) {
             return Err(ConfigError::new(old, format!("renamed: write `{new}`")));
         }
-        let mut cfg: FirmwareConfig = toml::from_str(text).map_err(|e| toml_error(text, e))?;
+        let mut cfg: FirmwareConfig = from_toml(text)?;
         if let Some(f) = cfg.reference.schedule_file.clone() {
             let path = match base_dir {
                 Some(b) if f.is_relative() => b.join(&f),
@@ -94,8 +60,7 @@ impl FirmwareConfig {
                     format!("cannot read {}: {e}", path.display()),
                 )
             })?;
-            let sf: ScheduleFile = toml::from_str(&s).map_err(|e| {
-                let inner = toml_error(&s, e);
+            let sf: ScheduleFile = from_toml(&s).map_err(|inner| {
                 ConfigError::new(
                     "reference.schedule_file",
                     format!("{}: {} {}", path.display(), inner.field, inner.reason),

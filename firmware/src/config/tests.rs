@@ -38,6 +38,11 @@ fn type_errors_name_the_field() {
     assert!(e.to_string().contains("low_level_protocol"), "{e}");
     let e = err("[controller]\nsolver = \"newton_spread\"\n");
     assert_eq!(e.field, "controller.solver", "{e}");
+    // The path serde walked, array elements and tables of arrays included.
+    let e = err("[controller]\nq_pose = [1.0, 2.0, \"three\", 4.0, 5.0, 6.0]\n");
+    assert_eq!(e.field, "controller.q_pose[2]", "{e}");
+    let e = err("[[reference.schedule]]\nat_s = 1.0\nposition_m = [0, 0, 1]\n[[reference.schedule]]\nat_s = \"later\"\nposition_m = [0, 0, 1]\n");
+    assert_eq!(e.field, "reference.schedule[1].at_s", "{e}");
 }
 
 #[test]
@@ -116,7 +121,7 @@ fn renamed_keys_are_refused_naming_the_new_key() {
 fn unknown_fields_are_named() {
     let e = err("[controller]\nhorizn = 20\n");
     assert!(e.to_string().contains("horizn"), "{e}");
-    assert!(e.field.starts_with("controller"), "{e}");
+    assert_eq!(e.field, "controller.horizn", "{e}");
 }
 
 /// A complete `[vehicle]` table with one key replaced.
@@ -141,7 +146,8 @@ fn invalid_values_name_the_field() {
     for (text, field) in [
         ("[controller]\nperiod_s = 0.0\n", "controller.period_s"),
         ("[controller]\nhorizon = 17\n", "controller.horizon"),
-        ("[controller]\nq_input = [1,1,0,1,1,1]\n", "controller.q_input"),
+        ("[controller]\nq_input = [1,1,0,1,1,1]\n", "controller.q_input[2]"),
+        ("[controller]\ninput_lower = [-1, -1, -1, nan, -1, -1]\n", "controller.input_lower[3]"),
         (&veh("mass_kg = -1.0"), "vehicle.mass_kg"),
         (&veh("f_max_n = 0.5"), "vehicle.f_max_n"),
         (&veh("inertia_kg_m2 = [1.0, -1.0, 1.0]"), "vehicle.inertia_kg_m2"),
@@ -162,8 +168,13 @@ fn invalid_values_name_the_field() {
         ("[security]\ngcs_system_ids = []\n", "security.gcs_system_ids"),
         (
             "[[reference.schedule]]\nat_s = 5.0\nposition_m = [0,1,1]\n[[reference.schedule]]\nat_s = 1.0\nposition_m = [0,1,1]\n",
-            "reference.schedule.at_s",
+            "reference.schedule[1].at_s",
         ),
+        (
+            "[[reference.schedule]]\nat_s = 5.0\nposition_m = [0,1,1]\nyaw_rad = inf\n",
+            "reference.schedule[0].yaw_rad",
+        ),
+        ("[links]\ngcs = [\"udpout:127.0.0.1:14550\", \"pigeon\"]\n", "links.gcs[1]"),
     ] {
         let e = err(text);
         assert_eq!(e.field, field, "{text}: {e}");

@@ -1,27 +1,60 @@
-//! Validation: every value checked, the error naming the first bad field.
+//! Validation: every value checked, the error naming the first bad field by its path in the
+//! file (`controller.period_s`, `px4.attitude_gain_per_s[1]`, `reference.schedule[2].at_s`).
+//! Each path is written once, as the field it reads ([`field!`]), so that a renamed field
+//! cannot leave a stale name in a message.
 
 use super::{ConfigError, FirmwareConfig, SUPPORTED_HORIZONS};
 
-fn check(ok: bool, field: &str, reason: &str) -> Result<(), ConfigError> {
-    if ok {
+/// A field of the configuration and its path in the file, named once:
+/// `field!(self, controller.period_s)` is `(&self.controller.period_s, "controller.period_s")`.
+macro_rules! field {
+    ($cfg:expr, $($path:tt)+) => {
+        (&$cfg.$($path)+, stringify!($($path)+))
+    };
+}
+
+/// The field passes `ok`, or the error names it with `reason`.
+fn rule<T: ?Sized>(
+    (x, field): (&T, &str),
+    ok: impl FnOnce(&T) -> bool,
+    reason: &str,
+) -> Result<(), ConfigError> {
+    if ok(x) {
         Ok(())
     } else {
         Err(ConfigError::new(field, reason))
     }
 }
 
-fn positive(x: f64, field: &str) -> Result<(), ConfigError> {
-    check(
-        x > 0.0 && x.is_finite(),
-        field,
+/// Every element of an array field passes `ok`, or the error names the first that does not
+/// (`field[i]`).
+fn each<const N: usize>(
+    (xs, field): (&[f64; N], &str),
+    ok: impl Fn(f64) -> bool,
+    reason: &str,
+) -> Result<(), ConfigError> {
+    match xs.iter().position(|x| !ok(*x)) {
+        None => Ok(()),
+        Some(i) => Err(ConfigError::new(&format!("{field}[{i}]"), reason)),
+    }
+}
+
+fn check(ok: bool, field: &str, reason: &str) -> Result<(), ConfigError> {
+    rule((&(), field), |_| ok, reason)
+}
+
+fn positive(f: (&f64, &str)) -> Result<(), ConfigError> {
+    rule(
+        f,
+        |x| *x > 0.0 && x.is_finite(),
         "must be positive and finite",
     )
 }
 
-fn non_negative(x: f64, field: &str) -> Result<(), ConfigError> {
-    check(
-        x >= 0.0 && x.is_finite(),
-        field,
+fn non_negative(f: (&f64, &str)) -> Result<(), ConfigError> {
+    rule(
+        f,
+        |x| *x >= 0.0 && x.is_finite(),
         "must be non-negative and finite",
     )
 }
@@ -44,49 +77,45 @@ impl FirmwareConfig {
         }
 
         let c = &self.controller;
-        check(
-            SUPPORTED_HORIZONS.contains(&c.horizon),
-            "controller.horizon",
+        rule(
+            field!(self, controller.horizon),
+            |h| SUPPORTED_HORIZONS.contains(h),
             "must be one of 10, 20, 30, 40",
         )?;
-        positive(c.period_s, "controller.period_s")?;
-        for (name, w) in [
-            ("controller.q_pose", &c.q_pose),
-            ("controller.q_twist", &c.q_twist),
-            ("controller.q_input", &c.q_input),
+        positive(field!(self, controller.period_s))?;
+        for weights in [
+            field!(self, controller.q_pose),
+            field!(self, controller.q_twist),
+            field!(self, controller.q_input),
         ] {
-            check(
-                w.iter().all(|x| x.is_finite() && *x >= 0.0),
-                name,
+            each(
+                weights,
+                |x| x.is_finite() && x >= 0.0,
                 "weights must be finite and non-negative",
             )?;
         }
-        check(
-            c.q_input.iter().all(|x| *x > 0.0),
-            "controller.q_input",
+        each(
+            field!(self, controller.q_input),
+            |x| x > 0.0,
             "input weights must be positive",
         )?;
+        for bound in [
+            field!(self, controller.input_lower),
+            field!(self, controller.input_upper),
+        ] {
+            each(bound, |x| !x.is_nan(), "must not be NaN")?;
+        }
         for i in 0..6 {
             check(
-                !c.input_lower[i].is_nan(),
-                "controller.input_lower",
-                "must not be NaN",
-            )?;
-            check(
-                !c.input_upper[i].is_nan(),
-                "controller.input_upper",
-                "must not be NaN",
-            )?;
-            check(
                 c.input_lower[i] <= c.input_upper[i],
-                "controller.input_lower",
+                &format!("controller.input_lower[{i}]"),
                 "must not exceed input_upper",
             )?;
         }
+        let half_g = self.vehicle.gravity_m_s2 / 2.0;
         check(
-            c.input_lower[2] < self.vehicle.gravity_m_s2 / 2.0
-                && c.input_upper[2] > self.vehicle.gravity_m_s2 / 2.0,
-            "controller.input_upper",
+            c.input_lower[2] < half_g && c.input_upper[2] > half_g,
+            "controller.input_upper[2]",
             "the vertical bounds must contain the hover input G/2",
         )?;
         if let Err(e) = crate::nmpc::problem_of(c, self.vehicle.gravity_m_s2) {
@@ -95,129 +124,118 @@ impl FirmwareConfig {
                 format!("the NMPC problem cannot be built: {e}"),
             ));
         }
-        check(
-            c.max_iterations > 0,
-            "controller.max_iterations",
+        rule(
+            field!(self, controller.max_iterations),
+            |n| *n > 0,
             "must be positive",
         )?;
-        positive(c.tolerance, "controller.tolerance")?;
-        non_negative(c.rate_time_constant_s, "controller.rate_time_constant_s")?;
-        non_negative(c.rate_integral_gain_s2, "controller.rate_integral_gain_s2")?;
-        non_negative(
-            c.rate_integral_limit_rad,
-            "controller.rate_integral_limit_rad",
-        )?;
-        check(
-            c.deadline_fraction > 0.0 && c.deadline_fraction <= 1.0,
-            "controller.deadline_fraction",
+        positive(field!(self, controller.tolerance))?;
+        non_negative(field!(self, controller.rate_time_constant_s))?;
+        non_negative(field!(self, controller.rate_integral_gain_s2))?;
+        non_negative(field!(self, controller.rate_integral_limit_rad))?;
+        rule(
+            field!(self, controller.deadline_fraction),
+            |x| *x > 0.0 && *x <= 1.0,
             "must be in (0, 1]",
         )?;
 
-        let e = &self.estimator;
-        positive(e.rate_hz, "estimator.rate_hz")?;
-        check(
-            e.rate_hz * c.period_s >= 1.0 - 1e-9,
-            "estimator.rate_hz",
+        positive(field!(self, estimator.rate_hz))?;
+        rule(
+            field!(self, estimator.rate_hz),
+            |hz| hz * c.period_s >= 1.0 - 1e-9,
             "must be at least the control rate",
         )?;
-        non_negative(e.twist_time_constant_s, "estimator.twist_time_constant_s")?;
-        non_negative(e.mocap_latency_s, "estimator.mocap_latency_s")?;
-        positive(e.rates_timeout_s, "estimator.rates_timeout_s")?;
-        positive(e.max_sample_gap_s, "estimator.max_sample_gap_s")?;
-        positive(e.quat_norm_tol, "estimator.quat_norm_tol")?;
-        positive(e.max_position_m, "estimator.max_position_m")?;
-        positive(e.max_speed_m_s, "estimator.max_speed_m_s")?;
-        positive(e.max_rate_rad_s, "estimator.max_rate_rad_s")?;
+        non_negative(field!(self, estimator.twist_time_constant_s))?;
+        non_negative(field!(self, estimator.mocap_latency_s))?;
+        positive(field!(self, estimator.rates_timeout_s))?;
+        positive(field!(self, estimator.max_sample_gap_s))?;
+        positive(field!(self, estimator.quat_norm_tol))?;
+        positive(field!(self, estimator.max_position_m))?;
+        positive(field!(self, estimator.max_speed_m_s))?;
+        positive(field!(self, estimator.max_rate_rad_s))?;
 
-        let f = &self.failsafe;
-        positive(f.mocap_timeout_s, "failsafe.mocap_timeout_s")?;
-        positive(f.low_level_timeout_s, "failsafe.low_level_timeout_s")?;
-        positive(f.fallback_max_s, "failsafe.fallback_max_s")?;
-        non_negative(f.recover_after_s, "failsafe.recover_after_s")?;
-        positive(f.arm_confirm_timeout_s, "failsafe.arm_confirm_timeout_s")?;
-        check(
-            f.max_tilt_rad > 0.0 && f.max_tilt_rad <= std::f64::consts::PI,
-            "failsafe.max_tilt_rad",
+        positive(field!(self, failsafe.mocap_timeout_s))?;
+        positive(field!(self, failsafe.low_level_timeout_s))?;
+        positive(field!(self, failsafe.fallback_max_s))?;
+        non_negative(field!(self, failsafe.recover_after_s))?;
+        positive(field!(self, failsafe.arm_confirm_timeout_s))?;
+        rule(
+            field!(self, failsafe.max_tilt_rad),
+            |x| *x > 0.0 && *x <= std::f64::consts::PI,
             "must be in (0, π]",
         )?;
-        non_negative(f.tilt_time_s, "failsafe.tilt_time_s")?;
+        non_negative(field!(self, failsafe.tilt_time_s))?;
         if let Some(field) = self.observer.invalid_field() {
             return Err(ConfigError::new(
                 &format!("observer.{field}"),
                 "must be finite and positive (liftoff_height_m may be 0)",
             ));
         }
-        non_negative(self.fallback.integral_gain, "fallback.integral_gain")?;
-        positive(
-            self.fallback.integral_limit_m_s2,
-            "fallback.integral_limit_m_s2",
-        )?;
+        non_negative(field!(self, fallback.integral_gain))?;
+        positive(field!(self, fallback.integral_limit_m_s2))?;
 
-        positive(self.fallback.mu, "fallback.mu")?;
-        check(
-            self.fallback.descent_accel_m_s2 >= 0.0
-                && self.fallback.descent_accel_m_s2 < self.vehicle.gravity_m_s2,
-            "fallback.descent_accel_m_s2",
+        positive(field!(self, fallback.mu))?;
+        rule(
+            field!(self, fallback.descent_accel_m_s2),
+            |x| *x >= 0.0 && *x < self.vehicle.gravity_m_s2,
             "must be in [0, gravity)",
         )?;
-        check(
-            (0.0..=1.0).contains(&self.fallback.mocap_hold_s),
-            "fallback.mocap_hold_s",
+        rule(
+            field!(self, fallback.mocap_hold_s),
+            |x| (0.0..=1.0).contains(x),
             "must be in [0, 1] s",
         )?;
         if let Some(d) = &self.fallback.gamma_sqrt_diag {
-            check(
-                d.iter().all(|x| *x > 0.0 && x.is_finite()),
-                "fallback.gamma_sqrt_diag",
+            each(
+                (d, "fallback.gamma_sqrt_diag"),
+                |x| x > 0.0 && x.is_finite(),
                 "must be positive and finite",
             )?;
         }
 
         let l = &self.limits;
-        positive(l.max_rate_rad_s, "limits.max_rate_rad_s")?;
+        positive(field!(self, limits.max_rate_rad_s))?;
         for i in 0..3 {
             check(
                 l.reference_min_m[i].is_finite()
                     && l.reference_max_m[i].is_finite()
                     && l.reference_min_m[i] <= l.reference_max_m[i],
-                "limits.reference_min_m",
+                &format!("limits.reference_min_m[{i}]"),
                 "must be finite and not exceed reference_max_m",
             )?;
         }
 
         let r = &self.reference;
-        check(
-            self.position_allowed(&r.position_m),
-            "reference.position_m",
+        rule(
+            field!(self, reference.position_m),
+            |p| self.position_allowed(p),
             "must be finite and inside limits.reference_min_m..reference_max_m",
         )?;
-        check(r.yaw_rad.is_finite(), "reference.yaw_rad", "must be finite")?;
+        rule(
+            field!(self, reference.yaw_rad),
+            |x| x.is_finite(),
+            "must be finite",
+        )?;
         let mut prev = f64::NEG_INFINITY;
-        for s in &r.schedule {
+        for (i, s) in r.schedule.iter().enumerate() {
+            let at = |key: &str| format!("reference.schedule[{i}].{key}");
             check(
                 s.at_s.is_finite() && s.at_s >= prev,
-                "reference.schedule.at_s",
+                &at("at_s"),
                 "must be finite and non-decreasing",
             )?;
             check(
                 self.position_allowed(&s.position_m),
-                "reference.schedule.position_m",
+                &at("position_m"),
                 "must be finite and inside the reference limits",
             )?;
-            check(
-                s.yaw_rad.is_finite(),
-                "reference.schedule.yaw_rad",
-                "must be finite",
-            )?;
+            check(s.yaw_rad.is_finite(), &at("yaw_rad"), "must be finite")?;
             prev = s.at_s;
         }
 
-        positive(l.max_speed_m_s, "limits.max_speed_m_s")?;
-        positive(l.max_accel_m_s2, "limits.max_accel_m_s2")?;
-        positive(
-            l.max_angular_accel_rad_s2,
-            "limits.max_angular_accel_rad_s2",
-        )?;
+        positive(field!(self, limits.max_speed_m_s))?;
+        positive(field!(self, limits.max_accel_m_s2))?;
+        positive(field!(self, limits.max_angular_accel_rad_s2))?;
         if !r.trajectory.is_empty() {
             fahex_core::config::check_waypoints(&r.trajectory, "", "reference.trajectory")
                 .map_err(|e| {
@@ -241,99 +259,102 @@ impl FirmwareConfig {
         }
 
         let m = &self.mavlink;
-        check(m.system_id > 0, "mavlink.system_id", "must be 1..255")?;
-        check(
-            m.component_id != m.low_level_component_id,
-            "mavlink.component_id",
+        rule(
+            field!(self, mavlink.system_id),
+            |id| *id > 0,
+            "must be 1..255",
+        )?;
+        rule(
+            field!(self, mavlink.component_id),
+            |id| *id != m.low_level_component_id,
             "must differ from low_level_component_id",
         )?;
-        check(
-            m.heartbeat_hz >= 2.0 && m.heartbeat_hz.is_finite(),
-            "mavlink.heartbeat_hz",
+        rule(
+            field!(self, mavlink.heartbeat_hz),
+            |hz| *hz >= 2.0 && hz.is_finite(),
             "must be at least 2 Hz",
         )?;
-        positive(m.telemetry_hz, "mavlink.telemetry_hz")?;
+        positive(field!(self, mavlink.telemetry_hz))?;
 
-        let x = &self.px4;
-        for (i, k) in x.attitude_gain_per_s.iter().enumerate() {
-            positive(*k, &format!("px4.attitude_gain_per_s[{i}]"))?;
-        }
-        check(
-            x.odometry_hz >= 30.0 && x.odometry_hz <= self.estimator.rate_hz,
-            "px4.odometry_hz",
+        each(
+            field!(self, px4.attitude_gain_per_s),
+            |k| k > 0.0 && k.is_finite(),
+            "must be positive and finite",
+        )?;
+        rule(
+            field!(self, px4.odometry_hz),
+            |hz| *hz >= 30.0 && *hz <= self.estimator.rate_hz,
             "must be 30 Hz (what PX4 needs) up to estimator.rate_hz",
         )?;
-        positive(x.position_std_m, "px4.position_std_m")?;
-        positive(x.attitude_std_rad, "px4.attitude_std_rad")?;
-        check(
-            x.proof_of_life_s >= 1.0 && x.proof_of_life_s.is_finite(),
-            "px4.proof_of_life_s",
+        positive(field!(self, px4.position_std_m))?;
+        positive(field!(self, px4.attitude_std_rad))?;
+        rule(
+            field!(self, px4.proof_of_life_s),
+            |s| *s >= 1.0 && s.is_finite(),
             "must be at least 1 s (PX4 enters OFFBOARD after 1 s of setpoints)",
         )?;
-        positive(x.resend_s, "px4.resend_s")?;
-        check(
-            x.thrust_scale_n >= 0.0 && x.thrust_scale_n.is_finite(),
-            "px4.thrust_scale_n",
+        positive(field!(self, px4.resend_s))?;
+        rule(
+            field!(self, px4.thrust_scale_n),
+            |f| *f >= 0.0 && f.is_finite(),
             "must be 0 (PX4's allocation for the structure) or a force in N",
         )?;
 
-        let g = &self.ground_station;
-        check(
-            g.component_id > 0,
-            "ground_station.component_id",
+        rule(
+            field!(self, ground_station.component_id),
+            |id| *id > 0,
             "must be 1..255",
         )?;
-        check(
-            g.origin_lat_deg.is_finite() && g.origin_lat_deg.abs() <= 89.0,
-            "ground_station.origin_lat_deg",
+        rule(
+            field!(self, ground_station.origin_lat_deg),
+            |x| x.is_finite() && x.abs() <= 89.0,
             "must be a latitude within ±89 degrees",
         )?;
-        check(
-            g.origin_lon_deg.is_finite() && g.origin_lon_deg.abs() <= 180.0,
-            "ground_station.origin_lon_deg",
+        rule(
+            field!(self, ground_station.origin_lon_deg),
+            |x| x.is_finite() && x.abs() <= 180.0,
             "must be a longitude within ±180 degrees",
         )?;
-        check(
-            g.origin_alt_m.is_finite() && g.origin_alt_m.abs() < 1e5,
-            "ground_station.origin_alt_m",
+        rule(
+            field!(self, ground_station.origin_alt_m),
+            |x| x.is_finite() && x.abs() < 1e5,
             "must be finite and within ±100 km",
         )?;
-        check(
-            g.takeoff_height_m.is_finite()
-                && g.takeoff_height_m > self.limits.reference_min_m[2]
-                && g.takeoff_height_m <= self.limits.reference_max_m[2],
-            "ground_station.takeoff_height_m",
+        rule(
+            field!(self, ground_station.takeoff_height_m),
+            |h| {
+                h.is_finite()
+                    && *h > self.limits.reference_min_m[2]
+                    && *h <= self.limits.reference_max_m[2]
+            },
             "must be inside the reference limits' z range",
         )?;
-        positive(g.land_speed_m_s, "ground_station.land_speed_m_s")?;
-        positive(g.touchdown_height_m, "ground_station.touchdown_height_m")?;
-        positive(g.touchdown_speed_m_s, "ground_station.touchdown_speed_m_s")?;
-        non_negative(g.touchdown_time_s, "ground_station.touchdown_time_s")?;
-        positive(g.status_hz, "ground_station.status_hz")?;
+        positive(field!(self, ground_station.land_speed_m_s))?;
+        positive(field!(self, ground_station.touchdown_height_m))?;
+        positive(field!(self, ground_station.touchdown_speed_m_s))?;
+        non_negative(field!(self, ground_station.touchdown_time_s))?;
+        positive(field!(self, ground_station.status_hz))?;
 
-        for (name, s) in [
-            ("links.autopilot", &self.links.autopilot),
-            ("links.mocap", &self.links.mocap),
-        ] {
+        for (s, name) in [field!(self, links.autopilot), field!(self, links.mocap)] {
             crate::mav::endpoint::Endpoint::parse(s)
                 .map_err(|e| ConfigError::new(name, e.to_string()))?;
         }
-        for s in &self.links.gcs {
+        for (i, s) in self.links.gcs.iter().enumerate() {
             crate::mav::endpoint::Endpoint::parse(s)
-                .map_err(|e| ConfigError::new("links.gcs", e.to_string()))?;
+                .map_err(|e| ConfigError::new(&format!("links.gcs[{i}]"), e.to_string()))?;
         }
         if let Some(src) = &self.security.mocap_source {
             crate::mav::endpoint::SourceFilter::parse(src)
                 .map_err(|e| ConfigError::new("security.mocap_source", e))?;
         }
-        check(
-            !self.security.gcs_system_ids.is_empty(),
-            "security.gcs_system_ids",
+        rule(
+            field!(self, security.gcs_system_ids),
+            |ids| !ids.is_empty(),
             "must list at least one ground-station system id",
         )?;
-        check(
-            !self.security.gcs_system_ids.contains(&m.system_id),
-            "security.gcs_system_ids",
+        rule(
+            field!(self, security.gcs_system_ids),
+            |ids| !ids.contains(&m.system_id),
             "must not contain the vehicle's own system id",
         )?;
         Ok(())

@@ -249,3 +249,51 @@ fn renamed_keys_are_found_by_their_dotted_path() {
     // A table under the old name is the old key too.
     assert_eq!(renamed_key("[top_mps]\ny = 1\n", RENAMED), Some(RENAMED[1]));
 }
+
+#[test]
+fn toml_errors_name_the_path_serde_read() {
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Leg {
+        at_s: f64,
+        position_m: [f64; 3],
+    }
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Plan {
+        #[serde(default)]
+        name: String,
+        legs: Vec<Leg>,
+    }
+    let ok: Plan = from_toml("[[legs]]\nat_s = 1\nposition_m = [0, 0, 1]\n", "p.toml").unwrap();
+    assert_eq!(ok.legs.len(), 1);
+    let two =
+        |second: &str| format!("[[legs]]\nat_s = 1.0\nposition_m = [0, 0, 1]\n[[legs]]\n{second}");
+    // A wrong type inside the second table of an array: its element path and line.
+    let (f, msg) = err_field(from_toml::<Plan>(
+        &two("at_s = 2.0\nposition_m = [0, true, 1]\n"),
+        "p.toml",
+    ));
+    assert_eq!(f.as_deref(), Some("legs[1].position_m[1]"), "{msg}");
+    assert!(
+        msg.starts_with("p.toml: field `legs[1].position_m[1]`: invalid type"),
+        "{msg}"
+    );
+    assert!(msg.ends_with("(line 6)"), "{msg}");
+    // An unknown key, by its full path.
+    let (f, msg) = err_field(from_toml::<Plan>(
+        &two("at_s = 2.0\nposition_m = [0, 0, 1]\nyaw = 1\n"),
+        "p.toml",
+    ));
+    assert_eq!(f.as_deref(), Some("legs[1].yaw"), "{msg}");
+    // A missing key: the table it is missing from.
+    let (f, msg) = err_field(from_toml::<Plan>(&two("at_s = 2.0\n"), "p.toml"));
+    assert_eq!(f.as_deref(), Some("legs[1]"), "{msg}");
+    assert!(msg.contains("position_m"), "{msg}");
+    // A syntax error has no field: the line and column.
+    let (f, msg) = err_field(from_toml::<Plan>("name = \"a\"\nlegs = [\n", "p.toml"));
+    assert_eq!(f, None, "{msg}");
+    assert!(msg.starts_with("p.toml: line "), "{msg}");
+}
