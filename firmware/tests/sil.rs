@@ -8,8 +8,9 @@ use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
 use common::{seed_scenario, Sil};
+use fahex_core::failsafe::Action;
 use fahex_core::failsafe::{Cause, Mode};
-use fahex_firmware::config::{ActionName, FirmwareConfig};
+use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::{ControlError, ControlOutput, ControlState, Controller};
 use fahex_firmware::flightlog::{CauseCode, EventKind, ModeCode, Record};
 use fahex_firmware::nmpc::{build_controller, NmpcController, LBFGS_MEMORY};
@@ -199,7 +200,7 @@ fn mocap_loss_falls_back_then_disarms() {
 
     // Configured to disarm: motors stop within the timeout plus one period.
     let mut cfg = FirmwareConfig::default();
-    cfg.failsafe.on_mocap_lost = ActionName::Disarm;
+    cfg.failsafe.on_mocap_lost = Action::Disarm;
     let controller = build_controller(&cfg).unwrap();
     let mut sil = Sil::new(seed_scenario(), cfg.clone(), controller);
     sil.mocap_blackout = Box::new(move |t| t >= lost_at);
@@ -348,7 +349,7 @@ fn solver_failure_falls_back_without_nan_on_the_wire_and_recovers() {
 
     // Configured to disarm on solver failure.
     let mut cfg = FirmwareConfig::default();
-    cfg.failsafe.on_solver_failure = ActionName::Disarm;
+    cfg.failsafe.on_solver_failure = Action::Disarm;
     let mode = Arc::new(AtomicU8::new(0));
     let controller = Breakable {
         inner: NmpcController::new(&cfg.controller, cfg.vehicle.gravity_m_s2).unwrap(),

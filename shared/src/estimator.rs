@@ -16,14 +16,29 @@ use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use crate::lie::se3::Se3;
 
-/// Tuning and sanity limits of the [`Estimator`].
+/// The mocap timeout of the reference experiment, s: a pose this old is lost, to the estimator
+/// (a stale estimate) and to the failsafe (mocap lost) alike.
+pub const MOCAP_TIMEOUT_S: f64 = 0.2;
+
+/// Tuning and sanity limits of the [`Estimator`]; the `[estimator]` table of the firmware's
+/// configuration file. Field names carry their units.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "config",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
 pub struct EstimatorConfig {
+    /// Rate of the estimation period (and of the fallback controller), Hz.
+    pub rate_hz: f64,
     /// Time constant of the twist low-pass, s (0 disables smoothing).
     pub twist_time_constant_s: f64,
     /// Transport latency of the mocap stream to predict over, s.
     pub mocap_latency_s: f64,
-    /// Pose samples older than this (measured from reception) make the estimate stale, s.
+    /// Pose samples older than this (measured from reception) make the estimate stale, s. Not
+    /// a key of the file: the firmware sets it to the failsafe's `mocap_timeout_s`, one
+    /// setting for both.
+    #[cfg_attr(feature = "config", serde(skip))]
     pub mocap_timeout_s: f64,
     /// Gyro rates older than this are not used, s.
     pub rates_timeout_s: f64,
@@ -37,21 +52,26 @@ pub struct EstimatorConfig {
     pub max_speed_m_s: f64,
     /// Angular rates above this are rejected as absurd, rad/s.
     pub max_rate_rad_s: f64,
+    /// Predict over the latency by replaying the gyro rates and commanded forces since the
+    /// capture (the firmware's predictor); false: the constant-twist extrapolation above.
+    pub replay_prediction: bool,
 }
 
 impl Default for EstimatorConfig {
-    /// The reference experiment: 0.15 s latency, 0.2 s mocap timeout.
+    /// The reference experiment: 100 Hz, 0.15 s latency, 0.2 s mocap timeout.
     fn default() -> Self {
         Self {
+            rate_hz: 100.0,
             twist_time_constant_s: 0.03,
             mocap_latency_s: 0.15,
-            mocap_timeout_s: 0.2,
+            mocap_timeout_s: MOCAP_TIMEOUT_S,
             rates_timeout_s: 0.05,
             max_sample_gap_s: 0.1,
             quat_norm_tol: 1e-2,
             max_position_m: 1e3,
             max_speed_m_s: 30.0,
             max_rate_rad_s: 35.0,
+            replay_prediction: true,
         }
     }
 }

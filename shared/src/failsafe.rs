@@ -43,8 +43,13 @@ pub enum Cause {
     DisturbanceLimit,
 }
 
-/// What to do when a condition occurs.
+/// What to do when a condition occurs (`"fallback"` or `"disarm"` in configuration files).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "config",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "lowercase")
+)]
 pub enum Action {
     /// Switch to the analytic fallback controller.
     Fallback,
@@ -82,7 +87,7 @@ pub struct FailsafeConfig {
 impl Default for FailsafeConfig {
     fn default() -> Self {
         Self {
-            mocap_timeout_s: 0.2,
+            mocap_timeout_s: crate::estimator::MOCAP_TIMEOUT_S,
             low_level_timeout_s: 0.5,
             on_mocap_lost: Action::Fallback,
             on_invalid_input: Action::Fallback,

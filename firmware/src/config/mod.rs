@@ -186,70 +186,20 @@ impl Default for ControllerConfig {
     }
 }
 
-/// Estimator tuning (sections 3.4.1, 3.4.2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct EstimatorSection {
-    /// Rate of the estimator and of the fallback controller, Hz.
-    pub rate_hz: f64,
-    pub twist_time_constant_s: f64,
-    pub mocap_latency_s: f64,
-    pub rates_timeout_s: f64,
-    pub max_sample_gap_s: f64,
-    pub quat_norm_tol: f64,
-    pub max_position_m: f64,
-    pub max_speed_m_s: f64,
-    pub max_rate_rad_s: f64,
-    /// Predict over the latency by replaying the gyro rates and commanded forces since the
-    /// capture (false: the core's constant-twist extrapolation).
-    pub replay_prediction: bool,
-}
-
-impl Default for EstimatorSection {
-    fn default() -> Self {
-        let e = EstimatorConfig::default();
-        Self {
-            rate_hz: 100.0,
-            twist_time_constant_s: e.twist_time_constant_s,
-            mocap_latency_s: e.mocap_latency_s,
-            rates_timeout_s: e.rates_timeout_s,
-            max_sample_gap_s: e.max_sample_gap_s,
-            quat_norm_tol: e.quat_norm_tol,
-            max_position_m: e.max_position_m,
-            max_speed_m_s: e.max_speed_m_s,
-            max_rate_rad_s: e.max_rate_rad_s,
-            replay_prediction: true,
-        }
-    }
-}
-
-/// Failsafe action names in the file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ActionName {
-    Fallback,
-    Disarm,
-}
-
-impl From<ActionName> for Action {
-    fn from(a: ActionName) -> Self {
-        match a {
-            ActionName::Fallback => Action::Fallback,
-            ActionName::Disarm => Action::Disarm,
-        }
-    }
-}
-
-/// Failsafe timeouts and actions (docs/design.md, "Safety behaviour").
+/// Failsafe timeouts and actions (docs/design.md, "Safety behaviour"): the file's view of the
+/// core's [`FailsafeConfig`], which [`FirmwareConfig::failsafe_config`] derives from it. The
+/// file gives the recovery in seconds (the core counts estimation periods) and the arm
+/// confirmation time before the PX4 protocol's minimum; the core's defaults are these
+/// defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FailsafeSection {
     pub mocap_timeout_s: f64,
     /// Silence of the low-level link (no valid frame) that counts as lost, s.
     pub low_level_timeout_s: f64,
-    pub on_mocap_lost: ActionName,
-    pub on_invalid_input: ActionName,
-    pub on_solver_failure: ActionName,
+    pub on_mocap_lost: Action,
+    pub on_invalid_input: Action,
+    pub on_solver_failure: Action,
     /// Longest time in fallback before disarming, s.
     pub fallback_max_s: f64,
     /// Healthy time needed to return from fallback to the nominal controller, s (0: never).
@@ -262,7 +212,7 @@ pub struct FailsafeSection {
     /// A tilt beyond `max_tilt_rad` for this long stops the motors, s.
     pub tilt_time_s: f64,
     /// What an estimated external force beyond `observer.max_accel_m_s2` does.
-    pub on_disturbance_fault: ActionName,
+    pub on_disturbance_fault: Action,
 }
 
 impl Default for FailsafeSection {
@@ -271,15 +221,15 @@ impl Default for FailsafeSection {
         Self {
             mocap_timeout_s: f.mocap_timeout_s,
             low_level_timeout_s: f.low_level_timeout_s,
-            on_mocap_lost: ActionName::Fallback,
-            on_invalid_input: ActionName::Fallback,
-            on_solver_failure: ActionName::Fallback,
+            on_mocap_lost: f.on_mocap_lost,
+            on_invalid_input: f.on_invalid_input,
+            on_solver_failure: f.on_solver_failure,
             fallback_max_s: f.fallback_max_s,
             recover_after_s: 0.5,
             arm_confirm_timeout_s: 1.0,
             max_tilt_rad: f.max_tilt_rad,
             tilt_time_s: f.tilt_time_s,
-            on_disturbance_fault: ActionName::Fallback,
+            on_disturbance_fault: f.on_disturbance_fault,
         }
     }
 }
@@ -604,7 +554,8 @@ pub struct FirmwareConfig {
     #[serde(default = "default_structure")]
     pub structure: StructureFile,
     pub controller: ControllerConfig,
-    pub estimator: EstimatorSection,
+    /// The mocap and gyro estimator ([`fahex_core::estimator`]).
+    pub estimator: EstimatorConfig,
     /// The force observer of offset-free flight ([`fahex_core::observer`]).
     pub observer: ObserverConfig,
     pub failsafe: FailsafeSection,
@@ -625,7 +576,7 @@ impl Default for FirmwareConfig {
             vehicle: default_vehicle(),
             structure: default_structure(),
             controller: ControllerConfig::default(),
-            estimator: EstimatorSection::default(),
+            estimator: EstimatorConfig::default(),
             observer: ObserverConfig::default(),
             failsafe: FailsafeSection::default(),
             fallback: FallbackConfig::default(),
@@ -658,17 +609,9 @@ impl FirmwareConfig {
 
     /// The estimator settings of the core.
     pub fn estimator_config(&self) -> EstimatorConfig {
-        let e = &self.estimator;
         EstimatorConfig {
-            twist_time_constant_s: e.twist_time_constant_s,
-            mocap_latency_s: e.mocap_latency_s,
             mocap_timeout_s: self.failsafe.mocap_timeout_s,
-            rates_timeout_s: e.rates_timeout_s,
-            max_sample_gap_s: e.max_sample_gap_s,
-            quat_norm_tol: e.quat_norm_tol,
-            max_position_m: e.max_position_m,
-            max_speed_m_s: e.max_speed_m_s,
-            max_rate_rad_s: e.max_rate_rad_s,
+            ..self.estimator
         }
     }
 
@@ -690,14 +633,14 @@ impl FirmwareConfig {
         FailsafeConfig {
             mocap_timeout_s: f.mocap_timeout_s,
             low_level_timeout_s: f.low_level_timeout_s,
-            on_mocap_lost: f.on_mocap_lost.into(),
-            on_invalid_input: f.on_invalid_input.into(),
-            on_solver_failure: f.on_solver_failure.into(),
+            on_mocap_lost: f.on_mocap_lost,
+            on_invalid_input: f.on_invalid_input,
+            on_solver_failure: f.on_solver_failure,
             fallback_max_s: f.fallback_max_s,
             recover_after_periods: (f.recover_after_s * self.estimator.rate_hz).ceil() as u32,
             max_tilt_rad: f.max_tilt_rad,
             tilt_time_s: f.tilt_time_s,
-            on_disturbance_fault: f.on_disturbance_fault.into(),
+            on_disturbance_fault: f.on_disturbance_fault,
             arm_confirm_timeout_s: self.arm_confirm_timeout_s(),
             arm_resend_s: FailsafeConfig::default().arm_resend_s,
         }
