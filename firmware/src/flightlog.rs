@@ -13,7 +13,7 @@ use crate::mav::frame::RxSnapshot;
 /// Identifies a fahex flight log.
 pub const LOG_MAGIC: [u8; 8] = *b"FAHEXLOG";
 /// Bumped on any incompatible change of [`Record`].
-pub const LOG_FORMAT_VERSION: u16 = 2;
+pub const LOG_FORMAT_VERSION: u16 = 3;
 /// Largest encoded frame (a period record is about 400 bytes).
 pub const MAX_RECORD_BYTES: usize = 1024;
 
@@ -170,12 +170,15 @@ pub enum EventKind {
     ObserverFault {
         disturbance_m_s2: [f64; 3],
     },
-    /// A rotor named by the rotor monitor ([`fahex_core::failure::RotorMonitor`]): number 1
-    /// to 6, its estimated efficiency (0 no thrust, 1 healthy), failed or degraded.
+    /// A rotor's new state: number 1 to 6, its estimated efficiency (0 no thrust, 1 healthy),
+    /// failed or degraded; named by the rotor monitor from the dynamics
+    /// ([`fahex_core::failure::RotorMonitor`], `esc` None) or by the ESC telemetry
+    /// ([`fahex_core::failure::EscMonitor`], `esc` what the ESC reported).
     RotorFault {
         rotor: u8,
         efficiency: f64,
         failed: bool,
+        esc: Option<fahex_core::failure::EscFault>,
     },
     /// The configured trajectory began: its waypoint count and duration (s, after any time
     /// stretch).

@@ -9,7 +9,7 @@
 mod common;
 
 use common::{mismatched, seed_scenario, Sil};
-use fahex_core::failure::RotorHealth;
+use fahex_core::failure::{EscFault, RotorHealth};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::Controller;
 use fahex_firmware::flightlog::{EventKind, Record};
@@ -53,8 +53,8 @@ fn fly(sc: Scenario, seconds: f64) -> Flight {
     sil
 }
 
-/// The rotor events of the flight log: (time, rotor, efficiency, failed).
-fn rotor_events(sil: &Flight) -> Vec<(f64, u8, f64, bool)> {
+/// The rotor events of the flight log: (time, rotor, efficiency, failed, the ESC's report).
+fn rotor_events(sil: &Flight) -> Vec<(f64, u8, f64, bool, Option<EscFault>)> {
     sil.log
         .iter()
         .filter_map(|r| match r {
@@ -63,7 +63,8 @@ fn rotor_events(sil: &Flight) -> Vec<(f64, u8, f64, bool)> {
                     rotor,
                     efficiency,
                     failed,
-                } => Some((e.t_s, rotor, efficiency, failed)),
+                    esc,
+                } => Some((e.t_s, rotor, efficiency, failed, esc)),
                 _ => None,
             },
             _ => None,
@@ -97,7 +98,8 @@ fn a_rotor_at_half_thrust_is_named_and_the_flight_goes_on() {
             steady * 1e3
         );
         assert_eq!(events.len(), 1, "rotor {rotor}: {events:?}");
-        let (t, named, eta, failed) = events[0];
+        let (t, named, eta, failed, esc) = events[0];
+        assert_eq!(esc, None, "found from the dynamics");
         assert_eq!(named as usize, rotor);
         assert!(!failed);
         assert!((eta - 0.5).abs() <= 0.1, "rotor {rotor}: {eta}");
@@ -138,7 +140,7 @@ fn a_dead_rotor_is_named_within_a_quarter_second() {
         let events = rotor_events(&sil);
         eprintln!("rotor {rotor} dead at {FAIL_AT_S} s: events {events:.3?}");
         let first_failed = events.iter().find(|e| e.3).copied();
-        let (t, named, eta, _) =
+        let (t, named, eta, _, _) =
             first_failed.unwrap_or_else(|| panic!("rotor {rotor}: {events:?}"));
         assert!(
             events.iter().all(|e| e.1 as usize == rotor),
@@ -235,7 +237,12 @@ fn with_esc_telemetry_a_dead_rotor_is_named_from_its_speed() {
         let events = rotor_events(&sil);
         eprintln!("rotor {rotor} dead at {FAIL_AT_S} s, ESC telemetry: events {events:.3?}");
         assert_eq!(events.len(), 1, "rotor {rotor}: {events:?}");
-        let (t, named, eta, failed) = events[0];
+        let (t, named, eta, failed, esc) = events[0];
+        // The log keeps what the ESC said.
+        let Some(fault @ EscFault::Stopped { percent_speed }) = esc else {
+            panic!("rotor {rotor}: {esc:?}")
+        };
+        assert!((eta - fault.efficiency()).abs() < 1e-12 && percent_speed < 10);
         assert_eq!(named as usize, rotor);
         assert!(failed && eta < 0.1, "{eta}");
         assert!(

@@ -210,8 +210,14 @@ pub fn event_text(k: &EventKind) -> String {
         ),
         EventKind::RotorFault {
             rotor,
+            esc: Some(fault),
+            ..
+        } => format!("rotor {rotor} failed: {fault}"),
+        EventKind::RotorFault {
+            rotor,
             efficiency,
             failed,
+            esc: None,
         } => format!(
             "rotor {rotor} {}: {:.0} % thrust",
             if failed { "failed" } else { "degraded" },
@@ -755,5 +761,35 @@ mod tests {
             let r = roll_pitch_yaw(&[c, 0.0, 0.0, s]);
             assert!((r[2] - a).abs() < 1e-12 && r[0].abs() < 1e-12 && r[1].abs() < 1e-12);
         }
+    }
+
+    /// A rotor's state reads as the firmware's STATUSTEXT read: the ESC's words when its
+    /// telemetry found the rotor, the estimated thrust when the dynamics did.
+    #[test]
+    fn rotor_events_read_as_their_reports() {
+        use fahex_core::failure::EscFault;
+        let text = |efficiency, failed, esc| {
+            event_text(&EventKind::RotorFault {
+                rotor: 2,
+                efficiency,
+                failed,
+                esc,
+            })
+        };
+        assert_eq!(text(0.5, false, None), "rotor 2 degraded: 50 % thrust");
+        assert_eq!(text(0.08, true, None), "rotor 2 failed: 8 % thrust");
+        let stopped = EscFault::Stopped { percent_speed: 3 };
+        assert_eq!(
+            text(stopped.efficiency(), true, Some(stopped)),
+            "rotor 2 failed: ESC reports 3 % of its speed"
+        );
+        assert_eq!(
+            text(0.0, true, Some(EscFault::Offline)),
+            "rotor 2 failed: its ESC is offline"
+        );
+        assert_eq!(
+            text(0.0, true, Some(EscFault::Flags(0x20))),
+            "rotor 2 failed: ESC failure flags 0x20"
+        );
     }
 }

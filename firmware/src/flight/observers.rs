@@ -76,7 +76,7 @@ impl<C: Controller> FlightLoop<C> {
                     f.efficiency * 100.0
                 ),
             );
-            log_rotor_fault(out, now_s, f.rotor, f.efficiency, f.failed);
+            log_rotor_fault(out, now_s, f.rotor, f.efficiency, f.failed, None);
         }
     }
 
@@ -85,33 +85,13 @@ impl<C: Controller> FlightLoop<C> {
     /// rotor monitor, which then does not report that rotor again.
     pub(super) fn report_esc_failure(&mut self, now_s: f64, f: EscFailure, out: &mut Outputs) {
         let rotor = f.rotor;
-        let efficiency = match f.fault {
-            EscFault::Stopped { percent_speed } => {
-                out.status_fmt(
-                    Severity::Critical,
-                    format_args!(
-                        "rotor {rotor} failed: ESC reports {percent_speed} % of its speed"
-                    ),
-                );
-                (f64::from(percent_speed) / 100.0).powi(2)
-            }
-            EscFault::Offline => {
-                out.status_fmt(
-                    Severity::Critical,
-                    format_args!("rotor {rotor} failed: its ESC is offline"),
-                );
-                0.0
-            }
-            EscFault::Flags(flags) => {
-                out.status_fmt(
-                    Severity::Critical,
-                    format_args!("rotor {rotor} failed: ESC failure flags 0x{flags:02x}"),
-                );
-                0.0
-            }
-        };
+        out.status_fmt(
+            Severity::Critical,
+            format_args!("rotor {rotor} failed: {}", f.fault),
+        );
+        let efficiency = f.fault.efficiency();
         self.rotor_monitor.set_failed(rotor, efficiency);
-        log_rotor_fault(out, now_s, rotor, efficiency, true);
+        log_rotor_fault(out, now_s, rotor, efficiency, true, Some(f.fault));
     }
 
     /// What the rotor monitor thinks of each rotor, 1 to 6.
@@ -273,14 +253,23 @@ impl<C: Controller> FlightLoop<C> {
     }
 }
 
-/// A rotor's new state in the flight log (rotor 1 to 6).
-fn log_rotor_fault(out: &mut Outputs, t_s: f64, rotor: usize, efficiency: f64, failed: bool) {
+/// A rotor's new state in the flight log (rotor 1 to 6), with the ESC's report when its
+/// telemetry found it.
+fn log_rotor_fault(
+    out: &mut Outputs,
+    t_s: f64,
+    rotor: usize,
+    efficiency: f64,
+    failed: bool,
+    esc: Option<EscFault>,
+) {
     out.log(Record::Event(EventRecord {
         t_s,
         kind: EventKind::RotorFault {
             rotor: rotor as u8,
             efficiency,
             failed,
+            esc,
         },
     }));
 }

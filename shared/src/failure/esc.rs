@@ -54,6 +54,7 @@ impl Default for EscConfig {
 
 /// Why the ESC telemetry says a rotor failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "config", derive(serde::Serialize, serde::Deserialize))]
 pub enum EscFault {
     /// It turns at `percent_speed` % of the speed its command needs: `sqrt(ρ_i / ρ̄)`.
     Stopped { percent_speed: u8 },
@@ -69,6 +70,30 @@ pub struct EscFailure {
     /// Rotor number, 1 to 6.
     pub rotor: usize,
     pub fault: EscFault,
+}
+
+impl core::fmt::Display for EscFault {
+    /// What the ESC says, e.g. "ESC reports 3 % of its speed", "its ESC is offline".
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            EscFault::Stopped { percent_speed } => {
+                write!(f, "ESC reports {percent_speed} % of its speed")
+            }
+            EscFault::Offline => f.write_str("its ESC is offline"),
+            EscFault::Flags(flags) => write!(f, "ESC failure flags 0x{flags:02x}"),
+        }
+    }
+}
+
+impl EscFault {
+    /// The thrust the rotor gives, as a share of its command: the square of its speed share
+    /// (thrust grows with the square of the speed); 0 offline or with failure flags.
+    pub fn efficiency(&self) -> f64 {
+        match self {
+            EscFault::Stopped { percent_speed } => (f64::from(*percent_speed) / 100.0).powi(2),
+            EscFault::Offline | EscFault::Flags(_) => 0.0,
+        }
+    }
 }
 
 /// Refused samples.
