@@ -253,6 +253,9 @@ pub struct CountersRecord {
     pub failsafe_disarms: u32,
     pub refused_arms: u32,
     pub estimator_rejects: u32,
+    /// Samples the observers and the rotor monitors refused (non-finite, out of order, an ESC
+    /// beyond the six rotors).
+    pub observer_rejects: u32,
     pub autopilot: RxSnapshot,
     pub mocap: RxSnapshot,
     pub gcs: RxSnapshot,

@@ -361,12 +361,13 @@ fn write_text(s: &LogSummary, out: &mut dyn Write) -> std::io::Result<()> {
             writeln!(
                 out,
                 "  deadline overruns {}, fallbacks {}, failsafe disarms {}, refused arms {}, \
-                 estimator rejects {}",
+                 estimator rejects {}, observer rejects {}",
                 c.deadline_overruns,
                 c.fallbacks,
                 c.failsafe_disarms,
                 c.refused_arms,
-                c.estimator_rejects
+                c.estimator_rejects,
+                c.observer_rejects
             )?;
             for (name, l) in [
                 ("autopilot", &c.autopilot),

@@ -84,6 +84,7 @@ fn counters(t: f64, n: u32) -> CountersRecord {
         failsafe_disarms: 0,
         refused_arms: 6,
         estimator_rejects: 7,
+        observer_rejects: 3,
         autopilot: Default::default(),
         mocap: Default::default(),
         gcs: Default::default(),
@@ -322,6 +323,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
     assert_eq!(ev[1]["text"], "reference set to (0.000, 2.000, 0.800) m");
     assert_eq!(j["last_counters"]["control_periods"], 31);
     assert_eq!(j["last_counters"]["estimator_rejects"], 7);
+    assert_eq!(j["last_counters"]["observer_rejects"], 3);
     assert_eq!(j["skipped_corrupt"], 0);
     assert_eq!(j["skipped_truncated"], 0);
 

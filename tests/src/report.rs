@@ -193,8 +193,8 @@ pub fn render(o: &FlightOutcome) -> String {
             if let Some(c) = &f.counters {
                 let _ = writeln!(
                     r,
-                    "            deadline overruns {}, solver failures {}, fallbacks {}, failsafe disarms {}, estimator rejects {}",
-                    c.deadline_overruns, c.solver_failures, c.fallbacks, c.failsafe_disarms, c.estimator_rejects
+                    "            deadline overruns {}, solver failures {}, fallbacks {}, failsafe disarms {}, estimator rejects {}, observer rejects {}",
+                    c.deadline_overruns, c.solver_failures, c.fallbacks, c.failsafe_disarms, c.estimator_rejects, c.observer_rejects
                 );
             }
         }

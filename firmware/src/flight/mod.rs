@@ -323,10 +323,23 @@ impl<C: Controller> FlightLoop<C> {
             failsafe_disarms: f.failsafe_disarms,
             refused_arms: f.refused_arms,
             estimator_rejects: self.estimator.rejected().total(),
+            observer_rejects: self.observer_rejects(),
             autopilot: shell.autopilot,
             mocap: shell.mocap,
             gcs: shell.gcs,
         }
+    }
+
+    /// Samples the force and angular observers, the rotor monitor and the ESC monitor refused.
+    pub fn observer_rejects(&self) -> u32 {
+        [
+            self.observer.counters().rejected(),
+            self.rate_observer.counters().rejected(),
+            self.rotor_monitor.counters().rejected(),
+            self.esc_monitor.counters().rejected(),
+        ]
+        .into_iter()
+        .fold(0, u32::saturating_add)
     }
 
     /// Asks for a disarm at the next [`step`](Self::step), by the same path as a ground

@@ -520,3 +520,36 @@ fn px4_refusing_to_arm_is_reported_and_the_arming_given_up() {
     assert_eq!(arms, 1);
     assert!(!px4.armed);
 }
+
+/// Samples the observers and monitors refuse are counted in the logged counters: ESC speeds
+/// of ESCs beyond the six rotors, an ESC_STATUS older than the last, and gyro rates older
+/// than the last.
+#[test]
+fn refused_observer_samples_are_counted() {
+    let mut f = fl();
+    let mut out = Outputs::default();
+    let sh = ShellStatus::default();
+    let gyro = |t_s| Input::LowLevelAttitude {
+        t_s,
+        q: [1.0, 0.0, 0.0, 0.0],
+        omega: [0.0; 3],
+    };
+    let esc = |t_s, first, rpm| Input::LowLevelEscStatus { t_s, first, rpm };
+    let steps: [(f64, Vec<Input>); 4] = [
+        (0.00, vec![gyro(0.00), esc(0.00, 0, [1000; 4])]),
+        // ESCs 7 and 8 do not exist; 5 and 6 do.
+        (
+            0.01,
+            vec![gyro(0.01), esc(0.01, 4, [1000, 1000, 1000, 1000])],
+        ),
+        // Both older than what came before.
+        (0.02, vec![gyro(0.005), esc(0.005, 0, [1000; 4])]),
+        (0.03, vec![gyro(0.03)]),
+    ];
+    let before = f.counters_record(0.0, &sh).observer_rejects;
+    for (t, ins) in &steps {
+        f.step(*t, ins, &sh, &FrozenClock(*t), &mut out);
+    }
+    assert_eq!(before, 0);
+    assert_eq!(f.counters_record(0.03, &sh).observer_rejects, 2 + 1 + 1);
+}

@@ -105,6 +105,15 @@ pub struct EscCounters {
     pub unknown_esc: u32,
 }
 
+impl EscCounters {
+    /// Samples refused: non-finite, out of order, or of an ESC beyond the six rotors.
+    pub fn rejected(&self) -> u32 {
+        self.non_finite
+            .saturating_add(self.out_of_order)
+            .saturating_add(self.unknown_esc)
+    }
+}
+
 /// Detection of stopped rotors from ESC telemetry ([module documentation](self)).
 #[derive(Debug, Clone)]
 pub struct EscMonitor {

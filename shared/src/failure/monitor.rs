@@ -93,6 +93,13 @@ pub struct MonitorCounters {
     pub out_of_order: u32,
 }
 
+impl MonitorCounters {
+    /// Samples refused (non-finite or out of order).
+    pub fn rejected(&self) -> u32 {
+        self.non_finite.saturating_add(self.out_of_order)
+    }
+}
+
 /// Detection and isolation of a rotor's thrust loss ([module documentation](self)).
 #[derive(Debug, Clone)]
 pub struct RotorMonitor {

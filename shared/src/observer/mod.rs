@@ -222,6 +222,13 @@ pub struct ObserverCounters {
     pub beyond_limit: u32,
 }
 
+impl ObserverCounters {
+    /// Samples refused (non-finite or out of order).
+    pub fn rejected(&self) -> u32 {
+        self.non_finite.saturating_add(self.out_of_order)
+    }
+}
+
 /// Gains `K` of a two-state current estimator for `F` with measurement `C = [1, 0]`, both poles
 /// of `(I − KC)F` at `λ` (Ackermann: `K = (F − λI)²·[CF; CF²]⁻¹·e₂`).
 pub(crate) fn gains2(f: &Matrix2<f64>, lambda: f64) -> Option<Vector2<f64>> {
