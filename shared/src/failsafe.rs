@@ -57,31 +57,42 @@ pub enum Action {
     Disarm,
 }
 
-/// Timeouts (s) and actions of the failsafe. Field names carry their units.
+/// Timeouts (s) and actions of the failsafe; the `[failsafe]` table of the firmware's
+/// configuration file. Field names carry their units.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "config",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields, default)
+)]
 pub struct FailsafeConfig {
     /// Mocap pose age beyond which the pose is lost, s (default 0.2).
     pub mocap_timeout_s: f64,
-    /// Low-level heartbeat age beyond which the link is lost, s (default 0.5).
+    /// Silence of the low-level link (no valid frame) that counts as lost, s (default 0.5).
     pub low_level_timeout_s: f64,
     pub on_mocap_lost: Action,
     pub on_invalid_input: Action,
     pub on_solver_failure: Action,
     /// Longest time in fallback before disarming, s (default 3).
     pub fallback_max_s: f64,
-    /// Consecutive healthy periods needed to return from fallback to the NMPC (0: never).
-    pub recover_after_periods: u32,
-    /// Tilt (angle between body z and world z) beyond which the vehicle is flipping, rad.
-    pub max_tilt_rad: f64,
-    /// How long the tilt may stay beyond `max_tilt_rad` before the motors stop, s.
-    pub tilt_time_s: f64,
-    pub on_disturbance_fault: Action,
+    /// Healthy time needed to return from fallback to the NMPC, s (default 0.5; 0: never),
+    /// counted in [`Failsafe::update`] periods.
+    pub recover_after_s: f64,
     /// How long the low-level controller has to report armed after an arming before the
-    /// vehicle is disarmed, s (default 1).
+    /// vehicle is disarmed, s (default 1; the firmware raises it to PX4's proof of life + 2 s
+    /// with the PX4 protocol).
     pub arm_confirm_timeout_s: f64,
     /// Spacing of the repeated arm (or disarm) command until the low-level controller reports
     /// it, s (default 0.2).
     pub arm_resend_s: f64,
+    /// Tilt (angle between body z and world z) beyond which the vehicle is flipping or has
+    /// crashed, rad (default 1).
+    pub max_tilt_rad: f64,
+    /// How long the tilt may stay beyond `max_tilt_rad` before the motors stop, s (default
+    /// 0.2).
+    pub tilt_time_s: f64,
+    /// What an estimated external force beyond the observer's limit does.
+    pub on_disturbance_fault: Action,
 }
 
 impl Default for FailsafeConfig {
@@ -93,12 +104,24 @@ impl Default for FailsafeConfig {
             on_invalid_input: Action::Fallback,
             on_solver_failure: Action::Fallback,
             fallback_max_s: 3.0,
-            recover_after_periods: 10,
+            recover_after_s: 0.5,
+            arm_confirm_timeout_s: 1.0,
+            arm_resend_s: 0.2,
             max_tilt_rad: 1.0,
             tilt_time_s: 0.2,
             on_disturbance_fault: Action::Fallback,
-            arm_confirm_timeout_s: 1.0,
-            arm_resend_s: 0.2,
+        }
+    }
+}
+
+impl FailsafeConfig {
+    /// `recover_after_s` as a number of update periods of `period_s` (0: never).
+    fn recover_periods(&self, period_s: f64) -> u32 {
+        if self.recover_after_s > 0.0 && period_s > 0.0 && self.recover_after_s.is_finite() {
+            // The small margin keeps an exact multiple (0.5 s of 0.01 s) from rounding up.
+            libm::ceil(self.recover_after_s / period_s - 1e-9).clamp(1.0, u32::MAX as f64) as u32
+        } else {
+            0
         }
     }
 }
@@ -227,6 +250,10 @@ pub struct FailsafeCounters {
 #[derive(Debug, Clone)]
 pub struct Failsafe {
     cfg: FailsafeConfig,
+    /// The update period, s.
+    period_s: f64,
+    /// `cfg.recover_after_s` in update periods.
+    recover_periods: u32,
     mode: Mode,
     fallback_since_s: f64,
     healthy_periods: u32,
@@ -240,9 +267,12 @@ pub struct Failsafe {
 }
 
 impl Failsafe {
-    pub fn new(cfg: FailsafeConfig) -> Self {
+    /// The machine for `cfg`, updated every `period_s` seconds (the estimator's period).
+    pub fn new(cfg: FailsafeConfig, period_s: f64) -> Self {
         Self {
             cfg,
+            period_s,
+            recover_periods: cfg.recover_periods(period_s),
             mode: Mode::Disarmed,
             fallback_since_s: 0.0,
             healthy_periods: 0,
@@ -272,6 +302,7 @@ impl Failsafe {
     /// New timeouts and actions, from the next [`Failsafe::update`] on.
     pub fn set_config(&mut self, cfg: FailsafeConfig) {
         self.cfg = cfg;
+        self.recover_periods = cfg.recover_periods(self.period_s);
     }
 
     pub fn counters(&self) -> FailsafeCounters {
@@ -472,9 +503,7 @@ impl Failsafe {
                     }
                 } else {
                     self.healthy_periods = self.healthy_periods.saturating_add(1);
-                    if self.cfg.recover_after_periods > 0
-                        && self.healthy_periods >= self.cfg.recover_after_periods
-                    {
+                    if self.recover_periods > 0 && self.healthy_periods >= self.recover_periods {
                         self.go(Mode::Nominal, None, h.now_s)
                     } else {
                         None
@@ -491,6 +520,9 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// The update period of these tests, s: the default 0.5 s recovery is 10 periods.
+    const PERIOD_S: f64 = 0.05;
+
     fn healthy(now: f64) -> Health {
         Health {
             now_s: now,
@@ -505,7 +537,7 @@ mod tests {
     }
 
     fn armed() -> Failsafe {
-        let mut f = Failsafe::new(FailsafeConfig::default());
+        let mut f = Failsafe::new(FailsafeConfig::default(), PERIOD_S);
         f.request(Request::Arm);
         assert_eq!(f.update(&healthy(0.0)).0, Mode::Nominal);
         f
@@ -513,7 +545,7 @@ mod tests {
 
     #[test]
     fn arms_only_with_fresh_pose_and_live_link() {
-        let mut f = Failsafe::new(FailsafeConfig::default());
+        let mut f = Failsafe::new(FailsafeConfig::default(), PERIOD_S);
         f.request(Request::Arm);
         let (m, e) = f.update(&Health {
             mocap_age_s: None,
@@ -580,10 +612,13 @@ mod tests {
 
     #[test]
     fn configured_disarm_and_low_level_loss_disarm_at_once() {
-        let mut f = Failsafe::new(FailsafeConfig {
-            on_solver_failure: Action::Disarm,
-            ..FailsafeConfig::default()
-        });
+        let mut f = Failsafe::new(
+            FailsafeConfig {
+                on_solver_failure: Action::Disarm,
+                ..FailsafeConfig::default()
+            },
+            PERIOD_S,
+        );
         f.request(Request::Arm);
         f.update(&healthy(0.0));
         let (m, e) = f.update(&Health {
@@ -678,10 +713,13 @@ mod tests {
         });
         assert_eq!(m, Mode::Fallback(Cause::DisturbanceLimit));
         assert_eq!(e.unwrap().text(), "failsafe: force beyond limits, fallback");
-        let mut f = Failsafe::new(FailsafeConfig {
-            on_disturbance_fault: Action::Disarm,
-            ..FailsafeConfig::default()
-        });
+        let mut f = Failsafe::new(
+            FailsafeConfig {
+                on_disturbance_fault: Action::Disarm,
+                ..FailsafeConfig::default()
+            },
+            PERIOD_S,
+        );
         f.request(Request::Arm);
         f.update(&healthy(0.0));
         let (m, e) = f.update(&Health {
@@ -733,7 +771,7 @@ mod tests {
 
     #[test]
     fn a_low_level_that_disarms_itself_disarms_the_vehicle() {
-        let mut f = Failsafe::new(FailsafeConfig::default());
+        let mut f = Failsafe::new(FailsafeConfig::default(), PERIOD_S);
         f.on_low_level_armed(true);
         f.request(Request::Arm);
         assert_eq!(f.update(&healthy(0.0)).0, Mode::Nominal);
@@ -762,11 +800,14 @@ mod tests {
         f.on_low_level_armed(false);
         assert_eq!(f.low_level(1.5), None);
         // A configured spacing is used.
-        let mut g = Failsafe::new(FailsafeConfig {
-            arm_resend_s: 0.5,
-            arm_confirm_timeout_s: 2.0,
-            ..FailsafeConfig::default()
-        });
+        let mut g = Failsafe::new(
+            FailsafeConfig {
+                arm_resend_s: 0.5,
+                arm_confirm_timeout_s: 2.0,
+                ..FailsafeConfig::default()
+            },
+            PERIOD_S,
+        );
         g.request(Request::Arm);
         g.update(&healthy(0.0));
         assert_eq!(g.low_level(0.4), None);
@@ -785,7 +826,7 @@ mod tests {
                 (0.0..0.5f64, 0.0..1.0f64, any::<bool>(), any::<bool>(), 0u8..4,
                  (0.0..3.2f64, any::<bool>())), 1..200)
         ) {
-            let mut f = Failsafe::new(FailsafeConfig::default());
+            let mut f = Failsafe::new(FailsafeConfig::default(), PERIOD_S);
             let mut prev = f.mode();
             let cfg = FailsafeConfig::default();
             let mut tilted_since: Option<f64> = None;

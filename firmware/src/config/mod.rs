@@ -15,7 +15,7 @@ use std::path::PathBuf;
 
 use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile, WaypointFile};
 use fahex_core::estimator::EstimatorConfig;
-use fahex_core::failsafe::{Action, FailsafeConfig};
+use fahex_core::failsafe::FailsafeConfig;
 use fahex_core::model::{Structure, Vehicle};
 use fahex_core::observer::ObserverConfig;
 use serde::{Deserialize, Serialize};
@@ -182,54 +182,6 @@ impl Default for ControllerConfig {
             rate_time_constant_s: 0.05,
             rate_integral_gain_s2: 40.0,
             rate_integral_limit_rad: 2.0,
-        }
-    }
-}
-
-/// Failsafe timeouts and actions (docs/design.md, "Safety behaviour"): the file's view of the
-/// core's [`FailsafeConfig`], which [`FirmwareConfig::failsafe_config`] derives from it. The
-/// file gives the recovery in seconds (the core counts estimation periods) and the arm
-/// confirmation time before the PX4 protocol's minimum; the core's defaults are these
-/// defaults.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FailsafeSection {
-    pub mocap_timeout_s: f64,
-    /// Silence of the low-level link (no valid frame) that counts as lost, s.
-    pub low_level_timeout_s: f64,
-    pub on_mocap_lost: Action,
-    pub on_invalid_input: Action,
-    pub on_solver_failure: Action,
-    /// Longest time in fallback before disarming, s.
-    pub fallback_max_s: f64,
-    /// Healthy time needed to return from fallback to the nominal controller, s (0: never).
-    pub recover_after_s: f64,
-    /// Time the low-level may take to report armed after the arm command, s (with PX4 at least
-    /// `px4.proof_of_life_s` + 2 s).
-    pub arm_confirm_timeout_s: f64,
-    /// Tilt (body z from world z) beyond which the vehicle is flipping or has crashed, rad.
-    pub max_tilt_rad: f64,
-    /// A tilt beyond `max_tilt_rad` for this long stops the motors, s.
-    pub tilt_time_s: f64,
-    /// What an estimated external force beyond `observer.max_accel_m_s2` does.
-    pub on_disturbance_fault: Action,
-}
-
-impl Default for FailsafeSection {
-    fn default() -> Self {
-        let f = FailsafeConfig::default();
-        Self {
-            mocap_timeout_s: f.mocap_timeout_s,
-            low_level_timeout_s: f.low_level_timeout_s,
-            on_mocap_lost: f.on_mocap_lost,
-            on_invalid_input: f.on_invalid_input,
-            on_solver_failure: f.on_solver_failure,
-            fallback_max_s: f.fallback_max_s,
-            recover_after_s: 0.5,
-            arm_confirm_timeout_s: 1.0,
-            max_tilt_rad: f.max_tilt_rad,
-            tilt_time_s: f.tilt_time_s,
-            on_disturbance_fault: f.on_disturbance_fault,
         }
     }
 }
@@ -558,7 +510,9 @@ pub struct FirmwareConfig {
     pub estimator: EstimatorConfig,
     /// The force observer of offset-free flight ([`fahex_core::observer`]).
     pub observer: ObserverConfig,
-    pub failsafe: FailsafeSection,
+    /// Failsafe timeouts and actions ([`fahex_core::failsafe`], docs/design.md, "Safety
+    /// behaviour").
+    pub failsafe: FailsafeConfig,
     pub fallback: FallbackConfig,
     pub limits: LimitsConfig,
     pub reference: ReferenceConfig,
@@ -578,7 +532,7 @@ impl Default for FirmwareConfig {
             controller: ControllerConfig::default(),
             estimator: EstimatorConfig::default(),
             observer: ObserverConfig::default(),
-            failsafe: FailsafeSection::default(),
+            failsafe: FailsafeConfig::default(),
             fallback: FallbackConfig::default(),
             limits: LimitsConfig::default(),
             reference: ReferenceConfig::default(),
@@ -627,22 +581,12 @@ impl FirmwareConfig {
         }
     }
 
-    /// The failsafe settings of the core (the recovery time converted to estimator periods).
+    /// The failsafe settings in force: the file's, with the arm confirmation time at least
+    /// PX4's proof of life + 2 s with the PX4 protocol.
     pub fn failsafe_config(&self) -> FailsafeConfig {
-        let f = &self.failsafe;
         FailsafeConfig {
-            mocap_timeout_s: f.mocap_timeout_s,
-            low_level_timeout_s: f.low_level_timeout_s,
-            on_mocap_lost: f.on_mocap_lost,
-            on_invalid_input: f.on_invalid_input,
-            on_solver_failure: f.on_solver_failure,
-            fallback_max_s: f.fallback_max_s,
-            recover_after_periods: (f.recover_after_s * self.estimator.rate_hz).ceil() as u32,
-            max_tilt_rad: f.max_tilt_rad,
-            tilt_time_s: f.tilt_time_s,
-            on_disturbance_fault: f.on_disturbance_fault,
             arm_confirm_timeout_s: self.arm_confirm_timeout_s(),
-            arm_resend_s: FailsafeConfig::default().arm_resend_s,
+            ..self.failsafe
         }
     }
 }

@@ -159,6 +159,7 @@ impl FirmwareConfig {
         positive(field!(self, failsafe.fallback_max_s))?;
         non_negative(field!(self, failsafe.recover_after_s))?;
         positive(field!(self, failsafe.arm_confirm_timeout_s))?;
+        positive(field!(self, failsafe.arm_resend_s))?;
         rule(
             field!(self, failsafe.max_tilt_rad),
             |x| *x > 0.0 && *x <= std::f64::consts::PI,

@@ -233,7 +233,7 @@ impl<C: Controller> FlightLoop<C> {
                 },
             ),
             use_imu: cfg.observer.imu_enabled && cfg.observer.enabled,
-            failsafe: Failsafe::new(cfg.failsafe_config()),
+            failsafe: Failsafe::new(cfg.failsafe_config(), 1.0 / cfg.estimator.rate_hz),
             controller,
             fallback,
             reference: ReferenceManager::with_trajectory(cfg, planned),

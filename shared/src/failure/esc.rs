@@ -90,7 +90,10 @@ impl EscFault {
     /// (thrust grows with the square of the speed); 0 offline or with failure flags.
     pub fn efficiency(&self) -> f64 {
         match self {
-            EscFault::Stopped { percent_speed } => (f64::from(*percent_speed) / 100.0).powi(2),
+            EscFault::Stopped { percent_speed } => {
+                let share = f64::from(*percent_speed) / 100.0;
+                share * share
+            }
             EscFault::Offline | EscFault::Flags(_) => 0.0,
         }
     }
