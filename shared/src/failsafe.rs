@@ -252,8 +252,6 @@ pub struct Failsafe {
     cfg: FailsafeConfig,
     /// The update period, s.
     period_s: f64,
-    /// `cfg.recover_after_s` in update periods.
-    recover_periods: u32,
     mode: Mode,
     fallback_since_s: f64,
     healthy_periods: u32,
@@ -272,7 +270,6 @@ impl Failsafe {
         Self {
             cfg,
             period_s,
-            recover_periods: cfg.recover_periods(period_s),
             mode: Mode::Disarmed,
             fallback_since_s: 0.0,
             healthy_periods: 0,
@@ -302,7 +299,6 @@ impl Failsafe {
     /// New timeouts and actions, from the next [`Failsafe::update`] on.
     pub fn set_config(&mut self, cfg: FailsafeConfig) {
         self.cfg = cfg;
-        self.recover_periods = cfg.recover_periods(self.period_s);
     }
 
     pub fn counters(&self) -> FailsafeCounters {
@@ -503,7 +499,8 @@ impl Failsafe {
                     }
                 } else {
                     self.healthy_periods = self.healthy_periods.saturating_add(1);
-                    if self.recover_periods > 0 && self.healthy_periods >= self.recover_periods {
+                    let needed = self.cfg.recover_periods(self.period_s);
+                    if needed > 0 && self.healthy_periods >= needed {
                         self.go(Mode::Nominal, None, h.now_s)
                     } else {
                         None
