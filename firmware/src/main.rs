@@ -58,6 +58,13 @@ struct Cli {
     /// Print the full default configuration and exit.
     #[arg(long)]
     print_default_config: bool,
+    /// Print the configuration's declaration as a JSON Schema (draft 2020-12: each key's
+    /// type, default, range, unit and description) and exit.
+    #[arg(long)]
+    print_config_schema: bool,
+    /// Print the configuration reference (Markdown, docs/configuration.md) and exit.
+    #[arg(long)]
+    print_config_reference: bool,
 }
 
 fn main() -> ExitCode {
@@ -73,6 +80,22 @@ fn main() -> ExitCode {
                 return ExitCode::FAILURE;
             }
         }
+    }
+    if cli.print_config_schema {
+        match serde_json::to_string_pretty(fahex_firmware::config::schema()) {
+            Ok(s) => {
+                println!("{s}");
+                return ExitCode::SUCCESS;
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    }
+    if cli.print_config_reference {
+        print!("{}", fahex_firmware::config::reference::markdown());
+        return ExitCode::SUCCESS;
     }
     if cli.list_params {
         list_params(cli.json);
@@ -257,7 +280,7 @@ fn list_params(json: bool) {
                     "index": i,
                     "name": p.name,
                     "field": p.field,
-                    "unit": p.unit,
+                    "unit": p.unit(),
                     "settable": when(p.disarmed_only),
                     "default": default,
                 })
@@ -276,7 +299,7 @@ fn list_params(json: bool) {
                 "{:<16} {:<40} {:<7} {:<9} {}",
                 p.name,
                 p.field,
-                p.unit,
+                p.unit(),
                 when(p.disarmed_only),
                 (p.get)(&cfg)
             );

@@ -14,15 +14,25 @@ pub struct ParamDef {
     pub name: &'static str,
     /// The configuration field it is (`section.key`, with `[i]` for an array element).
     pub field: &'static str,
-    /// Its unit ("1": none).
-    pub unit: &'static str,
     /// Refused while armed: changes the failsafe, the command limits, the controller or the
     /// observers under the flight.
     pub disarmed_only: bool,
-    /// `±inf` is a value of it (an input bound that is off), so PARAM_SET may send one.
-    pub infinite_ok: bool,
     pub get: fn(&FirmwareConfig) -> f64,
     pub set: fn(&mut FirmwareConfig, f64),
+}
+
+impl ParamDef {
+    /// The field's unit ("1": none), from its declaration.
+    pub fn unit(&self) -> String {
+        fahex_core::config::schema::unit_at(crate::config::schema(), self.field)
+            .unwrap_or_else(|| "1".into())
+    }
+
+    /// Whether `±inf` is a value of the field (an input bound that is off), so that PARAM_SET
+    /// may send one.
+    pub fn infinite_ok(&self) -> bool {
+        fahex_core::config::schema::infinite_ok(crate::config::schema(), self.field)
+    }
 }
 
 impl core::fmt::Debug for ParamDef {
@@ -31,84 +41,81 @@ impl core::fmt::Debug for ParamDef {
     }
 }
 
-/// The table below, one line per parameter: name, unit, `flight` or `disarmed`, `inf` where an
-/// infinity is allowed, and the field's path in [`FirmwareConfig`], which is also its TOML key.
+/// The table below, one line per parameter: name, `flight` or `disarmed`, and the field's path
+/// in [`FirmwareConfig`], which is also its TOML key. The unit, the range and whether an
+/// infinity is a value are the field's declaration ([`crate::config::schema`]).
 macro_rules! params {
-    ($($name:literal $unit:literal $when:ident $($inf:ident)? ($($path:tt)+);)*) => {
+    ($($name:literal $when:ident ($($path:tt)+);)*) => {
         [$(ParamDef {
             name: $name,
             field: stringify!($($path)+),
-            unit: $unit,
             disarmed_only: params!(@when $when),
-            infinite_ok: params!(@inf $($inf)?),
             get: |c| c.$($path)+,
             set: |c, v| c.$($path)+ = v,
         }),*]
     };
     (@when flight) => { false };
     (@when disarmed) => { true };
-    (@inf inf) => { true };
-    (@inf) => { false };
 }
 
 /// Every parameter, in PARAM_VALUE index order (new ones are appended, so indices stay).
 #[rustfmt::skip]
 pub const PARAMS: [ParamDef; 55] = params! {
-    "MIS_TAKEOFF_ALT" "m" flight (ground_station.takeoff_height_m);
-    "GS_LAND_SPEED" "m/s" flight (ground_station.land_speed_m_s);
-    "GS_TD_HEIGHT" "m" flight (ground_station.touchdown_height_m);
-    "GS_TD_SPEED" "m/s" flight (ground_station.touchdown_speed_m_s);
-    "GS_TD_TIME" "s" flight (ground_station.touchdown_time_s);
-    "LIM_REF_MIN_X" "m" flight (limits.reference_min_m[0]);
-    "LIM_REF_MIN_Y" "m" flight (limits.reference_min_m[1]);
-    "LIM_REF_MIN_Z" "m" flight (limits.reference_min_m[2]);
-    "LIM_REF_MAX_X" "m" flight (limits.reference_max_m[0]);
-    "LIM_REF_MAX_Y" "m" flight (limits.reference_max_m[1]);
-    "LIM_REF_MAX_Z" "m" flight (limits.reference_max_m[2]);
-    "LIM_MAX_RATE" "rad/s" disarmed (limits.max_rate_rad_s);
-    "FS_FALLBACK_MAX" "s" disarmed (failsafe.fallback_max_s);
-    "FS_MAX_TILT" "rad" disarmed (failsafe.max_tilt_rad);
-    "FS_TILT_TIME" "s" disarmed (failsafe.tilt_time_s);
-    "FS_MOCAP_TO" "s" disarmed (failsafe.mocap_timeout_s);
-    "FS_LL_TO" "s" disarmed (failsafe.low_level_timeout_s);
-    "FS_ARM_CONF_TO" "s" disarmed (failsafe.arm_confirm_timeout_s);
-    "FS_RECOVER_T" "s" disarmed (failsafe.recover_after_s);
-    "NMPC_QP_X" "1" disarmed (controller.q_pose[0]);
-    "NMPC_QP_Y" "1" disarmed (controller.q_pose[1]);
-    "NMPC_QP_Z" "1" disarmed (controller.q_pose[2]);
-    "NMPC_QP_RX" "1" disarmed (controller.q_pose[3]);
-    "NMPC_QP_RY" "1" disarmed (controller.q_pose[4]);
-    "NMPC_QP_RZ" "1" disarmed (controller.q_pose[5]);
-    "NMPC_QV_X" "1" disarmed (controller.q_twist[0]);
-    "NMPC_QV_Y" "1" disarmed (controller.q_twist[1]);
-    "NMPC_QV_Z" "1" disarmed (controller.q_twist[2]);
-    "NMPC_QV_RX" "1" disarmed (controller.q_twist[3]);
-    "NMPC_QV_RY" "1" disarmed (controller.q_twist[4]);
-    "NMPC_QV_RZ" "1" disarmed (controller.q_twist[5]);
-    "NMPC_QU_X" "1" disarmed (controller.q_input[0]);
-    "NMPC_QU_Y" "1" disarmed (controller.q_input[1]);
-    "NMPC_QU_Z" "1" disarmed (controller.q_input[2]);
-    "NMPC_QU_RX" "1" disarmed (controller.q_input[3]);
-    "NMPC_QU_RY" "1" disarmed (controller.q_input[4]);
-    "NMPC_QU_RZ" "1" disarmed (controller.q_input[5]);
-    "NMPC_ULO_X" "m/s²" disarmed inf (controller.input_lower[0]);
-    "NMPC_ULO_Y" "m/s²" disarmed inf (controller.input_lower[1]);
-    "NMPC_ULO_Z" "m/s²" disarmed inf (controller.input_lower[2]);
-    "NMPC_ULO_RX" "rad/s²" disarmed inf (controller.input_lower[3]);
-    "NMPC_ULO_RY" "rad/s²" disarmed inf (controller.input_lower[4]);
-    "NMPC_ULO_RZ" "rad/s²" disarmed inf (controller.input_lower[5]);
-    "NMPC_UHI_X" "m/s²" disarmed inf (controller.input_upper[0]);
-    "NMPC_UHI_Y" "m/s²" disarmed inf (controller.input_upper[1]);
-    "NMPC_UHI_Z" "m/s²" disarmed inf (controller.input_upper[2]);
-    "NMPC_UHI_RX" "rad/s²" disarmed inf (controller.input_upper[3]);
-    "NMPC_UHI_RY" "rad/s²" disarmed inf (controller.input_upper[4]);
-    "NMPC_UHI_RZ" "rad/s²" disarmed inf (controller.input_upper[5]);
-    "OBS_BW" "rad/s" disarmed (observer.bandwidth_rad_s);
-    "OBS_MAX_ACC" "m/s²" disarmed (observer.max_accel_m_s2);
-    "OBS_IMU_TAU" "s" disarmed (observer.imu_time_constant_s);
-    "OBS_IMU_BIAS_BW" "rad/s" disarmed (observer.imu_bias_bandwidth_rad_s);
-    "OBS_ANG_BW" "rad/s" disarmed (observer.angular_bandwidth_rad_s);
-    "OBS_MAX_ANG_ACC" "rad/s²" disarmed (observer.max_angular_accel_rad_s2);
+    "MIS_TAKEOFF_ALT" flight (ground_station.takeoff_height_m);
+    "GS_LAND_SPEED" flight (ground_station.land_speed_m_s);
+    "GS_TD_HEIGHT" flight (ground_station.touchdown_height_m);
+    "GS_TD_SPEED" flight (ground_station.touchdown_speed_m_s);
+    "GS_TD_TIME" flight (ground_station.touchdown_time_s);
+    "LIM_REF_MIN_X" flight (limits.reference_min_m[0]);
+    "LIM_REF_MIN_Y" flight (limits.reference_min_m[1]);
+    "LIM_REF_MIN_Z" flight (limits.reference_min_m[2]);
+    "LIM_REF_MAX_X" flight (limits.reference_max_m[0]);
+    "LIM_REF_MAX_Y" flight (limits.reference_max_m[1]);
+    "LIM_REF_MAX_Z" flight (limits.reference_max_m[2]);
+    "LIM_MAX_RATE" disarmed (limits.max_rate_rad_s);
+    "FS_FALLBACK_MAX" disarmed (failsafe.fallback_max_s);
+    "FS_MAX_TILT" disarmed (failsafe.max_tilt_rad);
+    "FS_TILT_TIME" disarmed (failsafe.tilt_time_s);
+    "FS_MOCAP_TO" disarmed (failsafe.mocap_timeout_s);
+    "FS_LL_TO" disarmed (failsafe.low_level_timeout_s);
+    "FS_ARM_CONF_TO" disarmed (failsafe.arm_confirm_timeout_s);
+    "FS_RECOVER_T" disarmed (failsafe.recover_after_s);
+    "NMPC_QP_X" disarmed (controller.q_pose[0]);
+    "NMPC_QP_Y" disarmed (controller.q_pose[1]);
+    "NMPC_QP_Z" disarmed (controller.q_pose[2]);
+    "NMPC_QP_RX" disarmed (controller.q_pose[3]);
+    "NMPC_QP_RY" disarmed (controller.q_pose[4]);
+    "NMPC_QP_RZ" disarmed (controller.q_pose[5]);
+    "NMPC_QV_X" disarmed (controller.q_twist[0]);
+    "NMPC_QV_Y" disarmed (controller.q_twist[1]);
+    "NMPC_QV_Z" disarmed (controller.q_twist[2]);
+    "NMPC_QV_RX" disarmed (controller.q_twist[3]);
+    "NMPC_QV_RY" disarmed (controller.q_twist[4]);
+    "NMPC_QV_RZ" disarmed (controller.q_twist[5]);
+    "NMPC_QU_X" disarmed (controller.q_input[0]);
+    "NMPC_QU_Y" disarmed (controller.q_input[1]);
+    "NMPC_QU_Z" disarmed (controller.q_input[2]);
+    "NMPC_QU_RX" disarmed (controller.q_input[3]);
+    "NMPC_QU_RY" disarmed (controller.q_input[4]);
+    "NMPC_QU_RZ" disarmed (controller.q_input[5]);
+    "NMPC_ULO_X" disarmed (controller.input_lower[0]);
+    "NMPC_ULO_Y" disarmed (controller.input_lower[1]);
+    "NMPC_ULO_Z" disarmed (controller.input_lower[2]);
+    "NMPC_ULO_RX" disarmed (controller.input_lower[3]);
+    "NMPC_ULO_RY" disarmed (controller.input_lower[4]);
+    "NMPC_ULO_RZ" disarmed (controller.input_lower[5]);
+    "NMPC_UHI_X" disarmed (controller.input_upper[0]);
+    "NMPC_UHI_Y" disarmed (controller.input_upper[1]);
+    "NMPC_UHI_Z" disarmed (controller.input_upper[2]);
+    "NMPC_UHI_RX" disarmed (controller.input_upper[3]);
+    "NMPC_UHI_RY" disarmed (controller.input_upper[4]);
+    "NMPC_UHI_RZ" disarmed (controller.input_upper[5]);
+    "OBS_BW" disarmed (observer.bandwidth_rad_s);
+    "OBS_MAX_ACC" disarmed (observer.max_accel_m_s2);
+    "OBS_IMU_TAU" disarmed (observer.imu_time_constant_s);
+    "OBS_IMU_BIAS_BW" disarmed (observer.imu_bias_bandwidth_rad_s);
+    "OBS_ANG_BW" disarmed (observer.angular_bandwidth_rad_s);
+    "OBS_MAX_ANG_ACC" disarmed (observer.max_angular_accel_rad_s2);
 };
 
 /// What the flight loop applies after a set: the values now in force of every section a
@@ -164,7 +171,7 @@ pub fn set(
     if p.disarmed_only && armed {
         return Err(SetError::Armed);
     }
-    if value.is_nan() || (value.is_infinite() && !p.infinite_ok) {
+    if value.is_nan() || (value.is_infinite() && !p.infinite_ok()) {
         return Err(SetError::Invalid("must be finite".into()));
     }
     let mut next = cfg.clone();
@@ -354,7 +361,7 @@ mod tests {
                 r => panic!("{name} = {v}: {r:?}"),
             }
         };
-        assert!(refused(&mut c, "NMPC_QU_X", 0.0).contains("input weights must be positive"));
+        assert!(refused(&mut c, "NMPC_QU_X", 0.0).contains("must be positive"));
         assert!(refused(&mut c, "NMPC_QP_RZ", -1.0).contains("non-negative"));
         let why = refused(&mut c, "NMPC_UHI_Z", 1.0);
         assert!(why.contains("hover input"), "{why}");
@@ -432,6 +439,30 @@ mod tests {
                     || family.is_some_and(|f| doc.contains(&format!("| {f}"))),
                 "{p:?}"
             );
+        }
+    }
+
+    /// Units and infinities come from the fields' declarations: by the key's suffix, by an
+    /// explicit unit (one per element for the input bounds), dimensionless otherwise. The
+    /// expected values are the units of the guide's parameter table.
+    #[test]
+    fn units_are_the_fields_declarations() {
+        for (name, unit, inf) in [
+            ("MIS_TAKEOFF_ALT", "m", false),
+            ("GS_LAND_SPEED", "m/s", false),
+            ("GS_TD_TIME", "s", false),
+            ("LIM_MAX_RATE", "rad/s", false),
+            ("FS_MAX_TILT", "rad", false),
+            ("NMPC_QP_X", "1", false),
+            ("NMPC_ULO_Z", "m/s²", true),
+            ("NMPC_ULO_RX", "rad/s²", true),
+            ("NMPC_UHI_RZ", "rad/s²", true),
+            ("OBS_BW", "rad/s", false),
+            ("OBS_MAX_ACC", "m/s²", false),
+            ("OBS_MAX_ANG_ACC", "rad/s²", false),
+        ] {
+            let p = &PARAMS[index_of(name).unwrap()];
+            assert_eq!((p.unit().as_str(), p.infinite_ok()), (unit, inf), "{name}");
         }
     }
 }

@@ -49,6 +49,7 @@ use crate::model::{Field, ModelError, Rotor, Structure, Vehicle, GRAVITY_DEFAULT
 use crate::trajectory::Waypoint;
 use nalgebra::{Matrix3, Vector3};
 use serde::de::DeserializeOwned;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// A bad input: where it came from (a file path or a command-line option), which field, why.
@@ -94,7 +95,7 @@ impl fmt::Display for InputError {
 impl std::error::Error for InputError {}
 
 /// Inertia as written in a file: the diagonal or the full matrix (rows).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(
     untagged,
     expecting = "expected [I_xx, I_yy, I_zz] or a 3x3 matrix [[..], [..], [..]]"
@@ -117,24 +118,30 @@ impl InertiaFile {
 }
 
 /// The vehicle file (see the module notes).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct VehicleFile {
     /// Mass, kg.
+    #[schemars(transform = crate::config::schema::positive)]
     pub mass_kg: f64,
     /// Inertia about the centre of mass, body frame, kg·m².
     pub inertia_kg_m2: InertiaFile,
     /// Arm radius, m.
+    #[schemars(transform = crate::config::schema::positive)]
     pub arm_m: f64,
     /// Counter-torque constant κ, m.
+    #[schemars(transform = crate::config::schema::non_negative)]
     pub kappa_m: f64,
     /// Upper thrust limit per rotor, N.
+    #[schemars(transform = crate::config::schema::positive)]
     pub f_max_n: f64,
     /// Lower thrust limit per rotor, N (default 0).
     #[serde(default)]
+    #[schemars(transform = crate::config::schema::non_negative)]
     pub f_min_n: f64,
     /// Gravitational acceleration, m/s² (default 9.8).
     #[serde(default = "default_gravity")]
+    #[schemars(transform = crate::config::schema::positive)]
     pub gravity_m_s2: f64,
 }
 
@@ -170,10 +177,11 @@ impl VehicleFile {
 }
 
 /// One rotor as written in a structure file.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RotorFile {
     /// Position, body frame, m.
+    #[schemars(extend("unit" = "m"))]
     pub pos: [f64; 3],
     /// Thrust direction, body frame (normalised on load). Give this or `rot`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -194,7 +202,7 @@ pub struct RotorFile {
 const ROTOR_KEYS: &[&str] = &["pos", "axis", "rot", "spin", "f_min_n", "f_max_n"];
 
 /// The structure file (see the module notes): `class` with `beta`/`gamma`, or `rotors`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StructureFile {
     /// `"sctr"` or `"pctr"`.
@@ -202,9 +210,11 @@ pub struct StructureFile {
     pub class: Option<String>,
     /// Tilt angle β, rad.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("unit" = "rad"))]
     pub beta: Option<f64>,
     /// Tilt angle γ, rad.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("unit" = "rad"))]
     pub gamma: Option<f64>,
     /// Six explicit rotors.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -421,7 +431,7 @@ pub fn structure_from_spec(spec: &str, vehicle: &Vehicle) -> Result<Structure, I
 }
 
 /// One `[[trajectory]]` table of a trajectory file.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct WaypointFile {
     /// Time, s.
@@ -683,6 +693,8 @@ pub fn renamed_key(text: &str, renamed: &[RenamedKey]) -> Option<RenamedKey> {
         false
     })
 }
+
+pub mod schema;
 
 #[cfg(test)]
 mod tests;

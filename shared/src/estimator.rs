@@ -25,15 +25,18 @@ pub const MOCAP_TIMEOUT_S: f64 = 0.2;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "config",
-    derive(serde::Serialize, serde::Deserialize),
+    derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema),
     serde(deny_unknown_fields, default)
 )]
 pub struct EstimatorConfig {
     /// Rate of the estimation period (and of the fallback controller), Hz.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub rate_hz: f64,
     /// Time constant of the twist low-pass, s (0 disables smoothing).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::non_negative))]
     pub twist_time_constant_s: f64,
     /// Transport latency of the mocap stream to predict over, s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::non_negative))]
     pub mocap_latency_s: f64,
     /// Pose samples older than this (measured from reception) make the estimate stale, s. Not
     /// a key of the file: the firmware sets it to the failsafe's `mocap_timeout_s`, one
@@ -41,16 +44,22 @@ pub struct EstimatorConfig {
     #[cfg_attr(feature = "config", serde(skip))]
     pub mocap_timeout_s: f64,
     /// Gyro rates older than this are not used, s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub rates_timeout_s: f64,
     /// Gap between mocap samples beyond which the backward difference restarts, s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_sample_gap_s: f64,
     /// Tolerance on `|‖q‖ − 1|` for an incoming quaternion.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub quat_norm_tol: f64,
     /// Samples farther than this from the origin are rejected as absurd, m.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_position_m: f64,
     /// Differenced speeds above this are rejected as absurd (a jump in the pose), m/s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_speed_m_s: f64,
     /// Angular rates above this are rejected as absurd, rad/s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_rate_rad_s: f64,
     /// Predict over the latency by replaying the gyro rates and commanded forces since the
     /// capture (the firmware's predictor); false: the constant-twist extrapolation above.

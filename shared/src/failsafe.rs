@@ -47,7 +47,7 @@ pub enum Cause {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(
     feature = "config",
-    derive(serde::Serialize, serde::Deserialize),
+    derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema),
     serde(rename_all = "lowercase")
 )]
 pub enum Action {
@@ -62,34 +62,42 @@ pub enum Action {
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "config",
-    derive(serde::Serialize, serde::Deserialize),
+    derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema),
     serde(deny_unknown_fields, default)
 )]
 pub struct FailsafeConfig {
     /// Mocap pose age beyond which the pose is lost, s (default 0.2).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub mocap_timeout_s: f64,
     /// Silence of the low-level link (no valid frame) that counts as lost, s (default 0.5).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub low_level_timeout_s: f64,
     pub on_mocap_lost: Action,
     pub on_invalid_input: Action,
     pub on_solver_failure: Action,
     /// Longest time in fallback before disarming, s (default 3).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub fallback_max_s: f64,
     /// Healthy time needed to return from fallback to the NMPC, s (default 0.5; 0: never),
     /// counted in [`Failsafe::update`] periods.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::non_negative))]
     pub recover_after_s: f64,
     /// How long the low-level controller has to report armed after an arming before the
     /// vehicle is disarmed, s (default 1; the firmware raises it to PX4's proof of life + 2 s
     /// with the PX4 protocol).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub arm_confirm_timeout_s: f64,
     /// Spacing of the repeated arm (or disarm) command until the low-level controller reports
     /// it, s (default 0.2).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub arm_resend_s: f64,
     /// Tilt (angle between body z and world z) beyond which the vehicle is flipping or has
     /// crashed, rad (default 1).
+    #[cfg_attr(feature = "config", schemars(extend("exclusiveMinimum" = 0), range(max = 3.141592653589793)))]
     pub max_tilt_rad: f64,
     /// How long the tilt may stay beyond `max_tilt_rad` before the motors stop, s (default
     /// 0.2).
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::non_negative))]
     pub tilt_time_s: f64,
     /// What an estimated external force beyond the observer's limit does.
     pub on_disturbance_fault: Action,

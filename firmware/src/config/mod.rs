@@ -18,9 +18,12 @@ use fahex_core::estimator::EstimatorConfig;
 use fahex_core::failsafe::FailsafeConfig;
 use fahex_core::model::{Structure, Vehicle};
 use fahex_core::observer::ObserverConfig;
+use fahex_core::config::schema::{fraction, infinite, non_negative, positive};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 mod load;
+pub mod reference;
 #[cfg(test)]
 mod tests;
 mod validate;
@@ -99,7 +102,7 @@ fn input_error(section: &str, e: InputError) -> ConfigError {
 }
 
 /// Which law flies the vehicle in nominal mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ControllerKind {
     /// The Cayley-map NMPC of chapter 5.
@@ -114,40 +117,54 @@ pub enum ControllerKind {
 pub use fahex_core::nmpc::Preset as SolverKind;
 
 /// The nominal controller (Section 5.2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
     pub kind: ControllerKind,
     /// Prediction horizon N (one of [`SUPPORTED_HORIZONS`]).
+    #[schemars(extend("enum" = [10, 20, 30, 40]))]
     pub horizon: usize,
     /// Control period T, s.
+    #[schemars(transform = positive)]
     pub period_s: f64,
     /// Diagonal of the pose weight Q_p `[ξ; η]`.
+    #[schemars(transform = non_negative)]
     pub q_pose: [f64; 6],
     /// Diagonal of the twist weight Q_v.
+    #[schemars(transform = non_negative)]
     pub q_twist: [f64; 6],
     /// Diagonal of the input weight Q_u.
+    #[schemars(transform = positive)]
     pub q_input: [f64; 6],
     /// Lower bounds of the Cayley input u⊙ (`-inf` for none).
+    #[schemars(transform = infinite, extend("unit" = ["m/s²", "m/s²", "m/s²", "rad/s²", "rad/s²", "rad/s²"]))]
     pub input_lower: [f64; 6],
     /// Upper bounds of the Cayley input u⊙ (`inf` for none).
+    #[schemars(transform = infinite, extend("unit" = ["m/s²", "m/s²", "m/s²", "rad/s²", "rad/s²", "rad/s²"]))]
     pub input_upper: [f64; 6],
     /// The NMPC's solver configuration.
     pub solver: SolverKind,
     /// Iteration cap of one solve.
+    #[schemars(range(min = 1))]
     pub max_iterations: u32,
     /// Projected-gradient tolerance of one solve.
+    #[schemars(transform = positive)]
     pub tolerance: f64,
     /// Share of the period a solve may use before it is stopped (deadline), in (0, 1].
+    #[schemars(transform = fraction)]
     pub deadline_fraction: f64,
     /// Time constant of the low-level controller's rate loop, s (0: ideal). The commanded rate
     /// `ω + u_rot·T` is led so that a first-order rate loop reaches the planned rate at the end
     /// of the period: `ω + u_rot·T/(1 − e^(−T/τ))`.
+    #[schemars(transform = non_negative)]
     pub rate_time_constant_s: f64,
-    /// Integral gain of the low level's rate loop, 1/s² (0: a P loop), and the bound of its
-    /// integrator, rad: the angular observer replays that integrator
-    /// ([`fahex_core::observer::RateObserver`]). The defaults are the SIL stand-in's.
+    /// Integral gain of the low level's rate loop, 1/s² (0: a P loop): the angular observer
+    /// replays that integrator ([`fahex_core::observer::RateObserver`]). The default is the
+    /// SIL stand-in's.
+    #[schemars(transform = non_negative, extend("unit" = "1/s²"))]
     pub rate_integral_gain_s2: f64,
+    /// Bound of the low level's rate integrator, rad (the SIL stand-in's by default).
+    #[schemars(transform = non_negative)]
     pub rate_integral_limit_rad: f64,
 }
 
@@ -187,29 +204,35 @@ impl Default for ControllerConfig {
 }
 
 /// The analytic fallback (Theorem 4.1 in the hexarotor form (4.14), `M = μ(ΓΓᵀ)⁻¹`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct FallbackConfig {
     /// Ratio μ of the input weight.
+    #[schemars(transform = positive)]
     pub mu: f64,
     /// Diagonal of `(ΓΓᵀ)^½` at the special point (docs/design.md gives diag(2.0, 2.0, 2.667,
     /// 60.35, 60.35, 36.77) for the Table 3.2 optimum); none: computed from the structure,
     /// which must then decouple at its special point (SCTR, PCTR).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(transform = positive)]
     pub gamma_sqrt_diag: Option<[f64; 6]>,
     /// Without a pose (mocap lost) the fallback levels the body and descends with this
     /// acceleration below hover, m/s².
+    #[schemars(transform = non_negative)]
     pub descent_accel_m_s2: f64,
     /// For this long after the mocap timeout the fallback flies on the last pose dead-reckoned
     /// with the gyro rates and the commanded forces (holding position and altitude through a
     /// short gap) before it descends blind, s (0: descend at once). The dead reckoning needs
     /// `estimator.replay_prediction` and ends anyway when latency + timeout + hold exceed the
     /// predictor's 1 s replay.
+    #[schemars(range(min = 0, max = 1))]
     pub mocap_hold_s: f64,
     /// Integral action on the position error, `k_i` in 1/s³ (0: none): the fallback holds
     /// position on a vehicle that differs from its model even without the force estimate.
+    #[schemars(transform = non_negative, extend("unit" = "1/s³"))]
     pub integral_gain: f64,
     /// Bound of the integral term per world axis, m/s².
+    #[schemars(transform = positive)]
     pub integral_limit_m_s2: f64,
 }
 
@@ -227,24 +250,31 @@ impl Default for FallbackConfig {
 }
 
 /// Command limits sent to the low-level controller.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LimitsConfig {
     /// Largest commanded body rate per axis, rad/s.
+    #[schemars(transform = positive)]
     pub max_rate_rad_s: f64,
-    /// Reference positions outside this box are rejected, m (world frame, z up).
+    /// Lower corner of the box reference positions must stay in, m (world frame, z up); a
+    /// reference outside it is rejected.
     pub reference_min_m: [f64; 3],
+    /// Upper corner of that box, m.
     pub reference_max_m: [f64; 3],
     /// Largest trajectory velocity per world axis, m/s (a trajectory that needs more is
     /// refused, or stretched with `reference.trajectory_time_scaling`).
+    #[schemars(transform = positive)]
     pub max_speed_m_s: f64,
     /// Largest trajectory acceleration per world axis, m/s².
+    #[schemars(transform = positive)]
     pub max_accel_m_s2: f64,
     /// Largest trajectory angular acceleration per body axis, rad/s² (its angular velocity is
     /// held to `max_rate_rad_s`).
+    #[schemars(transform = positive)]
     pub max_angular_accel_rad_s2: f64,
     /// Share of `f_max` a trajectory must leave free at both ends of every rotor's thrust range
     /// (for the controller to correct errors with).
+    #[schemars(range(min = 0, max = 0.5))]
     pub trajectory_thrust_margin: f64,
 }
 
@@ -263,7 +293,7 @@ impl Default for LimitsConfig {
 }
 
 /// A timed reference step (time from arming).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScheduleEntry {
     /// Time after arming, s.
@@ -276,7 +306,7 @@ pub struct ScheduleEntry {
 }
 
 /// The pose reference.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReferenceConfig {
     /// Initial reference position (world, z up), m.
@@ -316,18 +346,21 @@ impl Default for ReferenceConfig {
 }
 
 /// MAVLink identities and rates.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct MavlinkConfig {
     /// System id of the vehicle (shared by the companion and the low-level controller).
+    #[schemars(range(min = 1))]
     pub system_id: u8,
     /// Component id of the companion (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
     pub component_id: u8,
     /// Component id of the low-level controller (1 = autopilot).
     pub low_level_component_id: u8,
     /// Heartbeat rate on every link, Hz (at least 2).
+    #[schemars(range(min = 2))]
     pub heartbeat_hz: f64,
     /// Telemetry (attitude, position, solver values) rate to the ground stations, Hz.
+    #[schemars(transform = positive)]
     pub telemetry_hz: f64,
     /// What the low-level controller understands (docs/px4.md): `"fahex"` (the default) for
     /// body-rate setpoints to a rate loop that arms on command, `"px4"` for an upstream PX4
@@ -336,7 +369,7 @@ pub struct MavlinkConfig {
 }
 
 /// The low-level controller's protocol ([`MavlinkConfig::low_level_protocol`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum LowLevelProtocol {
     /// SET_ATTITUDE_TARGET as body rates + `thrust_body`, arming by COMPONENT_ARM_DISARM.
@@ -347,25 +380,32 @@ pub enum LowLevelProtocol {
 }
 
 /// Settings of the PX4 protocol (used when `mavlink.low_level_protocol = "px4"`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Px4Config {
     /// PX4's attitude gains `MC_ROLL_P`, `MC_PITCH_P`, `MC_YAW_P`, 1/s (body x, y, z): the
     /// attitude setpoint leads the estimate by `ω_cmd / gain` per axis, so that PX4's
     /// attitude loop asks its rate loop for the commanded body rate.
+    #[schemars(transform = positive)]
     pub attitude_gain_per_s: [f64; 3],
     /// Rate of the mocap poses forwarded to PX4 as ODOMETRY, Hz (PX4 fuses 30 to 50 Hz well).
+    #[schemars(range(min = 30))]
     pub odometry_hz: f64,
-    /// Standard deviation of the forwarded position, m, and attitude, rad (ODOMETRY's pose
-    /// covariance).
+    /// Standard deviation of the forwarded position, m (ODOMETRY's pose covariance).
+    #[schemars(transform = positive)]
     pub position_std_m: f64,
+    /// Standard deviation of the forwarded attitude, rad.
+    #[schemars(transform = positive)]
     pub attitude_std_rad: f64,
     /// Setpoints stream at least this long before OFFBOARD is requested, s (PX4 wants 1 s).
+    #[schemars(range(min = 1))]
     pub proof_of_life_s: f64,
     /// A request PX4 has not carried out (mode switch, arming) is sent again after this, s.
+    #[schemars(transform = positive)]
     pub resend_s: f64,
     /// The body force a normalised `thrust_body` of 1 stands for on every axis, N; 0: PX4's
     /// pseudo-inverse allocation's for the configured structure, per axis (docs/px4.md).
+    #[schemars(transform = non_negative)]
     pub thrust_scale_n: f64,
 }
 
@@ -399,28 +439,40 @@ impl Default for MavlinkConfig {
 /// What the firmware presents to ground stations (QGroundControl, MAVSDK, MAVProxy): its
 /// identity, the lab's place on the globe, and the take-off and landing manoeuvres
 /// (docs/ground-station.md).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct GroundStationConfig {
     /// Component id of the vehicle on the ground-station links (1 = MAV_COMP_ID_AUTOPILOT1);
     /// the low-level link keeps `mavlink.component_id`.
+    #[schemars(range(min = 1))]
     pub component_id: u8,
-    /// Geodetic place of the world origin (x north, y west, z up), WGS-84 degrees and metres
-    /// above mean sea level: HOME_POSITION, GPS_GLOBAL_ORIGIN and GLOBAL_POSITION_INT.
+    /// Latitude of the world origin (x north, y west, z up), WGS-84 degrees: HOME_POSITION,
+    /// GPS_GLOBAL_ORIGIN and GLOBAL_POSITION_INT place the lab with it.
+    #[schemars(range(min = -89, max = 89))]
     pub origin_lat_deg: f64,
+    /// Longitude of the world origin, WGS-84 degrees.
+    #[schemars(range(min = -180, max = 180))]
     pub origin_lon_deg: f64,
+    /// Altitude of the world origin above mean sea level, m.
+    #[schemars(range(min = -1e5, max = 1e5))]
     pub origin_alt_m: f64,
     /// Height (world z) NAV_TAKEOFF climbs to when it names none, m.
     pub takeoff_height_m: f64,
     /// Descent speed of NAV_LAND, m/s.
+    #[schemars(transform = positive)]
     pub land_speed_m_s: f64,
     /// Touchdown: within this height above the arming height, m, ...
+    #[schemars(transform = positive)]
     pub touchdown_height_m: f64,
-    /// ... and slower than `touchdown_speed_m_s` for `touchdown_time_s`, then disarm.
+    /// ... and slower than this, m/s, ...
+    #[schemars(transform = positive)]
     pub touchdown_speed_m_s: f64,
+    /// ... for this long, s: then the vehicle has landed and disarms.
+    #[schemars(transform = non_negative)]
     pub touchdown_time_s: f64,
     /// Rate of SYS_STATUS and EXTENDED_SYS_STATE, Hz (HOME_POSITION and GPS_GLOBAL_ORIGIN at a
     /// quarter of it); the pose messages go at `mavlink.telemetry_hz`.
+    #[schemars(transform = positive)]
     pub status_hz: f64,
 }
 
@@ -443,12 +495,17 @@ impl Default for GroundStationConfig {
 }
 
 /// Endpoints (rust-mavlink connection strings); command-line options override them.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinksConfig {
+    /// The low-level controller's link (`serial:/dev/ttyACM0:921600`, `udpout:HOST:PORT`, …;
+    /// `--autopilot`).
     pub autopilot: String,
+    /// Where motion-capture poses arrive (`udpin:0.0.0.0:14551`; `--mocap`).
     pub mocap: String,
+    /// Ground-station links, one endpoint each (`--gcs`, repeatable).
     pub gcs: Vec<String>,
+    /// The flight log's file (docs/firmware.md); none: no log (`--log`).
     pub log: Option<PathBuf>,
     /// Where ground stations' parameter sets are kept across restarts
     /// ([`crate::params::ParamStore`]); none: they last until the firmware stops.
@@ -468,7 +525,7 @@ impl Default for LinksConfig {
 }
 
 /// Who may talk to the vehicle.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SecurityConfig {
     /// Accept mocap datagrams only from this address (`IP` or `IP:PORT`); none: any.
@@ -495,7 +552,7 @@ impl Default for SecurityConfig {
 }
 
 /// The whole configuration file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct FirmwareConfig {
     /// Vehicle constants in the shared vehicle-file schema (`fahex_core::config`); when the
@@ -543,6 +600,19 @@ impl Default for FirmwareConfig {
             security: SecurityConfig::default(),
         }
     }
+}
+
+/// The declaration of every setting: the JSON Schema of [`FirmwareConfig`] (types, doc
+/// comments, ranges, units and the defaults of this file), built once. Validation checks each
+/// value against it, the parameter table takes units from it, and `fahex-firmware
+/// --print-config-schema` / `--print-config-reference` print it (docs/configuration.md).
+pub fn schema() -> &'static serde_json::Value {
+    static SCHEMA: std::sync::OnceLock<serde_json::Value> = std::sync::OnceLock::new();
+    SCHEMA.get_or_init(|| {
+        let defaults = toml::Value::try_from(FirmwareConfig::default())
+            .unwrap_or_else(|_| toml::Value::Table(toml::map::Map::new()));
+        fahex_core::config::schema::declared::<FirmwareConfig>(&defaults)
+    })
 }
 
 impl FirmwareConfig {

@@ -1,4 +1,5 @@
 use super::*;
+use fahex_core::config::schema;
 
 fn err(text: &str) -> ConfigError {
     FirmwareConfig::from_toml_str(text, None).unwrap_err()
@@ -45,40 +46,205 @@ fn type_errors_name_the_field() {
     assert_eq!(e.field, "reference.schedule[1].at_s", "{e}");
 }
 
+/// The keys of deploy/vehicle.toml that describe one installation, not the defaults: the
+/// links, who may talk to the vehicle, the parameter store, and the seed experiment's
+/// schedule.
+const DEPLOYMENT_KEYS: &[&str] = &[
+    "links.autopilot",
+    "links.gcs",
+    "links.param_file",
+    "security.mocap_source",
+    "security.gcs_system_ids",
+    "security.signing_key_file",
+    "reference.schedule",
+];
+
+/// Every key deploy/vehicle.toml writes (but the installation's own) holds the default, so the
+/// file documents what runs; every section of the declaration stands in it.
 #[test]
-fn the_shipped_file_states_the_offset_free_defaults() {
-    // deploy/vehicle.toml writes the observer, tilt, disturbance and integral-action keys
-    // out in full; they must be the defaults, so the file documents what runs.
+fn the_shipped_file_states_the_defaults() {
     let text = include_str!("../../deploy/vehicle.toml");
-    let cfg = FirmwareConfig::from_toml_str(text, None).unwrap();
-    let d = FirmwareConfig::default();
-    assert_eq!(cfg.observer, d.observer);
-    assert_eq!(cfg.failsafe.max_tilt_rad, d.failsafe.max_tilt_rad);
-    assert_eq!(cfg.failsafe.tilt_time_s, d.failsafe.tilt_time_s);
-    assert_eq!(
-        cfg.failsafe.on_disturbance_fault,
-        d.failsafe.on_disturbance_fault
+    FirmwareConfig::from_toml_str(text, None).unwrap();
+    let file: toml::Value = toml::from_str(text).unwrap();
+    let defaults = toml::Value::try_from(FirmwareConfig::default()).unwrap();
+    fn leaves(v: &toml::Value, path: String, out: &mut Vec<(String, toml::Value)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                    leaves(v, p, out);
+                }
+            }
+            v => out.push((path, v.clone())),
+        }
+    }
+    let mut written = Vec::new();
+    leaves(&file, String::new(), &mut written);
+    assert!(written.len() > 60, "{}", written.len());
+    for (path, value) in &written {
+        if DEPLOYMENT_KEYS.contains(&path.as_str()) {
+            continue;
+        }
+        let default = path
+            .split('.')
+            .try_fold(&defaults, |v, k| v.get(k))
+            .unwrap_or_else(|| panic!("{path} has no default"));
+        // Integers and floats alike (`1` for `1.0`), NaN-free.
+        let same = match (value, default) {
+            (toml::Value::Integer(a), toml::Value::Float(b)) => *a as f64 == *b,
+            (a, b) => a == b,
+        };
+        assert!(same, "{path} = {value} in vehicle.toml, default {default}");
+    }
+    for section in schema()["properties"].as_object().unwrap().keys() {
+        assert!(file.get(section).is_some(), "[{section}] missing");
+    }
+}
+
+/// The declaration is complete: every key has a description (its doc comment) and every
+/// number a unit; the declared horizons are the compiled ones.
+#[test]
+fn every_setting_is_declared_with_doc_and_unit() {
+    let root = schema();
+    let mut missing = Vec::new();
+    fn walk(root: &serde_json::Value, s: &serde_json::Value, path: &str, missing: &mut Vec<String>) {
+        let defs = &root["$defs"];
+        let resolve = |s: &'_ serde_json::Value| -> serde_json::Value {
+            match s.get("$ref").and_then(|r| r.as_str()) {
+                Some(r) => defs[r.trim_start_matches("#/$defs/")].clone(),
+                None => s.clone(),
+            }
+        };
+        let r = resolve(s);
+        let Some(props) = r.get("properties").and_then(|p| p.as_object()) else {
+            return;
+        };
+        for (k, p) in props {
+            let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+            let pr = resolve(p);
+            if p.get("description").is_none() && pr.get("description").is_none() {
+                missing.push(format!("{sub}: no description"));
+            }
+            if path.is_empty() {
+                walk(root, p, &sub, missing);
+                continue;
+            }
+            let numeric = fahex_core::config::schema::unit_at(root, &sub);
+            let ty = pr.get("type").map(|t| t.to_string()).unwrap_or_default();
+            let items_number = pr
+                .get("items")
+                .and_then(|i| i.get("type"))
+                .is_some_and(|t| t.to_string().contains("number"));
+            if (ty.contains("number") || items_number) && numeric.is_none() {
+                missing.push(format!("{sub}: no unit"));
+            }
+            walk(root, p, &sub, missing);
+            if let Some(items) = pr.get("items") {
+                walk(root, items, &format!("{sub}[]"), missing);
+            }
+        }
+    }
+    walk(root, root, "", &mut missing);
+    assert!(missing.is_empty(), "{missing:#?}");
+    let horizons: Vec<usize> = schema::property(root, "controller.horizon").unwrap()["enum"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    assert_eq!(horizons, SUPPORTED_HORIZONS);
+}
+
+/// Each declared bound is enforced at its path: every number of the default configuration,
+/// set just outside its range (or to NaN, or to an infinity where that is not a value), is
+/// refused naming exactly that key.
+#[test]
+fn each_declared_range_refuses_at_its_path() {
+    let root = schema();
+    let defaults = toml::Value::try_from(FirmwareConfig::default()).unwrap();
+    let mut numbers = Vec::new();
+    fn leaves(v: &toml::Value, path: String, out: &mut Vec<String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                    leaves(v, p, out);
+                }
+            }
+            toml::Value::Array(a) => {
+                for (i, v) in a.iter().enumerate() {
+                    leaves(v, format!("{path}[{i}]"), out);
+                }
+            }
+            toml::Value::Float(_) | toml::Value::Integer(_) => out.push(path),
+            _ => {}
+        }
+    }
+    leaves(&defaults, String::new(), &mut numbers);
+    assert!(numbers.len() > 100, "{}", numbers.len());
+    let mut checked = 0;
+    for path in &numbers {
+        let s = schema::property(root, path).unwrap_or_else(|| panic!("{path} undeclared"));
+        let integer = s["type"] == "integer";
+        let mut bad = Vec::new();
+        if let Some(l) = s.get("exclusiveMinimum").and_then(|v| v.as_f64()) {
+            bad.push(l);
+        } else if let Some(l) = s.get("minimum").and_then(|v| v.as_f64()) {
+            // Below an unsigned integer's 0 is a type error, named by serde.
+            bad.push(l - 1.0);
+        }
+        if let Some(h) = s.get("exclusiveMaximum").and_then(|v| v.as_f64()) {
+            bad.push(h);
+        } else if let Some(h) = s.get("maximum").and_then(|v| v.as_f64()) {
+            bad.push(h + 1.0);
+        }
+        if !integer {
+            bad.push(f64::NAN);
+            if s.get("infinite").is_none() {
+                bad.push(f64::INFINITY);
+            }
+        }
+        for x in bad {
+            let mut v = defaults.clone();
+            let slot = path_mut(&mut v, path).unwrap();
+            *slot = if integer {
+                toml::Value::Integer(x as i64)
+            } else {
+                toml::Value::Float(x)
+            };
+            let text = toml::to_string(&v).unwrap();
+            let e = FirmwareConfig::from_toml_str(&text, None).unwrap_err();
+            assert_eq!(&e.field, path, "{path} = {x}: {e}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 200, "{checked}");
+}
+
+fn path_mut<'a>(v: &'a mut toml::Value, path: &str) -> Option<&'a mut toml::Value> {
+    let mut v = v;
+    for part in path.split('.') {
+        let (key, index) = match part.split_once('[') {
+            Some((k, i)) => (k, Some(i.trim_end_matches(']').parse::<usize>().ok()?)),
+            None => (part, None),
+        };
+        v = v.get_mut(key)?;
+        if let Some(i) = index {
+            v = v.get_mut(i)?;
+        }
+    }
+    Some(v)
+}
+
+/// docs/configuration.md is the reference the declaration writes.
+#[test]
+fn the_configuration_reference_is_current() {
+    let doc = include_str!("../../../docs/configuration.md");
+    assert!(
+        doc == reference::markdown(),
+        "docs/configuration.md is stale: run `cargo run -p fahex-firmware -- \
+         --print-config-reference > docs/configuration.md`"
     );
-    assert_eq!(cfg.fallback.integral_gain, d.fallback.integral_gain);
-    assert_eq!(
-        cfg.fallback.integral_limit_m_s2,
-        d.fallback.integral_limit_m_s2
-    );
-    assert_eq!(
-        cfg.controller.rate_integral_gain_s2,
-        d.controller.rate_integral_gain_s2
-    );
-    assert_eq!(
-        cfg.controller.rate_integral_limit_rad,
-        d.controller.rate_integral_limit_rad
-    );
-    // A bad observer value is refused by its field name.
-    let bad = "[observer]\nbandwidth_rad_s = -1.0\n";
-    let e = FirmwareConfig::from_toml_str(bad, None).unwrap_err();
-    assert!(e.to_string().contains("observer.bandwidth_rad_s"), "{e}");
-    let bad = "[observer]\nbandwith_rad_s = 1.0\n";
-    let e = FirmwareConfig::from_toml_str(bad, None).unwrap_err();
-    assert!(e.to_string().contains("bandwith_rad_s"), "{e}");
 }
 
 #[test]

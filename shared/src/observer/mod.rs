@@ -61,46 +61,56 @@ pub const RAMP_MARGIN_M: f64 = 0.003;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "config",
-    derive(serde::Serialize, serde::Deserialize),
+    derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema),
     serde(deny_unknown_fields, default)
 )]
 pub struct ObserverConfig {
     /// Whether the estimate is used (false: it stays zero, as without an observer).
     pub enabled: bool,
     /// `ω`: the estimation error's triple pole, rad/s. The bandwidth of `d̂`.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub bandwidth_rad_s: f64,
     /// Largest credible `|d̂|`, m/s²; beyond it the estimate is a fault.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_accel_m_s2: f64,
     /// Gap between samples beyond which the position restarts from the sample, s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_gap_s: f64,
     /// Below this height above the ground altitude (the altitude at arming) the vehicle is
     /// on the ground and the estimate is held, m.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::non_negative))]
     pub liftoff_height_m: f64,
     /// Below this height above the ground altitude the vehicle rests on its legs, m: there,
     /// while it does not rise although commanded to, the vertical estimate ramps down (a
     /// heavier vehicle than the model lifts), and the angular estimate is held.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::non_negative))]
     pub resting_height_m: f64,
     /// The rate of that ramp, m/s³. The vehicle is seen to lift only a mocap latency and the
     /// rotors' spin-up after it does, so the ramp overshoots by about its rate times that
     /// (0.2 s): a slower ramp lifts a heavier vehicle more gently.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub takeoff_ramp_m_s3: f64,
     /// Whether the accelerometer ([`ImuForce`]) carries the fast part of the estimate when the
     /// low level streams it.
     pub imu_enabled: bool,
     /// Time constant of the accelerometer term's low-pass, s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub imu_time_constant_s: f64,
     /// With the accelerometer term in use, the mocap estimate only tracks what it misses (its
     /// bias): `ω` is then this, rad/s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub imu_bias_bandwidth_rad_s: f64,
     /// Whether the angular estimate ([`RateObserver`]) is taken off the rate commands (it is
     /// estimated, reported and logged either way).
     pub angular_feedforward: bool,
     /// The angular estimate's double pole ([`RateObserver`]), rad/s.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub angular_bandwidth_rad_s: f64,
     /// Largest credible unmodelled angular acceleration, rad/s² (clamped beyond). The default
     /// 200 covers one rotor of the default vehicle lost at full thrust (3 N on a 0.11 m arm over
     /// 0.0025 kg·m²: 132 rad/s²), so that a dead rotor's signature reaches the rotor monitor
     /// ([`crate::failure::RotorMonitor`]) whole.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub max_angular_accel_rad_s2: f64,
     /// Whether the controllers take the translational velocity from this observer (the
     /// model-based estimate at the capture time, [`ForceObserver::velocity`]) while it is
