@@ -48,8 +48,8 @@ use std::vec::Vec;
 use crate::model::{Field, ModelError, Rotor, Structure, Vehicle, GRAVITY_DEFAULT};
 use crate::trajectory::Waypoint;
 use nalgebra::{Matrix3, Vector3};
-use serde::de::DeserializeOwned;
 use schemars::JsonSchema;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 /// A bad input: where it came from (a file path or a command-line option), which field, why.

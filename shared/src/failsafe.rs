@@ -93,7 +93,7 @@ pub struct FailsafeConfig {
     pub arm_resend_s: f64,
     /// Tilt (angle between body z and world z) beyond which the vehicle is flipping or has
     /// crashed, rad (default 1).
-    #[cfg_attr(feature = "config", schemars(extend("exclusiveMinimum" = 0), range(max = 3.141592653589793)))]
+    #[cfg_attr(feature = "config", schemars(extend("exclusiveMinimum" = 0), range(max = core::f64::consts::PI)))]
     pub max_tilt_rad: f64,
     /// How long the tilt may stay beyond `max_tilt_rad` before the motors stop, s (default
     /// 0.2).

@@ -13,12 +13,12 @@
 use std::fmt;
 use std::path::PathBuf;
 
+use fahex_core::config::schema::{fraction, infinite, non_negative, positive};
 use fahex_core::config::{InertiaFile, InputError, StructureFile, VehicleFile, WaypointFile};
 use fahex_core::estimator::EstimatorConfig;
 use fahex_core::failsafe::FailsafeConfig;
 use fahex_core::model::{Structure, Vehicle};
 use fahex_core::observer::ObserverConfig;
-use fahex_core::config::schema::{fraction, infinite, non_negative, positive};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

@@ -71,7 +71,11 @@ fn the_shipped_file_states_the_defaults() {
         match v {
             toml::Value::Table(t) => {
                 for (k, v) in t {
-                    let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
                     leaves(v, p, out);
                 }
             }
@@ -107,7 +111,12 @@ fn the_shipped_file_states_the_defaults() {
 fn every_setting_is_declared_with_doc_and_unit() {
     let root = schema();
     let mut missing = Vec::new();
-    fn walk(root: &serde_json::Value, s: &serde_json::Value, path: &str, missing: &mut Vec<String>) {
+    fn walk(
+        root: &serde_json::Value,
+        s: &serde_json::Value,
+        path: &str,
+        missing: &mut Vec<String>,
+    ) {
         let defs = &root["$defs"];
         let resolve = |s: &'_ serde_json::Value| -> serde_json::Value {
             match s.get("$ref").and_then(|r| r.as_str()) {
@@ -120,7 +129,11 @@ fn every_setting_is_declared_with_doc_and_unit() {
             return;
         };
         for (k, p) in props {
-            let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+            let sub = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
             let pr = resolve(p);
             if p.get("description").is_none() && pr.get("description").is_none() {
                 missing.push(format!("{sub}: no description"));
@@ -167,7 +180,11 @@ fn each_declared_range_refuses_at_its_path() {
         match v {
             toml::Value::Table(t) => {
                 for (k, v) in t {
-                    let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
                     leaves(v, p, out);
                 }
             }

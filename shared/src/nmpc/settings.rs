@@ -111,7 +111,10 @@ impl Settings {
 /// firmware's `controller.solver`, `ground nmpc closed-loop --solver`, `ground bench nmpc
 /// --config`). All reach the same optimum to the tolerance; they differ in the work per period.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-#[cfg_attr(feature = "config", derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema))]
+#[cfg_attr(
+    feature = "config",
+    derive(serde::Serialize, serde::Deserialize, schemars::JsonSchema)
+)]
 #[cfg_attr(feature = "config", serde(rename_all = "kebab-case"))]
 pub enum Preset {
     /// Adjoint gradient, projected L-BFGS preconditioned by the Riccati recursion of the

@@ -49,7 +49,10 @@ pub fn suffix_unit(key: &str) -> Option<&'static str> {
 /// Applies `f` to the number schema of a field: the field's own, or its elements' when it is
 /// an array (of arrays).
 fn on_numbers(s: &mut Schema, f: &dyn Fn(&mut serde_json::Map<String, Value>)) {
-    fn walk(o: &mut serde_json::Map<String, Value>, f: &dyn Fn(&mut serde_json::Map<String, Value>)) {
+    fn walk(
+        o: &mut serde_json::Map<String, Value>,
+        f: &dyn Fn(&mut serde_json::Map<String, Value>),
+    ) {
         if let Some(items) = o.get_mut("items").and_then(Value::as_object_mut) {
             walk(items, f);
             return;
@@ -374,7 +377,7 @@ fn number(s: &Value, x: f64, unit: Option<&str>, field: String) -> Result<(), Ra
     let reason = match (lo, hi) {
         _ if x.is_nan() => "must be a number, not NaN".to_string(),
         (Some(l), None) if l == 0.0 && lo_open => "must be positive and finite".to_string(),
-        (Some(l), None) if l == 0.0 => "must be non-negative and finite".to_string(),
+        (Some(0.0), None) => "must be non-negative and finite".to_string(),
         (Some(l), None) if lo_open => format!("must be above {l}{unit}"),
         (Some(l), None) => format!("must be at least {l}{unit}"),
         (None, Some(h)) if hi_open => format!("must be below {h}{unit}"),
@@ -388,3 +391,6 @@ fn number(s: &Value, x: f64, unit: Option<&str>, field: String) -> Result<(), Ra
     };
     Err(RangeError { field, reason })
 }
+
+#[cfg(test)]
+mod tests;
