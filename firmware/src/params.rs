@@ -41,21 +41,45 @@ impl core::fmt::Debug for ParamDef {
     }
 }
 
-/// The table below, one line per parameter: name, `flight` or `disarmed`, and the field's path
-/// in [`FirmwareConfig`], which is also its TOML key. The unit, the range and whether an
-/// infinity is a value are the field's declaration ([`crate::config::schema`]).
+/// The table below, one line per parameter or per axis family: name, `flight` or `disarmed`,
+/// and the field's path in [`FirmwareConfig`], which is also its TOML key. `xyz` stands for
+/// the three elements of a world-axis array (`_X`, `_Y`, `_Z`), `xyz_rpy` for the six of a
+/// body wrench-shaped one (`_X` … `_RZ`). The unit, the range and whether an infinity is a
+/// value are the field's declaration ([`crate::config::schema`]).
 macro_rules! params {
-    ($($name:literal $when:ident ($($path:tt)+);)*) => {
-        [$(ParamDef {
+    (@one $name:expr, $when:ident, $($path:tt)+) => {
+        ParamDef {
             name: $name,
             field: stringify!($($path)+),
             disarmed_only: params!(@when $when),
             get: |c| c.$($path)+,
             set: |c, v| c.$($path)+ = v,
-        }),*]
+        }
     };
     (@when flight) => { false };
     (@when disarmed) => { true };
+    (@acc [$($done:expr,)*]) => { [$($done,)*] };
+    (@acc [$($done:expr,)*] $name:literal $when:ident xyz ($($path:tt)+); $($rest:tt)*) => {
+        params!(@acc [$($done,)*
+            params!(@one concat!($name, "_X"), $when, $($path)+[0]),
+            params!(@one concat!($name, "_Y"), $when, $($path)+[1]),
+            params!(@one concat!($name, "_Z"), $when, $($path)+[2]),
+        ] $($rest)*)
+    };
+    (@acc [$($done:expr,)*] $name:literal $when:ident xyz_rpy ($($path:tt)+); $($rest:tt)*) => {
+        params!(@acc [$($done,)*
+            params!(@one concat!($name, "_X"), $when, $($path)+[0]),
+            params!(@one concat!($name, "_Y"), $when, $($path)+[1]),
+            params!(@one concat!($name, "_Z"), $when, $($path)+[2]),
+            params!(@one concat!($name, "_RX"), $when, $($path)+[3]),
+            params!(@one concat!($name, "_RY"), $when, $($path)+[4]),
+            params!(@one concat!($name, "_RZ"), $when, $($path)+[5]),
+        ] $($rest)*)
+    };
+    (@acc [$($done:expr,)*] $name:literal $when:ident ($($path:tt)+); $($rest:tt)*) => {
+        params!(@acc [$($done,)* params!(@one $name, $when, $($path)+),] $($rest)*)
+    };
+    ($($table:tt)*) => { params!(@acc [] $($table)*) };
 }
 
 /// Every parameter, in PARAM_VALUE index order (new ones are appended, so indices stay).
@@ -66,12 +90,8 @@ pub const PARAMS: [ParamDef; 55] = params! {
     "GS_TD_HEIGHT" flight (ground_station.touchdown_height_m);
     "GS_TD_SPEED" flight (ground_station.touchdown_speed_m_s);
     "GS_TD_TIME" flight (ground_station.touchdown_time_s);
-    "LIM_REF_MIN_X" flight (limits.reference_min_m[0]);
-    "LIM_REF_MIN_Y" flight (limits.reference_min_m[1]);
-    "LIM_REF_MIN_Z" flight (limits.reference_min_m[2]);
-    "LIM_REF_MAX_X" flight (limits.reference_max_m[0]);
-    "LIM_REF_MAX_Y" flight (limits.reference_max_m[1]);
-    "LIM_REF_MAX_Z" flight (limits.reference_max_m[2]);
+    "LIM_REF_MIN" flight xyz (limits.reference_min_m);
+    "LIM_REF_MAX" flight xyz (limits.reference_max_m);
     "LIM_MAX_RATE" disarmed (limits.max_rate_rad_s);
     "FS_FALLBACK_MAX" disarmed (failsafe.fallback_max_s);
     "FS_MAX_TILT" disarmed (failsafe.max_tilt_rad);
@@ -80,36 +100,11 @@ pub const PARAMS: [ParamDef; 55] = params! {
     "FS_LL_TO" disarmed (failsafe.low_level_timeout_s);
     "FS_ARM_CONF_TO" disarmed (failsafe.arm_confirm_timeout_s);
     "FS_RECOVER_T" disarmed (failsafe.recover_after_s);
-    "NMPC_QP_X" disarmed (controller.q_pose[0]);
-    "NMPC_QP_Y" disarmed (controller.q_pose[1]);
-    "NMPC_QP_Z" disarmed (controller.q_pose[2]);
-    "NMPC_QP_RX" disarmed (controller.q_pose[3]);
-    "NMPC_QP_RY" disarmed (controller.q_pose[4]);
-    "NMPC_QP_RZ" disarmed (controller.q_pose[5]);
-    "NMPC_QV_X" disarmed (controller.q_twist[0]);
-    "NMPC_QV_Y" disarmed (controller.q_twist[1]);
-    "NMPC_QV_Z" disarmed (controller.q_twist[2]);
-    "NMPC_QV_RX" disarmed (controller.q_twist[3]);
-    "NMPC_QV_RY" disarmed (controller.q_twist[4]);
-    "NMPC_QV_RZ" disarmed (controller.q_twist[5]);
-    "NMPC_QU_X" disarmed (controller.q_input[0]);
-    "NMPC_QU_Y" disarmed (controller.q_input[1]);
-    "NMPC_QU_Z" disarmed (controller.q_input[2]);
-    "NMPC_QU_RX" disarmed (controller.q_input[3]);
-    "NMPC_QU_RY" disarmed (controller.q_input[4]);
-    "NMPC_QU_RZ" disarmed (controller.q_input[5]);
-    "NMPC_ULO_X" disarmed (controller.input_lower[0]);
-    "NMPC_ULO_Y" disarmed (controller.input_lower[1]);
-    "NMPC_ULO_Z" disarmed (controller.input_lower[2]);
-    "NMPC_ULO_RX" disarmed (controller.input_lower[3]);
-    "NMPC_ULO_RY" disarmed (controller.input_lower[4]);
-    "NMPC_ULO_RZ" disarmed (controller.input_lower[5]);
-    "NMPC_UHI_X" disarmed (controller.input_upper[0]);
-    "NMPC_UHI_Y" disarmed (controller.input_upper[1]);
-    "NMPC_UHI_Z" disarmed (controller.input_upper[2]);
-    "NMPC_UHI_RX" disarmed (controller.input_upper[3]);
-    "NMPC_UHI_RY" disarmed (controller.input_upper[4]);
-    "NMPC_UHI_RZ" disarmed (controller.input_upper[5]);
+    "NMPC_QP" disarmed xyz_rpy (controller.q_pose);
+    "NMPC_QV" disarmed xyz_rpy (controller.q_twist);
+    "NMPC_QU" disarmed xyz_rpy (controller.q_input);
+    "NMPC_ULO" disarmed xyz_rpy (controller.input_lower);
+    "NMPC_UHI" disarmed xyz_rpy (controller.input_upper);
     "OBS_BW" disarmed (observer.bandwidth_rad_s);
     "OBS_MAX_ACC" disarmed (observer.max_accel_m_s2);
     "OBS_IMU_TAU" disarmed (observer.imu_time_constant_s);
@@ -279,6 +274,20 @@ mod tests {
             assert_eq!(index_of(p.name), Some(i), "{p:?}");
         }
         assert_eq!(index_of("MIS_TAKEOFF_ALT\0\0"), Some(0));
+        // Indices are on the wire (PARAM_VALUE.param_index): the axis families expand in place.
+        for (name, index) in [
+            ("LIM_REF_MIN_X", 5),
+            ("LIM_REF_MAX_Z", 10),
+            ("LIM_MAX_RATE", 11),
+            ("NMPC_QP_X", 19),
+            ("NMPC_QP_RZ", 24),
+            ("NMPC_UHI_RZ", 48),
+            ("OBS_MAX_ANG_ACC", 54),
+        ] {
+            assert_eq!(index_of(name), Some(index), "{name}");
+        }
+        assert_eq!(PARAMS[10].field, "limits.reference_max_m[2]");
+        assert_eq!(PARAMS[24].field, "controller.q_pose[5]");
         assert_eq!(index_of("NOPE"), None);
     }
 

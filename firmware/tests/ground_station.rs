@@ -254,32 +254,18 @@ fn commands_are_acknowledged_and_requests_answered() {
     let mut sil = sil();
     sil.run_for(1.0);
     let t = sil.sim.now_s();
-    // Unknown command: unsupported.
-    sil.send_gcs(command(MavCmd::MAV_CMD_DO_SET_SERVO, [0.0; 7]));
-    // AUTOPILOT_VERSION and PROTOCOL_VERSION on request.
-    sil.send_gcs(command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ));
-    sil.send_gcs(command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [300.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ));
-    // A message the firmware does not have: denied.
-    sil.send_gcs(command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [12.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ));
-    // SYS_STATUS at 10 Hz.
-    sil.send_gcs(command(
-        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        [1.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ));
-    // A mode the ground station may not command.
-    sil.send_gcs(command(
-        MavCmd::MAV_CMD_DO_SET_MODE,
-        [1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    ));
+    #[rustfmt::skip]
+    let sent = [
+        (MavCmd::MAV_CMD_DO_SET_SERVO, 0.0, 0.0),             // unknown: unsupported
+        (MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0),        // AUTOPILOT_VERSION
+        (MavCmd::MAV_CMD_REQUEST_MESSAGE, 300.0, 0.0),        // PROTOCOL_VERSION
+        (MavCmd::MAV_CMD_REQUEST_MESSAGE, 12.5, 0.0),         // no such message: denied
+        (MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 1.0, 100_000.0), // SYS_STATUS at 10 Hz
+        (MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0),              // not for a ground station
+    ];
+    for (cmd, p1, p2) in sent {
+        sil.send_gcs(command(cmd, [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0]));
+    }
     sil.run_for(2.0);
     assert_eq!(
         acks(&sil, t, MavCmd::MAV_CMD_DO_SET_SERVO),

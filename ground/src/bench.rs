@@ -80,50 +80,27 @@ pub struct TableSetting {
     pub seed_s: [f64; 3],
 }
 
-/// The seven settings of Table 5.1.
+impl TableSetting {
+    const fn new(scenario: Scenario, n: usize, t: f64, seed_s: [f64; 3]) -> Self {
+        Self {
+            scenario,
+            n,
+            t,
+            seed_s,
+        }
+    }
+}
+
+/// The seven settings of Table 5.1: scenario, N, T (s), the seed's min / median / max (s).
+#[rustfmt::skip]
 pub const TABLE_5_1: [TableSetting; 7] = [
-    TableSetting {
-        scenario: Scenario::A,
-        n: 10,
-        t: 0.1,
-        seed_s: [0.28e-3, 0.29e-3, 2.05e-3],
-    },
-    TableSetting {
-        scenario: Scenario::A,
-        n: 20,
-        t: 0.05,
-        seed_s: [0.84e-3, 1.04e-3, 11.81e-3],
-    },
-    TableSetting {
-        scenario: Scenario::A,
-        n: 20,
-        t: 0.1,
-        seed_s: [0.16e-3, 1.52e-3, 14.77e-3],
-    },
-    TableSetting {
-        scenario: Scenario::A,
-        n: 40,
-        t: 0.1,
-        seed_s: [1.11e-3, 8.87e-3, 130.63e-3],
-    },
-    TableSetting {
-        scenario: Scenario::B,
-        n: 20,
-        t: 0.05,
-        seed_s: [7.22e-3, 9.35e-3, 16.98e-3],
-    },
-    TableSetting {
-        scenario: Scenario::B,
-        n: 20,
-        t: 0.1,
-        seed_s: [4.79e-3, 13.12e-3, 49.89e-3],
-    },
-    TableSetting {
-        scenario: Scenario::B,
-        n: 40,
-        t: 0.1,
-        seed_s: [17.24e-3, 101.77e-3, 460.26e-3],
-    },
+    TableSetting::new(Scenario::A, 10, 0.1, [0.28e-3, 0.29e-3, 2.05e-3]),
+    TableSetting::new(Scenario::A, 20, 0.05, [0.84e-3, 1.04e-3, 11.81e-3]),
+    TableSetting::new(Scenario::A, 20, 0.1, [0.16e-3, 1.52e-3, 14.77e-3]),
+    TableSetting::new(Scenario::A, 40, 0.1, [1.11e-3, 8.87e-3, 130.63e-3]),
+    TableSetting::new(Scenario::B, 20, 0.05, [7.22e-3, 9.35e-3, 16.98e-3]),
+    TableSetting::new(Scenario::B, 20, 0.1, [4.79e-3, 13.12e-3, 49.89e-3]),
+    TableSetting::new(Scenario::B, 40, 0.1, [17.24e-3, 101.77e-3, 460.26e-3]),
 ];
 
 /// Per-period statistics of one closed-loop run (times in s; the first period, a cold start,

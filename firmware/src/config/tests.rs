@@ -67,23 +67,7 @@ fn the_shipped_file_states_the_defaults() {
     FirmwareConfig::from_toml_str(text, None).unwrap();
     let file: toml::Value = toml::from_str(text).unwrap();
     let defaults = toml::Value::try_from(FirmwareConfig::default()).unwrap();
-    fn leaves(v: &toml::Value, path: String, out: &mut Vec<(String, toml::Value)>) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let p = if path.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{path}.{k}")
-                    };
-                    leaves(v, p, out);
-                }
-            }
-            v => out.push((path, v.clone())),
-        }
-    }
-    let mut written = Vec::new();
-    leaves(&file, String::new(), &mut written);
+    let written = leaves(&file, false);
     assert!(written.len() > 60, "{}", written.len());
     for (path, value) in &written {
         if DEPLOYMENT_KEYS.contains(&path.as_str()) {
@@ -175,29 +159,11 @@ fn every_setting_is_declared_with_doc_and_unit() {
 fn each_declared_range_refuses_at_its_path() {
     let root = schema();
     let defaults = toml::Value::try_from(FirmwareConfig::default()).unwrap();
-    let mut numbers = Vec::new();
-    fn leaves(v: &toml::Value, path: String, out: &mut Vec<String>) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let p = if path.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{path}.{k}")
-                    };
-                    leaves(v, p, out);
-                }
-            }
-            toml::Value::Array(a) => {
-                for (i, v) in a.iter().enumerate() {
-                    leaves(v, format!("{path}[{i}]"), out);
-                }
-            }
-            toml::Value::Float(_) | toml::Value::Integer(_) => out.push(path),
-            _ => {}
-        }
-    }
-    leaves(&defaults, String::new(), &mut numbers);
+    let numbers: Vec<String> = leaves(&defaults, true)
+        .into_iter()
+        .filter(|(_, v)| v.is_float() || v.is_integer())
+        .map(|(p, _)| p)
+        .collect();
     assert!(numbers.len() > 100, "{}", numbers.len());
     let mut checked = 0;
     for path in &numbers {
@@ -236,6 +202,34 @@ fn each_declared_range_refuses_at_its_path() {
         }
     }
     assert!(checked > 200, "{checked}");
+}
+
+/// The values of a TOML document by their paths (`section.key`, with `[i]` for array elements
+/// when `elements`).
+fn leaves(doc: &toml::Value, elements: bool) -> Vec<(String, toml::Value)> {
+    fn walk(v: &toml::Value, path: String, elements: bool, out: &mut Vec<(String, toml::Value)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let sub = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    walk(v, sub, elements, out);
+                }
+            }
+            toml::Value::Array(a) if elements => {
+                for (i, v) in a.iter().enumerate() {
+                    walk(v, format!("{path}[{i}]"), elements, out);
+                }
+            }
+            v => out.push((path, v.clone())),
+        }
+    }
+    let mut out = Vec::new();
+    walk(doc, String::new(), elements, &mut out);
+    out
 }
 
 fn path_mut<'a>(v: &'a mut toml::Value, path: &str) -> Option<&'a mut toml::Value> {
