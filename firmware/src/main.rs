@@ -69,33 +69,29 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if cli.print_default_config {
-        match toml::to_string_pretty(&FirmwareConfig::default()) {
-            Ok(s) => {
-                print!("{s}");
-                return ExitCode::SUCCESS;
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::FAILURE;
-            }
+    let printed = if cli.print_default_config {
+        Some(toml::to_string_pretty(&FirmwareConfig::default()).map_err(|e| e.to_string()))
+    } else if cli.print_config_schema {
+        Some(
+            serde_json::to_string_pretty(fahex_firmware::config::schema())
+                .map(|s| s + "\n")
+                .map_err(|e| e.to_string()),
+        )
+    } else if cli.print_config_reference {
+        Some(Ok(fahex_firmware::config::reference::markdown()))
+    } else {
+        None
+    };
+    match printed {
+        Some(Ok(text)) => {
+            print!("{text}");
+            return ExitCode::SUCCESS;
         }
-    }
-    if cli.print_config_schema {
-        match serde_json::to_string_pretty(fahex_firmware::config::schema()) {
-            Ok(s) => {
-                println!("{s}");
-                return ExitCode::SUCCESS;
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::FAILURE;
-            }
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
         }
-    }
-    if cli.print_config_reference {
-        print!("{}", fahex_firmware::config::reference::markdown());
-        return ExitCode::SUCCESS;
+        None => {}
     }
     if cli.list_params {
         list_params(cli.json);

@@ -67,10 +67,11 @@ macro_rules! params {
         ] $($rest)*)
     };
     (@acc [$($done:expr,)*] $name:literal $when:ident xyz_rpy ($($path:tt)+); $($rest:tt)*) => {
+        params!(@acc [$($done,)*] $name $when xyz ($($path)+); $name $when rpy ($($path)+);
+            $($rest)*)
+    };
+    (@acc [$($done:expr,)*] $name:literal $when:ident rpy ($($path:tt)+); $($rest:tt)*) => {
         params!(@acc [$($done,)*
-            params!(@one concat!($name, "_X"), $when, $($path)+[0]),
-            params!(@one concat!($name, "_Y"), $when, $($path)+[1]),
-            params!(@one concat!($name, "_Z"), $when, $($path)+[2]),
             params!(@one concat!($name, "_RX"), $when, $($path)+[3]),
             params!(@one concat!($name, "_RY"), $when, $($path)+[4]),
             params!(@one concat!($name, "_RZ"), $when, $($path)+[5]),
@@ -313,11 +314,7 @@ mod tests {
     /// The number at a `section.key` or `section.key[i]` path of a TOML document.
     fn toml_at(doc: &toml::Value, path: &str) -> Option<f64> {
         let mut v = doc;
-        for part in path.split('.') {
-            let (key, index) = match part.split_once('[') {
-                Some((k, i)) => (k, Some(i.trim_end_matches(']').parse::<usize>().ok()?)),
-                None => (part, None),
-            };
+        for (key, index) in fahex_core::config::schema::path_parts(path) {
             v = v.get(key)?;
             if let Some(i) = index {
                 v = v.get(i)?;

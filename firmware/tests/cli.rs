@@ -317,3 +317,78 @@ fn the_shipped_figure_8_configuration_checks() {
         "{text}"
     );
 }
+
+/// The printed declaration is a JSON Schema that a third-party validator (Python's
+/// `jsonschema`, draft 2020-12) accepts as one, and applies as the firmware does: the shipped
+/// file passes; a value out of its range and an unknown key fail at the path the firmware names.
+#[test]
+fn the_printed_schema_is_one_a_standard_validator_applies() {
+    let have = Command::new("python3")
+        .args(["-c", "import jsonschema, tomllib"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have {
+        assert!(
+            std::env::var_os("FAHEX_REQUIRE_JSONSCHEMA").is_none(),
+            "jsonschema is required (FAHEX_REQUIRE_JSONSCHEMA is set) but not installed"
+        );
+        eprintln!("skipped: Python's jsonschema not installed (pip install jsonschema)");
+        return;
+    }
+    let out = bin().arg("--print-config-schema").output().unwrap();
+    assert_success(&out);
+    let schema = temp("schema.json", &String::from_utf8(out.stdout).unwrap());
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/vehicle.toml");
+    let bad_range = temp(
+        "range.toml",
+        "[controller]\nperiod_s = 0.05\n\n[ground_station]\norigin_lat_deg = 95.0\n",
+    );
+    let bad_key = temp("key.toml", "[observer]\nbandwith_rad_s = 4.0\n");
+    let script = r#"
+import json, sys, tomllib, jsonschema
+schema = json.load(open(sys.argv[1]))
+jsonschema.Draft202012Validator.check_schema(schema)
+v = jsonschema.Draft202012Validator(schema)
+for path in sys.argv[2:]:
+    errors = sorted(v.iter_errors(tomllib.load(open(path, "rb"))), key=lambda e: list(e.absolute_path))
+    print(json.dumps([[".".join(map(str, e.absolute_path)), e.validator] for e in errors]))
+"#;
+    let py = Command::new("python3")
+        .args(["-c", script])
+        .arg(&schema)
+        .arg(shipped)
+        .arg(&bad_range)
+        .arg(&bad_key)
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8(py.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines[0], serde_json::json!([]), "the shipped file");
+    assert_eq!(
+        lines[1],
+        serde_json::json!([["ground_station.origin_lat_deg", "maximum"]])
+    );
+    assert_eq!(
+        lines[2],
+        serde_json::json!([["observer", "additionalProperties"]])
+    );
+    // The firmware refuses the same two files at the same keys.
+    let out = check_config(&bad_range, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("`ground_station.origin_lat_deg`: must be in [-89, 89] °"),
+        "{err}"
+    );
+    let out = check_config(&bad_key, &[]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("observer.bandwith_rad_s"));
+}

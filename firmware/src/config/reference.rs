@@ -45,10 +45,7 @@ fn rows(defs: &Value, table: &Value, prefix: &str, out: &mut String) {
     let Some(Value::Object(props)) = resolve(defs, table).get("properties") else {
         return;
     };
-    // A property beside a `$ref` carries this use's defaults; the definition the rest.
-    let own = table.get("properties").and_then(Value::as_object);
     for (key, prop) in props {
-        let prop = own.and_then(|o| o.get(key)).unwrap_or(prop);
         let s = resolve(defs, prop);
         let numbers = number_schema(defs, s);
         let _ = writeln!(

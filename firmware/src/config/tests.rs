@@ -234,11 +234,7 @@ fn leaves(doc: &toml::Value, elements: bool) -> Vec<(String, toml::Value)> {
 
 fn path_mut<'a>(v: &'a mut toml::Value, path: &str) -> Option<&'a mut toml::Value> {
     let mut v = v;
-    for part in path.split('.') {
-        let (key, index) = match part.split_once('[') {
-            Some((k, i)) => (k, Some(i.trim_end_matches(']').parse::<usize>().ok()?)),
-            None => (part, None),
-        };
+    for (key, index) in schema::path_parts(path) {
         v = v.get_mut(key)?;
         if let Some(i) = index {
             v = v.get_mut(i)?;

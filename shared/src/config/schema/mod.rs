@@ -160,14 +160,17 @@ fn annotate(defs: &Value, schema: &mut Value, defaults: Option<&toml::Value>) {
             }
         }
         if let Some(r) = prop.get("$ref").and_then(Value::as_str) {
-            // A table: its own properties' defaults are this use's.
+            // A table: inlined, so that its properties carry this use's defaults.
             if let (Some(d), Some(target)) = (default, def_of(defs, r)) {
                 if d.is_table() {
                     let mut t = target.clone();
                     annotate(defs, &mut t, Some(d));
-                    if let (Some(o), Some(p)) = (prop.as_object_mut(), t.get("properties")) {
-                        o.insert("properties".into(), p.clone());
+                    if let (Some(o), Some(own)) = (t.as_object_mut(), prop.as_object()) {
+                        for (k, v) in own.iter().filter(|(k, _)| *k != "$ref") {
+                            o.insert(k.clone(), v.clone());
+                        }
                     }
+                    *prop = t;
                 }
             }
         }
@@ -181,9 +184,21 @@ fn def_of<'a>(defs: &'a Value, reference: &str) -> Option<&'a Value> {
 /// `s` itself, or the definition its `$ref` names.
 fn resolve<'a>(defs: &'a Value, s: &'a Value) -> &'a Value {
     match s.get("$ref").and_then(Value::as_str) {
-        Some(r) if s.get("properties").is_none() => def_of(defs, r).unwrap_or(s),
-        _ => s,
+        Some(r) => def_of(defs, r).unwrap_or(s),
+        None => s,
     }
+}
+
+/// The steps of a setting's path: `a.b[2]` is `("a", None), ("b", Some(2))` (an index that is
+/// not a number is `Some(usize::MAX)`, which names no element).
+pub fn path_parts(path: &str) -> impl Iterator<Item = (&str, Option<usize>)> {
+    path.split('.').map(|part| match part.split_once('[') {
+        Some((k, i)) => (
+            k,
+            Some(i.trim_end_matches(']').parse().unwrap_or(usize::MAX)),
+        ),
+        None => (part, None),
+    })
 }
 
 /// The schema of the setting at `path` (`section.key`, `key[i]` for an element), with its
@@ -191,11 +206,7 @@ fn resolve<'a>(defs: &'a Value, s: &'a Value) -> &'a Value {
 pub fn property<'a>(root: &'a Value, path: &str) -> Option<&'a Value> {
     let defs = root.get("$defs").unwrap_or(&Value::Null);
     let mut s = root;
-    for part in path.split('.') {
-        let (key, index) = match part.split_once('[') {
-            Some((k, i)) => (k, Some(i.trim_end_matches(']'))),
-            None => (part, None),
-        };
+    for (key, index) in path_parts(path) {
         s = resolve(defs, s).get("properties")?.get(key)?;
         if index.is_some() {
             s = items(defs, s)?;

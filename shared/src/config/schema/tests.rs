@@ -74,11 +74,7 @@ fn root() -> Value {
 fn with(path: &str, x: toml::Value) -> toml::Value {
     let mut v = demo();
     let mut slot = &mut v;
-    for part in path.split('.') {
-        let (key, index) = match part.split_once('[') {
-            Some((k, i)) => (k, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
-            None => (part, None),
-        };
+    for (key, index) in path_parts(path) {
         slot = slot.get_mut(key).unwrap();
         if let Some(i) = index {
             slot = slot.get_mut(i).unwrap();
