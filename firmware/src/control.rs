@@ -30,6 +30,19 @@ pub struct ControlState<'a> {
     pub disturbance: Vector3<f64>,
 }
 
+impl ControlState<'_> {
+    /// At rest at a still reference, undisturbed: the state a controller must hold.
+    pub fn at_rest(reference: Se3) -> Self {
+        Self {
+            pose: reference,
+            twist: Vector6::zeros(),
+            reference,
+            disturbance: Vector3::zeros(),
+            motion: Motion::Still,
+        }
+    }
+}
+
 /// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SolveOutcome {
@@ -409,13 +422,7 @@ mod tests {
         let mut c =
             AnalyticController::new(&[4.0, 4.0, 7.113, 3642.1, 3642.1, 1352.0], 1.0, 9.8).unwrap();
         let reference = Se3::new(rot_z(0.3), Vector3::new(1.0, -2.0, 0.8));
-        let st = ControlState {
-            pose: reference,
-            twist: Vector6::zeros(),
-            reference,
-            disturbance: Vector3::zeros(),
-            motion: Motion::Still,
-        };
+        let st = ControlState::at_rest(reference);
         let out = c.compute(&st, &mut || false).unwrap();
         assert!((out.accel - Vector6::new(0.0, 0.0, 9.8, 0.0, 0.0, 0.0)).norm() < 1e-9);
         // Displaced along world +x with the reference yawed: the push is along world −x.

@@ -52,53 +52,9 @@ impl LogHeader {
     }
 }
 
-/// Failsafe cause, as logged.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum CauseCode {
-    MocapLost,
-    InvalidInput,
-    SolverFailure,
-    LowLevelLost,
-    FallbackExpired,
-    Commanded,
-    Flip,
-    DisturbanceLimit,
-}
-
-impl From<fahex_core::failsafe::Cause> for CauseCode {
-    fn from(c: fahex_core::failsafe::Cause) -> Self {
-        use fahex_core::failsafe::Cause as C;
-        match c {
-            C::MocapLost => CauseCode::MocapLost,
-            C::InvalidInput => CauseCode::InvalidInput,
-            C::SolverFailure => CauseCode::SolverFailure,
-            C::LowLevelLost => CauseCode::LowLevelLost,
-            C::FallbackExpired => CauseCode::FallbackExpired,
-            C::Commanded => CauseCode::Commanded,
-            C::Flip => CauseCode::Flip,
-            C::DisturbanceLimit => CauseCode::DisturbanceLimit,
-        }
-    }
-}
-
-/// Flight mode, as logged.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ModeCode {
-    Disarmed,
-    Nominal,
-    Fallback(CauseCode),
-}
-
-impl From<fahex_core::failsafe::Mode> for ModeCode {
-    fn from(m: fahex_core::failsafe::Mode) -> Self {
-        use fahex_core::failsafe::Mode as M;
-        match m {
-            M::Disarmed => ModeCode::Disarmed,
-            M::Nominal => ModeCode::Nominal,
-            M::Fallback(c) => ModeCode::Fallback(c.into()),
-        }
-    }
-}
+/// Failsafe cause and flight mode as logged: the core's own types (serialized by variant
+/// index, in their declaration order).
+pub use fahex_core::failsafe::{Cause as CauseCode, Mode as ModeCode};
 
 /// Solver by-products of one period.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

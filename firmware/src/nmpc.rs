@@ -267,13 +267,7 @@ mod tests {
         let cfg = FirmwareConfig::default();
         let mut c = NmpcController::<20, LBFGS_MEMORY>::new(&cfg.controller, 9.8).unwrap();
         let reference = Se3::new(rot_z(0.2), Vector3::new(0.0, 0.0, 0.8));
-        let st = ControlState {
-            pose: reference,
-            twist: Vector6::zeros(),
-            reference,
-            disturbance: Vector3::zeros(),
-            motion: Motion::Still,
-        };
+        let st = ControlState::at_rest(reference);
         let out = c.compute(&st, &mut || false).unwrap();
         assert!(
             (out.accel - Vector6::new(0.0, 0.0, 9.8, 0.0, 0.0, 0.0)).norm() < 1e-3,

@@ -13,6 +13,7 @@
 
 /// What the flight loop runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "config", derive(serde::Serialize, serde::Deserialize))]
 pub enum Mode {
     /// Motors off, waiting for an arm request.
     Disarmed,
@@ -24,6 +25,7 @@ pub enum Mode {
 
 /// A named failure condition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "config", derive(serde::Serialize, serde::Deserialize))]
 pub enum Cause {
     /// The newest mocap pose is older than the timeout, or there is none.
     MocapLost,

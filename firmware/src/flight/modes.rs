@@ -19,13 +19,13 @@ impl<C: Controller> FlightLoop<C> {
         out.status(severity, ev.text());
         let kind = if ev.refused {
             EventKind::ArmRefused {
-                cause: ev.cause.map(Into::into),
+                cause: ev.cause,
             }
         } else {
             EventKind::ModeChange {
-                from: ev.from.into(),
-                to: ev.to.into(),
-                cause: ev.cause.map(Into::into),
+                from: ev.from,
+                to: ev.to,
+                cause: ev.cause,
             }
         };
         out.log(Record::Event(EventRecord { t_s: now_s, kind }));

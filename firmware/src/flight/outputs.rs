@@ -11,7 +11,7 @@ use super::{
     ShellStatus, COUNTERS_S, SECURITY_REPORT_S,
 };
 use crate::control::{Controller, Setpoint, SolveInfo};
-use crate::flightlog::{EventKind, EventRecord, ModeCode, PeriodRecord, Record, SolveRecord};
+use crate::flightlog::{EventKind, EventRecord, PeriodRecord, Record, SolveRecord};
 
 impl<C: Controller> FlightLoop<C> {
     pub(super) fn send_setpoint(&mut self, now_s: f64, sp: Setpoint, out: &mut Outputs) {
@@ -86,7 +86,7 @@ impl<C: Controller> FlightLoop<C> {
         let r = self.reference.pose_at(now_s);
         PeriodRecord {
             t_s: now_s,
-            mode: ModeCode::from(mode),
+            mode,
             position_m: [e.pose.pos.x, e.pose.pos.y, e.pose.pos.z],
             attitude: quat_array(&e.pose.rot),
             twist: [
