@@ -235,6 +235,17 @@ fn status(severity: MavSeverity, text: &str) -> Msg {
     })
 }
 
+/// The answer to a command from `to`.
+fn ack(command: MavCmd, result: MavResult, to: &MavHeader) -> Msg {
+    Msg::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        target_system: to.system_id as u8,
+        target_component: to.component_id,
+        ..COMMAND_ACK_DATA::default()
+    })
+}
+
 impl LowLevel {
     pub fn new(config: LowLevelConfig, airframe: Airframe, seed: u64) -> Self {
         let px4_thrust_scale_n = airframe.px4_thrust_scale_n();
@@ -380,13 +391,7 @@ impl LowLevel {
                 } else {
                     MavResult::MAV_RESULT_DENIED
                 };
-                out.push(Msg::COMMAND_ACK(COMMAND_ACK_DATA {
-                    command: c.command,
-                    result,
-                    target_system: header.system_id as u8,
-                    target_component: header.component_id,
-                    ..COMMAND_ACK_DATA::default()
-                }));
+                out.push(ack(c.command, result, header));
             }
             Msg::COMMAND_LONG(c) => {
                 let addressed = (c.target_system == 0 || c.target_system == self.config.system_id)
@@ -406,13 +411,7 @@ impl LowLevel {
                     } else {
                         MavResult::MAV_RESULT_UNSUPPORTED
                     };
-                    out.push(Msg::COMMAND_ACK(COMMAND_ACK_DATA {
-                        command: c.command,
-                        result,
-                        target_system: header.system_id as u8,
-                        target_component: header.component_id,
-                        ..COMMAND_ACK_DATA::default()
-                    }));
+                    out.push(ack(c.command, result, header));
                 }
             }
             Msg::ODOMETRY(o) => {
