@@ -59,7 +59,8 @@ pub struct AnalyticDesignArgs {
 /// The optimum of one family.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FamilyOptimum {
-    /// `"sctr"` or `"pctr"`.
+    /// `"sctr"` or `"pctr"`; in [`AnalyticDesign`] also `"both"` when the optimum has β = 0
+    /// (|β| < 1e-6 rad), which belongs to both.
     pub class: &'static str,
     /// β, rad.
     pub beta: f64,
@@ -78,22 +79,9 @@ pub struct FamilyOptimum {
 /// What `ground design analytic` reports. Field names are the stable JSON keys.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AnalyticDesign {
-    /// The winning family: `"sctr"`, `"pctr"`, or `"both"` when the optimum has β = 0
-    /// (|β| < 1e-6 rad), which belongs to both.
-    pub class: &'static str,
-    /// Optimal β, rad.
-    pub beta: f64,
-    /// Optimal γ, rad.
-    pub gamma: f64,
-    /// w_d at the optimum.
-    pub w_d: f64,
-    /// Whether the hover constraint is active.
-    pub on_boundary: bool,
-    /// z of the special point p_cq, m.
-    pub z_q: f64,
-    /// ΓΓᵀ at the special point (diagonal), row-major (off-diagonal rounding noise written
-    /// as 0).
-    pub gamma_gamma_t: [[f64; 6]; 6],
+    /// The optimum of the winning family (its fields are top-level JSON keys).
+    #[serde(flatten)]
+    pub optimum: FamilyOptimum,
     /// √diag(ΓΓᵀ): the decomposed DMMs σ_tx, σ_ty, σ_tz, σ_rx, σ_ry, σ_rz.
     pub sigmas: [f64; 6],
     /// The bound c = mG/(3 f_max) of cos β cos γ ≥ c.
@@ -157,20 +145,12 @@ pub fn design(vehicle: &Vehicle, family: FamilyChoice) -> Result<AnalyticDesign,
         .max_by(|a, b| a.w_d.total_cmp(&b.w_d))
         .copied()
         .ok_or_else(|| InputError::whole("--family", "no family to search"))?;
-    let fo = family_optimum(&best);
-    let class = if best.beta.abs() < 1e-6 {
-        "both"
-    } else {
-        fo.class
-    };
+    let mut optimum = family_optimum(&best);
+    if best.beta.abs() < 1e-6 {
+        optimum.class = "both";
+    }
     Ok(AnalyticDesign {
-        class,
-        beta: best.beta,
-        gamma: best.gamma,
-        w_d: best.w_d,
-        on_boundary: best.on_boundary,
-        z_q: fo.z_q,
-        gamma_gamma_t: fo.gamma_gamma_t,
+        optimum,
         sigmas: core::array::from_fn(|i| best.gamma_gamma_t[(i, i)].max(0.0).sqrt()),
         hover_cos_min: vehicle.mass * vehicle.gravity / (3.0 * vehicle.f_max),
         families: found.iter().map(family_optimum).collect(),
@@ -206,11 +186,11 @@ pub fn report(vehicle_spec: &str, d: &AnalyticDesign) -> String {
     let _ = writeln!(
         o,
         "optimum: class {}, beta = {:.6} rad, gamma = {:.6} rad, w_d = {:.6e}, z_q = {:.6} m",
-        d.class,
-        tidy(d.beta),
-        d.gamma,
-        d.w_d,
-        tidy(d.z_q)
+        d.optimum.class,
+        tidy(d.optimum.beta),
+        d.optimum.gamma,
+        d.optimum.w_d,
+        tidy(d.optimum.z_q)
     );
     let s = d.sigmas;
     let _ = writeln!(
@@ -219,7 +199,7 @@ pub fn report(vehicle_spec: &str, d: &AnalyticDesign) -> String {
         s[0], s[1], s[2], s[3], s[4], s[5]
     );
     let _ = writeln!(o, "Gamma Gamma^T at the special point:");
-    for row in &d.gamma_gamma_t {
+    for row in &d.optimum.gamma_gamma_t {
         let cells: Vec<String> = row.iter().map(|x| format!("{:>12.5}", tidy(*x))).collect();
         let _ = writeln!(o, "  {}", cells.join(" "));
     }

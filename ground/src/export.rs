@@ -262,6 +262,21 @@ pub fn px4_parameters(s: &Structure) -> Vec<(String, ParamValue)> {
     p
 }
 
+/// The first lines of a PX4 airframe file: its metadata and the multicopter defaults.
+const AIRFRAME_HEADER: &str = "#!/bin/sh
+#
+# @name fahex fully actuated hexarotor
+#
+# @type Hexarotor
+# @class Copter
+#
+# @maintainer fahex
+#
+
+. ${R}etc/init.d/rc.mc_defaults
+
+";
+
 /// The parameters (the geometry, then `deployment`'s) as text in `format`.
 pub fn px4_text(
     s: &Structure,
@@ -306,18 +321,7 @@ pub fn px4_text(
         }
         Px4Format::Script | Px4Format::Airframe => {
             if format == Px4Format::Airframe {
-                t += "#!/bin/sh\n";
-                t += "#\n";
-                t += "# @name fahex fully actuated hexarotor\n";
-                t += "#\n";
-                t += "# @type Hexarotor\n";
-                t += "# @class Copter\n";
-                t += "#\n";
-                t += "# @maintainer fahex\n";
-                t += "#\n";
-                t += "\n";
-                t += ". ${R}etc/init.d/rc.mc_defaults\n";
-                t += "\n";
+                t += AIRFRAME_HEADER;
             }
             t += &format!("# fahex hexarotor geometry from {origin} (control allocator, FRD)\n");
             t += &scale_line;

@@ -2,42 +2,15 @@
 //! processes: JSON values against the seed's numbers, PNG files written, bad arguments → exit 2
 //! with a one-line message naming the option or field.
 
+mod common;
+
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
-use serde_json::Value;
-
-fn ground(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .expect("run ground")
-}
-
-fn json(args: &[&str]) -> Value {
-    let out = ground(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
-    assert_eq!(text.lines().count(), 1, "one JSON object on one line");
-    serde_json::from_str(&text).unwrap()
-}
-
-fn num(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{key} is not a number: {}", v[key]))
-}
+use common::{ground, num, one_line_json as json};
 
 /// A fresh directory for this process and test.
 fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fahex-ground-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::fresh_dir("fahex-ground", name)
 }
 
 /// Checks the PNG signature and IHDR and returns the image size.

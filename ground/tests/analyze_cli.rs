@@ -1,29 +1,16 @@
 //! `ground analyze` run as a real process.
 
+mod common;
+
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
+use common::{ground, num};
 use serde_json::Value;
-
-fn ground(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .expect("run ground")
-}
 
 fn json(args: &[&str]) -> Value {
     let mut all = vec!["analyze", "--json"];
     all.extend_from_slice(args);
-    let out = ground(&all);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
-    assert_eq!(text.lines().count(), 1, "one JSON object on one line");
-    serde_json::from_str(&text).unwrap()
+    common::one_line_json(&all)
 }
 
 /// A file in the system temp directory, unique to this process and test.
@@ -31,12 +18,6 @@ fn temp_file(name: &str, contents: &str) -> PathBuf {
     let path = std::env::temp_dir().join(format!("fahex-ground-{}-{name}", std::process::id()));
     std::fs::write(&path, contents).unwrap();
     path
-}
-
-fn num(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{key} is not a number: {}", v[key]))
 }
 
 #[test]

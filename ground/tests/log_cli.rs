@@ -3,25 +3,16 @@
 //! a log with garbage spliced in or cut off mid-record still yields its good records with the
 //! skipped frames reported.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use fahex_firmware::flightlog::{
     CauseCode, CountersRecord, EventKind, EventRecord, LogHeader, LogWriter, ModeCode,
     PeriodRecord, Record, SolveRecord, LOG_FORMAT_VERSION,
 };
 
-fn ground(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8(out.stdout).unwrap(),
-        String::from_utf8(out.stderr).unwrap(),
-    )
-}
+use common::{ground_text, json_of_run};
 
 fn dir(name: &str) -> PathBuf {
     let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
@@ -130,6 +121,24 @@ fn encode(records: &[Record]) -> Vec<u8> {
     w.into_inner()
 }
 
+/// Where the frames of an encoded log end: the positions of its zero bytes.
+fn frame_ends(bytes: &[u8]) -> Vec<usize> {
+    bytes
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| **b == 0)
+        .map(|(i, _)| i)
+        .collect()
+}
+
+/// The period record `r` is, if it is one.
+fn period_of(r: &Record) -> Option<PeriodRecord> {
+    match r {
+        Record::Period(p) => Some(*p),
+        _ => None,
+    }
+}
+
 fn write_log(d: &Path, bytes: &[u8]) -> PathBuf {
     let p = d.join("flight.log");
     std::fs::write(&p, bytes).unwrap();
@@ -162,7 +171,7 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         m => panic!("unexpected mode {m:?}"),
     };
     assert_eq!(col("mode"), mode);
-    let groups: [(&[&str], &[f64]); 12] = [
+    let groups: [(&[&str], &[f64]); 13] = [
         (&["px_m", "py_m", "pz_m"], &p.position_m),
         (&["qw", "qx", "qy", "qz"], &p.attitude),
         (
@@ -175,15 +184,12 @@ fn check_row(head: &[String], row: &[String], p: &PeriodRecord) {
         (&["ref_px_m", "ref_py_m", "ref_pz_m"], &p.ref_position_m),
         (&["ref_qw", "ref_qx", "ref_qy", "ref_qz"], &p.ref_attitude),
         (
-            &[
-                "u_tr_x_m_s2",
-                "u_tr_y_m_s2",
-                "u_tr_z_m_s2",
-                "u_rot_x_rad_s2",
-                "u_rot_y_rad_s2",
-                "u_rot_z_rad_s2",
-            ],
-            &p.accel,
+            &["u_tr_x_m_s2", "u_tr_y_m_s2", "u_tr_z_m_s2"],
+            &p.accel[..3],
+        ),
+        (
+            &["u_rot_x_rad_s2", "u_rot_y_rad_s2", "u_rot_z_rad_s2"],
+            &p.accel[3..],
         ),
         (
             &["rate_cmd_x_rad_s", "rate_cmd_y_rad_s", "rate_cmd_z_rad_s"],
@@ -262,7 +268,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
     let log = write_log(&d, &encode(&recs));
     let csv = d.join("periods.csv");
     let plots = d.join("plots");
-    let (code, out, err) = ground(&[
+    let j = json_of_run(&[
         "log",
         log.to_str().unwrap(),
         "--csv",
@@ -271,17 +277,9 @@ fn csv_json_and_plots_round_trip_the_records_written() {
         plots.to_str().unwrap(),
         "--json",
     ]);
-    assert_eq!(code, 0, "stderr: {err}");
-    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
 
     // CSV: one row per period record, every value as written.
-    let periods: Vec<PeriodRecord> = recs
-        .iter()
-        .filter_map(|r| match r {
-            Record::Period(p) => Some(*p),
-            _ => None,
-        })
-        .collect();
+    let periods: Vec<PeriodRecord> = recs.iter().filter_map(period_of).collect();
     let (head, rows) = parse_csv(&csv);
     assert_eq!(head.len(), 54);
     assert_eq!(rows.len(), periods.len());
@@ -348,7 +346,7 @@ fn csv_json_and_plots_round_trip_the_records_written() {
     }
 
     // The text summary carries the same numbers.
-    let (code, text, err) = ground(&["log", log.to_str().unwrap()]);
+    let (code, text, err) = ground_text(&["log", log.to_str().unwrap()]);
     assert_eq!(code, 0, "stderr: {err}");
     assert!(text.contains(&format!(
         "format version {LOG_FORMAT_VERSION}, config hash 0123456789abcdef"
@@ -363,12 +361,7 @@ fn garbage_and_truncation_are_skipped_and_reported() {
     let d = dir("damaged");
     let recs = records();
     let mut bytes = encode(&recs);
-    let ends: Vec<usize> = bytes
-        .iter()
-        .enumerate()
-        .filter(|(_, b)| **b == 0)
-        .map(|(i, _)| i)
-        .collect();
+    let ends = frame_ends(&bytes);
     // ends[0] closes the header, ends[i] closes recs[i - 1]. Garbage (no zero bytes) spliced
     // into the middle of recs[10] (a period) spoils that one record.
     let (a, b) = (ends[10], ends[11]);
@@ -378,12 +371,7 @@ fn garbage_and_truncation_are_skipped_and_reported() {
         .collect();
     bytes.splice(mid..mid, garbage.iter().copied());
     // A whole garbage frame between two records: one more corrupt frame.
-    let ends: Vec<usize> = bytes
-        .iter()
-        .enumerate()
-        .filter(|(_, b)| **b == 0)
-        .map(|(i, _)| i)
-        .collect();
+    let ends = frame_ends(&bytes);
     let at = ends[20] + 1;
     bytes.splice(at..at, b"\x07not a record\x00".iter().copied());
     // Cut off in the middle of the last record.
@@ -391,15 +379,13 @@ fn garbage_and_truncation_are_skipped_and_reported() {
     bytes.truncate(n - 40);
     let log = write_log(&d, &bytes);
     let csv = d.join("periods.csv");
-    let (code, out, err) = ground(&[
+    let j = json_of_run(&[
         "log",
         log.to_str().unwrap(),
         "--csv",
         csv.to_str().unwrap(),
         "--json",
     ]);
-    assert_eq!(code, 0, "stderr: {err}");
-    let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(j["skipped_corrupt"], 2);
     assert_eq!(j["skipped_truncated"], 1);
     // Lost: recs[10] (spliced into) and the last record (cut off), both periods.
@@ -408,10 +394,7 @@ fn garbage_and_truncation_are_skipped_and_reported() {
         .iter()
         .enumerate()
         .filter(|(i, _)| !lost.contains(i))
-        .filter_map(|(_, r)| match r {
-            Record::Period(p) => Some(*p),
-            _ => None,
-        })
+        .filter_map(|(_, r)| period_of(r))
         .collect();
     assert!(lost.iter().all(|&i| matches!(recs[i], Record::Period(_))));
     assert_eq!(j["periods"], N - 2);
@@ -421,7 +404,7 @@ fn garbage_and_truncation_are_skipped_and_reported() {
     for (row, p) in rows.iter().zip(&kept) {
         check_row(&head, row, p);
     }
-    let (code, text, _) = ground(&["log", log.to_str().unwrap()]);
+    let (code, text, _) = ground_text(&["log", log.to_str().unwrap()]);
     assert_eq!(code, 0);
     assert!(
         text.contains("skipped frames: 2 corrupt, 1 truncated"),
@@ -433,13 +416,13 @@ fn garbage_and_truncation_are_skipped_and_reported() {
 fn missing_and_foreign_files_exit_2_naming_the_file() {
     let d = dir("bad");
     let missing = d.join("nope.log");
-    let (code, out, err) = ground(&["log", missing.to_str().unwrap()]);
+    let (code, out, err) = ground_text(&["log", missing.to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(out.is_empty());
     assert!(err.contains("nope.log"), "{err}");
     let foreign = d.join("foreign.log");
     std::fs::write(&foreign, b"time,x,y\n0,1,2\n").unwrap();
-    let (code, _, err) = ground(&["log", foreign.to_str().unwrap(), "--json"]);
+    let (code, _, err) = ground_text(&["log", foreign.to_str().unwrap(), "--json"]);
     assert_eq!(code, 2);
     assert!(
         err.contains("foreign.log") && err.contains("not a fahex flight log"),
@@ -447,12 +430,12 @@ fn missing_and_foreign_files_exit_2_naming_the_file() {
     );
     // A header only: a valid, empty log; plotting it is refused.
     let empty = write_log(&d, &encode(&[]));
-    let (code, out, err) = ground(&["log", empty.to_str().unwrap(), "--json"]);
+    let (code, out, err) = ground_text(&["log", empty.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0, "{err}");
     let j: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(j["periods"], 0);
     assert!(j["solve"].is_null());
-    let (code, _, err) = ground(&[
+    let (code, _, err) = ground_text(&[
         "log",
         empty.to_str().unwrap(),
         "--out",

@@ -99,6 +99,49 @@ fn free_udp() -> UdpSocket {
     s
 }
 
+/// Asserts that a process exited 0, else shows its stderr.
+fn assert_success(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Every frame that arrives on `sock` until it falls silent (its read timeout).
+fn received(sock: &UdpSocket) -> Vec<Decoded> {
+    let check = FrameCheck::new(SenderFilter::Any, None, 0);
+    let counters = RxCounters::default();
+    let mut parser = FrameParser::new();
+    let mut frames = Vec::new();
+    let mut buf = [0u8; 2048];
+    while let Ok((n, _)) = sock.recv_from(&mut buf) {
+        parser.push_datagram(&buf[..n], &check, &counters, &mut |d| frames.push(d));
+    }
+    frames
+}
+
+/// A socket to receive on and the `udpout:` endpoint that sends to it.
+fn udp_out() -> (UdpSocket, String) {
+    let sock = free_udp();
+    let port = sock.local_addr().unwrap().port();
+    (sock, format!("udpout:127.0.0.1:{port}"))
+}
+
+/// What the firmware's own decoder reads from each frame: a reference request, else a panic.
+fn references(frames: &[Decoded]) -> Vec<ReferenceRequest> {
+    let codec = Codec::from_config(&fahex_firmware::config::FirmwareConfig::default());
+    frames
+        .iter()
+        .map(
+            |d| match codec.decode(LinkRole::Gcs, 0.0, &d.header, &d.message) {
+                Read::Input(Input::Reference { request, .. }) => request,
+                other => panic!("not a reference: {other:?}"),
+            },
+        )
+        .collect()
+}
+
 fn sender(report: &Value, sys: u64, comp: u64) -> &Value {
     report["senders"]
         .as_array()
@@ -165,11 +208,7 @@ fn monitor_over_a_serial_pty_counts_every_frame_gap_and_bad_byte() {
     }
     master.flush().unwrap();
     let out = g.output();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let r = json(&out);
     assert_eq!(r["bytes"], bytes.len() as u64);
     let c = &r["counters"];
@@ -260,17 +299,11 @@ fn arm_command(d: &Decoded) -> (u8, u8, f32) {
 #[test]
 fn arm_reports_acceptance_refusal_with_its_reason_and_silence() {
     // Accepted: exit 0, the command was ARM_DISARM(1) for 1:191, from 255:190.
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
+    let (sock, ep) = udp_out();
     let v = vehicle(sock, Some(MavResult::MAV_RESULT_ACCEPTED), None, 2.0);
-    let ep = format!("udpout:127.0.0.1:{port}");
     let out = spawn(&["mav", "arm", &ep, "--target-component", "191", "--json"]).output();
     let got = v.join().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let r = json(&out);
     assert_eq!(r["result"], "MAV_RESULT_ACCEPTED");
     assert_eq!(r["from_component"], 191);
@@ -283,15 +316,13 @@ fn arm_reports_acceptance_refusal_with_its_reason_and_silence() {
     );
 
     // Refused: exit 1, and the reason the vehicle gave is reported.
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
+    let (sock, ep) = udp_out();
     let v = vehicle(
         sock,
         Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
         None,
         2.0,
     );
-    let ep = format!("udpout:127.0.0.1:{port}");
     let out = spawn(&["mav", "arm", &ep, "--disarm", "--json"]).output();
     let got = v.join().unwrap();
     assert_eq!(out.status.code(), Some(1));
@@ -301,10 +332,8 @@ fn arm_reports_acceptance_refusal_with_its_reason_and_silence() {
     assert_eq!(arm_command(&got[0].0), (1, 0, 0.0));
 
     // Nobody answers: exit 3 after the timeout, the command was repeated.
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
+    let (sock, ep) = udp_out();
     let v = vehicle(sock, None, None, 1.5);
-    let ep = format!("udpout:127.0.0.1:{port}");
     let out = spawn(&["mav", "arm", &ep, "--timeout", "1", "--interval", "0.2"]).output();
     let got = v.join().unwrap();
     assert_eq!(out.status.code(), Some(3));
@@ -324,24 +353,16 @@ fn with_a_signing_key_commands_are_signed_and_unsigned_answers_are_ignored() {
     let key_arg = key_file.to_str().unwrap();
 
     // A vehicle with the same key: the command verifies, and its signed ACK is accepted.
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
+    let (sock, ep) = udp_out();
     let v = vehicle(sock, Some(MavResult::MAV_RESULT_ACCEPTED), Some(key), 2.0);
-    let ep = format!("udpout:127.0.0.1:{port}");
     let out = spawn(&["mav", "arm", &ep, "--signing-key", key_arg, "--json"]).output();
     let got = v.join().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     assert!(got.iter().all(|(_, verified)| *verified));
 
     // A vehicle without signing answers unsigned: ignored, so no answer counts (exit 3).
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
+    let (sock, ep) = udp_out();
     let v = vehicle(sock, Some(MavResult::MAV_RESULT_ACCEPTED), None, 1.5);
-    let ep = format!("udpout:127.0.0.1:{port}");
     let out = spawn(&[
         "mav",
         "arm",
@@ -365,9 +386,7 @@ fn with_a_signing_key_commands_are_signed_and_unsigned_answers_are_ignored() {
 
 #[test]
 fn goto_sends_a_reference_the_firmware_reads_back_as_the_world_position() {
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
-    let ep = format!("udpout:127.0.0.1:{port}");
+    let (sock, ep) = udp_out();
     let out = spawn(&[
         "mav",
         "goto",
@@ -386,43 +405,26 @@ fn goto_sends_a_reference_the_firmware_reads_back_as_the_world_position() {
         "2",
     ])
     .output();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let check = FrameCheck::new(SenderFilter::Any, None, 0);
-    let counters = RxCounters::default();
-    let mut parser = FrameParser::new();
-    let mut frames = Vec::new();
-    let mut buf = [0u8; 2048];
-    while let Ok((n, _)) = sock.recv_from(&mut buf) {
-        parser.push_datagram(&buf[..n], &check, &counters, &mut |d| frames.push(d));
-    }
+    assert_success(&out);
+    let frames = received(&sock);
     assert_eq!(frames.len(), 2);
     // The firmware's own decoder turns it back into the world-frame reference.
-    let codec = Codec::from_config(&fahex_firmware::config::FirmwareConfig::default());
-    for d in &frames {
-        match codec.decode(LinkRole::Gcs, 0.0, &d.header, &d.message) {
-            Read::Input(Input::Reference {
-                request:
-                    ReferenceRequest::Position {
-                        p,
-                        yaw,
-                        velocity,
-                        accel,
-                    },
-                ..
-            }) => {
-                // A position set-point: no feed-forward is meant.
-                assert_eq!((velocity, accel), (None, None));
-                for (got, want) in p.iter().zip([1.5, -2.0, 0.8]) {
-                    assert!((got - want).abs() < 1e-6, "{p:?}");
-                }
-                assert!((yaw.unwrap() - 0.5).abs() < 1e-6);
-            }
-            other => panic!("not a position reference: {other:?}"),
+    for r in references(&frames) {
+        let ReferenceRequest::Position {
+            p,
+            yaw,
+            velocity,
+            accel,
+        } = r
+        else {
+            panic!("not a position reference: {r:?}");
+        };
+        // A position set-point: no feed-forward is meant.
+        assert_eq!((velocity, accel), (None, None));
+        for (got, want) in p.iter().zip([1.5, -2.0, 0.8]) {
+            assert!((got - want).abs() < 1e-6, "{p:?}");
         }
+        assert!((yaw.unwrap() - 0.5).abs() < 1e-6);
     }
 }
 
@@ -465,17 +467,9 @@ for i in range(12):
         .args(["-c", &script])
         .output()
         .unwrap();
-    assert!(
-        py.status.success(),
-        "{}",
-        String::from_utf8_lossy(&py.stderr)
-    );
+    assert_success(&py);
     let out = g.output();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let r = json(&out);
     assert_eq!(r["counters"]["accepted"], 17, "{r}");
     assert_eq!(r["counters"]["crc"], 0);
@@ -503,9 +497,7 @@ fn trajectory_streams_the_file_with_its_feed_forward() {
     std::fs::write(&file, fahex_core::config::trajectory_to_toml(&wps)).unwrap();
     let truth = Trajectory::<4>::new(&wps).unwrap();
 
-    let sock = free_udp();
-    let port = sock.local_addr().unwrap().port();
-    let ep = format!("udpout:127.0.0.1:{port}");
+    let (sock, ep) = udp_out();
     let out = spawn(&[
         "mav",
         "trajectory",
@@ -521,49 +513,33 @@ fn trajectory_streams_the_file_with_its_feed_forward() {
         "--json",
     ])
     .output();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let j = json(&out);
     assert_eq!(j["waypoints"], 3);
     let sent = j["messages_sent"].as_u64().unwrap();
     // (2 s + 0.3 s) at 20 Hz, two messages each, the first at time zero.
     assert_eq!(sent, 2 * 47, "{j}");
 
-    let check = FrameCheck::new(SenderFilter::Any, None, 0);
-    let counters = RxCounters::default();
-    let mut parser = FrameParser::new();
-    let mut frames = Vec::new();
-    let mut buf = [0u8; 2048];
-    while let Ok((n, _)) = sock.recv_from(&mut buf) {
-        parser.push_datagram(&buf[..n], &check, &counters, &mut |d| frames.push(d));
-    }
+    let frames = received(&sock);
     assert_eq!(frames.len() as u64, sent);
-    let codec = Codec::from_config(&fahex_firmware::config::FirmwareConfig::default());
     let close = |a: [f64; 3], b: nalgebra::Vector3<f64>, tol: f64| {
         (0..3).all(|i| (a[i] - b[i]).abs() < tol)
     };
     let (mut positions, mut attitudes) = (0, 0);
-    for d in &frames {
+    for (d, r) in frames.iter().zip(references(&frames)) {
         let ms = match &d.message {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => m.time_boot_ms,
             MavMessage::SET_ATTITUDE_TARGET(m) => m.time_boot_ms,
             other => panic!("unexpected {other:?}"),
         };
         let s = truth.sample(5.0 + f64::from(ms) * 1e-3);
-        match codec.decode(LinkRole::Gcs, 0.0, &d.header, &d.message) {
-            Read::Input(Input::Reference {
-                request:
-                    ReferenceRequest::Position {
-                        p,
-                        yaw,
-                        velocity,
-                        accel,
-                    },
-                ..
-            }) => {
+        match r {
+            ReferenceRequest::Position {
+                p,
+                yaw,
+                velocity,
+                accel,
+            } => {
                 positions += 1;
                 // The sample was taken within a millisecond of the stamp (the stamp truncates).
                 assert!(
@@ -576,10 +552,7 @@ fn trajectory_streams_the_file_with_its_feed_forward() {
                 let want_yaw = s.pose.rot[(1, 0)].atan2(s.pose.rot[(0, 0)]);
                 assert!((yaw.unwrap() - want_yaw).abs() < 2e-3, "{ms} ms");
             }
-            Read::Input(Input::Reference {
-                request: ReferenceRequest::Attitude { q, omega },
-                ..
-            }) => {
+            ReferenceRequest::Attitude { q, omega } => {
                 attitudes += 1;
                 let got = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
                     q[0], q[1], q[2], q[3],
@@ -588,7 +561,6 @@ fn trajectory_streams_the_file_with_its_feed_forward() {
                 assert!(got.angle_to(&want) < 2e-3, "{ms} ms");
                 assert!(close(omega.unwrap(), s.omega_rad_s, 5e-3), "{ms} ms");
             }
-            other => panic!("not a reference: {other:?}"),
         }
     }
     assert_eq!((positions, attitudes), (47, 47));

@@ -1,24 +1,8 @@
 //! `ground nmpc` run as a binary.
 
-use std::process::Command;
+mod common;
 
-fn ground(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ground"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8(out.stdout).unwrap(),
-        String::from_utf8(out.stderr).unwrap(),
-    )
-}
-
-fn json(args: &[&str]) -> serde_json::Value {
-    let (code, out, err) = ground(args);
-    assert_eq!(code, 0, "stderr: {err}");
-    serde_json::from_str(out.trim()).unwrap()
-}
+use common::{ground_text, json_of_run as json};
 
 /// A fresh directory for one test's files (`tag` and the process id).
 fn scratch_dir(tag: &str) -> std::path::PathBuf {
@@ -81,7 +65,8 @@ fn solve_prints_inputs_and_trajectory() {
 #[test]
 fn solve_text_output_and_horizons() {
     for n in ["10", "20", "40"] {
-        let (code, out, err) = ground(&["nmpc", "solve", "--p", "2,0,0", "--n", n, "--t", "0.1"]);
+        let (code, out, err) =
+            ground_text(&["nmpc", "solve", "--p", "2,0,0", "--n", n, "--t", "0.1"]);
         assert_eq!(code, 0, "{err}");
         assert!(out.contains("status: converged"), "{out}");
         assert!(out.contains("cost:") && out.contains("iterations:"));
@@ -90,19 +75,19 @@ fn solve_text_output_and_horizons() {
 
 #[test]
 fn bad_values_exit_with_status_2_and_name_the_option() {
-    let (code, _, err) = ground(&["nmpc", "solve", "--n", "15"]);
+    let (code, _, err) = ground_text(&["nmpc", "solve", "--n", "15"]);
     assert_eq!(code, 2);
     assert!(err.contains("--n"), "{err}");
-    let (code, _, err) = ground(&["nmpc", "solve", "--p", "1,2"]);
+    let (code, _, err) = ground_text(&["nmpc", "solve", "--p", "1,2"]);
     assert_eq!(code, 2);
     assert!(err.contains("--p"), "{err}");
-    let (code, _, err) = ground(&["nmpc", "solve", "--twist", "1,2,3,4,5,x"]);
+    let (code, _, err) = ground_text(&["nmpc", "solve", "--twist", "1,2,3,4,5,x"]);
     assert_eq!(code, 2);
     assert!(err.contains("--twist"), "{err}");
-    let (code, _, err) = ground(&["nmpc", "solve", "--rotvec", "3.14159265358979,0,0"]);
+    let (code, _, err) = ground_text(&["nmpc", "solve", "--rotvec", "3.14159265358979,0,0"]);
     assert_eq!(code, 2);
     assert!(err.contains("initial state"), "{err}");
-    let (code, _, err) = ground(&[
+    let (code, _, err) = ground_text(&[
         "nmpc",
         "solve",
         "--ub",
@@ -112,7 +97,7 @@ fn bad_values_exit_with_status_2_and_name_the_option() {
     ]);
     assert_eq!(code, 2);
     assert!(err.contains("--lb/--ub"), "{err}");
-    let (code, _, _) = ground(&["nmpc", "closed-loop", "--scenario", "5c"]);
+    let (code, _, _) = ground_text(&["nmpc", "closed-loop", "--scenario", "5c"]);
     assert_eq!(code, 2);
 }
 
@@ -197,7 +182,7 @@ fn closed_loop_5a_and_5b_converge_and_write_csv() {
     assert_eq!(v["n"], 10);
     assert!(v["max_bound_excess"].is_null());
     assert!(v["plots"].as_object().unwrap().is_empty());
-    let (code, out, _) = ground(&["nmpc", "closed-loop", "--scenario", "5b", "--steps", "50"]);
+    let (code, out, _) = ground_text(&["nmpc", "closed-loop", "--scenario", "5b", "--steps", "50"]);
     assert_eq!(code, 0);
     assert!(out.contains("input_cost:") && out.contains("solve_ms:"));
     std::fs::remove_dir_all(&dir).ok();
@@ -205,7 +190,7 @@ fn closed_loop_5a_and_5b_converge_and_write_csv() {
 
 #[test]
 fn bench_nmpc_prints_the_seven_settings_of_table_5_1() {
-    let (code, out, err) = ground(&[
+    let (code, out, err) = ground_text(&[
         "bench",
         "nmpc",
         "--json",
@@ -263,7 +248,7 @@ fn bench_nmpc_prints_the_seven_settings_of_table_5_1() {
         (v["repeats"].as_u64(), v["retime"].as_u64()),
         (Some(1), Some(10))
     );
-    let (code, _, err) = ground(&["bench", "nmpc", "--periods", "1"]);
+    let (code, _, err) = ground_text(&["bench", "nmpc", "--periods", "1"]);
     assert_eq!(code, 2);
     assert!(err.contains("--periods"), "{err}");
 }
@@ -291,7 +276,8 @@ fn closed_loop_5b_stopped_early_matches_the_seed_tilting_value() {
     let full = converged["input_cost"].as_f64().unwrap();
     assert!((full - 62.72).abs() < 0.01, "{full}");
     assert_eq!(converged["not_converged"], 0);
-    let (code, _, err) = ground(&["nmpc", "closed-loop", "--scenario", "5b", "--max-iter", "0"]);
+    let (code, _, err) =
+        ground_text(&["nmpc", "closed-loop", "--scenario", "5b", "--max-iter", "0"]);
     assert_eq!(code, 2);
     assert!(err.contains("--max-iter"), "{err}");
 }
@@ -413,7 +399,8 @@ fn closed_loop_periods_agree_with_the_summary_and_the_csv() {
             assert_eq!(a[key], b[key], "{key}");
         }
     }
-    let (code, _, err) = ground(&["nmpc", "closed-loop", "--scenario", "5a", "--repeats", "0"]);
+    let (code, _, err) =
+        ground_text(&["nmpc", "closed-loop", "--scenario", "5a", "--repeats", "0"]);
     assert_eq!(code, 2);
     assert!(err.contains("--repeats"), "{err}");
     std::fs::remove_dir_all(&dir).ok();

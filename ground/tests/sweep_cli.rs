@@ -15,10 +15,7 @@ fn stderr(out: &Output) -> String {
 }
 
 fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fahex-sweep-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::fresh_dir("fahex-sweep", name)
 }
 
 fn s(p: &Path) -> &str {
@@ -57,21 +54,39 @@ fn read(p: &Path) -> Vec<u8> {
     std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
+fn read_text(p: &Path) -> String {
+    String::from_utf8(read(p)).unwrap()
+}
+
+/// The JSON a run printed, whatever its exit status.
+fn stdout_json(out: &Output) -> Value {
+    json(&String::from_utf8(out.stdout.clone()).unwrap())
+}
+
+/// Runs `ground sweep <spec> --out <out>` and then `more`.
+fn sweep(spec: &Path, out: &Path, more: &[&str]) -> Output {
+    let mut args = vec!["sweep", s(spec), "--out", s(out)];
+    args.extend_from_slice(more);
+    ground(&args)
+}
+
+/// A vehicle file with the given mass and rotor force limit (the rest fixed).
+fn vehicle_toml(mass_kg: &str, f_max_n: &str) -> String {
+    format!(
+        "mass_kg = {mass_kg}\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\narm_m = 0.11\n\
+         kappa_m = 0.016\nf_max_n = {f_max_n}\n"
+    )
+}
+
 #[test]
 fn shards_merged_by_hand_equal_the_local_run_bit_for_bit() {
     let dir = temp_dir("shards");
     let spec = write(&dir, "study.toml", STUDY);
     let local = dir.join("local");
-    let run = json(&ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&local),
-        "--json",
-    ])));
+    let run = json(&ok(&sweep(&spec, &local, &["--json"])));
     assert_eq!(run["jobs"], 4);
     assert_eq!(run["computed"], 4);
-    let summary = json(&String::from_utf8(read(&local.join("summary.json"))).unwrap());
+    let summary = json(&read_text(&local.join("summary.json")));
     assert_eq!(summary["complete"], true);
     assert_eq!(summary["results"].as_array().unwrap().len(), 4);
     assert_eq!(run["summary"], summary, "--json prints the written summary");
@@ -84,15 +99,7 @@ fn shards_merged_by_hand_equal_the_local_run_bit_for_bit() {
         for k in 0..n {
             let d = dir.join(format!("n{n}-k{k}"));
             let shard = format!("{k}/{n}");
-            let r = json(&ok(&ground(&[
-                "sweep",
-                s(&spec),
-                "--out",
-                s(&d),
-                "--shard",
-                &shard,
-                "--json",
-            ])));
+            let r = json(&ok(&sweep(&spec, &d, &["--shard", &shard, "--json"])));
             assert_eq!(r["shard"], shard.as_str());
             assert!(r["summary"].is_null(), "a shard writes no summary");
             assert!(!d.join("summary.json").exists());
@@ -122,26 +129,12 @@ fn merge_names_missing_jobs_and_refuses_another_studys_results() {
     let dir = temp_dir("merge");
     let spec = write(&dir, "study.toml", STUDY);
     let (a, b) = (dir.join("k0"), dir.join("k2"));
-    ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&a),
-        "--shard",
-        "0/3",
-    ]));
-    ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&b),
-        "--shard",
-        "2/3",
-    ]));
+    ok(&sweep(&spec, &a, &["--shard", "0/3"]));
+    ok(&sweep(&spec, &b, &["--shard", "2/3"]));
     // Shard 1 of 3 is not merged: exactly its jobs are missing, by name.
     let out = ground(&["sweep", "merge", s(&a), s(&b), "--json"]);
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    let m = json(&String::from_utf8(out.stdout.clone()).unwrap());
+    let m = stdout_json(&out);
     let missing: Vec<String> = m["missing"]
         .as_array()
         .unwrap()
@@ -160,14 +153,7 @@ fn merge_names_missing_jobs_and_refuses_another_studys_results() {
     // this study's folder, are refused.
     let other_spec = write(&dir, "other.toml", &STUDY.replace("[1, 2]", "[1, 2, 3]"));
     let other = dir.join("other");
-    ok(&ground(&[
-        "sweep",
-        s(&other_spec),
-        "--out",
-        s(&other),
-        "--shard",
-        "0/4",
-    ]));
+    ok(&sweep(&other_spec, &other, &["--shard", "0/4"]));
     let out = ground(&["sweep", "merge", s(&a), s(&other)]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("another study"), "{}", stderr(&out));
@@ -189,7 +175,7 @@ fn merge_names_missing_jobs_and_refuses_another_studys_results() {
         stderr(&out)
     );
     // A run into a folder of another study is refused before any work.
-    let out = ground(&["sweep", s(&other_spec), "--out", s(&a)]);
+    let out = sweep(&other_spec, &a, &[]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("another study"), "{}", stderr(&out));
     // --spec pins the study a merge accepts.
@@ -203,46 +189,31 @@ fn resume_keeps_valid_results_and_recomputes_corrupt_ones() {
     let dir = temp_dir("resume");
     let spec = write(&dir, "study.toml", STUDY);
     let local = dir.join("local");
-    ok(&ground(&["sweep", s(&spec), "--out", s(&local)]));
+    ok(&sweep(&spec, &local, &[]));
 
     let d = dir.join("resumed");
-    ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&d),
-        "--shard",
-        "0/2",
-    ]));
+    ok(&sweep(&spec, &d, &["--shard", "0/2"]));
     let first = listed(&spec, Some("0/2"));
     assert_eq!(first.len(), 2);
     // One result file cut short, one with a number changed behind its digest's back.
     let cut = d.join("jobs").join(&first[0]).join("result.json");
-    let text = String::from_utf8(read(&cut)).unwrap();
+    let text = read_text(&cut);
     std::fs::write(&cut, &text[..text.len() / 2]).unwrap();
     let edited = d.join("jobs").join(&first[1]).join("result.json");
-    let mut v = json(&String::from_utf8(read(&edited)).unwrap());
+    let mut v = json(&read_text(&edited));
     let cost = v["outcome"]["ok"]["cost"].as_f64().unwrap();
     v["outcome"]["ok"]["cost"] = Value::from(cost * 0.5);
     std::fs::write(&edited, serde_json::to_string_pretty(&v).unwrap()).unwrap();
 
     // Re-run shard 0: both are recomputed, saying why.
-    let r = json(&ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&d),
-        "--shard",
-        "0/2",
-        "--json",
-    ])));
+    let r = json(&ok(&sweep(&spec, &d, &["--shard", "0/2", "--json"])));
     assert_eq!(r["computed"], 2);
     assert_eq!(r["skipped"], 0);
     for job in r["reports"].as_array().unwrap() {
         assert!(job["replaced"].is_string(), "{job}");
     }
     // The whole study in the same folder keeps shard 0's results and computes shard 1's.
-    let r = json(&ok(&ground(&["sweep", s(&spec), "--out", s(&d), "--json"])));
+    let r = json(&ok(&sweep(&spec, &d, &["--json"])));
     let action = |name: &str| {
         r["reports"]
             .as_array()
@@ -265,7 +236,7 @@ fn resume_keeps_valid_results_and_recomputes_corrupt_ones() {
         read(&local.join("summary.json"))
     );
     // A third run has nothing to do.
-    let r = json(&ok(&ground(&["sweep", s(&spec), "--out", s(&d), "--json"])));
+    let r = json(&ok(&sweep(&spec, &d, &["--json"])));
     assert_eq!(r["skipped"], 4);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -274,12 +245,7 @@ fn resume_keeps_valid_results_and_recomputes_corrupt_ones() {
 fn a_failing_job_is_recorded_and_the_rest_go_on() {
     let dir = temp_dir("failing");
     // Hovers untilted (m·G/6 = 1.03 N) but at no tilt of the search box (β ≥ 0.9 rad).
-    write(
-        &dir,
-        "weak.toml",
-        "mass_kg = 0.63\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\narm_m = 0.11\n\
-         kappa_m = 0.016\nf_max_n = 1.1\n",
-    );
+    write(&dir, "weak.toml", &vehicle_toml("0.63", "1.1"));
     let spec = write(
         &dir,
         "study.toml",
@@ -288,9 +254,9 @@ fn a_failing_job_is_recorded_and_the_rest_go_on() {
          beta_range = [0.9, 1.0]\ngamma_range = [-0.1, 0.1]\n",
     );
     let out_dir = dir.join("out");
-    let out = ground(&["sweep", s(&spec), "--out", s(&out_dir), "--json"]);
+    let out = sweep(&spec, &out_dir, &["--json"]);
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    let r = json(&String::from_utf8(out.stdout.clone()).unwrap());
+    let r = stdout_json(&out);
     let names = listed(&spec, None);
     let summary = &r["summary"];
     assert_eq!(summary["failed"], serde_json::json!([names[1]]));
@@ -300,25 +266,9 @@ fn a_failing_job_is_recorded_and_the_rest_go_on() {
     assert!(summary["results"][0]["outcome"]["ok"]["cost"].is_f64());
     assert!(stderr(&out).contains(names[1].as_str()), "{}", stderr(&out));
     // A recorded failure is a result: a second run keeps it, --retry-failed runs it again.
-    let r = json(
-        &String::from_utf8(ground(&["sweep", s(&spec), "--out", s(&out_dir), "--json"]).stdout)
-            .unwrap(),
-    );
+    let r = stdout_json(&sweep(&spec, &out_dir, &["--json"]));
     assert_eq!(r["skipped"], 2);
-    let r = json(
-        &String::from_utf8(
-            ground(&[
-                "sweep",
-                s(&spec),
-                "--out",
-                s(&out_dir),
-                "--json",
-                "--retry-failed",
-            ])
-            .stdout,
-        )
-        .unwrap(),
-    );
+    let r = stdout_json(&sweep(&spec, &out_dir, &["--json", "--retry-failed"]));
     assert_eq!(
         (r["skipped"].as_u64(), r["failed"].as_u64()),
         (Some(1), Some(1))
@@ -330,12 +280,7 @@ fn a_failing_job_is_recorded_and_the_rest_go_on() {
 #[test]
 fn bad_input_is_refused_naming_the_field() {
     let dir = temp_dir("bad");
-    write(
-        &dir,
-        "heavy.toml",
-        "mass_kg = 5.0\ninertia_kg_m2 = [2.5e-3, 2.5e-3, 4.6e-3]\narm_m = 0.11\n\
-         kappa_m = 0.016\nf_max_n = 3.0\n",
-    );
+    write(&dir, "heavy.toml", &vehicle_toml("5.0", "3.0"));
     let cases: &[(&str, &[&str])] = &[
         ("class = []", &["`class`", "empty"]),
         ("seed = [1]", &["`seed`", "unknown"]),
@@ -360,7 +305,7 @@ fn bad_input_is_refused_naming_the_field() {
     for (i, (text, words)) in cases.iter().enumerate() {
         let spec = write(&dir, &format!("case{i}.toml"), text);
         let out_dir = dir.join(format!("out{i}"));
-        let out = ground(&["sweep", s(&spec), "--out", s(&out_dir)]);
+        let out = sweep(&spec, &out_dir, &[]);
         assert_eq!(out.status.code(), Some(2), "{text}: {}", stderr(&out));
         let err = stderr(&out);
         for w in *words {
@@ -370,14 +315,7 @@ fn bad_input_is_refused_naming_the_field() {
     }
     let spec = write(&dir, "good.toml", STUDY);
     for shard in ["4/4", "1/0", "x/2", "1"] {
-        let out = ground(&[
-            "sweep",
-            s(&spec),
-            "--out",
-            s(&dir.join("o")),
-            "--shard",
-            shard,
-        ]);
+        let out = sweep(&spec, &dir.join("o"), &["--shard", shard]);
         assert_eq!(out.status.code(), Some(2), "{shard}");
         assert!(stderr(&out).contains("--shard"), "{}", stderr(&out));
     }
@@ -390,30 +328,30 @@ fn emit_slurm_writes_an_array_a_merge_job_and_their_submission() {
     let dir = temp_dir("emit");
     let spec = write(&dir, "study.toml", STUDY);
     let out_dir = dir.join("cluster");
-    let r = json(&ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&out_dir),
-        "--emit-slurm",
-        "3",
-        "--time",
-        "00:20:00",
-        "--cpus-per-task",
-        "2",
-        "--mem",
-        "1G",
-        "--partition",
-        "short",
-        "--json",
-    ])));
+    let r = json(&ok(&sweep(
+        &spec,
+        &out_dir,
+        &[
+            "--emit-slurm",
+            "3",
+            "--time",
+            "00:20:00",
+            "--cpus-per-task",
+            "2",
+            "--mem",
+            "1G",
+            "--partition",
+            "short",
+            "--json",
+        ],
+    )));
     assert_eq!(
         (r["jobs"].as_u64(), r["shards"].as_u64()),
         (Some(4), Some(3))
     );
-    let array = String::from_utf8(read(Path::new(r["array_script"].as_str().unwrap()))).unwrap();
-    let merge = String::from_utf8(read(Path::new(r["merge_script"].as_str().unwrap()))).unwrap();
-    let submit = String::from_utf8(read(Path::new(r["submit_script"].as_str().unwrap()))).unwrap();
+    let array = read_text(Path::new(r["array_script"].as_str().unwrap()));
+    let merge = read_text(Path::new(r["merge_script"].as_str().unwrap()));
+    let submit = read_text(Path::new(r["submit_script"].as_str().unwrap()));
     let bin = std::fs::canonicalize(env!("CARGO_BIN_EXE_ground")).unwrap();
     let out_abs = std::fs::canonicalize(&out_dir).unwrap();
     for line in [
@@ -439,25 +377,20 @@ fn emit_slurm_writes_an_array_a_merge_job_and_their_submission() {
     assert!(submit.contains("--dependency=afterok:"), "{submit}");
     // #SBATCH lines cannot quote a folder with a space; nothing is written.
     let spaced = dir.join("with space");
-    let out = ground(&["sweep", s(&spec), "--out", s(&spaced), "--emit-slurm", "2"]);
+    let out = sweep(&spec, &spaced, &["--emit-slurm", "2"]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("--out"), "{}", stderr(&out));
     assert!(!spaced.exists());
     // Without --emit-slurm the Slurm options are refused.
-    let out = ground(&["sweep", s(&spec), "--out", s(&out_dir), "--time", "1:00"]);
+    let out = sweep(&spec, &out_dir, &["--time", "1:00"]);
     assert_eq!(out.status.code(), Some(2));
     // --ground names another binary.
-    ok(&ground(&[
-        "sweep",
-        s(&spec),
-        "--out",
-        s(&out_dir),
-        "--emit-slurm",
-        "2",
-        "--ground",
-        "/opt/fahex/bin/ground",
-    ]));
-    let array = String::from_utf8(read(&out_abs.join("slurm/sweep.sbatch"))).unwrap();
+    ok(&sweep(
+        &spec,
+        &out_dir,
+        &["--emit-slurm", "2", "--ground", "/opt/fahex/bin/ground"],
+    ));
+    let array = read_text(&out_abs.join("slurm/sweep.sbatch"));
     assert!(
         array.contains("exec /opt/fahex/bin/ground sweep"),
         "{array}"

@@ -281,20 +281,6 @@ pub fn preset_parser() -> impl clap::builder::TypedValueParser<Value = Preset> {
         .map(|s: String| s.parse::<Preset>().unwrap_or_default())
 }
 
-fn solve_with<const N: usize, S: ModelStore<N>>(
-    ws: &mut Workspace<N, MEMORY, S>,
-    scratch: &mut SensitivityScratch<N>,
-    p: &Problem,
-    x: &State,
-    opts: &LoopOptions,
-) -> Result<SolveReport, NmpcError> {
-    if opts.forward_sensitivity {
-        ws.solve_reference(p, x, &opts.settings, scratch, None)
-    } else {
-        ws.solve(p, x, &opts.settings, None)
-    }
-}
-
 /// One control period's solve, out of line so that instruction counters can find it:
 /// `scripts/callgrind-nmpc.sh` has callgrind collect inside `fahex_ground::nmpc::solve_period`
 /// and dump after each call, one count per period.
@@ -306,5 +292,9 @@ pub fn solve_period<const N: usize, S: ModelStore<N>>(
     x: &State,
     opts: &LoopOptions,
 ) -> Result<SolveReport, NmpcError> {
-    solve_with(ws, scratch, p, x, opts)
+    if opts.forward_sensitivity {
+        ws.solve_reference(p, x, &opts.settings, scratch, None)
+    } else {
+        ws.solve(p, x, &opts.settings, None)
+    }
 }

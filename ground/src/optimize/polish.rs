@@ -193,17 +193,44 @@ pub fn nelder_mead(
 mod tests {
     use super::*;
 
+    /// Settings with the given initial step, tolerances and evaluation cap.
+    fn settings(
+        initial_step: f64,
+        x_tol: f64,
+        f_tol: f64,
+        max_evaluations: usize,
+    ) -> PolishSettings {
+        PolishSettings {
+            initial_step,
+            x_tol,
+            f_tol,
+            max_evaluations,
+        }
+    }
+
+    /// Polishes `f` from `x0` within ±`bound` on every coordinate.
+    fn polish(
+        x0: &[f64],
+        bound: f64,
+        settings: PolishSettings,
+        f: impl Fn(&[f64]) -> Option<f64>,
+    ) -> PolishResult {
+        let d = x0.len();
+        nelder_mead(
+            x0,
+            f(x0).unwrap(),
+            &vec![-bound; d],
+            &vec![bound; d],
+            &settings,
+            f,
+        )
+    }
+
     #[test]
     fn minimises_rosenbrock() {
         let f = |x: &[f64]| Some(100.0 * (x[1] - x[0] * x[0]).powi(2) + (1.0 - x[0]).powi(2));
         let x0 = [-1.2, 1.0];
-        let s = PolishSettings {
-            initial_step: 0.05,
-            x_tol: 1e-8,
-            f_tol: 1e-12,
-            max_evaluations: 2000,
-        };
-        let r = nelder_mead(&x0, f(&x0).unwrap(), &[-3.0; 2], &[3.0; 2], &s, f);
+        let r = polish(&x0, 3.0, settings(0.05, 1e-8, 1e-12, 2000), f);
         assert!(r.converged);
         assert!(
             (r.x[0] - 1.0).abs() < 1e-5 && (r.x[1] - 1.0).abs() < 1e-5,
@@ -227,13 +254,7 @@ mod tests {
             )
         };
         let x0 = vec![0.0; 12];
-        let s = PolishSettings {
-            initial_step: 0.1,
-            x_tol: 1e-7,
-            f_tol: 1e-14,
-            max_evaluations: 20_000,
-        };
-        let r = nelder_mead(&x0, f(&x0).unwrap(), &[-1.0; 12], &[1.0; 12], &s, f);
+        let r = polish(&x0, 1.0, settings(0.1, 1e-7, 1e-14, 20_000), f);
         assert!((r.x[0] - 1.0).abs() < 1e-5, "{:?}", r.x);
         for (j, cj) in c.iter().enumerate().skip(1) {
             assert!((r.x[j] - cj).abs() < 1e-4, "{j}: {:?}", r.x);
@@ -253,14 +274,7 @@ mod tests {
         };
         let x0 = [0.0, 0.3];
         let f0 = f(&x0).unwrap();
-        let r = nelder_mead(
-            &x0,
-            f0,
-            &[-1.0; 2],
-            &[1.0; 2],
-            &PolishSettings::default(),
-            f,
-        );
+        let r = polish(&x0, 1.0, PolishSettings::default(), f);
         assert!(r.value <= f0 && r.value.is_finite());
         assert!(r.x[0] <= 0.5);
         assert!(r.x[0] > 0.45, "{:?}", r.x);
