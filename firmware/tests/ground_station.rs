@@ -5,39 +5,15 @@
 
 mod common;
 
-use common::{seed_scenario, Sil};
+use common::{gcs_command, seed_scenario, silent_sil, Sil};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::nmpc::build_controller;
 use mavlink::dialects::common::{
     MavCmd, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavResult, MavState, MavType,
-    COMMAND_INT_DATA, COMMAND_LONG_DATA,
+    COMMAND_INT_DATA,
 };
 
-fn command(cmd: MavCmd, p: [f32; 7]) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        target_system: 1,
-        target_component: 1,
-        command: cmd,
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        confirmation: 0,
-    })
-}
-
 const NAN: f32 = f32::NAN;
-
-fn sil() -> Sil<Box<dyn fahex_firmware::control::Controller + Send>> {
-    let mut sc = seed_scenario();
-    sc.operator.silent = true;
-    let cfg = FirmwareConfig::default();
-    let c = build_controller(&cfg).unwrap();
-    Sil::new(sc, cfg, c)
-}
 
 /// The COMMAND_ACK results for `cmd` after `from_s`.
 fn acks<C: fahex_firmware::control::Controller>(
@@ -91,7 +67,7 @@ fn last_landed<C: fahex_firmware::control::Controller>(sil: &Sil<C>) -> MavLande
 
 #[test]
 fn a_ground_station_arms_takes_off_lands_and_sees_the_disarm() {
-    let mut sil = sil();
+    let mut sil = silent_sil();
     sil.run_for(1.0);
     // Identity: a hexarotor's autopilot, standing by, disarmed, on the ground.
     let hb = last_heartbeat(&sil);
@@ -115,7 +91,7 @@ fn a_ground_station_arms_takes_off_lands_and_sees_the_disarm() {
 
     // Take-off before arming is refused, with a reason.
     let t = sil.sim.now_s();
-    sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
+    sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
     sil.run_for(0.1);
     assert_eq!(
         acks(&sil, t, MavCmd::MAV_CMD_NAV_TAKEOFF),
@@ -127,7 +103,7 @@ fn a_ground_station_arms_takes_off_lands_and_sees_the_disarm() {
 
     // Arm: accepted, the heartbeat reports it.
     let t = sil.sim.now_s();
-    sil.send_gcs(command(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     ));
@@ -144,7 +120,7 @@ fn a_ground_station_arms_takes_off_lands_and_sees_the_disarm() {
 
     // Take-off to the configured 1 m (NaN: the default height).
     let t = sil.sim.now_s();
-    sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
+    sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
     sil.run_for(8.0);
     assert_eq!(
         acks(&sil, t, MavCmd::MAV_CMD_NAV_TAKEOFF),
@@ -215,7 +191,7 @@ fn a_ground_station_arms_takes_off_lands_and_sees_the_disarm() {
 
     // Land: descends, touches down, disarms by itself.
     let t = sil.sim.now_s();
-    sil.send_gcs(command(MavCmd::MAV_CMD_NAV_LAND, [NAN; 7]));
+    sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_LAND, [NAN; 7]));
     sil.run_for(0.5);
     assert_eq!(
         acks(&sil, t, MavCmd::MAV_CMD_NAV_LAND),
@@ -251,7 +227,7 @@ fn a_ground_station_arms_takes_off_lands_and_sees_the_disarm() {
 
 #[test]
 fn commands_are_acknowledged_and_requests_answered() {
-    let mut sil = sil();
+    let mut sil = silent_sil();
     sil.run_for(1.0);
     let t = sil.sim.now_s();
     #[rustfmt::skip]
@@ -264,7 +240,7 @@ fn commands_are_acknowledged_and_requests_answered() {
         (MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 2.0),              // not for a ground station
     ];
     for (cmd, p1, p2) in sent {
-        sil.send_gcs(command(cmd, [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0]));
+        sil.send_gcs(gcs_command(cmd, [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0]));
     }
     sil.run_for(2.0);
     assert_eq!(
@@ -320,15 +296,7 @@ fn commands_are_acknowledged_and_requests_answered() {
         (473_977_420, 85_455_940, 488_000)
     );
     // SYS_STATUS: mocap, the low-level link and the estimator present and healthy.
-    let st = sil
-        .gcs_seen
-        .iter()
-        .rev()
-        .find_map(|(_, m)| match m {
-            MavMessage::SYS_STATUS(s) => Some(s.clone()),
-            _ => None,
-        })
-        .unwrap();
+    let st = sil.last_sys_status().unwrap();
     use mavlink::dialects::common::MavSysStatusSensor as S;
     for bit in [
         S::MAV_SYS_STATUS_SENSOR_VISION_POSITION,
@@ -345,9 +313,9 @@ fn commands_are_acknowledged_and_requests_answered() {
 /// position the latitude and longitude name, turned to the yaw of param4 (rad, NED).
 #[test]
 fn reposition_by_latitude_and_longitude() {
-    let mut sil = sil();
+    let mut sil = silent_sil();
     sil.run_for(1.0);
-    sil.send_gcs(command(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     ));
@@ -390,7 +358,7 @@ fn reposition_by_latitude_and_longitude() {
     assert!((yaw + 0.5).abs() < 0.01, "yaw {yaw}");
     // Outside the reference box: denied, with the reason.
     let t = sil.sim.now_s();
-    sil.send_gcs(command(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_DO_REPOSITION,
         [-1.0, 0.0, 0.0, NAN, NAN, NAN, 488.0 + 50.0],
     ));
@@ -411,7 +379,7 @@ fn reposition_by_latitude_and_longitude() {
 fn parameter_sets_reach_the_loop() {
     use fahex_firmware::flight::Input;
     use fahex_firmware::params::{index_of, set, Tunables};
-    let mut sil = sil();
+    let mut sil = silent_sil();
     let mut cfg = sil.cfg.clone();
     sil.run_for(1.0);
     let i = index_of("MIS_TAKEOFF_ALT").unwrap();
@@ -420,12 +388,12 @@ fn parameter_sets_reach_the_loop() {
         index: i,
         tunables: Tunables::of(&cfg),
     });
-    sil.send_gcs(command(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     ));
     sil.run_for(1.0);
-    sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
+    sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
     sil.run_for(8.0);
     let z = sil.samples.last().unwrap().p.z;
     assert!((z - 1.3).abs() < 0.02, "{z}");
@@ -477,12 +445,12 @@ fn controller_and_observer_parameters_equal_the_configured_values() {
             }
         }
         sil.run_for(0.5);
-        sil.send_gcs(command(
+        sil.send_gcs(gcs_command(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         ));
         sil.run_for(1.0);
-        sil.send_gcs(command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
+        sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_TAKEOFF, [NAN; 7]));
         sil.run_for(4.0);
         let texts = texts(&sil, 0.0);
         assert!(
@@ -526,10 +494,10 @@ fn controller_and_observer_parameters_equal_the_configured_values() {
 fn controller_parameters_are_refused_in_flight() {
     use fahex_firmware::flight::Input;
     use fahex_firmware::params::{index_of, set, Tunables};
-    let mut sil = sil();
+    let mut sil = silent_sil();
     let mut cfg = sil.cfg.clone();
     sil.run_for(1.0);
-    sil.send_gcs(command(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     ));

@@ -2,20 +2,20 @@
 //! The test plays the low-level controller, the mocap bridge and a ground station with raw
 //! MAVLink frames, including spoofed, unsigned and corrupt ones.
 
+mod common;
+
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::peers::{decode_all, ll_heartbeat, send_ll_status};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::AnalyticController;
-use fahex_firmware::mav::frame::{
-    Decoded, Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter,
-};
+use fahex_firmware::mav::frame::{Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter};
 use fahex_firmware::shell::{run, RunOptions, RunReport};
 use mavlink::dialects::common::{
-    MavCmd, MavMessage, MavModeFlag, MavResult, MavType, ATTITUDE_QUATERNION_DATA,
-    ATT_POS_MOCAP_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    MavCmd, MavMessage, MavResult, MavType, ATT_POS_MOCAP_DATA, COMMAND_LONG_DATA,
 };
 use serialport::SerialPort;
 
@@ -35,18 +35,6 @@ fn mocap_msg(z_ned: f32) -> MavMessage {
     })
 }
 
-fn ll_heartbeat(armed: bool) -> MavMessage {
-    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-    if armed {
-        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-    }
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        mavtype: MavType::MAV_TYPE_HEXAROTOR,
-        base_mode: base,
-        ..HEARTBEAT_DATA::default()
-    })
-}
-
 fn arm_cmd() -> MavMessage {
     MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         param1: 1.0,
@@ -55,13 +43,6 @@ fn arm_cmd() -> MavMessage {
         target_component: 191,
         ..COMMAND_LONG_DATA::default()
     })
-}
-
-fn decode_all(bytes: &[u8], parser: &mut FrameParser, check: &FrameCheck) -> Vec<Decoded> {
-    let c = RxCounters::default();
-    let mut out = Vec::new();
-    parser.push_datagram(bytes, check, &c, &mut |d| out.push(d));
-    out
 }
 
 fn start(cfg: FirmwareConfig, opts: RunOptions) -> std::thread::JoinHandle<RunReport> {
@@ -138,14 +119,7 @@ fn udp_links_security_and_arming() {
                 }
                 if let (Some(fw), true) = (fw, Instant::now() >= next) {
                     next += Duration::from_millis(20);
-                    let hb = enc.encode(&ll_heartbeat(armed.load(Ordering::Relaxed)));
-                    let _ = ll.send_to(hb.raw_bytes(), fw);
-                    let att =
-                        enc.encode(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                            q1: 1.0,
-                            ..ATTITUDE_QUATERNION_DATA::default()
-                        }));
-                    let _ = ll.send_to(att.raw_bytes(), fw);
+                    send_ll_status(&ll, &mut enc, fw, armed.load(Ordering::Relaxed));
                 }
             }
         })

@@ -8,7 +8,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use common::{seed_scenario, Sil};
+use common::{gcs_command, seed_scenario, silent_sil, Sil};
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::nmpc::build_controller;
 
@@ -104,59 +104,40 @@ fn tracking_a_trajectory_does_not_allocate() {
 /// nothing inside the step either.
 #[test]
 fn ground_station_commands_do_not_allocate() {
-    use mavlink::dialects::common::{MavCmd, MavMessage, COMMAND_LONG_DATA};
-    let cmd = |command: MavCmd, p: [f32; 7]| {
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            target_system: 1,
-            target_component: 1,
-            command,
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            confirmation: 0,
-        })
-    };
+    use mavlink::dialects::common::MavCmd;
     let nan = f32::NAN;
-    let mut sc = seed_scenario();
-    sc.operator.silent = true;
-    let cfg = FirmwareConfig::default();
-    let controller = build_controller(&cfg).unwrap();
-    let mut sil = Sil::new(sc, cfg, controller);
+    let mut sil = silent_sil();
     sil.count_step_allocations = Some(Box::new(|on| COUNTING.with(|c| c.set(on))));
     sil.run_for(1.0);
-    sil.send_gcs(cmd(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
         [148.0, 0., 0., 0., 0., 0., 0.],
     ));
-    sil.send_gcs(cmd(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
         [245.0, 50_000.0, 0., 0., 0., 0., 0.],
     ));
-    sil.send_gcs(cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan; 7]));
-    sil.send_gcs(cmd(
+    sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan; 7]));
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         [1.0, 0., 0., 0., 0., 0., 0.],
     ));
     sil.run_for(1.0);
-    sil.send_gcs(cmd(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_NAV_TAKEOFF,
         [0., 0., 0., nan, nan, nan, 1.1],
     ));
     sil.run_for(5.0);
-    sil.send_gcs(cmd(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_DO_REPOSITION,
         [-1.0, 0., 0., 0.5, 47.397742, 8.545594, 489.0],
     ));
-    sil.send_gcs(cmd(
+    sil.send_gcs(gcs_command(
         MavCmd::MAV_CMD_DO_REPOSITION,
         [-1.0, 0., 0., nan, nan, nan, 600.0],
     ));
     sil.run_for(4.0);
-    sil.send_gcs(cmd(MavCmd::MAV_CMD_NAV_LAND, [nan; 7]));
+    sil.send_gcs(gcs_command(MavCmd::MAV_CMD_NAV_LAND, [nan; 7]));
     sil.run_for(8.0);
     let n = THREAD_ALLOCATIONS.with(|n| n.get());
     assert!(!sil.samples.last().unwrap().armed, "landed and disarmed");

@@ -343,18 +343,25 @@ fn a_payload_attached_and_released_in_hover() {
     assert!(dip_blind > 5.0 * dip, "{dip_blind} vs {dip}");
 }
 
-#[test]
-fn a_rotor_stuck_at_full_thrust_disarms_soon_after_the_tilt_limit() {
+/// The seed's first hover with rotor `rotor` giving `efficiency` of its thrust (or stuck at
+/// full thrust) from `at_s` on.
+fn hover_with_failure(rotor: usize, at_s: f64, efficiency: f64, stuck_full: bool) -> Scenario {
     let mut sc = seed_scenario();
     sc.operator.reference.truncate(1);
     sc.rotor_failures = vec![RotorFailure {
-        rotor: 1,
-        at_s: 10.0,
-        efficiency: 1.0,
-        stuck_full: true,
+        rotor,
+        at_s,
+        efficiency,
+        stuck_full,
         period_s: 0.0,
         off_s: 0.0,
     }];
+    sc
+}
+
+#[test]
+fn a_rotor_stuck_at_full_thrust_disarms_soon_after_the_tilt_limit() {
+    let sc = hover_with_failure(1, 10.0, 1.0, true);
     let cfg = FirmwareConfig::default();
     let limit = cfg.failsafe.max_tilt_rad;
     let sil = fly(sc, cfg, 14.0);
@@ -400,16 +407,7 @@ fn a_rotor_stuck_at_full_thrust_disarms_soon_after_the_tilt_limit() {
 #[test]
 fn a_weak_rotor_is_named_by_its_estimated_efficiency() {
     // The seed's hover with rotor 3 dropping to 70 % at 8 s, nothing else mismatched.
-    let mut sc = seed_scenario();
-    sc.operator.reference.truncate(1);
-    sc.rotor_failures = vec![RotorFailure {
-        rotor: 3,
-        at_s: 8.0,
-        efficiency: 0.7,
-        stuck_full: false,
-        period_s: 0.0,
-        off_s: 0.0,
-    }];
+    let sc = hover_with_failure(3, 8.0, 0.7, false);
     let controller = build_controller(&FirmwareConfig::default()).unwrap();
     let mut sil = Sil::new(sc, FirmwareConfig::default(), controller);
     sil.run_for(7.9);

@@ -15,7 +15,6 @@ use fahex_firmware::control::Controller;
 use fahex_firmware::flightlog::{EventKind, Record};
 use fahex_firmware::nmpc::build_controller;
 use fahex_sim::scenario::{RotorFailure, Scenario};
-use mavlink::dialects::common::MavMessage;
 use nalgebra::Vector3;
 
 type Flight = Sil<Box<dyn Controller + Send>>;
@@ -117,15 +116,7 @@ fn a_rotor_at_half_thrust_is_named_and_the_flight_goes_on() {
         assert!(sil.samples.last().unwrap().armed);
         // SYS_STATUS: the motors present and enabled, no longer healthy.
         const MOTOR_OUTPUTS: u32 = 32768;
-        let status = sil
-            .gcs_seen
-            .iter()
-            .rev()
-            .find_map(|(_, m)| match m {
-                MavMessage::SYS_STATUS(s) => Some(s.clone()),
-                _ => None,
-            })
-            .expect("SYS_STATUS");
+        let status = sil.last_sys_status().expect("SYS_STATUS");
         let bits = |b: mavlink::dialects::common::MavSysStatusSensor| b.bits() & MOTOR_OUTPUTS;
         assert_eq!(bits(status.onboard_control_sensors_enabled), MOTOR_OUTPUTS);
         assert_eq!(bits(status.onboard_control_sensors_health), 0);

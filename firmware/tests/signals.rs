@@ -4,20 +4,18 @@
 //! (COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM, param1 = 0) if it was armed, and leave a log
 //! whose last records read back (flushed and closed, the shutdown's disarm event included).
 
+mod common;
+
 use std::net::{SocketAddr, UdpSocket};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::peers::{self, send_ll_status};
 use fahex_firmware::flightlog::{CauseCode, EventKind, LogReader, ModeCode, Record};
-use fahex_firmware::mav::frame::{
-    Decoded, Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter,
-};
-use mavlink::dialects::common::{
-    MavCmd, MavMessage, MavModeFlag, MavType, ATTITUDE_QUATERNION_DATA, ATT_POS_MOCAP_DATA,
-    COMMAND_LONG_DATA, HEARTBEAT_DATA,
-};
+use fahex_firmware::mav::frame::{Decoded, Encoder, FrameCheck, FrameParser, SenderFilter};
+use mavlink::dialects::common::{MavCmd, MavMessage, ATT_POS_MOCAP_DATA, COMMAND_LONG_DATA};
 
 /// The binary, run directly, or through qemu-user when this test itself runs under qemu.
 fn bin() -> Command {
@@ -37,23 +35,7 @@ fn bin() -> Command {
 }
 
 fn decode_all(bytes: &[u8], parser: &mut FrameParser) -> Vec<Decoded> {
-    let check = FrameCheck::new(SenderFilter::Any, None, 0);
-    let c = RxCounters::default();
-    let mut out = Vec::new();
-    parser.push_datagram(bytes, &check, &c, &mut |d| out.push(d));
-    out
-}
-
-fn ll_heartbeat(armed: bool) -> MavMessage {
-    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-    if armed {
-        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-    }
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        mavtype: MavType::MAV_TYPE_HEXAROTOR,
-        base_mode: base,
-        ..HEARTBEAT_DATA::default()
-    })
+    peers::decode_all(bytes, parser, &FrameCheck::new(SenderFilter::Any, None, 0))
 }
 
 /// What the fake low-level controller heard.
@@ -106,14 +88,7 @@ fn start_peers(ll: UdpSocket, mocap_to: SocketAddr) -> Peers {
                 }
                 if let (Some(fw), true) = (fw, Instant::now() >= next) {
                     next += Duration::from_millis(20);
-                    let hb = enc.encode(&ll_heartbeat(armed.load(Ordering::Relaxed)));
-                    let _ = ll.send_to(hb.raw_bytes(), fw);
-                    let att =
-                        enc.encode(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                            q1: 1.0,
-                            ..ATTITUDE_QUATERNION_DATA::default()
-                        }));
-                    let _ = ll.send_to(att.raw_bytes(), fw);
+                    send_ll_status(&ll, &mut enc, fw, armed.load(Ordering::Relaxed));
                 }
             }
         })

@@ -12,7 +12,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3, Vector6};
 use proptest::prelude::*;
 
 mod analytic_common;
-use analytic_common::{flow, ggt_at_zq, w_d, Class};
+use analytic_common::{flow, ggt_at_zq, v3, w_d, Class};
 
 struct Run {
     value0: f64,
@@ -64,42 +64,57 @@ fn hexarotor_law(class: Class, beta: f64, gamma: f64) -> OptimalPd {
     OptimalPd::from_gamma_gamma_t(&ggt_at_zq(class, beta, gamma), 0.1).unwrap()
 }
 
+/// Simulation 4 of structure (class, β, γ) from the standard start: W_D within `w_d_tol` of
+/// `w_d_expected`, U(x₀) within 0.005 of `value0`, J = U(x₀) to 1e-6, U decreasing and below
+/// `final_below` after `t_end`.
+fn simulation_4(
+    (class, beta, gamma): (Class, f64, f64),
+    (w_d_expected, w_d_tol): (f64, f64),
+    t_end: f64,
+    value0: f64,
+    final_below: f64,
+) -> Run {
+    let law = hexarotor_law(class, beta, gamma);
+    assert!((w_d(class, beta, gamma) - w_d_expected).abs() < w_d_tol);
+    let r = run(&law, sim4_initial(), 1e-3, t_end);
+    assert!((r.value0 - value0).abs() < 0.005, "U(x0) = {}", r.value0);
+    assert!(
+        (r.cost / r.value0 - 1.0).abs() < 1e-6,
+        "J = {} vs U = {}",
+        r.cost,
+        r.value0
+    );
+    assert!(r.monotone);
+    assert!(r.final_value < final_below);
+    r
+}
+
 #[test]
 fn simulation_4a_optimal_structure() {
-    let law = hexarotor_law(Class::Sctr, 0.0, 0.8148);
-    assert!((w_d(Class::Sctr, 0.0, 0.8148) - 1.43e6).abs() < 0.005e6);
-    let r = run(&law, sim4_initial(), 1e-3, 12.0);
-    assert!((r.value0 - 5.75).abs() < 0.005, "U(x0) = {}", r.value0);
+    let r = simulation_4(
+        (Class::Sctr, 0.0, 0.8148),
+        (1.43e6, 0.005e6),
+        12.0,
+        5.75,
+        1e-12,
+    );
     assert!(
         (r.cost / r.value0 - 1.0).abs() < 0.005,
         "J = {} vs U = {}",
         r.cost,
         r.value0
     );
-    assert!(
-        (r.cost / r.value0 - 1.0).abs() < 1e-6,
-        "J = {} vs U = {}",
-        r.cost,
-        r.value0
-    );
-    assert!(r.monotone);
-    assert!(r.final_value < 1e-12);
 }
 
 #[test]
 fn simulation_4b_pctr_structure() {
-    let law = hexarotor_law(Class::Pctr, PI / 10.0, 0.0);
-    assert!((w_d(Class::Pctr, PI / 10.0, 0.0) - 1.14e5).abs() < 0.005e5);
-    let r = run(&law, sim4_initial(), 1e-3, 15.0);
-    assert!((r.value0 - 6.99).abs() < 0.005, "U(x0) = {}", r.value0);
-    assert!(
-        (r.cost / r.value0 - 1.0).abs() < 1e-6,
-        "J = {} vs U = {}",
-        r.cost,
-        r.value0
+    simulation_4(
+        (Class::Pctr, PI / 10.0, 0.0),
+        (1.14e5, 0.005e5),
+        15.0,
+        6.99,
+        1e-10,
     );
-    assert!(r.monotone);
-    assert!(r.final_value < 1e-10);
 }
 
 #[test]
@@ -140,10 +155,6 @@ fn step_rejects_bad_step_sizes() {
     assert_eq!(s.step(&law, 0.0), Err(AnalyticError::NotPositive));
     assert_eq!(s.step(&law, -1e-3), Err(AnalyticError::NotPositive));
     assert_eq!(s.step(&law, f64::NAN), Err(AnalyticError::NonFinite));
-}
-
-fn v3(r: f64) -> impl Strategy<Value = Vector3<f64>> {
-    (-r..r, -r..r, -r..r).prop_map(|(a, b, c)| Vector3::new(a, b, c))
 }
 
 proptest! {

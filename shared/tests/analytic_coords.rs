@@ -9,39 +9,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3, Vector6};
 use proptest::prelude::*;
 
 mod analytic_common;
-use analytic_common::flow;
-
-use analytic_common::skew;
-
-/// Inverse of the right Jacobian of SO(3), from Jr(φ) = I − (1−cos θ)/θ² φ̂ + (θ − sin θ)/θ³ φ̂²
-/// inverted numerically: d/dt log(R)∨ = Jr⁻¹(ψ) ω for Ṙ = R ω̂.
-fn jr_inv(phi: &Vector3<f64>) -> Matrix3<f64> {
-    let t = phi.norm();
-    let h = skew(phi);
-    let jr = if t < 1e-6 {
-        Matrix3::identity() - h * 0.5 + h * h / 6.0
-    } else {
-        Matrix3::identity() - h * ((1.0 - t.cos()) / (t * t))
-            + h * h * ((t - t.sin()) / (t * t * t))
-    };
-    jr.try_inverse().unwrap()
-}
-
-fn v3(r: f64) -> impl Strategy<Value = Vector3<f64>> {
-    (-r..r, -r..r, -r..r).prop_map(|(a, b, c)| Vector3::new(a, b, c))
-}
-
-fn v6(r: f64) -> impl Strategy<Value = Vector6<f64>> {
-    (v3(r), v3(r)).prop_map(|(a, b)| Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z))
-}
-
-/// A rotation vector with angle below `max`.
-fn rotvec(max: f64) -> impl Strategy<Value = Vector3<f64>> {
-    (v3(1.0), 0.0..max).prop_filter_map("axis", |(a, t)| {
-        let n = a.norm();
-        (n > 1e-3).then(|| a * (t / n))
-    })
-}
+use analytic_common::{flow, jr_inv, rotvec, v3, v6};
 
 #[test]
 fn alpha_and_coefficient_limits() {

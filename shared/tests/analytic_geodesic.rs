@@ -7,9 +7,8 @@ use fahex_core::analytic::{AnalyticError, ClosedLoopState, ErrorCoords, Geodesic
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use proptest::prelude::*;
 
-fn v3(r: f64) -> impl Strategy<Value = Vector3<f64>> {
-    (-r..r, -r..r, -r..r).prop_map(|(a, b, c)| Vector3::new(a, b, c))
-}
+mod analytic_common;
+use analytic_common::v3;
 
 #[test]
 fn acceleration_is_the_pd_law() {

@@ -10,39 +10,12 @@ use nalgebra::{Matrix3, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
 use proptest::prelude::*;
 
 mod analytic_common;
-use analytic_common::skew;
-
-fn v3(r: f64) -> impl Strategy<Value = Vector3<f64>> {
-    (-r..r, -r..r, -r..r).prop_map(|(a, b, c)| Vector3::new(a, b, c))
-}
-
-fn v6(r: f64) -> impl Strategy<Value = Vector6<f64>> {
-    (v3(r), v3(r)).prop_map(|(a, b)| Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z))
-}
-
-fn rotvec(max: f64) -> impl Strategy<Value = Vector3<f64>> {
-    (v3(1.0), 0.0..max).prop_filter_map("axis", |(a, t)| {
-        let n = a.norm();
-        (n > 1e-3).then(|| a * (t / n))
-    })
-}
+use analytic_common::{jr_inv, rotvec, skew, v3, v6};
 
 /// Diagonal weights spread over five decades, as the hexarotor's are (1e-5 … 1).
 fn weight() -> impl Strategy<Value = Vector6<f64>> {
     proptest::array::uniform6(-5.0..1.0f64)
         .prop_map(|e| Vector6::from_iterator(e.iter().map(|x| 10f64.powf(*x))))
-}
-
-fn jr_inv(phi: &Vector3<f64>) -> Matrix3<f64> {
-    let t = phi.norm();
-    let h = skew(phi);
-    let jr = if t < 1e-6 {
-        Matrix3::identity() - h * 0.5 + h * h / 6.0
-    } else {
-        Matrix3::identity() - h * ((1.0 - t.cos()) / (t * t))
-            + h * h * ((t - t.sin()) / (t * t * t))
-    };
-    jr.try_inverse().unwrap()
 }
 
 struct Case {

@@ -39,27 +39,30 @@ fn closed_loop_with<const N: usize>(
     // (1: none), also on problems with movable bounds when `bounded`.
     relinearize: Option<(u32, bool)>,
 ) -> Run {
-    if relinearize.is_some() {
-        return drive(
+    let settings = Settings {
+        tolerance: tol,
+        max_iterations: 500,
+        relinearize: relinearize.is_some(),
+        relinearize_spread: relinearize.map_or(1, |r| r.0),
+        spread_bounded: relinearize.is_some_and(|r| r.1),
+        ..Settings::default()
+    };
+    let newton = || {
+        drive(
             &mut NewtonWorkspace::<N, 8>::new(),
             problem,
             x0,
             steps,
-            tol,
-            relinearize,
-        );
+            &settings,
+        )
+    };
+    if relinearize.is_some() {
+        return newton();
     }
     // The flight configuration: the reference-only workspace, and the Newton workspace with
     // the same settings must take the same steps to the last bit.
-    let run = drive(&mut Workspace::<N, 8>::new(), problem, x0, steps, tol, None);
-    let twin = drive(
-        &mut NewtonWorkspace::<N, 8>::new(),
-        problem,
-        x0,
-        steps,
-        tol,
-        None,
-    );
+    let run = drive(&mut Workspace::<N, 8>::new(), problem, x0, steps, &settings);
+    let twin = newton();
     assert_eq!(run.input_cost.to_bits(), twin.input_cost.to_bits());
     assert_eq!(run.final_psi.to_bits(), twin.final_psi.to_bits());
     assert_eq!(run.total_evaluations, twin.total_evaluations);
@@ -71,17 +74,8 @@ fn drive<const N: usize, S: ModelStore<N>>(
     problem: &Problem,
     x0: State,
     steps: usize,
-    tol: f64,
-    relinearize: Option<(u32, bool)>,
+    settings: &Settings,
 ) -> Run {
-    let settings = Settings {
-        tolerance: tol,
-        max_iterations: 500,
-        relinearize: relinearize.is_some(),
-        relinearize_spread: relinearize.map_or(1, |r| r.0),
-        spread_bounded: relinearize.is_some_and(|r| r.1),
-        ..Settings::default()
-    };
     let mut x = x0;
     let hover = problem.hover_input();
     let mut input_cost = 0.0;
@@ -95,7 +89,7 @@ fn drive<const N: usize, S: ModelStore<N>>(
     let (mut total_iterations, mut total_evaluations) = (0u64, 0u64);
     for k in 0..steps {
         ws.shift(problem, ShiftFill::RepeatLast);
-        let r = ws.solve(problem, &x, &settings, None).unwrap();
+        let r = ws.solve(problem, &x, settings, None).unwrap();
         assert!(
             matches!(r.status, SolveStatus::Converged),
             "period {k}: {:?} after {} iterations, pg {}",

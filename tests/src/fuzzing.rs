@@ -128,6 +128,19 @@ fn new_loop(cfg: &FirmwareConfig) -> FlightLoop<AnalyticController> {
     FlightLoop::new(cfg, c).expect("the default configuration is valid")
 }
 
+/// Step `k` of a hovering flight: the loop at 0.01·`k` s on [`nominal_inputs`]; returns the time.
+fn nominal_step(fl: &mut FlightLoop<AnalyticController>, k: u32, out: &mut Outputs) -> f64 {
+    let t = 0.01 * f64::from(k);
+    fl.step(
+        t,
+        &nominal_inputs(t),
+        &ShellStatus::default(),
+        &FrozenClock(t),
+        out,
+    );
+    t
+}
+
 /// What the loop sends must be finite, and the codec must turn it into messages that frame.
 fn check_outputs(codec: &Codec, cfg: &FirmwareConfig, out: &Outputs, t_s: f64) {
     let mut enc = Encoder::new(1, 191, None, 0);
@@ -442,39 +455,42 @@ fn fuzz_sim() -> Sim {
     Sim::new(sc).expect("the default scenario is valid")
 }
 
-/// Bytes from the companion on the harness's low-level link: decoder, low-level controller,
-/// plant (1 ms per read).
-pub fn sim_autopilot(data: &[u8]) {
-    let Some((&seed, bytes)) = data.split_first() else {
-        return;
-    };
+/// Feeds a fuzz input (byte 0 the seed that cuts the reads) to a fresh harness: each read's
+/// messages through `handle`, then one step, checked, then `drain` of what it sent. `None` for
+/// an empty input.
+fn sim_fed(
+    data: &[u8],
+    handle: fn(&mut Sim, &MavHeader, &Msg),
+    drain: fn(&mut Sim),
+) -> Option<Sim> {
+    let (&seed, bytes) = data.split_first()?;
     let mut sim = fuzz_sim();
     for msgs in sim_decode(seed, bytes) {
         for (h, m) in &msgs {
-            sim.handle_autopilot(h, m);
+            handle(&mut sim, h, m);
         }
         sim.step();
         check_sim(&sim);
+        drain(&mut sim);
+    }
+    Some(sim)
+}
+
+/// Bytes from the companion on the harness's low-level link: decoder, low-level controller,
+/// plant (1 ms per read).
+pub fn sim_autopilot(data: &[u8]) {
+    sim_fed(data, Sim::handle_autopilot, |sim| {
         sim.outbox.autopilot.clear();
         sim.outbox.mocap.clear();
         sim.outbox.gcs.clear();
-    }
+    });
 }
 
 /// Bytes from the companion on the harness's ground-station link: decoder, operator.
 pub fn sim_gcs(data: &[u8]) {
-    let Some((&seed, bytes)) = data.split_first() else {
+    let Some(sim) = sim_fed(data, Sim::handle_gcs, |sim| sim.outbox.gcs.clear()) else {
         return;
     };
-    let mut sim = fuzz_sim();
-    for msgs in sim_decode(seed, bytes) {
-        for (h, m) in &msgs {
-            sim.handle_gcs(h, m);
-        }
-        sim.step();
-        check_sim(&sim);
-        sim.outbox.gcs.clear();
-    }
     // The events serialise (they go to events.jsonl).
     for e in sim.events() {
         assert!(serde_json::to_string(e).is_ok());
@@ -541,14 +557,7 @@ pub fn fw_config(data: &[u8]) {
         let codec = codec(&cfg);
         let mut out = Outputs::default();
         for k in 1..=5 {
-            let t = 0.01 * f64::from(k);
-            fl.step(
-                t,
-                &nominal_inputs(t),
-                &ShellStatus::default(),
-                &FrozenClock(t),
-                &mut out,
-            );
+            let t = nominal_step(&mut fl, k, &mut out);
             check_outputs(&codec, &cfg, &out, t);
         }
     }
@@ -805,14 +814,7 @@ fn log_file() -> Vec<u8> {
     };
     let mut w = LogWriter::new(Vec::new(), &header).expect("writing to memory");
     for k in 1..=30 {
-        let t = 0.01 * f64::from(k);
-        fl.step(
-            t,
-            &nominal_inputs(t),
-            &ShellStatus::default(),
-            &FrozenClock(t),
-            &mut out,
-        );
+        nominal_step(&mut fl, k, &mut out);
         for r in &out.log {
             let r: &Record = r;
             w.write(r).expect("writing to memory");

@@ -6,39 +6,16 @@
 
 mod common;
 
-use std::fs::File;
-use std::io::{Read, Write};
-use std::net::UdpSocket;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use common::bench::{arm_command, mavlink_ids, px4_heartbeat, Bench};
 use common::{binaries, exclusive, test_dir};
-use fahex_e2e::bench::{level_attitude, level_mocap, open_pty, start_firmware, Sender};
+use fahex_e2e::bench::{level_attitude, level_mocap};
 use fahex_firmware::config::FirmwareConfig;
-use fahex_sim::mavio::Decoder;
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState,
-    MavType, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    AttitudeTargetTypemask, MavCmd, MavMessage, MavResult, MavType, COMMAND_ACK_DATA,
 };
 use mavlink::MavHeader;
-
-fn px4_heartbeat(armed: bool) -> MavMessage {
-    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-    if armed {
-        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-    }
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_HEXAROTOR,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-        base_mode: base,
-        system_status: if armed {
-            MavState::MAV_STATE_ACTIVE
-        } else {
-            MavState::MAV_STATE_STANDBY
-        },
-        mavlink_version: 3,
-    })
-}
 
 /// A frame the scripted Pixhawk received, stamped with the test's clock.
 struct Received {
@@ -53,54 +30,24 @@ fn the_firmware_on_a_serial_bench_keeps_its_rates_crcs_and_sequence_numbers() {
     let bins = binaries();
     let dir = test_dir("bench");
     let cfg = FirmwareConfig::default();
-    let (sys, comp, ll_comp) = (
-        cfg.mavlink.system_id,
-        cfg.mavlink.component_id,
-        cfg.mavlink.low_level_component_id,
-    );
+    let (sys, comp, ll_comp) = mavlink_ids(&cfg);
     let heartbeat_hz = cfg.mavlink.heartbeat_hz;
     let setpoint_hz = 1.0 / cfg.controller.period_s;
 
-    let (mut master, _slave, pty) = open_pty();
     const RUN_S: f64 = 12.0;
     const ARM_AT_S: f64 = 2.0;
-    let bench = start_firmware(&bins.firmware, &pty, &dir, RUN_S + 1.0, &[]).unwrap();
-    let (mocap_port, gcs_port) = (bench.mocap_port, bench.gcs_port);
-    let (mut fw, mut fw_stderr) = (bench.process, bench.stderr);
-    let start = Instant::now();
-    let now = || start.elapsed().as_secs_f64();
-
-    let mocap = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
-    gcs.set_nonblocking(true).unwrap();
-    let mut pixhawk = Sender::new(u32::from(sys), ll_comp);
-    let mut mocap_tx = Sender::new(1, 197);
-    let mut operator = Sender::new(255, 190);
-    let mut dec = Decoder::new();
-    let mut gcs_dec = Decoder::new();
+    let mut b = Bench::start(&bins.firmware, &dir, RUN_S + 1.0, &[], (sys, ll_comp));
     let mut got: Vec<Received> = Vec::new();
     let mut acks_to_operator = Vec::new();
     let mut armed = false;
     let mut armed_at: Option<f64> = None;
-    let mut write_failures = 0u32;
     let (mut next_att, mut next_hb, mut next_mocap) = (0.0, 0.0, 0.0);
     let mut arm_sent = false;
-    let mut buf = [0u8; 4096];
-    let mut write = |master: &mut File, bytes: &[u8]| {
-        if master.write_all(bytes).is_err() {
-            write_failures += 1;
-        }
-    };
-    while now() < RUN_S {
-        let t = now();
+    while b.now() < RUN_S {
+        let t = b.now();
         // The firmware's frames on the serial line.
-        loop {
-            match master.read(&mut buf) {
-                Ok(n) if n > 0 => dec.push(&buf[..n]),
-                _ => break,
-            }
-        }
-        while let Some((header, msg)) = dec.next_message() {
+        b.read_serial();
+        while let Some((header, msg)) = b.dec.next_message() {
             if let MavMessage::COMMAND_LONG(c) = &msg {
                 if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
                     && c.target_system == sys
@@ -117,7 +64,7 @@ fn the_firmware_on_a_serial_bench_keeps_its_rates_crcs_and_sequence_numbers() {
                         target_component: comp,
                         ..COMMAND_ACK_DATA::default()
                     });
-                    write(&mut master, &pixhawk.frame(&ack));
+                    b.send_serial(&ack);
                     // A Pixhawk announces the new state at once.
                     next_hb = t;
                 }
@@ -131,47 +78,36 @@ fn the_firmware_on_a_serial_bench_keeps_its_rates_crcs_and_sequence_numbers() {
         // The Pixhawk: heartbeat at 1 Hz, attitude at 125 Hz (level, at rest).
         if t >= next_hb {
             next_hb = t + 1.0;
-            write(&mut master, &pixhawk.frame(&px4_heartbeat(armed)));
+            b.send_serial(&px4_heartbeat(armed, 0));
         }
         if t >= next_att {
             next_att += 0.008;
-            write(&mut master, &pixhawk.frame(&level_attitude(t)));
+            b.send_serial(&level_attitude(t));
         }
         // Motion capture at 100 Hz: hovering at the firmware's reference, 0.8 m up (NED z).
         if t >= next_mocap {
             next_mocap += 0.01;
-            let m = level_mocap(t, [0.0, 0.0, -0.8]);
-            let _ = mocap.send_to(&mocap_tx.frame(&m), ("127.0.0.1", mocap_port));
+            b.send_mocap(&level_mocap(t, [0.0, 0.0, -0.8]));
         }
         // The operator arms the vehicle (the firmware answers the ground station it heard).
         if t >= ARM_AT_S && !arm_sent {
             arm_sent = true;
-            let c = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                target_system: sys,
-                target_component: comp,
-                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                param1: 1.0,
-                ..COMMAND_LONG_DATA::default()
-            });
-            gcs.send_to(&operator.frame(&c), ("127.0.0.1", gcs_port))
-                .unwrap();
+            b.send_gcs(&arm_command(sys, comp)).unwrap();
         }
-        while let Ok(n) = gcs.recv(&mut buf) {
-            gcs_dec.push(&buf[..n]);
-        }
-        while let Some((_, m)) = gcs_dec.next_message() {
+        b.read_gcs();
+        while let Some((_, m)) = b.gcs_dec.next_message() {
             if let MavMessage::COMMAND_ACK(a) = m {
                 acks_to_operator.push(a);
             }
         }
         std::thread::sleep(Duration::from_micros(500));
     }
-    let status = fw.wait_timeout(Duration::from_secs(5)).unwrap();
-    let stderr = fw_stderr.finish(Duration::from_secs(2));
-    let s = dec.stats;
+    let (status, stderr) = b.finish();
+    let s = b.dec.stats;
     let report = format!(
-        "firmware stderr:\n{stderr}\nserial link as received: {s:?}\n{} frames, armed at {armed_at:?}, write failures {write_failures}",
-        got.len()
+        "firmware stderr:\n{stderr}\nserial link as received: {s:?}\n{} frames, armed at {armed_at:?}, write failures {}",
+        got.len(),
+        b.write_failures
     );
     eprintln!("{report}");
 
@@ -185,7 +121,7 @@ fn the_firmware_on_a_serial_bench_keeps_its_rates_crcs_and_sequence_numbers() {
     );
     assert_eq!(
         s.bytes_in,
-        dec.frame_bytes() + dec.buffered() as u64,
+        b.dec.frame_bytes() + b.dec.buffered() as u64,
         "{report}"
     );
     for w in got.windows(2) {

@@ -9,7 +9,8 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::{
-    binaries, exclusive, one_y_step_flight, reference, short_scenario, test_dir, HEXAROTOR,
+    assert_firmware_succeeded, binaries, exclusive, one_y_step_flight, reference, short_scenario,
+    test_dir, write_one_y_step, HEXAROTOR, Y_STEP_TARGET,
 };
 use fahex_e2e::flight::{write_scenario, Flight, FlightSpec, FIRMWARE_EXTRA_S};
 use fahex_e2e::ports::free_udp_port;
@@ -31,13 +32,8 @@ fn one_y_step_through_the_px4_protocol_flies_like_the_default() {
     let _one = exclusive();
     let bins = binaries();
     let dir = test_dir("px4_protocol");
-    let target = [0.0, -1.0, 0.8];
-    let sc = short_scenario(
-        13.0,
-        1.0,
-        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(4.0, target)],
-    );
-    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
+    let target = Y_STEP_TARGET;
+    let scenario = write_one_y_step(&dir);
     let fly = |protocol: &str| {
         let mut spec = FlightSpec::new(dir.join(protocol));
         spec.scenario = Some(scenario.clone());
@@ -74,11 +70,7 @@ fn one_y_step_through_the_px4_protocol_flies_like_the_default() {
         "{} ODOMETRY in {armed:.1} s armed\n{report}",
         s.odometry_received
     );
-    assert!(
-        px4.firmware_status.is_some_and(|x| x.success()),
-        "{}",
-        px4.firmware_stderr
-    );
+    assert_firmware_succeeded(&px4);
     // The default protocol sends no ODOMETRY.
     assert_eq!(fahex.summary.odometry_received, 0);
 }

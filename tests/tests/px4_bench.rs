@@ -9,19 +9,15 @@
 mod common;
 
 use std::ffi::OsStr;
-use std::fs::File;
-use std::io::{Read, Write};
-use std::net::UdpSocket;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use common::bench::{arm_command, mavlink_ids, px4_heartbeat, Bench};
 use common::{binaries, exclusive, test_dir};
-use fahex_e2e::bench::{level_attitude, level_mocap, open_pty, start_firmware, Sender};
+use fahex_e2e::bench::{level_attitude, level_mocap};
 use fahex_firmware::config::FirmwareConfig;
-use fahex_sim::mavio::Decoder;
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult,
-    MavState, MavType, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, ODOMETRY_DATA,
-    SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, COMMAND_ACK_DATA,
+    COMMAND_LONG_DATA, ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA,
 };
 
 /// PX4's custom main modes (`px4_custom_mode.h`).
@@ -45,22 +41,7 @@ struct Px4 {
 
 impl Px4 {
     fn heartbeat(&self) -> MavMessage {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-        if self.armed {
-            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: u32::from(self.main_mode) << 16,
-            mavtype: MavType::MAV_TYPE_HEXAROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: base,
-            system_status: if self.armed {
-                MavState::MAV_STATE_ACTIVE
-            } else {
-                MavState::MAV_STATE_STANDBY
-            },
-            mavlink_version: 3,
-        })
+        px4_heartbeat(self.armed, u32::from(self.main_mode) << 16)
     }
 
     /// A command from the companion; returns the COMMAND_ACK's result.
@@ -148,11 +129,7 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
     let cfg_path = dir.join("px4.toml");
     std::fs::write(&cfg_path, "[mavlink]\nlow_level_protocol = \"px4\"\n").unwrap();
     let cfg = FirmwareConfig::default();
-    let (sys, comp, ll_comp) = (
-        cfg.mavlink.system_id,
-        cfg.mavlink.component_id,
-        cfg.mavlink.low_level_component_id,
-    );
+    let (sys, comp, ll_comp) = mavlink_ids(&cfg);
     let odometry_hz = cfg.px4.odometry_hz;
     let thrust_scale =
         fahex_firmware::mav::codec::px4_thrust_scale_n(&cfg.structure().unwrap()).unwrap();
@@ -165,28 +142,13 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
     const REARM_S: f64 = 10.0;
     const RUN_S: f64 = 15.0;
 
-    let (mut master, _slave, pty) = open_pty();
-    let bench = start_firmware(
+    let mut b = Bench::start(
         &bins.firmware,
-        &pty,
         &dir,
         RUN_S + 1.0,
         &[OsStr::new("--config"), cfg_path.as_os_str()],
-    )
-    .unwrap();
-    let (mocap_port, gcs_port) = (bench.mocap_port, bench.gcs_port);
-    let (mut fw, mut fw_stderr) = (bench.process, bench.stderr);
-    let start = Instant::now();
-    let now = || start.elapsed().as_secs_f64();
-
-    let mocap = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
-    gcs.set_nonblocking(true).unwrap();
-    let mut px4_tx = Sender::new(u32::from(sys), ll_comp);
-    let mut mocap_tx = Sender::new(1, 197);
-    let mut operator = Sender::new(255, 190);
-    let mut dec = Decoder::new();
-    let mut gcs_dec = Decoder::new();
+        (sys, ll_comp),
+    );
     let mut px4 = Px4 {
         armed: false,
         main_mode: POSCTL,
@@ -200,28 +162,10 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
     let mut seen = Seen::default();
     let (mut next_att, mut next_hb, mut next_mocap) = (0.0, 0.0, 0.0);
     let (mut armed_sent, mut pilot, mut landed, mut rearm_sent) = (false, false, false, false);
-    let mut write_failures = 0u32;
-    let mut buf = [0u8; 4096];
-    let mut write = |master: &mut File, bytes: &[u8]| {
-        if master.write_all(bytes).is_err() {
-            write_failures += 1;
-        }
-    };
-    let arm_command = |operator: &mut Sender| {
-        operator.frame(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            target_system: sys,
-            target_component: comp,
-            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            param1: 1.0,
-            ..COMMAND_LONG_DATA::default()
-        }))
-    };
-    while now() < RUN_S {
-        let t = now();
-        while let Ok(n @ 1..) = master.read(&mut buf) {
-            dec.push(&buf[..n]);
-        }
-        while let Some((_, msg)) = dec.next_message() {
+    while b.now() < RUN_S {
+        let t = b.now();
+        b.read_serial();
+        while let Some((_, msg)) = b.dec.next_message() {
             match msg {
                 MavMessage::SET_ATTITUDE_TARGET(d) => {
                     px4.setpoint(t);
@@ -238,7 +182,7 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
                         target_component: comp,
                         ..COMMAND_ACK_DATA::default()
                     });
-                    write(&mut master, &px4_tx.frame(&ack));
+                    b.send_serial(&ack);
                     // PX4 announces a new state at once.
                     next_hb = t;
                 }
@@ -248,22 +192,21 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         px4.check_offboard(t);
         if t >= next_hb {
             next_hb = t + 1.0;
-            write(&mut master, &px4_tx.frame(&px4.heartbeat()));
+            b.send_serial(&px4.heartbeat());
         }
         if t >= next_att {
             next_att += 0.02;
-            write(&mut master, &px4_tx.frame(&level_attitude(t)));
+            b.send_serial(&level_attitude(t));
         }
         // Motion capture at 100 Hz: the vehicle on its feet at (0.25, 0.5, 0.05) m (world,
         // z up), i.e. NED (0.25, −0.5, −0.05).
         if t >= next_mocap {
             next_mocap += 0.01;
-            let m = level_mocap(t, [0.25, -0.5, -0.05]);
-            let _ = mocap.send_to(&mocap_tx.frame(&m), ("127.0.0.1", mocap_port));
+            b.send_mocap(&level_mocap(t, [0.25, -0.5, -0.05]));
         }
         if t >= ARM_S && !armed_sent {
             armed_sent = true;
-            let _ = gcs.send_to(&arm_command(&mut operator), ("127.0.0.1", gcs_port));
+            let _ = b.send_gcs(&arm_command(sys, comp));
         }
         if t >= PILOT_S && !pilot {
             pilot = true;
@@ -278,12 +221,10 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         }
         if t >= REARM_S && !rearm_sent {
             rearm_sent = true;
-            let _ = gcs.send_to(&arm_command(&mut operator), ("127.0.0.1", gcs_port));
+            let _ = b.send_gcs(&arm_command(sys, comp));
         }
-        while let Ok(n) = gcs.recv(&mut buf) {
-            gcs_dec.push(&buf[..n]);
-        }
-        while let Some((_, m)) = gcs_dec.next_message() {
+        b.read_gcs();
+        while let Some((_, m)) = b.gcs_dec.next_message() {
             match m {
                 MavMessage::STATUSTEXT(st) => {
                     let text = st.text.to_str().unwrap_or("").trim_end_matches('\0');
@@ -299,20 +240,20 @@ fn the_firmware_flies_px4_by_its_offboard_rules() {
         }
         std::thread::sleep(Duration::from_micros(500));
     }
-    let status = fw.wait_timeout(Duration::from_secs(5)).unwrap();
-    let stderr = fw_stderr.finish(Duration::from_secs(2));
+    let (status, stderr) = b.finish();
     let report = format!(
-        "firmware stderr:\n{stderr}\nserial link: {:?}\nmode requests {:?}\narm requests {:?}\ntexts {:?}\n{} setpoints, {} odometry, write failures {write_failures}",
-        dec.stats,
+        "firmware stderr:\n{stderr}\nserial link: {:?}\nmode requests {:?}\narm requests {:?}\ntexts {:?}\n{} setpoints, {} odometry, write failures {}",
+        b.dec.stats,
         px4.mode_requests,
         px4.arm_requests,
         seen.texts,
         seen.setpoints.len(),
         seen.odometry.len(),
+        b.write_failures,
     );
     eprintln!("{report}");
     assert_eq!(
-        dec.stats.crc_errors + dec.stats.garbage_bytes,
+        b.dec.stats.crc_errors + b.dec.stats.garbage_bytes,
         0,
         "{report}"
     );

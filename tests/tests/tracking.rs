@@ -48,8 +48,17 @@ fn fly(name: &str, scenario: &str, config: &str) -> (TrackingMetrics, usize) {
     (t, o.summary.failsafe_events)
 }
 
-/// From the configuration: within the acceptance bounds (position RMS ≤ 2 cm, worst ≤ 5 cm,
-/// pitch RMS ≤ 0.02 rad, roll and yaw within 0.03 rad), no failsafe.
+/// The acceptance bounds: position RMS ≤ 2 cm, worst ≤ 5 cm, pitch RMS ≤ 0.02 rad, roll and
+/// yaw within 0.03 rad.
+fn assert_within_bounds(t: &TrackingMetrics) {
+    assert!(t.position_rms_m <= 0.02, "{t:?}");
+    assert!(t.position_worst_m <= 0.05, "{t:?}");
+    assert!(t.attitude_rms_rpy_rad[1] <= 0.02, "{t:?}");
+    assert!(t.attitude_worst_rpy_rad[0] <= 0.03, "{t:?}");
+    assert!(t.attitude_worst_rpy_rad[2] <= 0.03, "{t:?}");
+}
+
+/// From the configuration: within the acceptance bounds, no failsafe.
 #[test]
 fn the_configured_figure_8_is_tracked_within_the_bounds() {
     let (t, failsafes) = fly(
@@ -59,11 +68,7 @@ fn the_configured_figure_8_is_tracked_within_the_bounds() {
     );
     assert!(!t.streamed);
     assert_eq!(failsafes, 0);
-    assert!(t.position_rms_m <= 0.02, "{t:?}");
-    assert!(t.position_worst_m <= 0.05, "{t:?}");
-    assert!(t.attitude_rms_rpy_rad[1] <= 0.02, "{t:?}");
-    assert!(t.attitude_worst_rpy_rad[0] <= 0.03, "{t:?}");
-    assert!(t.attitude_worst_rpy_rad[2] <= 0.03, "{t:?}");
+    assert_within_bounds(&t);
 }
 
 /// Streamed at 20 Hz with velocity, acceleration and body-rate feed-forward: the same bounds.
@@ -76,9 +81,5 @@ fn the_streamed_figure_8_is_tracked_within_the_bounds() {
     );
     assert!(t.streamed);
     assert_eq!(failsafes, 0);
-    assert!(t.position_rms_m <= 0.02, "{t:?}");
-    assert!(t.position_worst_m <= 0.05, "{t:?}");
-    assert!(t.attitude_rms_rpy_rad[1] <= 0.02, "{t:?}");
-    assert!(t.attitude_worst_rpy_rad[0] <= 0.03, "{t:?}");
-    assert!(t.attitude_worst_rpy_rad[2] <= 0.03, "{t:?}");
+    assert_within_bounds(&t);
 }

@@ -18,9 +18,7 @@ impl<C: Controller> FlightLoop<C> {
         };
         out.status(severity, ev.text());
         let kind = if ev.refused {
-            EventKind::ArmRefused {
-                cause: ev.cause,
-            }
+            EventKind::ArmRefused { cause: ev.cause }
         } else {
             EventKind::ModeChange {
                 from: ev.from,

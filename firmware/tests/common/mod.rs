@@ -4,15 +4,18 @@
 
 #![allow(dead_code)]
 
+pub mod peers;
+
 use fahex_firmware::config::FirmwareConfig;
 use fahex_firmware::control::Controller;
 use fahex_firmware::flight::{FlightLoop, FrozenClock, Input, Outputs, ShellStatus};
 use fahex_firmware::flightlog::Record;
 use fahex_firmware::mav::codec::{Codec, Decoded, LinkRole};
 use fahex_firmware::mav::frame::{Encoder, FrameCheck, FrameParser, RxCounters, SenderFilter};
+use fahex_firmware::nmpc::build_controller;
 use fahex_sim::scenario::Scenario;
 use fahex_sim::sim::Sim;
-use mavlink::dialects::common::MavMessage;
+use mavlink::dialects::common::{MavCmd, MavMessage, COMMAND_LONG_DATA, SYS_STATUS_DATA};
 use nalgebra::{Matrix3, Vector3};
 
 /// One recorded instant of the true state.
@@ -113,6 +116,33 @@ pub fn mismatched() -> Scenario {
     sc.plant.com_offset_m = [0.01, 0.0, 0.0];
     sc.wind.constant_n = [0.3, 0.0, 0.0];
     sc
+}
+
+/// A ground station's COMMAND_LONG to the firmware (system 1, component 1), params 1 to 7.
+pub fn gcs_command(command: MavCmd, p: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: 1,
+        target_component: 1,
+        command,
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        confirmation: 0,
+    })
+}
+
+/// The seed experiment with the harness's operator silent (no arming, no references), flown
+/// by the default configuration's controller: a ground station in the test flies it.
+pub fn silent_sil() -> Sil<Box<dyn Controller + Send>> {
+    let mut sc = seed_scenario();
+    sc.operator.silent = true;
+    let cfg = FirmwareConfig::default();
+    let controller = build_controller(&cfg).unwrap();
+    Sil::new(sc, cfg, controller)
 }
 
 impl<C: Controller> Sil<C> {
@@ -219,6 +249,14 @@ impl<C: Controller> Sil<C> {
     /// Queues a message from the second ground station (system 245, component 190).
     pub fn send_gcs(&mut self, m: MavMessage) {
         self.peer_outbox.push(m);
+    }
+
+    /// The latest SYS_STATUS the firmware sent to the ground stations.
+    pub fn last_sys_status(&self) -> Option<SYS_STATUS_DATA> {
+        self.gcs_seen.iter().rev().find_map(|(_, m)| match m {
+            MavMessage::SYS_STATUS(s) => Some(s.clone()),
+            _ => None,
+        })
     }
 
     /// The messages the firmware sent to the ground stations after `from_s`.

@@ -4,9 +4,42 @@
 #![allow(dead_code)]
 
 use nalgebra::{Matrix3, Matrix4, Matrix6, Rotation3, Vector3, Vector6};
+use proptest::prelude::*;
 
 pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
+}
+
+/// Inverse of the right Jacobian of SO(3), from Jr(φ) = I − (1−cos θ)/θ² φ̂ + (θ − sin θ)/θ³ φ̂²
+/// inverted numerically: d/dt log(R)∨ = Jr⁻¹(ψ) ω for Ṙ = R ω̂.
+pub fn jr_inv(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let t = phi.norm();
+    let h = skew(phi);
+    let jr = if t < 1e-6 {
+        Matrix3::identity() - h * 0.5 + h * h / 6.0
+    } else {
+        Matrix3::identity() - h * ((1.0 - t.cos()) / (t * t))
+            + h * h * ((t - t.sin()) / (t * t * t))
+    };
+    jr.try_inverse().unwrap()
+}
+
+/// A vector with every component in (−r, r).
+pub fn v3(r: f64) -> impl Strategy<Value = Vector3<f64>> {
+    (-r..r, -r..r, -r..r).prop_map(|(a, b, c)| Vector3::new(a, b, c))
+}
+
+/// A twist with every component in (−r, r).
+pub fn v6(r: f64) -> impl Strategy<Value = Vector6<f64>> {
+    (v3(r), v3(r)).prop_map(|(a, b)| Vector6::new(a.x, a.y, a.z, b.x, b.y, b.z))
+}
+
+/// A rotation vector with angle below `max`.
+pub fn rotvec(max: f64) -> impl Strategy<Value = Vector3<f64>> {
+    (v3(1.0), 0.0..max).prop_filter_map("axis", |(a, t)| {
+        let n = a.norm();
+        (n > 1e-3).then(|| a * (t / n))
+    })
 }
 
 /// exp of a 4×4 matrix: scaling and squaring with a 24-term Taylor series.

@@ -2,7 +2,9 @@
 
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+pub mod bench;
+
+use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
@@ -115,6 +117,41 @@ pub const HEXAROTOR: u32 = 13;
 /// The firmware's MAVLink ids on the ground-station links (the vehicle's autopilot component).
 pub const FIRMWARE_ID: (u32, u8) = (1, 1);
 
+/// The harness ended by itself with status 0 (else its standard error is shown).
+pub fn assert_harness_succeeded(o: &FlightOutcome) {
+    assert!(
+        o.harness_status.is_some_and(|x| x.success()),
+        "{}",
+        o.harness_stderr
+    );
+}
+
+/// The firmware ended by itself with status 0 (else its standard error is shown).
+pub fn assert_firmware_succeeded(o: &FlightOutcome) {
+    assert!(
+        o.firmware_status.is_some_and(|x| x.success()),
+        "{}",
+        o.firmware_stderr
+    );
+}
+
+/// Where the one y step goes: y → −1 m at 0.8 m up.
+pub const Y_STEP_TARGET: [f64; 3] = [0.0, -1.0, 0.8];
+
+/// Writes the seed experiment shortened to one y step (armed at 1 s, y → −1 m at 4 s, 13 s)
+/// to `one_y_step.toml` in `dir`; returns its path.
+pub fn write_one_y_step(dir: &Path) -> PathBuf {
+    let sc = short_scenario(
+        13.0,
+        1.0,
+        vec![
+            reference(0.0, [0.0, 0.0, 0.8]),
+            reference(4.0, Y_STEP_TARGET),
+        ],
+    );
+    write_scenario(dir, "one_y_step.toml", &sc).unwrap()
+}
+
 /// The seed experiment shortened to one y step (armed at 1 s, y → −1 m at 4 s, 13 s), flown by
 /// the harness and the firmware (`firmware` instead of the native build, started through
 /// `runner` if given), with a ground-station socket of the test's own; checks that it settles,
@@ -130,13 +167,8 @@ pub fn one_y_step_flight(
         bins.firmware = f;
     }
     let dir = test_dir(name);
-    let target = [0.0, -1.0, 0.8];
-    let sc = short_scenario(
-        13.0,
-        1.0,
-        vec![reference(0.0, [0.0, 0.0, 0.8]), reference(4.0, target)],
-    );
-    let scenario = write_scenario(&dir, "one_y_step.toml", &sc).unwrap();
+    let target = Y_STEP_TARGET;
+    let scenario = write_one_y_step(&dir);
     let gcs = GcsMonitor::bind().unwrap();
     let mut spec = FlightSpec::new(dir.join("out"));
     spec.scenario = Some(scenario);
@@ -175,16 +207,8 @@ pub fn one_y_step_flight(
     assert_eq!(ll.crc_errors + ll.garbage_bytes, 0, "{report}");
 
     // Both programs ended by themselves and cleanly.
-    assert!(
-        o.harness_status.is_some_and(|x| x.success()),
-        "{}",
-        o.harness_stderr
-    );
-    assert!(
-        o.firmware_status.is_some_and(|x| x.success()),
-        "{}",
-        o.firmware_stderr
-    );
+    assert_harness_succeeded(&o);
+    assert_firmware_succeeded(&o);
 
     // Telemetry at the test's own socket: heartbeats of an onboard controller flying the
     // NMPC, its position estimate at the target, the solver's named values.

@@ -22,6 +22,9 @@ from pymavlink import mavutil  # noqa: E402
 
 from pymavlink.generator.mavcrc import x25crc  # noqa: E402
 
+sys.dont_write_bytecode = True  # no __pycache__ next to the scripts
+from mav_tally import Tally  # noqa: E402
+
 ARM = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 ARMED = mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 # Newer than this pymavlink's common.xml (2.4.x has neither the flag nor the thrust_body
@@ -75,11 +78,7 @@ def main():
     )
     mav = conn.mav
     start = time.time()
-    counts = {}
-    senders = set()
-    last_seq = {}
-    gaps = 0
-    bad = 0
+    tally = Tally()
     hb_types = set()
     autopilots = set()
     armed_states = []
@@ -132,52 +131,38 @@ def main():
 
         msg = conn.recv_match(blocking=True, timeout=0.01)
         while msg is not None:
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                bad += 1
-            else:
-                counts[kind] = counts.get(kind, 0) + 1
-                src = (msg.get_srcSystem(), msg.get_srcComponent())
-                senders.add(src)
-                seq = msg.get_seq()
-                if src in last_seq:
-                    gaps += (seq - last_seq[src] - 1) % 256
-                last_seq[src] = seq
-                if kind == "HEARTBEAT":
-                    hb_types.add(msg.type)
-                    autopilots.add(msg.autopilot)
-                    armed = bool(msg.base_mode & ARMED)
-                    if not armed_states or armed_states[-1][1] != armed:
-                        armed_states.append([round(now(), 3), armed])
-                    if armed and armed_seen_at is None:
-                        armed_seen_at = now()
-                elif kind == "ATTITUDE_QUATERNION":
-                    v = [msg.q1, msg.q2, msg.q3, msg.q4, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
-                    if not all(math.isfinite(x) for x in v):
-                        non_finite += 1
-                    n = math.sqrt(msg.q1**2 + msg.q2**2 + msg.q3**2 + msg.q4**2)
-                    quat_norm_err = max(quat_norm_err, abs(n - 1.0))
-                elif kind == "COMMAND_ACK":
-                    acks.append(
-                        {
-                            "t_s": round(now(), 3),
-                            "command": msg.command,
-                            "result": msg.result,
-                            "target": [msg.target_system, msg.target_component],
-                        }
-                    )
-                elif kind == "STATUSTEXT":
-                    texts.append(msg.text)
+            kind = tally.add(msg)
+            if kind == "HEARTBEAT":
+                hb_types.add(msg.type)
+                autopilots.add(msg.autopilot)
+                armed = bool(msg.base_mode & ARMED)
+                if not armed_states or armed_states[-1][1] != armed:
+                    armed_states.append([round(now(), 3), armed])
+                if armed and armed_seen_at is None:
+                    armed_seen_at = now()
+            elif kind == "ATTITUDE_QUATERNION":
+                v = [msg.q1, msg.q2, msg.q3, msg.q4, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
+                if not all(math.isfinite(x) for x in v):
+                    non_finite += 1
+                n = math.sqrt(msg.q1**2 + msg.q2**2 + msg.q3**2 + msg.q4**2)
+                quat_norm_err = max(quat_norm_err, abs(n - 1.0))
+            elif kind == "COMMAND_ACK":
+                acks.append(
+                    {
+                        "t_s": round(now(), 3),
+                        "command": msg.command,
+                        "result": msg.result,
+                        "target": [msg.target_system, msg.target_component],
+                    }
+                )
+            elif kind == "STATUSTEXT":
+                texts.append(msg.text)
             msg = conn.recv_match(blocking=False)
 
     print(
         json.dumps(
             {
-                "counts": counts,
-                "senders": sorted([list(s) for s in senders]),
-                "sequence_gaps": gaps,
-                "bad_data": bad,
-                "receive_errors": getattr(mav, "total_receive_errors", 0),
+                **tally.summary(mav),
                 "heartbeat_types": sorted(hb_types),
                 "autopilots": sorted(autopilots),
                 "armed_states": armed_states,

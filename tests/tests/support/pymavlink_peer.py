@@ -15,6 +15,9 @@ import time
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+sys.dont_write_bytecode = True  # no __pycache__ next to the scripts
+from mav_tally import Tally  # noqa: E402
+
 
 def main():
     port = int(sys.argv[1])
@@ -23,11 +26,7 @@ def main():
         f"udpin:127.0.0.1:{port}", dialect="common", source_system=254, source_component=190
     )
     print("ready", flush=True)
-    counts = {}
-    senders = set()
-    last_seq = {}
-    gaps = 0
-    bad = 0
+    tally = Tally()
     hb_types = set()
     modes = []
     armed = False
@@ -43,14 +42,12 @@ def main():
         msg = conn.recv_match(blocking=True, timeout=0.2)
         if msg is None:
             continue
-        kind = msg.get_type()
-        if kind == "BAD_DATA":
-            bad += 1
+        kind = tally.add(msg)
+        if kind is None:
             continue
         now = time.time()
         first = first or now
         last = now
-        counts[kind] = counts.get(kind, 0) + 1
         # Every float finite, but for ODOMETRY's covariances, whose first element is MAVLink's
         # NaN marker for "unknown".
         for field, value in msg.to_dict().items():
@@ -60,12 +57,6 @@ def main():
             if any(isinstance(x, float) and not math.isfinite(x) for x in values):
                 key = f"{kind}.{field}"
                 non_finite[key] = non_finite.get(key, 0) + 1
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        senders.add(src)
-        seq = msg.get_seq()
-        if src in last_seq:
-            gaps += (seq - last_seq[src] - 1) % 256
-        last_seq[src] = seq
         if kind == "HEARTBEAT":
             hb_types.add(msg.type)
             if not modes or modes[-1] != msg.custom_mode:
@@ -84,11 +75,7 @@ def main():
     print(
         json.dumps(
             {
-                "counts": counts,
-                "senders": sorted([list(s) for s in senders]),
-                "sequence_gaps": gaps,
-                "bad_data": bad,
-                "receive_errors": getattr(mav, "total_receive_errors", 0),
+                **tally.summary(mav),
                 "packets": getattr(mav, "total_packets_received", 0),
                 "heartbeat_types": sorted(hb_types),
                 "modes": modes,
