@@ -5,6 +5,7 @@
 
 use std::fmt::Write;
 
+use fahex_core::config::schema::{resolve, unit_of, Range};
 use serde_json::Value;
 
 /// The reference as Markdown.
@@ -56,7 +57,7 @@ fn rows(defs: &Value, table: &Value, prefix: &str, out: &mut String) {
                 .map(|d| format!("`{}`", toml_text(d)))
                 .unwrap_or_else(|| "—".into()),
             numbers.map(range_text).unwrap_or_default(),
-            unit_text(prop),
+            unit_of(prop, None).unwrap_or_default(),
             description(prop, s).unwrap_or_default(),
         );
         if let Some(items) = s.get("items") {
@@ -65,14 +66,6 @@ fn rows(defs: &Value, table: &Value, prefix: &str, out: &mut String) {
             }
         }
     }
-}
-
-fn resolve<'a>(defs: &'a Value, s: &'a Value) -> &'a Value {
-    s.get("$ref")
-        .and_then(Value::as_str)
-        .and_then(|r| r.strip_prefix("#/$defs/"))
-        .and_then(|name| defs.get(name))
-        .unwrap_or(s)
 }
 
 /// The doc comment on one line, Markdown table-safe.
@@ -174,45 +167,12 @@ fn range_text(s: &Value) -> String {
         // The values are the type column's.
         return String::new();
     }
-    let b = |k: &str| s.get(k).and_then(Value::as_f64);
-    let lo = b("exclusiveMinimum")
-        .map(|x| (x, true))
-        .or(b("minimum").map(|x| (x, false)));
-    let hi = b("exclusiveMaximum")
-        .map(|x| (x, true))
-        .or(b("maximum").map(|x| (x, false)));
-    let mut t = match (lo, hi) {
-        (Some((l, lo_open)), Some((h, hi_open))) => format!(
-            "{}{l}, {h}{}",
-            if lo_open { '(' } else { '[' },
-            if hi_open { ')' } else { ']' }
-        ),
-        (Some((l, true)), None) => format!("> {l}"),
-        (Some((l, false)), None) => format!("≥ {l}"),
-        (None, Some((h, true))) => format!("< {h}"),
-        (None, Some((h, false))) => format!("≤ {h}"),
-        (None, None) => String::new(),
-    };
-    if s.get("infinite") == Some(&Value::Bool(true)) {
+    let range = Range::of(s);
+    let mut t = range.interval();
+    if range.infinite {
         t.push_str(if t.is_empty() { "±inf" } else { ", ±inf" });
     }
     t
-}
-
-fn unit_text(prop: &Value) -> String {
-    match prop.get("unit") {
-        Some(Value::String(u)) => u.clone(),
-        Some(Value::Array(us)) => {
-            let mut seen: Vec<&str> = Vec::new();
-            for u in us.iter().filter_map(Value::as_str) {
-                if !seen.contains(&u) {
-                    seen.push(u);
-                }
-            }
-            seen.join(", ")
-        }
-        _ => String::new(),
-    }
 }
 
 /// A JSON value written as TOML would (infinities bare).

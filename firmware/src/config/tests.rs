@@ -102,12 +102,7 @@ fn every_setting_is_declared_with_doc_and_unit() {
         missing: &mut Vec<String>,
     ) {
         let defs = &root["$defs"];
-        let resolve = |s: &'_ serde_json::Value| -> serde_json::Value {
-            match s.get("$ref").and_then(|r| r.as_str()) {
-                Some(r) => defs[r.trim_start_matches("#/$defs/")].clone(),
-                None => s.clone(),
-            }
-        };
+        let resolve = |s| schema::resolve(defs, s);
         let r = resolve(s);
         let Some(props) = r.get("properties").and_then(|p| p.as_object()) else {
             return;

@@ -181,8 +181,8 @@ fn def_of<'a>(defs: &'a Value, reference: &str) -> Option<&'a Value> {
     defs.get(reference.strip_prefix("#/$defs/")?)
 }
 
-/// `s` itself, or the definition its `$ref` names.
-fn resolve<'a>(defs: &'a Value, s: &'a Value) -> &'a Value {
+/// `s` itself, or the definition its `$ref` names (`defs`: the root's `$defs`).
+pub fn resolve<'a>(defs: &'a Value, s: &'a Value) -> &'a Value {
     match s.get("$ref").and_then(Value::as_str) {
         Some(r) => def_of(defs, r).unwrap_or(s),
         None => s,
@@ -238,22 +238,24 @@ pub fn unit_at(root: &Value, path: &str) -> Option<String> {
         None => (root, base),
     };
     let prop = resolve(defs, parent).get("properties")?.get(key)?;
-    match prop.get("unit")? {
-        Value::String(u) => Some(u.clone()),
-        Value::Array(us) => match index {
-            Some(i) => us.get(i)?.as_str().map(ToOwned::to_owned),
-            None => Some(
-                us.iter()
-                    .filter_map(Value::as_str)
-                    .fold(Vec::<&str>::new(), |mut acc, u| {
-                        if !acc.contains(&u) {
-                            acc.push(u);
-                        }
-                        acc
-                    })
-                    .join(", "),
-            ),
-        },
+    unit_of(prop, index)
+}
+
+/// The unit a property declares: element `index`'s where the elements' units differ, else
+/// the distinct units joined (`m/s², rad/s²`).
+pub fn unit_of(prop: &Value, index: Option<usize>) -> Option<String> {
+    match (prop.get("unit")?, index) {
+        (Value::String(u), _) => Some(u.clone()),
+        (Value::Array(us), Some(i)) => us.get(i)?.as_str().map(ToOwned::to_owned),
+        (Value::Array(us), None) => {
+            let mut seen: Vec<&str> = Vec::new();
+            for u in us.iter().filter_map(Value::as_str) {
+                if !seen.contains(&u) {
+                    seen.push(u);
+                }
+            }
+            Some(seen.join(", "))
+        }
         _ => None,
     }
 }
@@ -354,16 +356,61 @@ fn fits(defs: &Value, branch: &Value, value: &toml::Value) -> bool {
     }
 }
 
+/// The declared range of a number: each bound with whether it is open, and whether an
+/// infinity is a value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Range {
+    /// Lower bound and whether it is exclusive.
+    pub lo: Option<(f64, bool)>,
+    /// Upper bound and whether it is exclusive.
+    pub hi: Option<(f64, bool)>,
+    pub infinite: bool,
+}
+
+impl Range {
+    /// The range a number schema declares.
+    pub fn of(s: &Value) -> Self {
+        let bound = |open: &str, closed: &str| {
+            let b = |k: &str| s.get(k).and_then(Value::as_f64);
+            b(open).map(|x| (x, true)).or(b(closed).map(|x| (x, false)))
+        };
+        Self {
+            lo: bound("exclusiveMinimum", "minimum"),
+            hi: bound("exclusiveMaximum", "maximum"),
+            infinite: s.get("infinite") == Some(&Value::Bool(true)),
+        }
+    }
+
+    /// Whether `x` is a value of the range (never NaN; infinite only where declared).
+    pub fn contains(&self, x: f64) -> bool {
+        !x.is_nan()
+            && (x.is_finite() || self.infinite)
+            && self
+                .lo
+                .is_none_or(|(l, open)| if open { x > l } else { x >= l })
+            && self
+                .hi
+                .is_none_or(|(h, open)| if open { x < h } else { x <= h })
+    }
+
+    /// The range in mathematical notation: `(0, 1]`, `> 0`, `≥ 1` (empty: any finite value).
+    pub fn interval(&self) -> String {
+        match (self.lo, self.hi) {
+            (Some((l, lo_open)), Some((h, hi_open))) => format!(
+                "{}{l}, {h}{}",
+                if lo_open { '(' } else { '[' },
+                if hi_open { ')' } else { ']' }
+            ),
+            (Some((l, true)), None) => format!("> {l}"),
+            (Some((l, false)), None) => format!("≥ {l}"),
+            (None, Some((h, true))) => format!("< {h}"),
+            (None, Some((h, false))) => format!("≤ {h}"),
+            (None, None) => String::new(),
+        }
+    }
+}
+
 fn number(s: &Value, x: f64, unit: Option<&str>, field: String) -> Result<(), RangeError> {
-    let bound = |k: &str| s.get(k).and_then(Value::as_f64);
-    let (lo, lo_open) = match (bound("exclusiveMinimum"), bound("minimum")) {
-        (Some(e), _) => (Some(e), true),
-        (None, m) => (m, false),
-    };
-    let (hi, hi_open) = match (bound("exclusiveMaximum"), bound("maximum")) {
-        (Some(e), _) => (Some(e), true),
-        (None, m) => (m, false),
-    };
     if let Some(Value::Array(allowed)) = s.get("enum") {
         if !allowed.iter().any(|v| v.as_f64() == Some(x)) {
             let list: Vec<String> = allowed.iter().map(Value::to_string).collect();
@@ -373,31 +420,23 @@ fn number(s: &Value, x: f64, unit: Option<&str>, field: String) -> Result<(), Ra
             });
         }
     }
-    let infinite = s.get("infinite") == Some(&Value::Bool(true));
-    let ok = !x.is_nan()
-        && (x.is_finite() || infinite)
-        && lo.is_none_or(|l| if lo_open { x > l } else { x >= l })
-        && hi.is_none_or(|h| if hi_open { x < h } else { x <= h });
-    if ok {
+    let range = Range::of(s);
+    if range.contains(x) {
         return Ok(());
     }
     let unit = match unit {
         Some(u) if u != "1" => format!(" {u}"),
         _ => String::new(),
     };
-    let reason = match (lo, hi) {
+    let reason = match (range.lo, range.hi) {
         _ if x.is_nan() => "must be a number, not NaN".to_string(),
-        (Some(l), None) if l == 0.0 && lo_open => "must be positive and finite".to_string(),
-        (Some(0.0), None) => "must be non-negative and finite".to_string(),
-        (Some(l), None) if lo_open => format!("must be above {l}{unit}"),
-        (Some(l), None) => format!("must be at least {l}{unit}"),
-        (None, Some(h)) if hi_open => format!("must be below {h}{unit}"),
-        (None, Some(h)) => format!("must be at most {h}{unit}"),
-        (Some(l), Some(h)) => format!(
-            "must be in {}{l}, {h}{}{unit}",
-            if lo_open { '(' } else { '[' },
-            if hi_open { ')' } else { ']' }
-        ),
+        (Some((0.0, true)), None) => "must be positive and finite".to_string(),
+        (Some((0.0, false)), None) => "must be non-negative and finite".to_string(),
+        (Some((l, true)), None) => format!("must be above {l}{unit}"),
+        (Some((l, false)), None) => format!("must be at least {l}{unit}"),
+        (None, Some((h, true))) => format!("must be below {h}{unit}"),
+        (None, Some((h, false))) => format!("must be at most {h}{unit}"),
+        (Some(_), Some(_)) => format!("must be in {}{unit}", range.interval()),
         (None, None) => "must be finite".to_string(),
     };
     Err(RangeError { field, reason })
