@@ -142,7 +142,7 @@ fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
     let r = seed_result("mismatched vehicle", &sil);
     assert_eq!(sil.fl.mode(), Mode::Nominal, "texts: {:?}", sil.texts);
     assert!(failsafe_events(&sil).is_empty());
-    // Every reference settles within 6 s, the take-off included (5.7 s measured).
+    // Every reference settles within 6 s, the take-off included (5.16 s measured).
     for (i, limit) in [6.0, 6.0, 6.0].into_iter().enumerate() {
         let s = r.settle[i].unwrap_or_else(|| panic!("reference {i} never settles"));
         assert!(s <= limit, "reference {i}: settles in {s} s");
@@ -223,9 +223,9 @@ fn disturbed_scenario_holds_through_the_gust_and_the_weak_rotor() {
     assert!(rotor <= 0.6, "error after the rotor {rotor}");
     assert!(after <= 0.1, "{after} m off after the rotor");
     assert!(tilt <= 0.35, "peak tilt {tilt}");
-    // Measured 18.6 / 17.3 / 13.2 mm with the scenario's 40 Hz gyro low-pass (31 / 22 / 36 mm
-    // on an unfiltered gyro): the sensor noise keeps the vehicle wandering by 1-2 cm
-    // (docs/offset-free.md).
+    // Measured 10.3 / 15.2 / 5.1 mm with the scenario's 40 Hz gyro low-pass and the observer's
+    // velocity (18.6 / 17.3 / 13.2 mm with the differenced one): the sensor noise keeps the
+    // vehicle wandering by 1-2 cm (docs/offset-free.md).
     for (i, e) in steady.iter().enumerate() {
         assert!(*e <= 0.02, "reference {i}: {e} m off");
     }
@@ -260,13 +260,12 @@ fn the_nominal_seed_flight_is_not_worse() {
     let with = seed_result("nominal", &sil);
     let sil_off = fly(seed_scenario(), without_estimators(), 40.0);
     let without = seed_result("nominal, estimators off", &sil_off);
-    // Take-off and the 1 m step within 10 %; the 2 m step, where the angular feed-forward
-    // makes the tilting manoeuvre follow the NMPC's plan instead of the low level's integrator
-    // helping it along, within 15 % (measured 12 %; with `observer.velocity_estimate` it is
-    // a third faster instead, docs/offset-free.md).
-    for (i, bound) in [1.1, 1.1, 1.15].into_iter().enumerate() {
+    // Every step within 10 % of the firmware without the estimators (measured 2.25 / 2.18 /
+    // 2.58 s against 3.54 / 2.08 / 3.85 s: the observer's velocity makes the take-off and the
+    // 2 m step faster).
+    for (i, bound) in [1.1; 3].into_iter().enumerate() {
         let (a, b) = (with.settle[i].unwrap(), without.settle[i].unwrap());
-        assert!(a <= b * bound + 0.05, "reference {i}: {a} s vs {b} s");
+        assert!(a <= b * bound, "reference {i}: {a} s vs {b} s");
     }
     assert!(
         with.tilt <= without.tilt * 1.1,

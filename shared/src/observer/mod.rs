@@ -140,7 +140,7 @@ impl Default for ObserverConfig {
             angular_feedforward: true,
             angular_bandwidth_rad_s: 30.0,
             max_angular_accel_rad_s2: 200.0,
-            velocity_estimate: false,
+            velocity_estimate: true,
         }
     }
 }
