@@ -161,6 +161,32 @@ fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
 }
 
 #[test]
+fn the_accelerometer_sees_the_lift_off_before_the_mocap_altitude_can() {
+    // The +10 % vehicle takes off by the ramp; its accelerometer reports the lift-off while
+    // the vehicle is still below the resting height (where the mocap rule would see it, a
+    // latency later), and not before it has left the floor.
+    let sil = fly(mismatched(), FirmwareConfig::default(), 6.0);
+    let cfg = FirmwareConfig::default();
+    let first_above = |h: f64| {
+        sil.samples
+            .iter()
+            .find(|s| s.armed && s.p.z > h)
+            .map(|s| s.t)
+            .unwrap_or_else(|| panic!("never above {h} m"))
+    };
+    let off_floor = first_above(1e-4);
+    let resting = first_above(cfg.observer.resting_height_m);
+    let seen = sil.fl.observer().lift_time().expect("no lift-off reported");
+    eprintln!(
+        "lift-off: off the floor at {off_floor:.3} s, accelerometer at {seen:.3} s, at the \
+         resting height at {resting:.3} s (+{:.2} s mocap latency)",
+        cfg.estimator.mocap_latency_s
+    );
+    assert!(seen >= off_floor, "{seen} before {off_floor}");
+    assert!(seen < resting, "{seen} not before {resting}");
+}
+
+#[test]
 fn disturbed_scenario_holds_through_the_gust_and_the_weak_rotor() {
     let load = || {
         let path = concat!(

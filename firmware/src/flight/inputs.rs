@@ -96,6 +96,7 @@ impl<C: Controller> FlightLoop<C> {
                     return true;
                 }
                 self.predictor.on_measured(t_s, f);
+                self.watch_liftoff(t_s, &f);
                 if let Some(cmd) = self.predictor.latest_command() {
                     let _ = self.imu_force.update(t_s, &f, &cmd);
                 }

@@ -116,6 +116,8 @@ pub struct FlightLoop<C: Controller> {
     imu_force: ImuForce,
     /// Whether that part is in use (fresh accelerometer, airborne).
     imu_mode: bool,
+    /// Accelerometer samples in a row above the lift-off threshold while resting.
+    liftoff_samples: u32,
     /// The rotors' thrust efficiencies that would explain the unmodelled wrench.
     rotor_eff: RotorEfficiency,
     /// Names a rotor that lost thrust (from the same residual as `rotor_eff`).
@@ -213,6 +215,7 @@ impl<C: Controller> FlightLoop<C> {
             rate_cmd: None,
             imu_force: ImuForce::new(&cfg.observer),
             imu_mode: false,
+            liftoff_samples: 0,
             rotor_eff: RotorEfficiency::new(
                 &alloc,
                 ROTOR_EFFICIENCY_TAU_S,

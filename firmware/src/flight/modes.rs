@@ -39,6 +39,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.rate_observer.reset();
                 self.imu_force.reset();
                 self.imu_mode = false;
+                self.liftoff_samples = 0;
                 self.observer.set_imu_mode(false);
                 self.rotor_eff.reset();
                 self.rotor_monitor.reset();

@@ -6,7 +6,7 @@
 use fahex_core::estimator::Estimate;
 use fahex_core::failsafe::Mode;
 use fahex_core::failure::{EscFailure, EscFault};
-use fahex_core::observer::{ForceObserver, ObserverStatus, RateObserver};
+use fahex_core::observer::{ForceObserver, ObserverStatus, RateObserver, LIFTOFF_SAMPLES};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
 use super::{FlightLoop, GcsMsg, Outputs, Severity};
@@ -176,6 +176,31 @@ impl<C: Controller> FlightLoop<C> {
         }
         self.observer.set_imu_mode(want);
         self.imu_mode = want;
+    }
+
+    /// Watches the accelerometer for the lift-off while the vehicle rests after arming: a
+    /// world-vertical specific force `observer.liftoff_accel_m_s2` above G in
+    /// [`LIFTOFF_SAMPLES`] samples in a row means the floor no longer carries the vehicle,
+    /// and the force observer's take-off ramp stops from then on
+    /// ([`ForceObserver::lift_seen`]), a mocap latency and the first centimetre of climb
+    /// before the mocap altitude would show it.
+    pub(super) fn watch_liftoff(&mut self, t_s: f64, specific_force: &Vector3<f64>) {
+        let resting = self.failsafe.mode() != Mode::Disarmed
+            && self
+                .last_estimate
+                .is_some_and(|e| self.observer.resting(e.pose.pos.z));
+        let up = self
+            .attitude_now()
+            .map(|r| (r * specific_force).z - self.p.gravity);
+        let lim = self.observer.config().liftoff_accel_m_s2;
+        if resting && up.is_some_and(|a| a > lim) {
+            self.liftoff_samples = self.liftoff_samples.saturating_add(1);
+            if self.liftoff_samples >= LIFTOFF_SAMPLES {
+                self.observer.lift_seen(t_s);
+            }
+        } else {
+            self.liftoff_samples = 0;
+        }
     }
 
     /// Feeds the force observer one accepted mocap sample, captured at `t_c` (local time),

@@ -3,7 +3,8 @@
 use nalgebra::Vector3;
 
 use super::{
-    gains, ObserverConfig, ObserverCounters, ObserverReject, ObserverStatus, RAMP_MARGIN_M,
+    gains, ObserverConfig, ObserverCounters, ObserverReject, ObserverStatus, LIFT_CONFIRM_S,
+    RAMP_MARGIN_M,
 };
 
 /// The world-frame force observer. Plain data, no heap.
@@ -22,6 +23,9 @@ pub struct ForceObserver {
     /// Altitude of the ground (at arming), m; `None`: no ground rule.
     ground_z: Option<f64>,
     fault: bool,
+    /// When the accelerometer saw the resting vehicle lift (local time, s): the take-off ramp
+    /// stops for samples captured from then on ([`Self::lift_seen`]).
+    lift_t: Option<f64>,
     counters: ObserverCounters,
 }
 
@@ -48,6 +52,7 @@ impl ForceObserver {
             d: Vector3::zeros(),
             frozen: true,
             fault: false,
+            lift_t: None,
             counters: ObserverCounters::default(),
         }
     }
@@ -79,6 +84,32 @@ impl ForceObserver {
         self.d = Vector3::zeros();
         self.frozen = true;
         self.fault = false;
+        self.lift_t = None;
+    }
+
+    /// The accelerometer saw the vehicle leave the floor at `t_s` (local time, s: the clock
+    /// of the samples' capture times): its specific force rose above what the floor's support
+    /// gives. The take-off ramp then stops for the samples captured from `t_s` on, instead of
+    /// running until the mocap altitude shows the climb (about a third of a second more at
+    /// the default ramp). The first report counts; if the samples still show the vehicle
+    /// resting [`LIFT_CONFIRM_S`] after it, it was no lift-off and the ramp resumes. Non-finite
+    /// times are ignored.
+    pub fn lift_seen(&mut self, t_s: f64) {
+        if t_s.is_finite() && self.lift_t.is_none() {
+            self.lift_t = Some(t_s);
+        }
+    }
+
+    /// When the accelerometer's lift-off was reported since the last reset (local time, s),
+    /// unless it lapsed.
+    pub fn lift_time(&self) -> Option<f64> {
+        self.lift_t
+    }
+
+    /// Whether a lift-off seen by the accelerometer stops the ramp at a sample captured at
+    /// `t_s`.
+    fn lifted(&self, t_s: f64) -> bool {
+        self.lift_t.is_some_and(|t| t_s >= t)
     }
 
     /// Uses `ω` = `imu_bias_bandwidth_rad_s` (with the accelerometer term) or
@@ -201,7 +232,10 @@ impl ForceObserver {
             // and the vertical estimate ramps down until it lifts; one resting on the floor at
             // less than hover thrust is not pushed up, nor sideways by friction (held).
             let resting = self.resting(p_m.z);
-            let dz = if r.z < -RAMP_MARGIN_M && resting {
+            if resting && self.lift_t.is_some_and(|t| t_s - t > LIFT_CONFIRM_S) {
+                self.lift_t = None;
+            }
+            let dz = if r.z < -RAMP_MARGIN_M && resting && !self.lifted(t_s) {
                 self.d.z - self.cfg.takeoff_ramp_m_s3 * h
             } else {
                 self.d.z

@@ -57,6 +57,15 @@ pub use rotor::RotorEfficiency;
 /// (the rotors' lag behind the command at spin-up stays below it).
 pub const RAMP_MARGIN_M: f64 = 0.003;
 
+/// Accelerometer samples in a row above [`ObserverConfig::liftoff_accel_m_s2`] that make a
+/// lift-off.
+pub const LIFTOFF_SAMPLES: u32 = 3;
+
+/// How long after a lift-off seen by the accelerometer the mocap samples may still show the
+/// vehicle resting before that is taken for a false alarm and the take-off ramp resumes, s
+/// ([`ForceObserver::lift_seen`]).
+pub const LIFT_CONFIRM_S: f64 = 0.5;
+
 /// Settings of the [`ForceObserver`]. Field names carry their units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
@@ -90,6 +99,12 @@ pub struct ObserverConfig {
     /// (0.2 s): a slower ramp lifts a heavier vehicle more gently.
     #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
     pub takeoff_ramp_m_s3: f64,
+    /// The lift-off seen by the accelerometer, m/s²: while the vehicle rests after arming, a
+    /// world-vertical specific force this far above G, in [`LIFTOFF_SAMPLES`] accelerometer
+    /// samples in a row, means the floor no longer carries it and stops the take-off ramp
+    /// ([`ForceObserver::lift_seen`]). Above the accelerometer's noise with the rotors spinning.
+    #[cfg_attr(feature = "config", schemars(transform = crate::config::schema::positive))]
+    pub liftoff_accel_m_s2: f64,
     /// Whether the accelerometer ([`ImuForce`]) carries the fast part of the estimate when the
     /// low level streams it.
     pub imu_enabled: bool,
@@ -134,6 +149,7 @@ impl Default for ObserverConfig {
             liftoff_height_m: 0.05,
             resting_height_m: 0.01,
             takeoff_ramp_m_s3: 1.5,
+            liftoff_accel_m_s2: 0.2,
             imu_enabled: true,
             imu_time_constant_s: 0.05,
             imu_bias_bandwidth_rad_s: 4.0,
@@ -165,6 +181,8 @@ impl ObserverConfig {
             Some("resting_height_m")
         } else if !positive(self.takeoff_ramp_m_s3) {
             Some("takeoff_ramp_m_s3")
+        } else if !positive(self.liftoff_accel_m_s2) {
+            Some("liftoff_accel_m_s2")
         } else if !positive(self.imu_time_constant_s) {
             Some("imu_time_constant_s")
         } else if !positive(self.imu_bias_bandwidth_rad_s) {

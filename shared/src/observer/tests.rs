@@ -201,6 +201,67 @@ fn held_below_the_liftoff_height_and_silent_when_disabled() {
 }
 
 #[test]
+fn the_accelerometers_lift_off_stops_the_take_off_ramp_and_a_false_one_lapses() {
+    // A vehicle heavier than its model resting on the floor while the command asks for a
+    // climb: the prediction runs above the samples and the vertical estimate ramps down.
+    let cfg = ObserverConfig::default();
+    let h = 0.01;
+    let a_cmd = Vector3::new(0.0, 0.0, 2.0);
+    let fly = |lift: Option<f64>, until: f64| {
+        let mut obs = ForceObserver::new(cfg);
+        obs.reset(Some(0.0));
+        obs.set_frozen(false);
+        let mut dz = std::vec::Vec::new();
+        let mut k = 0;
+        while k as f64 * h <= until + 1e-9 {
+            let t = k as f64 * h;
+            if lift.is_some_and(|l| (t - l).abs() < 1e-9) {
+                obs.lift_seen(f64::NAN); // ignored
+                obs.lift_seen(t);
+                obs.lift_seen(t + 0.3); // the first report counts
+            }
+            obs.update(t, &Vector3::zeros(), &a_cmd).unwrap();
+            dz.push((t, obs.accel().z));
+            k += 1;
+        }
+        dz
+    };
+    let at = |v: &[(f64, f64)], t: f64| v.iter().find(|(s, _)| (s - t).abs() < 1e-9).unwrap().1;
+    let ramp = fly(None, 1.5);
+    let lifted = fly(Some(0.6), 1.5);
+    // Without the report the ramp runs at its rate.
+    let rate = (at(&ramp, 0.6) - at(&ramp, 1.0)) / 0.4;
+    assert!(at(&ramp, 0.6) < 0.0, "the ramp runs: {}", at(&ramp, 0.6));
+    assert!(
+        (rate - cfg.takeoff_ramp_m_s3).abs() < 1e-9,
+        "{rate} vs {}",
+        cfg.takeoff_ramp_m_s3
+    );
+    // From the report on, it stops; identical before it.
+    assert_eq!(at(&lifted, 0.59), at(&ramp, 0.59));
+    let held = at(&lifted, 0.6);
+    for t in [0.7, 0.9, 1.05] {
+        assert_eq!(at(&lifted, t), held, "at {t} s");
+    }
+    // Still resting LIFT_CONFIRM_S after the report: no lift-off; the ramp resumes at its rate.
+    let resumed = (at(&lifted, 1.2) - at(&lifted, 1.5)) / 0.3;
+    assert!(
+        (resumed - cfg.takeoff_ramp_m_s3).abs() < 1e-9,
+        "{resumed} after {LIFT_CONFIRM_S} s"
+    );
+    // A reset forgets the report.
+    let mut obs = ForceObserver::new(cfg);
+    obs.reset(Some(0.0));
+    obs.lift_seen(0.0);
+    obs.reset(Some(0.0));
+    obs.set_frozen(false);
+    for k in 0..=60 {
+        obs.update(k as f64 * h, &Vector3::zeros(), &a_cmd).unwrap();
+    }
+    assert!((obs.accel().z - at(&ramp, 0.6)).abs() < 1e-12);
+}
+
+#[test]
 fn a_force_beyond_the_limit_is_a_fault_and_clamped() {
     let cfg = ObserverConfig::default();
     let mut obs = ForceObserver::new(cfg);
