@@ -142,7 +142,7 @@ fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
     let r = seed_result("mismatched vehicle", &sil);
     assert_eq!(sil.fl.mode(), Mode::Nominal, "texts: {:?}", sil.texts);
     assert!(failsafe_events(&sil).is_empty());
-    // Every reference settles within 6 s, the take-off included (5.16 s measured).
+    // Every reference settles within 6 s, the take-off included (5.05 s measured).
     for (i, limit) in [6.0, 6.0, 6.0].into_iter().enumerate() {
         let s = r.settle[i].unwrap_or_else(|| panic!("reference {i} never settles"));
         assert!(s <= limit, "reference {i}: settles in {s} s");
