@@ -53,9 +53,7 @@ impl<C: Controller> FlightLoop<C> {
                     // The rule (observer.resting_height_m) is tighter than the force
                     // observer's lift-off height, since a torque tips the vehicle in its first
                     // centimetres off the floor.
-                    let resting = self
-                        .last_estimate
-                        .is_none_or(|e| self.observer.resting(e.pose.pos.z));
+                    let resting = self.on_legs().unwrap_or(true);
                     self.rate_observer
                         .set_frozen(resting || self.failsafe.mode() == Mode::Disarmed);
                     let _ = self.rate_observer.update(t_s, &w, self.rate_cmd.as_ref());

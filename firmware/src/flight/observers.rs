@@ -178,6 +178,13 @@ impl<C: Controller> FlightLoop<C> {
         self.imu_mode = want;
     }
 
+    /// Whether the last estimate's altitude has the vehicle resting on its legs
+    /// ([`ForceObserver::resting`]); `None` before any estimate.
+    pub(super) fn on_legs(&self) -> Option<bool> {
+        self.last_estimate
+            .map(|e| self.observer.resting(e.pose.pos.z))
+    }
+
     /// Watches the accelerometer for the lift-off while the vehicle rests after arming: a
     /// world-vertical specific force `observer.liftoff_accel_m_s2` above G in
     /// [`LIFTOFF_SAMPLES`] samples in a row means the floor no longer carries the vehicle,
@@ -185,10 +192,7 @@ impl<C: Controller> FlightLoop<C> {
     /// ([`ForceObserver::lift_seen`]), a mocap latency and the first centimetre of climb
     /// before the mocap altitude would show it.
     pub(super) fn watch_liftoff(&mut self, t_s: f64, specific_force: &Vector3<f64>) {
-        let resting = self.failsafe.mode() != Mode::Disarmed
-            && self
-                .last_estimate
-                .is_some_and(|e| self.observer.resting(e.pose.pos.z));
+        let resting = self.failsafe.mode() != Mode::Disarmed && self.on_legs() == Some(true);
         let up = self
             .attitude_now()
             .map(|r| (r * specific_force).z - self.p.gravity);
