@@ -142,7 +142,7 @@ fn a_mismatched_vehicle_flies_the_seed_experiment_offset_free() {
     let r = seed_result("mismatched vehicle", &sil);
     assert_eq!(sil.fl.mode(), Mode::Nominal, "texts: {:?}", sil.texts);
     assert!(failsafe_events(&sil).is_empty());
-    // Every reference settles within 6 s, the take-off included (5.05 s measured).
+    // Every reference settles within 6 s, the take-off included (4.78 s measured).
     for (i, limit) in [6.0, 6.0, 6.0].into_iter().enumerate() {
         let s = r.settle[i].unwrap_or_else(|| panic!("reference {i} never settles"));
         assert!(s <= limit, "reference {i}: settles in {s} s");
@@ -448,4 +448,69 @@ fn a_weak_rotor_is_named_by_its_estimated_efficiency() {
     }
     let hover = Vector3::new(0.0, 0.0, 0.8);
     assert!(offset(&sil, 13.0, 14.0, hover) < 0.02);
+}
+
+/// Between control periods the rate setpoint goes again with the angular feed-forward's change
+/// (`controller.rate_refresh_hz`): each refresh carries the period's force and the period's
+/// rates shifted by `−Δf τ`, `Δf` the feed-forward's change since the period; none follows
+/// the previous setpoint sooner than the configured interval; off, every setpoint is a
+/// period's. Flown through the mismatched vehicle's lift-off, where the torque of its offset
+/// centre of mass comes on mid-period.
+#[test]
+fn the_rate_setpoint_follows_the_feed_forward_between_periods() {
+    use fahex_core::frames::frd_to_body;
+    for hz in [40.0, 0.0] {
+        let mut sc = mismatched();
+        // One gyro sample per 10 ms step: the feed-forward after a step is the one the
+        // step's refresh was made with.
+        sc.lowlevel.telemetry_hz = 100.0;
+        let mut cfg = FirmwareConfig::default();
+        cfg.controller.rate_refresh_hz = hz;
+        let tau = cfg.controller.rate_time_constant_s;
+        let max = cfg.limits.max_rate_rad_s;
+        let controller = build_controller(&cfg).unwrap();
+        let mut sil = Sil::new(sc, cfg, controller);
+        let mut period: Option<(Vector3<f64>, [f32; 3], Vector3<f64>)> = None;
+        let mut last_t: Option<f64> = None;
+        let (mut refreshes, mut periods, mut worst) = (0, 0, 0.0f64);
+        while sil.now_us < 6_000_000 {
+            let periods_before = sil.fl.counters().control_periods;
+            let n = sil.wire.len();
+            sil.run_for(0.01);
+            let f = sil.fl.rate_observer().feedforward_accel();
+            let new: Vec<_> = sil.wire[n..].to_vec();
+            let with_period = sil.fl.counters().control_periods != periods_before;
+            for (k, w) in new.iter().enumerate() {
+                let rates = frd_to_body(&Vector3::from(w.rates).cast::<f64>());
+                if with_period && k + 1 == new.len() {
+                    periods += 1;
+                    period = Some((rates, w.thrust_body, f));
+                } else {
+                    refreshes += 1;
+                    let (p_rates, p_thrust, f0) = period.expect("a refresh before any period");
+                    assert_eq!(w.thrust_body, p_thrust, "at {} s", w.t);
+                    let want = (p_rates - (f - f0) * tau).map(|x| x.clamp(-max, max));
+                    worst = worst.max((rates - want).amax());
+                    let gap = w.t - last_t.expect("a setpoint before");
+                    assert!(
+                        gap >= 1.0 / hz - 1e-9,
+                        "refresh {gap} s after the last setpoint"
+                    );
+                }
+                last_t = Some(w.t);
+            }
+        }
+        eprintln!(
+            "rate refresh at {hz} Hz: {periods} period setpoints, {refreshes} refreshes, worst \
+             rate off −Δf τ {worst:.1e} rad/s"
+        );
+        assert!(periods > 60, "{periods} periods");
+        if hz > 0.0 {
+            assert!(refreshes > 10, "{refreshes} refreshes");
+            // The wire's f32 rates.
+            assert!(worst < 1e-5, "{worst} rad/s");
+        } else {
+            assert_eq!(refreshes, 0);
+        }
+    }
 }

@@ -166,6 +166,14 @@ pub struct ControllerConfig {
     /// Bound of the low level's rate integrator, rad (the SIL stand-in's by default).
     #[schemars(transform = non_negative)]
     pub rate_integral_limit_rad: f64,
+    /// Between control periods the rate setpoint goes again, with the change of the angular
+    /// feed-forward since the period, at most this often, Hz (`fahex` protocol with
+    /// `observer.angular_feedforward`; 0: once a period). A torque that comes on mid-period
+    /// (the legs leaving the floor, a rotor weakening) then reaches the low level within a
+    /// gyro sample instead of at the next period. Each extra setpoint is one more
+    /// SET_ATTITUDE_TARGET on the low-level link: 100 Hz needs about 6.5 kB/s.
+    #[schemars(transform = non_negative, extend("unit" = "Hz"))]
+    pub rate_refresh_hz: f64,
 }
 
 impl ControllerConfig {
@@ -199,6 +207,7 @@ impl Default for ControllerConfig {
             rate_time_constant_s: 0.05,
             rate_integral_gain_s2: 40.0,
             rate_integral_limit_rad: 2.0,
+            rate_refresh_hz: 100.0,
         }
     }
 }

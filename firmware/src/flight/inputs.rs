@@ -57,6 +57,7 @@ impl<C: Controller> FlightLoop<C> {
                     self.rate_observer
                         .set_frozen(resting || self.failsafe.mode() == Mode::Disarmed);
                     let _ = self.rate_observer.update(t_s, &w, self.rate_cmd.as_ref());
+                    self.refresh_feedforward(now_s, out);
                 }
                 bad(self.estimator.on_rates(t_s, omega))
             }

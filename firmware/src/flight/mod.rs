@@ -84,11 +84,28 @@ struct Params {
     gravity: f64,
     /// The low-level rate loop's time constant, s.
     rate_tau_s: f64,
+    /// Shortest interval between feed-forward refreshes of the rate setpoint, s (∞: none).
+    rate_refresh_s: f64,
     /// The model's inertia, kg·m² (body frame).
     inertia: nalgebra::Matrix3<f64>,
     /// The PX4 protocol's settings when the low level is PX4.
     px4: Option<crate::config::Px4Config>,
 }
+
+/// The control period's rate setpoint as it went to the low level.
+#[derive(Debug, Clone, Copy)]
+struct SentRate {
+    setpoint: Setpoint,
+    /// The angular feed-forward taken off its rates (`RateObserver::feedforward_accel`),
+    /// rad/s², body frame.
+    feedforward: Vector3<f64>,
+    /// When it or its last refresh went, s (firmware clock).
+    sent_s: f64,
+}
+
+/// Smallest rate change worth a refresh, rad/s: below it the gyro noise on the angular
+/// estimate would only add traffic.
+const REFRESH_MIN_RAD_S: f64 = 0.02;
 
 /// Time constant of the rotor-efficiency estimate, s.
 const ROTOR_EFFICIENCY_TAU_S: f64 = 0.5;
@@ -112,6 +129,9 @@ pub struct FlightLoop<C: Controller> {
     rate_observer: RateObserver,
     /// The body rate last commanded (in force until the next setpoint), rad/s.
     rate_cmd: Option<Vector3<f64>>,
+    /// The period's setpoint as sent and the angular feed-forward it carries, for the
+    /// refreshes between periods.
+    sent_rate: Option<SentRate>,
     /// The accelerometer's part of the force estimate.
     imu_force: ImuForce,
     /// Whether that part is in use (fresh accelerometer, airborne).
@@ -190,6 +210,11 @@ impl<C: Controller> FlightLoop<C> {
             mocap_hold_s: cfg.fallback.mocap_hold_s,
             gravity: cfg.vehicle.gravity_m_s2,
             rate_tau_s: cfg.controller.rate_time_constant_s,
+            rate_refresh_s: if cfg.controller.rate_refresh_hz > 0.0 {
+                1.0 / cfg.controller.rate_refresh_hz
+            } else {
+                f64::INFINITY
+            },
             inertia: cfg.vehicle.inertia_kg_m2.matrix(),
             px4: (cfg.mavlink.low_level_protocol == crate::config::LowLevelProtocol::Px4)
                 .then_some(cfg.px4),
@@ -213,6 +238,7 @@ impl<C: Controller> FlightLoop<C> {
                 cfg.controller.rate_integral_limit_rad,
             ),
             rate_cmd: None,
+            sent_rate: None,
             imu_force: ImuForce::new(&cfg.observer),
             imu_mode: false,
             liftoff_samples: 0,

@@ -45,6 +45,7 @@ impl<C: Controller> FlightLoop<C> {
                 self.rotor_monitor.reset();
                 self.esc_monitor.reset();
                 self.rate_cmd = None;
+                self.sent_rate = None;
                 self.observer_last_tc = None;
                 self.observer_fault_reported = false;
                 self.last_solver_ok = true;
@@ -65,6 +66,7 @@ impl<C: Controller> FlightLoop<C> {
             (_, Mode::Disarmed) => {
                 self.armed_at_s = None;
                 self.rate_cmd = None;
+                self.sent_rate = None;
                 self.predictor.clear_commands();
                 self.last_solver_ok = true;
                 self.ll_arm(now_s, false, out);

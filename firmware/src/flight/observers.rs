@@ -9,8 +9,8 @@ use fahex_core::failure::{EscFailure, EscFault};
 use fahex_core::observer::{ForceObserver, ObserverStatus, RateObserver, LIFTOFF_SAMPLES};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 
-use super::{FlightLoop, GcsMsg, Outputs, Severity};
-use crate::control::Controller;
+use super::{FlightLoop, GcsMsg, LowLevelMsg, Outputs, SentRate, Severity, REFRESH_MIN_RAD_S};
+use crate::control::{Controller, Setpoint};
 use crate::flightlog::{EventKind, EventRecord, Record};
 
 impl<C: Controller> FlightLoop<C> {
@@ -115,6 +115,51 @@ impl<C: Controller> FlightLoop<C> {
         };
         let d = self.rate_observer.feedforward_accel() * scale;
         accel - Vector6::new(0.0, 0.0, 0.0, d.x, d.y, d.z)
+    }
+
+    /// The angular feed-forward that [`Self::compensated`] takes off the setpoints now,
+    /// rad/s² (zero without a rate loop time constant or with the feed-forward off).
+    pub(super) fn feedforward_in_commands(&self) -> Vector3<f64> {
+        if self.rate_observer.feedforward() && self.p.rate_tau_s > 0.0 {
+            self.rate_observer.feedforward_accel()
+        } else {
+            Vector3::zeros()
+        }
+    }
+
+    /// Between control periods: the period's rate setpoint again, its rates shifted by the
+    /// feed-forward's change since then, `−Δf τ` (the offset [`Self::compensated`] gives a
+    /// rate loop of time constant `τ` for `f`), each rate held to the shaping's bound. At most
+    /// every `controller.rate_refresh_hz`, only for a change of at least
+    /// [`REFRESH_MIN_RAD_S`], and only on the `fahex` protocol (PX4 flies attitude targets).
+    pub(super) fn refresh_feedforward(&mut self, now_s: f64, out: &mut Outputs) {
+        if self.p.px4.is_some() || !self.rate_observer.feedforward() || self.p.rate_tau_s <= 0.0 {
+            return;
+        }
+        let Some(sent) = self.sent_rate else {
+            return;
+        };
+        if now_s - sent.sent_s < self.p.rate_refresh_s {
+            return;
+        }
+        let shift = (self.rate_observer.feedforward_accel() - sent.feedforward) * self.p.rate_tau_s;
+        let current = self.rate_cmd.unwrap_or(sent.setpoint.rate);
+        let max = self.p.shape.max_rate;
+        let rate = (sent.setpoint.rate - shift).map(|x| x.clamp(-max, max));
+        if !rate.iter().all(|x| x.is_finite()) || (rate - current).norm() < REFRESH_MIN_RAD_S {
+            return;
+        }
+        let sp = Setpoint {
+            rate,
+            ..sent.setpoint
+        };
+        self.counters.setpoints_sent = self.counters.setpoints_sent.saturating_add(1);
+        self.rate_cmd = Some(rate);
+        self.sent_rate = Some(SentRate {
+            sent_s: now_s,
+            ..sent
+        });
+        out.ll(LowLevelMsg::Setpoint(sp));
     }
 
     /// The external acceleration the controllers are given now (world, m/s²): the observer's

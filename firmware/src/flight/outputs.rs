@@ -7,8 +7,8 @@ use nalgebra::{UnitQuaternion, Vector3, Vector6};
 
 use super::streams::{self, Stream};
 use super::{
-    quat_array, AttitudeSetpoint, FlightLoop, GcsMsg, LowLevelMsg, Outputs, Sensors, Severity,
-    ShellStatus, COUNTERS_S, SECURITY_REPORT_S,
+    quat_array, AttitudeSetpoint, FlightLoop, GcsMsg, LowLevelMsg, Outputs, Sensors, SentRate,
+    Severity, ShellStatus, COUNTERS_S, SECURITY_REPORT_S,
 };
 use crate::control::{Controller, Setpoint, SolveInfo};
 use crate::flightlog::{EventKind, EventRecord, PeriodRecord, Record, SolveRecord};
@@ -23,7 +23,14 @@ impl<C: Controller> FlightLoop<C> {
         self.predictor
             .on_command(now_s, sp.force / self.p.shape.mass);
         match self.p.px4 {
-            None => out.ll(LowLevelMsg::Setpoint(sp)),
+            None => {
+                self.sent_rate = Some(SentRate {
+                    setpoint: sp,
+                    feedforward: self.feedforward_in_commands(),
+                    sent_s: now_s,
+                });
+                out.ll(LowLevelMsg::Setpoint(sp))
+            }
             Some(px4) => self.send_attitude(now_s, sp, &px4.attitude_gain_per_s, out),
         }
     }

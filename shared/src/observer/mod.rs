@@ -50,7 +50,7 @@ mod tests;
 
 pub use force::ForceObserver;
 pub use imu::ImuForce;
-pub use rate::RateObserver;
+pub use rate::{RateObserver, IMPACT_RAD_S};
 pub use rotor::RotorEfficiency;
 
 /// How far the prediction must be above a resting vehicle before the take-off ramp runs, m
@@ -248,6 +248,9 @@ pub struct ObserverCounters {
     pub restarts: u32,
     /// Samples whose unclamped estimate exceeded `max_accel_m_s2`.
     pub beyond_limit: u32,
+    /// Gyro samples taken for an impact and kept out of the angular estimate
+    /// ([`RateObserver::update`]).
+    pub impacts: u32,
 }
 
 impl ObserverCounters {

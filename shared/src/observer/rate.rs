@@ -33,8 +33,17 @@ pub struct RateObserver {
     integral: Vector3<f64>,
     d: Vector3<f64>,
     frozen: bool,
+    /// Whether the previous sample was off the prediction by more than [`IMPACT_RAD_S`].
+    large: bool,
     counters: ObserverCounters,
 }
+
+/// A gyro sample off the model's prediction by more than this (rad/s) is an impact, not a
+/// torque: a leg that catches the floor while the vehicle pivots off it, a collision. It stops
+/// a rotation within one gyro interval, which no torque within the rotors' reach does at the
+/// low level's rates (a 27 rad/s² torque step moves a 200 Hz sample by 0.14 rad/s). Only the
+/// first of a run is refused: from the second in a row on, it is what the vehicle now does.
+pub const IMPACT_RAD_S: f64 = 0.5;
 
 impl RateObserver {
     /// With the low level's rate time constant `tau_s` (s, positive; 0.05 when not), its
@@ -63,6 +72,7 @@ impl RateObserver {
             integral: Vector3::zeros(),
             d: Vector3::zeros(),
             frozen: true,
+            large: false,
             counters: ObserverCounters::default(),
         }
     }
@@ -87,6 +97,7 @@ impl RateObserver {
         self.integral = Vector3::zeros();
         self.d = Vector3::zeros();
         self.frozen = true;
+        self.large = false;
     }
 
     pub fn set_frozen(&mut self, frozen: bool) {
@@ -173,6 +184,15 @@ impl RateObserver {
         };
         let w_bar = self.w * a + (cmd + (self.d + i0 * self.ki) * self.tau_s) * (1.0 - a);
         let r = omega - w_bar;
+        let large = r.norm() > IMPACT_RAD_S;
+        let impact = large && !self.large;
+        self.large = large;
+        if impact {
+            // Restart the rate from the gyro; the torque estimate is kept.
+            self.counters.impacts = self.counters.impacts.saturating_add(1);
+            self.w = *omega;
+            return Ok(());
+        }
         let w = w_bar + r * k[0];
         let d = self.d + r * k[1];
         if !(finite(&w) && finite(&d)) {

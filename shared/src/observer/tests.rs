@@ -391,6 +391,60 @@ fn the_imu_term_is_the_filtered_difference_of_measured_and_commanded() {
     assert_eq!(o.accel(), Vector3::new(0.1, 0.0, 0.0));
 }
 
+/// A leg that catches the floor stops the roll and pitch rotation within one gyro interval:
+/// that sample is an impact and leaves the torque estimate as it was, while a torque step,
+/// however large, shows in two samples in a row and is estimated after one sample's delay.
+#[test]
+fn an_impact_is_kept_out_of_the_angular_estimate() {
+    let tau = 0.05f64;
+    let h = 0.005;
+    let a = (-h / tau).exp();
+    let d_true = Vector3::new(0.0, 27.0, 0.0);
+    let mut obs = RateObserver::new(ObserverConfig::default(), tau, 0.0, 0.0);
+    obs.set_frozen(false);
+    let held = Vector3::new(0.0, -0.5, 0.0);
+    let mut w = Vector3::zeros();
+    let mut t = 0.0;
+    for _ in 0..600 {
+        obs.update(t, &w, Some(&held)).unwrap();
+        w = w * a + (held + d_true * tau) * (1.0 - a);
+        t += h;
+    }
+    assert!((obs.accel() - d_true).norm() < 1e-6);
+    assert!(w.y > IMPACT_RAD_S, "{w}");
+    // The leg stops the pitch rotation; the vehicle goes on from rest.
+    w = Vector3::zeros();
+    let mut worst = 0.0f64;
+    for _ in 0..200 {
+        obs.update(t, &w, Some(&held)).unwrap();
+        worst = worst.max((obs.accel() - d_true).norm());
+        w = w * a + (held + d_true * tau) * (1.0 - a);
+        t += h;
+    }
+    assert_eq!(obs.counters().impacts, 1);
+    assert!(
+        worst < 1e-6,
+        "the impact moved the estimate by {worst} rad/s²"
+    );
+
+    // A torque step far beyond one interval's reach: refused once, then tracked.
+    let step = Vector3::new(150.0, 0.0, 0.0);
+    for k in 0..400 {
+        obs.update(t, &w, Some(&held)).unwrap();
+        if k == 1 {
+            assert!((obs.accel() - d_true).norm() < 1e-6, "taken at once");
+        }
+        w = w * a + (held + (d_true + step) * tau) * (1.0 - a);
+        t += h;
+    }
+    assert_eq!(obs.counters().impacts, 2);
+    assert!(
+        (obs.accel() - d_true - step).norm() < 1e-3,
+        "{}",
+        obs.accel()
+    );
+}
+
 /// A PI rate loop (the low level's integrator included, as the stand-in runs it) with a
 /// torque: the observer that replays the integrator finds the torque itself, not the part
 /// the integrator has not absorbed yet, and without a torque the integrator's own work
