@@ -56,6 +56,9 @@ impl<C: Controller> FlightLoop<C> {
                     let resting = self.on_legs().unwrap_or(true);
                     self.rate_observer
                         .set_frozen(resting || self.failsafe.mode() == Mode::Disarmed);
+                    // Within the lift-off height the legs can still catch the floor.
+                    let near = self.near_floor().unwrap_or(true);
+                    self.rate_observer.set_near_floor(near);
                     let _ = self.rate_observer.update(t_s, &w, self.rate_cmd.as_ref());
                     self.refresh_feedforward(now_s, out);
                 }

@@ -230,6 +230,13 @@ impl<C: Controller> FlightLoop<C> {
             .map(|e| self.observer.resting(e.pose.pos.z))
     }
 
+    /// Whether the last estimate's altitude is within `observer.liftoff_height_m` of the floor
+    /// ([`ForceObserver::near_floor`]); `None` before any estimate.
+    pub(super) fn near_floor(&self) -> Option<bool> {
+        self.last_estimate
+            .map(|e| self.observer.near_floor(e.pose.pos.z))
+    }
+
     /// Watches the accelerometer for the lift-off while the vehicle rests after arming: a
     /// world-vertical specific force `observer.liftoff_accel_m_s2` above G in
     /// [`LIFTOFF_SAMPLES`] samples in a row means the floor no longer carries the vehicle,

@@ -135,6 +135,12 @@ impl ForceObserver {
             .is_some_and(|g| z - g < self.cfg.liftoff_height_m)
     }
 
+    /// Whether altitude `z` (m) is near the floor: below `liftoff_height_m` above the ground
+    /// altitude, or no ground altitude known. The legs can catch the floor there.
+    pub fn near_floor(&self, z: f64) -> bool {
+        self.ground_z.is_none_or(|_| self.on_ground(z))
+    }
+
     /// Whether altitude `z` (m) is resting on the legs (below `resting_height_m` above the
     /// ground altitude; true when no ground altitude is known).
     pub fn resting(&self, z: f64) -> bool {

@@ -254,9 +254,11 @@ pub struct ObserverCounters {
 }
 
 impl ObserverCounters {
-    /// Samples refused (non-finite or out of order).
+    /// Samples refused: non-finite, out of order, or taken for an impact.
     pub fn rejected(&self) -> u32 {
-        self.non_finite.saturating_add(self.out_of_order)
+        self.non_finite
+            .saturating_add(self.out_of_order)
+            .saturating_add(self.impacts)
     }
 }
 

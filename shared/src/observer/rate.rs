@@ -35,14 +35,18 @@ pub struct RateObserver {
     frozen: bool,
     /// Whether the previous sample was off the prediction by more than [`IMPACT_RAD_S`].
     large: bool,
+    /// Whether the vehicle is near the floor, where its legs can catch it.
+    near_floor: bool,
     counters: ObserverCounters,
 }
 
-/// A gyro sample off the model's prediction by more than this (rad/s) is an impact, not a
-/// torque: a leg that catches the floor while the vehicle pivots off it, a collision. It stops
-/// a rotation within one gyro interval, which no torque within the rotors' reach does at the
-/// low level's rates (a 27 rad/s² torque step moves a 200 Hz sample by 0.14 rad/s). Only the
-/// first of a run is refused: from the second in a row on, it is what the vehicle now does.
+/// Near the floor ([`RateObserver::set_near_floor`]), a gyro sample off the model's prediction
+/// by more than this (rad/s) is an impact, not a torque: a leg that catches the floor while the
+/// vehicle pivots off it. It stops
+/// a rotation within one gyro interval, which the torque of an offset centre of mass or a weak
+/// rotor does not (a 27 rad/s² step moves a 200 Hz sample by 0.14 rad/s). Only the first of a
+/// run is refused: from the second in a row on, it is what the vehicle now does, so a larger
+/// torque step (a rotor stuck at full thrust) is estimated one sample late.
 pub const IMPACT_RAD_S: f64 = 0.5;
 
 impl RateObserver {
@@ -73,6 +77,7 @@ impl RateObserver {
             d: Vector3::zeros(),
             frozen: true,
             large: false,
+            near_floor: false,
             counters: ObserverCounters::default(),
         }
     }
@@ -102,6 +107,13 @@ impl RateObserver {
 
     pub fn set_frozen(&mut self, frozen: bool) {
         self.frozen = frozen;
+    }
+
+    /// Whether the vehicle is near the floor: only there is a sample beyond [`IMPACT_RAD_S`]
+    /// taken for an impact (off by default). Higher up, a large miss is the model's (rotors at
+    /// their limits in a hard manoeuvre), and refusing it would only slow the estimate.
+    pub fn set_near_floor(&mut self, near: bool) {
+        self.near_floor = near;
     }
 
     /// `d̂_α`, body frame, rad/s².
@@ -184,7 +196,7 @@ impl RateObserver {
         };
         let w_bar = self.w * a + (cmd + (self.d + i0 * self.ki) * self.tau_s) * (1.0 - a);
         let r = omega - w_bar;
-        let large = r.norm() > IMPACT_RAD_S;
+        let large = self.near_floor && r.norm() > IMPACT_RAD_S;
         let impact = large && !self.large;
         self.large = large;
         if impact {

@@ -391,36 +391,47 @@ fn the_imu_term_is_the_filtered_difference_of_measured_and_commanded() {
     assert_eq!(o.accel(), Vector3::new(0.1, 0.0, 0.0));
 }
 
-/// A leg that catches the floor stops the roll and pitch rotation within one gyro interval:
-/// that sample is an impact and leaves the torque estimate as it was, while a torque step,
-/// however large, shows in two samples in a row and is estimated after one sample's delay.
+/// Near the floor, a leg that catches it stops the roll and pitch rotation within one gyro
+/// interval: that sample is an impact and leaves the torque estimate as it was, while a torque
+/// step, however large, shows in two samples in a row and is estimated after one sample's
+/// delay. Away from the floor no sample is an impact.
 #[test]
 fn an_impact_is_kept_out_of_the_angular_estimate() {
     let tau = 0.05f64;
     let h = 0.005;
     let a = (-h / tau).exp();
     let d_true = Vector3::new(0.0, 27.0, 0.0);
-    let mut obs = RateObserver::new(ObserverConfig::default(), tau, 0.0, 0.0);
-    obs.set_frozen(false);
     let held = Vector3::new(0.0, -0.5, 0.0);
-    let mut w = Vector3::zeros();
-    let mut t = 0.0;
-    for _ in 0..600 {
-        obs.update(t, &w, Some(&held)).unwrap();
-        w = w * a + (held + d_true * tau) * (1.0 - a);
-        t += h;
-    }
-    assert!((obs.accel() - d_true).norm() < 1e-6);
-    assert!(w.y > IMPACT_RAD_S, "{w}");
-    // The leg stops the pitch rotation; the vehicle goes on from rest.
-    w = Vector3::zeros();
-    let mut worst = 0.0f64;
-    for _ in 0..200 {
-        obs.update(t, &w, Some(&held)).unwrap();
-        worst = worst.max((obs.accel() - d_true).norm());
-        w = w * a + (held + d_true * tau) * (1.0 - a);
-        t += h;
-    }
+    // Converged on the torque, then a leg stops the pitch rotation and the vehicle goes on
+    // from rest: the largest move of the estimate after the catch.
+    let catch = |near_floor: bool| {
+        let mut obs = RateObserver::new(ObserverConfig::default(), tau, 0.0, 0.0);
+        obs.set_frozen(false);
+        obs.set_near_floor(near_floor);
+        let mut w = Vector3::zeros();
+        let mut t = 0.0;
+        for _ in 0..600 {
+            obs.update(t, &w, Some(&held)).unwrap();
+            w = w * a + (held + d_true * tau) * (1.0 - a);
+            t += h;
+        }
+        assert!((obs.accel() - d_true).norm() < 1e-6);
+        assert!(w.y > IMPACT_RAD_S, "{w}");
+        w = Vector3::zeros();
+        let mut worst = 0.0f64;
+        for _ in 0..200 {
+            obs.update(t, &w, Some(&held)).unwrap();
+            worst = worst.max((obs.accel() - d_true).norm());
+            w = w * a + (held + d_true * tau) * (1.0 - a);
+            t += h;
+        }
+        (obs, w, t, worst)
+    };
+    // Away from the floor the same sample is a torque, and it moves the estimate.
+    let (high, _, _, moved) = catch(false);
+    assert_eq!(high.counters().impacts, 0);
+    assert!(moved > 5.0, "{moved} rad/s²");
+    let (mut obs, mut w, mut t, worst) = catch(true);
     assert_eq!(obs.counters().impacts, 1);
     assert!(
         worst < 1e-6,
@@ -438,6 +449,7 @@ fn an_impact_is_kept_out_of_the_angular_estimate() {
         t += h;
     }
     assert_eq!(obs.counters().impacts, 2);
+    assert_eq!(obs.counters().rejected(), 2, "impacts are refused samples");
     assert!(
         (obs.accel() - d_true - step).norm() < 1e-3,
         "{}",
