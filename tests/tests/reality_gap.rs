@@ -108,7 +108,7 @@ fn a_weak_rotor_is_named_and_the_hover_goes_on() {
 /// 10 % heavier than the firmware's model, with ±5 % thrust coefficients, its centre of mass
 /// 1 cm off and a 0.3 N wind. Without the offset-free estimators this vehicle never leaves the
 /// floor (firmware/tests/offset_free.rs). Six release-build real-time flights: steady-state
-/// errors 0.9-4.8 mm, peak tilt 0.125-0.195 rad, take-off settled 3.9-5.3 s after arming at
+/// errors 0.9-5.5 mm, peak tilt 0.136-0.210 rad, take-off settled 4.9-5.8 s after arming at
 /// 2 s; this test's build: 2.1-2.9 mm, 0.204 rad, 5.8 s. The steady-state and tilt bounds are the acceptance figures of offset-free flight
 /// (1 cm, 0.3 rad); the take-off bound keeps half a second over the acceptance's 6 s for a
 /// loaded machine (docs/offset-free.md).
@@ -143,7 +143,7 @@ fn the_mismatched_vehicle_flies_the_seed_experiment() {
             st.steady_state_error_m
         );
     }
-    // The take-off reference holds from 0 s, arming at 2 s: measured 5.9-7.8 s from 0 s.
+    // The take-off reference holds from 0 s, arming at 2 s: measured 6.9-7.8 s from 0 s.
     let takeoff = m.steps[0].settling_time_s.unwrap();
     eprintln!(
         "mismatched vehicle (real binaries): settles in {:.2} / {:.2} / {:.2} s, steady-state \
