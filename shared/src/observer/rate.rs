@@ -42,11 +42,11 @@ pub struct RateObserver {
 
 /// Near the floor ([`RateObserver::set_near_floor`]), a gyro sample off the model's prediction
 /// by more than this (rad/s) is an impact, not a torque: a leg that catches the floor while the
-/// vehicle pivots off it. It stops
-/// a rotation within one gyro interval, which the torque of an offset centre of mass or a weak
-/// rotor does not (a 27 rad/s² step moves a 200 Hz sample by 0.14 rad/s). Only the first of a
-/// run is refused: from the second in a row on, it is what the vehicle now does, so a larger
-/// torque step (a rotor stuck at full thrust) is estimated one sample late.
+/// vehicle pivots off it stops the rotation within one gyro interval, which the torque of an
+/// offset centre of mass or a weak rotor does not (a 27 rad/s² step moves a 200 Hz sample by
+/// 0.14 rad/s). Only the first of a run is refused: from the second in a row on, it is what
+/// the vehicle now does, so a larger torque step (a rotor stuck at full thrust) is estimated
+/// one sample late.
 pub const IMPACT_RAD_S: f64 = 0.5;
 
 impl RateObserver {
