@@ -96,8 +96,8 @@ struct Params {
 #[derive(Debug, Clone, Copy)]
 struct SentRate {
     setpoint: Setpoint,
-    /// The angular feed-forward taken off its rates (`RateObserver::feedforward_accel`),
-    /// rad/s², body frame.
+    /// The angular feed-forward when it went (`RateObserver::feedforward_accel`), rad/s², body
+    /// frame: what its rates carry whenever a refresh can follow (feed-forward on, `τ > 0`).
     feedforward: Vector3<f64>,
     /// When it or its last refresh went, s (firmware clock).
     sent_s: f64,

@@ -117,16 +117,6 @@ impl<C: Controller> FlightLoop<C> {
         accel - Vector6::new(0.0, 0.0, 0.0, d.x, d.y, d.z)
     }
 
-    /// The angular feed-forward that [`Self::compensated`] takes off the setpoints now,
-    /// rad/s² (zero without a rate loop time constant or with the feed-forward off).
-    pub(super) fn feedforward_in_commands(&self) -> Vector3<f64> {
-        if self.rate_observer.feedforward() && self.p.rate_tau_s > 0.0 {
-            self.rate_observer.feedforward_accel()
-        } else {
-            Vector3::zeros()
-        }
-    }
-
     /// Between control periods: the period's rate setpoint again, its rates shifted by the
     /// feed-forward's change since then, `−Δf τ` (the offset [`Self::compensated`] gives a
     /// rate loop of time constant `τ` for `f`), each rate held to the shaping's bound. At most

@@ -26,7 +26,7 @@ impl<C: Controller> FlightLoop<C> {
             None => {
                 self.sent_rate = Some(SentRate {
                     setpoint: sp,
-                    feedforward: self.feedforward_in_commands(),
+                    feedforward: self.rate_observer.feedforward_accel(),
                     sent_s: now_s,
                 });
                 out.ll(LowLevelMsg::Setpoint(sp))

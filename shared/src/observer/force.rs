@@ -138,7 +138,8 @@ impl ForceObserver {
     /// Whether altitude `z` (m) is near the floor: below `liftoff_height_m` above the ground
     /// altitude, or no ground altitude known. The legs can catch the floor there.
     pub fn near_floor(&self, z: f64) -> bool {
-        self.ground_z.is_none_or(|_| self.on_ground(z))
+        self.ground_z
+            .is_none_or(|g| z - g < self.cfg.liftoff_height_m)
     }
 
     /// Whether altitude `z` (m) is resting on the legs (below `resting_height_m` above the
